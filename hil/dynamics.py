@@ -1,0 +1,232 @@
+"""Equations of motion of the flexible HFV, eq. (1) of Zhang et al. 2024 (Drones 8:460).
+
+State x = [h, V, α, θ, Q, η1, η̇1, η2, η̇2] (index map :class:`hil.state.S`), input
+u = [Φ, δe]. Internal units: ft, ft/s, rad, rad/s, lbf per ft of span, slug per ft.
+
+    γ  = θ − α                                    (flight-path angle)
+    ḣ  = V sin γ
+    V̇  = (T cos α − D)/m − g sin γ
+    α̇  = −(T sin α + L)/(m V) + Q + g cos γ / V
+    θ̇  = Q
+    Iyy Q̇ = M + ψ1 η̈1 + ψ2 η̈2
+    η̈1 = −2ζ1ω1 η̇1 − ω1² η1 + N1 − ψ1 M/Iyy − ψ1ψ2 η̈2/Iyy
+    η̈2 = −2ζ2ω2 η̇2 − ω2² η2 + N2 − ψ2 M/Iyy − ψ1ψ2 η̈1/Iyy
+    M  = z_T T + q̄ S c̄ C_M(α, δe)
+
+The last three are solved together (the ψ-coupled form). The η̈ pair is a constant 2×2
+system [[1, c], [c, 1]] with c = ψ1ψ2/Iyy; then Q̇ follows. (Fiorentini et al. 2009 write
+k_i = 1 + ψ_i²/Iyy in front of η̈_i; we keep the paper's form, a 2% difference with our
+assumed ψ.)
+
+The model is a pure function ``derivative(t, x, u, vehicle)``: simulation, trim,
+linearisation and MPSP all reuse it. Every function broadcasts over leading axes, so the
+whole MPSP horizon can be evaluated in one call (x of shape (N, 9), u of shape (N, 2)).
+The plant's truth may add coefficient increments (hidden effects) through ``increments``, a
+callable ``(x, u) -> (ΔC_L, ΔC_D, ΔC_M)``; the analytic Jacobians are those of the published
+model (``increments=None``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+
+from hil import aerodynamics, atmosphere, propulsion
+from hil.parameters import VehicleParameters
+from hil.state import N_INPUTS, N_STATES, S, U
+
+Increments = Callable[[np.ndarray, np.ndarray], tuple]
+
+
+class Loads(NamedTuple):
+    """Forces and moment at a state (lbf/ft, lbf·ft/ft) and what they were made from."""
+
+    qbar: np.ndarray  # dynamic pressure, lbf/ft²
+    thrust: np.ndarray  # T
+    lift: np.ndarray  # L
+    drag: np.ndarray  # D
+    moment: np.ndarray  # M = z_T T + q̄ S c̄ C_M (total pitching moment)
+    cl: np.ndarray
+    cd: np.ndarray
+    cm: np.ndarray
+
+
+def loads(x, u, vehicle: VehicleParameters, increments: Increments | None = None) -> Loads:
+    """Thrust, lift, drag and pitching moment, eqs. (2)-(3)."""
+    h, v, alpha = x[..., S.H], x[..., S.V], x[..., S.ALPHA]
+    phi, de = u[..., U.PHI], u[..., U.ELEVATOR]
+    qbar = 0.5 * atmosphere.density(h, vehicle.atmosphere) * v**2
+    cl, cd, cm = aerodynamics.coefficients(alpha, de, vehicle.aero)
+    if increments is not None:
+        dcl, dcd, dcm = increments(x, u)
+        cl, cd, cm = cl + dcl, cd + dcd, cm + dcm
+    lift, drag, aero_moment = aerodynamics.forces(qbar, cl, cd, cm, vehicle.geometry)
+    thrust = propulsion.thrust(alpha, phi, vehicle.thrust)
+    moment = vehicle.geometry.thrust_moment_arm * thrust + aero_moment
+    return Loads(qbar, thrust, lift, drag, moment, cl, cd, cm)
+
+
+def _coupling(vehicle: VehicleParameters) -> float:
+    f = vehicle.flex
+    return f.psi1 * f.psi2 / vehicle.mass.pitch_inertia
+
+
+def generalized_forces(alpha, elevator, vehicle: VehicleParameters):
+    """N1(α) and N2(α, δe) of eq. (2) (ASSUMED coefficients, see FlexibleModes)."""
+    f = vehicle.flex
+    n1 = f.N1_alpha2 * alpha**2 + f.N1_alpha * alpha + f.N1_0
+    n2 = f.N2_alpha2 * alpha**2 + f.N2_alpha * alpha + f.N2_de * elevator + f.N2_0
+    return n1, n2
+
+
+def derivative(t, x, u, vehicle: VehicleParameters,
+               increments: Increments | None = None) -> np.ndarray:
+    """ẋ = F(x, u), eq. (1). ``t`` is unused (time-invariant) but kept for the f(t, x, u) form.
+
+    Does not modify its inputs. Shapes: x (..., 9), u (..., 2) → (..., 9).
+    """
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    ld = loads(x, u, vehicle, increments)
+    m, iyy, g = vehicle.mass.mass, vehicle.mass.pitch_inertia, vehicle.atmosphere.gravity
+    fl = vehicle.flex
+    v, alpha, theta, q = x[..., S.V], x[..., S.ALPHA], x[..., S.THETA], x[..., S.Q]
+    gamma = theta - alpha
+    sin_a, cos_a = np.sin(alpha), np.cos(alpha)
+    xdot = np.empty(np.broadcast_shapes(x.shape, u.shape[:-1] + (N_STATES,)))
+    # ḣ = V sin γ
+    xdot[..., S.H] = v * np.sin(gamma)
+    # V̇ = (T cos α − D)/m − g sin γ
+    xdot[..., S.V] = (ld.thrust * cos_a - ld.drag) / m - g * np.sin(gamma)
+    # α̇ = −(T sin α + L)/(mV) + Q + g cos γ / V
+    xdot[..., S.ALPHA] = -(ld.thrust * sin_a + ld.lift) / (m * v) + q + g * np.cos(gamma) / v
+    # θ̇ = Q
+    xdot[..., S.THETA] = q
+    n1, n2 = generalized_forces(alpha, u[..., U.ELEVATOR], vehicle)
+    # right-hand sides of the η̈ equations before the η̈–η̈ coupling
+    r1 = (-2.0 * fl.zeta1 * fl.omega1 * x[..., S.ETA1_DOT] - fl.omega1**2 * x[..., S.ETA1]
+          + n1 - fl.psi1 * ld.moment / iyy)
+    r2 = (-2.0 * fl.zeta2 * fl.omega2 * x[..., S.ETA2_DOT] - fl.omega2**2 * x[..., S.ETA2]
+          + n2 - fl.psi2 * ld.moment / iyy)
+    c = _coupling(vehicle)
+    # [[1, c], [c, 1]] [η̈1, η̈2] = [r1, r2]
+    eta1_dd = (r1 - c * r2) / (1.0 - c * c)
+    eta2_dd = (r2 - c * r1) / (1.0 - c * c)
+    # Iyy Q̇ = M + ψ1 η̈1 + ψ2 η̈2
+    xdot[..., S.Q] = (ld.moment + fl.psi1 * eta1_dd + fl.psi2 * eta2_dd) / iyy
+    xdot[..., S.ETA1] = x[..., S.ETA1_DOT]
+    xdot[..., S.ETA1_DOT] = eta1_dd
+    xdot[..., S.ETA2] = x[..., S.ETA2_DOT]
+    xdot[..., S.ETA2_DOT] = eta2_dd
+    return xdot
+
+
+def specific_force_body(x, u, vehicle: VehicleParameters,
+                        increments: Increments | None = None) -> np.ndarray:
+    """What an accelerometer at the centre of mass reads, ft/s², body FRD (x fwd, z down).
+
+    Thrust acts along body x; lift is normal to the velocity, drag opposite it:
+        f_x = (T + L sin α − D cos α)/m,   f_y = 0,   f_z = −(L cos α + D sin α)/m.
+    """
+    ld = loads(x, u, vehicle, increments)
+    alpha = x[..., S.ALPHA]
+    m = vehicle.mass.mass
+    sin_a, cos_a = np.sin(alpha), np.cos(alpha)
+    fx = (ld.thrust + ld.lift * sin_a - ld.drag * cos_a) / m
+    fz = -(ld.lift * cos_a + ld.drag * sin_a) / m
+    return np.stack([fx, np.zeros_like(fx), fz], axis=-1)
+
+
+def jacobians(x, u, vehicle: VehicleParameters) -> tuple[np.ndarray, np.ndarray]:
+    """Analytic ∂F/∂x (..., 9, 9) and ∂F/∂u (..., 9, 2) of the published model.
+
+    Derived by hand from the equations in the module docstring; checked against finite
+    differences in tests/test_dynamics.py.
+    """
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+    x = np.broadcast_to(x, batch + (N_STATES,))
+    u = np.broadcast_to(u, batch + (N_INPUTS,))
+    ld = loads(x, u, vehicle)
+    m, iyy, g = vehicle.mass.mass, vehicle.mass.pitch_inertia, vehicle.atmosphere.gravity
+    geo, fl, hs = vehicle.geometry, vehicle.flex, vehicle.atmosphere.hs
+    v, alpha, theta = x[..., S.V], x[..., S.ALPHA], x[..., S.THETA]
+    phi, de = u[..., U.PHI], u[..., U.ELEVATOR]
+    gamma = theta - alpha
+    sg, cg = np.sin(gamma), np.cos(gamma)
+    sa, ca = np.sin(alpha), np.cos(alpha)
+    qs = ld.qbar * geo.reference_area
+    qsc = qs * geo.mean_chord
+    (dcl_da, dcd_da, dcm_da), (dcl_dde, dcd_dde, dcm_dde) = aerodynamics.coefficient_partials(
+        alpha, de, vehicle.aero)
+    dt_da, dt_dphi = propulsion.thrust_partials(alpha, phi, vehicle.thrust)
+    # q̄ = ½ ρ0 e^{−(h−h0)/hs} V²  ⇒  ∂q̄/∂h = −q̄/hs, ∂q̄/∂V = 2q̄/V
+    dqbar_dh = -ld.qbar / hs
+    dqbar_dv = 2.0 * ld.qbar / v
+    # L = q̄ S C_L, D = q̄ S C_D, M = z_T T + q̄ S c̄ C_M
+    dl_dh, dl_dv = dqbar_dh * geo.reference_area * ld.cl, dqbar_dv * geo.reference_area * ld.cl
+    dd_dh, dd_dv = dqbar_dh * geo.reference_area * ld.cd, dqbar_dv * geo.reference_area * ld.cd
+    dl_da, dl_dde = qs * dcl_da, qs * dcl_dde
+    dd_da, dd_dde = qs * dcd_da, qs * dcd_dde
+    cm_area = geo.reference_area * geo.mean_chord * ld.cm
+    dm_dh, dm_dv = dqbar_dh * cm_area, dqbar_dv * cm_area
+    dm_da = geo.thrust_moment_arm * dt_da + qsc * dcm_da
+    dm_dphi = geo.thrust_moment_arm * dt_dphi
+    dm_dde = qsc * dcm_dde
+
+    a = np.zeros(batch + (N_STATES, N_STATES))
+    b = np.zeros(batch + (N_STATES, N_INPUTS))
+    h_, v_, al_, th_, q_ = S.H, S.V, S.ALPHA, S.THETA, S.Q
+    # ḣ = V sin γ
+    a[..., h_, v_] = sg
+    a[..., h_, al_] = -v * cg
+    a[..., h_, th_] = v * cg
+    # V̇ = (T cos α − D)/m − g sin γ
+    a[..., v_, h_] = -dd_dh / m
+    a[..., v_, v_] = -dd_dv / m
+    a[..., v_, al_] = (dt_da * ca - ld.thrust * sa - dd_da) / m + g * cg
+    a[..., v_, th_] = -g * cg
+    b[..., v_, U.PHI] = dt_dphi * ca / m
+    b[..., v_, U.ELEVATOR] = -dd_dde / m
+    # α̇ = −(T sin α + L)/(mV) + Q + g cos γ / V
+    a[..., al_, h_] = -dl_dh / (m * v)
+    a[..., al_, v_] = ((ld.thrust * sa + ld.lift) / (m * v**2) - dl_dv / (m * v)
+                       - g * cg / v**2)
+    a[..., al_, al_] = -(dt_da * sa + ld.thrust * ca + dl_da) / (m * v) + g * sg / v
+    a[..., al_, th_] = -g * sg / v
+    a[..., al_, q_] = 1.0
+    b[..., al_, U.PHI] = -dt_dphi * sa / (m * v)
+    b[..., al_, U.ELEVATOR] = -dl_dde / (m * v)
+    # θ̇ = Q
+    a[..., th_, q_] = 1.0
+    # Second-order block. ∂M/∂x and ∂M/∂u as rows:
+    dm_x = np.zeros(batch + (N_STATES,))
+    dm_x[..., h_], dm_x[..., v_], dm_x[..., al_] = dm_dh, dm_dv, dm_da
+    dm_u = np.stack([dm_dphi, dm_dde], axis=-1)
+    # r_i = −2ζ_iω_i η̇_i − ω_i² η_i + N_i − ψ_i M/Iyy
+    r1_x = -fl.psi1 / iyy * dm_x
+    r2_x = -fl.psi2 / iyy * dm_x
+    r1_x[..., S.ETA1_DOT] += -2.0 * fl.zeta1 * fl.omega1
+    r1_x[..., S.ETA1] += -fl.omega1**2
+    r2_x[..., S.ETA2_DOT] += -2.0 * fl.zeta2 * fl.omega2
+    r2_x[..., S.ETA2] += -fl.omega2**2
+    r1_x[..., al_] += 2.0 * fl.N1_alpha2 * alpha + fl.N1_alpha
+    r2_x[..., al_] += 2.0 * fl.N2_alpha2 * alpha + fl.N2_alpha
+    r1_u = -fl.psi1 / iyy * dm_u
+    r2_u = -fl.psi2 / iyy * dm_u
+    r2_u[..., U.ELEVATOR] += fl.N2_de
+    c = _coupling(vehicle)
+    e1_x, e2_x = (r1_x - c * r2_x) / (1.0 - c * c), (r2_x - c * r1_x) / (1.0 - c * c)
+    e1_u, e2_u = (r1_u - c * r2_u) / (1.0 - c * c), (r2_u - c * r1_u) / (1.0 - c * c)
+    a[..., q_, :] = (dm_x + fl.psi1 * e1_x + fl.psi2 * e2_x) / iyy
+    b[..., q_, :] = (dm_u + fl.psi1 * e1_u + fl.psi2 * e2_u) / iyy
+    a[..., S.ETA1, S.ETA1_DOT] = 1.0
+    a[..., S.ETA1_DOT, :] = e1_x
+    b[..., S.ETA1_DOT, :] = e1_u
+    a[..., S.ETA2, S.ETA2_DOT] = 1.0
+    a[..., S.ETA2_DOT, :] = e2_x
+    b[..., S.ETA2_DOT, :] = e2_u
+    return a, b

@@ -1,0 +1,42 @@
+"""Effects the published model lacks: plant truth only.
+
+The flight computer must never import this module (a test checks it). The magnitudes live
+in scenario files (``[hidden_effects]``), not here: every default is zero, i.e. the plant is
+exactly the published model unless a scenario says otherwise. They are the test data for the
+residual analysis (DESIGN §5).
+
+Added to the truth aerodynamics, with α, δe in rad, Q in rad/s, V in ft/s, c̄ in ft:
+
+* ``CM_q``:  C_M += CM_q · Q·c̄/(2V)              (pitch damping, dimensionless)
+* ``CL_alpha3``: C_L += CL_alpha3 · α³            (cubic lift, 1/rad³)
+* ``CM_eta1``, ``CM_eta2``: C_M += CM_eta1·η1 + CM_eta2·η2  (elastic contribution, 1/[η])
+* ``elevator_delay_s``: the aerodynamics sees δe(t − τ) while the servo reports δe(t)
+  (a pure delay, s; realised on the integrator's grid, rounded to the nearest step).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class HiddenEffects:
+    CM_q: float = 0.0
+    CL_alpha3: float = 0.0
+    CM_eta1: float = 0.0
+    CM_eta2: float = 0.0
+    elevator_delay_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.elevator_delay_s < 0.0:
+            raise ValueError(f"elevator_delay_s must be >= 0, got {self.elevator_delay_s}")
+
+    @property
+    def any(self) -> bool:
+        """True when at least one effect is switched on."""
+        return any(getattr(self, f.name) != 0.0 for f in dataclasses.fields(self))
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(cls))

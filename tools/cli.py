@@ -1,0 +1,87 @@
+"""The ``hfv`` command: one console script, one subcommand per job.
+
+Subcommands import their modules lazily so that ``hfv trim`` does not load the MAVLink stack.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+
+def _finite_float(name: str):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: {text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{name}: must be finite, got {text!r}")
+        return value
+
+    return parse
+
+
+def _cmd_trim(args: argparse.Namespace) -> int:
+    from hil import trim
+    from hil.parameters import nominal
+
+    vehicle = nominal()
+    if args.aero_scale != 1.0:
+        vehicle = vehicle.with_aero(vehicle.aero.scaled(args.aero_scale))
+    result = trim.trim(args.altitude_ft, args.speed_fps, vehicle,
+                       flight_path_angle=math.radians(args.gamma_deg))
+    summary = result.as_dict()
+    summary["aero_scale"] = args.aero_scale
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for key, value in summary.items():
+            print(f"{key:>18}: {value}")
+    return 0 if result.success else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hfv", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("trim", help="trim the published model (internal units in, JSON out)")
+    p.add_argument("--altitude-ft", type=_finite_float("altitude"), default=85_000.0)
+    p.add_argument("--speed-fps", type=_finite_float("speed"), default=7702.08)
+    p.add_argument("--gamma-deg", type=_finite_float("gamma"), default=0.0,
+                   help="flight-path angle, degrees (default level)")
+    p.add_argument("--aero-scale", type=_finite_float("aero-scale"), default=1.0,
+                   help="multiply every aerodynamic coefficient (Table 1 fault: 0.6)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_trim)
+
+    p = sub.add_parser("plant", help="run the plant emulator over UDP (see docs/protocol.md)")
+    p.set_defaults(func=lambda a: _delegate("hil.plant_process", a))
+
+    p = sub.add_parser("demo", help="fly the paper's scenario in the plant alone and summarise")
+    p.set_defaults(func=lambda a: _delegate("tools.demo", a))
+    return parser
+
+
+def _delegate(module: str, args: argparse.Namespace) -> int:
+    import importlib
+
+    return importlib.import_module(module).main(args.rest)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser()
+    # plant/demo take their own options: hand everything after the subcommand to them
+    if argv and argv[0] in ("plant", "demo"):
+        args = parser.parse_args(argv[:1])
+        args.rest = argv[1:]
+    else:
+        args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
