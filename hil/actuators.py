@@ -39,7 +39,8 @@ class ActuatorParameters:
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"actuators.{name} must be a positive number, got {value}")
         if not (self.phi_min < self.phi_max):
-            raise ValueError(f"actuators.phi_min ({self.phi_min}) must be < phi_max ({self.phi_max})")
+            raise ValueError(f"actuators.phi_min ({self.phi_min}) must be < "
+                             f"phi_max ({self.phi_max})")
 
 
 def limited_commands(command, params: ActuatorParameters) -> tuple[np.ndarray, int]:

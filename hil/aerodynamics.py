@@ -6,8 +6,6 @@ All functions broadcast over leading array axes.
 
 from __future__ import annotations
 
-import numpy as np
-
 from hil.parameters import AeroCoefficients, Geometry
 
 

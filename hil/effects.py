@@ -40,3 +40,28 @@ class HiddenEffects:
     @classmethod
     def names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in dataclasses.fields(cls))
+
+
+def increments(effects: HiddenEffects, geometry):
+    """The coefficient increments of the aerodynamic effects, as the callable that
+    :func:`hil.dynamics.derivative` takes: ``(x, u) -> (ΔC_L, ΔC_D, ΔC_M)``.
+
+    Returns None when no aerodynamic effect is on (the delay is applied by the plant, not
+    here). ``geometry`` is a :class:`hil.parameters.Geometry` (c̄ for the pitch damping).
+    """
+    from hil.state import S
+
+    if not (effects.CM_q or effects.CL_alpha3 or effects.CM_eta1 or effects.CM_eta2):
+        return None
+    half_chord = 0.5 * geometry.mean_chord
+
+    def delta(x, u):
+        alpha = x[..., S.ALPHA]
+        # ΔC_L = C_L^α³ α³
+        dcl = effects.CL_alpha3 * alpha**3
+        # ΔC_M = C_M,q Q c̄/(2V) + C_M^η1 η1 + C_M^η2 η2
+        dcm = (effects.CM_q * x[..., S.Q] * half_chord / x[..., S.V]
+               + effects.CM_eta1 * x[..., S.ETA1] + effects.CM_eta2 * x[..., S.ETA2])
+        return dcl, 0.0 * alpha, dcm
+
+    return delta

@@ -21,7 +21,7 @@ def _fly(dt: float, duration: float = 10.0) -> np.ndarray:
         t = k * dt
         u = r.inputs.copy()
         u[1] += np.radians(0.5) * (1.0 if 1.0 <= t < 1.5 else -1.0 if 1.5 <= t < 2.0 else 0.0)
-        x = integrator.rk4_step(lambda t_, y: dynamics.derivative(t_, y, u, v), t, x, dt)
+        x = integrator.rk4_step(lambda t_, y, u=u: dynamics.derivative(t_, y, u, v), t, x, dt)
     return x
 
 

@@ -1,0 +1,487 @@
+"""The UDP edge of every process: one MAVLink 2 endpoint over one UDP socket.
+
+:class:`MavEndpoint` binds a UDP socket and owns one :class:`MavCodec`, which owns one
+pymavlink ``MAVLink`` object created for MAVLink 2 from the start (DESIGN §3: a parser that
+starts in MAVLink 1 and switches makes a new object and silently drops the signing key).
+The same object packs outgoing messages (sequence numbers, ids, signature) and checks incoming
+ones, so the signing timestamps of both directions live in one place.
+
+Receiving never raises. Each datagram is parsed on its own (a truncated packet cannot corrupt
+the next datagram); every packet that is not accepted is dropped and counted in
+:class:`LinkCounters`. Checks, in order, per packet:
+
+1. framing (MAVLink 2 magic 0xFD, known incompat flags, complete length) — else ``malformed``
+   and the rest of the datagram is dropped; a MAVLink 1 packet (0xFE) → ``not_mavlink2``;
+2. message id known to the ``common`` dialect — else ``unknown_message``;
+3. CRC (with the message's CRC_EXTRA) — else ``bad_crc``;
+4. on a signed link: signature present — else ``unsigned_rejected``; signature valid for our
+   key — else ``bad_signature``; timestamp newer than the last accepted one of the same
+   (link id, system, component) stream, and for a new stream not more than 60 s older than
+   our own timestamp — else ``replayed``;
+5. payload decodes — else ``malformed``.
+
+How pymavlink 2.4.50 signing behaves (read in ``dialects/v20/common.py``), and why step 4 is
+done partly here: ``MAVLink.decode`` raises ``MAVError("Invalid signature")`` for an unsigned
+packet (when ``signing.allow_unsigned_callback`` is None; ``reject_count``/``unsigned_count``
+move only when a callback is set), for a bad signature and for a replay alike, and counts the
+last two together in ``signing.badsig_count``. Its ``check_signature`` records the packet's
+timestamp for the stream *before* it compares the signature, so one forged packet with a large
+timestamp would make every later genuine packet of that stream look replayed. We therefore
+verify the signature (SHA-256 of key + packet, first 6 bytes, as the MAVLink 2 spec defines it)
+before handing the packet to pymavlink; a packet that passes our check and is then refused by
+pymavlink (``badsig_count`` moved) is a replay. ``sign_packet`` adds 1 to
+``signing.timestamp`` per packet and never follows the clock; :meth:`MavCodec.pack` raises it
+to the wall clock (10 µs units since 2015-01-01) before each send, as the spec asks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import hmac
+import os
+import secrets
+import selectors
+import socket
+import stat
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+from hil import wire
+from hil.wire import mavlink
+
+#: MAVLink 2 signing key length, bytes.
+SIGNING_KEY_LEN = 32
+#: Start of the MAVLink 2 signing time base: 2015-01-01T00:00:00Z, Unix seconds.
+SIGNING_EPOCH_UNIX_S = 1_420_070_400
+_SIGNATURE_BLOCK_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN  # link id 1 + timestamp 6 + sig 6
+_SIGNATURE_LEN = 6
+_HEADER_LEN_V1 = mavlink.HEADER_LEN_V1
+_HEADER_LEN_V2 = mavlink.HEADER_LEN_V2
+_CRC_LEN = 2
+_IFLAG_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
+_MAX_DATAGRAM = 65_535
+_RECEIVE_BUFFER_BYTES = 1 << 20
+
+
+def _checked_key(key: bytes) -> bytes:
+    key = bytes(key)
+    if len(key) != SIGNING_KEY_LEN:
+        raise ValueError(f"a MAVLink 2 signing key has {SIGNING_KEY_LEN} bytes, got {len(key)}")
+    return key
+
+
+def signing_timestamp_now() -> int:
+    """The MAVLink 2 signing timestamp for the current wall clock: 10 µs units since 2015."""
+    return int(max(time.time() - SIGNING_EPOCH_UNIX_S, 0.0) * 100_000)
+
+
+@dataclass
+class LinkCounters:
+    """What one endpoint saw and did. Every rejected packet lands in exactly one counter."""
+
+    datagrams: int = 0  # datagrams received, whatever they held
+    received: int = 0  # messages accepted (returned by poll)
+    malformed: int = 0  # garbage, bad framing, truncation, unknown incompat flags, bad payload
+    bad_crc: int = 0  # CRC mismatch
+    unknown_message: int = 0  # message id not in the common dialect
+    not_mavlink2: int = 0  # MAVLink 1 packets (this system speaks MAVLink 2 only)
+    unsigned_rejected: int = 0  # unsigned packets on a signed link
+    bad_signature: int = 0  # signature not made with our key (or the packet was altered)
+    replayed: int = 0  # correctly signed, but its timestamp is not newer (replay or stale)
+    receive_errors: int = 0  # socket errors while receiving
+    sent: int = 0  # messages sent
+    unsent_no_peer: int = 0  # messages not sent because no remote address is known yet
+    send_errors: int = 0  # messages not sent because of a socket error
+    peer_changes: int = 0  # times a learned remote address changed
+
+    @property
+    def dropped(self) -> int:
+        """Packets dropped as damaged or foreign (the plant's ``rx_bad``)."""
+        return self.malformed + self.bad_crc + self.unknown_message + self.not_mavlink2
+
+    @property
+    def signing_rejected(self) -> int:
+        """Packets rejected by signing (the plant's ``sig_rej``)."""
+        return self.unsigned_rejected + self.bad_signature + self.replayed
+
+    def snapshot(self) -> LinkCounters:
+        """A copy, for logs and for differences between two moments."""
+        return dataclasses.replace(self)
+
+
+class MavCodec:
+    """MAVLink 2 packing and checked unpacking of datagrams, optionally signed. No socket.
+
+    ``identity`` gives the source system/component of packed messages. With ``key`` (32
+    bytes) every outgoing packet is signed with ``link_id`` and every incoming packet must be
+    signed with the same key and carry a fresh timestamp.
+    """
+
+    def __init__(self, identity: wire.Identity, key: bytes | None = None, link_id: int = 0):
+        self._identity = identity
+        self._mav = wire.new_mavlink(identity)
+        self._mav.file = _Outbox()
+        self._key: bytes | None = None
+        self.counters = LinkCounters()
+        if key is not None:
+            key = _checked_key(key)
+            if not 0 <= link_id <= 255:
+                raise ValueError(f"signing link id must be 0..255, got {link_id}")
+            self._key = key
+            signing = self._mav.signing
+            signing.secret_key = key
+            signing.sign_outgoing = True
+            signing.link_id = link_id
+            signing.timestamp = signing_timestamp_now()
+            signing.allow_unsigned_callback = None  # unsigned packets are never accepted
+
+    @property
+    def mav(self) -> mavlink.MAVLink:
+        """The one pymavlink object of this codec (do not replace its ``signing``)."""
+        return self._mav
+
+    @property
+    def identity(self) -> wire.Identity:
+        return self._identity
+
+    @property
+    def signed(self) -> bool:
+        """True when a signing key is set."""
+        return self._key is not None
+
+    def pack(self, msg: mavlink.MAVLink_message, component_id: int | None = None) -> bytes:
+        """Pack ``msg`` (next sequence number, our system id, ``component_id`` or ours; signed
+        when keyed). After this, ``msg.get_msgbuf()`` holds the same bytes (for the tlog).
+
+        Raises :class:`hil.wire.WireError` if a field does not fit its type.
+        """
+        if self._key is not None:
+            signing = self._mav.signing
+            signing.timestamp = max(signing.timestamp, signing_timestamp_now())
+        saved_component = self._mav.srcComponent
+        if component_id is not None:
+            self._mav.srcComponent = component_id
+        try:
+            self._mav.send(msg)  # packs, signs, writes to the outbox, advances seq
+        except Exception as error:  # struct.error, OverflowError, ...: a field does not fit
+            raise wire.WireError(f"cannot pack {msg.get_type()}: {error}") from error
+        finally:
+            self._mav.srcComponent = saved_component
+        return self._mav.file.take()
+
+    def unpack(self, datagram: bytes) -> list[mavlink.MAVLink_message]:
+        """Every accepted message of one datagram, in order. Never raises; counts the rest."""
+        counters = self.counters
+        counters.datagrams += 1
+        data = bytes(datagram)
+        messages: list[mavlink.MAVLink_message] = []
+        if not data:
+            counters.malformed += 1
+            return messages
+        index = 0
+        while index < len(data):
+            remaining = len(data) - index
+            magic = data[index]
+            if magic == mavlink.PROTOCOL_MARKER_V2:
+                if remaining < _HEADER_LEN_V2 + _CRC_LEN:
+                    counters.malformed += 1
+                    break
+                payload_len = data[index + 1]
+                incompat_flags = data[index + 2]
+                if incompat_flags & ~_IFLAG_SIGNED:
+                    counters.malformed += 1
+                    break
+                total = _HEADER_LEN_V2 + payload_len + _CRC_LEN
+                if incompat_flags & _IFLAG_SIGNED:
+                    total += _SIGNATURE_BLOCK_LEN
+                if total > remaining:
+                    counters.malformed += 1
+                    break
+                msg = self._accept(data[index : index + total], payload_len, incompat_flags)
+                index += total
+                if msg is not None:
+                    messages.append(msg)
+            elif magic == mavlink.PROTOCOL_MARKER_V1:
+                if remaining < _HEADER_LEN_V1 + _CRC_LEN:
+                    counters.malformed += 1
+                    break
+                total = _HEADER_LEN_V1 + data[index + 1] + _CRC_LEN
+                if total > remaining:
+                    counters.malformed += 1
+                    break
+                counters.not_mavlink2 += 1
+                index += total
+            else:
+                counters.malformed += 1
+                break
+        return messages
+
+    def _accept(
+        self, packet: bytes, payload_len: int, incompat_flags: int
+    ) -> mavlink.MAVLink_message | None:
+        """Check and decode one framed MAVLink 2 packet; None (and counted) when refused."""
+        counters = self.counters
+        msg_id = packet[7] | packet[8] << 8 | packet[9] << 16
+        msg_class = mavlink.mavlink_map.get(msg_id)
+        if msg_class is None:
+            counters.unknown_message += 1
+            return None
+        crc_end = _HEADER_LEN_V2 + payload_len
+        crc = mavlink.x25crc(packet[1:crc_end])
+        crc.accumulate(bytes([msg_class.crc_extra]))
+        if crc.crc != packet[crc_end] | packet[crc_end + 1] << 8:
+            counters.bad_crc += 1
+            return None
+        if self._key is not None:
+            if not incompat_flags & _IFLAG_SIGNED:
+                counters.unsigned_rejected += 1
+                return None
+            expected = hashlib.sha256(self._key + packet[:-_SIGNATURE_LEN]).digest()
+            if not hmac.compare_digest(expected[:_SIGNATURE_LEN], packet[-_SIGNATURE_LEN:]):
+                counters.bad_signature += 1
+                return None
+        badsig_before = self._mav.signing.badsig_count
+        try:
+            msg = self._mav.decode(bytearray(packet))
+        except Exception:  # MAVError (or anything else): network input must never raise
+            if self._mav.signing.badsig_count > badsig_before:
+                counters.replayed += 1  # signature verified above: only the timestamp failed
+            else:
+                counters.malformed += 1
+            return None
+        counters.received += 1
+        return msg
+
+
+class _Outbox:
+    """The 'file' pymavlink writes packed bytes to; :meth:`MavCodec.pack` takes them out."""
+
+    def __init__(self) -> None:
+        self._chunks: list[bytes] = []
+
+    def write(self, data: bytes) -> None:
+        self._chunks.append(bytes(data))
+
+    def take(self) -> bytes:
+        data = b"".join(self._chunks)
+        self._chunks.clear()
+        return data
+
+
+Address = tuple[str, int]
+
+
+class MavEndpoint:
+    """A MAVLink 2 endpoint over one UDP socket.
+
+    ``bind`` is the local (host, port); port 0 lets the OS choose (see :attr:`port`).
+    ``remote`` fixes the peer address; when None the peer is learned from datagrams: the source
+    of the latest datagram that held at least one accepted message (so damaged, unsigned or
+    forged packets cannot redirect the link, and a restarted peer is followed). Until a peer is
+    known, :meth:`send` drops and counts (``unsent_no_peer``).
+
+    ``key`` (32 bytes, see :func:`load_key`) makes the link signed (outgoing signed with
+    ``link_id``; incoming must be signed, fresh and made with the same key).
+    """
+
+    def __init__(
+        self,
+        identity: wire.Identity,
+        bind: Address = (wire.DEFAULT_HOST, 0),
+        remote: Address | None = None,
+        key: bytes | None = None,
+        link_id: int = 0,
+    ):
+        self._codec = MavCodec(identity, key=key, link_id=link_id)
+        self._remote: Address | None = tuple(remote) if remote is not None else None
+        self._remote_fixed = remote is not None
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind(tuple(bind))
+            self._sock.setblocking(False)
+            try:
+                self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RECEIVE_BUFFER_BYTES)
+            except OSError:
+                pass  # a smaller buffer still works
+            self._selector = selectors.DefaultSelector()
+            self._selector.register(self._sock, selectors.EVENT_READ)
+        except BaseException:
+            self._sock.close()
+            raise
+        self._closed = False
+
+    # -- properties ---------------------------------------------------------------------------
+
+    @property
+    def local_address(self) -> Address:
+        """The bound (host, port)."""
+        return self._sock.getsockname()[:2]
+
+    @property
+    def port(self) -> int:
+        """The bound port (the OS's choice when bound to port 0)."""
+        return self.local_address[1]
+
+    @property
+    def remote(self) -> Address | None:
+        """Where :meth:`send` sends: fixed, learned, or None (not known yet)."""
+        return self._remote
+
+    @property
+    def counters(self) -> LinkCounters:
+        return self._codec.counters
+
+    @property
+    def codec(self) -> MavCodec:
+        return self._codec
+
+    @property
+    def mav(self) -> mavlink.MAVLink:
+        """The endpoint's one pymavlink object."""
+        return self._codec.mav
+
+    @property
+    def signed(self) -> bool:
+        return self._codec.signed
+
+    # -- sending ------------------------------------------------------------------------------
+
+    def send(self, msg: mavlink.MAVLink_message, component_id: int | None = None) -> bool:
+        """Send one message in one datagram. True if handed to the OS, False if dropped
+        (no peer yet, socket error; counted). ``component_id`` overrides our component (the
+        plant's truth stream uses :data:`hil.wire.PLANT_TRUTH`)."""
+        return self.send_many([msg], component_id=component_id)
+
+    def send_many(
+        self, messages: Iterable[mavlink.MAVLink_message], component_id: int | None = None
+    ) -> bool:
+        """Send several messages as one datagram, in order (a lockstep frame is one datagram).
+
+        Raises :class:`hil.wire.WireError` only if a message cannot be packed (a bug of the
+        caller); network problems are counted and return False.
+        """
+        messages = list(messages)
+        if not messages:
+            return True
+        if self._remote is None:
+            self.counters.unsent_no_peer += len(messages)
+            return False
+        datagram = b"".join(self._codec.pack(msg, component_id) for msg in messages)
+        try:
+            self._sock.sendto(datagram, self._remote)
+        except OSError:
+            self.counters.send_errors += len(messages)
+            return False
+        self.counters.sent += len(messages)
+        return True
+
+    # -- receiving ----------------------------------------------------------------------------
+
+    def poll(self, timeout_s: float = 0.0, max_datagrams: int = 10_000) -> list:
+        """Messages from every datagram that has arrived, in arrival order. Never raises.
+
+        Waits up to ``timeout_s`` (wall clock) for the first datagram, then takes what is
+        already queued (at most ``max_datagrams``) without waiting further. May return an
+        empty list before the timeout when only refused packets arrived.
+        """
+        messages: list = []
+        if self._closed:
+            return messages
+        try:
+            ready = self._selector.select(max(0.0, float(timeout_s)))
+        except (OSError, ValueError):
+            self.counters.receive_errors += 1
+            return messages
+        if not ready:
+            return messages
+        for _ in range(max_datagrams):
+            try:
+                datagram, address = self._sock.recvfrom(_MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                self.counters.receive_errors += 1
+                continue
+            accepted = self._codec.unpack(datagram)
+            if accepted:
+                self._learn(address[:2])
+                messages.extend(accepted)
+        return messages
+
+    def _learn(self, address: Address) -> None:
+        if self._remote_fixed or self._remote == address:
+            return
+        if self._remote is not None:
+            self.counters.peer_changes += 1
+        self._remote = address
+
+    # -- lifetime -----------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Close the socket (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._selector.close()
+        finally:
+            self._sock.close()
+
+    def __enter__(self) -> MavEndpoint:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# Key files
+# ---------------------------------------------------------------------------------------------
+
+
+def create_key_file(path: str | os.PathLike, key: bytes | None = None,
+                    overwrite: bool = False) -> bytes:
+    """Write a signing key file readable by its owner only (mode 0600) and return the key.
+
+    The file holds the 32-byte key as 64 hexadecimal characters and a newline. ``key`` None
+    draws a new random key (``secrets``). An existing file is refused unless ``overwrite``.
+    """
+    key = secrets.token_bytes(SIGNING_KEY_LEN) if key is None else _checked_key(key)
+    flags = os.O_WRONLY | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0)
+    flags |= os.O_TRUNC if overwrite else os.O_EXCL
+    fd = os.open(path, flags, 0o600)
+    try:
+        os.fchmod(fd, 0o600)  # also when overwriting a file that had a wider mode
+        data = (key.hex() + "\n").encode("ascii")
+        while data:
+            data = data[os.write(fd, data):]
+    finally:
+        os.close(fd)
+    return key
+
+
+def load_key(path: str | os.PathLike) -> bytes:
+    """Read a key file written by :func:`create_key_file`.
+
+    Refuses (PermissionError) a file that group or others may access, and (ValueError) one
+    that does not hold exactly 32 bytes in hexadecimal.
+    """
+    mode = stat.S_IMODE(os.stat(path).st_mode)
+    if mode & 0o077:
+        raise PermissionError(
+            f"signing key file {path} has mode {mode:#o}; it must be accessible by its owner "
+            "only (chmod 600)"
+        )
+    text = Path(path).read_text(encoding="ascii").strip()
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        raise ValueError(f"signing key file {path} does not hold hexadecimal text") from None
+    if len(key) != SIGNING_KEY_LEN:
+        raise ValueError(
+            f"signing key file {path} holds {len(key)} bytes; a key has {SIGNING_KEY_LEN}"
+        )
+    return key

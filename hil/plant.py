@@ -1,0 +1,196 @@
+"""The plant core: the "real" vehicle, stepped one lockstep frame at a time. No sockets.
+
+Truth = the published model (:mod:`hil.dynamics`) + the scenario's hidden effects
+(:mod:`hil.effects`) + faults (:mod:`hil.faults`), flown through the actuators
+(:mod:`hil.actuators`) and observed by the sensors (:mod:`hil.sensors`).
+
+Contract (the same as Gymnasium's reset/step, with time owned here):
+
+* ``frame = plant.sense()`` — the sensor frame at the current simulation time ``t_us``;
+* ``plant.step(command)`` — apply the answer to that frame (or None: hold the last command,
+  a missing answer) and integrate one frame period; ``t_us`` advances by ``frame_period_us``.
+
+Integration: RK4 at ``frame_period / substeps`` (default 4 ms / 2 = 2 ms, argued in
+:mod:`hil.integrator`) on the augmented state y = [x (9), Φ, δe (actuator positions),
+north position]. The elevator delay (hidden effect) is realised on that grid.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil import actuators, dynamics, effects, trim
+from hil.faults import FaultState
+from hil.integrator import rk4_step
+from hil.measurements import ActuatorCommand, ActuatorSaturation, SensorFrame, TruthSample
+from hil.parameters import VehicleParameters, nominal
+from hil.scenario import Scenario
+from hil.sensors import SensorModels, SensorTruth
+from hil.state import N_STATES, S, U
+
+#: Lockstep frame period, µs (250 Hz: the IMU rate).
+DEFAULT_FRAME_PERIOD_US = 4000
+#: Integration sub-steps per frame (2 ms step).
+DEFAULT_SUBSTEPS = 2
+
+_PHI, _DE, _NORTH = N_STATES, N_STATES + 1, N_STATES + 2
+
+
+class PlantError(RuntimeError):
+    """The plant cannot start (for example, the scenario's initial condition has no trim)."""
+
+
+@dataclass(frozen=True)
+class PlantCounters:
+    frames: int = 0
+    held_commands: int = 0  # frames stepped with no new command (missing answer)
+
+
+class Plant:
+    """One vehicle flying one scenario. Deterministic given the scenario (seed included)."""
+
+    def __init__(self, scenario: Scenario, vehicle: VehicleParameters | None = None,
+                 frame_period_us: int = DEFAULT_FRAME_PERIOD_US,
+                 substeps: int = DEFAULT_SUBSTEPS, apply_scheduled_faults: bool = True):
+        if frame_period_us <= 0 or substeps <= 0:
+            raise PlantError("frame period and sub-steps must be positive")
+        self.scenario = scenario
+        self.published = vehicle if vehicle is not None else nominal()
+        self.effects = scenario.hidden_effects
+        self.actuator_params = scenario.actuators
+        self.frame_period_us = frame_period_us
+        self.substeps = substeps
+        self.dt = frame_period_us * 1e-6 / substeps
+        self.faults = FaultState()
+        self._increments = effects.increments(self.effects, self.published.geometry)
+        start = scenario.initial
+        result = trim.trim(start.altitude_ft, start.speed_fps, self.published,
+                           increments=self._increments)
+        if not result.success:
+            raise PlantError(f"no trim at the initial condition: {result.message}")
+        self.initial_trim = result
+        self._y = np.concatenate([result.state, result.inputs, [0.0]])
+        self.command = result.inputs.copy()  # held until the flight computer answers
+        self.t_us = 0
+        self.frame_index = 0
+        self.counters = PlantCounters()
+        delay_steps = int(round(self.effects.elevator_delay_s / self.dt))
+        self._elevator_history = collections.deque([result.inputs[U.ELEVATOR]] * (delay_steps + 1),
+                                                   maxlen=delay_steps + 1)
+        self.rng = np.random.default_rng(scenario.seed)
+        self.sensors = SensorModels(scenario.sensors, self.published.atmosphere, self.rng)
+        self._pending = sorted(self._schedule(scenario), key=lambda e: e[0]) \
+            if apply_scheduled_faults else []
+        self.fault_log: list[tuple[int, str, str, float]] = []
+        self._apply_due_faults()
+
+    # ------------------------------------------------------------------ truth model
+    @property
+    def vehicle(self) -> VehicleParameters:
+        """The true vehicle in force (published model with the airframe damage applied)."""
+        if self.faults.aero_factor == 1.0:
+            return self.published
+        return self.published.with_aero(self.published.aero.scaled(self.faults.aero_factor))
+
+    @property
+    def state(self) -> np.ndarray:
+        """True vehicle state (9,), a copy."""
+        return self._y[:N_STATES].copy()
+
+    @property
+    def actuator_positions(self) -> np.ndarray:
+        """(Φ, δe) at the actuators, a copy."""
+        return self._y[_PHI:_DE + 1].copy()
+
+    def _aero_elevator(self, servo_position: float) -> float:
+        """δe as the aerodynamics sees it: delayed (hidden effect) and scaled (LOE fault)."""
+        if len(self._elevator_history) > 1:
+            servo_position = self._elevator_history[0]
+        return self.faults.elevator_effectiveness * servo_position
+
+    def _rhs(self, limited_command: np.ndarray, vehicle: VehicleParameters):
+        stuck = self.faults.elevator_stuck
+        params = self.actuator_params
+
+        def f(t, y):
+            x = y[:N_STATES]
+            u_aero = np.array([y[_PHI], self._aero_elevator(y[_DE])])
+            ydot = np.empty_like(y)
+            ydot[:N_STATES] = dynamics.derivative(t, x, u_aero, vehicle, self._increments)
+            ydot[_PHI:_DE + 1] = actuators.actuator_rates(y[_PHI:_DE + 1], limited_command,
+                                                          params, stuck)
+            # downrange: ẋ_N = V cos γ
+            ydot[_NORTH] = x[S.V] * np.cos(x[S.THETA] - x[S.ALPHA])
+            return ydot
+
+        return f
+
+    # ------------------------------------------------------------------ faults
+    @staticmethod
+    def _schedule(scenario: Scenario):
+        for fault in scenario.faults:
+            yield (round(fault.time_s * 1e6), fault.unit, fault.type, fault.severity)
+            if fault.clear_time_s is not None:
+                yield (round(fault.clear_time_s * 1e6), fault.unit, "ok", 0.0)
+
+    def inject(self, unit: str, type_: str, severity: float = 0.0) -> None:
+        """Apply a fault now (raises :class:`hil.faults.UnsupportedFault`)."""
+        self.faults = self.faults.apply(unit, type_, severity)
+        self.fault_log.append((self.t_us, unit, type_, severity))
+
+    def _apply_due_faults(self) -> None:
+        while self._pending and self._pending[0][0] <= self.t_us:
+            _, unit, type_, severity = self._pending.pop(0)
+            self.inject(unit, type_, severity)
+
+    # ------------------------------------------------------------------ contract
+    def sense(self) -> SensorFrame:
+        """The sensor frame at the current time (streams that are due)."""
+        limited, bits = actuators.limited_commands(self.command, self.actuator_params)
+        positions = self._y[_PHI:_DE + 1]
+        if actuators.rate_saturated(positions, limited, self.actuator_params):
+            bits |= ActuatorSaturation.ELEVATOR_RATE
+        x = self._y[:N_STATES]
+        u_aero = np.array([positions[U.PHI], self._aero_elevator(positions[U.ELEVATOR])])
+        force = dynamics.specific_force_body(x, u_aero, self.vehicle, self._increments)
+        truth = SensorTruth(t_us=self.t_us, frame_index=self.frame_index, state=x.copy(),
+                            specific_force_b=force, north_position=float(self._y[_NORTH]),
+                            phi=float(positions[U.PHI]), elevator=float(positions[U.ELEVATOR]),
+                            phi_command=float(limited[U.PHI]),
+                            elevator_command=float(limited[U.ELEVATOR]), saturation=bits)
+        return self.sensors.sample(truth, self.faults.sensors)
+
+    def step(self, command: ActuatorCommand | None) -> None:
+        """Apply ``command`` (None holds the last one) and integrate one frame."""
+        if command is None:
+            self.counters = dataclasses.replace(self.counters,
+                                                held_commands=self.counters.held_commands + 1)
+        else:
+            self.command = np.array([command.phi, command.elevator], dtype=float)
+        limited, _ = actuators.limited_commands(self.command, self.actuator_params)
+        f = self._rhs(limited, self.vehicle)
+        t = self.t_us * 1e-6
+        for _ in range(self.substeps):
+            self._y = rk4_step(f, t, self._y, self.dt)
+            t += self.dt
+            self._elevator_history.append(self._y[_DE])
+        self.t_us += self.frame_period_us
+        self.frame_index += 1
+        self.counters = dataclasses.replace(self.counters, frames=self.counters.frames + 1)
+        self._apply_due_faults()
+
+    def truth(self) -> TruthSample:
+        """True state, the inputs the aerodynamics sees and the coefficients in force."""
+        positions = self._y[_PHI:_DE + 1]
+        inputs = np.array([positions[U.PHI], self._aero_elevator(positions[U.ELEVATOR])])
+        extra = np.array([getattr(self.effects, n) for n in effects.HiddenEffects.names()])
+        return TruthSample(t_us=self.t_us, state=self.state, inputs=inputs,
+                           aero=self.vehicle.aero.as_array(), extra=extra)
+
+    @property
+    def finished(self) -> bool:
+        return self.t_us >= round(self.scenario.duration_s * 1e6)

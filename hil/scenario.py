@@ -1,0 +1,618 @@
+"""Scenarios: TOML files describing one flight of the plant (plant truth: never onboard).
+
+A scenario fixes the seed, the initial trim point, the commanded steps and their reference
+model, the sensor and actuator settings, the scheduled faults and the hidden effects. The
+packaged files live in ``hil/scenarios/``; ``load_scenario("paper")`` loads the paper's
+experiment (Zhang et al. 2024 §5, DESIGN §4).
+
+File schema (every key; all optional unless marked *required*; defaults in brackets).
+Units are internal (ft, s, rad...) except that every angle in a file is in degrees, with
+a ``_deg`` (angle) or ``_deg_s`` (angular rate) suffix::
+
+    name = "paper"                  # [file stem]
+    description = "..."             # [""]
+    seed = 1                        # required, integer >= 0: the whole flight's noise
+    duration_s = 30.0               # required, > 0
+    lockstep_timeout_s = 0.5        # [0.5] plant waits this long for an actuator answer
+
+    [initial]                       # the plant starts trimmed at this point
+    altitude_ft = 85000.0           # [85 000]
+    speed_fps = 7702.08             # [7702.08]
+    trimmed = true                  # [true]; false is rejected (no other start exists)
+
+    [commands]                      # steps filtered by ω²/(s² + 2ζωs + ω²)
+    altitude_step_ft = 1000.0       # [1000]
+    speed_step_fps = 100.0          # [100]
+    step_time_s = 0.0               # [0], in [0, duration_s)
+    [commands.altitude_reference]
+    omega_rad_s = 0.2               # [0.2], > 0
+    zeta = 0.9                      # [0.9], > 0
+    [commands.speed_reference]
+    omega_rad_s = 0.3               # [0.3]
+    zeta = 0.9                      # [0.9]
+
+    [sensors]                       # hil.sensors.SensorConfig
+    noise = true                    # [true]; false: ideal sensors (exact truth)
+    max_delay_s = 2.0               # [2.0] longest DELAYED fault
+    [sensors.imu]                   # rate_hz, accel_noise, accel_bias (3), accel_bias_sigma
+                                    # (ft/s²), gyro_noise_deg_s, gyro_bias_deg_s (3),
+                                    # gyro_bias_sigma_deg_s
+    [sensors.air_data]              # rate_hz, static_pressure_noise_rel, pitot_noise_rel,
+                                    # temperature_noise (°R)
+    [sensors.navigation]            # rate_hz, position_noise (ft), velocity_noise (ft/s),
+                                    # pitch_noise_deg, rate_noise_deg_s
+    [sensors.actuator_position]     # rate_hz, elevator_noise_deg, phi_noise
+
+    [actuators]                     # hil.actuators.ActuatorParameters
+    elevator_time_constant_s = 0.02
+    elevator_rate_limit_deg_s = 100.0
+    elevator_limit_deg = 30.0
+    phi_time_constant_s = 0.1
+    phi_min = 0.0
+    phi_max = 1.2
+
+    [hidden_effects]                # hil.effects.HiddenEffects, all [0]
+    CM_q = 0.0                      # C_M += CM_q·Q·c̄/(2V)
+    CL_alpha3 = 0.0                 # C_L += CL_alpha3·α³ (α in rad: a coefficient, 1/rad³)
+    CM_eta1 = 0.0
+    CM_eta2 = 0.0
+    elevator_delay_s = 0.0
+
+    [[faults]]                      # any number
+    time_s = 10.0                   # required, in [0, duration_s)
+    unit = "airframe"               # required, see FAULT_UNITS
+    type = "damage"                 # required, see FAULT_TYPES and VALID_FAULTS
+    instance = 0                    # [0], integer >= 0 (MAV_CMD_INJECT_FAILURE param3)
+    severity = 0.6                  # meaning per type (below); required where it matters
+    clear_time_s = 12.0             # [none]: an "ok" is scheduled then; in (time_s, duration]
+
+Fault vocabulary (the plant's, :mod:`hil.faults`):
+
+* ``airframe``/``damage``: severity = factor on every aerodynamic coefficient, (0, 2]
+  (Table 1 of [Z24] is 0.6).
+* ``elevator``/``loss_of_effectiveness``: severity = ρ in [0, 1], δe_real = ρ·δe_cmd.
+* ``elevator``/``stuck``: the servo holds its position (severity unused).
+* sensor units ``gyro``, ``accel``, ``air_data``, ``navigation``, ``actuator_position`` with
+  ``off``, ``stuck``, ``garbage``, ``wrong``, ``slow``, ``delayed``, ``intermittent``:
+  severity as :class:`hil.sensors.SensorFault` documents.
+* ``ok`` clears the unit (any unit that has a fault).
+* ``engine`` is a known unit with no implemented fault yet: naming it is an error.
+
+Any problem in a file raises :class:`ScenarioError` naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hil.actuators import ActuatorParameters
+from hil.effects import HiddenEffects
+from hil.sensors import (
+    ActuatorSensorConfig,
+    AirDataConfig,
+    ImuConfig,
+    NavigationConfig,
+    SensorConfig,
+    SensorFault,
+    SensorFaultType,
+    SensorUnit,
+)
+
+__all__ = [
+    "Commands",
+    "FAULT_TYPES",
+    "FAULT_UNITS",
+    "InitialCondition",
+    "ReferenceCommands",
+    "ReferenceModel",
+    "SCENARIO_DIR",
+    "Scenario",
+    "ScenarioError",
+    "ScheduledFault",
+    "VALID_FAULTS",
+    "available_scenarios",
+    "load_scenario",
+    "parse_scenario",
+    "reference_commands",
+    "step_response",
+]
+
+#: Where the packaged scenario files are.
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+
+_SENSOR_UNIT_NAMES = tuple(u.value for u in SensorUnit)
+_SENSOR_TYPE_NAMES = tuple(t.value for t in SensorFaultType if t is not SensorFaultType.OK)
+
+#: Every unit name a scenario may use.
+FAULT_UNITS: tuple[str, ...] = ("airframe", "elevator", "engine", *_SENSOR_UNIT_NAMES)
+#: Every fault type name a scenario may use.
+FAULT_TYPES: tuple[str, ...] = ("damage", "loss_of_effectiveness", *_SENSOR_TYPE_NAMES, "ok")
+#: The (unit, type) pairs that exist (the plant implements them, :data:`hil.faults.SUPPORTED`).
+VALID_FAULTS: frozenset[tuple[str, str]] = frozenset(
+    {("airframe", "damage"), ("elevator", "loss_of_effectiveness"), ("elevator", "stuck")}
+    | {(u, t) for u in _SENSOR_UNIT_NAMES for t in _SENSOR_TYPE_NAMES}
+    | {(u, "ok") for u in ("airframe", "elevator", *_SENSOR_UNIT_NAMES)}
+)
+#: Fault types whose severity must be given in the file.
+_SEVERITY_REQUIRED = {"damage", "loss_of_effectiveness", "wrong", "slow", "delayed",
+                      "intermittent"}
+
+
+class ScenarioError(ValueError):
+    """A scenario file (or mapping) that cannot be flown; the message names the field."""
+
+
+# --------------------------------------------------------------------------- the tree
+
+
+@dataclass(frozen=True)
+class InitialCondition:
+    """Start point: trimmed, level flight at this altitude (ft) and speed (ft/s)."""
+
+    altitude_ft: float = 85_000.0
+    speed_fps: float = 7702.08
+    trimmed: bool = True
+
+
+@dataclass(frozen=True)
+class ReferenceModel:
+    """Second-order reference model ω²/(s² + 2ζωs + ω²): ω in rad/s, ζ dimensionless."""
+
+    omega_rad_s: float
+    zeta: float
+
+
+@dataclass(frozen=True)
+class Commands:
+    """Altitude and speed steps at ``step_time_s``, each smoothed by its reference model.
+
+    Default reference models (our choice, DESIGN §4 leaves them open): altitude ω = 0.2 rad/s,
+    ζ = 0.9, within 1 % of the step 25.6 s after it, peak climb rate 0.079·Δh/s (79 ft/s for
+    1000 ft), initial vertical acceleration ω²·Δh = 40 ft/s²; speed ω = 0.3 rad/s, ζ = 0.9,
+    within 1 % after 17.1 s, initial acceleration ω²·ΔV = 9 ft/s² (0.28 g).
+    """
+
+    altitude_step_ft: float = 1000.0
+    speed_step_fps: float = 100.0
+    step_time_s: float = 0.0
+    altitude_reference: ReferenceModel = field(
+        default_factory=lambda: ReferenceModel(omega_rad_s=0.2, zeta=0.9))
+    speed_reference: ReferenceModel = field(
+        default_factory=lambda: ReferenceModel(omega_rad_s=0.3, zeta=0.9))
+
+
+@dataclass(frozen=True)
+class ScheduledFault:
+    """A fault at ``time_s`` (s), optionally cleared (an ``ok``) at ``clear_time_s``."""
+
+    time_s: float
+    unit: str
+    type: str
+    instance: int = 0
+    severity: float = 0.0
+    clear_time_s: float | None = None
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One flight. ``sensors`` and ``actuators`` are the plant's configs with the file's
+    overrides applied; ``faults`` are sorted by time."""
+
+    name: str
+    seed: int
+    duration_s: float
+    initial: InitialCondition = field(default_factory=InitialCondition)
+    commands: Commands = field(default_factory=Commands)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    actuators: ActuatorParameters = field(default_factory=ActuatorParameters)
+    faults: tuple[ScheduledFault, ...] = ()
+    hidden_effects: HiddenEffects = field(default_factory=HiddenEffects)
+    lockstep_timeout_s: float = 0.5
+    description: str = ""
+
+
+# --------------------------------------------------------------------------- parsing helpers
+
+
+class _Reader:
+    """Typed access to one TOML table, with errors naming the source and the field."""
+
+    def __init__(self, source: str, where: str, data: object, allowed: tuple[str, ...]):
+        self.source = source
+        self.where = where
+        if not isinstance(data, Mapping):
+            self.fail(f"{where} must be a table, got {type(data).__name__}")
+        self.data = data
+        unknown = [k for k in data if k not in allowed]
+        if unknown:
+            self.fail(f"unknown key {unknown[0]!r} in {where}; expected one of: "
+                      f"{', '.join(allowed)}")
+
+    def fail(self, message: str):
+        raise ScenarioError(f"scenario {self.source}: {message}")
+
+    def _name(self, key: str) -> str:
+        return key if self.where == "[top level]" else f"{self.where} {key}"
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def number(self, key: str, default: float | None = None, *, positive: bool = False,
+               non_negative: bool = False) -> float:
+        if key not in self.data:
+            if default is None:
+                self.fail(f"missing required key {self._name(key)}")
+            return default
+        value = self.data[key]
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            self.fail(f"{self._name(key)} must be a number, got {type(value).__name__} "
+                      f"{value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            self.fail(f"{self._name(key)} must be finite, got {value}")
+        if positive and not value > 0.0:
+            self.fail(f"{self._name(key)} must be > 0, got {value}")
+        if non_negative and value < 0.0:
+            self.fail(f"{self._name(key)} must be >= 0, got {value}")
+        return value
+
+    def integer(self, key: str, default: int | None = None, *, minimum: int = 0) -> int:
+        if key not in self.data:
+            if default is None:
+                self.fail(f"missing required key {self._name(key)}")
+            return default
+        value = self.data[key]
+        if isinstance(value, bool) or not isinstance(value, int):
+            self.fail(f"{self._name(key)} must be an integer, got {type(value).__name__} "
+                      f"{value!r}")
+        if value < minimum:
+            self.fail(f"{self._name(key)} must be >= {minimum}, got {value}")
+        return value
+
+    def boolean(self, key: str, default: bool) -> bool:
+        value = self.data.get(key, default)
+        if not isinstance(value, bool):
+            self.fail(f"{self._name(key)} must be true or false, got {type(value).__name__} "
+                      f"{value!r}")
+        return value
+
+    def string(self, key: str, default: str | None = None) -> str:
+        if key not in self.data:
+            if default is None:
+                self.fail(f"missing required key {self._name(key)}")
+            return default
+        value = self.data[key]
+        if not isinstance(value, str):
+            self.fail(f"{self._name(key)} must be a string, got {type(value).__name__} "
+                      f"{value!r}")
+        return value
+
+    def vector3(self, key: str) -> tuple[float, float, float]:
+        value = self.data[key]
+        if (not isinstance(value, list) or len(value) != 3
+                or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value)):
+            self.fail(f"{self._name(key)} must be an array of 3 numbers, got {value!r}")
+        if not all(math.isfinite(v) for v in value):
+            self.fail(f"{self._name(key)} must be finite, got {value!r}")
+        return (float(value[0]), float(value[1]), float(value[2]))
+
+    def table(self, key: str, allowed: tuple[str, ...]) -> _Reader:
+        where = f"[{key}]" if self.where == "[top level]" else f"[{self.where[1:-1]}.{key}]"
+        return _Reader(self.source, where, self.data.get(key, {}), allowed)
+
+
+#: File key → (dataclass field, factor from file units to internal units, is a 3-vector).
+_DEG = math.pi / 180.0
+_IMU_KEYS = {
+    "rate_hz": ("rate_hz", None, False),
+    "accel_noise": ("accel_noise", 1.0, False),
+    "accel_bias": ("accel_bias", 1.0, True),
+    "accel_bias_sigma": ("accel_bias_sigma", 1.0, False),
+    "gyro_noise_deg_s": ("gyro_noise", _DEG, False),
+    "gyro_bias_deg_s": ("gyro_bias", _DEG, True),
+    "gyro_bias_sigma_deg_s": ("gyro_bias_sigma", _DEG, False),
+}
+_AIR_KEYS = {
+    "rate_hz": ("rate_hz", None, False),
+    "static_pressure_noise_rel": ("static_pressure_noise_rel", 1.0, False),
+    "pitot_noise_rel": ("pitot_noise_rel", 1.0, False),
+    "temperature_noise": ("temperature_noise", 1.0, False),
+}
+_NAV_KEYS = {
+    "rate_hz": ("rate_hz", None, False),
+    "position_noise": ("position_noise", 1.0, False),
+    "velocity_noise": ("velocity_noise", 1.0, False),
+    "pitch_noise_deg": ("pitch_noise", _DEG, False),
+    "rate_noise_deg_s": ("rate_noise", _DEG, False),
+}
+_ACTUATOR_SENSOR_KEYS = {
+    "rate_hz": ("rate_hz", None, False),
+    "elevator_noise_deg": ("elevator_noise", _DEG, False),
+    "phi_noise": ("phi_noise", 1.0, False),
+}
+_ACTUATOR_KEYS = {
+    "elevator_time_constant_s": ("elevator_time_constant_s", 1.0, False),
+    "elevator_rate_limit_deg_s": ("elevator_rate_limit", _DEG, False),
+    "elevator_limit_deg": ("elevator_limit", _DEG, False),
+    "phi_time_constant_s": ("phi_time_constant_s", 1.0, False),
+    "phi_min": ("phi_min", 1.0, False),
+    "phi_max": ("phi_max", 1.0, False),
+}
+
+
+def _overrides(reader: _Reader, keys: Mapping[str, tuple[str, float | None, bool]]) -> dict:
+    """Read the table's keys into dataclass-field overrides (converted to internal units)."""
+    out = {}
+    for key, (name, factor, is_vector) in keys.items():
+        if not reader.has(key):
+            continue
+        if factor is None:
+            out[name] = reader.integer(key, minimum=1)
+        elif is_vector:
+            out[name] = tuple(factor * v for v in reader.vector3(key))
+        else:
+            is_sigma = "noise" in key or "sigma" in key
+            out[name] = factor * reader.number(key, non_negative=is_sigma)
+    return out
+
+
+def _build(reader: _Reader, cls, **kwargs):
+    """Construct a config dataclass, turning its ValueError into a ScenarioError."""
+    try:
+        return cls(**kwargs)
+    except (ValueError, TypeError) as exc:
+        reader.fail(f"{reader.where}: {exc}")
+
+
+def _reference_model(reader: _Reader, default: ReferenceModel) -> ReferenceModel:
+    return ReferenceModel(
+        omega_rad_s=reader.number("omega_rad_s", default.omega_rad_s, positive=True),
+        zeta=reader.number("zeta", default.zeta, positive=True),
+    )
+
+
+def _sensors(top: _Reader) -> SensorConfig:
+    r = top.table("sensors", ("noise", "max_delay_s", "imu", "air_data", "navigation",
+                              "actuator_position"))
+    defaults = SensorConfig()
+    imu = r.table("imu", tuple(_IMU_KEYS))
+    air = r.table("air_data", tuple(_AIR_KEYS))
+    nav = r.table("navigation", tuple(_NAV_KEYS))
+    act = r.table("actuator_position", tuple(_ACTUATOR_SENSOR_KEYS))
+    return _build(
+        r,
+        SensorConfig,
+        imu=_build(imu, ImuConfig, **_overrides(imu, _IMU_KEYS)),
+        air_data=_build(air, AirDataConfig, **_overrides(air, _AIR_KEYS)),
+        navigation=_build(nav, NavigationConfig, **_overrides(nav, _NAV_KEYS)),
+        actuators=_build(act, ActuatorSensorConfig, **_overrides(act, _ACTUATOR_SENSOR_KEYS)),
+        enabled=r.boolean("noise", True),
+        max_delay_s=r.number("max_delay_s", defaults.max_delay_s, non_negative=True),
+    )
+
+
+def _fault(r: _Reader, duration_s: float, sensors: SensorConfig) -> ScheduledFault:
+    time_s = r.number("time_s")
+    if not 0.0 <= time_s < duration_s:
+        r.fail(f"{r.where} time_s = {time_s} is outside the flight [0, {duration_s})")
+    unit = r.string("unit")
+    if unit not in FAULT_UNITS:
+        r.fail(f"{r.where} unknown unit {unit!r}; expected one of: {', '.join(FAULT_UNITS)}")
+    kind = r.string("type")
+    if kind not in FAULT_TYPES:
+        r.fail(f"{r.where} unknown type {kind!r}; expected one of: {', '.join(FAULT_TYPES)}")
+    if (unit, kind) not in VALID_FAULTS:
+        valid = sorted(t for u, t in VALID_FAULTS if u == unit)
+        r.fail(f"{r.where} fault {unit}/{kind} does not exist; types for {unit}: "
+               f"{', '.join(valid) if valid else 'none implemented'}")
+    if kind in _SEVERITY_REQUIRED and not r.has("severity"):
+        r.fail(f"{r.where} severity is required for type {kind!r}")
+    severity = r.number("severity", 0.0)
+    if kind == "damage" and not 0.0 < severity <= 2.0:
+        r.fail(f"{r.where} severity (coefficient factor) must be in (0, 2], got {severity}")
+    if kind == "loss_of_effectiveness" and not 0.0 <= severity <= 1.0:
+        r.fail(f"{r.where} severity (effectiveness ρ) must be in [0, 1], got {severity}")
+    if unit in _SENSOR_UNIT_NAMES and kind != "ok":
+        try:
+            SensorFault(SensorFaultType(kind), severity)
+        except ValueError as exc:
+            r.fail(f"{r.where} severity: {exc}")
+        if kind == "delayed" and severity > sensors.max_delay_s:
+            r.fail(f"{r.where} severity (delay) {severity} s exceeds [sensors] max_delay_s = "
+                   f"{sensors.max_delay_s} s")
+    clear = None
+    if r.has("clear_time_s"):
+        if kind == "ok":
+            r.fail(f"{r.where} clear_time_s makes no sense for type 'ok'")
+        clear = r.number("clear_time_s")
+        if not time_s < clear <= duration_s:
+            r.fail(f"{r.where} clear_time_s = {clear} must be in (time_s = {time_s}, "
+                   f"duration_s = {duration_s}]")
+    return ScheduledFault(time_s=time_s, unit=unit, type=kind,
+                          instance=r.integer("instance", 0), severity=severity,
+                          clear_time_s=clear)
+
+
+_TOP_KEYS = ("name", "description", "seed", "duration_s", "lockstep_timeout_s", "initial",
+             "commands", "sensors", "actuators", "hidden_effects", "faults")
+
+
+def parse_scenario(data: Mapping, source: str = "<mapping>", name: str | None = None) -> Scenario:
+    """Build a :class:`Scenario` from parsed TOML; raises ScenarioError naming the field."""
+    top = _Reader(source, "[top level]", data, _TOP_KEYS)
+    duration_s = top.number("duration_s", positive=True)
+
+    ini = top.table("initial", ("altitude_ft", "speed_fps", "trimmed"))
+    d_ini = InitialCondition()
+    initial = InitialCondition(
+        altitude_ft=ini.number("altitude_ft", d_ini.altitude_ft),
+        speed_fps=ini.number("speed_fps", d_ini.speed_fps, positive=True),
+        trimmed=ini.boolean("trimmed", True),
+    )
+    if not initial.trimmed:
+        ini.fail("[initial] trimmed = false is not supported: the plant starts from a trim")
+
+    com = top.table("commands", ("altitude_step_ft", "speed_step_fps", "step_time_s",
+                                 "altitude_reference", "speed_reference"))
+    d_com = Commands()
+    step_time_s = com.number("step_time_s", d_com.step_time_s)
+    if not 0.0 <= step_time_s < duration_s:
+        com.fail(f"[commands] step_time_s = {step_time_s} is outside the flight "
+                 f"[0, {duration_s})")
+    commands = Commands(
+        altitude_step_ft=com.number("altitude_step_ft", d_com.altitude_step_ft),
+        speed_step_fps=com.number("speed_step_fps", d_com.speed_step_fps),
+        step_time_s=step_time_s,
+        altitude_reference=_reference_model(
+            com.table("altitude_reference", ("omega_rad_s", "zeta")), d_com.altitude_reference),
+        speed_reference=_reference_model(
+            com.table("speed_reference", ("omega_rad_s", "zeta")), d_com.speed_reference),
+    )
+
+    sensors = _sensors(top)
+
+    act = top.table("actuators", tuple(_ACTUATOR_KEYS))
+    actuators = _build(act, ActuatorParameters, **_overrides(act, _ACTUATOR_KEYS))
+
+    hid = top.table("hidden_effects", HiddenEffects.names())
+    hidden = _build(hid, HiddenEffects, **{k: hid.number(k) for k in HiddenEffects.names()
+                                           if hid.has(k)})
+
+    raw_faults = data.get("faults", [])
+    if not isinstance(raw_faults, list):
+        top.fail("faults must be an array of tables ([[faults]])")
+    fault_keys = ("time_s", "unit", "type", "instance", "severity", "clear_time_s")
+    faults = tuple(sorted(
+        (_fault(_Reader(source, f"[[faults]] #{i + 1}", f, fault_keys), duration_s, sensors)
+         for i, f in enumerate(raw_faults)),
+        key=lambda f: f.time_s,
+    ))
+
+    return Scenario(
+        name=top.string("name", name if name is not None else source),
+        description=top.string("description", ""),
+        seed=top.integer("seed"),
+        duration_s=duration_s,
+        initial=initial,
+        commands=commands,
+        sensors=sensors,
+        actuators=actuators,
+        faults=faults,
+        hidden_effects=hidden,
+        lockstep_timeout_s=top.number("lockstep_timeout_s", 0.5, positive=True),
+    )
+
+
+def available_scenarios() -> tuple[str, ...]:
+    """Names of the packaged scenarios (``hil/scenarios/*.toml``)."""
+    return tuple(sorted(p.stem for p in SCENARIO_DIR.glob("*.toml")))
+
+
+def load_scenario(path_or_name: str | Path) -> Scenario:
+    """Load a scenario file, or a packaged scenario by name (``"paper"``).
+
+    A ``Path``, or a string containing a path separator or ending in ``.toml``, is a file;
+    anything else is the name of a packaged scenario.
+    """
+    text = str(path_or_name)
+    if isinstance(path_or_name, Path) or "/" in text or "\\" in text or text.endswith(".toml"):
+        path = Path(path_or_name)
+    else:
+        path = SCENARIO_DIR / f"{text}.toml"
+        if not path.is_file():
+            raise ScenarioError(f"scenario {text!r}: no such packaged scenario; available: "
+                                f"{', '.join(available_scenarios())}")
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError as exc:
+        raise ScenarioError(f"scenario {path}: file not found") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario {path.name}: not valid TOML: {exc}") from exc
+    return parse_scenario(data, source=path.name, name=path.stem)
+
+
+# --------------------------------------------------------------------------- reference model
+
+
+def step_response(omega: float, zeta: float, tau):
+    """Unit-step response of ω²/(s² + 2ζωs + ω²) at ``tau`` s after the step (zero before).
+
+    Returns (s, ṡ, s̈), closed forms:
+
+    * ζ < 1, ω_d = ω√(1−ζ²):  s = 1 − e^(−ζωτ)(cos ω_dτ + ζ/√(1−ζ²) sin ω_dτ),
+      ṡ = ω/√(1−ζ²) · e^(−ζωτ) sin ω_dτ
+    * ζ = 1:  s = 1 − e^(−ωτ)(1 + ωτ),  ṡ = ω²τ e^(−ωτ)
+    * ζ > 1, roots r₁,₂ = −ω(ζ ∓ √(ζ²−1)):  s = 1 + (r₂e^(r₁τ) − r₁e^(r₂τ))/(r₁ − r₂),
+      ṡ = r₁r₂(e^(r₁τ) − e^(r₂τ))/(r₁ − r₂)
+    * all:  s̈ = ω²(1 − s) − 2ζω ṡ   (the ODE itself)
+
+    s(0) = ṡ(0) = 0. ``tau`` may be an array.
+    """
+    if not (omega > 0.0 and zeta > 0.0):
+        raise ValueError(f"reference model needs ω > 0 and ζ > 0, got ω={omega}, ζ={zeta}")
+    tau = np.asarray(tau, dtype=float)
+    t = np.maximum(tau, 0.0)
+    if abs(zeta - 1.0) < 1e-6:
+        e = np.exp(-omega * t)
+        s = 1.0 - e * (1.0 + omega * t)
+        sd = omega * omega * t * e
+    elif zeta < 1.0:
+        root = math.sqrt(1.0 - zeta * zeta)
+        wd = omega * root
+        e = np.exp(-zeta * omega * t)
+        s = 1.0 - e * (np.cos(wd * t) + zeta / root * np.sin(wd * t))
+        sd = omega / root * e * np.sin(wd * t)
+    else:
+        root = math.sqrt(zeta * zeta - 1.0)
+        r1, r2 = -omega * (zeta - root), -omega * (zeta + root)
+        e1, e2 = np.exp(r1 * t), np.exp(r2 * t)
+        s = 1.0 + (r2 * e1 - r1 * e2) / (r1 - r2)
+        sd = r1 * r2 * (e1 - e2) / (r1 - r2)
+    sdd = omega * omega * (1.0 - s) - 2.0 * zeta * omega * sd
+    before = tau < 0.0
+    s, sd, sdd = (np.where(before, 0.0, v) for v in (s, sd, sdd))
+    if tau.ndim == 0:
+        return float(s), float(sd), float(sdd)
+    return s, sd, sdd
+
+
+@dataclass(frozen=True)
+class ReferenceCommands:
+    """Reference at one time: altitude (ft) and its rates, speed (ft/s) and its rates."""
+
+    altitude_ft: float
+    altitude_rate_fps: float
+    altitude_accel_fps2: float
+    speed_fps: float
+    speed_rate_fps2: float
+    speed_accel_fps3: float
+
+
+def reference_commands(scenario: Scenario, t) -> ReferenceCommands:
+    """Altitude and speed references at time ``t`` (s; float or array).
+
+    h_ref(t) = h0 + Δh·s_h(t − t_step), V_ref(t) = V0 + ΔV·s_V(t − t_step), with s the unit
+    step response of each reference model (:func:`step_response`); h0, V0 are the initial
+    condition. Pure: the same (scenario, t) always gives the same answer.
+    """
+    c = scenario.commands
+    tau = np.asarray(t, dtype=float) - c.step_time_s
+    sh, shd, shdd = step_response(c.altitude_reference.omega_rad_s,
+                                  c.altitude_reference.zeta, tau)
+    sv, svd, svdd = step_response(c.speed_reference.omega_rad_s, c.speed_reference.zeta, tau)
+    dh, dv = c.altitude_step_ft, c.speed_step_fps
+    return ReferenceCommands(
+        altitude_ft=scenario.initial.altitude_ft + dh * sh,
+        altitude_rate_fps=dh * shd,
+        altitude_accel_fps2=dh * shdd,
+        speed_fps=scenario.initial.speed_fps + dv * sv,
+        speed_rate_fps2=dv * svd,
+        speed_accel_fps3=dv * svdd,
+    )

@@ -1,0 +1,1068 @@
+"""The wire schema: domain values (internal US units) ↔ MAVLink 2 messages (SI).
+
+Every process (plant, onboard flight computer, ground station, log readers) uses this one
+module to turn values into messages and back. It is the only place where units are converted
+between the internal system (ft, slug, s, lbf, rad, °R; see :mod:`hil.units`) and the SI units
+that the MAVLink message definitions prescribe. ``docs/protocol.md`` is the human-readable
+form of the contract written here; the two must agree.
+
+Design rules:
+
+* MAVLink 2 only. ``MAVLINK20=1`` is set before pymavlink is imported and the v2.0 ``common``
+  dialect is imported directly (no ``mavutil``, no auto-switching parser).
+* Functional: encoders take domain values and return pymavlink message objects; decoders take
+  message objects and return domain values. No sockets, no clocks, no hidden state. Packing
+  (sequence numbers, ids, signing) is the job of :mod:`hil.link`.
+* Decoders validate what arrives and raise a :class:`WireError` subclass with a clear message
+  when a value is not finite, out of range, or the message is not the one expected. The caller
+  counts rejections; nothing is silently clamped on the receiving side.
+* Encoders refuse values that the message could not carry faithfully (non-finite where not
+  allowed, outside the float32 range, out of the channel range): no field saturates or wraps.
+
+Message set (ids pinned by ``tests/test_wire.py``):
+
+=====================  ====  =============================================================
+HIL_SENSOR             107   IMU + air data, one per lockstep frame (the frame's last packet)
+ODOMETRY               331   navigation solution (float position, velocity, attitude, rates)
+ACTUATOR_OUTPUT_STATUS 375   measured actuator positions and the commands applied
+HIL_ACTUATOR_CONTROLS   93   flight computer → plant, normalised controls, lockstep answer
+DEBUG_FLOAT_ARRAY      350   plant truth (evaluation only), on the truth component
+COMMAND_LONG            76   MAV_CMD_INJECT_FAILURE (420), ground → plant
+COMMAND_ACK             77   answer to a command
+HEARTBEAT                0   1 Hz on every link
+NAMED_VALUE_INT/FLOAT  252/251  counters and custom values (names ≤ 10 characters)
+STATUSTEXT             253   human-readable events
+=====================  ====  =============================================================
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+import os
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402  (MAVLINK20 must be set first)
+
+from hil.measurements import (  # noqa: E402
+    ActuatorCommand,
+    ActuatorSample,
+    AirDataSample,
+    ImuSample,
+    NavSample,
+    SensorFrame,
+    TruthSample,
+)
+from hil.units import (  # noqa: E402
+    RAD_PER_DEG,
+    celsius_to_rankine,
+    ft_to_m,
+    hpa_to_psf,
+    m_to_ft,
+    psf_to_hpa,
+    rankine_to_celsius,
+)
+
+#: The pymavlink dialect every process must use (MAVLink 2, ``common.xml``).
+MAVLink = mavlink.MAVLink
+MAVLinkMessage = mavlink.MAVLink_message
+
+# ---------------------------------------------------------------------------------------------
+# Errors
+# ---------------------------------------------------------------------------------------------
+
+
+class WireError(ValueError):
+    """A value cannot be put on, or accepted from, the wire. The caller counts these."""
+
+
+class NonFiniteError(WireError):
+    """A field that must be finite is NaN or ±inf."""
+
+
+class OutOfRangeError(WireError):
+    """A value lies outside the range its field or channel can carry."""
+
+
+class WrongMessageError(WireError):
+    """The message is not of the expected type, frame, name or layout."""
+
+
+class InconsistentFrameError(WireError):
+    """The pieces of one sensor frame do not agree (for example their time stamps differ)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Identities, ports, links
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Identity:
+    """Who sends: MAVLink system and component ids, and what the HEARTBEAT says."""
+
+    system_id: int
+    component_id: int
+    mav_type: int  # MAV_TYPE of the HEARTBEAT
+    autopilot: int  # MAV_AUTOPILOT of the HEARTBEAT
+
+
+#: The plant (simulator side of the HIL link; also sends ACKs and counters on the command link).
+PLANT = Identity(
+    1, mavlink.MAV_COMP_ID_USER1, mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID
+)
+#: The plant's truth stream (DEBUG_FLOAT_ARRAY "truth"), a separate component of system 1.
+PLANT_TRUTH = Identity(
+    1, mavlink.MAV_COMP_ID_USER2, mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID
+)
+#: The onboard flight computer: the vehicle's autopilot.
+ONBOARD = Identity(
+    1, mavlink.MAV_COMP_ID_AUTOPILOT1, mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC
+)
+#: The ground station.
+GROUND = Identity(
+    255, mavlink.MAV_COMP_ID_MISSIONPLANNER, mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID
+)
+
+#: Default host of every link (all three processes on one machine).
+DEFAULT_HOST = "127.0.0.1"
+#: HIL link: the plant binds this port; the flight computer sends to it first.
+HIL_PORT = 14560
+#: Telemetry link: the ground station binds this port; the flight computer sends to it.
+TELEMETRY_PORT = 14550
+#: Command link (signed): the plant binds this port; the ground station sends to it first.
+COMMAND_PORT = 14580
+
+#: MAVLink 2 signing link ids (the sender's channel), one per link.
+HIL_LINK_ID = 0
+TELEMETRY_LINK_ID = 1
+COMMAND_LINK_ID = 2
+
+#: Nominal rates of the plant's streams, Hz (the plant schedules; these document the contract).
+FRAME_RATE_HZ = 250.0  # lockstep frames: HIL_SENSOR (IMU every frame), ACTUATOR_OUTPUT_STATUS
+AIR_DATA_RATE_HZ = 50.0  # air-data bits of HIL_SENSOR
+NAV_RATE_HZ = 50.0  # ODOMETRY
+TRUTH_RATE_HZ = 50.0  # DEBUG_FLOAT_ARRAY "truth" on the command link
+HEARTBEAT_RATE_HZ = 1.0
+COUNTER_RATE_HZ = 1.0  # NAMED_VALUE_INT counters
+#: Default bound on the wall-clock wait for each lockstep answer, s.
+LOCKSTEP_TIMEOUT_S = 1.0
+
+# Message ids this contract relies on.
+MSG_ID_HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+MSG_ID_COMMAND_LONG = mavlink.MAVLINK_MSG_ID_COMMAND_LONG
+MSG_ID_COMMAND_ACK = mavlink.MAVLINK_MSG_ID_COMMAND_ACK
+MSG_ID_HIL_ACTUATOR_CONTROLS = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+MSG_ID_HIL_SENSOR = mavlink.MAVLINK_MSG_ID_HIL_SENSOR
+MSG_ID_NAMED_VALUE_FLOAT = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
+MSG_ID_NAMED_VALUE_INT = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT
+MSG_ID_STATUSTEXT = mavlink.MAVLINK_MSG_ID_STATUSTEXT
+MSG_ID_ODOMETRY = mavlink.MAVLINK_MSG_ID_ODOMETRY
+MSG_ID_DEBUG_FLOAT_ARRAY = mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
+MSG_ID_ACTUATOR_OUTPUT_STATUS = mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
+
+
+def new_mavlink(identity: Identity) -> mavlink.MAVLink:
+    """A pymavlink codec object for ``identity``: MAVLink 2 from the start, no file, unsigned.
+
+    Use it to pack messages (``msg.pack(mav)``) and to decode them (``mav.decode``/
+    ``mav.parse_buffer``). :class:`hil.link.MavEndpoint` owns one and sets up signing on it.
+    """
+    return mavlink.MAVLink(None, srcSystem=identity.system_id, srcComponent=identity.component_id)
+
+
+# ---------------------------------------------------------------------------------------------
+# Field helpers
+# ---------------------------------------------------------------------------------------------
+
+#: Largest finite float32.
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+_UINT64_LIMIT = 2**64
+
+
+def _time_us(t_us, what: str) -> int:
+    """Check a simulation time stamp: an integer number of µs in [0, 2⁶⁴)."""
+    try:
+        value = operator.index(t_us)
+    except TypeError:
+        raise WireError(f"{what}: time must be an integer number of µs, got {t_us!r}") from None
+    if not 0 <= value < _UINT64_LIMIT:
+        raise OutOfRangeError(f"{what}: time {value} µs does not fit uint64")
+    return value
+
+
+def _float32(value, what: str, allow_non_finite: bool = False) -> float:
+    """Check that ``value`` fits a float32 field without overflow (and is finite unless allowed)."""
+    value = float(value)
+    if math.isnan(value) or math.isinf(value):
+        if allow_non_finite:
+            return value
+        raise NonFiniteError(f"{what} is {value}; it must be finite")
+    if abs(value) > FLOAT32_MAX:
+        raise OutOfRangeError(f"{what} = {value:g} overflows a float32 field")
+    return value
+
+
+def _vector3(values, what: str) -> np.ndarray:
+    """A 3-vector as a float array of shape (3,)."""
+    array = np.asarray(values, dtype=float)
+    if array.shape != (3,):
+        raise WireError(f"{what} must have shape (3,), got {array.shape}")
+    return array
+
+
+def _expect(msg, type_name: str) -> None:
+    if msg.get_type() != type_name:
+        raise WrongMessageError(f"expected {type_name}, got {msg.get_type()}")
+
+
+def _finite_received(value, what: str) -> float:
+    value = float(value)
+    if not math.isfinite(value):
+        raise NonFiniteError(f"received {what} = {value}; it must be finite")
+    return value
+
+
+def _name_bytes(name: str, what: str, max_len: int = 10) -> bytes:
+    """A MAVLink char[] name: ASCII, 1..max_len characters."""
+    try:
+        raw = name.encode("ascii")
+    except UnicodeEncodeError:
+        raise WireError(f"{what} {name!r} must be ASCII") from None
+    if not 1 <= len(raw) <= max_len or b"\x00" in raw:
+        raise WireError(f"{what} {name!r} must be 1..{max_len} characters without NUL")
+    return raw
+
+
+# ---------------------------------------------------------------------------------------------
+# HIL_ACTUATOR_CONTROLS (93): the channel map
+# ---------------------------------------------------------------------------------------------
+
+#: controls[0]: elevator, δe = controls[0] · ELEVATOR_FULL_SCALE, controls[0] ∈ [−1, 1].
+ELEVATOR_CHANNEL = 0
+#: controls[1]: engine Φ in throttle convention, Φ = controls[1] · PHI_FULL_SCALE, ∈ [0, 1].
+PHI_CHANNEL = 1
+#: Elevator full scale, rad (30°; the published travel is ±30°).
+ELEVATOR_FULL_SCALE = 30.0 * RAD_PER_DEG
+#: Φ full scale (the published Φ range is [0, 1.2]).
+PHI_FULL_SCALE = 1.2
+#: HIL_ACTUATOR_CONTROLS carries 16 channels; channels 2..15 are unused and sent as 0.
+N_CONTROL_CHANNELS = 16
+#: ``mode`` sent by the flight computer: armed, hardware-in-the-loop.
+CONTROL_MODE = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_HIL_ENABLED
+#: ``flags`` bit set when the flight computer runs in lockstep with the plant.
+LOCKSTEP_FLAG = mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+# Normalised commands this close beyond a channel limit are representation noise (for example
+# δe = 30° computed another way) and are put exactly on the limit by the encoder.
+_CHANNEL_SLACK = 1e-9
+
+
+def _normalised(value: float, low: float, high: float, what: str) -> float:
+    """Encoder side: a normalised control, checked against [low, high] with a tiny slack."""
+    value = _float32(value, what)
+    if value < low - _CHANNEL_SLACK or value > high + _CHANNEL_SLACK:
+        raise OutOfRangeError(f"{what} = {value!r} is outside [{low}, {high}]")
+    return min(max(value, low), high)
+
+
+def encode_actuator_command(
+    command: ActuatorCommand,
+) -> mavlink.MAVLink_hil_actuator_controls_message:
+    """ActuatorCommand (Φ, δe rad) → HIL_ACTUATOR_CONTROLS.
+
+    ``time_usec`` is ``command.t_us``: in lockstep, the time of the sensor frame it answers.
+    Raises :class:`OutOfRangeError` when δe is outside ±30° or Φ outside [0, 1.2]: the flight
+    computer must saturate its own commands; the wire never clips them silently.
+    """
+    t_us = _time_us(command.t_us, "HIL_ACTUATOR_CONTROLS")
+    controls = [0.0] * N_CONTROL_CHANNELS
+    controls[ELEVATOR_CHANNEL] = _normalised(
+        float(command.elevator) / ELEVATOR_FULL_SCALE, -1.0, 1.0, "elevator δe/30°"
+    )
+    controls[PHI_CHANNEL] = _normalised(float(command.phi) / PHI_FULL_SCALE, 0.0, 1.0, "Φ/1.2")
+    flags = LOCKSTEP_FLAG if command.lockstep else 0
+    return mavlink.MAVLink_hil_actuator_controls_message(t_us, controls, CONTROL_MODE, flags)
+
+
+def decode_actuator_command(msg) -> ActuatorCommand:
+    """HIL_ACTUATOR_CONTROLS → ActuatorCommand (Φ, δe rad).
+
+    Rejects (raises) NaN/inf in any channel, controls[0] outside [−1, 1], controls[1] outside
+    [0, 1], and unused channels outside [−1, 1]. ``mode`` is informational and not checked.
+    """
+    _expect(msg, "HIL_ACTUATOR_CONTROLS")
+    controls = list(msg.controls)
+    for index, value in enumerate(controls):
+        if not math.isfinite(value):
+            raise NonFiniteError(f"HIL_ACTUATOR_CONTROLS controls[{index}] is {value}")
+    elevator_norm = controls[ELEVATOR_CHANNEL]
+    phi_norm = controls[PHI_CHANNEL]
+    if not -1.0 <= elevator_norm <= 1.0:
+        raise OutOfRangeError(
+            f"HIL_ACTUATOR_CONTROLS controls[{ELEVATOR_CHANNEL}] (elevator) = {elevator_norm} "
+            "is outside [-1, 1]"
+        )
+    if not 0.0 <= phi_norm <= 1.0:
+        raise OutOfRangeError(
+            f"HIL_ACTUATOR_CONTROLS controls[{PHI_CHANNEL}] (Φ) = {phi_norm} is outside [0, 1]"
+        )
+    for index, value in enumerate(controls):
+        if not -1.0 <= value <= 1.0:
+            raise OutOfRangeError(
+                f"HIL_ACTUATOR_CONTROLS controls[{index}] = {value} is outside [-1, 1]"
+            )
+    return ActuatorCommand(
+        t_us=int(msg.time_usec),
+        phi=phi_norm * PHI_FULL_SCALE,
+        elevator=elevator_norm * ELEVATOR_FULL_SCALE,
+        lockstep=bool(msg.flags & LOCKSTEP_FLAG),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# HIL_SENSOR (107): IMU and air data
+# ---------------------------------------------------------------------------------------------
+
+_ACCEL_FIELDS = (
+    ("xacc", mavlink.HIL_SENSOR_UPDATED_XACC),
+    ("yacc", mavlink.HIL_SENSOR_UPDATED_YACC),
+    ("zacc", mavlink.HIL_SENSOR_UPDATED_ZACC),
+)
+_GYRO_FIELDS = (
+    ("xgyro", mavlink.HIL_SENSOR_UPDATED_XGYRO),
+    ("ygyro", mavlink.HIL_SENSOR_UPDATED_YGYRO),
+    ("zgyro", mavlink.HIL_SENSOR_UPDATED_ZGYRO),
+)
+#: fields_updated bits of the IMU (accelerometer and gyro, three axes each).
+IMU_BITS = sum(bit for _, bit in _ACCEL_FIELDS + _GYRO_FIELDS)
+#: fields_updated bits of the air data.
+AIR_DATA_BITS = (
+    mavlink.HIL_SENSOR_UPDATED_ABS_PRESSURE
+    | mavlink.HIL_SENSOR_UPDATED_DIFF_PRESSURE
+    | mavlink.HIL_SENSOR_UPDATED_PRESSURE_ALT
+    | mavlink.HIL_SENSOR_UPDATED_TEMPERATURE
+)
+#: HIL_SENSOR ``id`` (one sensor set).
+HIL_SENSOR_ID = 0
+
+
+def encode_hil_sensor(
+    t_us: int, imu: ImuSample | None, air: AirDataSample | None
+) -> mavlink.MAVLink_hil_sensor_message:
+    """IMU and air data of one frame → HIL_SENSOR (SI).
+
+    * specific force ft/s² → x/y/zacc m/s², body FRD;  rates rad/s → x/y/zgyro rad/s;
+    * static pressure psf → ``abs_pressure`` hPa;  pitot − static psf → ``diff_pressure`` hPa;
+    * pressure altitude ft → ``pressure_alt`` m;  static temperature °R → ``temperature`` °C.
+
+    A field's ``fields_updated`` bit is set when it carries a measurement of this frame. A NaN
+    component of a sample means "not measured in this frame" (for example a sensor that is
+    OFF or slowed by a fault): its bit stays clear and the field is sent as 0. Magnetometer
+    fields are always 0 with their bits clear. ±inf is refused. Each sample's ``t_us`` must be
+    the frame time ``t_us`` (HIL_SENSOR carries one time stamp).
+    """
+    t_us = _time_us(t_us, "HIL_SENSOR")
+    fields = {name: 0.0 for name, _ in _ACCEL_FIELDS + _GYRO_FIELDS}
+    fields.update(abs_pressure=0.0, diff_pressure=0.0, pressure_alt=0.0, temperature=0.0)
+    bits = 0
+    if imu is not None:
+        if imu.t_us != t_us:
+            raise InconsistentFrameError(f"IMU sample at {imu.t_us} µs in the frame of {t_us} µs")
+        specific_force = _vector3(imu.specific_force_b, "imu.specific_force_b")
+        rate = _vector3(imu.rate_b, "imu.rate_b")
+        for (name, bit), value in zip(_ACCEL_FIELDS, specific_force, strict=True):
+            if not math.isnan(value):
+                fields[name] = _float32(ft_to_m(value), f"HIL_SENSOR.{name} (m/s²)")
+                bits |= bit
+        for (name, bit), value in zip(_GYRO_FIELDS, rate, strict=True):
+            if not math.isnan(value):
+                fields[name] = _float32(value, f"HIL_SENSOR.{name} (rad/s)")
+                bits |= bit
+    if air is not None:
+        if air.t_us != t_us:
+            raise InconsistentFrameError(
+                f"air-data sample at {air.t_us} µs in the frame of {t_us} µs"
+            )
+        air_fields = (
+            ("abs_pressure", mavlink.HIL_SENSOR_UPDATED_ABS_PRESSURE,
+             air.static_pressure, psf_to_hpa, "hPa"),
+            ("diff_pressure", mavlink.HIL_SENSOR_UPDATED_DIFF_PRESSURE,
+             air.pitot_minus_static, psf_to_hpa, "hPa"),
+            ("pressure_alt", mavlink.HIL_SENSOR_UPDATED_PRESSURE_ALT,
+             air.pressure_altitude, ft_to_m, "m"),
+            ("temperature", mavlink.HIL_SENSOR_UPDATED_TEMPERATURE,
+             air.temperature, rankine_to_celsius, "°C"),
+        )
+        for name, bit, value, to_si, unit in air_fields:
+            value = float(value)
+            if not math.isnan(value):
+                fields[name] = _float32(to_si(value), f"HIL_SENSOR.{name} ({unit})")
+                bits |= bit
+    return mavlink.MAVLink_hil_sensor_message(
+        t_us,
+        fields["xacc"], fields["yacc"], fields["zacc"],
+        fields["xgyro"], fields["ygyro"], fields["zgyro"],
+        0.0, 0.0, 0.0,  # magnetometer: not modelled
+        fields["abs_pressure"], fields["diff_pressure"], fields["pressure_alt"],
+        fields["temperature"],
+        bits,
+        HIL_SENSOR_ID,
+    )
+
+
+def _received_field(msg, name: str, bit: int) -> float:
+    """A HIL_SENSOR field: its value (must be finite) when its bit is set, else NaN."""
+    if not msg.fields_updated & bit:
+        return math.nan
+    return _finite_received(getattr(msg, name), f"HIL_SENSOR.{name}")
+
+
+def decode_hil_sensor(msg) -> tuple[ImuSample | None, AirDataSample | None]:
+    """HIL_SENSOR → (ImuSample or None, AirDataSample or None), internal units.
+
+    The IMU sample is present when any accelerometer or gyro bit is set, the air-data sample
+    when any air-data bit is set; a field whose bit is clear comes back as NaN ("not measured
+    in this frame"). A field whose bit is set must be finite, else :class:`NonFiniteError`.
+    Magnetometer fields and the RESET bit are ignored. Both samples take ``t_us = time_usec``.
+    """
+    _expect(msg, "HIL_SENSOR")
+    t_us = int(msg.time_usec)
+    bits = int(msg.fields_updated)
+    imu = None
+    if bits & IMU_BITS:
+        specific_force = np.array(
+            [m_to_ft(_received_field(msg, name, bit)) for name, bit in _ACCEL_FIELDS]
+        )
+        rate = np.array([_received_field(msg, name, bit) for name, bit in _GYRO_FIELDS])
+        imu = ImuSample(t_us=t_us, specific_force_b=specific_force, rate_b=rate)
+    air = None
+    if bits & AIR_DATA_BITS:
+        air = AirDataSample(
+            t_us=t_us,
+            static_pressure=hpa_to_psf(
+                _received_field(msg, "abs_pressure", mavlink.HIL_SENSOR_UPDATED_ABS_PRESSURE)
+            ),
+            pitot_minus_static=hpa_to_psf(
+                _received_field(msg, "diff_pressure", mavlink.HIL_SENSOR_UPDATED_DIFF_PRESSURE)
+            ),
+            pressure_altitude=m_to_ft(
+                _received_field(msg, "pressure_alt", mavlink.HIL_SENSOR_UPDATED_PRESSURE_ALT)
+            ),
+            temperature=celsius_to_rankine(
+                _received_field(msg, "temperature", mavlink.HIL_SENSOR_UPDATED_TEMPERATURE)
+            ),
+        )
+    return imu, air
+
+
+# ---------------------------------------------------------------------------------------------
+# ODOMETRY (331): navigation solution
+# ---------------------------------------------------------------------------------------------
+
+#: ODOMETRY ``frame_id`` (pose) and ``child_frame_id`` (velocity): both local NED. The
+#: velocity is NED, not body FRD (ROS REP 147 would put the twist in the body frame).
+NAV_FRAME = mavlink.MAV_FRAME_LOCAL_NED
+NAV_VELOCITY_FRAME = mavlink.MAV_FRAME_LOCAL_NED
+#: ODOMETRY ``estimator_type``: the plant emulates an INS/GPS navigation solution.
+NAV_ESTIMATOR_TYPE = mavlink.MAV_ESTIMATOR_TYPE_GPS_INS
+_UNKNOWN_COVARIANCE = [math.nan] + [0.0] * 20  # "unknown": NaN first element (message spec)
+
+
+def pitch_quaternion(pitch: float) -> list[float]:
+    """Attitude quaternion [w, x, y, z] of body FRD relative to NED for roll = yaw = 0."""
+    half = 0.5 * pitch
+    return [math.cos(half), 0.0, math.sin(half), 0.0]
+
+
+def quaternion_pitch(q: Sequence[float]) -> float:
+    """Pitch θ, rad, of a quaternion [w, x, y, z] from :func:`pitch_quaternion`.
+
+    θ = 2·atan2(q_y, q_w), wrapped to (−π, π]; accurate to float32 precision at ±90°.
+    Roll and yaw components (q_x, q_z) are assumed zero (longitudinal model).
+    """
+    return math.remainder(2.0 * math.atan2(q[2], q[0]), 2.0 * math.pi)
+
+
+def encode_odometry(nav: NavSample) -> mavlink.MAVLink_odometry_message:
+    """NavSample → ODOMETRY (SI).
+
+    position NED ft → x/y/z m (``frame_id`` LOCAL_NED; origin below the start point at h = 0,
+    so z = −h); velocity NED ft/s → vx/vy/vz m/s (``child_frame_id`` LOCAL_NED); attitude from
+    θ alone; body rates rad/s → roll/pitch/yawspeed. Covariances unknown (NaN first element).
+    Float fields: no saturation at hypersonic speed (unlike HIL_GPS/HIL_STATE_QUATERNION).
+    """
+    t_us = _time_us(nav.t_us, "ODOMETRY")
+    position = [
+        _float32(ft_to_m(v), f"ODOMETRY.{n} (m)")
+        for n, v in zip("xyz", _vector3(nav.position_ned, "nav.position_ned"), strict=True)
+    ]
+    velocity = [
+        _float32(ft_to_m(v), f"ODOMETRY.v{n} (m/s)")
+        for n, v in zip("xyz", _vector3(nav.velocity_ned, "nav.velocity_ned"), strict=True)
+    ]
+    rates = [
+        _float32(v, f"ODOMETRY.{n}speed (rad/s)")
+        for n, v in zip(("roll", "pitch", "yaw"), _vector3(nav.rate_b, "nav.rate_b"), strict=True)
+    ]
+    q = pitch_quaternion(_float32(nav.pitch, "nav.pitch (rad)"))
+    return mavlink.MAVLink_odometry_message(
+        t_us, NAV_FRAME, NAV_VELOCITY_FRAME,
+        *position, q, *velocity, *rates,
+        _UNKNOWN_COVARIANCE, _UNKNOWN_COVARIANCE,
+        reset_counter=0, estimator_type=NAV_ESTIMATOR_TYPE, quality=0,
+    )
+
+
+def decode_odometry(msg) -> NavSample:
+    """ODOMETRY → NavSample (internal units). Frames must be LOCAL_NED; values finite."""
+    _expect(msg, "ODOMETRY")
+    if msg.frame_id != NAV_FRAME or msg.child_frame_id != NAV_VELOCITY_FRAME:
+        raise WrongMessageError(
+            f"ODOMETRY frames ({msg.frame_id}, {msg.child_frame_id}) are not "
+            f"({NAV_FRAME}, {NAV_VELOCITY_FRAME}) = (LOCAL_NED, LOCAL_NED)"
+        )
+    position = np.array([m_to_ft(_finite_received(getattr(msg, n), f"ODOMETRY.{n}"))
+                         for n in ("x", "y", "z")])
+    velocity = np.array([m_to_ft(_finite_received(getattr(msg, n), f"ODOMETRY.{n}"))
+                         for n in ("vx", "vy", "vz")])
+    rates = np.array([_finite_received(getattr(msg, n), f"ODOMETRY.{n}")
+                      for n in ("rollspeed", "pitchspeed", "yawspeed")])
+    q = [_finite_received(v, f"ODOMETRY.q[{i}]") for i, v in enumerate(msg.q)]
+    return NavSample(
+        t_us=int(msg.time_usec),
+        position_ned=position,
+        velocity_ned=velocity,
+        pitch=quaternion_pitch(q),
+        rate_b=rates,
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# ACTUATOR_OUTPUT_STATUS (375): actuator feedback
+# ---------------------------------------------------------------------------------------------
+
+#: Layout of ACTUATOR_OUTPUT_STATUS.actuator (internal units = SI here: rad and Φ).
+ACTUATOR_ELEVATOR = 0  # δe measured at the servo, rad
+ACTUATOR_PHI = 1  # Φ measured
+ACTUATOR_ELEVATOR_COMMAND = 2  # δe command applied (after the plant's limits), rad
+ACTUATOR_PHI_COMMAND = 3  # Φ command applied (after the plant's limits)
+ACTUATOR_SATURATION = 4  # ActuatorSaturation bit mask, as a float (exact below 2²⁴)
+#: ``active`` bit mask: the five channels above are used (a 0 value there is a real 0).
+ACTUATOR_ACTIVE = 0b11111
+_N_ACTUATOR_SLOTS = 32
+_SATURATION_LIMIT = 2**24  # integers below this are exact in float32
+
+
+def encode_actuator_status(
+    sample: ActuatorSample,
+) -> mavlink.MAVLink_actuator_output_status_message:
+    """ActuatorSample → ACTUATOR_OUTPUT_STATUS (layout in ``ACTUATOR_*`` constants)."""
+    t_us = _time_us(sample.t_us, "ACTUATOR_OUTPUT_STATUS")
+    saturation = operator.index(sample.saturation)
+    if not 0 <= saturation < _SATURATION_LIMIT:
+        raise OutOfRangeError(f"saturation mask {saturation} is outside [0, 2^24)")
+    values = [0.0] * _N_ACTUATOR_SLOTS
+    values[ACTUATOR_ELEVATOR] = _float32(sample.elevator, "elevator (rad)")
+    values[ACTUATOR_PHI] = _float32(sample.phi, "Φ")
+    values[ACTUATOR_ELEVATOR_COMMAND] = _float32(sample.elevator_command, "elevator command (rad)")
+    values[ACTUATOR_PHI_COMMAND] = _float32(sample.phi_command, "Φ command")
+    values[ACTUATOR_SATURATION] = float(saturation)
+    return mavlink.MAVLink_actuator_output_status_message(t_us, ACTUATOR_ACTIVE, values)
+
+
+def decode_actuator_status(msg) -> ActuatorSample:
+    """ACTUATOR_OUTPUT_STATUS → ActuatorSample. ``active`` must include the five channels."""
+    _expect(msg, "ACTUATOR_OUTPUT_STATUS")
+    if msg.active & ACTUATOR_ACTIVE != ACTUATOR_ACTIVE:
+        raise WrongMessageError(
+            f"ACTUATOR_OUTPUT_STATUS active = {msg.active:#x} lacks channels {ACTUATOR_ACTIVE:#x}"
+        )
+    values = [_finite_received(v, f"ACTUATOR_OUTPUT_STATUS.actuator[{i}]")
+              for i, v in enumerate(msg.actuator[: ACTUATOR_SATURATION + 1])]
+    saturation = values[ACTUATOR_SATURATION]
+    if saturation != int(saturation) or not 0 <= saturation < _SATURATION_LIMIT:
+        raise OutOfRangeError(f"ACTUATOR_OUTPUT_STATUS saturation {saturation} is not a mask")
+    return ActuatorSample(
+        t_us=int(msg.time_usec),
+        elevator=values[ACTUATOR_ELEVATOR],
+        phi=values[ACTUATOR_PHI],
+        elevator_command=values[ACTUATOR_ELEVATOR_COMMAND],
+        phi_command=values[ACTUATOR_PHI_COMMAND],
+        saturation=int(saturation),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# One lockstep frame
+# ---------------------------------------------------------------------------------------------
+
+
+def encode_sensor_frame(frame: SensorFrame) -> list[mavlink.MAVLink_message]:
+    """SensorFrame → its messages, in sending order: ODOMETRY (if nav), ACTUATOR_OUTPUT_STATUS
+    (if actuators), then HIL_SENSOR, always last and always present (it is the lockstep tick;
+    with no IMU or air data its ``fields_updated`` is 0). All carry ``time_usec = frame.t_us``.
+    """
+    t_us = _time_us(frame.t_us, "sensor frame")
+    messages: list[mavlink.MAVLink_message] = []
+    for sample, encode in ((frame.nav, encode_odometry), (frame.actuators, encode_actuator_status)):
+        if sample is not None:
+            if sample.t_us != t_us:
+                raise InconsistentFrameError(
+                    f"{type(sample).__name__} at {sample.t_us} µs in the frame of {t_us} µs"
+                )
+            messages.append(encode(sample))
+    messages.append(encode_hil_sensor(t_us, frame.imu, frame.air))
+    return messages
+
+
+def decode_sensor_frame(messages: Iterable) -> SensorFrame:
+    """The messages of one frame (any order) → SensorFrame.
+
+    Messages of other types are ignored; all frame messages must share one ``time_usec``
+    (else :class:`InconsistentFrameError`), and a HIL_SENSOR must be among them.
+    """
+    t_us = None
+    imu = air = nav = actuators = None
+    have_sensor = False
+    for msg in messages:
+        kind = msg.get_type()
+        if kind not in ("HIL_SENSOR", "ODOMETRY", "ACTUATOR_OUTPUT_STATUS"):
+            continue
+        if t_us is None:
+            t_us = int(msg.time_usec)
+        elif int(msg.time_usec) != t_us:
+            raise InconsistentFrameError(f"{kind} at {msg.time_usec} µs in the frame of {t_us} µs")
+        if kind == "HIL_SENSOR":
+            imu, air = decode_hil_sensor(msg)
+            have_sensor = True
+        elif kind == "ODOMETRY":
+            nav = decode_odometry(msg)
+        else:
+            actuators = decode_actuator_status(msg)
+    if not have_sensor:
+        raise InconsistentFrameError("a sensor frame needs its HIL_SENSOR message")
+    return SensorFrame(t_us=t_us, imu=imu, air=air, nav=nav, actuators=actuators)
+
+
+# ---------------------------------------------------------------------------------------------
+# DEBUG_FLOAT_ARRAY (350) "truth": plant truth for evaluation
+# ---------------------------------------------------------------------------------------------
+
+#: DEBUG_FLOAT_ARRAY name and array id of the truth stream (sent by PLANT_TRUTH).
+TRUTH_NAME = "truth"
+TRUTH_ARRAY_ID = 1
+#: Layout of ``data``: 0 h m, 1 V m/s, 2 α rad, 3 θ rad, 4 Q rad/s, 5 η1, 6 η̇1, 7 η2, 8 η̇2
+#: (modal coordinates in model units, unconverted), 9 Φ, 10 δe rad (as the aerodynamics sees
+#: them), 11..22 the 12 aerodynamic coefficients in AeroCoefficients order, 23 the number n of
+#: extra values, 24..24+n−1 the extras (hidden-effect values, unconverted).
+TRUTH_STATE = slice(0, 9)
+TRUTH_INPUTS = slice(9, 11)
+TRUTH_AERO = slice(11, 23)
+TRUTH_N_EXTRA = 23
+TRUTH_EXTRA_START = 24
+_TRUTH_SLOTS = 58
+#: Most extra values the truth message can carry.
+TRUTH_MAX_EXTRA = _TRUTH_SLOTS - TRUTH_EXTRA_START
+
+
+def encode_truth(sample: TruthSample) -> mavlink.MAVLink_debug_float_array_message:
+    """TruthSample → DEBUG_FLOAT_ARRAY "truth" (h ft → m, V ft/s → m/s; rest unconverted).
+
+    Non-finite values pass through (a diverged plant must be visible in its truth); values
+    beyond the float32 range raise :class:`OutOfRangeError`.
+    """
+    t_us = _time_us(sample.t_us, "truth")
+    state = np.asarray(sample.state, dtype=float)
+    inputs = np.asarray(sample.inputs, dtype=float)
+    aero = np.asarray(sample.aero, dtype=float)
+    extra = np.asarray(sample.extra, dtype=float).reshape(-1)
+    if state.shape != (9,) or inputs.shape != (2,) or aero.shape != (12,):
+        raise WireError(
+            f"truth needs state (9,), inputs (2,), aero (12,); got {state.shape}, "
+            f"{inputs.shape}, {aero.shape}"
+        )
+    if extra.size > TRUTH_MAX_EXTRA:
+        raise OutOfRangeError(f"truth carries at most {TRUTH_MAX_EXTRA} extras, got {extra.size}")
+    state_si = state.copy()
+    state_si[0] = ft_to_m(state[0])  # h
+    state_si[1] = ft_to_m(state[1])  # V
+    data = [0.0] * _TRUTH_SLOTS
+    data[TRUTH_STATE] = state_si
+    data[TRUTH_INPUTS] = inputs
+    data[TRUTH_AERO] = aero
+    data[TRUTH_N_EXTRA] = float(extra.size)
+    data[TRUTH_EXTRA_START : TRUTH_EXTRA_START + extra.size] = extra
+    data = [_float32(v, f"truth.data[{i}]", allow_non_finite=True) for i, v in enumerate(data)]
+    return mavlink.MAVLink_debug_float_array_message(
+        t_us, _name_bytes(TRUTH_NAME, "name"), TRUTH_ARRAY_ID, data
+    )
+
+
+def decode_truth(msg) -> TruthSample:
+    """DEBUG_FLOAT_ARRAY "truth" → TruthSample (internal units)."""
+    _expect(msg, "DEBUG_FLOAT_ARRAY")
+    if msg.name != TRUTH_NAME or msg.array_id != TRUTH_ARRAY_ID:
+        raise WrongMessageError(
+            f"DEBUG_FLOAT_ARRAY {msg.name!r}/{msg.array_id} is not {TRUTH_NAME!r}/{TRUTH_ARRAY_ID}"
+        )
+    data = np.asarray(msg.data, dtype=float)
+    n_extra = data[TRUTH_N_EXTRA]
+    if not (n_extra == int(n_extra) and 0 <= n_extra <= TRUTH_MAX_EXTRA):
+        raise OutOfRangeError(f"truth extra count {n_extra} is not in 0..{TRUTH_MAX_EXTRA}")
+    state = data[TRUTH_STATE].copy()
+    state[0] = m_to_ft(state[0])
+    state[1] = m_to_ft(state[1])
+    return TruthSample(
+        t_us=int(msg.time_usec),
+        state=state,
+        inputs=data[TRUTH_INPUTS].copy(),
+        aero=data[TRUTH_AERO].copy(),
+        extra=data[TRUTH_EXTRA_START : TRUTH_EXTRA_START + int(n_extra)].copy(),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Faults: COMMAND_LONG / MAV_CMD_INJECT_FAILURE (420) and COMMAND_ACK
+# ---------------------------------------------------------------------------------------------
+
+MAV_CMD_INJECT_FAILURE = mavlink.MAV_CMD_INJECT_FAILURE
+#: Valid FAILURE_UNIT and FAILURE_TYPE values of the pinned dialect (ENUM_END excluded).
+FAILURE_UNITS = frozenset(
+    k for k, e in mavlink.enums["FAILURE_UNIT"].items() if not e.name.endswith("ENUM_END")
+)
+FAILURE_TYPES = frozenset(
+    k for k, e in mavlink.enums["FAILURE_TYPE"].items() if not e.name.endswith("ENUM_END")
+)
+#: The instance every supported fault uses: 0, which MAVLink defines as "all instances"
+#: (the vehicle has one of each unit).
+FAULT_INSTANCE = 0
+
+
+@dataclass(frozen=True)
+class FaultCommand:
+    """A fault to inject (or clear): MAV_CMD_INJECT_FAILURE, internal units.
+
+    ``unit`` is a FAILURE_UNIT, ``type`` a FAILURE_TYPE, ``instance`` 0 (= all). ``severity``
+    is the value carried in param4 (a reserved parameter of MAV_CMD_INJECT_FAILURE that this
+    contract uses); its meaning and unit depend on (unit, type), see :data:`FAULT_TABLE`. Here it
+    is in internal units (ft, psf, rad, s); on the wire in SI.
+    """
+
+    unit: int
+    type: int
+    instance: int = FAULT_INSTANCE
+    severity: float = 0.0
+
+
+def _identity(x: float) -> float:
+    return x
+
+
+# Severity units: name → (SI → internal, internal → SI).
+_SEVERITY_UNITS = {
+    "ignored": (_identity, _identity),
+    "1": (_identity, _identity),
+    "s": (_identity, _identity),
+    "rad/s": (_identity, _identity),
+    "m/s²": (m_to_ft, ft_to_m),
+    "m": (m_to_ft, ft_to_m),
+    "hPa": (hpa_to_psf, psf_to_hpa),
+}
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """One supported (unit, instance, type) and what its severity (param4) means."""
+
+    unit: int
+    type: int
+    meaning: str
+    severity_unit: str  # SI unit of param4 on the wire, "1" dimensionless, or "ignored"
+    severity_min: float = -math.inf  # SI, inclusive
+    severity_max: float = math.inf  # SI, inclusive
+    instance: int = FAULT_INSTANCE
+
+    def severity_to_internal(self, value_si: float) -> float:
+        return _SEVERITY_UNITS[self.severity_unit][0](value_si)
+
+    def severity_to_si(self, value: float) -> float:
+        return _SEVERITY_UNITS[self.severity_unit][1](value)
+
+
+_SERVO = mavlink.FAILURE_UNIT_SYSTEM_SERVO
+_MOTOR = mavlink.FAILURE_UNIT_SYSTEM_MOTOR
+_OK = mavlink.FAILURE_TYPE_OK
+_OFF = mavlink.FAILURE_TYPE_OFF
+_STUCK = mavlink.FAILURE_TYPE_STUCK
+_GARBAGE = mavlink.FAILURE_TYPE_GARBAGE
+_WRONG = mavlink.FAILURE_TYPE_WRONG
+_SLOW = mavlink.FAILURE_TYPE_SLOW
+_DELAYED = mavlink.FAILURE_TYPE_DELAYED
+_INTERMITTENT = mavlink.FAILURE_TYPE_INTERMITTENT
+
+#: Sensor units: FAILURE_UNIT → (what it measures, SI unit of a WRONG bias, where it applies).
+SENSOR_FAULT_UNITS = {
+    mavlink.FAILURE_UNIT_SENSOR_GYRO: ("gyro (HIL_SENSOR x/y/zgyro)", "rad/s", "each axis"),
+    mavlink.FAILURE_UNIT_SENSOR_ACCEL: ("accelerometer (HIL_SENSOR x/y/zacc)", "m/s²", "each axis"),
+    mavlink.FAILURE_UNIT_SENSOR_BARO: (
+        "static pressure, pressure altitude, temperature (HIL_SENSOR)", "hPa", "static pressure"
+    ),
+    mavlink.FAILURE_UNIT_SENSOR_AIRSPEED: (
+        "pitot − static pressure (HIL_SENSOR diff_pressure)", "hPa", "diff_pressure"
+    ),
+    mavlink.FAILURE_UNIT_SENSOR_GPS: (
+        "navigation solution (ODOMETRY)", "m", "altitude (ODOMETRY z decreases by the bias)"
+    ),
+}
+
+
+def _build_fault_table() -> dict[tuple[int, int, int], FaultSpec]:
+    specs = [
+        FaultSpec(_SERVO, _OK, "clear every elevator fault, airframe damage included", "ignored"),
+        FaultSpec(_SERVO, _WRONG, "airframe damage (Table 1 of Zhang et al. 2024): every "
+                  "aerodynamic coefficient × severity (0.6 in the paper)", "1", 0.0, 2.0),
+        FaultSpec(_SERVO, _SLOW, "loss of elevator effectiveness: the aerodynamics sees "
+                  "severity × δe (ρ; 0.6 is the LOE-FTC design assumption)", "1", 0.0, 1.0),
+        FaultSpec(_SERVO, _STUCK, "elevator stuck at its position at injection", "ignored"),
+        FaultSpec(_MOTOR, _OK, "clear every engine fault", "ignored"),
+        FaultSpec(_MOTOR, _OFF, "flame-out: the engine acts as if Φ = 0", "ignored"),
+        FaultSpec(_MOTOR, _STUCK, "Φ stuck at its value at injection", "ignored"),
+        FaultSpec(_MOTOR, _WRONG, "loss of engine effectiveness: the engine sees "
+                  "severity × Φ", "1", 0.0, 1.0),
+    ]
+    for unit, (what, bias_unit, where) in SENSOR_FAULT_UNITS.items():
+        specs += [
+            FaultSpec(unit, _OK, f"clear every fault of the {what}", "ignored"),
+            FaultSpec(unit, _OFF, f"{what}: no data (bits clear / message not sent)", "ignored"),
+            FaultSpec(unit, _STUCK, f"{what}: repeats its value at injection", "ignored"),
+            FaultSpec(unit, _GARBAGE, f"{what}: random values", "ignored"),
+            FaultSpec(unit, _WRONG, f"{what}: constant bias of severity on {where}", bias_unit),
+            FaultSpec(unit, _SLOW, f"{what}: rate divided by severity (≥ 1)", "1", 1.0, 1.0e6),
+            FaultSpec(unit, _DELAYED, f"{what}: data delayed by severity seconds", "s",
+                      0.0, 60.0),
+            FaultSpec(unit, _INTERMITTENT, f"{what}: each sample lost with probability severity",
+                      "1", 0.0, 1.0),
+        ]
+    return {(s.unit, s.instance, s.type): s for s in specs}
+
+
+#: Every (unit, instance, type) the contract defines. The plant answers UNSUPPORTED for any
+#: other valid triple (and may for triples here that it does not implement).
+FAULT_TABLE: dict[tuple[int, int, int], FaultSpec] = _build_fault_table()
+
+
+def fault_spec(command: FaultCommand) -> FaultSpec | None:
+    """The table entry of ``command``, or None when the contract does not define it."""
+    return FAULT_TABLE.get((command.unit, command.instance, command.type))
+
+
+def airframe_damage(factor: float = 0.6) -> FaultCommand:
+    """Table 1 of the paper: every aerodynamic coefficient × ``factor``."""
+    return FaultCommand(_SERVO, _WRONG, FAULT_INSTANCE, float(factor))
+
+
+def elevator_loss_of_effectiveness(rho: float = 0.6) -> FaultCommand:
+    """Loss of elevator effectiveness: the aerodynamics sees ρ·δe."""
+    return FaultCommand(_SERVO, _SLOW, FAULT_INSTANCE, float(rho))
+
+
+def clear_faults(unit: int = _SERVO) -> FaultCommand:
+    """FAILURE_TYPE_OK on ``unit`` (default the elevator: clears airframe damage too)."""
+    return FaultCommand(unit, _OK, FAULT_INSTANCE, 0.0)
+
+
+def _check_severity_si(spec: FaultSpec, value_si: float) -> None:
+    if spec.severity_unit == "ignored":
+        return
+    if not spec.severity_min <= value_si <= spec.severity_max:
+        raise OutOfRangeError(
+            f"fault severity {value_si:g} {spec.severity_unit} is outside "
+            f"[{spec.severity_min:g}, {spec.severity_max:g}] for: {spec.meaning}"
+        )
+
+
+def encode_fault_command(
+    command: FaultCommand,
+    target_system: int = PLANT.system_id,
+    target_component: int = PLANT.component_id,
+) -> mavlink.MAVLink_command_long_message:
+    """FaultCommand → COMMAND_LONG(MAV_CMD_INJECT_FAILURE).
+
+    param1 unit, param2 type, param3 instance, param4 severity in SI (converted per
+    :data:`FAULT_TABLE`; passed unconverted for triples the table lacks), params 5–7 zero.
+    """
+    severity = _float32(command.severity, "fault severity")
+    spec = fault_spec(command)
+    if spec is not None:
+        severity = spec.severity_to_si(severity)
+        _check_severity_si(spec, severity)
+    return mavlink.MAVLink_command_long_message(
+        target_system, target_component, MAV_CMD_INJECT_FAILURE, 0,
+        float(command.unit), float(command.type), float(command.instance), severity,
+        0.0, 0.0, 0.0,
+    )
+
+
+def _integer_param(value: float, what: str, valid=None) -> int:
+    if value != int(value):
+        raise WireError(f"MAV_CMD_INJECT_FAILURE {what} {value} is not an integer")
+    integer = int(value)
+    if valid is not None and integer not in valid:
+        raise OutOfRangeError(f"MAV_CMD_INJECT_FAILURE {what} {integer} is not a valid value")
+    return integer
+
+
+def decode_fault_command(msg) -> FaultCommand:
+    """COMMAND_LONG(MAV_CMD_INJECT_FAILURE) → FaultCommand (severity in internal units).
+
+    Raises :class:`WireError` (the plant answers DENIED) when the command is not 420, a param
+    1–4 is NaN/inf, unit/type/instance are not integers of their enums (instance 0..255), or
+    a defined triple's severity is out of its range. A valid triple that :data:`FAULT_TABLE`
+    does not define decodes fine; :func:`fault_spec` then returns None (answer UNSUPPORTED).
+    """
+    _expect(msg, "COMMAND_LONG")
+    if msg.command != MAV_CMD_INJECT_FAILURE:
+        raise WrongMessageError(f"COMMAND_LONG command {msg.command} is not INJECT_FAILURE (420)")
+    params = [msg.param1, msg.param2, msg.param3, msg.param4]
+    for index, value in enumerate(params, start=1):
+        if not math.isfinite(value):
+            raise NonFiniteError(f"MAV_CMD_INJECT_FAILURE param{index} is {value}")
+    unit = _integer_param(params[0], "unit (param1)", FAILURE_UNITS)
+    kind = _integer_param(params[1], "type (param2)", FAILURE_TYPES)
+    instance = _integer_param(params[2], "instance (param3)", range(256))
+    severity = float(params[3])
+    command = FaultCommand(unit, kind, instance, severity)
+    spec = fault_spec(command)
+    if spec is not None:
+        _check_severity_si(spec, severity)
+        command = FaultCommand(unit, kind, instance, spec.severity_to_internal(severity))
+    return command
+
+
+def fault_name(command: FaultCommand) -> str:
+    """Readable name, e.g. ``SYSTEM_SERVO/WRONG#0 0.6``."""
+    unit = mavlink.enums["FAILURE_UNIT"].get(command.unit)
+    kind = mavlink.enums["FAILURE_TYPE"].get(command.type)
+    unit_name = unit.name.removeprefix("FAILURE_UNIT_") if unit else str(command.unit)
+    kind_name = kind.name.removeprefix("FAILURE_TYPE_") if kind else str(command.type)
+    return f"{unit_name}/{kind_name}#{command.instance} {command.severity:g}"
+
+
+def encode_command_ack(
+    command: int, result: int, target_system: int, target_component: int
+) -> mavlink.MAVLink_command_ack_message:
+    """COMMAND_ACK for ``command`` with a MAV_RESULT (ACCEPTED, DENIED, UNSUPPORTED, ...),
+    addressed to the requester."""
+    return mavlink.MAVLink_command_ack_message(
+        command, result, 0, 0, target_system, target_component
+    )
+
+
+def decode_command_ack(msg) -> tuple[int, int]:
+    """COMMAND_ACK → (command, MAV_RESULT)."""
+    _expect(msg, "COMMAND_ACK")
+    return int(msg.command), int(msg.result)
+
+
+MAV_RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+MAV_RESULT_DENIED = mavlink.MAV_RESULT_DENIED
+MAV_RESULT_UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
+
+
+# ---------------------------------------------------------------------------------------------
+# HEARTBEAT, counters, text
+# ---------------------------------------------------------------------------------------------
+
+
+def encode_heartbeat(
+    identity: Identity, system_status: int = mavlink.MAV_STATE_ACTIVE, base_mode: int = 0
+) -> mavlink.MAVLink_heartbeat_message:
+    """HEARTBEAT of ``identity`` (type and autopilot from the identity)."""
+    return mavlink.MAVLink_heartbeat_message(
+        identity.mav_type, identity.autopilot, base_mode, 0, system_status, 3
+    )
+
+
+#: The plant's counters, published as NAMED_VALUE_INT at 1 Hz on the command link.
+PLANT_COUNTERS = {
+    "rx_bad": "packets the plant's links dropped: malformed, bad CRC, unknown, MAVLink 1",
+    "rx_reject": "HIL_ACTUATOR_CONTROLS refused by the wire decoder (NaN/inf/out of range)",
+    "ls_late": "lockstep answers that came after the wait bound or for an older frame",
+    "ls_miss": "lockstep frames that got no answer within the wait bound",
+    "sig_rej": "command-link packets rejected by signing (unsigned, bad signature, replayed)",
+    "cmd_ok": "fault commands accepted",
+    "cmd_deny": "fault commands denied (injection disabled, untrusted, invalid parameters)",
+    "cmd_unsup": "fault commands for a unit/type the plant does not implement",
+    "tx_drop": "messages the plant could not send (no peer yet, socket error)",
+}
+
+_INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
+_UINT32_LIMIT = 2**32
+
+
+def _time_boot_ms(value: int) -> int:
+    value = operator.index(value)
+    if not 0 <= value < _UINT32_LIMIT:
+        raise OutOfRangeError(f"time_boot_ms {value} does not fit uint32")
+    return value
+
+
+def encode_named_int(name: str, value: int, time_boot_ms: int = 0):
+    """NAMED_VALUE_INT (name ≤ 10 ASCII characters, int32 value).
+
+    ``time_boot_ms`` is the sender's time base in ms (the plant uses simulation time).
+    """
+    value = operator.index(value)
+    if not _INT32_MIN <= value <= _INT32_MAX:
+        raise OutOfRangeError(f"NAMED_VALUE_INT {name!r} = {value} does not fit int32")
+    return mavlink.MAVLink_named_value_int_message(
+        _time_boot_ms(time_boot_ms), _name_bytes(name, "NAMED_VALUE_INT name"), value
+    )
+
+
+def encode_named_float(name: str, value: float, time_boot_ms: int = 0):
+    """NAMED_VALUE_FLOAT (name ≤ 10 ASCII characters, float32 value; NaN allowed)."""
+    return mavlink.MAVLink_named_value_float_message(
+        _time_boot_ms(time_boot_ms),
+        _name_bytes(name, "NAMED_VALUE_FLOAT name"),
+        _float32(value, f"NAMED_VALUE_FLOAT {name!r}", allow_non_finite=True),
+    )
+
+
+def decode_named_value(msg) -> tuple[str, int | float]:
+    """NAMED_VALUE_INT or NAMED_VALUE_FLOAT → (name, value)."""
+    if msg.get_type() == "NAMED_VALUE_INT":
+        return msg.name, int(msg.value)
+    _expect(msg, "NAMED_VALUE_FLOAT")
+    return msg.name, float(msg.value)
+
+
+STATUSTEXT_LEN = 50
+
+
+def encode_statustext(
+    text: str, severity: int = mavlink.MAV_SEVERITY_INFO, text_id: int = 0
+) -> list[mavlink.MAVLink_statustext_message]:
+    """STATUSTEXT message(s). Non-ASCII characters become '?'.
+
+    Text of up to 50 bytes is one message with ``id`` 0. Longer text is split into 50-byte
+    chunks (``chunk_seq`` 0, 1, ...) sharing ``id = text_id``, which must then be 1..65535.
+    """
+    raw = text.encode("ascii", errors="replace")
+    if len(raw) <= STATUSTEXT_LEN:
+        return [mavlink.MAVLink_statustext_message(severity, raw, 0, 0)]
+    if not 1 <= text_id <= 0xFFFF:
+        raise WireError("a STATUSTEXT longer than 50 bytes needs text_id in 1..65535")
+    chunks = [raw[i : i + STATUSTEXT_LEN] for i in range(0, len(raw), STATUSTEXT_LEN)]
+    if len(chunks) > 256:
+        raise OutOfRangeError("STATUSTEXT longer than 256 chunks")
+    return [
+        mavlink.MAVLink_statustext_message(severity, chunk, text_id, seq)
+        for seq, chunk in enumerate(chunks)
+    ]
+

@@ -1,0 +1,143 @@
+"""The plant core: trim start, determinism, actuators, faults and hidden effects."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from hil import aerodynamics
+from hil.effects import HiddenEffects
+from hil.faults import UnsupportedFault
+from hil.measurements import ActuatorCommand, ActuatorSaturation
+from hil.parameters import nominal
+from hil.plant import Plant
+from hil.scenario import load_scenario
+from hil.sensors import SensorConfig
+from hil.state import S, U
+
+
+def _scenario(**changes):
+    base = load_scenario("paper")
+    return dataclasses.replace(base, **changes)
+
+
+def _quiet(**changes):
+    """The paper's scenario without sensor noise and without scheduled faults."""
+    return _scenario(sensors=SensorConfig(enabled=False), faults=(), **changes)
+
+
+def _hold(plant, seconds, phi=None, elevator=None):
+    for _ in range(int(round(seconds * 1e6 / plant.frame_period_us))):
+        plant.sense()
+        cmd = plant.initial_trim.inputs
+        plant.step(ActuatorCommand(plant.t_us, cmd[0] if phi is None else phi,
+                                   cmd[1] if elevator is None else elevator))
+
+
+def test_plant_starts_in_trim_and_stays_there_for_a_second():
+    plant = Plant(_quiet())
+    x0 = plant.state
+    assert math.degrees(x0[S.ALPHA]) == pytest.approx(1.644, abs=1e-3)
+    _hold(plant, 1.0)
+    assert plant.t_us == 1_000_000 and plant.counters.frames == 250
+    # the short period is unstable (+1.7 rad/s): only round-off can grow, e^1.7 ≈ 5.5
+    assert abs(plant.state[S.ALPHA] - x0[S.ALPHA]) < 1e-9
+    assert abs(plant.state[S.H] - x0[S.H]) < 1e-6
+
+
+def test_same_scenario_same_commands_give_identical_flights():
+    def fly():
+        plant = Plant(_scenario())
+        frames = []
+        for k in range(300):
+            frames.append(plant.sense())
+            de = plant.initial_trim.inputs[1] + math.radians(0.2) * math.sin(0.05 * k)
+            plant.step(ActuatorCommand(plant.t_us, plant.initial_trim.inputs[0], de))
+        return plant.state, frames
+
+    (xa, fa), (xb, fb) = fly(), fly()
+    np.testing.assert_array_equal(xa, xb)
+    for a, b in zip(fa, fb, strict=True):
+        np.testing.assert_array_equal(a.imu.specific_force_b, b.imu.specific_force_b)
+
+
+def test_scheduled_table1_damage_applies_at_its_time():
+    plant = Plant(_scenario(sensors=SensorConfig(enabled=False)))
+    assert any(f.unit == "airframe" and f.time_s == 10.0 for f in plant.scenario.faults)
+    _hold(plant, 9.996)
+    np.testing.assert_array_equal(plant.truth().aero, nominal().aero.as_array())
+    _hold(plant, 0.004)
+    assert plant.t_us == 10_000_000
+    np.testing.assert_allclose(plant.truth().aero, 0.6 * nominal().aero.as_array(), rtol=1e-15)
+    assert plant.fault_log[-1][:3] == (10_000_000, "airframe", "damage")
+
+
+def test_elevator_servo_lag_rate_limit_and_position_limit():
+    plant = Plant(_quiet())
+    de0 = plant.actuator_positions[U.ELEVATOR]
+    _hold(plant, 0.02, elevator=de0 + math.radians(10.0))
+    # at 100 °/s the servo moves at most 2° in 20 ms (its lag alone would move 6.3°)
+    moved = math.degrees(plant.actuator_positions[U.ELEVATOR] - de0)
+    assert moved == pytest.approx(2.0, abs=0.01)
+    assert plant.sense().actuators.saturation & ActuatorSaturation.ELEVATOR_RATE
+    plant2 = Plant(_quiet())
+    _hold(plant2, 1.0, elevator=math.radians(45.0))
+    assert plant2.actuator_positions[U.ELEVATOR] == pytest.approx(math.radians(30.0), abs=1e-9)
+    sample = plant2.sense().actuators
+    assert sample.saturation & ActuatorSaturation.ELEVATOR_POSITION
+    assert sample.elevator_command == pytest.approx(math.radians(30.0))
+
+
+def test_engine_lag_time_constant():
+    plant = Plant(_quiet())
+    phi0 = plant.actuator_positions[U.PHI]
+    _hold(plant, 0.1, phi=phi0 + 0.1)  # one time constant
+    assert plant.actuator_positions[U.PHI] - phi0 == pytest.approx(0.1 * (1 - math.exp(-1)),
+                                                                   rel=1e-4)
+
+
+def test_stuck_elevator_holds_and_loss_of_effectiveness_scales_the_aero_input():
+    plant = Plant(_quiet())
+    plant.inject("elevator", "stuck")
+    de0 = plant.actuator_positions[U.ELEVATOR]
+    _hold(plant, 0.2, elevator=de0 + math.radians(5.0))
+    assert plant.actuator_positions[U.ELEVATOR] == de0
+    plant.inject("elevator", "ok")
+    plant.inject("elevator", "loss_of_effectiveness", 0.6)
+    truth = plant.truth()
+    assert truth.inputs[U.ELEVATOR] == pytest.approx(0.6 * plant.actuator_positions[U.ELEVATOR])
+    with pytest.raises(UnsupportedFault):
+        plant.inject("engine", "stuck")
+    with pytest.raises(UnsupportedFault):
+        plant.inject("airframe", "damage", float("nan"))
+
+
+def test_elevator_delay_hidden_effect_delays_the_aerodynamic_input():
+    plant = Plant(_quiet(hidden_effects=HiddenEffects(elevator_delay_s=0.02)))
+    de0 = plant.actuator_positions[U.ELEVATOR]
+    history = []
+    for _ in range(20):
+        plant.sense()
+        plant.step(ActuatorCommand(plant.t_us, plant.initial_trim.inputs[0],
+                                   de0 + math.radians(3.0)))
+        history.append((plant.actuator_positions[U.ELEVATOR], plant.truth().inputs[U.ELEVATOR]))
+    # 20 ms = 10 integration steps = 5 frames: the aero sees the servo of 5 frames ago
+    for k in range(5, 20):
+        assert history[k][1] == pytest.approx(history[k - 5][0], abs=1e-12)
+    assert history[2][1] == pytest.approx(de0)
+
+
+def test_hidden_cubic_lift_changes_the_truth_and_the_trim():
+    effects = HiddenEffects(CL_alpha3=50.0)
+    plant = Plant(_quiet(hidden_effects=effects))
+    alpha = plant.state[S.ALPHA]
+    published_cl = aerodynamics.lift_coefficient(alpha, plant.actuator_positions[U.ELEVATOR],
+                                                 nominal().aero)
+    # the truth trims at a lower α because the cubic term adds lift
+    assert alpha < math.radians(1.644)
+    frame = plant.sense()
+    assert frame.imu is not None
+    lift_needed = 300.0 * 32.17 - plant.initial_trim.thrust * math.sin(alpha)
+    qbar_s = 0.5 * 6.7429e-5 * 7702.08**2 * 17.0
+    assert lift_needed / qbar_s == pytest.approx(published_cl + 50.0 * alpha**3, rel=1e-8)
