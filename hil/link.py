@@ -64,6 +64,9 @@ _CRC_LEN = 2
 _IFLAG_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
 _MAX_DATAGRAM = 65_535
 _RECEIVE_BUFFER_BYTES = 1 << 20
+#: Refused packets kept between two :meth:`MavCodec.take_refused` calls (the rest are only
+#: counted), so a flood of forged packets cannot grow memory.
+MAX_REFUSED_KEPT = 64
 
 
 def _checked_key(key: bytes) -> bytes:
@@ -126,6 +129,11 @@ class MavCodec:
         self._mav.file = _Outbox()
         self._key: bytes | None = None
         self.counters = LinkCounters()
+        #: Packets refused by signing, decoded without the key so the receiver can answer
+        #: them (the plant DENIES a refused fault command): (reason, message), oldest first,
+        #: at most :data:`MAX_REFUSED_KEPT`; :meth:`take_refused` empties it.
+        self.refused: list[tuple[str, mavlink.MAVLink_message]] = []
+        self._plain = wire.new_mavlink(identity)  # no key: reads refused packets, never accepts
         if key is not None:
             key = _checked_key(key)
             if not 0 <= link_id <= 255:
@@ -238,10 +246,12 @@ class MavCodec:
         if self._key is not None:
             if not incompat_flags & _IFLAG_SIGNED:
                 counters.unsigned_rejected += 1
+                self._keep_refused("unsigned", packet)
                 return None
             expected = hashlib.sha256(self._key + packet[:-_SIGNATURE_LEN]).digest()
             if not hmac.compare_digest(expected[:_SIGNATURE_LEN], packet[-_SIGNATURE_LEN:]):
                 counters.bad_signature += 1
+                self._keep_refused("bad_signature", packet)
                 return None
         badsig_before = self._mav.signing.badsig_count
         try:
@@ -249,11 +259,26 @@ class MavCodec:
         except Exception:  # MAVError (or anything else): network input must never raise
             if self._mav.signing.badsig_count > badsig_before:
                 counters.replayed += 1  # signature verified above: only the timestamp failed
+                self._keep_refused("replayed", packet)
             else:
                 counters.malformed += 1
             return None
         counters.received += 1
         return msg
+
+    def _keep_refused(self, reason: str, packet: bytes) -> None:
+        if len(self.refused) >= MAX_REFUSED_KEPT:
+            return
+        try:
+            msg = self._plain.decode(bytearray(packet))
+        except Exception:  # undecodable: counted already, nothing to answer
+            return
+        self.refused.append((reason, msg))
+
+    def take_refused(self) -> list[tuple[str, mavlink.MAVLink_message]]:
+        """The packets refused by signing since the last call (see :attr:`refused`)."""
+        refused, self.refused = self.refused, []
+        return refused
 
 
 class _Outbox:
@@ -278,10 +303,12 @@ class MavEndpoint:
     """A MAVLink 2 endpoint over one UDP socket.
 
     ``bind`` is the local (host, port); port 0 lets the OS choose (see :attr:`port`).
-    ``remote`` fixes the peer address; when None the peer is learned from datagrams: the source
-    of the latest datagram that held at least one accepted message (so damaged, unsigned or
-    forged packets cannot redirect the link, and a restarted peer is followed). Until a peer is
-    known, :meth:`send` drops and counts (``unsent_no_peer``).
+    ``remote`` is the peer address. With ``learn_remote`` the peer is learned from datagrams:
+    the source of the latest datagram that held at least one accepted message (so damaged,
+    unsigned or forged packets cannot redirect the link, and a restarted peer is followed).
+    ``learn_remote`` defaults to ``remote is None``: a given remote is fixed, unless
+    ``learn_remote=True`` makes it only the first guess. Until a peer is known, :meth:`send`
+    drops and counts (``unsent_no_peer``).
 
     ``key`` (32 bytes, see :func:`load_key`) makes the link signed (outgoing signed with
     ``link_id``; incoming must be signed, fresh and made with the same key).
@@ -294,10 +321,11 @@ class MavEndpoint:
         remote: Address | None = None,
         key: bytes | None = None,
         link_id: int = 0,
+        learn_remote: bool | None = None,
     ):
         self._codec = MavCodec(identity, key=key, link_id=link_id)
         self._remote: Address | None = tuple(remote) if remote is not None else None
-        self._remote_fixed = remote is not None
+        self._remote_fixed = not (remote is None if learn_remote is None else learn_remote)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.bind(tuple(bind))
@@ -312,6 +340,7 @@ class MavEndpoint:
             self._sock.close()
             raise
         self._closed = False
+        self._refused: list[tuple[str, mavlink.MAVLink_message, Address]] = []
 
     # -- properties ---------------------------------------------------------------------------
 
@@ -406,10 +435,32 @@ class MavEndpoint:
                 self.counters.receive_errors += 1
                 continue
             accepted = self._codec.unpack(datagram)
+            for reason, msg in self._codec.take_refused():
+                if len(self._refused) < MAX_REFUSED_KEPT:
+                    self._refused.append((reason, msg, address[:2]))
             if accepted:
                 self._learn(address[:2])
                 messages.extend(accepted)
         return messages
+
+    def take_refused(self) -> list[tuple[str, mavlink.MAVLink_message, Address]]:
+        """Packets refused by signing since the last call: (reason, message decoded without
+        the key, sender address). Counted already; returned so the receiver can answer them
+        (the plant DENIES a refused fault command). Never used as accepted input."""
+        refused, self._refused = self._refused, []
+        return refused
+
+    def send_to(self, msg: mavlink.MAVLink_message, address: Address,
+                component_id: int | None = None) -> bool:
+        """Send one message to ``address`` (not the peer): the answer to a refused packet."""
+        datagram = self._codec.pack(msg, component_id)
+        try:
+            self._sock.sendto(datagram, tuple(address))
+        except OSError:
+            self.counters.send_errors += 1
+            return False
+        self.counters.sent += 1
+        return True
 
     def _learn(self, address: Address) -> None:
         if self._remote_fixed or self._remote == address:

@@ -21,18 +21,18 @@ Design rules:
 
 Message set (ids pinned by ``tests/test_wire.py``):
 
-=====================  ====  =============================================================
-HIL_SENSOR             107   IMU + air data, one per lockstep frame (the frame's last packet)
-ODOMETRY               331   navigation solution (float position, velocity, attitude, rates)
-ACTUATOR_OUTPUT_STATUS 375   measured actuator positions and the commands applied
-HIL_ACTUATOR_CONTROLS   93   flight computer → plant, normalised controls, lockstep answer
-DEBUG_FLOAT_ARRAY      350   plant truth (evaluation only), on the truth component
-COMMAND_LONG            76   MAV_CMD_INJECT_FAILURE (420), ground → plant
-COMMAND_ACK             77   answer to a command
-HEARTBEAT                0   1 Hz on every link
-NAMED_VALUE_INT/FLOAT  252/251  counters and custom values (names ≤ 10 characters)
-STATUSTEXT             253   human-readable events
-=====================  ====  =============================================================
+======================  =======  ===========================================================
+HIL_SENSOR              107      IMU + air data, one per lockstep frame (the frame's last)
+ODOMETRY                331      navigation solution (float position, velocity, attitude)
+ACTUATOR_OUTPUT_STATUS  375      measured actuator positions and the commands applied
+HIL_ACTUATOR_CONTROLS   93       flight computer → plant, normalised controls (lockstep)
+DEBUG_FLOAT_ARRAY       350      plant truth (evaluation only), on the truth component
+COMMAND_LONG            76       MAV_CMD_INJECT_FAILURE (420), ground → plant
+COMMAND_ACK             77       answer to a command
+HEARTBEAT               0        1 Hz on every link
+NAMED_VALUE_INT/FLOAT   252/251  counters and custom values (names ≤ 10 characters)
+STATUSTEXT              253      human-readable events
+======================  =======  ===========================================================
 """
 
 from __future__ import annotations
@@ -67,10 +67,6 @@ from hil.units import (  # noqa: E402
     psf_to_hpa,
     rankine_to_celsius,
 )
-
-#: The pymavlink dialect every process must use (MAVLink 2, ``common.xml``).
-MAVLink = mavlink.MAVLink
-MAVLinkMessage = mavlink.MAVLink_message
 
 # ---------------------------------------------------------------------------------------------
 # Errors
@@ -712,7 +708,7 @@ def decode_truth(msg) -> TruthSample:
         )
     data = np.asarray(msg.data, dtype=float)
     n_extra = data[TRUTH_N_EXTRA]
-    if not (n_extra == int(n_extra) and 0 <= n_extra <= TRUTH_MAX_EXTRA):
+    if not (math.isfinite(n_extra) and n_extra == int(n_extra) and 0 <= n_extra <= TRUTH_MAX_EXTRA):
         raise OutOfRangeError(f"truth extra count {n_extra} is not in 0..{TRUTH_MAX_EXTRA}")
     state = data[TRUTH_STATE].copy()
     state[0] = m_to_ft(state[0])
@@ -775,27 +771,49 @@ _SEVERITY_UNITS = {
 }
 
 
+#: One action on the plant's fault vocabulary (hil.faults / scenario files): (unit, type,
+#: severity in internal units). A wire command maps onto one or more of these.
+PlantFaultAction = tuple[str, str, float]
+
+
 @dataclass(frozen=True)
 class FaultSpec:
-    """One supported (unit, instance, type) and what its severity (param4) means."""
+    """One defined (unit, instance, type) of MAV_CMD_INJECT_FAILURE.
+
+    ``severity_unit`` is the SI unit of param4 on the wire ("1" dimensionless, "ignored" when
+    param4 carries nothing); ``plant_actions`` are the (unit, type) pairs of the plant's fault
+    vocabulary the command stands for (the severity is appended by :func:`plant_fault_actions`).
+    """
 
     unit: int
     type: int
     meaning: str
-    severity_unit: str  # SI unit of param4 on the wire, "1" dimensionless, or "ignored"
-    severity_min: float = -math.inf  # SI, inclusive
+    severity_unit: str
+    plant_actions: tuple[tuple[str, str], ...]
+    severity_min: float = -math.inf  # SI
     severity_max: float = math.inf  # SI, inclusive
+    min_inclusive: bool = True
+    integer: bool = False  # severity must be an integer (a rate divisor)
     instance: int = FAULT_INSTANCE
 
     def severity_to_internal(self, value_si: float) -> float:
+        """param4 (SI) → internal units."""
         return _SEVERITY_UNITS[self.severity_unit][0](value_si)
 
     def severity_to_si(self, value: float) -> float:
+        """Internal units → param4 (SI)."""
         return _SEVERITY_UNITS[self.severity_unit][1](value)
+
+    def severity_range(self) -> str:
+        """The accepted param4 range, as text (SI)."""
+        if self.severity_unit == "ignored":
+            return "ignored"
+        low = "[" if self.min_inclusive else "("
+        kind = "integer in " if self.integer else ""
+        return f"{kind}{low}{self.severity_min:g}, {self.severity_max:g}]"
 
 
 _SERVO = mavlink.FAILURE_UNIT_SYSTEM_SERVO
-_MOTOR = mavlink.FAILURE_UNIT_SYSTEM_MOTOR
 _OK = mavlink.FAILURE_TYPE_OK
 _OFF = mavlink.FAILURE_TYPE_OFF
 _STUCK = mavlink.FAILURE_TYPE_STUCK
@@ -805,60 +823,86 @@ _SLOW = mavlink.FAILURE_TYPE_SLOW
 _DELAYED = mavlink.FAILURE_TYPE_DELAYED
 _INTERMITTENT = mavlink.FAILURE_TYPE_INTERMITTENT
 
-#: Sensor units: FAILURE_UNIT → (what it measures, SI unit of a WRONG bias, where it applies).
+#: Sensor units: FAILURE_UNIT → (plant unit name, what it is, SI unit of a WRONG bias, where
+#: the bias is added).
 SENSOR_FAULT_UNITS = {
-    mavlink.FAILURE_UNIT_SENSOR_GYRO: ("gyro (HIL_SENSOR x/y/zgyro)", "rad/s", "each axis"),
-    mavlink.FAILURE_UNIT_SENSOR_ACCEL: ("accelerometer (HIL_SENSOR x/y/zacc)", "m/s²", "each axis"),
+    mavlink.FAILURE_UNIT_SENSOR_GYRO: (
+        "gyro", "gyro (HIL_SENSOR x/y/zgyro)", "rad/s", "each axis"),
+    mavlink.FAILURE_UNIT_SENSOR_ACCEL: (
+        "accel", "accelerometer (HIL_SENSOR x/y/zacc)", "m/s²", "each axis"),
     mavlink.FAILURE_UNIT_SENSOR_BARO: (
-        "static pressure, pressure altitude, temperature (HIL_SENSOR)", "hPa", "static pressure"
-    ),
-    mavlink.FAILURE_UNIT_SENSOR_AIRSPEED: (
-        "pitot − static pressure (HIL_SENSOR diff_pressure)", "hPa", "diff_pressure"
-    ),
+        "air_data", "air-data unit (HIL_SENSOR static and pitot pressures, pressure altitude, "
+        "temperature)", "hPa", "the static pressure (pressure altitude follows from it)"),
     mavlink.FAILURE_UNIT_SENSOR_GPS: (
-        "navigation solution (ODOMETRY)", "m", "altitude (ODOMETRY z decreases by the bias)"
-    ),
+        "navigation", "navigation solution (ODOMETRY)", "m", "each NED position component"),
+}
+
+#: Sensor fault types: FAILURE_TYPE → plant type name.
+_SENSOR_TYPE_NAMES = {
+    _OK: "ok", _OFF: "off", _STUCK: "stuck", _GARBAGE: "garbage", _WRONG: "wrong",
+    _SLOW: "slow", _DELAYED: "delayed", _INTERMITTENT: "intermittent",
 }
 
 
 def _build_fault_table() -> dict[tuple[int, int, int], FaultSpec]:
     specs = [
-        FaultSpec(_SERVO, _OK, "clear every elevator fault, airframe damage included", "ignored"),
+        FaultSpec(_SERVO, _OK, "clear every elevator fault, airframe damage included",
+                  "ignored", (("airframe", "ok"), ("elevator", "ok"))),
         FaultSpec(_SERVO, _WRONG, "airframe damage (Table 1 of Zhang et al. 2024): every "
-                  "aerodynamic coefficient × severity (0.6 in the paper)", "1", 0.0, 2.0),
+                  "aerodynamic coefficient × severity (0.6 in the paper)", "1",
+                  (("airframe", "damage"),), 0.0, 2.0, min_inclusive=False),
         FaultSpec(_SERVO, _SLOW, "loss of elevator effectiveness: the aerodynamics sees "
-                  "severity × δe (ρ; 0.6 is the LOE-FTC design assumption)", "1", 0.0, 1.0),
-        FaultSpec(_SERVO, _STUCK, "elevator stuck at its position at injection", "ignored"),
-        FaultSpec(_MOTOR, _OK, "clear every engine fault", "ignored"),
-        FaultSpec(_MOTOR, _OFF, "flame-out: the engine acts as if Φ = 0", "ignored"),
-        FaultSpec(_MOTOR, _STUCK, "Φ stuck at its value at injection", "ignored"),
-        FaultSpec(_MOTOR, _WRONG, "loss of engine effectiveness: the engine sees "
-                  "severity × Φ", "1", 0.0, 1.0),
+                  "severity × δe (ρ; 0.6 is the LOE-FTC design assumption), the servo and its "
+                  "position sensor still report δe", "1",
+                  (("elevator", "loss_of_effectiveness"),), 0.0, 1.0),
+        FaultSpec(_SERVO, _STUCK, "elevator servo holds its position at injection", "ignored",
+                  (("elevator", "stuck"),)),
     ]
-    for unit, (what, bias_unit, where) in SENSOR_FAULT_UNITS.items():
-        specs += [
-            FaultSpec(unit, _OK, f"clear every fault of the {what}", "ignored"),
-            FaultSpec(unit, _OFF, f"{what}: no data (bits clear / message not sent)", "ignored"),
-            FaultSpec(unit, _STUCK, f"{what}: repeats its value at injection", "ignored"),
-            FaultSpec(unit, _GARBAGE, f"{what}: random values", "ignored"),
-            FaultSpec(unit, _WRONG, f"{what}: constant bias of severity on {where}", bias_unit),
-            FaultSpec(unit, _SLOW, f"{what}: rate divided by severity (≥ 1)", "1", 1.0, 1.0e6),
-            FaultSpec(unit, _DELAYED, f"{what}: data delayed by severity seconds", "s",
-                      0.0, 60.0),
-            FaultSpec(unit, _INTERMITTENT, f"{what}: each sample lost with probability severity",
-                      "1", 0.0, 1.0),
+    for unit, (plant_unit, what, bias_unit, where) in SENSOR_FAULT_UNITS.items():
+        # (type, meaning, SI unit of param4, FaultSpec options)
+        rows = [
+            (_OK, "clear its fault", "ignored", {}),
+            (_OFF, "no output (HIL_SENSOR bits clear, or no ODOMETRY)", "ignored", {}),
+            (_STUCK, "keeps emitting the last value it output", "ignored", {}),
+            (_GARBAGE, "uniform random values over severity × its full-scale range "
+             "(0 means full scale)", "1", {"severity_min": 0.0, "severity_max": 1.0e3}),
+            (_WRONG, f"constant bias of severity added to {where}", bias_unit, {}),
+            (_SLOW, "output rate divided by severity", "1",
+             {"severity_min": 1.0, "severity_max": 1.0e6, "integer": True}),
+            (_DELAYED, "outputs the measurement made severity seconds earlier", "s",
+             {"severity_min": 0.0, "severity_max": 60.0}),
+            (_INTERMITTENT, "each due sample lost with probability severity", "1",
+             {"severity_min": 0.0, "severity_max": 1.0}),
         ]
+        for kind, meaning, severity_unit, options in rows:
+            specs.append(FaultSpec(
+                unit, kind, f"{what}: {meaning}", severity_unit,
+                ((plant_unit, _SENSOR_TYPE_NAMES[kind]),), **options,
+            ))
     return {(s.unit, s.instance, s.type): s for s in specs}
 
 
 #: Every (unit, instance, type) the contract defines. The plant answers UNSUPPORTED for any
-#: other valid triple (and may for triples here that it does not implement).
+#: other valid triple, and for a triple here that the running plant refuses.
 FAULT_TABLE: dict[tuple[int, int, int], FaultSpec] = _build_fault_table()
 
 
 def fault_spec(command: FaultCommand) -> FaultSpec | None:
     """The table entry of ``command``, or None when the contract does not define it."""
     return FAULT_TABLE.get((command.unit, command.instance, command.type))
+
+
+def plant_fault_actions(command: FaultCommand) -> list[PlantFaultAction]:
+    """What ``command`` asks of the plant, in the plant's fault vocabulary (internal units):
+    a list of (unit, type, severity) for :meth:`hil.faults.FaultState.apply`.
+
+    Raises :class:`WireError` when the contract does not define the command (UNSUPPORTED).
+    SYSTEM_SERVO/OK gives two actions (clear the airframe damage and the elevator faults).
+    """
+    spec = fault_spec(command)
+    if spec is None:
+        raise WireError(f"fault {fault_name(command)} is not defined by the wire contract")
+    return [(unit, kind, float(command.severity)) for unit, kind in spec.plant_actions]
 
 
 def airframe_damage(factor: float = 0.6) -> FaultCommand:
@@ -879,10 +923,14 @@ def clear_faults(unit: int = _SERVO) -> FaultCommand:
 def _check_severity_si(spec: FaultSpec, value_si: float) -> None:
     if spec.severity_unit == "ignored":
         return
-    if not spec.severity_min <= value_si <= spec.severity_max:
+    above_min = (value_si >= spec.severity_min if spec.min_inclusive
+                 else value_si > spec.severity_min)
+    if not (above_min and value_si <= spec.severity_max) or (
+        spec.integer and value_si != int(value_si)
+    ):
         raise OutOfRangeError(
-            f"fault severity {value_si:g} {spec.severity_unit} is outside "
-            f"[{spec.severity_min:g}, {spec.severity_max:g}] for: {spec.meaning}"
+            f"fault severity {value_si:g} {spec.severity_unit} is not "
+            f"{spec.severity_range()} for: {spec.meaning}"
         )
 
 
@@ -899,7 +947,8 @@ def encode_fault_command(
     severity = _float32(command.severity, "fault severity")
     spec = fault_spec(command)
     if spec is not None:
-        severity = spec.severity_to_si(severity)
+        # check the value the float32 param4 will actually carry
+        severity = float(np.float32(spec.severity_to_si(severity)))
         _check_severity_si(spec, severity)
     return mavlink.MAVLink_command_long_message(
         target_system, target_component, MAV_CMD_INJECT_FAILURE, 0,

@@ -344,9 +344,9 @@ def test_hil_gps_int16_velocity_would_saturate_at_hypersonic_speed():
     )
     with pytest.raises(struct.error):
         state.pack(mav)
-    # a C implementation would wrap instead: 2347.59 m/s becomes −271.44 m/s
+    # a C implementation would wrap instead: 2347.59 m/s becomes −273.85 m/s
     wrapped = int(np.array(speed_cm_s, dtype=np.int64).astype(np.int16))
-    assert wrapped == speed_cm_s - 4 * 65536 and wrapped < 0
+    assert wrapped == speed_cm_s - 4 * 65536 == -27385  # cm/s
     # ODOMETRY's float velocity carries it
     nav = NavSample(0, np.zeros(3), np.array([7702.08, 0, 0]), 0.0, np.zeros(3))
     assert through_bytes(wire.encode_odometry(nav)).vx == pytest.approx(2347.594, rel=1e-6)
@@ -498,6 +498,10 @@ def test_truth_layout_and_limits():
     assert data[23] == 0.0
     with pytest.raises(wire.OutOfRangeError):
         wire.encode_truth(TruthSample(1, np.zeros(9), np.zeros(2), aero, np.zeros(35)))
+    bad_count = wire.encode_truth(sample)
+    bad_count.data[wire.TRUTH_N_EXTRA] = math.nan
+    with pytest.raises(wire.OutOfRangeError):
+        wire.decode_truth(through_bytes(bad_count))
     other = mavlink.MAVLink_debug_float_array_message(1, b"twin", 1, [0.0] * 58)
     with pytest.raises(wire.WrongMessageError):
         wire.decode_truth(other)
@@ -513,7 +517,9 @@ def _severity_in_range(spec: wire.FaultSpec):
         return st.just(0.0)
     lo = max(spec.severity_min, -1e4)
     hi = min(spec.severity_max, 1e4)
-    return finite(lo, hi)
+    if spec.integer:
+        return st.integers(math.ceil(lo), math.floor(hi)).map(float)
+    return st.floats(lo, hi, exclude_min=not spec.min_inclusive, allow_nan=False, width=32)
 
 
 @settings(max_examples=400)
@@ -548,6 +554,30 @@ def test_fault_mapping_of_the_paper():
     assert wire.fault_name(wire.airframe_damage(0.6)) == "SYSTEM_SERVO/WRONG#0 0.6"
 
 
+def test_fault_encoder_checks_the_value_float32_will_carry():
+    with pytest.raises(wire.OutOfRangeError):  # 5e-324 > 0, but float32 carries 0
+        wire.encode_fault_command(wire.airframe_damage(5e-324))
+
+
+def test_fault_mapping_onto_the_plant_vocabulary():
+    assert wire.plant_fault_actions(wire.airframe_damage(0.6)) == [("airframe", "damage", 0.6)]
+    assert wire.plant_fault_actions(wire.elevator_loss_of_effectiveness(0.5)) == [
+        ("elevator", "loss_of_effectiveness", 0.5)]
+    assert wire.plant_fault_actions(wire.clear_faults()) == [
+        ("airframe", "ok", 0.0), ("elevator", "ok", 0.0)]
+    nav_bias = wire.decode_fault_command(_inject(mavlink.FAILURE_UNIT_SENSOR_GPS, 4, 0, 30.48))
+    ((unit, kind, severity),) = wire.plant_fault_actions(nav_bias)
+    assert (unit, kind) == ("navigation", "wrong") and severity == pytest.approx(100.0)  # ft
+
+
+def test_every_mapped_fault_is_one_the_plant_implements():
+    faults = pytest.importorskip("hil.faults")
+    for spec in wire.FAULT_TABLE.values():
+        for pair in spec.plant_actions:
+            assert pair in faults.SUPPORTED, (wire.fault_name(wire.FaultCommand(
+                spec.unit, spec.type)), pair)
+
+
 def test_fault_severity_is_converted_at_the_boundary():
     accel = wire.FaultCommand(mavlink.FAILURE_UNIT_SENSOR_ACCEL, mavlink.FAILURE_TYPE_WRONG, 0,
                               1.0)  # 1 ft/s² bias
@@ -570,7 +600,9 @@ def _inject(p1, p2, p3, p4, command=420):
      ((102, 4, 0, math.inf), wire.NonFiniteError), ((102.5, 4, 0, 0.6), wire.WireError),
      ((50, 4, 0, 0.6), wire.OutOfRangeError), ((102, 9, 0, 0.6), wire.OutOfRangeError),
      ((102, 4, 300, 0.6), wire.OutOfRangeError), ((102, 5, 0, 1.5), wire.OutOfRangeError),
-     ((102, 4, 0, -0.1), wire.OutOfRangeError)],
+     ((102, 4, 0, -0.1), wire.OutOfRangeError), ((102, 4, 0, 0.0), wire.OutOfRangeError),
+     ((0, 5, 0, 2.5), wire.OutOfRangeError), ((0, 5, 0, 0.0), wire.OutOfRangeError),
+     ((4, 7, 0, 1.5), wire.OutOfRangeError)],
 )
 def test_fault_command_rejects_bad_params(params, error):
     with pytest.raises(error):
@@ -582,6 +614,12 @@ def test_fault_command_unsupported_and_wrong_command():
     assert wire.fault_spec(mag) is None  # valid, but not in the contract → UNSUPPORTED
     other_instance = wire.decode_fault_command(_inject(102, 4, 3, 0.6))
     assert wire.fault_spec(other_instance) is None
+    for unit, kind in ((mavlink.FAILURE_UNIT_SENSOR_AIRSPEED, 1),
+                       (mavlink.FAILURE_UNIT_SYSTEM_MOTOR, 1), (102, 1)):
+        command = wire.decode_fault_command(_inject(unit, kind, 0, 0))
+        assert wire.fault_spec(command) is None
+        with pytest.raises(wire.WireError):
+            wire.plant_fault_actions(command)
     with pytest.raises(wire.WrongMessageError):
         wire.decode_fault_command(_inject(102, 4, 0, 0.6, command=400))
 

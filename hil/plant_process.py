@@ -1,0 +1,376 @@
+"""``hfv plant`` / ``python -m hil``: the plant emulator over UDP (docs/protocol.md).
+
+The imperative shell around :class:`hil.plant.Plant`: sockets, wall clock, argv and MAVLink
+live here and in :mod:`hil.link` / :mod:`hil.wire`. The loop has the house shape: read what
+arrived, decode, hand to the core, step, encode, send, log; SIGINT/SIGTERM stop it cleanly;
+sockets close in ``finally``.
+
+Lockstep (default), as PX4 does it: the plant sends the sensor frame at simulation time t;
+the flight computer answers with exactly one HIL_ACTUATOR_CONTROLS stamped t; then the
+plant steps. Until the first answer the plant freewheels (paced by the wall clock, holding
+the trim command); after it, it waits at most ``--lockstep-timeout`` seconds per frame and
+counts late (stamped with an earlier frame) and missing answers. ``--realtime`` paces
+frames by the wall clock (× ``--speed``) and uses the latest command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from hil import wire
+from hil.faults import UnsupportedFault
+from hil.link import MavEndpoint, load_key
+from hil.plant import Plant, PlantError
+from hil.scenario import ScenarioError, load_scenario, reference_commands
+from hil.state import S
+from hil.units import M_PER_FT
+
+
+@dataclass
+class LoopCounters:
+    """What the plant loop counted (all also sent as NAMED_VALUE_INT, docs/protocol.md)."""
+
+    frames_sent: int = 0
+    answers: int = 0  # on-time answers used
+    late: int = 0  # answers stamped with an earlier frame (ignored)
+    missing: int = 0  # frames stepped without an answer after lockstep began
+    rejected: int = 0  # decodable messages refused (NaN / out-of-range controls, bad time)
+    freewheel_frames: int = 0  # frames stepped before the first answer
+    commands_accepted: int = 0
+    commands_denied: int = 0
+    commands_unsupported: int = 0
+    worst_lag_s: float = 0.0  # realtime mode: how far behind the wall clock the loop fell
+    notes: list[str] = field(default_factory=list)
+
+
+def _address(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    try:
+        return (host or "127.0.0.1", int(port))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"address must be HOST:PORT, got {text!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hfv plant", description="HFV plant emulator over UDP")
+    p.add_argument("--scenario", default="paper", help="scenario name or TOML path")
+    p.add_argument("--hil-bind", type=_address, default=(wire.DEFAULT_HOST, wire.HIL_PORT),
+                   help="HIL link: local address of the plant (port 0: let the OS choose)")
+    p.add_argument("--onboard", type=_address, default=None,
+                   help="HIL link: where sensor frames go until the flight computer is heard "
+                        "(default: wait to hear it)")
+    p.add_argument("--cmd-bind", type=_address, default=(wire.DEFAULT_HOST, wire.COMMAND_PORT),
+                   help="command link: local address (fault injection, truth stream)")
+    p.add_argument("--ground", type=_address, default=None,
+                   help="command link: where truth goes before the ground station is heard")
+    p.add_argument("--key-file", default=None, help="32-byte signing key of the command link")
+    p.add_argument("--enable-injection", action="store_true",
+                   help="accept MAV_CMD_INJECT_FAILURE (denied otherwise)")
+    p.add_argument("--no-scenario-faults", action="store_true",
+                   help="do not apply the scenario's scheduled faults (the ground injects them)")
+    p.add_argument("--realtime", action="store_true", help="pace by the wall clock")
+    p.add_argument("--speed", type=float, default=1.0, help="realtime speed factor")
+    p.add_argument("--lockstep-timeout", type=float, default=1.0,
+                   help="lockstep: seconds to wait for each answer after the first")
+    p.add_argument("--connect-timeout", type=float, default=60.0,
+                   help="seconds to wait to hear the flight computer before freewheeling")
+    p.add_argument("--duration", type=float, default=None, help="override scenario duration, s")
+    p.add_argument("--summary", default=None, help="write a JSON summary here at exit")
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+class TrackingStatistics:
+    """Truth-side evaluation: altitude and speed error against the scenario's reference,
+    before and after the first scheduled fault (RMS and max, ft and ft/s; also SI)."""
+
+    def __init__(self, scenario):
+        self.scenario = scenario
+        self.fault_us = min((round(f.time_s * 1e6) for f in scenario.faults), default=None)
+        self._errors: dict[str, list[tuple[float, float]]] = {"before_fault": [],
+                                                              "after_fault": []}
+
+    def add(self, plant) -> None:
+        ref = reference_commands(self.scenario, plant.t_us * 1e-6)
+        x = plant.state
+        phase = ("after_fault" if self.fault_us is not None and plant.t_us >= self.fault_us
+                 else "before_fault")
+        self._errors[phase].append((x[S.H] - ref.altitude_ft, x[S.V] - ref.speed_fps))
+
+    def summary(self) -> dict:
+        out = {}
+        for phase, errors in self._errors.items():
+            if not errors:
+                continue
+            e = np.asarray(errors)
+            rms, worst = np.sqrt(np.mean(e**2, axis=0)), np.max(np.abs(e), axis=0)
+            out[phase] = {
+                "altitude_error_rms_m": float(rms[0] * M_PER_FT),
+                "altitude_error_max_m": float(worst[0] * M_PER_FT),
+                "speed_error_rms_mps": float(rms[1] * M_PER_FT),
+                "speed_error_max_mps": float(worst[1] * M_PER_FT),
+                "samples": len(errors),
+            }
+        return out
+
+
+class PlantProcess:
+    """The running plant: one :class:`Plant`, the HIL endpoint and the command endpoint."""
+
+    def __init__(self, args: argparse.Namespace):
+        scenario = load_scenario(args.scenario)
+        if args.duration is not None:
+            import dataclasses
+
+            scenario = dataclasses.replace(scenario, duration_s=args.duration)
+        self.args = args
+        self.plant = Plant(scenario, apply_scheduled_faults=not args.no_scenario_faults)
+        if args.enable_injection and not args.key_file:
+            raise ValueError("--enable-injection needs --key-file: the command link is signed")
+        key = load_key(args.key_file) if args.key_file else None
+        self.hil = MavEndpoint(wire.PLANT, bind=args.hil_bind, remote=args.onboard,
+                               learn_remote=True, link_id=wire.HIL_LINK_ID)
+        self.cmd = MavEndpoint(wire.PLANT, bind=args.cmd_bind, remote=args.ground, key=key,
+                               learn_remote=True, link_id=wire.COMMAND_LINK_ID)
+        self.counters = LoopCounters()
+        self.tracking = TrackingStatistics(scenario)
+        self.wall_s = 0.0
+        self.stop = False
+        self.lockstep_started = False
+        self._last_status_us = -10**9
+        self._truth_every = max(1, round(1e6 / wire.TRUTH_RATE_HZ / self.plant.frame_period_us))
+        self._boot_wall = time.monotonic()
+
+    # ---------------------------------------------------------------- command link
+    def _service_command_link(self) -> None:
+        for msg in self.cmd.poll(0.0):
+            if msg.get_type() == "COMMAND_LONG":
+                self._handle_command(msg, None)
+        # Commands refused by signing (unsigned, wrong key, replayed) are never applied: the
+        # sender is not trusted. They are answered DENIED, so the sender's log shows it.
+        for reason, msg, address in self.cmd.take_refused():
+            if msg.get_type() == "COMMAND_LONG":
+                self._reply(msg, wire.MAV_RESULT_DENIED, f"untrusted sender ({reason})", address)
+
+    def _handle_command(self, msg, address) -> None:
+        if msg.command != wire.MAV_CMD_INJECT_FAILURE:
+            self._reply(msg, wire.MAV_RESULT_UNSUPPORTED, f"command {msg.command} not handled",
+                        address)
+            return
+        if not self.args.enable_injection:
+            self._reply(msg, wire.MAV_RESULT_DENIED, "fault injection is not enabled", address)
+            return
+        try:
+            fault = wire.decode_fault_command(msg)
+        except wire.WireError as exc:
+            self._reply(msg, wire.MAV_RESULT_DENIED, f"invalid parameters: {exc}", address)
+            return
+        try:
+            actions = wire.plant_fault_actions(fault)
+            state = self.plant.faults
+            for unit, type_, severity in actions:
+                state = state.apply(unit, type_, severity)  # all or nothing
+        except (wire.WireError, UnsupportedFault) as exc:
+            self._reply(msg, wire.MAV_RESULT_UNSUPPORTED, str(exc), address)
+            return
+        for unit, type_, severity in actions:
+            self.plant.inject(unit, type_, severity)
+        self._reply(msg, wire.MAV_RESULT_ACCEPTED, wire.fault_name(fault), address)
+
+    def _reply(self, msg, result: int, text: str, address) -> None:
+        name = {wire.MAV_RESULT_ACCEPTED: "commands_accepted", wire.MAV_RESULT_DENIED:
+                "commands_denied"}.get(result, "commands_unsupported")
+        setattr(self.counters, name, getattr(self.counters, name) + 1)
+        ack = wire.encode_command_ack(msg.command, result, msg.get_srcSystem(),
+                                      msg.get_srcComponent())
+        texts = wire.encode_statustext(text[:50])
+        if address is None:
+            self.cmd.send_many([ack, *texts])
+        else:
+            for out in (ack, *texts):
+                self.cmd.send_to(out, address)
+        if not self.args.quiet:
+            print(f"[plant] t={self.plant.t_us / 1e6:.3f}s command: {text} -> "
+                  f"{name.removeprefix('commands_')}", file=sys.stderr)
+
+    # ---------------------------------------------------------------- status
+    def _send_status(self) -> None:
+        if self.plant.t_us - self._last_status_us < 1_000_000:
+            return
+        self._last_status_us = self.plant.t_us
+        boot_ms = int((time.monotonic() - self._boot_wall) * 1000)
+        messages = [wire.encode_heartbeat(wire.PLANT)]
+        messages += [wire.encode_named_int(name, value, boot_ms)
+                     for name, value in self.status_values().items()]
+        self.hil.send_many(messages)
+        self.cmd.send_many(messages)
+
+    def status_values(self) -> dict[str, int]:
+        """The plant's counters under their wire names (wire.PLANT_COUNTERS)."""
+        c, h, k = self.counters, self.hil.counters, self.cmd.counters
+        return {
+            "rx_bad": h.dropped + k.dropped,
+            "rx_reject": c.rejected,
+            "ls_late": c.late,
+            "ls_miss": c.missing,
+            "sig_rej": k.signing_rejected,
+            "cmd_ok": c.commands_accepted,
+            "cmd_deny": c.commands_denied,
+            "cmd_unsup": c.commands_unsupported,
+            "tx_drop": h.unsent_no_peer + h.send_errors + k.send_errors,
+        }
+
+    # ---------------------------------------------------------------- HIL link
+    def _accept(self, msg, frame_t_us: int):
+        """Decode one HIL-link message; returns the ActuatorCommand answering this frame."""
+        if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+            return None
+        try:
+            command = wire.decode_actuator_command(msg)
+        except wire.WireError as exc:
+            self.counters.rejected += 1
+            self._note(f"rejected HIL_ACTUATOR_CONTROLS: {exc}")
+            return None
+        if command.t_us < frame_t_us:
+            self.counters.late += 1
+            return None
+        if command.t_us > frame_t_us:
+            self.counters.rejected += 1
+            self._note(f"answer stamped {command.t_us} µs is ahead of the frame {frame_t_us} µs")
+            return None
+        return command
+
+    def _note(self, text: str) -> None:
+        if len(self.counters.notes) < 20:
+            self.counters.notes.append(text)
+        if not self.args.quiet:
+            print(f"[plant] {text}", file=sys.stderr)
+
+    def _wait_answer(self, frame_t_us: int, deadline: float):
+        while not self.stop:
+            remaining = deadline - time.monotonic()
+            for msg in self.hil.poll(max(0.0, remaining)):
+                command = self._accept(msg, frame_t_us)
+                if command is not None:
+                    return command
+            if remaining <= 0.0:
+                return None
+        return None
+
+    def _wait_for_flight_computer(self) -> None:
+        """Before frame 0: wait until the flight computer is heard (any accepted message on
+        the HIL link teaches its address), so that the flight does not depend on how long
+        the other process took to start. After ``--connect-timeout`` the plant freewheels."""
+        deadline = time.monotonic() + self.args.connect_timeout
+        while self.hil.remote is None and not self.stop and time.monotonic() < deadline:
+            self.hil.poll(0.05)
+            self._service_command_link()
+        if self.hil.remote is None and not self.stop:
+            self._note(f"no flight computer heard in {self.args.connect_timeout:g} s: "
+                       "freewheeling")
+
+    def run(self) -> int:
+        args, plant = self.args, self.plant
+        self._wait_for_flight_computer()
+        wall0 = time.monotonic()
+        sim0_us = plant.t_us
+        while not self.stop and not plant.finished:
+            frame = plant.sense()
+            self.hil.send_many(wire.encode_sensor_frame(frame))
+            self.counters.frames_sent += 1
+            if plant.frame_index % self._truth_every == 0:
+                self.cmd.send(wire.encode_truth(plant.truth()),
+                              component_id=wire.PLANT_TRUTH.component_id)
+            self._service_command_link()
+            self._send_status()
+            if args.realtime or not self.lockstep_started:
+                # pace by the wall clock: this frame's step is due at its simulation time
+                speed = args.speed if args.realtime else 1.0
+                due = wall0 + (plant.t_us - sim0_us + plant.frame_period_us) * 1e-6 / speed
+                command = self._wait_answer(frame.t_us, due)
+                lag = time.monotonic() - due
+                self.counters.worst_lag_s = max(self.counters.worst_lag_s, lag)
+                if command is not None:
+                    if not self.lockstep_started and not args.realtime:
+                        self.lockstep_started = True
+                    self.counters.answers += 1
+                elif self.lockstep_started or args.realtime:
+                    self.counters.missing += 1
+                else:
+                    self.counters.freewheel_frames += 1
+            else:
+                command = self._wait_answer(frame.t_us, time.monotonic() + args.lockstep_timeout)
+                if command is None:
+                    self.counters.missing += 1
+                else:
+                    self.counters.answers += 1
+            self.tracking.add(plant)
+            plant.step(command)
+        self.wall_s = time.monotonic() - wall0
+        return 0
+
+    def summary(self) -> dict:
+        plant = self.plant
+        sim_s = plant.t_us * 1e-6
+        return {
+            "scenario": plant.scenario.name,
+            "sim_time_s": sim_s,
+            "wall_time_s": self.wall_s,
+            "real_time_factor": sim_s / self.wall_s if self.wall_s > 0 else math.inf,
+            "frames": plant.counters.frames,
+            "counters": {k: v for k, v in asdict(self.counters).items() if k != "notes"},
+            "notes": self.counters.notes,
+            "hil_link": asdict(self.hil.counters),
+            "command_link": asdict(self.cmd.counters),
+            "faults_applied": [
+                {"t_s": t / 1e6, "unit": u, "type": ty, "severity": s}
+                for t, u, ty, s in plant.fault_log
+            ],
+            "tracking": self.tracking.summary(),
+            "final_state": plant.truth().state.tolist(),
+        }
+
+    def close(self) -> None:
+        self.hil.close()
+        self.cmd.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        process = PlantProcess(args)
+    except (ScenarioError, PlantError, OSError, ValueError) as exc:
+        print(f"hfv plant: {exc}", file=sys.stderr)
+        return 2
+
+    def _stop(signum, _frame):
+        process.stop = True
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    try:
+        if not args.quiet:
+            print(f"[plant] HIL link on {args.hil_bind[0]}:{process.hil.port}, command link on "
+                  f"{args.cmd_bind[0]}:{process.cmd.port}, scenario {process.plant.scenario.name}"
+                  f", {f'realtime x{args.speed:g}' if args.realtime else 'lockstep'}",
+                  file=sys.stderr)
+        process.run()
+    finally:
+        process.close()
+    summary = process.summary()
+    if args.summary:
+        with open(args.summary, "w") as fh:
+            json.dump(summary, fh, indent=2)
+    if not args.quiet:
+        print(json.dumps({k: summary[k] for k in ("sim_time_s", "wall_time_s",
+                                                  "real_time_factor", "counters")}),
+              file=sys.stderr)
+    return 0

@@ -1,0 +1,329 @@
+"""The UDP edge (hil.link): delivery, counted rejection of damaged and forged input, signing,
+replay rejection, key files. Socket tests use real 127.0.0.1 sockets on OS-chosen ports.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import socket
+import stat
+import time
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hil import link, wire
+from hil.wire import mavlink
+
+KEY = bytes(range(32))
+OTHER_KEY = bytes(range(100, 132))
+
+
+def poll_for(endpoint: link.MavEndpoint, count: int = 1, timeout_s: float = 2.0) -> list:
+    """Poll until ``count`` messages arrived or the timeout passed."""
+    messages: list = []
+    deadline = time.monotonic() + timeout_s
+    while len(messages) < count and time.monotonic() < deadline:
+        messages += endpoint.poll(min(0.05, max(0.0, deadline - time.monotonic())))
+    return messages
+
+
+def settle(endpoint: link.MavEndpoint, datagrams: int, timeout_s: float = 2.0) -> list:
+    """Poll until ``datagrams`` datagrams were seen (accepted or not)."""
+    messages: list = []
+    deadline = time.monotonic() + timeout_s
+    while endpoint.counters.datagrams < datagrams and time.monotonic() < deadline:
+        messages += endpoint.poll(0.05)
+    return messages
+
+
+@pytest.fixture
+def raw_socket():
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    yield sock
+    sock.close()
+
+
+def heartbeat_bytes(identity=wire.GROUND, key=None, link_id=0) -> bytes:
+    return link.MavCodec(identity, key=key, link_id=link_id).pack(wire.encode_heartbeat(identity))
+
+
+# ---------------------------------------------------------------------------------------------
+# codec, no socket
+# ---------------------------------------------------------------------------------------------
+
+
+@settings(max_examples=500)
+@given(st.binary(max_size=600))
+def test_unpack_never_raises_on_arbitrary_bytes(data):
+    codec = link.MavCodec(wire.PLANT)
+    messages = codec.unpack(data)
+    assert codec.counters.datagrams == 1
+    assert codec.counters.received == len(messages)
+
+
+@settings(max_examples=500)
+@given(st.data())
+def test_unpack_never_raises_on_damaged_packets(data):
+    good = heartbeat_bytes() + link.MavCodec(wire.PLANT).pack(wire.encode_named_int("rx_bad", 3))
+    damaged = bytearray(good)
+    for _ in range(data.draw(st.integers(1, 4))):
+        position = data.draw(st.integers(0, len(damaged) - 1))
+        damaged[position] = data.draw(st.integers(0, 255))
+    cut = data.draw(st.integers(0, len(damaged)))
+    for codec in (link.MavCodec(wire.PLANT), link.MavCodec(wire.PLANT, key=KEY)):
+        codec.unpack(bytes(damaged[:cut]))  # must not raise
+
+
+def test_unpack_classifies_each_kind_of_damage():
+    codec = link.MavCodec(wire.PLANT)
+    good = heartbeat_bytes()
+    assert len(codec.unpack(good + good)) == 2  # several packets per datagram
+    bad_crc = bytearray(good)
+    bad_crc[-1] ^= 0xFF
+    assert codec.unpack(bytes(bad_crc)) == []
+    assert codec.unpack(good[:-3]) == []  # truncated
+    assert codec.unpack(b"\x00garbage") == []
+    v1 = wire.encode_heartbeat(wire.GROUND).pack(wire.new_mavlink(wire.GROUND),
+                                                 force_mavlink1=True)
+    assert v1[0] == mavlink.PROTOCOL_MARKER_V1 and codec.unpack(v1) == []
+    unknown = bytearray(good)
+    unknown[7:10] = (0xF0, 0xFF, 0x00)  # message id 65520, not in common
+    assert codec.unpack(bytes(unknown)) == []
+    bad_flags = bytearray(good)
+    bad_flags[2] = 0x80
+    assert codec.unpack(bytes(bad_flags)) == []
+    c = codec.counters
+    assert (c.received, c.bad_crc, c.malformed, c.not_mavlink2, c.unknown_message) == (
+        2, 1, 3, 1, 1)
+    assert c.dropped == 6 and c.signing_rejected == 0
+
+
+def test_pack_refuses_a_field_that_does_not_fit():
+    bad = mavlink.MAVLink_named_value_int_message(0, b"x", 2**40)
+    with pytest.raises(wire.WireError):
+        link.MavCodec(wire.PLANT).pack(bad)
+
+
+def test_pack_sequence_and_component_override():
+    codec = link.MavCodec(wire.PLANT)
+    first = codec.pack(wire.encode_heartbeat(wire.PLANT))
+    second = codec.pack(wire.encode_named_int("n", 1), component_id=wire.PLANT_TRUTH.component_id)
+    assert (first[4], second[4]) == (0, 1)  # seq
+    assert (first[5], first[6]) == (1, 25) and (second[5], second[6]) == (1, 26)
+    assert codec.mav.srcComponent == 25
+
+
+# ---------------------------------------------------------------------------------------------
+# pymavlink's own signing behaviour (pinned: it is why MavCodec checks signatures first)
+# ---------------------------------------------------------------------------------------------
+
+
+def _pymavlink_receiver(key: bytes) -> mavlink.MAVLink:
+    mav = wire.new_mavlink(wire.PLANT)
+    mav.signing.secret_key = key
+    mav.signing.timestamp = link.signing_timestamp_now()
+    return mav
+
+
+def test_pymavlink_raises_for_unsigned_forged_and_replayed():
+    genuine = link.MavCodec(wire.GROUND, key=KEY, link_id=2)
+    packet = genuine.pack(wire.encode_heartbeat(wire.GROUND))
+    mav = _pymavlink_receiver(KEY)
+    assert mav.decode(bytearray(packet)).get_signed()
+    with pytest.raises(mavlink.MAVError, match="Invalid signature"):
+        mav.decode(bytearray(packet))  # replay
+    assert mav.signing.badsig_count == 1 and mav.signing.reject_count == 0
+    with pytest.raises(mavlink.MAVError, match="Invalid signature"):
+        mav.decode(bytearray(heartbeat_bytes()))  # unsigned, no allow_unsigned_callback
+    assert mav.signing.unsigned_count == 0 and mav.signing.reject_count == 0
+
+
+def test_pymavlink_alone_is_poisoned_by_a_forged_timestamp_but_mavcodec_is_not():
+    forger = link.MavCodec(wire.GROUND, key=OTHER_KEY, link_id=2)
+    forger.mav.signing.timestamp = link.signing_timestamp_now() + 10**9  # far in the future
+    forged = forger.pack(wire.encode_heartbeat(wire.GROUND))
+    genuine = link.MavCodec(wire.GROUND, key=KEY, link_id=2)
+    real = genuine.pack(wire.encode_heartbeat(wire.GROUND))
+
+    mav = _pymavlink_receiver(KEY)
+    with pytest.raises(mavlink.MAVError):
+        mav.decode(bytearray(forged))
+    with pytest.raises(mavlink.MAVError):  # the genuine packet now looks old
+        mav.decode(bytearray(real))
+
+    codec = link.MavCodec(wire.PLANT, key=KEY, link_id=2)
+    assert codec.unpack(forged) == []
+    assert len(codec.unpack(real)) == 1
+    assert (codec.counters.bad_signature, codec.counters.replayed) == (1, 0)
+
+
+def test_signing_timestamp_follows_the_wall_clock():
+    codec = link.MavCodec(wire.GROUND, key=KEY, link_id=2)
+    codec.mav.signing.timestamp = 0
+    before = link.signing_timestamp_now()
+    packet = codec.pack(wire.encode_heartbeat(wire.GROUND))
+    stamp = int.from_bytes(packet[-12:-6], "little")
+    assert stamp >= before and packet[-13] == 2  # link id
+    again = codec.pack(wire.encode_heartbeat(wire.GROUND))
+    assert int.from_bytes(again[-12:-6], "little") > stamp
+
+
+def test_bad_key_and_link_id_refused():
+    with pytest.raises(ValueError):
+        link.MavCodec(wire.PLANT, key=b"short")
+    with pytest.raises(ValueError):
+        link.MavCodec(wire.PLANT, key=KEY, link_id=256)
+
+
+# ---------------------------------------------------------------------------------------------
+# over loopback UDP
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.loopback
+def test_messages_delivered_and_peer_learned():
+    with link.MavEndpoint(wire.PLANT) as plant, link.MavEndpoint(wire.ONBOARD) as onboard:
+        assert plant.port != 0 and onboard.port != 0 and plant.port != onboard.port
+        assert plant.remote is None
+        assert plant.send(wire.encode_heartbeat(wire.PLANT)) is False  # no peer yet
+        assert plant.counters.unsent_no_peer == 1
+        with link.MavEndpoint(wire.ONBOARD, remote=plant.local_address) as fc:
+            assert fc.send(wire.encode_heartbeat(wire.ONBOARD))
+            (hb,) = poll_for(plant)
+            assert hb.get_type() == "HEARTBEAT" and hb.get_srcComponent() == 1
+            assert plant.remote == fc.local_address  # learned
+            frame_messages = [wire.encode_named_int("a", 1), wire.encode_named_int("b", 2),
+                              wire.encode_heartbeat(wire.PLANT)]
+            assert plant.send_many(frame_messages)  # one datagram
+            got = poll_for(fc, 3)
+            assert [m.get_type() for m in got] == ["NAMED_VALUE_INT", "NAMED_VALUE_INT",
+                                                  "HEARTBEAT"]
+            assert [m.get_seq() for m in got] == [0, 1, 2]
+            assert fc.counters.datagrams == 1 and fc.counters.received == 3
+            assert got[0].get_msgbuf() == frame_messages[0].get_msgbuf()  # raw bytes for tlog
+        assert onboard.poll(0.0) == []
+
+
+@pytest.mark.loopback
+def test_garbage_is_counted_not_raised_and_good_message_still_arrives(raw_socket):
+    rng = random.Random(20240915)
+    with link.MavEndpoint(wire.PLANT) as plant:
+        target = plant.local_address
+        good = heartbeat_bytes()
+        flipped_crc = bytearray(good)
+        flipped_crc[-2] ^= 0x01
+        datagrams = [
+            bytes(rng.randrange(256) for _ in range(200)).replace(b"\xfd", b"\x00").replace(
+                b"\xfe", b"\x00"),  # random bytes, no magic
+            good[: len(good) // 2],  # truncated packet
+            bytes(flipped_crc),  # flipped CRC byte
+            b"",  # empty datagram
+            bytes([0xFD]) + bytes(rng.randrange(256) for _ in range(40)),  # magic + noise
+        ]
+        for datagram in datagrams:
+            raw_socket.sendto(datagram, target)
+        raw_socket.sendto(good, target)
+        messages = settle(plant, len(datagrams) + 1)
+        assert [m.get_type() for m in messages] == ["HEARTBEAT"]
+        c = plant.counters
+        assert c.datagrams == len(datagrams) + 1 and c.received == 1
+        assert c.bad_crc >= 1 and c.malformed >= 3
+        assert c.dropped >= len(datagrams)  # every damaged datagram counted at least once
+        assert plant.remote == raw_socket.getsockname()  # learned from the good one only
+
+
+@pytest.mark.loopback
+def test_signed_link_accepts_only_fresh_packets_signed_with_its_key(raw_socket):
+    with link.MavEndpoint(wire.PLANT, key=KEY, link_id=wire.COMMAND_LINK_ID) as plant:
+        target = plant.local_address
+        # unsigned
+        raw_socket.sendto(heartbeat_bytes(), target)
+        # signed with another key
+        raw_socket.sendto(heartbeat_bytes(key=OTHER_KEY, link_id=2), target)
+        # correctly signed, then the same datagram again (replay)
+        genuine = link.MavCodec(wire.GROUND, key=KEY, link_id=wire.COMMAND_LINK_ID)
+        packet = genuine.pack(wire.encode_fault_command(wire.airframe_damage(0.6)))
+        raw_socket.sendto(packet, target)
+        raw_socket.sendto(packet, target)
+        # a later genuine packet is still accepted
+        raw_socket.sendto(genuine.pack(wire.encode_heartbeat(wire.GROUND)), target)
+        messages = settle(plant, 5)
+        assert [m.get_type() for m in messages] == ["COMMAND_LONG", "HEARTBEAT"]
+        assert all(m.get_signed() and m.get_link_id() == 2 for m in messages)
+        assert wire.fault_spec(wire.decode_fault_command(messages[0])).type == 4
+        c = plant.counters
+        assert (c.unsigned_rejected, c.bad_signature, c.replayed, c.received) == (1, 1, 1, 2)
+        assert c.signing_rejected == 3
+
+
+@pytest.mark.loopback
+def test_signed_endpoints_talk_both_ways():
+    with link.MavEndpoint(wire.PLANT, key=KEY, link_id=2) as plant, \
+            link.MavEndpoint(wire.GROUND, key=KEY, link_id=2, remote=plant.local_address) as gcs:
+        assert gcs.signed and plant.signed
+        gcs.send(wire.encode_heartbeat(wire.GROUND))
+        assert len(poll_for(plant)) == 1
+        value = wire.encode_named_float("x", 1.0)
+        assert plant.send(value, component_id=wire.PLANT_TRUTH.component_id)
+        (got,) = poll_for(gcs)
+        assert got.get_signed() and got.get_srcComponent() == 26
+        assert (gcs.counters.signing_rejected, plant.counters.signing_rejected) == (0, 0)
+
+
+@pytest.mark.loopback
+def test_fixed_and_first_guess_remotes(raw_socket):
+    guess = ("127.0.0.1", 9)  # discard port: nobody answers
+    with link.MavEndpoint(wire.PLANT, remote=guess) as fixed, \
+            link.MavEndpoint(wire.PLANT, remote=guess, learn_remote=True) as learning:
+        for endpoint in (fixed, learning):
+            assert endpoint.send(wire.encode_heartbeat(wire.PLANT))  # goes to the guess
+            raw_socket.sendto(heartbeat_bytes(), endpoint.local_address)
+            assert len(poll_for(endpoint)) == 1
+        assert fixed.remote == guess
+        assert learning.remote == raw_socket.getsockname()
+        assert learning.counters.peer_changes == 1
+
+
+@pytest.mark.loopback
+def test_poll_after_close_returns_nothing():
+    endpoint = link.MavEndpoint(wire.PLANT)
+    endpoint.close()
+    endpoint.close()
+    assert endpoint.poll(0.01) == []
+    assert endpoint.send_many([]) is True
+
+
+# ---------------------------------------------------------------------------------------------
+# key files
+# ---------------------------------------------------------------------------------------------
+
+
+def test_key_file_is_owner_only_and_round_trips(tmp_path):
+    path = tmp_path / "command.key"
+    key = link.create_key_file(path)
+    assert len(key) == 32
+    assert stat.S_IMODE(os.stat(path).st_mode) == 0o600
+    assert link.load_key(path) == key
+    with pytest.raises(FileExistsError):
+        link.create_key_file(path)
+    os.chmod(path, 0o644)
+    with pytest.raises(PermissionError):
+        link.load_key(path)
+    assert link.create_key_file(path, KEY, overwrite=True) == KEY
+    assert stat.S_IMODE(os.stat(path).st_mode) == 0o600
+    assert link.load_key(path) == KEY
+
+
+def test_key_file_with_wrong_content_is_refused(tmp_path):
+    path = tmp_path / "bad.key"
+    path.write_text("abcd\n")
+    os.chmod(path, 0o600)
+    with pytest.raises(ValueError, match="32"):
+        link.load_key(path)
+    path.write_text("not hex at all\n")
+    with pytest.raises(ValueError, match="hexadecimal"):
+        link.load_key(path)
