@@ -307,8 +307,11 @@ class MavEndpoint:
     the source of the latest datagram that held at least one accepted message (so damaged,
     unsigned or forged packets cannot redirect the link, and a restarted peer is followed).
     ``learn_remote`` defaults to ``remote is None``: a given remote is fixed, unless
-    ``learn_remote=True`` makes it only the first guess. Until a peer is known, :meth:`send`
-    drops and counts (``unsent_no_peer``).
+    ``learn_remote=True`` makes it only the first guess. With ``follow_peer=False`` the first
+    peer heard is kept for good (the unsigned HIL link: a stray packet from another sender
+    must not redirect the lockstep frames). With ``peer_message`` (a message type, e.g.
+    ``"HEARTBEAT"``) only a datagram holding such a message teaches the peer. Until a peer is
+    known, :meth:`send` drops and counts (``unsent_no_peer``).
 
     ``key`` (32 bytes, see :func:`load_key`) makes the link signed (outgoing signed with
     ``link_id``; incoming must be signed, fresh and made with the same key).
@@ -322,10 +325,15 @@ class MavEndpoint:
         key: bytes | None = None,
         link_id: int = 0,
         learn_remote: bool | None = None,
+        follow_peer: bool = True,
+        peer_message: str | None = None,
     ):
         self._codec = MavCodec(identity, key=key, link_id=link_id)
         self._remote: Address | None = tuple(remote) if remote is not None else None
         self._remote_fixed = not (remote is None if learn_remote is None else learn_remote)
+        self._follow_peer = follow_peer
+        self._peer_message = peer_message
+        self._peer_heard = False
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.bind(tuple(bind))
@@ -438,9 +446,10 @@ class MavEndpoint:
             for reason, msg in self._codec.take_refused():
                 if len(self._refused) < MAX_REFUSED_KEPT:
                     self._refused.append((reason, msg, address[:2]))
-            if accepted:
+            if accepted and (self._peer_message is None
+                             or any(m.get_type() == self._peer_message for m in accepted)):
                 self._learn(address[:2])
-                messages.extend(accepted)
+            messages.extend(accepted)
         return messages
 
     def take_refused(self) -> list[tuple[str, mavlink.MAVLink_message, Address]]:
@@ -464,7 +473,11 @@ class MavEndpoint:
 
     def _learn(self, address: Address) -> None:
         if self._remote_fixed or self._remote == address:
+            self._peer_heard = True
             return
+        if self._peer_heard and not self._follow_peer:
+            return
+        self._peer_heard = True
         if self._remote is not None:
             self.counters.peer_changes += 1
         self._remote = address

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil import actuators, dynamics, effects, trim
-from hil.faults import FaultState
+from hil.faults import FaultState, UnsupportedFault
 from hil.integrator import rk4_step
 from hil.measurements import ActuatorCommand, ActuatorSaturation, SensorFrame, TruthSample
 from hil.parameters import VehicleParameters, nominal
@@ -139,6 +139,9 @@ class Plant:
 
     def inject(self, unit: str, type_: str, severity: float = 0.0) -> None:
         """Apply a fault now (raises :class:`hil.faults.UnsupportedFault`)."""
+        if type_ == "delayed" and severity > self.scenario.sensors.max_delay_s:
+            raise UnsupportedFault(f"{unit}/delayed: {severity:g} s is beyond the sensors' "
+                                   f"max_delay_s = {self.scenario.sensors.max_delay_s:g} s")
         self.faults = self.faults.apply(unit, type_, severity)
         self.fault_log.append((self.t_us, unit, type_, severity))
 

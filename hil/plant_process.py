@@ -7,10 +7,13 @@ sockets close in ``finally``.
 
 Lockstep (default), as PX4 does it: the plant sends the sensor frame at simulation time t;
 the flight computer answers with exactly one HIL_ACTUATOR_CONTROLS stamped t; then the
-plant steps. Until the first answer the plant freewheels (paced by the wall clock, holding
-the trim command); after it, it waits at most ``--lockstep-timeout`` seconds per frame and
-counts late (stamped with an earlier frame) and missing answers. ``--realtime`` paces
-frames by the wall clock (× ``--speed``) and uses the latest command.
+plant steps. Before frame 0 the plant waits (up to ``--connect-timeout``) to hear the flight
+computer; once heard, every frame waits at most ``--lockstep-timeout`` seconds for its
+answer, and late (stamped with an earlier frame) and missing answers are counted. If no
+flight computer was heard, the plant freewheels (paced by the wall clock, holding the trim
+command) until the first answer, then locksteps. ``--realtime`` paces frames by the wall
+clock (× ``--speed``): each frame waits for its own answer only until the next frame is
+due, then holds the last command (a missing answer).
 """
 
 from __future__ import annotations
@@ -78,8 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="do not apply the scenario's scheduled faults (the ground injects them)")
     p.add_argument("--realtime", action="store_true", help="pace by the wall clock")
     p.add_argument("--speed", type=float, default=1.0, help="realtime speed factor")
-    p.add_argument("--lockstep-timeout", type=float, default=1.0,
-                   help="lockstep: seconds to wait for each answer after the first")
+    p.add_argument("--lockstep-timeout", type=float, default=None,
+                   help="lockstep: seconds to wait for each answer (default: the scenario's "
+                        "lockstep_timeout_s)")
     p.add_argument("--connect-timeout", type=float, default=60.0,
                    help="seconds to wait to hear the flight computer before freewheeling")
     p.add_argument("--duration", type=float, default=None, help="override scenario duration, s")
@@ -133,21 +137,29 @@ class PlantProcess:
             scenario = dataclasses.replace(scenario, duration_s=args.duration)
         self.args = args
         self.plant = Plant(scenario, apply_scheduled_faults=not args.no_scenario_faults)
+        if args.lockstep_timeout is None:
+            args.lockstep_timeout = scenario.lockstep_timeout_s
+        if not (math.isfinite(args.speed) and args.speed > 0):
+            raise ValueError(f"--speed must be a positive number, got {args.speed}")
+        if not (math.isfinite(args.lockstep_timeout) and args.lockstep_timeout > 0):
+            raise ValueError(f"--lockstep-timeout must be positive, got {args.lockstep_timeout}")
         if args.enable_injection and not args.key_file:
             raise ValueError("--enable-injection needs --key-file: the command link is signed")
         key = load_key(args.key_file) if args.key_file else None
+        # The HIL link is unsigned: its peer is the sender of the first HEARTBEAT, for good.
         self.hil = MavEndpoint(wire.PLANT, bind=args.hil_bind, remote=args.onboard,
-                               learn_remote=True, link_id=wire.HIL_LINK_ID)
+                               learn_remote=True, follow_peer=False, peer_message="HEARTBEAT",
+                               link_id=wire.HIL_LINK_ID)
         self.cmd = MavEndpoint(wire.PLANT, bind=args.cmd_bind, remote=args.ground, key=key,
                                learn_remote=True, link_id=wire.COMMAND_LINK_ID)
         self.counters = LoopCounters()
         self.tracking = TrackingStatistics(scenario)
         self.wall_s = 0.0
+        self._inbox: list = []
         self.stop = False
         self.lockstep_started = False
         self._last_status_us = -10**9
         self._truth_every = max(1, round(1e6 / wire.TRUTH_RATE_HZ / self.plant.frame_period_us))
-        self._boot_wall = time.monotonic()
 
     # ---------------------------------------------------------------- command link
     def _service_command_link(self) -> None:
@@ -206,7 +218,7 @@ class PlantProcess:
         if self.plant.t_us - self._last_status_us < 1_000_000:
             return
         self._last_status_us = self.plant.t_us
-        boot_ms = int((time.monotonic() - self._boot_wall) * 1000)
+        boot_ms = self.plant.t_us // 1000  # simulation time, as docs/protocol.md says
         messages = [wire.encode_heartbeat(wire.PLANT)]
         messages += [wire.encode_named_int(name, value, boot_ms)
                      for name, value in self.status_values().items()]
@@ -255,27 +267,36 @@ class PlantProcess:
             print(f"[plant] {text}", file=sys.stderr)
 
     def _wait_answer(self, frame_t_us: int, deadline: float):
+        """The answer to the frame at ``frame_t_us``, or None by ``deadline``. Messages read
+        after the answer stay in the inbox for the next frame, so each is counted once."""
         while not self.stop:
-            remaining = deadline - time.monotonic()
-            for msg in self.hil.poll(max(0.0, remaining)):
-                command = self._accept(msg, frame_t_us)
+            while self._inbox:
+                command = self._accept(self._inbox.pop(0), frame_t_us)
                 if command is not None:
                     return command
+            remaining = deadline - time.monotonic()
             if remaining <= 0.0:
                 return None
+            self._inbox.extend(self.hil.poll(remaining))
         return None
 
     def _wait_for_flight_computer(self) -> None:
         """Before frame 0: wait until the flight computer is heard (any accepted message on
-        the HIL link teaches its address), so that the flight does not depend on how long
-        the other process took to start. After ``--connect-timeout`` the plant freewheels."""
+        the HIL link; its HEARTBEAT teaches the address), so that the flight does not depend on how
+        long the other process took to start. A flight computer heard is in lockstep from
+        frame 0. If none is heard within ``--connect-timeout``, the plant freewheels (paced by
+        the wall clock, holding the trim command) until the first answer."""
         deadline = time.monotonic() + self.args.connect_timeout
-        while self.hil.remote is None and not self.stop and time.monotonic() < deadline:
-            self.hil.poll(0.05)
+        heard = False
+        while not heard and not self.stop and time.monotonic() < deadline:
+            for msg in self.hil.poll(0.05):
+                heard = heard or msg.get_type() == "HEARTBEAT"
+                self._accept(msg, -1)  # an answer before frame 0 is counted, never used
             self._service_command_link()
-        if self.hil.remote is None and not self.stop:
+        self.lockstep_started = heard and not self.args.realtime
+        if not heard and not self.stop:
             self._note(f"no flight computer heard in {self.args.connect_timeout:g} s: "
-                       "freewheeling")
+                       "freewheeling until the first answer")
 
     def run(self) -> int:
         args, plant = self.args, self.plant
@@ -292,16 +313,21 @@ class PlantProcess:
             self._service_command_link()
             self._send_status()
             if args.realtime or not self.lockstep_started:
-                # pace by the wall clock: this frame's step is due at its simulation time
+                # paced by the wall clock: frame k is sent at wall0 + t_k/speed and stepped at
+                # the next frame's time; the lag is how late the frame was sent
                 speed = args.speed if args.realtime else 1.0
-                due = wall0 + (plant.t_us - sim0_us + plant.frame_period_us) * 1e-6 / speed
+                sent_due = wall0 + (frame.t_us - sim0_us) * 1e-6 / speed
+                self.counters.worst_lag_s = max(self.counters.worst_lag_s,
+                                                time.monotonic() - sent_due)
+                due = sent_due + plant.frame_period_us * 1e-6 / speed
                 command = self._wait_answer(frame.t_us, due)
-                lag = time.monotonic() - due
-                self.counters.worst_lag_s = max(self.counters.worst_lag_s, lag)
+                remaining = due - time.monotonic()
+                if remaining > 0.0:
+                    time.sleep(remaining)
                 if command is not None:
-                    if not self.lockstep_started and not args.realtime:
-                        self.lockstep_started = True
                     self.counters.answers += 1
+                    if not args.realtime:
+                        self.lockstep_started = True
                 elif self.lockstep_started or args.realtime:
                     self.counters.missing += 1
                 else:

@@ -1,0 +1,240 @@
+"""The plant as a real process over loopback UDP, driven by a minimal test responder.
+
+The plant runs in a subprocess (``python -m hil``); the responder and the test's ground
+endpoint run in this process on their own OS-chosen ports, so tests can run in parallel.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil import wire
+from hil.link import MavCodec, MavEndpoint, create_key_file
+from hil.plant import Plant
+from hil.scenario import load_scenario
+from tools.demo import free_udp_port
+from tools.responder import TrimHoldController, serve
+
+pytestmark = pytest.mark.loopback
+
+
+class PlantRun:
+    """A plant subprocess plus a responder thread."""
+
+    def __init__(self, tmp_path: Path, *plant_args: str, scenario: str = "paper",
+                 delay_s: tuple[float, float] | None = None, answer: bool = True):
+        self.hil_port, self.cmd_port = free_udp_port(), free_udp_port()
+        self.summary_path = tmp_path / f"summary-{self.hil_port}.json"
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "hil", "--scenario", scenario, "--quiet",
+             "--hil-bind", f"127.0.0.1:{self.hil_port}",
+             "--cmd-bind", f"127.0.0.1:{self.cmd_port}", "--summary", str(self.summary_path),
+             "--connect-timeout", "20", *plant_args],
+            stderr=subprocess.PIPE, text=True)
+        controller = TrimHoldController(load_scenario(scenario))
+        if delay_s is not None:
+            rng = random.Random(5)
+            inner = controller.command
+
+            def slow(frame, inner=inner):
+                time.sleep(rng.uniform(*delay_s))
+                return inner(frame)
+
+            controller.command = slow
+        self.endpoint = MavEndpoint(wire.ONBOARD, bind=("127.0.0.1", 0),
+                                    remote=("127.0.0.1", self.hil_port))
+        self._stop = threading.Event()
+        self.counts: dict = {}
+        self.thread = threading.Thread(
+            target=lambda: self.counts.update(serve(controller, self.endpoint,
+                                                    stop=self._stop.is_set,
+                                                    idle_timeout_s=2.0, answer=answer)),
+            daemon=True)
+        self.thread.start()
+
+    def finish(self, timeout: float = 120.0) -> dict:
+        try:
+            _, err = self.proc.communicate(timeout=timeout)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+            self._stop.set()
+            self.thread.join(timeout=10)
+            self.endpoint.close()
+        assert self.proc.returncode == 0, err
+        return json.loads(self.summary_path.read_text())
+
+
+def test_n_sensor_frames_give_n_steps(tmp_path):
+    run = PlantRun(tmp_path, "--duration", "0.4")
+    summary = run.finish()
+    assert summary["frames"] == 100
+    assert summary["counters"]["frames_sent"] == 100
+    assert summary["counters"]["answers"] == 100
+    assert summary["counters"]["missing"] == 0 and summary["counters"]["late"] == 0
+    assert run.counts["frames"] == 100 and run.counts["answers"] == 100
+    assert summary["sim_time_s"] == pytest.approx(0.4)
+
+
+def _in_process_flight(duration_s: float) -> np.ndarray:
+    """The same flight without sockets: the same codec on both sides, the same controller."""
+    import dataclasses
+
+    scenario = dataclasses.replace(load_scenario("paper"), duration_s=duration_s)
+    plant, controller = Plant(scenario), TrimHoldController(scenario)
+    plant_codec, fc_codec = MavCodec(wire.PLANT), MavCodec(wire.ONBOARD)
+    while not plant.finished:
+        datagram = b"".join(plant_codec.pack(m) for m in wire.encode_sensor_frame(plant.sense()))
+        frame = wire.decode_sensor_frame(fc_codec.unpack(datagram))
+        answer = fc_codec.pack(wire.encode_actuator_command(controller.command(frame)))
+        plant.step(wire.decode_actuator_command(plant_codec.unpack(answer)[0]))
+    return plant.truth().state
+
+
+def test_lockstep_gives_the_same_flight_at_any_speed(tmp_path):
+    """A fast and a slow (0-6 ms per answer, beyond the 4 ms frame) flight computer fly the
+    same trajectory, bit for bit, and the same as the flight without sockets."""
+    fast = PlantRun(tmp_path, "--duration", "1.2").finish()
+    slow = PlantRun(tmp_path, "--duration", "1.2", delay_s=(0.0, 0.006)).finish()
+    assert fast["counters"]["answers"] == slow["counters"]["answers"] == 300
+    assert slow["wall_time_s"] > fast["wall_time_s"]
+    assert fast["final_state"] == slow["final_state"]
+    np.testing.assert_array_equal(np.array(fast["final_state"]), _in_process_flight(1.2))
+
+
+def test_missing_answers_are_counted_and_the_plant_goes_on(tmp_path):
+    run = PlantRun(tmp_path, "--duration", "0.2", "--lockstep-timeout", "0.01", answer=False)
+    summary = run.finish()
+    assert summary["frames"] == 50
+    assert summary["counters"]["missing"] == 50
+    assert summary["counters"]["answers"] == 0
+
+
+def test_garbage_and_bad_controls_are_survived_and_counted(tmp_path):
+    # ~1 ms per answer: a 2 s flight lasts 2 s or more of wall time, long enough to attack
+    run = PlantRun(tmp_path, "--duration", "2.0", delay_s=(0.001, 0.001))
+    rng = np.random.default_rng(0)
+    good = MavCodec(wire.ONBOARD)
+    bad_controls = wire.mavlink.MAVLink_hil_actuator_controls_message(
+        0, [float("nan")] + [0.0] * 15, 0, 1)
+    with MavEndpoint(wire.ONBOARD, bind=("127.0.0.1", 0),
+                     remote=("127.0.0.1", run.hil_port)) as attacker:
+        time.sleep(0.8)
+        raw = attacker._sock  # the test sends raw bytes: garbage, truncated, bad CRC
+        packet = bytearray(good.pack(wire.encode_heartbeat(wire.ONBOARD)))
+        packet[-1] ^= 0xFF
+        for datagram in (bytes(rng.integers(0, 256, 40, dtype=np.uint8)), b"\xfd\x09",
+                         bytes(packet)):
+            raw.sendto(datagram, ("127.0.0.1", run.hil_port))
+        attacker.send(bad_controls)
+        summary = run.finish()
+    assert summary["frames"] == 500 and summary["counters"]["missing"] == 0
+    assert summary["counters"]["answers"] == 500
+    assert summary["hil_link"]["malformed"] >= 2
+    assert summary["hil_link"]["bad_crc"] >= 1
+    assert summary["counters"]["rejected"] >= 1  # the NaN control
+
+
+def _ground(run: PlantRun, key: bytes | None) -> MavEndpoint:
+    return MavEndpoint(wire.GROUND, bind=("127.0.0.1", 0), remote=("127.0.0.1", run.cmd_port),
+                       key=key, link_id=wire.COMMAND_LINK_ID)
+
+
+def _send_and_wait_ack(ground: MavEndpoint, command, timeout_s: float = 10.0):
+    """Send until acknowledged (the plant may still be starting: UDP loses the first ones)."""
+    deadline = time.monotonic() + timeout_s
+    truths = []
+    resend = 0.0
+    while time.monotonic() < deadline:
+        if time.monotonic() >= resend:
+            ground.send(wire.encode_fault_command(command))
+            resend = time.monotonic() + 0.5
+        for msg in ground.poll(0.1):
+            if msg.get_type() == "COMMAND_ACK":
+                return wire.decode_command_ack(msg)[1], truths
+            if msg.get_type() == "DEBUG_FLOAT_ARRAY":
+                truths.append(wire.decode_truth(msg))
+    return None, truths
+
+
+def test_unsigned_command_denied_signed_accepted_and_applied(tmp_path):
+    key_file = tmp_path / "command.key"
+    key = create_key_file(key_file)
+    run = PlantRun(tmp_path, "--duration", "12", "--scenario", "paper", "--no-scenario-faults",
+                   "--enable-injection", "--key-file", str(key_file),
+                   delay_s=(0.001, 0.001))  # keep the flight slow enough to talk to
+    try:
+        with _ground(run, None) as stranger:
+            result, _ = _send_and_wait_ack(stranger, wire.airframe_damage(0.6))
+            assert result == wire.MAV_RESULT_DENIED
+        with _ground(run, bytes(32)) as wrong_key:
+            # the plant signs its DENIED with the real key, so this endpoint refuses it as
+            # a bad signature (it cannot trust the plant either); it can still read it
+            wrong_key.send(wire.encode_fault_command(wire.airframe_damage(0.6)))
+            deadline, refused = time.monotonic() + 10, []
+            while time.monotonic() < deadline and not refused:
+                wrong_key.poll(0.2)
+                refused = [m for _, m, _ in wrong_key.take_refused()
+                           if m.get_type() == "COMMAND_ACK"]
+            assert refused and refused[0].result == wire.MAV_RESULT_DENIED
+        with _ground(run, key) as ground:
+            result, truths = _send_and_wait_ack(ground, wire.airframe_damage(0.6))
+            assert result == wire.MAV_RESULT_ACCEPTED
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline:
+                for msg in ground.poll(0.1):
+                    if msg.get_type() == "DEBUG_FLOAT_ARRAY":
+                        truths.append(wire.decode_truth(msg))
+                if truths and np.allclose(truths[-1].aero, 0.6 * truths[0].aero, rtol=1e-6):
+                    break
+            from hil.parameters import nominal
+
+            np.testing.assert_allclose(truths[-1].aero, 0.6 * nominal().aero.as_array(),
+                                       rtol=1e-6)
+    finally:
+        run.proc.terminate()
+        summary = run.finish()
+    c = summary["counters"]
+    assert c["commands_accepted"] == 1 and c["commands_denied"] == 2
+    assert summary["command_link"]["unsigned_rejected"] >= 1
+    assert summary["command_link"]["bad_signature"] >= 1
+    assert [f["unit"] for f in summary["faults_applied"]] == ["airframe"]
+
+
+def test_injection_disabled_is_denied(tmp_path):
+    key_file = tmp_path / "command.key"
+    key = create_key_file(key_file)
+    run = PlantRun(tmp_path, "--duration", "8", "--key-file", str(key_file),
+                   "--no-scenario-faults", delay_s=(0.001, 0.001))
+    try:
+        with _ground(run, key) as ground:
+            result, _ = _send_and_wait_ack(ground, wire.airframe_damage(0.6))
+        assert result == wire.MAV_RESULT_DENIED
+    finally:
+        run.proc.terminate()
+        summary = run.finish()
+    assert summary["faults_applied"] == []
+
+
+def test_injection_without_key_refuses_to_start(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "hil", "--enable-injection",
+                          "--hil-bind", "127.0.0.1:0", "--cmd-bind", "127.0.0.1:0"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "--key-file" in out.stderr
+
+
+def test_bad_scenario_is_refused_with_the_field_named(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("seed = 1\nduration_s = -3\n")
+    out = subprocess.run([sys.executable, "-m", "hil", "--scenario", str(bad)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "duration_s" in out.stderr
