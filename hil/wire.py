@@ -146,8 +146,6 @@ NAV_RATE_HZ = 50.0  # ODOMETRY
 TRUTH_RATE_HZ = 50.0  # DEBUG_FLOAT_ARRAY "truth" on the command link
 HEARTBEAT_RATE_HZ = 1.0
 COUNTER_RATE_HZ = 1.0  # NAMED_VALUE_INT counters
-#: Default bound on the wall-clock wait for each lockstep answer, s.
-LOCKSTEP_TIMEOUT_S = 1.0
 
 # Message ids this contract relies on.
 MSG_ID_HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT

@@ -238,3 +238,21 @@ def test_bad_scenario_is_refused_with_the_field_named(tmp_path):
     out = subprocess.run([sys.executable, "-m", "hil", "--scenario", str(bad)],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "duration_s" in out.stderr
+
+
+def test_realtime_mode_paces_by_the_wall_clock(tmp_path):
+    """At speed 2, 1 s of flight cannot take less than 0.5 s of wall time; the plant reports
+    how far behind the wall clock it fell (a figure, not an assertion on speed)."""
+    summary = PlantRun(tmp_path, "--duration", "1.0", "--realtime", "--speed", "2").finish()
+    assert summary["frames"] == 250
+    assert summary["wall_time_s"] >= 0.5
+    assert summary["counters"]["freewheel_frames"] == 0
+    assert summary["counters"]["answers"] + summary["counters"]["missing"] == 250
+    assert summary["counters"]["worst_lag_s"] >= 0.0
+
+
+def test_bad_speed_is_refused(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "hil", "--realtime", "--speed", "0",
+                          "--hil-bind", "127.0.0.1:0", "--cmd-bind", "127.0.0.1:0"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "--speed" in out.stderr
