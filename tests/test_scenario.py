@@ -362,3 +362,23 @@ def test_scenario_module_imports_no_clock_or_sockets():
     source = open(scenario_mod.__file__, encoding="utf-8").read()
     for forbidden in ("import time", "import socket", "pymavlink"):
         assert forbidden not in source
+
+
+def test_mission_round_trips_through_json_and_carries_no_truth():
+    import json
+
+    from hil.mission import Mission
+
+    scenario = load_scenario("hidden_effects")
+    mission = Mission.of(scenario)
+    text = json.dumps(mission.to_dict())
+    assert set(mission.to_dict()) == {"name", "duration_s", "initial", "commands"}
+    assert "CM_q" not in text and "damage" not in text and "severity" not in text
+    back = Mission.from_dict(json.loads(text))
+    assert back == mission
+    ref_a = reference_commands(scenario, 7.0)
+    ref_b = reference_commands(back, 7.0)
+    assert ref_a == ref_b
+    with pytest.raises(ValueError, match="initial"):
+        Mission.from_dict({"name": "x", "duration_s": 1.0,
+                           "commands": mission.to_dict()["commands"]})

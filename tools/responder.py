@@ -19,7 +19,7 @@ from scipy import linalg
 from hil import dynamics, trim
 from hil.measurements import ActuatorCommand, SensorFrame
 from hil.parameters import VehicleParameters, nominal
-from hil.scenario import Scenario, reference_commands
+from hil.mission import Mission, reference_commands
 from hil.state import S, U
 
 RIGID = [S.H, S.V, S.ALPHA, S.THETA, S.Q]
@@ -32,7 +32,8 @@ INPUT_WEIGHTS = np.array([1 / 0.05**2, 1 / math.radians(2.0) ** 2])
 class TrimHoldController:
     """u = u_trim − K (x − x_trim) with K from the continuous-time LQR; limits applied."""
 
-    def __init__(self, scenario: Scenario, vehicle: VehicleParameters | None = None):
+    def __init__(self, scenario: Mission, vehicle: VehicleParameters | None = None):
+        """``scenario``: a :class:`hil.mission.Mission` or anything with its fields."""
         vehicle = vehicle if vehicle is not None else nominal()
         self.scenario = scenario
         h0, v0 = scenario.initial.altitude_ft, scenario.initial.speed_fps
