@@ -18,8 +18,8 @@ from scipy import linalg
 
 from hil import dynamics, trim
 from hil.measurements import ActuatorCommand, SensorFrame
-from hil.parameters import VehicleParameters, nominal
 from hil.mission import Mission, reference_commands
+from hil.parameters import VehicleParameters, nominal
 from hil.state import S, U
 
 RIGID = [S.H, S.V, S.ALPHA, S.THETA, S.Q]
