@@ -26,15 +26,12 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 
-import numpy as np
-
 from hil import wire
+from hil.evaluation import TrackingStatistics
 from hil.faults import UnsupportedFault
 from hil.link import MavEndpoint, load_key
 from hil.plant import Plant, PlantError
-from hil.scenario import ScenarioError, load_scenario, reference_commands
-from hil.state import S
-from hil.units import M_PER_FT
+from hil.scenario import ScenarioError, load_scenario
 
 
 @dataclass
@@ -90,40 +87,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--summary", default=None, help="write a JSON summary here at exit")
     p.add_argument("--quiet", action="store_true")
     return p
-
-
-class TrackingStatistics:
-    """Truth-side evaluation: altitude and speed error against the scenario's reference,
-    before and after the first scheduled fault (RMS and max, ft and ft/s; also SI)."""
-
-    def __init__(self, scenario):
-        self.scenario = scenario
-        self.fault_us = min((round(f.time_s * 1e6) for f in scenario.faults), default=None)
-        self._errors: dict[str, list[tuple[float, float]]] = {"before_fault": [],
-                                                              "after_fault": []}
-
-    def add(self, plant) -> None:
-        ref = reference_commands(self.scenario, plant.t_us * 1e-6)
-        x = plant.state
-        phase = ("after_fault" if self.fault_us is not None and plant.t_us >= self.fault_us
-                 else "before_fault")
-        self._errors[phase].append((x[S.H] - ref.altitude_ft, x[S.V] - ref.speed_fps))
-
-    def summary(self) -> dict:
-        out = {}
-        for phase, errors in self._errors.items():
-            if not errors:
-                continue
-            e = np.asarray(errors)
-            rms, worst = np.sqrt(np.mean(e**2, axis=0)), np.max(np.abs(e), axis=0)
-            out[phase] = {
-                "altitude_error_rms_m": float(rms[0] * M_PER_FT),
-                "altitude_error_max_m": float(worst[0] * M_PER_FT),
-                "speed_error_rms_mps": float(rms[1] * M_PER_FT),
-                "speed_error_max_mps": float(worst[1] * M_PER_FT),
-                "samples": len(errors),
-            }
-        return out
 
 
 class PlantProcess:

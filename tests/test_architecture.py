@@ -17,7 +17,8 @@ CORE = [
     "hil/units.py", "hil/parameters.py", "hil/state.py", "hil/atmosphere.py",
     "hil/aerodynamics.py", "hil/propulsion.py", "hil/dynamics.py", "hil/integrator.py",
     "hil/trim.py", "hil/actuators.py", "hil/sensors.py", "hil/faults.py", "hil/effects.py",
-    "hil/plant.py", "hil/scenario.py", "hil/measurements.py",
+    "hil/plant.py", "hil/scenario.py", "hil/measurements.py", "hil/mission.py",
+    "hil/evaluation.py",
 ]
 EDGE_ONLY = {"pymavlink", "socket", "time", "selectors"}
 PLANT_TRUTH = {"hil.effects", "hil.faults", "hil.sensors", "hil.actuators", "hil.plant",
