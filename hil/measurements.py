@@ -94,3 +94,26 @@ class TruthSample:
     inputs: np.ndarray  # (2,), Φ and δe as the aerodynamics sees them
     aero: np.ndarray  # (12,), AeroCoefficients.as_array() in force
     extra: np.ndarray = field(default_factory=lambda: np.zeros(0))  # hidden-effect values
+
+
+@dataclass(frozen=True)
+class OnboardTelemetry:
+    """What the flight computer reports towards the ground at its control rate.
+
+    Internal units. ``estimate`` is [h ft, V ft/s, α rad, θ rad, Q rad/s, Q̇ rad/s², γ rad]
+    and ``estimate_sigma`` its 1σ; ``twin`` the 12 coefficients in AeroCoefficients order
+    and ``twin_sigma`` their 1σ; ``informative`` one bit per channel (1 CL, 2 CD, 4 CM);
+    ``status`` bits of the flight computer (documented in docs/protocol.md §7).
+    """
+
+    t_us: int
+    estimate: np.ndarray  # (7,)
+    estimate_sigma: np.ndarray  # (7,)
+    estimate_flags: int
+    twin: np.ndarray  # (12,)
+    twin_sigma: np.ndarray  # (12,)
+    informative: int
+    change_detected: bool
+    solve_ms: float  # MPSP solve time of the last update, ms (NaN if not measured)
+    iterations: int
+    status: int

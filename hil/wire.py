@@ -55,6 +55,7 @@ from hil.measurements import (  # noqa: E402
     AirDataSample,
     ImuSample,
     NavSample,
+    OnboardTelemetry,
     SensorFrame,
     TruthSample,
 )
@@ -1113,3 +1114,74 @@ def encode_statustext(
         for seq, chunk in enumerate(chunks)
     ]
 
+
+
+# ---------------------------------------------------------------------------------------------
+# Telemetry link (onboard → ground): DEBUG_FLOAT_ARRAY "onboard" and NAMED_VALUE_FLOAT
+# ---------------------------------------------------------------------------------------------
+
+#: DEBUG_FLOAT_ARRAY name / array id of the flight computer's telemetry.
+ONBOARD_NAME = "onboard"
+ONBOARD_ARRAY_ID = 2
+#: Layout of ``data`` (SI where the unit says so): 0 h m, 1 V m/s, 2 α rad, 3 θ rad,
+#: 4 Q rad/s, 5 Q̇ rad/s², 6 γ rad; 7–13 their 1σ (same units); 14–25 the twin's 12
+#: coefficients (AeroCoefficients order); 26–37 their 1σ; 38 informative bits (1 CL, 2 CD,
+#: 4 CM); 39 change detected (0/1); 40 MPSP solve ms; 41 iterations; 42 status bits;
+#: 43 estimator flags (exact below 2²⁴).
+ONBOARD_SLOTS = 44
+#: NAMED_VALUE_FLOAT names (≤ 10 chars) of the twin's coefficients, for stock ground
+#: stations, in AeroCoefficients order; plus "mpsp_ms" and "fc_status".
+TWIN_VALUE_NAMES = ("CL_a", "CL_de", "CL_0", "CD_a2", "CD_a", "CD_de2", "CD_de", "CD_0",
+                    "CM_a2", "CM_a", "CM_0", "CM_de")
+
+
+def _si_estimate(values) -> np.ndarray:
+    out = np.asarray(values, dtype=float).copy()
+    out[0], out[1] = ft_to_m(out[0]), ft_to_m(out[1])
+    return out
+
+
+def encode_onboard(t: OnboardTelemetry) -> mavlink.MAVLink_debug_float_array_message:
+    """OnboardTelemetry → DEBUG_FLOAT_ARRAY "onboard" (layout above)."""
+    t_us = _time_us(t.t_us, "onboard telemetry")
+    data = np.zeros(58)
+    data[0:7] = _si_estimate(t.estimate)
+    data[7:14] = _si_estimate(t.estimate_sigma)
+    data[14:26] = t.twin
+    data[26:38] = t.twin_sigma
+    data[38] = t.informative
+    data[39] = 1.0 if t.change_detected else 0.0
+    data[40] = t.solve_ms
+    data[41] = t.iterations
+    data[42] = t.status
+    data[43] = t.estimate_flags
+    values = [_float32(v, f"onboard.data[{i}]", allow_non_finite=True)
+              for i, v in enumerate(data)]
+    return mavlink.MAVLink_debug_float_array_message(
+        t_us, _name_bytes(ONBOARD_NAME, "name"), ONBOARD_ARRAY_ID, values)
+
+
+def decode_onboard(msg) -> OnboardTelemetry:
+    """DEBUG_FLOAT_ARRAY "onboard" → OnboardTelemetry (internal units)."""
+    _expect(msg, "DEBUG_FLOAT_ARRAY")
+    if msg.name != ONBOARD_NAME or msg.array_id != ONBOARD_ARRAY_ID:
+        raise WrongMessageError(f"DEBUG_FLOAT_ARRAY {msg.name!r}/{msg.array_id} is not onboard")
+    d = np.asarray(msg.data, dtype=float)
+    est, sig = d[0:7].copy(), d[7:14].copy()
+    for v in (est, sig):
+        v[0], v[1] = m_to_ft(v[0]), m_to_ft(v[1])
+    return OnboardTelemetry(t_us=int(msg.time_usec), estimate=est, estimate_sigma=sig,
+                            estimate_flags=int(d[43]), twin=d[14:26].copy(),
+                            twin_sigma=d[26:38].copy(), informative=int(d[38]),
+                            change_detected=bool(d[39]), solve_ms=float(d[40]),
+                            iterations=int(d[41]), status=int(d[42]))
+
+
+def encode_onboard_named_values(t: OnboardTelemetry) -> list:
+    """The twin's coefficients and the controller's solve time as NAMED_VALUE_FLOAT."""
+    boot_ms = t.t_us // 1000
+    out = [encode_named_float(n, v, boot_ms) for n, v in zip(TWIN_VALUE_NAMES, t.twin,
+                                                              strict=True)]
+    out.append(encode_named_float("mpsp_ms", t.solve_ms, boot_ms))
+    out.append(encode_named_float("fc_status", float(t.status), boot_ms))
+    return out

@@ -664,3 +664,23 @@ def test_statustext_single_and_chunked():
     chunks = wire.encode_statustext(long_text, mavlink.MAV_SEVERITY_WARNING, text_id=7)
     assert [c.chunk_seq for c in chunks] == [0, 1, 2] and {c.id for c in chunks} == {7}
     assert "".join(through_bytes(c).text for c in chunks) == long_text
+
+
+def test_onboard_telemetry_round_trip_through_bytes():
+    from hil.measurements import OnboardTelemetry
+    from hil.parameters import nominal
+
+    rng = np.random.default_rng(1)
+    t = OnboardTelemetry(
+        t_us=12_345_678, estimate=np.array([85_000.0, 7702.08, 0.03, 0.031, 0.001, 0.01, 0.001]),
+        estimate_sigma=np.array([3.0, 0.3, 1e-4, 1e-4, 2e-4, 1e-3, 1e-4]),
+        estimate_flags=(1 << 18) | 5, twin=nominal().aero.as_array() * 0.6,
+        twin_sigma=rng.uniform(0, 0.1, 12), informative=7, change_detected=True,
+        solve_ms=1.25, iterations=1, status=3)
+    back = wire.decode_onboard(through_bytes(wire.encode_onboard(t), sender=wire.ONBOARD))
+    assert back.t_us == t.t_us and back.estimate_flags == t.estimate_flags
+    np.testing.assert_allclose(back.estimate, t.estimate, rtol=1e-6)
+    np.testing.assert_allclose(back.twin, t.twin, rtol=1e-6)
+    assert back.informative == 7 and back.change_detected and back.status == 3
+    names = [m.name for m in wire.encode_onboard_named_values(t)]
+    assert all(len(n) <= 10 for n in names) and len(set(names)) == len(names) == 14

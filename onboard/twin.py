@@ -1,0 +1,1103 @@
+"""The digital twin: online least-squares identification of the aerodynamic coefficients.
+
+Implements the HFVDT of Zhang et al., Drones 8(9):460, 2024, §3.3 ("DT Algorithm for L, D,
+M"): at each sample i the flight computer knows α_i, δe_i (rad) and the coefficients rebuilt
+from the measured forces, ϝ_i = 2F_i/(ρ_i V_i² S) (C_L,i, C_D,i, C_M,i, dimensionless, noisy),
+and fits ϝ_i = χ_iᵀ θ by least squares over a sliding window (1 s, as in §5 of the paper).
+
+What this module adds to the paper, and why:
+
+* **Model structure as data** (:class:`ModelStructure`): which regressors χ each channel has is
+  a list of named :class:`Term` s from :data:`VOCABULARY`, readable from a TOML/JSON file
+  (``onboard --twin-model FILE``). :meth:`ModelStructure.published` is eq. (3) of the paper.
+* **Remark 2 of the paper** (in steady flight α and δe hardly move and the fit is singular) is
+  handled by a Gaussian prior on θ: the published (wind-tunnel) coefficients, σ = 20 % of each
+  (:attr:`TwinConfig.prior_relative_sigma`). The estimate is the posterior mean (regularised
+  least squares), so weakly excited directions stay at the prior and well excited ones follow the
+  data. Sensor noise on α and δe (0.01° assumed) is not excitation: its share of XᵀX is
+  subtracted, and a direction counts only when the excitation in it is 10× that share (in
+  information). Each channel reports whether its data are *informative* and why.
+* **Memory across windows**: the prior of the window ending at t is the posterior of the
+  disjoint window that ended at t − 1 s, forgetting (λ = 0.5) towards the published prior.
+  The window stays 1 s (the paper's); older data count with weights λ, λ², … With the noise of
+  the tests (σ_CL = 0.5 % of C_L) one second alone gives ≈ 2 % envelope error on C_L; two
+  windows' worth bring it to ≈ 1 %.
+* **Change detection**: a CUSUM of the normalised prediction errors of the current estimate on
+  new samples. On an alarm the pre-change samples leave the window, the chain is cut, and the
+  prior is widened (× :attr:`TwinConfig.relax_factor` = 5, i.e. σ = 100 % of the published
+  value) around the last estimate: after a change the published values are known to be wrong.
+
+Equations (per channel; X is N×p, row i = χ_iᵀ; y is N; prior N(m, Σ0 = L Lᵀ)):
+
+* data-only least squares (the paper's):  θ_LS = (XᵀX)⁻¹Xᵀy, computed by SVD of the
+  column-scaled X;  σ²_LS = ‖y − Xθ_LS‖²/(N − p);  Cov(θ_LS) = σ²_LS (XᵀX)⁻¹ (``ls_sigmas``).
+* noise variance used by the twin:  σ̂² = (ν0 σ0² + ‖y − Xθ_LS‖²)/(ν0 + N − rank), a weak
+  prior guess σ0 (:attr:`TwinConfig.noise_sigma`) worth ν0 = 10 samples plus the residual.
+* regressor noise:  Σ_u = σ_α² J_αᵀJ_α + σ_δ² J_δᵀJ_δ, J = ∂X/∂α, ∂X/∂δe (so E[XᵀX] =
+  X_trueᵀX_true + Σ_u).
+* posterior, in whitened coordinates z = L⁻¹(θ − m):  F_c = Lᵀ(XᵀX − Σ_u)L/σ̂² = V diag(λ) Vᵀ;
+  keep direction j if λ_j > 0 and λ_j ≥ γ v_jᵀ(LᵀΣ_uL/σ̂²)v_j, γ = 10;
+  b = Lᵀ(Xᵀy − (XᵀX − Σ_u)m)/σ̂²;  E[z|y] = V_k diag(1/(1+λ_k)) V_kᵀ b;
+  θ = m + L E[z|y];  P = L (I − V_k diag(λ_k/(1+λ_k)) V_kᵀ) Lᵀ.
+  With Σ_u = 0 this is exactly θ = (Σ0⁻¹ + XᵀX/σ²)⁻¹(Σ0⁻¹m + Xᵀy/σ²), P = (Σ0⁻¹ + XᵀX/σ²)⁻¹.
+* chained prior:  Λ = λ P_prev⁻¹ + (1 − λ) Σ_a⁻¹,  m = Λ⁻¹(λ P_prev⁻¹ θ_prev + (1 − λ) Σ_a⁻¹ m_a),
+  Σ_a, m_a the anchor (published prior; the relaxed prior after a change).
+* information measure:  ρ = tr(W P_ref)/tr(W Σ_ref),  W = GᵀG/M over a grid G of the flight
+  envelope (:class:`Envelope`: α ∈ [0°, 6°], δe ∈ [−10°, 25°]), P_ref the posterior under the
+  *reference* (published) prior from this window's data alone. ρ is the fraction of the prior's
+  predictive variance of the coefficient over the envelope that the data leave: 1 = the data
+  taught nothing, 0 = they determine the prediction. Informative when ρ ≤ ρ_max = 0.02
+  (:attr:`TwinConfig.informative_ratio`): predictive σ ≤ 14 % of the prior's. Also reported:
+  the smallest kept λ (0 when a direction is left to the prior) and the condition number of
+  the column-normalised XᵀX.
+* change detector, per channel, on each new sample before it enters the fit:
+  z = (y − χᵀθ)/√(σ̂² + χᵀPχ + (θᵀJ_α)²σ_α² + (θᵀJ_δ)²σ_δ²);
+  g ← max(0, g + min(z², c²) − 1 − k);  alarm when g > h, with k = 3, c = 6, h = 50:
+  a single outlier (increment ≤ c² − 1 − k = 32) cannot raise an alarm; a persistent error of
+  6σ or more alarms on its 2nd sample, of 3σ on its 11th (44 ms at 250 Hz); with no change
+  E[increment] = −k and false alarms are negligible (none in the tests' 60 s of noisy flight).
+  The onset is estimated as the last time g was 0 (Page); samples up to it are dropped. The
+  detector is re-armed :attr:`TwinConfig.holdoff_s` = 0.25 s after an alarm and after start.
+
+Units: α, δe in rad; coefficients dimensionless (per rad^n); extra signals as documented in
+:data:`VOCABULARY`; t in s of simulation time, passed in (never read from a clock).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+
+import numpy as np
+
+from hil.parameters import AeroCoefficients, nominal
+
+#: The three channels, in this order everywhere.
+CHANNELS: tuple[str, ...] = ("CL", "CD", "CM")
+
+#: File format tag of a serialised :class:`ModelStructure`.
+STRUCTURE_FORMAT = "hfv-twin-structure"
+STRUCTURE_VERSION = 1
+
+
+# ----------------------------------------------------------------------------------------------
+# Samples and the term vocabulary
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Samples:
+    """Regressor data of n samples: α, δe (rad) and optional extra signals, each shape (n,).
+
+    ``extra`` holds the signals that some terms need (see :data:`VOCABULARY`), e.g.
+    ``{"qhat": Q·c̄/(2V), "mach": M}``. Scalars are accepted and become shape (1,).
+    """
+
+    alpha: np.ndarray
+    elevator: np.ndarray
+    extra: Mapping[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        alpha = np.atleast_1d(np.asarray(self.alpha, dtype=float))
+        elevator = np.atleast_1d(np.asarray(self.elevator, dtype=float))
+        if alpha.ndim != 1 or elevator.shape != alpha.shape:
+            raise ValueError(f"alpha and elevator must be 1-D of one length, got {alpha.shape} "
+                             f"and {elevator.shape}")
+        extra = {}
+        for name, values in self.extra.items():
+            values = np.broadcast_to(np.atleast_1d(np.asarray(values, dtype=float)),
+                                     alpha.shape).copy()
+            extra[str(name)] = values
+        object.__setattr__(self, "alpha", alpha)
+        object.__setattr__(self, "elevator", elevator)
+        object.__setattr__(self, "extra", extra)
+
+    def __len__(self) -> int:
+        return self.alpha.shape[0]
+
+    def signal(self, name: str) -> np.ndarray:
+        """An extra signal by name, with a clear error when it was not supplied."""
+        try:
+            return self.extra[name]
+        except KeyError:
+            raise KeyError(f"term needs the extra signal {name!r}, which these samples lack "
+                           f"(they have {sorted(self.extra) or 'none'})") from None
+
+
+@dataclass(frozen=True)
+class TermSpec:
+    """One entry of the vocabulary: what the regressor is, and its default prior σ.
+
+    ``default_prior_sigma`` is used for a coefficient that is not one of the twelve published
+    ones (whose prior comes from the published table); its prior mean is 0 unless the
+    :class:`Term` says otherwise. Values are ours, chosen wide enough to hold the effects a
+    slender HFV plausibly has (e.g. C_M,q ≈ −20, C_L^α³ ≈ 40 in ``hidden_effects.toml``).
+    """
+
+    description: str
+    signals: tuple[str, ...]
+    column: Callable[[Samples], np.ndarray]
+    default_prior_sigma: float
+    #: (∂column/∂α, ∂column/∂δe): how sensor noise on α, δe enters the regressor.
+    partials: Callable[[Samples], tuple[np.ndarray, np.ndarray]] = (
+        lambda s: (np.zeros_like(s.alpha), np.zeros_like(s.alpha)))
+
+
+def _extra(name: str) -> Callable[[Samples], np.ndarray]:
+    return lambda s: s.signal(name)
+
+
+def _zero(s: Samples) -> np.ndarray:
+    return np.zeros_like(s.alpha)
+
+
+def _unit(s: Samples) -> np.ndarray:
+    return np.ones_like(s.alpha)
+
+
+#: The documented term vocabulary: name → regressor. α, δe in rad, Q in rad/s, V in ft/s.
+#: Extra signals are taken as noise-free (only the noise of α and δe is modelled).
+VOCABULARY: Mapping[str, TermSpec] = MappingProxyType({
+    "one": TermSpec("1 (constant)", (), _unit, 0.05, lambda s: (_zero(s), _zero(s))),
+    "alpha": TermSpec("α", (), lambda s: s.alpha, 1.0, lambda s: (_unit(s), _zero(s))),
+    "alpha2": TermSpec("α²", (), lambda s: s.alpha**2, 5.0,
+                       lambda s: (2.0 * s.alpha, _zero(s))),
+    "alpha3": TermSpec("α³", (), lambda s: s.alpha**3, 100.0,
+                       lambda s: (3.0 * s.alpha**2, _zero(s))),
+    "de": TermSpec("δe", (), lambda s: s.elevator, 1.0, lambda s: (_zero(s), _unit(s))),
+    "de2": TermSpec("δe²", (), lambda s: s.elevator**2, 1.0,
+                    lambda s: (_zero(s), 2.0 * s.elevator)),
+    "de3": TermSpec("δe³", (), lambda s: s.elevator**3, 10.0,
+                    lambda s: (_zero(s), 3.0 * s.elevator**2)),
+    "alpha_de": TermSpec("α·δe", (), lambda s: s.alpha * s.elevator, 10.0,
+                         lambda s: (s.elevator.copy(), s.alpha.copy())),
+    "qhat": TermSpec("q̂ = Q·c̄/(2V), extra signal 'qhat'", ("qhat",), _extra("qhat"), 100.0),
+    "mach": TermSpec("Mach number, extra signal 'mach'", ("mach",), _extra("mach"), 0.01),
+    "eta1": TermSpec("first bending mode η1, extra signal 'eta1'", ("eta1",), _extra("eta1"),
+                     0.5),
+    "eta2": TermSpec("second bending mode η2, extra signal 'eta2'", ("eta2",), _extra("eta2"),
+                     0.5),
+    "de_rate": TermSpec("δe rate, rad/s, extra signal 'de_rate' (a lag: δe(t−τ) ≈ δe − τ·δe')",
+                        ("de_rate",), _extra("de_rate"), 0.05),
+})
+
+
+def _known_terms() -> str:
+    return ", ".join(VOCABULARY)
+
+
+@dataclass(frozen=True)
+class Term:
+    """A regressor of one channel, by vocabulary name, with an optional prior override.
+
+    ``prior_mean``/``prior_sigma`` None: for a published coefficient the published value and
+    ``TwinConfig.prior_relative_sigma`` × |value|; otherwise 0 and the vocabulary default.
+    """
+
+    name: str
+    prior_mean: float | None = None
+    prior_sigma: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.name not in VOCABULARY:
+            raise ValueError(f"unknown term name {self.name!r}: known terms are "
+                             f"{_known_terms()}")
+        if self.prior_sigma is not None and not self.prior_sigma > 0.0:
+            raise ValueError(f"prior_sigma of term {self.name!r} must be > 0, "
+                             f"got {self.prior_sigma}")
+
+    @property
+    def spec(self) -> TermSpec:
+        return VOCABULARY[self.name]
+
+    def column(self, samples: Samples) -> np.ndarray:
+        """The regressor column of this term, shape (n,)."""
+        return np.asarray(self.spec.column(samples), dtype=float)
+
+    def partials(self, samples: Samples) -> tuple[np.ndarray, np.ndarray]:
+        """(∂column/∂α, ∂column/∂δe), each shape (n,)."""
+        da, de = self.spec.partials(samples)
+        return np.asarray(da, dtype=float), np.asarray(de, dtype=float)
+
+    def coefficient_name(self, channel: str) -> str:
+        """``<channel>_<term>``, with ``one`` → ``0``: CL_alpha, CD_0, CM_de (= c_e), …"""
+        return f"{channel}_{'0' if self.name == 'one' else self.name}"
+
+
+def _terms(values) -> tuple[Term, ...]:
+    out = []
+    for v in values:
+        out.append(v if isinstance(v, Term) else Term(str(v)))
+    return tuple(out)
+
+
+# ----------------------------------------------------------------------------------------------
+# Model structure
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ModelStructure:
+    """Which terms each channel has, in order. Adding a term is a new structure::
+
+        s = ModelStructure.published()
+        s3 = dataclasses.replace(s, CL=s.CL + (Term("alpha3"),))
+
+    Term names are from :data:`VOCABULARY`; plain strings are accepted and converted.
+    """
+
+    CL: tuple[Term, ...]
+    CD: tuple[Term, ...]
+    CM: tuple[Term, ...]
+
+    def __post_init__(self) -> None:
+        for channel in CHANNELS:
+            terms = _terms(getattr(self, channel))
+            if not terms:
+                raise ValueError(f"channel {channel} has no terms")
+            names = [t.name for t in terms]
+            dupes = sorted({n for n in names if names.count(n) > 1})
+            if dupes:
+                raise ValueError(f"channel {channel} lists term(s) {dupes} more than once")
+            object.__setattr__(self, channel, terms)
+
+    @classmethod
+    def published(cls) -> ModelStructure:
+        """Eq. (3) of the paper: C_L = [α, δe, 1], C_D = [α², α, δe², δe, 1],
+        C_M = [α², α, δe, 1] (the CM ``de`` coefficient is c_e = CM_de)."""
+        return cls(CL=_terms(("alpha", "de", "one")),
+                   CD=_terms(("alpha2", "alpha", "de2", "de", "one")),
+                   CM=_terms(("alpha2", "alpha", "de", "one")))
+
+    def terms(self, channel: str) -> tuple[Term, ...]:
+        if channel not in CHANNELS:
+            raise ValueError(f"unknown channel {channel!r}: channels are {CHANNELS}")
+        return getattr(self, channel)
+
+    def coefficient_names(self, channel: str | None = None) -> tuple[str, ...]:
+        """Coefficient names of one channel, or of all channels in CL, CD, CM order."""
+        channels = CHANNELS if channel is None else (channel,)
+        return tuple(t.coefficient_name(c) for c in channels for t in self.terms(c))
+
+    def signals(self) -> tuple[str, ...]:
+        """The extra signals (beyond α, δe) that the terms need."""
+        return tuple(sorted({s for c in CHANNELS for t in self.terms(c) for s in t.spec.signals}))
+
+    def is_published(self) -> bool:
+        """True when the structure has exactly the twelve published coefficients."""
+        return sorted(self.coefficient_names()) == sorted(AeroCoefficients.names())
+
+    def regressors(self, channel: str, samples: Samples) -> np.ndarray:
+        """The regressor matrix X of a channel, shape (n, p)."""
+        return np.column_stack([t.column(samples) for t in self.terms(channel)])
+
+    def regressor_partials(self, channel: str,
+                           samples: Samples) -> tuple[np.ndarray, np.ndarray]:
+        """(∂X/∂α, ∂X/∂δe) of a channel, each shape (n, p)."""
+        parts = [t.partials(samples) for t in self.terms(channel)]
+        return (np.column_stack([q[0] for q in parts]), np.column_stack([q[1] for q in parts]))
+
+    # --- serialisation -----------------------------------------------------------------------
+
+    def to_dict(self) -> dict:
+        """Plain data: ``{"format", "version", "CL": [names], ..., "prior": {coef: {...}}}``."""
+        out: dict = {"format": STRUCTURE_FORMAT, "version": STRUCTURE_VERSION}
+        prior: dict = {}
+        for c in CHANNELS:
+            out[c] = [t.name for t in self.terms(c)]
+            for t in self.terms(c):
+                entry = {}
+                if t.prior_mean is not None:
+                    entry["mean"] = float(t.prior_mean)
+                if t.prior_sigma is not None:
+                    entry["sigma"] = float(t.prior_sigma)
+                if entry:
+                    prior[t.coefficient_name(c)] = entry
+        if prior:
+            out["prior"] = prior
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping) -> ModelStructure:
+        """Inverse of :meth:`to_dict`; refuses unknown keys, term names and prior entries."""
+        allowed = {"format", "version", "prior", *CHANNELS}
+        unknown = sorted(set(data) - allowed)
+        if unknown:
+            raise ValueError(f"unknown key(s) {unknown} in model structure: allowed are "
+                             f"{sorted(allowed)}")
+        if data.get("format", STRUCTURE_FORMAT) != STRUCTURE_FORMAT:
+            raise ValueError(f"not a twin model structure: format = {data.get('format')!r}")
+        if int(data.get("version", STRUCTURE_VERSION)) != STRUCTURE_VERSION:
+            raise ValueError(f"unsupported structure version {data.get('version')!r}")
+        missing = [c for c in CHANNELS if c not in data]
+        if missing:
+            raise ValueError(f"model structure lacks channel(s) {missing}")
+        prior = dict(data.get("prior", {}))
+        channels = {}
+        for c in CHANNELS:
+            names = data[c]
+            if isinstance(names, str) or not isinstance(names, Sequence):
+                raise ValueError(f"channel {c} must be a list of term names, got {names!r}")
+            terms = []
+            for name in names:
+                if not isinstance(name, str):
+                    raise ValueError(f"channel {c}: term names are strings, got {name!r}")
+                if name not in VOCABULARY:
+                    raise ValueError(f"unknown term name {name!r} in channel {c}: known terms "
+                                     f"are {_known_terms()}")
+                coef = Term(name).coefficient_name(c)
+                entry = dict(prior.pop(coef, {}))
+                bad = sorted(set(entry) - {"mean", "sigma"})
+                if bad:
+                    raise ValueError(f"prior of {coef}: unknown key(s) {bad} (mean, sigma)")
+                terms.append(Term(name, entry.get("mean"), entry.get("sigma")))
+            channels[c] = tuple(terms)
+        if prior:
+            raise ValueError(f"prior given for coefficient(s) {sorted(prior)} that the "
+                             "structure does not have")
+        return cls(**channels)
+
+    def to_toml(self) -> str:
+        """TOML text (readable by :func:`tomllib.loads` and :meth:`from_toml`)."""
+        d = self.to_dict()
+        lines = ["# HFV digital-twin model structure (onboard/twin.py; onboard --twin-model FILE)",
+                 f'format = "{d["format"]}"', f"version = {d['version']}"]
+        for c in CHANNELS:
+            lines.append(f"{c} = [{', '.join(json.dumps(n) for n in d[c])}]")
+        for coef, entry in d.get("prior", {}).items():
+            lines.append("")
+            lines.append(f"[prior.{coef}]")
+            lines.extend(f"{k} = {_toml_float(v)}" for k, v in entry.items())
+        return "\n".join(lines) + "\n"
+
+    @classmethod
+    def from_toml(cls, text: str) -> ModelStructure:
+        return cls.from_dict(tomllib.loads(text))
+
+    def save(self, path: str | Path) -> None:
+        """Write to ``path``: JSON if it ends in ``.json``, TOML otherwise."""
+        path = Path(path)
+        if path.suffix.lower() == ".json":
+            path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        else:
+            path.write_text(self.to_toml())
+
+    @classmethod
+    def load(cls, path: str | Path) -> ModelStructure:
+        """Read a structure file (``.json`` as JSON, anything else as TOML)."""
+        path = Path(path)
+        text = path.read_text()
+        try:
+            data = json.loads(text) if path.suffix.lower() == ".json" else tomllib.loads(text)
+        except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise ValueError(f"{path}: not a readable model structure file: {exc}") from exc
+        try:
+            return cls.from_dict(data)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from exc
+
+
+def _toml_float(v: float) -> str:
+    if math.isnan(v):
+        return "nan"
+    if math.isinf(v):
+        return "inf" if v > 0 else "-inf"
+    return repr(float(v))
+
+
+# ----------------------------------------------------------------------------------------------
+# Prior and envelope
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Prior:
+    """Gaussian prior of one channel's coefficients, N(mean, covariance), shape (p,), (p, p)."""
+
+    mean: np.ndarray
+    covariance: np.ndarray
+
+    @classmethod
+    def independent(cls, mean, sigma) -> Prior:
+        """Independent coefficients: covariance diag(σ²)."""
+        sigma = np.asarray(sigma, dtype=float)
+        return cls(np.asarray(mean, dtype=float).copy(), np.diag(sigma**2))
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """Marginal standard deviations √diag(covariance)."""
+        return np.sqrt(np.diag(self.covariance))
+
+
+def prior_for(structure: ModelStructure, published: AeroCoefficients | None = None,
+              relative_sigma: float = 0.2) -> dict[str, Prior]:
+    """The prior of each channel.
+
+    A published coefficient (one of the twelve :class:`AeroCoefficients` fields): mean = the
+    published value, σ = ``relative_sigma`` × |value| (20 % by default: the order of
+    wind-tunnel-to-flight differences). Any other coefficient: mean 0, σ = the vocabulary
+    default. A :class:`Term` 's own ``prior_mean``/``prior_sigma`` override both.
+    """
+    published = nominal().aero if published is None else published
+    table = dict(zip(AeroCoefficients.names(), published.as_array(), strict=True))
+    out = {}
+    for c in CHANNELS:
+        mean, sigma = [], []
+        for t in structure.terms(c):
+            name = t.coefficient_name(c)
+            if name in table:
+                m, s = table[name], relative_sigma * abs(table[name])
+            else:
+                m, s = 0.0, t.spec.default_prior_sigma
+            if t.prior_mean is not None:
+                m = t.prior_mean
+            if t.prior_sigma is not None:
+                s = t.prior_sigma
+            if not s > 0.0:
+                raise ValueError(f"prior σ of {name} must be > 0 (give prior_sigma)")
+            mean.append(m)
+            sigma.append(s)
+        out[c] = Prior.independent(mean, sigma)
+    return out
+
+
+#: Default ranges of the extra signals over the envelope (our choice): q̂ for |Q| ≤ 0.045 rad/s
+#: at 7700 ft/s with c̄ = 17 ft; Mach of the paper's corridor; bending modes; servo rates.
+DEFAULT_EXTRA_RANGES: Mapping[str, tuple[float, float]] = {
+    "qhat": (-5e-5, 5e-5), "mach": (6.0, 9.0), "eta1": (-0.01, 0.01),
+    "eta2": (-0.01, 0.01), "de_rate": (-0.5, 0.5),
+}
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """The flight envelope over which predictions must hold (the information measure).
+
+    α ∈ [0°, 6°], δe ∈ [−10°, 25°] by default (rad); extra signals over their range,
+    independently of α, δe. A grid of ``n_alpha`` × ``n_elevator`` × 3 per extra signal.
+    """
+
+    alpha: tuple[float, float] = (0.0, math.radians(6.0))
+    elevator: tuple[float, float] = (math.radians(-10.0), math.radians(25.0))
+    extra: Mapping[str, tuple[float, float]] = field(
+        default_factory=lambda: dict(DEFAULT_EXTRA_RANGES))
+    n_alpha: int = 13
+    n_elevator: int = 15
+
+    def samples(self, signals: Sequence[str] = ()) -> Samples:
+        """The envelope grid as :class:`Samples` (with the given extra signals)."""
+        axes = [np.linspace(*self.alpha, self.n_alpha),
+                np.linspace(*self.elevator, self.n_elevator)]
+        for name in signals:
+            if name not in self.extra:
+                raise ValueError(f"envelope has no range for extra signal {name!r}")
+            axes.append(np.linspace(*self.extra[name], 3))
+        grid = [g.ravel() for g in np.meshgrid(*axes, indexing="ij")]
+        return Samples(grid[0], grid[1], dict(zip(signals, grid[2:], strict=True)))
+
+
+# ----------------------------------------------------------------------------------------------
+# Pure least-squares functions (the functional core; DigitalTwin uses exactly these)
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LeastSquaresFit:
+    """Data-only least squares θ_LS = argmin ‖y − Xθ‖² (the paper's DT algorithm)."""
+
+    theta: np.ndarray  # (p,), minimum-norm (in column-scaled coordinates) when rank < p
+    covariance: np.ndarray  # σ²_LS (XᵀX)⁻¹, (p, p); inf on the diagonal when rank < p
+    sigma2: float  # σ²_LS = RSS/(N − rank), nan when N ≤ rank
+    rss: float
+    rank: int
+    condition: float  # cond of the column-normalised XᵀX (= cond(X_scaled)²), inf if singular
+
+    @property
+    def sigmas(self) -> np.ndarray:
+        """Standard error of each coefficient, √diag(σ² (XᵀX)⁻¹)."""
+        return np.sqrt(np.diag(self.covariance))
+
+
+def least_squares(x: np.ndarray, y: np.ndarray, rcond: float = 1e-10) -> LeastSquaresFit:
+    """Least squares by SVD of X with unit-norm columns (cond(XᵀX) = cond(X)²).
+
+    θ_LS = (XᵀX)⁻¹Xᵀy;  σ²_LS = ‖y − Xθ_LS‖²/(N − p);  Cov = σ²_LS (XᵀX)⁻¹.
+    """
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    n, p = x.shape
+    if n == 0:
+        return LeastSquaresFit(np.zeros(p), np.diag(np.full(p, np.inf)), math.nan, 0.0, 0,
+                               math.inf)
+    scale = np.linalg.norm(x, axis=0)
+    scale[scale == 0.0] = 1.0
+    xs = x / scale
+    u, sv, vt = np.linalg.svd(xs, full_matrices=False)
+    keep = sv > rcond * sv[0] if sv[0] > 0 else np.zeros_like(sv, dtype=bool)
+    rank = int(keep.sum())
+    # θ_s = V S⁻¹ Uᵀ y over the kept singular values; θ = θ_s / scale
+    coef = (u[:, keep].T @ y) / sv[keep]
+    theta = (vt[keep].T @ coef) / scale
+    resid = y - x @ theta
+    rss = float(resid @ resid)
+    dof = n - rank
+    sigma2 = rss / dof if dof > 0 else math.nan
+    if rank == p and sv.size == p:
+        condition = float((sv[0] / sv[-1]) ** 2)
+        # (XᵀX)⁻¹ = diag(1/scale) V S⁻² Vᵀ diag(1/scale)
+        inv = (vt.T / sv**2) @ vt / np.outer(scale, scale)
+        covariance = (sigma2 if dof > 0 else math.inf) * inv
+    else:
+        condition = math.inf
+        covariance = np.diag(np.full(p, np.inf))
+    return LeastSquaresFit(theta, covariance, sigma2, rss, rank, condition)
+
+
+def regressor_noise(partials_alpha: np.ndarray, partials_elevator: np.ndarray,
+                    sigma_alpha: float, sigma_elevator: float) -> np.ndarray:
+    """Σ_u = Σ_i Cov(noise of row i): the part of XᵀX that sensor noise on α, δe adds.
+
+    Row i of X seen with α + e_α, δe + e_δ (white, σ_α, σ_δ) is χ_i + J_α,i e_α + J_δ,i e_δ, so
+    E[XᵀX] = X_trueᵀX_true + Σ_u with Σ_u = σ_α² J_αᵀJ_α + σ_δ² J_δᵀJ_δ (first order).
+    """
+    return (sigma_alpha**2 * (partials_alpha.T @ partials_alpha)
+            + sigma_elevator**2 * (partials_elevator.T @ partials_elevator))
+
+
+@dataclass(frozen=True, eq=False)
+class WhitenedUpdate:
+    """The data update of a window in the coordinates z = L⁻¹(θ − m) of a prior N(m, L Lᵀ).
+
+    F_c = Lᵀ(XᵀX − Σ_u)L/σ² = V diag(λ) Vᵀ: the information of the data, less what sensor
+    noise on the regressors fakes. Direction v_j counts only when λ_j > 0 and
+    λ_j ≥ γ·v_jᵀ(LᵀΣ_uL/σ²)v_j (the excitation is γ times the noise in it); the others
+    are left to the prior, so in steady flight (Remark 2) sensor jitter is not taken for data.
+    """
+
+    vectors: np.ndarray  # (p, k) kept directions
+    values: np.ndarray  # (k,) their information λ
+    all_values: np.ndarray  # (p,) information of every eigen-direction, 0 where dropped
+    all_vectors: np.ndarray  # (p, p)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Cov(z | y) = I − V_k diag(λ/(1+λ)) V_kᵀ  (= (I + F_c)⁻¹ when every direction counts)."""
+        v = self.vectors
+        return np.eye(self.all_vectors.shape[0]) - (v * (self.values / (1.0 + self.values))) @ v.T
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """E[z | y] = V_k diag(1/(1+λ)) V_kᵀ b."""
+        v = self.vectors
+        return v @ ((v.T @ b) / (1.0 + self.values))
+
+
+def whitened_update(xtx: np.ndarray, chol: np.ndarray, noise_var: float,
+                    noise_xtx: np.ndarray | None = None,
+                    excitation_snr: float = 10.0) -> WhitenedUpdate:
+    """Eigen-analysis of the data information in the whitened coordinates of ``chol`` (L)."""
+    p = xtx.shape[0]
+    f = chol.T @ xtx @ chol / noise_var
+    fu = np.zeros((p, p)) if noise_xtx is None else chol.T @ noise_xtx @ chol / noise_var
+    lam, vec = np.linalg.eigh(0.5 * (f - fu + (f - fu).T))
+    fake = np.einsum("ij,ik,kj->j", vec, fu, vec)  # v_jᵀ F_u v_j
+    keep = (lam > 0.0) & (lam >= excitation_snr * fake)
+    all_values = np.where(keep, lam, 0.0)
+    return WhitenedUpdate(vec[:, keep], lam[keep], all_values, vec)
+
+
+def bayesian_least_squares(x: np.ndarray, y: np.ndarray, prior: Prior, noise_var: float,
+                           noise_xtx: np.ndarray | None = None,
+                           excitation_snr: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+    """Posterior mean and covariance of θ with prior N(m, Σ0) and noise variance σ².
+
+    With Σ0 = L Lᵀ (Cholesky), z = L⁻¹(θ − m), F_c from :func:`whitened_update`:
+    θ = m + L E[z|y],  E[z|y] = (I + F_c)⁻¹ b,  b = Lᵀ(Xᵀy − (XᵀX − Σ_u) m)/σ²,
+    P = L Cov(z|y) Lᵀ,  restricted to the directions the data excite (see WhitenedUpdate).
+    With Σ_u = 0 this is the textbook posterior θ = (Σ0⁻¹ + XᵀX/σ²)⁻¹(Σ0⁻¹m + Xᵀy/σ²),
+    P = (Σ0⁻¹ + XᵀX/σ²)⁻¹; with Σ_u it is bias-compensated least squares (errors in α, δe).
+    """
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if x.shape[0] == 0:
+        return prior.mean.copy(), prior.covariance.copy()
+    chol = np.linalg.cholesky(prior.covariance)
+    xtx = x.T @ x
+    corrected = xtx if noise_xtx is None else xtx - noise_xtx
+    update = whitened_update(xtx, chol, noise_var, noise_xtx, excitation_snr)
+    b = chol.T @ (x.T @ y - corrected @ prior.mean) / noise_var
+    theta = prior.mean + chol @ update.solve(b)
+    covariance = chol @ update.covariance @ chol.T
+    return theta, 0.5 * (covariance + covariance.T)
+
+
+def _spd_inverse(a: np.ndarray) -> np.ndarray:
+    """Inverse of a symmetric positive-definite matrix by Cholesky, returned symmetric."""
+    inv_chol = np.linalg.inv(np.linalg.cholesky(a))
+    return inv_chol.T @ inv_chol
+
+
+def chained_prior(previous: Prior, anchor: Prior, memory: float) -> Prior:
+    """The prior of a window from the posterior of an earlier, disjoint window.
+
+    Information form, forgetting towards the anchor (the published or relaxed prior):
+    Λ = λ P_prev⁻¹ + (1 − λ) Σ_a⁻¹,   m = Λ⁻¹ (λ P_prev⁻¹ θ_prev + (1 − λ) Σ_a⁻¹ m_a).
+    λ = ``memory`` ∈ [0, 1): 0 is the anchor alone (the paper's window, regularised); with
+    λ > 0 data of earlier windows count with weight λ, λ², … (about 1/(1 − λ) windows), and in
+    directions no window informs the information stays that of the anchor (no wind-up).
+    Computed in anchor-whitened coordinates (Σ_a = La Laᵀ) for conditioning.
+    """
+    if memory <= 0.0:
+        return anchor
+    la = np.linalg.cholesky(anchor.covariance)
+    la_inv = np.linalg.inv(la)
+    p_prev = la_inv @ previous.covariance @ la_inv.T  # whitened previous posterior
+    d_prev = la_inv @ (previous.mean - anchor.mean)
+    info_prev = _spd_inverse(p_prev)
+    info = memory * info_prev + (1.0 - memory) * np.eye(la.shape[0])
+    cov_w = _spd_inverse(info)
+    mean_w = cov_w @ (memory * info_prev @ d_prev)
+    covariance = la @ cov_w @ la.T
+    return Prior(anchor.mean + la @ mean_w, 0.5 * (covariance + covariance.T))
+
+
+@dataclass(frozen=True)
+class Information:
+    """How much the data of one channel tell, relative to the reference prior."""
+
+    variance_ratio: float  # ρ = tr(W P_ref)/tr(W Σ_ref): envelope variance the data leave
+    min_information: float  # smallest λ of F_c (0 for a direction left to the prior)
+    weakest: np.ndarray  # unit vector (reference-whitened coordinates) of that direction
+    directions: int  # how many of the p directions the data excite
+
+
+def information(x: np.ndarray, noise_var: float, reference_sigma: np.ndarray,
+                envelope_moment: np.ndarray, noise_xtx: np.ndarray | None = None,
+                excitation_snr: float = 10.0) -> Information:
+    """Information measures of a window; ``envelope_moment`` is W = GᵀG/M (p×p).
+
+    ρ = tr(W P_ref)/tr(W Σ_ref), P_ref = D Cov(z|y) D the posterior under the reference
+    prior N(·, D²) (D = diag(reference σ)). ρ does not depend on y, only on the design.
+    """
+    d = np.asarray(reference_sigma, dtype=float)
+    x = np.asarray(x, dtype=float)
+    update = whitened_update(x.T @ x, np.diag(d), noise_var, noise_xtx, excitation_snr)
+    wd = envelope_moment * np.outer(d, d)  # D W D
+    ratio = float(np.trace(wd @ update.covariance) / np.trace(wd))
+    j = int(np.argmin(update.all_values))
+    return Information(ratio, float(update.all_values[j]), update.all_vectors[:, j],
+                       int(update.values.size))
+
+
+# ----------------------------------------------------------------------------------------------
+# The estimate
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ChangeEvent:
+    """A detected change of the vehicle: alarm time, estimated onset, channel, CUSUM value."""
+
+    t_detected: float
+    t_onset: float
+    channel: str
+    statistic: float
+
+
+@dataclass(frozen=True, eq=False)
+class TwinEstimate:
+    """What the twin knows at time t. All mappings are keyed by coefficient name (``values``,
+    ``sigmas``, ``ls_sigmas``) or by channel (the rest)."""
+
+    t: float
+    structure: ModelStructure
+    values: Mapping[str, float]  # posterior mean of each coefficient
+    sigmas: Mapping[str, float]  # posterior standard deviation
+    ls_sigmas: Mapping[str, float]  # data-only standard error √diag(σ²_LS (XᵀX)⁻¹), inf if singular
+    covariances: Mapping[str, np.ndarray]  # posterior covariance per channel (p×p)
+    informative: Mapping[str, bool]
+    reasons: Mapping[str, str]
+    variance_ratio: Mapping[str, float]
+    min_information: Mapping[str, float]
+    condition: Mapping[str, float]
+    noise_sigma: Mapping[str, float]  # √σ̂² used by the fit
+    prior_relaxed: Mapping[str, bool]
+    samples_used: int
+    change_detected: bool  # a change was detected since the previous solve
+    last_change: ChangeEvent | None
+
+    @property
+    def all_informative(self) -> bool:
+        return all(self.informative.values())
+
+    @property
+    def aero(self) -> AeroCoefficients | None:
+        """The estimate as the twelve published coefficients, for the published structure;
+        None for any other structure (use :attr:`values` and :meth:`predict`)."""
+        if not self.structure.is_published():
+            return None
+        return AeroCoefficients(**{n: self.values[n] for n in AeroCoefficients.names()})
+
+    def channel_values(self, channel: str) -> np.ndarray:
+        """Coefficients of one channel in structure order, shape (p,)."""
+        return np.array([self.values[n] for n in self.structure.coefficient_names(channel)])
+
+    def predict_samples(self, samples: Samples) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Predicted (C_L, C_D, C_M) at the samples."""
+        return tuple(self.structure.regressors(c, samples) @ self.channel_values(c)
+                     for c in CHANNELS)
+
+    def predict(self, alpha, elevator, extra: Mapping[str, np.ndarray] | None = None):
+        """Predicted (C_L, C_D, C_M) at α, δe (rad; arrays of any one shape)."""
+        alpha = np.asarray(alpha, dtype=float)
+        elevator = np.broadcast_to(np.asarray(elevator, dtype=float), alpha.shape)
+        shape = alpha.shape
+        extra = {k: np.broadcast_to(np.asarray(v, dtype=float), shape).ravel()
+                 for k, v in (extra or {}).items()}
+        out = self.predict_samples(Samples(alpha.ravel(), elevator.ravel(), extra))
+        return tuple(o.reshape(shape) for o in out)
+
+
+# ----------------------------------------------------------------------------------------------
+# The estimator
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TwinConfig:
+    """Settings of the twin; every value is ours unless the paper gives it.
+
+    * ``window_s``: data window, 1.0 s as in §5 of the paper.
+    * ``prior_relative_sigma``: prior σ of a published coefficient, fraction of |value| (20 %).
+    * ``relax_factor``: prior σ multiplier after a detected change (20 % → 100 %).
+    * ``noise_sigma``: a-priori noise level of each measured coefficient, weighted as
+      ``noise_prior_samples`` samples in σ̂² (the residual decides after a few samples).
+    * ``alpha_noise``, ``elevator_noise``: white noise of the α and δe the twin is given
+      (rad; 0.01° each: our assumption for the estimator's α and the servo's position
+      sensor). Excitation below ``excitation_snr`` (10) times this noise, in information, is
+      not counted (:class:`WhitenedUpdate`). 0 turns the correction off.
+    * ``informative_ratio``: ρ_max; a channel is informative when ρ ≤ ρ_max = 0.02, i.e. the
+      data leave at most 2 % of the reference prior's predictive variance over the envelope
+      (predictive σ ≤ 14 % of the prior's, about 3 % of the coefficient for a 20 % prior).
+    * ``cusum_k``, ``cusum_h``, ``cusum_clip``: change detector (module docstring).
+    * ``holdoff_s``: the detector is disarmed this long after an alarm and after start.
+    * ``memory``: λ of :func:`chained_prior`. The prior of the window ending at t is the
+      posterior of the window that ended at t − ``window_s`` (disjoint data, none used twice),
+      forgetting towards the anchor: data of older windows count λ, λ², … (0.5: about two
+      windows). 0 gives the paper's plain 1 s window, regularised by the anchor alone.
+    """
+
+    window_s: float = 1.0
+    prior_relative_sigma: float = 0.2
+    relax_factor: float = 5.0
+    noise_sigma: Mapping[str, float] = field(
+        default_factory=lambda: {"CL": 1.5e-3, "CD": 1e-4, "CM": 2e-4})
+    noise_prior_samples: float = 10.0
+    alpha_noise: float = math.radians(0.01)
+    elevator_noise: float = math.radians(0.01)
+    excitation_snr: float = 10.0
+    informative_ratio: float = 0.02
+    cusum_k: float = 3.0
+    cusum_h: float = 50.0
+    cusum_clip: float = 6.0
+    holdoff_s: float = 0.25
+    memory: float = 0.5
+    envelope: Envelope = field(default_factory=Envelope)
+
+    def __post_init__(self) -> None:
+        if not self.window_s > 0.0:
+            raise ValueError(f"window_s must be > 0, got {self.window_s}")
+        if not 0.0 <= self.memory < 1.0:
+            raise ValueError(f"memory must be in [0, 1), got {self.memory}")
+        if set(self.noise_sigma) != set(CHANNELS):
+            raise ValueError(f"noise_sigma needs keys {CHANNELS}, got {sorted(self.noise_sigma)}")
+        if self.relax_factor < 1.0:
+            raise ValueError(f"relax_factor must be >= 1, got {self.relax_factor}")
+
+
+class _Buffer:
+    """Growable store of the window's rows: time, and per channel X, ∂X/∂α, ∂X/∂δe and y."""
+
+    def __init__(self, widths: Mapping[str, int], capacity: int = 512) -> None:
+        self.t = np.empty(capacity)
+        self.blocks = {(c, k): np.empty((capacity, w)) for c, w in widths.items()
+                       for k in ("x", "ja", "je")}
+        self.blocks.update({(c, "y"): np.empty((capacity, 1)) for c in widths})
+        self.start = 0
+        self.end = 0
+
+    def __len__(self) -> int:
+        return self.end - self.start
+
+    def append(self, t: np.ndarray, rows: Mapping[tuple[str, str], np.ndarray]) -> None:
+        """Append n rows at times t (n,); ``rows[(channel, kind)]`` has shape (n, width)."""
+        n = t.shape[0]
+        if self.end + n > self.t.size:
+            self._compact(n)
+        self.t[self.end:self.end + n] = t
+        for key, block in self.blocks.items():
+            block[self.end:self.end + n] = rows[key]
+        self.end += n
+
+    def _compact(self, extra: int) -> None:
+        n = len(self)
+        capacity = self.t.size
+        while n + extra > capacity // 2:
+            capacity *= 2
+        s = slice(self.start, self.end)
+        t = np.empty(capacity)
+        t[:n] = self.t[s]
+        self.t = t
+        for key, block in self.blocks.items():
+            new = np.empty((capacity, block.shape[1]))
+            new[:n] = block[s]
+            self.blocks[key] = new
+        self.start, self.end = 0, n
+
+    def drop_until(self, t: float) -> None:
+        """Forget every row with time ≤ t."""
+        times = self.t[self.start:self.end]
+        self.start += int(np.searchsorted(times, t, side="right"))
+
+    def get(self, channel: str, kind: str) -> np.ndarray:
+        block = self.blocks[(channel, kind)][self.start:self.end]
+        return block[:, 0] if kind == "y" else block
+
+
+class DigitalTwin:
+    """Sliding-window Bayesian least-squares twin with change detection.
+
+    Use: ``twin.add(t, samples, cl, cd, cm)`` as data arrive (any rate, one or more samples),
+    ``twin.solve()`` when a model is needed (e.g. 50 Hz), or ``twin.step(...)`` for both.
+    The change detector runs in :meth:`add` against the latest :meth:`solve`.
+
+    Priors: the *reference* is the published prior (it defines the information measure);
+    the *anchor* is what the chain forgets towards (the reference, or after a detected change
+    the relaxed prior N(θ before the change, (relax_factor·σ_ref)²)); the prior *in force* is
+    :func:`chained_prior` of the posterior one window earlier and the anchor.
+    """
+
+    def __init__(self, structure: ModelStructure | None = None,
+                 published: AeroCoefficients | None = None,
+                 config: TwinConfig | None = None) -> None:
+        self.structure = ModelStructure.published() if structure is None else structure
+        self.config = TwinConfig() if config is None else config
+        self._reference = prior_for(self.structure, published, self.config.prior_relative_sigma)
+        self._anchor = dict(self._reference)
+        self._prior = dict(self._reference)
+        self._relaxed = False
+        env = self.config.envelope.samples(self.structure.signals())
+        self._moment = {}
+        for c in CHANNELS:
+            g = self.structure.regressors(c, env)
+            self._moment[c] = g.T @ g / g.shape[0]
+        self._buffer = _Buffer({c: len(self.structure.terms(c)) for c in CHANNELS})
+        self._noise_var = {c: self.config.noise_sigma[c] ** 2 for c in CHANNELS}
+        # The latest solve, used by the change detector.
+        self._theta = {c: self._prior[c].mean.copy() for c in CHANNELS}
+        self._cov = {c: self._prior[c].covariance.copy() for c in CHANNELS}
+        self._cusum = {c: 0.0 for c in CHANNELS}
+        self._last_zero = {c: -math.inf for c in CHANNELS}
+        self._armed_at: float | None = None
+        self._t_last: float = -math.inf
+        self._changes: list[ChangeEvent] = []
+        self._unreported = False
+        self._candidates: list[tuple[float, dict[str, Prior]]] = []
+        self._estimate: TwinEstimate | None = None
+
+    # --- data in -----------------------------------------------------------------------------
+
+    @property
+    def changes(self) -> tuple[ChangeEvent, ...]:
+        """Every change detected so far."""
+        return tuple(self._changes)
+
+    @property
+    def estimate(self) -> TwinEstimate | None:
+        """The latest :meth:`solve` result (None before the first)."""
+        return self._estimate
+
+    def prior(self, channel: str) -> Prior:
+        """The prior in force for a channel (what :meth:`solve` combines with the window)."""
+        return self._prior[channel]
+
+    def __len__(self) -> int:
+        """Samples now in the window."""
+        return len(self._buffer)
+
+    def add(self, t, samples: Samples, cl, cd, cm) -> tuple[ChangeEvent, ...]:
+        """Add n samples at times t (s, shape (n,) or scalar, non-decreasing) with measured
+        C_L, C_D, C_M. Runs the change detector on each; returns the changes it found."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        n = len(samples)
+        if t.shape != (n,):
+            raise ValueError(f"t has shape {t.shape}, samples have {n}")
+        if n == 0:
+            return ()
+        if np.any(np.diff(t) < 0.0) or t[0] < self._t_last:
+            raise ValueError("sample times must not decrease")
+        rows = {}
+        for c, v in zip(CHANNELS, (cl, cd, cm), strict=True):
+            rows[(c, "x")] = self.structure.regressors(c, samples)
+            rows[(c, "ja")], rows[(c, "je")] = self.structure.regressor_partials(c, samples)
+            rows[(c, "y")] = np.broadcast_to(np.atleast_1d(np.asarray(v, dtype=float)),
+                                             (n,)).reshape(n, 1)
+        if self._armed_at is None:
+            self._armed_at = float(t[0]) + self.config.holdoff_s
+            self._last_zero = {c: float(t[0]) for c in CHANNELS}
+        found = []
+        first = 0
+        for i in range(n):
+            ti = float(t[i])
+            if ti < self._armed_at:
+                continue
+            event = self._detect(ti, {key: r[i] for key, r in rows.items()})
+            if event is not None:
+                # Rows before i are pre-change or carry the change; keep them until the onset
+                # cut: append them, then forget up to the onset.
+                self._buffer.append(t[first:i], {k: r[first:i] for k, r in rows.items()})
+                first = i
+                found.append(event)
+                self._on_change(event)
+        self._buffer.append(t[first:], {k: r[first:] for k, r in rows.items()})
+        self._t_last = float(t[-1])
+        self._buffer.drop_until(self._t_last - self.config.window_s)
+        return tuple(found)
+
+    def _detect(self, t: float, row: Mapping[tuple[str, str], np.ndarray]) -> ChangeEvent | None:
+        """One CUSUM step per channel; returns an event for the first channel that alarms."""
+        cfg = self.config
+        event = None
+        for c in CHANNELS:
+            x, theta = row[(c, "x")], self._theta[c]
+            # z = (y − χᵀθ)/√(σ̂² + χᵀPχ + (θᵀJ_α)²σ_α² + (θᵀJ_δ)²σ_δ²)
+            var = (self._noise_var[c] + float(x @ self._cov[c] @ x)
+                   + (float(row[(c, "ja")] @ theta) * cfg.alpha_noise) ** 2
+                   + (float(row[(c, "je")] @ theta) * cfg.elevator_noise) ** 2)
+            z2 = (float(row[(c, "y")][0]) - float(x @ theta)) ** 2 / var
+            # g ← max(0, g + min(z², c²) − 1 − k)
+            g = max(0.0, self._cusum[c] + min(z2, cfg.cusum_clip**2) - 1.0 - cfg.cusum_k)
+            if g == 0.0:
+                self._last_zero[c] = t
+            self._cusum[c] = g
+            if g > cfg.cusum_h and event is None:
+                event = ChangeEvent(t, self._last_zero[c], c, g)
+        return event
+
+    def _on_change(self, event: ChangeEvent) -> None:
+        """Forget the pre-change data, relax the prior around the latest estimate, re-arm later."""
+        cfg = self.config
+        self._changes.append(event)
+        self._unreported = True
+        self._buffer.drop_until(event.t_onset)
+        self._relaxed = True
+        for c in CHANNELS:
+            # N(θ before the change, (relax_factor · σ_ref)²): centred on what we knew, wide.
+            self._anchor[c] = Prior.independent(self._theta[c],
+                                                cfg.relax_factor * self._reference[c].sigma)
+            self._prior[c] = self._anchor[c]
+            self._noise_var[c] = cfg.noise_sigma[c] ** 2
+            self._cusum[c] = 0.0
+            self._last_zero[c] = event.t_detected
+        self._candidates.clear()
+        self._armed_at = event.t_detected + cfg.holdoff_s
+
+    # --- estimate out ------------------------------------------------------------------------
+
+    def solve(self, t: float | None = None) -> TwinEstimate:
+        """Fit every channel on the current window and return the estimate at time t
+        (default: the time of the latest sample)."""
+        cfg = self.config
+        t = self._t_last if t is None else float(t)
+        self._activate_candidate()
+        values, sigmas, ls_sigmas, covs = {}, {}, {}, {}
+        informative, reasons, ratios, infos, conds, noise = {}, {}, {}, {}, {}, {}
+        n = len(self._buffer)
+        for c in CHANNELS:
+            names = self.structure.coefficient_names(c)
+            x, y = self._buffer.get(c, "x"), self._buffer.get(c, "y")
+            p = x.shape[1]
+            noise_xtx = regressor_noise(self._buffer.get(c, "ja"), self._buffer.get(c, "je"),
+                                        cfg.alpha_noise, cfg.elevator_noise)
+            ls = least_squares(x, y)
+            # σ̂² = (ν0 σ0² + RSS_LS)/(ν0 + N − rank)
+            nu0 = cfg.noise_prior_samples
+            noise_var = ((nu0 * cfg.noise_sigma[c] ** 2 + ls.rss)
+                         / (nu0 + max(n - ls.rank, 0)))
+            theta, cov = bayesian_least_squares(x, y, self._prior[c], noise_var, noise_xtx,
+                                                cfg.excitation_snr)
+            info = information(x, noise_var, self._reference[c].sigma, self._moment[c],
+                               noise_xtx, cfg.excitation_snr)
+            ok = n > 0 and info.variance_ratio <= cfg.informative_ratio
+            self._noise_var[c], self._theta[c], self._cov[c] = noise_var, theta, cov
+            sd = np.sqrt(np.diag(cov))
+            ls_sd = ls.sigmas if n > p else np.full(p, np.inf)
+            for j, name in enumerate(names):
+                values[name] = float(theta[j])
+                sigmas[name] = float(sd[j])
+                ls_sigmas[name] = float(ls_sd[j])
+            covs[c] = cov
+            informative[c] = ok
+            reasons[c] = self._reason(c, n, p, info, ok)
+            ratios[c] = info.variance_ratio
+            infos[c] = info.min_information
+            conds[c] = ls.condition
+            noise[c] = math.sqrt(noise_var)
+        fresh = not self._candidates or self._candidates[-1][0] < self._t_last
+        if cfg.memory > 0.0 and n > 0 and fresh:
+            self._candidates.append((self._t_last, {c: Prior(self._theta[c], self._cov[c])
+                                                    for c in CHANNELS}))
+        last = self._changes[-1] if self._changes else None
+        self._estimate = TwinEstimate(
+            t=t, structure=self.structure, values=values, sigmas=sigmas, ls_sigmas=ls_sigmas,
+            covariances=covs, informative=informative, reasons=reasons, variance_ratio=ratios,
+            min_information=infos, condition=conds, noise_sigma=noise,
+            prior_relaxed={c: self._relaxed for c in CHANNELS}, samples_used=n,
+            change_detected=self._unreported, last_change=last)
+        self._unreported = False
+        return self._estimate
+
+    def step(self, t, samples: Samples, cl, cd, cm) -> TwinEstimate:
+        """:meth:`add` then :meth:`solve`."""
+        self.add(t, samples, cl, cd, cm)
+        return self.solve()
+
+    def _activate_candidate(self) -> None:
+        """Chain: the prior in force becomes :func:`chained_prior` of the newest posterior whose
+        window has wholly left the current one (solved at or before t_last − window_s)."""
+        horizon = self._t_last - self.config.window_s
+        ready = [k for k, (tc, _) in enumerate(self._candidates) if tc <= horizon]
+        if not ready:
+            return
+        _, posteriors = self._candidates[ready[-1]]
+        del self._candidates[:ready[-1] + 1]
+        for c in CHANNELS:
+            self._prior[c] = chained_prior(posteriors[c], self._anchor[c], self.config.memory)
+
+    def _reason(self, c: str, n: int, p: int, info: Information, ok: bool) -> str:
+        rho_max = self.config.informative_ratio
+        if n == 0:
+            return "not informative: no samples in the window (estimate = prior)"
+        head = (f"envelope variance ratio {info.variance_ratio:.3g} "
+                f"{'<=' if ok else '>'} {rho_max:g}")
+        if ok:
+            return f"informative: {head}"
+        names = [t.name for t in self.structure.terms(c)]
+        order = np.argsort(-np.abs(info.weakest))[:2]
+        direction = ", ".join(f"{names[j]} ({info.weakest[j]:+.2f})" for j in order)
+        tail = f"; only {n} samples for {p} terms" if n < p else ""
+        return (f"not informative: {head}; the data excite {info.directions} of {p} "
+                f"directions; weakest ~ {direction} (information {info.min_information:.3g})"
+                f"{tail}")
+
+
+__all__ = [
+    "CHANNELS", "VOCABULARY", "ChangeEvent", "DigitalTwin", "Envelope", "Information",
+    "LeastSquaresFit", "ModelStructure", "Prior", "Samples", "Term", "TermSpec", "TwinConfig",
+    "TwinEstimate", "WhitenedUpdate", "bayesian_least_squares", "chained_prior", "information",
+    "least_squares", "prior_for", "regressor_noise", "whitened_update",
+]
