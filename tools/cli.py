@@ -60,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("plant", help="run the plant emulator over UDP (see docs/protocol.md)")
     p.set_defaults(func=lambda a: _delegate("hil.plant_process", a))
 
+    p = sub.add_parser("ground", help="ground station: tlog, live status, signed fault injection")
+    p.set_defaults(func=lambda a: _delegate("ground.station", a))
+
     p = sub.add_parser("demo", help="fly the paper's scenario in the plant alone and summarise")
     p.set_defaults(func=lambda a: _delegate("tools.demo", a))
     return parser
@@ -74,8 +77,8 @@ def _delegate(module: str, args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser()
-    # plant/demo take their own options: hand everything after the subcommand to them
-    if argv and argv[0] in ("plant", "demo"):
+    # plant/ground/demo take their own options: hand everything after the subcommand to them
+    if argv and argv[0] in ("plant", "ground", "demo"):
         args = parser.parse_args(argv[:1])
         args.rest = argv[1:]
     else:

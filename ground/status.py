@@ -1,0 +1,274 @@
+"""What the ground station knows, and the text of its live status. No sockets, no clock.
+
+:class:`StationStatus` is fed every message the station reads or sends (with the wall-clock
+time, from the caller) and renders a compact status block or one line:
+
+* simulation time, altitude and speed from the plant's truth stream (command link), and
+  from the flight computer's ODOMETRY on the telemetry link once it sends one (the content
+  of that link is still to be defined, docs/protocol.md §7), each against the commanded
+  altitude and speed when a mission (scenario) is known;
+* the faults in force as the plant's answers acknowledged them, and the airframe factor
+  the truth shows;
+* link health per link: packets received, sent, lost (gaps in the MAVLink sequence
+  numbers), and rejected (the endpoint's :class:`hil.link.LinkCounters`: damaged or foreign
+  packets and, on a signed link, packets refused by signing);
+* the plant's own counters (its NAMED_VALUE_INT, docs/protocol.md §8) and its last text.
+
+Sequence gaps: each sender's endpoint numbers its packets 0…255 on one counter per link
+(the plant's components 25 and 26 share one), so gaps are counted per (link, system id),
+modulo 256. A gap is a lost packet or one the sender addressed elsewhere (the plant's
+answers to other senders, or its stream while another ground process held the link).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ground.fault_commands import AcknowledgedFaults
+from hil import wire
+from hil.measurements import TruthSample
+from hil.mission import reference_commands
+from hil.parameters import nominal
+
+LINKS = ("command", "telemetry")
+
+
+class SequenceTracker:
+    """Lost packets inferred from MAVLink sequence numbers, per stream key."""
+
+    def __init__(self) -> None:
+        self._last: dict[object, int] = {}
+        self.duplicates = 0
+
+    def observe(self, key: object, seq: int) -> int:
+        """Record packet ``seq`` of stream ``key``; returns how many packets were skipped."""
+        last = self._last.get(key)
+        self._last[key] = seq
+        if last is None:
+            return 0
+        if seq == last:
+            self.duplicates += 1
+            return 0
+        return (seq - last - 1) % 256
+
+
+@dataclass
+class LinkStatistics:
+    """Counts of one link as the station saw it."""
+
+    received: int = 0  # accepted by the endpoint
+    refused: int = 0  # refused by signing, logged and counted, never used as input
+    sent: int = 0
+    lost: int = 0  # sequence gaps
+    last_received_s: float | None = None
+    by_type: Counter = field(default_factory=Counter)
+
+    def as_dict(self) -> dict:
+        return {"received": self.received, "refused": self.refused, "sent": self.sent,
+                "lost": self.lost, "by_type": dict(self.by_type)}
+
+
+@dataclass
+class OnboardView:
+    """What the flight computer's telemetry said last."""
+
+    heartbeat_s: float | None = None
+    altitude_ft: float | None = None  # from ODOMETRY, if it sends one
+    speed_fps: float | None = None
+    t_us: int | None = None
+    values: dict[str, float] = field(default_factory=dict)  # NAMED_VALUE_FLOAT / _INT
+
+
+class StationStatus:
+    """The ground station's picture of the flight, updated message by message.
+
+    ``mission`` (a :class:`hil.mission.Mission` or a scenario) gives the commanded altitude
+    and speed at each simulation time; None when unknown.
+    """
+
+    def __init__(self, mission=None):
+        self.mission = mission
+        self.links = {name: LinkStatistics() for name in LINKS}
+        self.sequences = SequenceTracker()
+        self.truth: TruthSample | None = None
+        self.truth_s: float | None = None
+        self.bad_truth = 0
+        self.plant_heartbeat_s: float | None = None
+        self.plant_counters: dict[str, int] = {}
+        self.plant_text: str | None = None
+        self.onboard = OnboardView()
+        self.faults = AcknowledgedFaults()
+        self.notes: list[str] = []
+        self._nominal_aero = nominal().aero.as_array()
+
+    # ------------------------------------------------------------------ input
+    def on_sent(self, link: str, msg) -> None:
+        self.links[link].sent += 1
+
+    def on_received(self, link: str, msg, now_s: float, accepted: bool = True) -> None:
+        """One message read on ``link``. ``accepted`` False: refused by signing (counted and
+        its sequence number followed, its content not used)."""
+        stats = self.links[link]
+        kind = msg.get_type()
+        stats.by_type[kind] += 1
+        stats.last_received_s = now_s
+        if accepted:
+            stats.received += 1
+        else:
+            stats.refused += 1
+        stats.lost += self.sequences.observe((link, msg.get_srcSystem()), msg.get_seq())
+        if not accepted:
+            return
+        if link == "command":
+            self._on_plant(msg, kind, now_s)
+        else:
+            self._on_onboard(msg, kind, now_s)
+
+    def _on_plant(self, msg, kind: str, now_s: float) -> None:
+        if kind == "DEBUG_FLOAT_ARRAY":
+            try:
+                self.truth = wire.decode_truth(msg)
+            except wire.WireError:
+                self.bad_truth += 1
+                return
+            self.truth_s = now_s
+        elif kind == "HEARTBEAT":
+            self.plant_heartbeat_s = now_s
+        elif kind == "NAMED_VALUE_INT":
+            name, value = wire.decode_named_value(msg)
+            self.plant_counters[name] = value
+        elif kind == "STATUSTEXT":
+            self.plant_text = msg.text
+
+    def _on_onboard(self, msg, kind: str, now_s: float) -> None:
+        view = self.onboard
+        if kind == "HEARTBEAT":
+            view.heartbeat_s = now_s
+        elif kind == "ODOMETRY":
+            try:
+                nav = wire.decode_odometry(msg)
+            except wire.WireError:
+                return
+            view.altitude_ft = float(-nav.position_ned[2])
+            view.speed_fps = float(math.hypot(nav.velocity_ned[0], nav.velocity_ned[2]))
+            view.t_us = nav.t_us
+        elif kind in ("NAMED_VALUE_FLOAT", "NAMED_VALUE_INT"):
+            name, value = wire.decode_named_value(msg)
+            view.values[name] = value
+
+    def on_fault_accepted(self, command: wire.FaultCommand) -> None:
+        self.faults = self.faults.apply(command)
+
+    # ------------------------------------------------------------------ derived values
+    @property
+    def sim_time_s(self) -> float | None:
+        return None if self.truth is None else self.truth.t_us / 1e6
+
+    def commands_at(self, t_s: float | None) -> tuple[float, float] | None:
+        """(commanded altitude ft, commanded speed ft/s) at ``t_s``, if a mission is known."""
+        if self.mission is None or t_s is None:
+            return None
+        ref = reference_commands(self.mission, t_s)
+        return float(ref.altitude_ft), float(ref.speed_fps)
+
+    @property
+    def aero_factor(self) -> float | None:
+        """The factor the truth's aerodynamic coefficients carry against the published
+        ones, when they all carry the same (airframe damage); NaN when they differ."""
+        if self.truth is None:
+            return None
+        ratios = np.asarray(self.truth.aero) / self._nominal_aero
+        if np.allclose(ratios, ratios[0], rtol=1e-5):
+            return float(ratios[0])
+        return math.nan
+
+    # ------------------------------------------------------------------ text
+    def _vehicle_text(self, altitude_ft, speed_fps, t_s) -> str:
+        commands = self.commands_at(t_s)
+        if commands is None:
+            return f"h {altitude_ft:10.1f} ft  V {speed_fps:8.2f} ft/s"
+        h_cmd, v_cmd = commands
+        return (f"h {altitude_ft:10.1f} ft (cmd {h_cmd:.1f}, err {altitude_ft - h_cmd:+.1f})  "
+                f"V {speed_fps:8.2f} ft/s (cmd {v_cmd:.2f}, err {speed_fps - v_cmd:+.2f})")
+
+    def _link_text(self, name: str, counters) -> str:
+        s = self.links[name]
+        text = f"{name} rx {s.received}"
+        if s.refused:
+            text += f" (refused {s.refused})"
+        text += f" tx {s.sent} lost {s.lost}"
+        if counters is not None:
+            text += f" rejected {counters.dropped}"
+            if counters.signing_rejected:
+                text += f"+{counters.signing_rejected} by signing"
+        return text
+
+    @staticmethod
+    def _age(now_s: float, then_s: float | None) -> str:
+        return "never" if then_s is None else f"{now_s - then_s:.1f} s ago"
+
+    def render_block(self, now_s: float, link_counters: dict | None = None,
+                     upcoming: list | None = None) -> list[str]:
+        """The status as a few lines. ``link_counters``: link name → LinkCounters;
+        ``upcoming``: scheduled injections not yet sent."""
+        link_counters = link_counters or {}
+        lines = []
+        t_s = self.sim_time_s
+        sim = "sim t     -    " if t_s is None else f"sim t {t_s:9.3f} s"
+        plant = self._age(now_s, self.links["command"].last_received_s)
+        onboard = self._age(now_s, self.links["telemetry"].last_received_s)
+        lines.append(f"{sim} | plant heard {plant} | onboard heard {onboard}")
+        if self.truth is not None:
+            factor = self.aero_factor
+            aero = ("aero ≠ published" if factor is not None and math.isnan(factor)
+                    else f"aero ×{factor:.3f}")
+            vehicle = self._vehicle_text(self.truth.state[0], self.truth.state[1], t_s)
+            lines.append(f"truth    {vehicle}  {aero}")
+        else:
+            lines.append("truth    (no truth stream yet)")
+        ob = self.onboard
+        if ob.altitude_ft is not None:
+            vehicle = self._vehicle_text(ob.altitude_ft, ob.speed_fps, ob.t_us / 1e6)
+            lines.append(f"onboard  {vehicle}")
+        faults = ", ".join(self.faults.active) or "none acknowledged"
+        line = f"faults   {faults}"
+        if upcoming:
+            nxt = upcoming[0]
+            line += f" | next: {nxt.label} at {nxt.time_us / 1e6:.3f} s"
+        lines.append(line)
+        lines.append("links    " + " | ".join(self._link_text(n, link_counters.get(n))
+                                              for n in LINKS))
+        if self.plant_counters:
+            lines.append("plant    " + " ".join(f"{k} {v}" for k, v in self.plant_counters.items()))
+        if self.plant_text:
+            lines.append(f"text     {self.plant_text}")
+        return lines
+
+    def render_line(self, now_s: float, link_counters: dict | None = None) -> str:
+        """The status as one line (for logs and non-terminal output)."""
+        link_counters = link_counters or {}
+        parts = []
+        t_s = self.sim_time_s
+        parts.append("t=-" if t_s is None else f"t={t_s:.3f}s")
+        if self.truth is not None:
+            h, v = float(self.truth.state[0]), float(self.truth.state[1])
+            commands = self.commands_at(t_s)
+            if commands is None:
+                parts.append(f"h={h:.1f}ft V={v:.2f}ft/s")
+            else:
+                parts.append(f"h={h:.1f}ft({h - commands[0]:+.1f}) "
+                             f"V={v:.2f}ft/s({v - commands[1]:+.2f})")
+        parts.append(f"faults=[{', '.join(self.faults.active)}]")
+        for name in LINKS:
+            s, c = self.links[name], link_counters.get(name)
+            rejected = 0 if c is None else c.dropped + c.signing_rejected
+            parts.append(f"{name[:3]} rx={s.received} lost={s.lost} rej={rejected}")
+        if self.plant_counters:
+            keys = ("cmd_ok", "cmd_deny", "sig_rej", "ls_miss")
+            parts.append(" ".join(f"{k}={self.plant_counters[k]}" for k in keys
+                                  if k in self.plant_counters))
+        return " ".join(parts)

@@ -1,0 +1,260 @@
+"""The ground station's telemetry log (``.tlog``): writer and reader. No sockets.
+
+Why our own writer (DESIGN §3): pymavlink's ``setup_logfile()`` writes an empty file on UDP
+links. The format is the one every MAVLink tool reads (QGroundControl, Mission Planner,
+MAVProxy, pymavlink's ``mavlogdump.py``), docs/protocol.md §11. The file is a plain sequence
+of records, nothing before the first and nothing between them::
+
+    uint64, big-endian   wall-clock time the packet was read or sent, µs since the Unix epoch
+    bytes                one MAVLink packet exactly as on the wire (MAVLink 2: header,
+                         payload, CRC and, when signed, the 13-byte signature block)
+
+One record per packet, in both directions (a datagram of several packets gives several
+records). A packet's own ``time_usec`` fields carry simulation time; the record's timestamp
+is the wall clock.
+
+Durability: every record is handed to the operating system with one ``write`` as soon as it
+is logged (the file is unbuffered), so a killed process loses at most the record it was
+writing. :func:`read_tlog` ignores such a cut final record; :class:`TelemetryLog` opened on an
+existing file appends after its last complete record (cutting a partial one off) and refuses
+a file that is not a tlog.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from hil import wire
+from hil.wire import mavlink
+
+#: Length of the timestamp that starts every record.
+TIMESTAMP_LEN = 8
+_TIMESTAMP = struct.Struct(">Q")
+_V2_HEADER_LEN = mavlink.HEADER_LEN_V2  # magic included (10)
+_V1_HEADER_LEN = mavlink.HEADER_LEN_V1  # magic included (6)
+_CRC_LEN = 2
+_SIGNATURE_BLOCK_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+_IFLAG_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
+_UINT64_LIMIT = 2**64
+
+
+class TlogError(ValueError):
+    """A file, or a record, that is not a valid tlog."""
+
+
+def wall_clock_us() -> int:
+    """Now, in µs since the Unix epoch (the timestamp of a tlog record)."""
+    return time.time_ns() // 1000
+
+
+def packet_length(data: bytes | bytearray, offset: int = 0) -> int | None:
+    """Total length of the MAVLink packet that starts at ``data[offset]``.
+
+    None when ``data`` ends before the packet's header does (a cut packet). Raises
+    :class:`TlogError` when the bytes there do not start a MAVLink 1 or 2 packet.
+    """
+    if offset >= len(data):
+        return None
+    magic = data[offset]
+    if magic == mavlink.PROTOCOL_MARKER_V2:
+        if len(data) - offset < 3:
+            return None
+        flags = data[offset + 2]
+        if flags & ~_IFLAG_SIGNED:
+            raise TlogError(f"unknown MAVLink 2 incompat flags {flags:#04x}")
+        signature = _SIGNATURE_BLOCK_LEN if flags & _IFLAG_SIGNED else 0
+        return _V2_HEADER_LEN + data[offset + 1] + _CRC_LEN + signature
+    if magic == mavlink.PROTOCOL_MARKER_V1:
+        if len(data) - offset < 2:
+            return None
+        return _V1_HEADER_LEN + data[offset + 1] + _CRC_LEN
+    raise TlogError(f"byte {magic:#04x} does not start a MAVLink packet")
+
+
+def _packet_bytes(packet) -> bytes:
+    """The raw bytes of a message (``get_msgbuf()``) or of one packet given as bytes."""
+    if isinstance(packet, bytes | bytearray | memoryview):
+        raw = bytes(packet)
+    else:
+        buffer = packet.get_msgbuf() if hasattr(packet, "get_msgbuf") else None
+        if not buffer:
+            raise TlogError(f"{packet!r} has no packed bytes: log a message after it was "
+                            "packed (sent) or decoded (received)")
+        raw = bytes(buffer)
+    length = packet_length(raw)
+    if length is None or length != len(raw):
+        raise TlogError(f"a record holds exactly one MAVLink packet; got {len(raw)} bytes "
+                        f"for a packet of {length} bytes")
+    return raw
+
+
+def encode_record(packet, timestamp_us: int) -> bytes:
+    """One tlog record: 8-byte big-endian ``timestamp_us``, then the packet's raw bytes.
+
+    ``packet`` is a pymavlink message that has been packed or decoded (its ``get_msgbuf()``
+    is what went over the wire) or the bytes of exactly one packet.
+    """
+    if isinstance(timestamp_us, bool) or not isinstance(timestamp_us, int):
+        raise TypeError(f"timestamp_us must be an integer number of µs, got {timestamp_us!r}")
+    if not 0 <= timestamp_us < _UINT64_LIMIT:
+        raise TlogError(f"timestamp {timestamp_us} µs does not fit uint64")
+    return _TIMESTAMP.pack(timestamp_us) + _packet_bytes(packet)
+
+
+# --------------------------------------------------------------------------- reading
+
+
+@dataclass(frozen=True)
+class TlogScan:
+    """What a tlog holds: its complete records and how it ends.
+
+    ``records``: (timestamp µs, message) pairs in file order. ``valid_bytes``: length of the
+    prefix made of complete records. ``tail``: ``"none"`` (the file ends on a record
+    boundary), ``"cut"`` (a final record was cut short: a killed writer).
+    """
+
+    records: list[tuple[int, mavlink.MAVLink_message]]
+    valid_bytes: int
+    tail: str
+
+
+def _decoder() -> mavlink.MAVLink:
+    # No key: pymavlink then neither checks nor refuses signatures, so signed packets read.
+    return wire.new_mavlink(wire.GROUND)
+
+
+def scan_tlog_bytes(data: bytes, source: str = "<bytes>") -> TlogScan:
+    """Parse tlog bytes; raises :class:`TlogError` (naming the offset) on a bad record.
+
+    A record cut short at the end of the data is reported in ``tail``, not raised: it is
+    what a writer killed in the middle of a record leaves.
+    """
+    decoder = _decoder()
+    records: list[tuple[int, mavlink.MAVLink_message]] = []
+    offset = 0
+    size = len(data)
+    while offset < size:
+        if size - offset < TIMESTAMP_LEN:
+            return TlogScan(records, offset, "cut")
+        (timestamp_us,) = _TIMESTAMP.unpack_from(data, offset)
+        start = offset + TIMESTAMP_LEN
+        try:
+            length = packet_length(data, start)
+        except TlogError as exc:
+            raise TlogError(f"{source}: record at byte {offset}: {exc}") from None
+        if length is None or start + length > size:
+            return TlogScan(records, offset, "cut")
+        packet = bytearray(data[start : start + length])
+        try:
+            msg = decoder.decode(packet)
+        except Exception as exc:  # MAVError: bad CRC, unknown id, bad payload
+            raise TlogError(f"{source}: record at byte {offset}: {exc}") from None
+        msg._timestamp = timestamp_us * 1e-6  # as pymavlink's own tlog reader sets it
+        records.append((timestamp_us, msg))
+        offset = start + length
+    return TlogScan(records, offset, "none")
+
+
+def scan_tlog(path: str | os.PathLike) -> TlogScan:
+    """:func:`scan_tlog_bytes` of the file at ``path``."""
+    return scan_tlog_bytes(Path(path).read_bytes(), source=str(path))
+
+
+def read_tlog(path: str | os.PathLike) -> list[tuple[int, mavlink.MAVLink_message]]:
+    """Every record of a tlog as (timestamp in µs since the Unix epoch, message).
+
+    Messages are decoded by pymavlink's MAVLink 2 ``common`` parser; signed packets are read
+    (their signature is not checked: the reader has no key), and ``msg.get_msgbuf()`` gives
+    back the exact bytes of the record. ``msg._timestamp`` is the timestamp in seconds, as
+    ``mavutil`` sets it. A final record cut short (a killed writer) is left out; any other
+    damage raises :class:`TlogError`.
+    """
+    return scan_tlog(path).records
+
+
+def iter_messages(path: str | os.PathLike, types: set[str] | None = None
+                  ) -> Iterator[tuple[int, mavlink.MAVLink_message]]:
+    """The records of :func:`read_tlog` whose message type is in ``types`` (all if None)."""
+    for timestamp_us, msg in read_tlog(path):
+        if types is None or msg.get_type() in types:
+            yield timestamp_us, msg
+
+
+# --------------------------------------------------------------------------- writing
+
+
+class TelemetryLog:
+    """Append-only tlog writer; every record reaches the OS as soon as it is written.
+
+    ``TelemetryLog(path)`` opens (creating the file, or appending to an existing tlog after
+    its last complete record); use it as a context manager or call :meth:`close`.
+    An existing file that is not a tlog raises :class:`TlogError` and is left untouched.
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.records = 0  # records written by this object
+        self.bytes_written = 0
+        self._fh = None
+        self.open()
+
+    def open(self) -> None:
+        """Open for appending (idempotent). A cut final record left by a killed writer is
+        cut off first, so that the new records stay aligned."""
+        if self._fh is not None:
+            return
+        fh = open(self.path, "a+b", buffering=0)  # closed in close()
+        try:
+            fh.seek(0)
+            existing = fh.read()
+            if existing:
+                scan = scan_tlog_bytes(existing, source=str(self.path))
+                if scan.tail == "cut":
+                    fh.truncate(scan.valid_bytes)
+            fh.seek(0, os.SEEK_END)
+        except BaseException:
+            fh.close()
+            raise
+        self._fh = fh
+
+    @property
+    def closed(self) -> bool:
+        return self._fh is None
+
+    def write(self, packet, timestamp_us: int | None = None) -> None:
+        """Log one packet (a packed or decoded message, or one packet's bytes).
+
+        ``timestamp_us``: µs since the Unix epoch; None means now (:func:`wall_clock_us`).
+        """
+        if self._fh is None:
+            raise ValueError(f"tlog {self.path} is closed")
+        record = encode_record(packet, wall_clock_us() if timestamp_us is None else timestamp_us)
+        view = memoryview(record)
+        while view:  # an unbuffered write may be partial
+            written = self._fh.write(view)
+            view = view[written:]
+        self.records += 1
+        self.bytes_written += len(record)
+
+    def write_many(self, packets, timestamp_us: int | None = None) -> None:
+        """Log several packets with one timestamp (one datagram's packets)."""
+        stamp = wall_clock_us() if timestamp_us is None else timestamp_us
+        for packet in packets:
+            self.write(packet, stamp)
+
+    def close(self) -> None:
+        """Close the file (idempotent)."""
+        if self._fh is not None:
+            fh, self._fh = self._fh, None
+            fh.close()
+
+    def __enter__(self) -> TelemetryLog:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
