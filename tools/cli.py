@@ -65,7 +65,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="fly the paper's scenario in the plant alone and summarise")
     p.set_defaults(func=lambda a: _delegate("tools.demo", a))
+
+    p = sub.add_parser("sim", help="plant + flight computer in one process, JSON summary")
+    p.set_defaults(func=lambda a: _delegate("tools.sim", a))
     return parser
+
+
+#: Subcommands that parse their own options (everything after the name is theirs).
+DELEGATED = ("plant", "ground", "demo", "sim")
 
 
 def _delegate(module: str, args: argparse.Namespace) -> int:
@@ -78,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser()
     # plant/ground/demo take their own options: hand everything after the subcommand to them
-    if argv and argv[0] in ("plant", "ground", "demo"):
+    if argv and argv[0] in DELEGATED:
         args = parser.parse_args(argv[:1])
         args.rest = argv[1:]
     else:

@@ -1,0 +1,1098 @@
+"""Onboard state estimator: multi-rate sensor fusion with innovation gating (filterpy).
+
+The flight computer receives :class:`hil.measurements.SensorFrame` objects (IMU every 4 ms
+frame, air data and navigation at 50 Hz, actuator positions at 250 Hz; a stream that is not
+due is ``None``, a missing channel is NaN) and needs, with covariances, the states of the
+twin (§3.1 of Zhang et al. 2024: α, h, V, Q̇, the specific force) and of the MPSP controller
+(h, V, α, θ, Q). Internal units: ft, slug, s, lbf, rad.
+
+Filter choice: three decoupled **linear** Kalman filters on kinematic models, run with
+filterpy's ``predict``/``update`` functions (Joseph-form update), predicted on every frame
+with dt taken from the frame time stamps:
+
+* **pitch filter** x = [θ, Q, Q̇, b_q] (white-jerk triple integrator plus a random-walk gyro
+  bias), measured by the gyro q (250 Hz: Q + b_q), the navigation pitch θ and the navigation
+  pitch rate Q (50 Hz, the latter bias-free, which makes b_q observable);
+* **specific-force filter** x = [f_x, f_y, f_z, ḟ_x, ḟ_y, ḟ_z] (white-jerk double integrator
+  per body axis), measured by the accelerometer;
+* **flight-path filter** x = [h, ḣ, v_N, b_fx, b_fz], driven by the NED acceleration that the
+  (smoothed) specific force and θ give, a = R(θ)·(f − b_f) + g, an inertial-navigation style
+  complementary filter, and measured by the navigation position (h = −z) and velocity
+  (ḣ = −v_D, v_N) and by the air data (pressure altitude; airspeed from pitot/static/T).
+  Then V = |(v_N, ḣ)|, γ = atan2(ḣ, v_N), α = θ − γ.
+
+Why linear and not an EKF or UKF: with θ (from the pitch filter) and the measured specific
+force taken as known inputs, every model and every measurement is linear in the states except
+the air-data airspeed |v|, which is linearised about the prediction (exact at the prediction,
+an EKF update for that one row; its curvature error is ~(σ_v/V)² ≈ 1e-9). An EKF or UKF on
+the full nonlinear model of eq. (1) would need the aerodynamic coefficients, which are exactly
+what the Table 1 fault changes and what the twin identifies: a filter that assumed them would
+be wrong after the fault and would feed the twin its own prior. The kinematic filters need
+only the accelerometer, which measures the true forces whatever the fault. A UKF would cost
+about ten times as much per frame for no measurable gain on these (almost) linear models.
+
+Decoupling (three small filters instead of one 15-state filter) keeps the cost near 0.3 ms
+per 4 ms frame (most of it filterpy's per-call overhead). The one coupling neglected in the
+covariances is the θ error inside the flight-path input (g·σ_θ ≈ 6e-4 ft/s², 0.2 % of the
+accelerometer noise); the output covariance treats the pitch and flight-path filters as
+independent.
+
+Fault handling (the plant's :class:`hil.sensors.SensorFault` types, seen from the outside):
+
+* **NaN channels** are missing: an update uses the finite channels only; no NaN ever reaches
+  a filter, and an :class:`Estimate` is always finite.
+* **Chi-square gate**: every measurement group (gyro q; nav pitch; nav rate; nav position;
+  nav velocity; pressure altitude; airspeed; accelerometer) is tested before its update on the
+  normalised innovation squared ν = yᵀS⁻¹y, S = HPHᵀ + R, against the χ²(dof) quantile
+  ``gate_probability`` (0.9999: one false rejection per 10⁴ healthy samples). A rejected group
+  does not update; its stream's ``*_REJECTED`` bit is set until its next sample.
+* **Probation**: after a rejection a group must pass the gate ``probation_samples`` times in a
+  row before it is used again. Without it a sensor biased by about the gate width (a gyro off
+  by 0.002 rad/s, 10 σ of its noise but only ~5 σ of the innovation between nav samples)
+  slips in on a lucky sample, pulls the estimate, and the healthy sensors are then the ones
+  refused. A biased
+  sensor (WRONG) or garbage (GARBAGE) fails the gate on the first sample whose error exceeds
+  about 4σ of the innovation; a smaller bias is absorbed by the bias states (gyro, accel) and
+  flagged by ``GYRO_BIAS``/``ACCEL_BIAS`` when it passes ``*_bias_limit``.
+* **Stuck detector**: a stream whose channel vector repeats bit-for-bit ``stuck_repeats``
+  times in a row (once, by default: impossible with healthy noisy sensors) is flagged
+  ``*_STUCK`` and its samples are rejected until it changes. (With ideal, noise-free sensors
+  in steady flight a value can repeat legitimately: set ``stuck_repeats = 0`` to switch the
+  detector off.)
+* **Re-acquisition (accelerometer only)**: real forces can step (the Table 1 damage changes
+  the lift by 40 % from one frame to the next), so ``accel_reacquire_samples`` consecutive
+  rejected accelerometer samples that agree with each other (each within the gate of their
+  mean) re-initialise the specific-force filter on their mean (``ACCEL_REACQUIRED``). Garbage
+  never agrees with itself; a bias step is then caught by the flight-path filter's bias states.
+  The gyro needs no such rule: the pitch rate is continuous (Q̇ is bounded), and the nav pitch
+  and rate keep the pitch filter on the truth while the gyro is rejected.
+* **Stale streams**: a stream with no finite sample for longer than its ``*_stale_s`` is
+  flagged ``STREAM_STALE_*`` (its REJECTED/STUCK bits are cleared: there is nothing to judge);
+  the filters coast on prediction (covariance growing) and take the stream back, through the
+  gate widened by that growth, when it returns. Without a usable accelerometer the flight-path
+  filter holds the last specific force and runs on ``acceleration_psd_coasting``, so that the
+  navigation velocity (not the stale input) carries it and is not gated out.
+* **Actuator positions** are not filtered (their noise is 0.02° and the twin wants them
+  undelayed): a reading is rejected when it is stuck or moved faster than the servo can move
+  (``elevator_rate_limit``, ``phi_rate_limit``) since the last accepted one; the last accepted
+  value is held.
+
+The estimator takes no command: it uses the measured actuator positions instead, which is
+what the aerodynamics actually sees. It is a pure function :func:`step` of
+(:class:`EstimatorState`, frame, :class:`EstimatorConfig`) with a small class wrapper
+:class:`Estimator`, after filterpy's habit; :func:`raw_alpha` and friends give what the raw
+sensors say without filtering, for comparison.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from dataclasses import dataclass, field
+from enum import IntEnum, IntFlag
+from typing import NamedTuple
+
+import numpy as np
+from filterpy.kalman import predict as kf_predict
+from filterpy.kalman import update as kf_update
+from scipy.stats import chi2
+
+from hil import atmosphere
+from hil.measurements import AirDataSample, NavSample, SensorFrame
+from hil.parameters import GAMMA_AIR, GAS_CONSTANT_AIR, AtmosphereParameters
+from hil.state import N_STATES, S
+
+__all__ = [
+    "E",
+    "Estimate",
+    "EstimateFlag",
+    "Estimator",
+    "EstimatorConfig",
+    "EstimatorState",
+    "GatedUpdate",
+    "StreamStatus",
+    "UpdateStatus",
+    "airspeed_from_air_data",
+    "flight_path_model",
+    "gated_update",
+    "initial_state",
+    "ned_acceleration",
+    "pitch_model",
+    "raw_altitude",
+    "raw_alpha",
+    "raw_gamma",
+    "raw_qdot",
+    "raw_speed",
+    "specific_force_model",
+    "step",
+]
+
+
+# --------------------------------------------------------------------------- flags, indices
+
+
+class EstimateFlag(IntFlag):
+    """Bits of :attr:`Estimate.flags`. A stream's bits describe its most recent sample.
+
+    * ``*_REJECTED``: the last sample of the stream (or one of its measurement groups: nav
+      pitch, rate, position, velocity; pressure altitude, airspeed) failed the χ² gate, was
+      stuck, or (actuators) moved faster than the servo can; it was not used.
+    * ``*_STUCK``: the stream repeated the same values ``stuck_repeats`` times (implies
+      REJECTED).
+    * ``STREAM_STALE_*``: no finite sample for longer than the stream's timeout; the filters
+      coast. REJECTED and STUCK of a stale stream are cleared.
+    * ``ACCEL_REACQUIRED``: on this frame the specific-force filter was re-initialised on a
+      consistent step of the accelerometer (a real force step, e.g. the Table 1 damage).
+    * ``GYRO_BIAS``, ``ACCEL_BIAS``: the estimated bias exceeds its configured limit (a
+      slowly biased sensor; it is being estimated and removed).
+    * ``INITIALISING``: the filters have not yet converged from their prior (σ_θ, σ_h, σ_v or
+      σ_f has never been below :attr:`EstimatorConfig.initialised_sigma`); the values are not
+      to be trusted. Latched: once converged it is not set again.
+    * ``OUT_OF_ORDER``: the frame was older than the last one and was ignored.
+    """
+
+    GYRO_REJECTED = 1 << 0
+    ACCEL_REJECTED = 1 << 1
+    NAV_REJECTED = 1 << 2
+    AIR_DATA_REJECTED = 1 << 3
+    ACTUATOR_REJECTED = 1 << 4
+    GYRO_STUCK = 1 << 5
+    ACCEL_STUCK = 1 << 6
+    NAV_STUCK = 1 << 7
+    AIR_DATA_STUCK = 1 << 8
+    ACTUATOR_STUCK = 1 << 9
+    STREAM_STALE_GYRO = 1 << 10
+    STREAM_STALE_ACCEL = 1 << 11
+    STREAM_STALE_NAV = 1 << 12
+    STREAM_STALE_AIR_DATA = 1 << 13
+    STREAM_STALE_ACTUATOR = 1 << 14
+    ACCEL_REACQUIRED = 1 << 15
+    GYRO_BIAS = 1 << 16
+    ACCEL_BIAS = 1 << 17
+    INITIALISING = 1 << 18
+    OUT_OF_ORDER = 1 << 19
+
+    NONE = 0
+
+
+class E(IntEnum):
+    """Index map of :attr:`Estimate.covariance` and :attr:`Estimate.sigma`."""
+
+    H = 0  # altitude, ft
+    V = 1  # speed, ft/s
+    ALPHA = 2  # angle of attack, rad
+    THETA = 3  # pitch, rad
+    Q = 4  # pitch rate, rad/s
+    QDOT = 5  # pitch acceleration, rad/s²
+    GAMMA = 6  # flight-path angle, rad
+
+
+N_ESTIMATES = len(E)
+
+
+class _Stream(IntEnum):
+    GYRO = 0
+    ACCEL = 1
+    NAV = 2
+    AIR = 3
+    ACTUATOR = 4
+
+
+class _Group(IntEnum):
+    """Measurement groups, each gated (and on probation) on its own."""
+
+    GYRO = 0
+    NAV_PITCH = 1
+    NAV_RATE = 2
+    NAV_POSITION = 3
+    NAV_VELOCITY = 4
+    PRESSURE_ALTITUDE = 5
+    AIRSPEED = 6
+    ACCEL = 7
+
+
+_REJECTED = (EstimateFlag.GYRO_REJECTED, EstimateFlag.ACCEL_REJECTED, EstimateFlag.NAV_REJECTED,
+             EstimateFlag.AIR_DATA_REJECTED, EstimateFlag.ACTUATOR_REJECTED)
+_STUCK = (EstimateFlag.GYRO_STUCK, EstimateFlag.ACCEL_STUCK, EstimateFlag.NAV_STUCK,
+          EstimateFlag.AIR_DATA_STUCK, EstimateFlag.ACTUATOR_STUCK)
+_STALE = (EstimateFlag.STREAM_STALE_GYRO, EstimateFlag.STREAM_STALE_ACCEL,
+          EstimateFlag.STREAM_STALE_NAV, EstimateFlag.STREAM_STALE_AIR_DATA,
+          EstimateFlag.STREAM_STALE_ACTUATOR)
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Tuning of the estimator. Internal units; σ are 1σ per sample, PSD are one-sided
+    spectral densities of continuous white noise.
+
+    Measurement noise: the sensor data-sheet figures the flight computer is configured with
+    (they match the plant's ASSUMED sensor suite; :mod:`hil.sensors` is plant truth and is
+    not imported). Process noise: chosen on the paper scenario (+1000 ft, +100 ft/s, Table 1
+    damage at 10 s, flown by ``tools.responder``) so that the estimates follow the manoeuvre
+    and the fault step without visible lag; tests/test_estimator.py measures the result.
+    """
+
+    # -- pitch filter [θ, Q, Q̇, b_q]
+    #: PSD of the white jerk d(Q̇)/dt, rad²/s⁵. Larger: Q̇ follows elevator moves faster but
+    #: is noisier (0.05: Q̇ error 0.011 rad/s² RMS; 0.003: 0.0045 but 15 ms of lag at 2 Hz).
+    #: At 0.01 the Q̇ estimate is flat to 2 Hz with 8° of phase (11 ms), takes the 0.025 rad/s²
+    #: step of the Table 1 damage within 20 ms, and its error RMS is ~10× below the
+    #: differenced gyro's. Q̇ content above ~4 Hz (elevator chatter) is below the gyro noise and
+    #: is not recovered: a twin regressing on it should low-pass its regressors alike.
+    pitch_jerk_psd: float = 0.01
+    #: PSD of the gyro bias random walk, rad²/s³ (a drift of 1e-4 rad/s in 10 s). b_q then
+    #: averages gyro − nav rate over ~1 s (σ ≈ 1e-5 rad/s), so θ drifts little when the nav
+    #: is lost. Bias *steps* are for the gate and the consistency test below: over gyro WRONG
+    #: faults of 2e-4 … 5e-3 rad/s (4 noise seeds) the α error stays below 1.5e-4 rad (worst
+    #: near 1e-3 rad/s; 4.4e-5 from 2e-3 rad/s up, refused from the first sample). A larger
+    #: PSD (1e-7) absorbs steps faster (α < 9e-5 there) but makes b_q wander by ~1e-4 rad/s,
+    #: which tilts θ by 2e-4 rad in 0.8 s of stuck navigation and costs 14 % of α RMS in
+    #: clean flight.
+    gyro_bias_psd: float = 1.0e-9
+    gyro_noise: float = 2.0e-4  # rad/s per 250 Hz sample
+    nav_pitch_noise: float = 1.0e-4  # rad
+    nav_rate_noise: float = 2.0e-4  # rad/s
+    # -- specific-force filter [f, ḟ] per body axis
+    #: PSD of the white jerk of the specific force, (ft/s²)²/s³: bandwidth
+    #: ω ≈ (q/(σ²·dt))^¼ ≈ 47 rad/s (7 Hz); halves the accelerometer noise on f_x. f_z has
+    #: real fast content (elevator chatter through C_L^δe) and is smoothed less.
+    specific_force_jerk_psd: float = 2000.0
+    accel_noise: float = 0.32  # ft/s² per 250 Hz sample (0.01 g)
+    # -- flight-path filter [h, ḣ, v_N, b_fx, b_fz]
+    #: PSD of the acceleration error driving ḣ and v_N, (ft/s²)²/s: the smoothed
+    #: accelerometer's noise (~0.1 ft/s² at 250 Hz) with a margin for the θ error.
+    acceleration_psd: float = 1.0e-4
+    #: PSD of the accelerometer bias random walk, (ft/s²)²/s: a 1 ft/s² bias step (WRONG
+    #: fault) is flagged (0.3 ft/s² learnt) within about 0.7 s; smaller values learn slower,
+    #: larger ones cost γ accuracy.
+    accel_bias_psd: float = 1.0e-2
+    #: PSD of the acceleration error while the accelerometer is not used (missing, stuck,
+    #: rejected): the specific force is held, and the manoeuvre changes it by up to
+    #: ~15 ft/s² per second; 1 (ft/s²)²/s lets the navigation velocity carry the filter.
+    acceleration_psd_coasting: float = 1.0
+    nav_position_noise: float = 3.0  # ft
+    nav_velocity_noise: float = 0.3  # ft/s
+    #: Pressure altitude σ, ft: hs · σ_p/p = 21 358.8 ft × 5e-4.
+    pressure_altitude_noise: float = 11.0
+    #: Airspeed σ relative to V: ½σ_T/T (0.9 °R of 400 °R) and ½σ_qc/qc, ≈ 1.2e-3 (9 ft/s).
+    airspeed_noise_rel: float = 1.2e-3
+    # -- gating and fault detection
+    #: Probability that a healthy measurement passes the χ² gate.
+    gate_probability: float = 0.9999
+    #: After a rejection, a measurement group needs this many consecutive gate passes before
+    #: it is used again (so that a biased sensor whose error is near the gate cannot slip in
+    #: once, pull the estimate and lock the healthy sensors out).
+    probation_samples: int = 5
+    #: Gyro/nav-rate consistency test: the mean of the last n residuals gyro q − b̂_q − nav q
+    #: (at the 50 Hz nav samples, 0.2 s for n = 10) beyond its gate refuses the gyro. It
+    #: catches the bias steps the per-sample gate misses: a gyro off by 0.001 rad/s (5σ of
+    #: its noise, ~3σ of the innovation) passes the gate on most samples and, without this
+    #: test, drags α by up to 7.6e-4 rad (1.5e-4 with it); a bias below ~5e-4 rad/s is left
+    #: to the gate and the b_q state. After the fault clears, the window takes ~0.15 s to
+    #: flush before the gyro is used again.
+    rate_consistency_samples: int = 10
+    #: Probability that a healthy gyro passes the consistency test (tested at every nav
+    #: sample on overlapping windows, so stricter than the per-sample gate: 4.9σ).
+    rate_consistency_probability: float = 0.999999
+    #: Residuals larger than this (rad/s, 50σ) are garbage on one side or the other and are
+    #: left out of the consistency test (the χ² gates refuse such samples anyway). The nav
+    #: rate is the reference: in this sensor suite it is bias-free.
+    rate_consistency_limit: float = 0.014
+    #: Exact repeats of a stream's values that flag it stuck (0 switches the detector off).
+    #: With noise on (and float32 on the wire) a healthy sensor never repeats a value, so the
+    #: first repeat suffices: a STUCK fault is caught on its first sample, before a stale value
+    #: (20 ms old for the navigation) can pull a bias estimate.
+    stuck_repeats: int = 1
+    #: Consecutive mutually consistent rejected accelerometer samples that re-initialise the
+    #: specific-force filter (a real force step). 3 samples = 12 ms.
+    accel_reacquire_samples: int = 3
+    gyro_bias_limit: float = 5.0e-4  # rad/s: GYRO_BIAS above this estimated bias
+    accel_bias_limit: float = 0.3  # ft/s²: ACCEL_BIAS above this estimated bias
+    elevator_rate_limit: float = math.radians(150.0)  # rad/s, plausibility (servo: 100 °/s)
+    phi_rate_limit: float = 15.0  # 1/s, plausibility (Φ lag 0.1 s over a 1.2 range)
+    elevator_noise: float = math.radians(0.02)  # rad
+    phi_noise: float = 1.0e-3
+    # -- stale timeouts, s (several sample periods: a SLOW gyro at 50 Hz is not stale)
+    imu_stale_s: float = 0.05
+    nav_stale_s: float = 0.1
+    air_data_stale_s: float = 0.1
+    actuator_stale_s: float = 0.05
+    # -- priors (x = 0 with these σ until the first measurements arrive)
+    prior_theta: float = 0.5  # rad
+    prior_q: float = 0.5  # rad/s
+    prior_qdot: float = 0.5  # rad/s²
+    prior_gyro_bias: float = 1.0e-4  # rad/s (data sheet: 5e-6 turn-on)
+    prior_altitude: float = 1.0e5  # ft
+    prior_velocity: float = 1.0e4  # ft/s
+    prior_accel_bias: float = 0.03  # ft/s² (data sheet: 3e-3 turn-on)
+    prior_specific_force: float = 100.0  # ft/s²
+    prior_specific_force_rate: float = 100.0  # ft/s³
+    #: INITIALISING until σ_θ (rad), σ_h (ft), σ_v (ft/s) and σ_f (ft/s²) are below these.
+    initialised_sigma: tuple[float, float, float, float] = (1.0e-2, 1.0e3, 1.0e2, 10.0)
+    #: Published atmosphere (gravity, isothermal temperature for air data) [P07].
+    atmosphere: AtmosphereParameters = field(default_factory=AtmosphereParameters)
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"EstimatorConfig.{f.name} must be finite and >= 0, "
+                                 f"got {value!r}")
+        for name in ("gate_probability", "rate_consistency_probability"):
+            if not 0.0 < getattr(self, name) < 1.0:
+                raise ValueError(f"EstimatorConfig.{name} must be in (0, 1), "
+                                 f"got {getattr(self, name)}")
+        if self.stuck_repeats < 0 or self.accel_reacquire_samples < 1 \
+                or self.probation_samples < 1 or self.rate_consistency_samples < 3:
+            raise ValueError("EstimatorConfig: stuck_repeats >= 0, accel_reacquire_samples >= 1,"
+                             " probation_samples >= 1 and rate_consistency_samples >= 3 are"
+                             " required")
+
+    @property
+    def gravity(self) -> float:
+        """g, ft/s² (published model)."""
+        return self.atmosphere.gravity
+
+    def gate(self, dof: int) -> float:
+        """χ² threshold for a measurement of ``dof`` components."""
+        return _chi2_threshold(self.gate_probability, dof)
+
+
+@functools.lru_cache(maxsize=64)
+def _chi2_threshold(probability: float, dof: int) -> float:
+    return float(chi2.ppf(probability, dof))
+
+
+# --------------------------------------------------------------------------- models
+
+
+def pitch_model(dt: float, config: EstimatorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(F, Q) of the pitch filter x = [θ, Q, Q̇, b_q] over ``dt`` s.
+
+    θ̇ = Q, Q̇̇ = w (white jerk, PSD q_j), ḃ_q = w_b (PSD q_b). Exact discretisation:
+    F = [[1, dt, dt²/2, 0], [0, 1, dt, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+    Q = q_j·[[dt⁵/20, dt⁴/8, dt³/6], [dt⁴/8, dt³/3, dt²/2], [dt³/6, dt²/2, dt]] ⊕ q_b·dt.
+    """
+    F = np.eye(4)
+    F[0, 1], F[0, 2], F[1, 2] = dt, 0.5 * dt * dt, dt
+    Q = np.zeros((4, 4))
+    Q[:3, :3] = config.pitch_jerk_psd * _white_jerk(dt)
+    Q[3, 3] = config.gyro_bias_psd * dt
+    return F, Q
+
+
+@functools.lru_cache(maxsize=16)
+def _constant_models(dt: float, config: EstimatorConfig):
+    """(pitch F, Q, specific-force F, Q) for one dt, cached (read-only arrays): the frame
+    period is almost always the same."""
+    models = (*pitch_model(dt, config), *specific_force_model(dt, config))
+    for m in models:
+        m.setflags(write=False)
+    return models
+
+
+def _white_jerk(dt: float) -> np.ndarray:
+    """Covariance of [p, ṗ, p̈] after dt of unit-PSD white jerk (continuous white noise)."""
+    d2, d3 = dt * dt, dt * dt * dt
+    return np.array([[d3 * d2 / 20.0, d2 * d2 / 8.0, d3 / 6.0],
+                     [d2 * d2 / 8.0, d3 / 3.0, d2 / 2.0],
+                     [d3 / 6.0, d2 / 2.0, dt]])
+
+
+def _white_acceleration(dt: float) -> np.ndarray:
+    """Covariance of [p, ṗ] after dt of unit-PSD white acceleration."""
+    return np.array([[dt**3 / 3.0, dt * dt / 2.0], [dt * dt / 2.0, dt]])
+
+
+def specific_force_model(dt: float, config: EstimatorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(F, Q) of the specific-force filter x = [f_x, f_y, f_z, ḟ_x, ḟ_y, ḟ_z] over ``dt``.
+
+    Per axis f̈ = w (white jerk of PSD q_f): F = [[1, dt], [0, 1]],
+    Q = q_f·[[dt³/3, dt²/2], [dt²/2, dt]], the three axes independent.
+    """
+    F = np.kron(np.array([[1.0, dt], [0.0, 1.0]]), np.eye(3))
+    Q = np.kron(config.specific_force_jerk_psd * _white_acceleration(dt), np.eye(3))
+    return F, Q
+
+
+def ned_acceleration(specific_force_b, theta: float, gravity: float) -> np.ndarray:
+    """(ḧ, v̇_N), ft/s², from the body specific force (f_x, ·, f_z) and the pitch θ.
+
+    Flat earth, longitudinal: a_N = f_x cosθ + f_z sinθ, a_D = −f_x sinθ + f_z cosθ + g,
+    ḧ = −a_D.
+    """
+    fx, fz = specific_force_b[0], specific_force_b[2]
+    s, c = math.sin(theta), math.cos(theta)
+    return np.array([fx * s - fz * c - gravity, fx * c + fz * s])
+
+
+def flight_path_model(dt: float, theta: float, config: EstimatorConfig,
+                      acceleration_psd: float | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(F, B, Q) of the flight-path filter x = [h, ḣ, v_N, b_fx, b_fz] over ``dt``.
+
+    Input u = (ḧ_m, v̇_N,m) = :func:`ned_acceleration` of the measured (biased) specific force.
+    The accelerometer bias b_f (body x, z) enters as
+    ḧ = ḧ_m − b_fx sinθ + b_fz cosθ,  v̇_N = v̇_N,m − b_fx cosθ − b_fz sinθ,
+    so h' = h + ḣ dt + ½dt² ḧ, ḣ' = ḣ + dt ḧ, v_N' = v_N + dt v̇_N, b' = b.
+    Q: white acceleration error (PSD q_a, ``acceleration_psd`` or the config's) on [h, ḣ]
+    and on v_N; random-walk bias (PSD q_b).
+    """
+    q_a = config.acceleration_psd if acceleration_psd is None else acceleration_psd
+    s, c = math.sin(theta), math.cos(theta)
+    half = 0.5 * dt * dt
+    F = np.eye(5)
+    F[0, 1] = dt
+    # ∂ḧ/∂b = (−sinθ, cosθ), ∂v̇_N/∂b = (−cosθ, −sinθ)
+    F[0, 3], F[0, 4] = -half * s, half * c
+    F[1, 3], F[1, 4] = -dt * s, dt * c
+    F[2, 3], F[2, 4] = -dt * c, -dt * s
+    B = np.zeros((5, 2))
+    B[0, 0], B[1, 0], B[2, 1] = half, dt, dt
+    Q = np.zeros((5, 5))
+    Q[:2, :2] = q_a * _white_acceleration(dt)
+    Q[2, 2] = q_a * dt
+    Q[3, 3] = Q[4, 4] = config.accel_bias_psd * dt
+    return F, B, Q
+
+
+# Measurement rows (constant).
+_H_GYRO = np.array([[0.0, 1.0, 0.0, 1.0]])  # gyro q = Q + b_q
+_H_NAV_PITCH = np.array([[1.0, 0.0, 0.0, 0.0]])
+_H_NAV_RATE = np.array([[0.0, 1.0, 0.0, 0.0]])
+_H_ALTITUDE = np.array([[1.0, 0.0, 0.0, 0.0, 0.0]])  # nav −z and pressure altitude
+_H_VELOCITY = np.array([[0.0, 1.0, 0.0, 0.0, 0.0],  # ḣ = −v_D
+                        [0.0, 0.0, 1.0, 0.0, 0.0]])  # v_N
+_H_ACCEL = np.hstack([np.eye(3), np.zeros((3, 3))])
+_I2, _I3 = np.eye(2), np.eye(3)
+
+
+# --------------------------------------------------------------------------- gated update
+
+
+class UpdateStatus(IntEnum):
+    MISSING = 0  # no finite channel: nothing done
+    ACCEPTED = 1
+    REJECTED = 2  # failed the χ² gate
+    PROBATION = 3  # passed the gate but not applied (``probation=True``)
+
+
+class GatedUpdate(NamedTuple):
+    x: np.ndarray
+    P: np.ndarray
+    nis: float  # normalised innovation squared yᵀS⁻¹y (nan when missing)
+    status: UpdateStatus
+
+
+def gated_update(x, P, z, H, R, probability: float = 0.9999,
+                 probation: bool = False) -> GatedUpdate:
+    """Kalman update of (x, P) by z = Hx + v, v ~ N(0, R), if it passes the χ² gate.
+
+    Non-finite channels of z are dropped (with their rows of H and R). With y = z − Hx and
+    S = HPHᵀ + R, the update (filterpy, Joseph form) is made when ν = yᵀS⁻¹y ≤ χ²_dof(p);
+    otherwise (x, P) are returned unchanged. P is symmetrised. With ``probation`` a passing
+    measurement is only tested, not applied (status PROBATION).
+    """
+    z = np.atleast_1d(np.asarray(z, dtype=float))
+    H = np.atleast_2d(H)
+    R = np.atleast_2d(R)
+    finite = np.isfinite(z)
+    if not finite.any():
+        return GatedUpdate(x, P, math.nan, UpdateStatus.MISSING)
+    if not finite.all():
+        z, H, R = z[finite], H[finite], R[np.ix_(finite, finite)]
+    # y = z − Hx,  S = H P Hᵀ + R,  ν = yᵀ S⁻¹ y
+    y = z - H @ x
+    Smat = H @ P @ H.T + R
+    nis = float(y[0] * y[0] / Smat[0, 0]) if z.size == 1 else float(y @ np.linalg.solve(Smat, y))
+    if not nis <= _chi2_threshold(probability, int(z.size)):
+        return GatedUpdate(x, P, nis, UpdateStatus.REJECTED)
+    if probation:
+        return GatedUpdate(x, P, nis, UpdateStatus.PROBATION)
+    x, P = kf_update(x, P, z, R, H)
+    return GatedUpdate(x, 0.5 * (P + P.T), nis, UpdateStatus.ACCEPTED)
+
+
+def _predict(x, P, F, Q, u=0.0, B=1.0):
+    x, P = kf_predict(x, P, F=F, Q=Q, u=u, B=B)
+    return x, 0.5 * (P + P.T)
+
+
+# --------------------------------------------------------------------------- air data
+
+
+def airspeed_from_air_data(air: AirDataSample, atm: AtmosphereParameters,
+                           mach_guess: float | None = None, iterations: int = 6) -> float:
+    """True airspeed V = M·a(T), ft/s, from static p, pitot − static q_c and temperature T.
+
+    M solves pitot_pressure(M, p) = p + q_c (Rayleigh pitot formula for M > 1,
+    :func:`hil.atmosphere.pitot_pressure`) by Newton's method from ``mach_guess`` (the
+    predicted Mach); a = √(γ R T) with the measured T (the published isothermal T if that is
+    not finite). Returns nan for non-physical input (p ≤ 0, q_c ≤ 0, non-finite).
+    """
+    p, qc = air.static_pressure, air.pitot_minus_static
+    if not (math.isfinite(p) and math.isfinite(qc) and p > 0.0 and qc > 0.0):
+        return math.nan
+    temperature = air.temperature
+    if not (math.isfinite(temperature) and temperature > 0.0):
+        temperature = atm.temperature
+    ratio = (p + qc) / p
+    if mach_guess is None or not (math.isfinite(mach_guess) and mach_guess > 1.0):
+        # hypersonic limit of the Rayleigh formula: p_t/p ≈ 1.839·M² (γ = 1.4)
+        mach_guess = max(math.sqrt(ratio / 1.839), 1.0)
+    m = mach_guess
+    for _ in range(iterations):
+        # Newton on r(M) = p_t(M)/p − ratio, central-difference slope
+        dm = 1e-6 * m
+        r0 = atmosphere.pitot_pressure(m, 1.0) - ratio
+        slope = (atmosphere.pitot_pressure(m + dm, 1.0)
+                 - atmosphere.pitot_pressure(m - dm, 1.0)) / (2.0 * dm)
+        if not (math.isfinite(slope) and slope > 0.0):
+            return math.nan
+        m_next = m - r0 / slope
+        if m_next <= 1.0 or not math.isfinite(m_next):
+            # subsonic or diverging: fall back to the exact (slow) inverse
+            m = float(atmosphere.mach_from_pitot(p + qc, p))
+            break
+        if abs(m_next - m) < 1e-12 * m:
+            m = m_next
+            break
+        m = m_next
+    return m * math.sqrt(GAMMA_AIR * GAS_CONSTANT_AIR * temperature)
+
+
+# --------------------------------------------------------------------------- raw estimates
+
+
+def raw_altitude(frame: SensorFrame) -> float:
+    """h = −z of the navigation position, ft (nan without a nav sample)."""
+    return math.nan if frame.nav is None else float(-frame.nav.position_ned[2])
+
+
+def raw_speed(frame: SensorFrame) -> float:
+    """V = |(v_N, v_D)| of the navigation velocity, ft/s (nan without a nav sample)."""
+    if frame.nav is None:
+        return math.nan
+    v = frame.nav.velocity_ned
+    return float(math.hypot(v[0], v[2]))
+
+
+def raw_gamma(frame: SensorFrame) -> float:
+    """γ = atan2(−v_D, v_N) of the navigation velocity, rad (nan without a nav sample)."""
+    if frame.nav is None:
+        return math.nan
+    v = frame.nav.velocity_ned
+    return float(math.atan2(-v[2], v[0]))
+
+
+def raw_alpha(frame: SensorFrame) -> float:
+    """α = θ_nav − γ_nav from one navigation sample, unfiltered, rad (nan without nav)."""
+    if frame.nav is None:
+        return math.nan
+    return float(frame.nav.pitch - raw_gamma(frame))
+
+
+def raw_qdot(previous: SensorFrame | None, frame: SensorFrame) -> float:
+    """Q̇ by differencing the gyro: (q_k − q_{k−1})/(t_k − t_{k−1}), rad/s² (nan if missing)."""
+    if previous is None or previous.imu is None or frame.imu is None:
+        return math.nan
+    dt = (frame.t_us - previous.t_us) * 1e-6
+    if dt <= 0.0:
+        return math.nan
+    return float((frame.imu.rate_b[1] - previous.imu.rate_b[1]) / dt)
+
+
+# --------------------------------------------------------------------------- state
+
+
+@dataclass(frozen=True)
+class StreamStatus:
+    """Bookkeeping of one input stream (for stuck/stale detection and the flags)."""
+
+    last_t_us: int | None = None  # time of the last sample with a finite channel
+    last_value: np.ndarray | None = None  # its channel vector (stuck detector)
+    repeats: int = 0  # exact repeats of last_value in a row
+    rejected: bool = False  # last sample (or one of its groups) not used
+    stuck: bool = False
+
+
+@dataclass(frozen=True)
+class EstimatorState:
+    """Everything the estimator carries between frames (immutable; :func:`step` returns a new
+    one). Filter states and covariances use the layouts of :func:`pitch_model`,
+    :func:`flight_path_model` and :func:`specific_force_model`."""
+
+    t_us: int | None
+    first_t_us: int | None
+    pitch_x: np.ndarray
+    pitch_P: np.ndarray
+    path_x: np.ndarray
+    path_P: np.ndarray
+    force_x: np.ndarray
+    force_P: np.ndarray
+    acceleration: np.ndarray  # (ḧ_m, v̇_N,m) input at t_us (zero before the first accel)
+    streams: tuple[StreamStatus, ...]
+    streaks: tuple[int, ...]  # per _Group: consecutive gate passes (probation counter)
+    accel_candidates: tuple[np.ndarray, ...] = ()  # consecutive rejected accel samples
+    accel_used_t_us: int | None = None  # last frame whose accelerometer sample was used
+    rate_residuals: tuple[float, ...] = ()  # recent gyro q − b̂_q − nav q (consistency test)
+    gyro_inconsistent: bool = False  # the consistency test refuses the gyro
+    initialised: bool = False  # every σ has once been below EstimatorConfig.initialised_sigma
+    elevator: float = 0.0  # last accepted actuator positions
+    phi: float = 0.0
+    actuator_t_us: int | None = None  # time of the last accepted actuator reading
+    reacquired: bool = False
+
+
+def initial_state(config: EstimatorConfig | None = None) -> EstimatorState:
+    """The prior: zero states with the configured prior σ (see :class:`EstimatorConfig`)."""
+    c = config if config is not None else EstimatorConfig()
+    return EstimatorState(
+        t_us=None,
+        first_t_us=None,
+        pitch_x=np.zeros(4),
+        pitch_P=np.diag(np.array([c.prior_theta, c.prior_q, c.prior_qdot,
+                                  c.prior_gyro_bias]) ** 2),
+        path_x=np.zeros(5),
+        path_P=np.diag(np.array([c.prior_altitude, c.prior_velocity, c.prior_velocity,
+                                 c.prior_accel_bias, c.prior_accel_bias]) ** 2),
+        force_x=np.zeros(6),
+        force_P=np.diag(np.array([c.prior_specific_force] * 3
+                                 + [c.prior_specific_force_rate] * 3) ** 2),
+        acceleration=np.zeros(2),
+        streams=tuple(StreamStatus() for _ in _Stream),
+        streaks=tuple(c.probation_samples for _ in _Group),
+    )
+
+
+# --------------------------------------------------------------------------- the estimate
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The estimator's output for one frame. Internal units; always finite.
+
+    ``covariance`` (7, 7) is over [h, V, α, θ, Q, Q̇, γ] (index map :class:`E`), from the
+    filter covariances through the first-order Jacobians of V = |v|, γ = atan2(ḣ, v_N),
+    α = θ − γ (pitch and flight-path filters taken as independent). ``specific_force_b`` is the
+    smoothed accelerometer minus its estimated bias (body FRD, ft/s²); ``elevator`` and ``phi``
+    the last accepted actuator positions (0 before any). ``flags``: :class:`EstimateFlag`.
+    """
+
+    t_us: int
+    h: float  # ft
+    V: float  # ft/s
+    alpha: float  # rad
+    theta: float  # rad
+    q: float  # rad/s
+    qdot: float  # rad/s²
+    gamma: float  # rad
+    hdot: float  # ft/s
+    specific_force_b: np.ndarray  # (3,), ft/s²
+    elevator: float  # rad
+    phi: float
+    covariance: np.ndarray  # (7, 7)
+    flags: EstimateFlag
+    gyro_bias: float = 0.0  # rad/s, estimated q-gyro bias
+    accel_bias_b: np.ndarray = field(default_factory=lambda: np.zeros(3))  # ft/s², estimated
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """1σ of [h, V, α, θ, Q, Q̇, γ] (index map :class:`E`)."""
+        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
+
+    @property
+    def rigid_state(self) -> np.ndarray:
+        """[h, V, α, θ, Q] (the first five entries of :class:`hil.state.S`), shape (5,)."""
+        return np.array([self.h, self.V, self.alpha, self.theta, self.q])
+
+    @property
+    def full_state(self) -> np.ndarray:
+        """Full (9,) state of :class:`hil.state.S`; the elastic states are not observed by
+        these sensors and are returned as 0."""
+        x = np.zeros(N_STATES)
+        x[S.H], x[S.V], x[S.ALPHA], x[S.THETA], x[S.Q] = self.rigid_state
+        return x
+
+    def has(self, flag: EstimateFlag) -> bool:
+        """True when every bit of ``flag`` is set."""
+        return (self.flags & flag) == flag
+
+
+# --------------------------------------------------------------------------- one frame
+
+
+def _channels_equal(a: np.ndarray, b: np.ndarray | None) -> bool:
+    """Bit-for-bit the same values, NaN in the same channels."""
+    return b is not None and a.shape == b.shape and bool(np.array_equal(a, b, equal_nan=True))
+
+
+def _observe(status: StreamStatus, t_us: int, values: np.ndarray | None,
+             config: EstimatorConfig) -> StreamStatus:
+    """Record a sample's arrival (values None or all NaN: nothing arrived) and check stuck."""
+    if values is None or not np.isfinite(values).any():
+        return status
+    repeats = status.repeats + 1 if _channels_equal(values, status.last_value) else 0
+    stuck = config.stuck_repeats > 0 and repeats >= config.stuck_repeats
+    return StreamStatus(last_t_us=t_us, last_value=values.copy(), repeats=repeats,
+                        rejected=stuck, stuck=stuck)
+
+
+def _fresh(status: StreamStatus, t_us: int) -> bool:
+    """The stream delivered a finite sample on this frame."""
+    return status.last_t_us == t_us
+
+
+def step(state: EstimatorState, frame: SensorFrame,
+         config: EstimatorConfig | None = None) -> tuple[EstimatorState, Estimate]:
+    """Fuse one sensor frame: predict every filter to ``frame.t_us``, gate and apply each
+    fresh measurement, and return the new state and its :class:`Estimate`. Pure.
+
+    Order within a frame: pitch filter (gyro, nav pitch, nav rate), specific-force filter
+    (accelerometer), flight-path filter (predicted with the trapezoidal mean of the previous
+    and the new NED acceleration; nav position and velocity, pressure altitude, airspeed),
+    actuator positions. A frame older than the previous one is ignored (``OUT_OF_ORDER``).
+    """
+    c = config if config is not None else EstimatorConfig()
+    t = int(frame.t_us)
+    if state.t_us is not None and t < state.t_us:
+        return state, _estimate(state, c, extra=EstimateFlag.OUT_OF_ORDER, t_us=state.t_us)
+    dt = 0.0 if state.t_us is None else (t - state.t_us) * 1e-6
+    first = state.first_t_us if state.first_t_us is not None else t
+    streams = list(state.streams)
+    streaks = list(state.streaks)
+
+    def gate(group: _Group, x, P, z, H, R) -> GatedUpdate:
+        """χ² gate with probation: after a rejection, ``probation_samples`` consecutive
+        passes are needed before the group's measurements are used again."""
+        passes = streaks[group]
+        r = gated_update(x, P, z, H, R, c.gate_probability,
+                         probation=passes + 1 < c.probation_samples)
+        if r.status is UpdateStatus.REJECTED:
+            streaks[group] = 0
+        elif r.status is not UpdateStatus.MISSING:
+            streaks[group] = min(passes + 1, c.probation_samples)
+        return r
+
+    def refused(r: GatedUpdate) -> bool:
+        return r.status in (UpdateStatus.REJECTED, UpdateStatus.PROBATION)
+
+    # ---------------------------------------------------------------- pitch filter
+    px, pP = state.pitch_x, state.pitch_P
+    theta_before = float(px[0])
+    if dt > 0.0:
+        F_pitch, Q_pitch, F_force, Q_force = _constant_models(dt, c)
+        px, pP = _predict(px, pP, F_pitch, Q_pitch)
+    gyro = None if frame.imu is None else np.asarray(frame.imu.rate_b, dtype=float)
+    streams[_Stream.GYRO] = status = _observe(streams[_Stream.GYRO], t, gyro, c)
+    gyro_usable = _fresh(status, t) and not status.stuck
+    if gyro_usable and state.gyro_inconsistent:
+        streaks[_Group.GYRO] = 0  # refused: on probation once consistent again
+        streams[_Stream.GYRO] = dataclasses.replace(status, rejected=True)
+    elif gyro_usable:
+        r = gate(_Group.GYRO, px, pP, gyro[1], _H_GYRO, c.gyro_noise**2)
+        px, pP = r.x, r.P
+        streams[_Stream.GYRO] = dataclasses.replace(status, rejected=refused(r))
+
+    residuals, gyro_inconsistent = state.rate_residuals, state.gyro_inconsistent
+    nav = frame.nav
+    nav_values = None if nav is None else _nav_vector(nav)
+    streams[_Stream.NAV] = nav_status = _observe(streams[_Stream.NAV], t, nav_values, c)
+    nav_usable = _fresh(nav_status, t) and not nav_status.stuck
+    nav_rejected = False
+    if nav_usable:
+        r = gate(_Group.NAV_PITCH, px, pP, nav.pitch, _H_NAV_PITCH, c.nav_pitch_noise**2)
+        px, pP = r.x, r.P
+        nav_rejected |= refused(r)
+        r = gate(_Group.NAV_RATE, px, pP, nav.rate_b[1], _H_NAV_RATE, c.nav_rate_noise**2)
+        px, pP = r.x, r.P
+        nav_rejected |= refused(r)
+        # gyro q − b̂_q − nav q: zero mean unless the gyro carries a bias step. Taken on the
+        # raw samples, whatever the filter's gates say (a biased gyro that slipped through
+        # its gate must not starve the test); gross values (garbage) are left to the gates.
+        residual = gyro[1] - px[3] - nav.rate_b[1] if gyro_usable else math.nan
+        if abs(residual) <= c.rate_consistency_limit:
+            residuals = (*residuals, float(residual))[-c.rate_consistency_samples:]
+            gyro_inconsistent = _rates_inconsistent(residuals, float(pP[3, 3]), c)
+    elif t - (nav_status.last_t_us if nav_status.last_t_us is not None else first) \
+            > c.nav_stale_s * 1e6:
+        # no reference left to be inconsistent with: the gyro is judged by its gate alone
+        residuals, gyro_inconsistent = (), False
+
+    # ---------------------------------------------------------------- specific force
+    fx, fP = state.force_x, state.force_P
+    if dt > 0.0:
+        fx, fP = _predict(fx, fP, F_force, Q_force)
+    accel = None if frame.imu is None else np.asarray(frame.imu.specific_force_b, dtype=float)
+    streams[_Stream.ACCEL] = status = _observe(streams[_Stream.ACCEL], t, accel, c)
+    candidates = state.accel_candidates
+    reacquired = False
+    accel_used_t = state.accel_used_t_us
+    if _fresh(status, t) and not status.stuck:
+        r = gate(_Group.ACCEL, fx, fP, accel, _H_ACCEL, _I3 * c.accel_noise**2)
+        fx, fP = r.x, r.P
+        if r.status is UpdateStatus.REJECTED:
+            candidates = (*candidates, accel)[-c.accel_reacquire_samples:]
+            if len(candidates) == c.accel_reacquire_samples and _consistent(candidates, c):
+                fx, fP = _reacquire(candidates, fx, fP, c)
+                candidates, reacquired = (), True
+                streaks[_Group.ACCEL] = c.probation_samples
+        else:
+            candidates = ()
+        used = reacquired or r.status is UpdateStatus.ACCEPTED
+        if used:
+            accel_used_t = t
+        streams[_Stream.ACCEL] = dataclasses.replace(status, rejected=not used
+                                                     and r.status is not UpdateStatus.MISSING)
+    elif status.stuck:
+        candidates = ()
+    accel_age = t - (accel_used_t if accel_used_t is not None else first)
+    if accel_age > c.imu_stale_s * 1e6:
+        # coasting without an accelerometer: hold the last level rather than extrapolate it
+        fx = fx.copy()
+        fx[3:] = 0.0
+
+    # ---------------------------------------------------------------- flight path
+    hx, hP = state.path_x, state.path_P
+    acceleration = ned_acceleration(fx[:3], float(px[0]), c.gravity)
+    if dt > 0.0:
+        # trapezoidal input over the frame, θ at mid-interval for the bias coupling; without
+        # a fresh accelerometer sample the input is a held value: coasting process noise
+        psd = c.acceleration_psd if accel_age == 0 else c.acceleration_psd_coasting
+        u = 0.5 * (state.acceleration + acceleration)
+        F, B, Q = flight_path_model(dt, 0.5 * (theta_before + float(px[0])), c, psd)
+        hx, hP = _predict(hx, hP, F, Q, u=u, B=B)
+    if nav_usable:
+        r = gate(_Group.NAV_POSITION, hx, hP, -nav.position_ned[2], _H_ALTITUDE,
+                 c.nav_position_noise**2)
+        hx, hP = r.x, r.P
+        nav_rejected |= refused(r)
+        r = gate(_Group.NAV_VELOCITY, hx, hP,
+                 np.array([-nav.velocity_ned[2], nav.velocity_ned[0]]), _H_VELOCITY,
+                 _I2 * c.nav_velocity_noise**2)
+        hx, hP = r.x, r.P
+        nav_rejected |= refused(r)
+    if _fresh(nav_status, t):
+        streams[_Stream.NAV] = dataclasses.replace(nav_status,
+                                                   rejected=nav_rejected or nav_status.stuck)
+
+    air = frame.air
+    air_values = None if air is None else np.array(
+        [air.static_pressure, air.pitot_minus_static, air.temperature])
+    streams[_Stream.AIR] = status = _observe(streams[_Stream.AIR], t, air_values, c)
+    if _fresh(status, t) and not status.stuck:
+        r = gate(_Group.PRESSURE_ALTITUDE, hx, hP, air.pressure_altitude, _H_ALTITUDE,
+                 c.pressure_altitude_noise**2)
+        hx, hP = r.x, r.P
+        air_rejected = refused(r)
+        z, H, R = _airspeed_measurement(hx, hP, air, c)
+        if H is None:
+            hx, hP = _airspeed_first_fix(hx, hP, z, R, c)
+        else:
+            r = gate(_Group.AIRSPEED, hx, hP, z, H, R)
+            hx, hP = r.x, r.P
+            air_rejected |= refused(r)
+        streams[_Stream.AIR] = dataclasses.replace(status, rejected=air_rejected)
+
+    # ---------------------------------------------------------------- actuators
+    elevator, phi, actuator_t = state.elevator, state.phi, state.actuator_t_us
+    act = frame.actuators
+    act_values = None if act is None else np.array([act.elevator, act.phi])
+    streams[_Stream.ACTUATOR] = status = _observe(streams[_Stream.ACTUATOR], t, act_values, c)
+    if _fresh(status, t) and not status.stuck:
+        elevator, phi, actuator_t, rejected = _actuator_update(
+            act_values, elevator, phi, actuator_t, t, c)
+        streams[_Stream.ACTUATOR] = dataclasses.replace(status, rejected=rejected)
+
+    new = EstimatorState(
+        t_us=t, first_t_us=first, pitch_x=px, pitch_P=pP, path_x=hx, path_P=hP,
+        force_x=fx, force_P=fP, acceleration=acceleration, streams=tuple(streams),
+        streaks=tuple(streaks), accel_candidates=candidates, accel_used_t_us=accel_used_t,
+        rate_residuals=residuals, gyro_inconsistent=gyro_inconsistent,
+        elevator=elevator, phi=phi, actuator_t_us=actuator_t, reacquired=reacquired,
+        initialised=state.initialised or _converged(px, pP, hx, hP, fP, c))
+    return new, _estimate(new, c)
+
+
+def _converged(px, pP, hx, hP, fP, c: EstimatorConfig) -> bool:
+    """σ_θ, σ_h, σ_V (of the larger velocity component) and σ_f below their thresholds."""
+    s_theta, s_h, s_v, s_f = c.initialised_sigma
+    return bool(pP[0, 0] <= s_theta**2 and hP[0, 0] <= s_h**2
+                and max(hP[1, 1], hP[2, 2]) <= s_v**2 and max(fP[0, 0], fP[2, 2]) <= s_f**2)
+
+
+def _nav_vector(nav: NavSample) -> np.ndarray:
+    return np.concatenate([np.asarray(nav.position_ned, float), np.asarray(nav.velocity_ned,
+                                                                           float),
+                           [float(nav.pitch)], np.asarray(nav.rate_b, float)])
+
+
+def _rates_inconsistent(residuals: tuple[float, ...], bias_variance: float,
+                        c: EstimatorConfig) -> bool:
+    """Mean of the last gyro − b̂_q − nav rate residuals beyond the gate: a gyro bias step.
+
+    With n residuals of σ² = σ_gyro² + σ_nav,rate² each and the bias estimate's own variance
+    P_bb, the mean has variance σ²/n + P_bb; the test is |mean| > √χ²₁(p) times its σ
+    (4.9σ at p = 0.999999), from 3 residuals on.
+    """
+    n = len(residuals)
+    if n < 3:
+        return False
+    sigma = math.sqrt((c.gyro_noise**2 + c.nav_rate_noise**2) / n + bias_variance)
+    k = math.sqrt(_chi2_threshold(c.rate_consistency_probability, 1))
+    return abs(sum(residuals) / n) > k * sigma
+
+
+def _consistent(samples: tuple[np.ndarray, ...], c: EstimatorConfig) -> bool:
+    """Every sample within the χ² gate of the samples' mean (finite channels only)."""
+    stack = np.array(samples)
+    if not np.isfinite(stack).all():
+        return False
+    mean = stack.mean(axis=0)
+    # ν_i = |f_i − f̄|²/σ² per sample, 3 dof
+    nis = np.sum((stack - mean) ** 2, axis=1) / c.accel_noise**2
+    return bool(np.all(nis <= c.gate(3)))
+
+
+def _reacquire(samples, fx, fP, c: EstimatorConfig):
+    """Re-initialise the specific-force filter on the mean of consistent samples."""
+    n = len(samples)
+    fx = fx.copy()
+    fx[:3] = np.mean(np.array(samples), axis=0)
+    fx[3:] = 0.0
+    fP = fP.copy()
+    fP[:3, :] = 0.0
+    fP[:, :3] = 0.0
+    # the mean of n samples has variance σ²/n; the rate restarts from its prior
+    fP[:3, :3] = np.eye(3) * c.accel_noise**2 / n
+    return fx, fP
+
+
+def _airspeed_measurement(hx, hP, air: AirDataSample, c: EstimatorConfig):
+    """(z, H, R) of the air-data airspeed for the flight-path filter, linearised (EKF row).
+
+    V = √(ḣ² + v_N²): H = [0, ḣ/V̂, v_N/V̂, 0, 0], exact at the prediction (H x̂ = V̂).
+    H is None when the predicted speed is not known yet (σ_V > V̂/10): then z may serve as a
+    first fix (:func:`_airspeed_first_fix`). z is nan when the air data give no airspeed.
+    """
+    speed = math.hypot(hx[1], hx[2])
+    sound = math.sqrt(GAMMA_AIR * GAS_CONSTANT_AIR * c.atmosphere.temperature)
+    v_air = airspeed_from_air_data(air, c.atmosphere, speed / sound if speed > 0.0 else None)
+    R = (c.airspeed_noise_rel * v_air) ** 2 if math.isfinite(v_air) else 1.0
+    if speed > 0.0 and math.sqrt(hP[1, 1] + hP[2, 2]) < 0.1 * speed:
+        return v_air, np.array([[0.0, hx[1] / speed, hx[2] / speed, 0.0, 0.0]]), R
+    return v_air, None, R
+
+
+def _airspeed_first_fix(hx, hP, v_air: float, R: float, c: EstimatorConfig):
+    """Initialise v_N from the airspeed when the velocity is still at its prior (no
+    navigation yet; level flight assumed)."""
+    if not (math.isfinite(v_air) and math.sqrt(hP[2, 2]) >= 0.5 * c.prior_velocity):
+        return hx, hP
+    hx, hP = hx.copy(), hP.copy()
+    hx[2] = v_air
+    hP[2, :], hP[:, 2] = 0.0, 0.0
+    hP[2, 2] = R
+    return hx, hP
+
+
+def _actuator_update(values, elevator, phi, actuator_t, t, c: EstimatorConfig):
+    """Accept actuator positions that moved no faster than the servo can (plus noise)."""
+    de, ph = float(values[0]), float(values[1])
+    if not (math.isfinite(de) and math.isfinite(ph)):
+        # one channel missing: keep the other (treated as its own check below)
+        de = de if math.isfinite(de) else elevator
+        ph = ph if math.isfinite(ph) else phi
+    if actuator_t is None:
+        return de, ph, t, False
+    elapsed = (t - actuator_t) * 1e-6
+    k = math.sqrt(c.gate(1))  # the gate in σ
+    ok_de = abs(de - elevator) <= c.elevator_rate_limit * elapsed + k * math.sqrt(2.0) \
+        * c.elevator_noise
+    ok_phi = abs(ph - phi) <= c.phi_rate_limit * elapsed + k * math.sqrt(2.0) * c.phi_noise
+    if ok_de and ok_phi:
+        return de, ph, t, False
+    return elevator, phi, actuator_t, True
+
+
+def _estimate(state: EstimatorState, c: EstimatorConfig, extra: EstimateFlag = EstimateFlag.NONE,
+              t_us: int | None = None) -> Estimate:
+    """Assemble the :class:`Estimate` (outputs, their covariance and the flags)."""
+    theta, q, qdot, bq = (float(v) for v in state.pitch_x)
+    h, hdot, vn, bx, bz = (float(v) for v in state.path_x)
+    speed = math.hypot(hdot, vn)
+    gamma = math.atan2(hdot, vn) if speed > 0.0 else 0.0
+    # J: d[h, V, α, θ, Q, Q̇, γ]/d[θ, Q, Q̇, b_q, h, ḣ, v_N, b_x, b_z]
+    J = np.zeros((N_ESTIMATES, 9))
+    v2 = max(speed * speed, 1e-12)
+    dgamma = np.array([vn / v2, -hdot / v2])  # ∂γ/∂(ḣ, v_N)
+    dspeed = np.array([hdot, vn]) / max(speed, 1e-6)  # ∂V/∂(ḣ, v_N)
+    J[E.H, 4] = 1.0
+    J[E.V, 5:7] = dspeed
+    J[E.ALPHA, 0] = 1.0
+    J[E.ALPHA, 5:7] = -dgamma
+    J[E.THETA, 0] = 1.0
+    J[E.Q, 1] = 1.0
+    J[E.QDOT, 2] = 1.0
+    J[E.GAMMA, 5:7] = dgamma
+    P = np.zeros((9, 9))
+    P[:4, :4] = state.pitch_P
+    P[4:, 4:] = state.path_P
+    cov = J @ P @ J.T
+    cov = 0.5 * (cov + cov.T)
+
+    t = state.t_us if t_us is None else t_us
+    flags = EstimateFlag(extra)
+    if t is not None:
+        first = state.first_t_us if state.first_t_us is not None else t
+        timeouts = (c.imu_stale_s, c.imu_stale_s, c.nav_stale_s, c.air_data_stale_s,
+                    c.actuator_stale_s)
+        for i, status in enumerate(state.streams):
+            last = status.last_t_us if status.last_t_us is not None else first
+            if t - last > timeouts[i] * 1e6:
+                flags |= _STALE[i]
+                continue
+            if status.rejected:
+                flags |= _REJECTED[i]
+            if status.stuck:
+                flags |= _STUCK[i]
+    if state.reacquired:
+        flags |= EstimateFlag.ACCEL_REACQUIRED
+    if abs(bq) > c.gyro_bias_limit:
+        flags |= EstimateFlag.GYRO_BIAS
+    if math.hypot(bx, bz) > c.accel_bias_limit:
+        flags |= EstimateFlag.ACCEL_BIAS
+    if not state.initialised:
+        flags |= EstimateFlag.INITIALISING
+    force = state.force_x[:3] - np.array([bx, 0.0, bz])
+    return Estimate(
+        t_us=int(t if t is not None else 0), h=h, V=speed, alpha=theta - gamma, theta=theta,
+        q=q, qdot=qdot, gamma=gamma, hdot=hdot, specific_force_b=force,
+        elevator=state.elevator, phi=state.phi, covariance=cov, flags=flags, gyro_bias=bq,
+        accel_bias_b=np.array([bx, 0.0, bz]))
+
+
+# --------------------------------------------------------------------------- class wrapper
+
+
+class Estimator:
+    """Stateful wrapper of :func:`step`: ``estimate = estimator.update(frame)``."""
+
+    def __init__(self, config: EstimatorConfig | None = None):
+        self.config = config if config is not None else EstimatorConfig()
+        self.state = initial_state(self.config)
+        self.estimate: Estimate | None = None
+
+    def update(self, frame: SensorFrame) -> Estimate:
+        """Fuse one frame and return the estimate at its time."""
+        self.state, self.estimate = step(self.state, frame, self.config)
+        return self.estimate
+
+    def reset(self) -> None:
+        """Back to the prior."""
+        self.state = initial_state(self.config)
+        self.estimate = None

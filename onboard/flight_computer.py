@@ -1,0 +1,223 @@
+"""The flight computer's core: sensor frame in, actuator command and telemetry out.
+
+Numbers in, numbers out; no sockets, no clock (a ``clock`` callable may be injected by the
+shell to time the MPSP solves). One :meth:`FlightComputer.step` per lockstep frame (4 ms):
+
+1. the Kalman filter (:mod:`onboard.estimator`) fuses the frame;
+2. the forces and moment are rebuilt (:mod:`onboard.reconstruction`, paper §3.1) and the
+   coefficient samples go to the digital twin (:mod:`onboard.twin`, §3.3), every frame;
+3. every control period (20 ms) the twin is solved and, for ``dt-mpsp``, its coefficients
+   become the MPSP prediction model (§4); the controller computes Φ and δe, held until the
+   next update; an optional multisine excitation is added to δe (a setting, default off
+   except as configured), because identification from steady flight is weak (Remark 2);
+4. when the estimate cannot be trusted (initialising, or a stale stream), the flight computer
+   holds its last command and says so in its status bits (a logged fallback, never a crash).
+
+It knows the published model and the mission only (DESIGN §1): never the plant's truth.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hil import atmosphere
+from hil.measurements import ActuatorCommand, OnboardTelemetry, SensorFrame
+from hil.mission import Mission, reference_commands
+from hil.parameters import AeroCoefficients, VehicleParameters, nominal
+from onboard.controllers import Controller, make_controller
+from onboard.estimator import E, Estimate, EstimateFlag, Estimator, EstimatorConfig
+from onboard.reconstruction import reconstruct_estimate
+from onboard.twin import CHANNELS, DigitalTwin, ModelStructure, Samples, TwinConfig
+
+#: Status bits of the flight computer (OnboardTelemetry.status, docs/protocol.md §7).
+STATUS_HOLD = 1  # holding the last command: the estimate is not trusted
+STATUS_MPSP_FAILED = 2  # the last MPSP solve failed; the controller's fallback flew
+STATUS_TWIN_IN_USE = 4  # dt-mpsp: the prediction model is the twin's
+STATUS_CHANGE = 8  # the twin detected a change (since start)
+STATUS_EXCITING = 16  # the excitation multisine is on
+
+#: Estimator flags that make the estimate unfit to fly on.
+UNTRUSTED = (EstimateFlag.INITIALISING | EstimateFlag.STREAM_STALE_GYRO
+             | EstimateFlag.STREAM_STALE_NAV)
+
+#: Extra twin signals the flight computer can supply (beyond α, δe).
+SUPPLIED_SIGNALS = ("qhat", "mach")
+
+
+@dataclass(frozen=True)
+class Excitation:
+    """Multisine added to the elevator command: Σ a·sin(2π f t + φ). ``amplitude_deg`` per
+    component; 0 switches it off. Frequencies chosen inside the short-period band (ASSUMED
+    design choice): 0.25, 0.45, 0.75, 1.15 Hz with fixed phases, well below the first bending
+    mode (ω1 = 21 rad/s, 3.3 Hz), so the excitation does not ring the structure."""
+
+    amplitude_deg: float = 0.0
+    frequencies_hz: tuple[float, ...] = (0.25, 0.45, 0.75, 1.15)
+    phases_rad: tuple[float, ...] = (0.0, 1.7, 3.9, 5.1)
+
+    def value(self, t: float) -> float:
+        """δe increment at t, rad."""
+        if self.amplitude_deg == 0.0:
+            return 0.0
+        a = math.radians(self.amplitude_deg)
+        return a * sum(math.sin(2 * math.pi * f * t + p)
+                       for f, p in zip(self.frequencies_hz, self.phases_rad, strict=True))
+
+
+@dataclass(frozen=True)
+class FlightComputerConfig:
+    controller: str = "dt-mpsp"
+    control_period_us: int = 20_000
+    excitation: Excitation = field(default_factory=Excitation)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    twin: TwinConfig = field(default_factory=TwinConfig)
+    structure: ModelStructure = field(default_factory=ModelStructure.published)
+
+
+@dataclass
+class FlightComputerCounters:
+    frames: int = 0
+    control_updates: int = 0
+    holds: int = 0
+    mpsp_failures: int = 0
+    twin_samples: int = 0
+    solve_times_s: list[float] = field(default_factory=list)
+
+
+class FlightComputer:
+    """One flight computer flying one mission with one controller."""
+
+    def __init__(self, mission: Mission, config: FlightComputerConfig | None = None,
+                 controller: Controller | None = None, vehicle: VehicleParameters | None = None,
+                 clock: Callable[[], float] | None = None):
+        self.mission = mission
+        self.config = config if config is not None else FlightComputerConfig()
+        self.published = vehicle if vehicle is not None else nominal()
+        missing = set(self.config.structure.signals()) - set(SUPPLIED_SIGNALS)
+        if missing:
+            raise ValueError(f"twin model needs signals the flight computer cannot supply: "
+                             f"{sorted(missing)}; it supplies {SUPPLIED_SIGNALS}")
+        start = mission.initial
+        self.controller = controller if controller is not None else make_controller(
+            self.config.controller, self.published, altitude_ft=start.altitude_ft,
+            speed_fps=start.speed_fps)
+        self.estimator = Estimator(self.config.estimator)
+        self.twin = DigitalTwin(self.config.structure, self.published.aero, self.config.twin)
+        self.clock = clock
+        self.counters = FlightComputerCounters()
+        trim_inputs = self.controller.trim_inputs
+        self.command = (float(trim_inputs[0]), float(trim_inputs[1]))
+        self._next_control_us = 0
+        self._status = 0
+        self._last_info: dict = {}
+        self._last_solve_ms = math.nan
+        self.estimate: Estimate | None = None
+        self.telemetry: OnboardTelemetry | None = None
+
+    # ------------------------------------------------------------------ twin
+    def _twin_samples(self, est: Estimate) -> Samples:
+        extra = {}
+        signals = self.config.structure.signals()
+        if "qhat" in signals:
+            extra["qhat"] = np.array([est.q * self.published.geometry.mean_chord / (2 * est.V)])
+        if "mach" in signals:
+            extra["mach"] = np.array([est.V / atmosphere.speed_of_sound(
+                est.h, self.published.atmosphere)])
+        return Samples(np.array([est.alpha]), np.array([est.elevator]), extra)
+
+    def _feed_twin(self, est: Estimate) -> None:
+        loads = reconstruct_estimate(est, self.published)
+        values = np.array([loads.cl, loads.cd, loads.cm], dtype=float)
+        if not np.all(np.isfinite(values)):
+            return
+        self.twin.add(est.t_us * 1e-6, self._twin_samples(est), *values)
+        self.counters.twin_samples += 1
+
+    def twin_vehicle(self) -> VehicleParameters | None:
+        """The published vehicle with the twin's coefficients (published structure only)."""
+        estimate = self.twin.estimate
+        if estimate is None or estimate.aero is None:
+            return None
+        return self.published.with_aero(estimate.aero)
+
+    # ------------------------------------------------------------------ one frame
+    def step(self, frame: SensorFrame) -> ActuatorCommand:
+        """The answer to one sensor frame (stamped with the frame's time)."""
+        self.counters.frames += 1
+        est = self.estimator.update(frame)
+        self.estimate = est
+        trusted = not (est.flags & UNTRUSTED)
+        if trusted:
+            self._feed_twin(est)
+        if frame.t_us >= self._next_control_us:
+            self._next_control_us = frame.t_us + self.config.control_period_us
+            self._control(est, trusted)
+        phi, elevator = self.command
+        return ActuatorCommand(t_us=frame.t_us, phi=phi, elevator=elevator, lockstep=True)
+
+    def _control(self, est: Estimate, trusted: bool) -> None:
+        t = est.t_us * 1e-6
+        self.counters.control_updates += 1
+        twin = self.twin.solve(t) if len(self.twin) else None
+        status = self._status & STATUS_CHANGE
+        if twin is not None and twin.change_detected:
+            status |= STATUS_CHANGE
+        if self.config.controller == "dt-mpsp" and twin is not None and twin.all_informative:
+            vehicle = self.twin_vehicle()
+            if vehicle is not None:
+                self.controller.update_model(vehicle)
+                status |= STATUS_TWIN_IN_USE
+        if not trusted:
+            self.counters.holds += 1
+            status |= STATUS_HOLD
+        else:
+            started = self.clock() if self.clock else None
+            phi, elevator, info = self.controller.command(est.rigid_state, t, self.mission)
+            if started is not None:
+                elapsed = self.clock() - started
+                self.counters.solve_times_s.append(elapsed)
+                self._last_solve_ms = elapsed * 1e3
+            if not info.get("success", True) or info.get("fallback"):
+                self.counters.mpsp_failures += 1
+                status |= STATUS_MPSP_FAILED
+            excitation = self.config.excitation.value(t)
+            if excitation:
+                status |= STATUS_EXCITING
+            limit = math.radians(30.0)
+            elevator = min(max(elevator + excitation, -limit), limit)
+            self.command = (float(phi), float(elevator))
+            self._last_info = {k: v for k, v in info.items() if k != "result"}
+        self._status = status
+        self.telemetry = self._make_telemetry(est, twin)
+
+    def _make_telemetry(self, est: Estimate, twin) -> OnboardTelemetry:
+        if twin is not None:
+            names = AeroCoefficients.names()
+            values = np.array([twin.values.get(n, math.nan) for n in names])
+            sig = np.array([twin.sigmas.get(n, math.nan) for n in names])
+            informative = sum(1 << i for i, c in enumerate(CHANNELS) if twin.informative[c])
+            change = bool(twin.change_detected)
+        else:
+            values = self.published.aero.as_array()
+            sig = np.full(12, math.nan)
+            informative, change = 0, False
+        state = np.array([est.h, est.V, est.alpha, est.theta, est.q, est.qdot, est.gamma])
+        return OnboardTelemetry(
+            t_us=est.t_us, estimate=state, estimate_sigma=est.sigma[[E.H, E.V, E.ALPHA,
+                                                                    E.THETA, E.Q, E.QDOT,
+                                                                    E.GAMMA]],
+            estimate_flags=int(est.flags), twin=values, twin_sigma=sig,
+            informative=informative, change_detected=change, solve_ms=self._last_solve_ms,
+            iterations=int(self._last_info.get("iterations", 0)), status=self._status)
+
+    def reference(self, t: float):
+        return reference_commands(self.mission, t)
+
+
+def replace_config(config: FlightComputerConfig, **changes) -> FlightComputerConfig:
+    return dataclasses.replace(config, **changes)

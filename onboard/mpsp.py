@@ -1,0 +1,1044 @@
+"""Model Predictive Static Programming (MPSP), §4 of Zhang et al. 2024 (Drones 8:460).
+
+Pure core: numbers in, numbers out. No sockets, no clock, no MAVLink; the caller owns time
+(``t`` is an argument) and the model (a :class:`~hil.parameters.VehicleParameters` passed to
+every solve, so a new coefficient set from the twin is used by the very next solve; nothing
+that depends on the coefficients is cached between solves).
+
+What is predicted
+-----------------
+The prediction model is the *rigid* published model (states h, V, α, θ, Q of
+:mod:`hil.dynamics` with ψ1 = ψ2 = 0, so Q̇ = M/Iyy and the bending modes drop out) closed by
+an inner pitch loop: the *stabilised vehicle* of DESIGN §2 (the bare short period has poles
+near +1.7 and −1.8 rad/s and a 3 s prediction of it diverges)::
+
+    δe_cmd = w − K·(x − x_K)                                   (inner loop, K on α and Q)
+    δe     = ρ_e · δe_cmd               (ρ_e = 1; 0.6 in the LOE-FTC's assumed model)
+    ẋ      = f_cl(x, v) = F(x, [Φ, δe]),   v = [Φ, w]                         (eq. (7))
+
+MPSP optimises the *outer* inputs v = [Φ, w] (throttle and elevator feed-forward, rad); the
+same law runs in the command path (:meth:`InnerLoop.elevator`, which adds only the ±30° clip
+of the servo; the planner keeps the predicted δe inside ±30° itself, see Bounds). K comes from
+an LQR on the short-period pair (α, Q) of the published rigid model at the initial trim
+(:func:`design_inner_loop`, weights 1/(0.5°)², 1/(1°/s)², 1/(2°)²; at 85 000 ft, 7702.08 ft/s:
+K_α = −6.16, K_Q = −3.47 s, closed-loop short period −2.04 and −3.27 rad/s; with the Table 1
+damage the same gains give −1.59 ± 1.05j). The flexible modes are left out of the prediction on
+purpose: the second one (ω2 = 54 rad/s, ASSUMED) is outside RK4's stability region at the
+0.1 s MPSP step (|λΔt| = 5.4 > 2.83), and their coupling into Q̇ is a few per cent
+(ψ1²/Iyy = 0.02, ψ2²/Iyy = 0.013).
+
+Discretisation
+--------------
+Classical RK4 over each step Δt = 0.1 s with v held (zero-order hold) and the inner loop acting
+continuously inside the step (it is part of f_cl): x_{k+1} = F_k(x_k, v_k). The discrete
+Jacobians follow by the chain rule through the four RK4 stages, from the continuous
+closed-loop Jacobians at every stage of the whole horizon, all from ONE batched call of
+:func:`hil.dynamics.jacobians` (30 steps × 4 stages)::
+
+    A_cl = ∂F/∂x − ρ_e ∂F/∂δe · K,      B_cl = [∂F/∂Φ, ρ_e ∂F/∂δe]       (chain rule, f_cl)
+    J1 = [A1 B1],  J2 = (Δt/2) A2 J1 + [A2 B2],  J3 = (Δt/2) A3 J2 + [A3 B3],
+    J4 = Δt A4 J3 + [A4 B4],      [∂F_k/∂x_k  ∂F_k/∂v_k] = [I 0] + Δt/6 (J1 + 2J2 + 2J3 + J4)
+
+The nonlinear propagation itself is sequential; it runs on Python floats (a transcription of the
+rigid equations of :mod:`hil.dynamics`, tested equal to :func:`hil.dynamics.derivative`),
+because numpy's per-call overhead on 5-element arrays is what made the step-by-step version of
+DESIGN §2 cost 28 ms. :meth:`StabilisedModel.propagate_numpy` is the same propagation through
+:func:`hil.dynamics.derivative`, for cross-checks.
+
+MPSP (0-based indices: x_0 given, controls v_0 … v_{N−1}, states x_1 … x_N)
+-------------------------------------------------------------------------
+Outputs Y = C x = (h, V). Control points n_1 < … < n_M ≤ N (default 20, 30: 2 and 3 s ahead),
+each with the target Y*_i = (h_ref, V_ref)(t + n_i Δt): the control-point extension of
+eqs. (17)–(32). Sensitivities by the backward recursion of eqs. (12)–(13), written for every
+control point at once (:func:`sensitivities`)::
+
+    B⁰_{n_i−1} = ∂Y_i/∂x_{n_i} = C,   B⁰_k = B⁰_{k+1} ∂F_{k+1}/∂x_{k+1},   B^i_k = B⁰_k ∂F_k/∂v_k
+
+(the rows of control point i are zero for k ≥ n_i). Linearised constraints (eqs. (13), (27)):
+dY_i = Y*_i − Y_i(v⁰) = Σ_{k<n_i} B^i_k (v_k − v⁰_k). Static optimisation (eqs. (14), (21)):
+minimise ½ Σ_k (v_k − v̄_k)ᵀ R (v_k − v̄_k) subject to those constraints, in closed form
+(eqs. (28)–(32), :func:`static_update`)::
+
+    A_λ = Σ_k B_k R⁻¹ B_kᵀ   (rows: every control point stacked),    b_λ = Σ_k B_k v̄_k
+    λ   = A_λ⁻¹ (dY + Σ_k B_k v⁰_k − b_λ),          v_k = v̄_k + R⁻¹ B_kᵀ λ      (eq. (32))
+
+With v̄ = 0 this is the paper's minimum-control-energy law literally (``preferred="zero"``);
+the default (``preferred="trim"``) measures the energy from the design trim input
+v̄ = (Φ_trim, δe_trim), a change of variables (at trim with no reference change the solution
+then stays at trim, which the literal form would not); ``preferred="guess"`` penalises the
+change of the plan (v̄ = v⁰). R = diag(1/0.05², 1/(0.5°)²): 1/(acceptable deviation)².
+Control points earlier than 2 s ask for altitude changes the vehicle's pitch authority cannot
+deliver in time (w → α → γ → h is a lag and two integrations) and make the hard problem
+infeasible during the commanded step; that is why the default starts at 2 s.
+
+Bounds
+------
+Φ ∈ [0, 1.2] and w ∈ ±30° are box bounds on the controls, handled by *clip and re-solve*:
+entries of the update outside their box are fixed at the bound and the static problem is solved
+again over the free entries (the output constraints still hold exactly). The elevator itself,
+δe_k = w_k − K·(x_k − x_K), and α_k are *path* constraints: linear in the controls through the
+state sensitivities (the same backward recursion, one extra output row per step); a violated
+one is added to the equality constraints at its bound and the problem solved again. Up to
+``max_bound_passes`` passes; fixed entries are never released (an active-set heuristic, not a
+full QP). When the bounds make the output constraints unattainable (they do during the paper's
+commanded step, where Φ saturates), the output constraints are softened (σ_h = 1 ft,
+σ_V = 0.1 ft/s) and the weighted least-squares compromise within the bounds is flown:
+``MpspResult.relaxed`` says so. The command path clips δe to ±30° and Φ to [0, 1.2] in any case.
+
+Failure is a value: a solve never returns None and never raises on a numerical failure. A
+non-finite state or reference, a prediction that overflows or goes non-finite, or a singular
+A_λ (scaled condition number above ``condition_limit``) give ``success=False`` with a message;
+the controls returned are then the warm-start guess (the previous plan, shifted), which a caller
+may fly as its fallback.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import numpy as np
+from scipy import linalg
+
+from hil import dynamics, mission, trim
+from hil.parameters import VehicleParameters, nominal
+from hil.state import N_STATES, S, U
+
+#: Rigid states predicted by MPSP, in this order: h, V, α, θ, Q (a prefix of hil.state.S).
+RIGID = (S.H, S.V, S.ALPHA, S.THETA, S.Q)
+N_RIGID = len(RIGID)
+#: Outer (MPSP) inputs: Φ and the elevator feed-forward w.
+N_OUTER = 2
+#: Outputs tracked at the control points: h (ft) and V (ft/s).
+OUTPUTS = (S.H, S.V)
+OUTPUT_MATRIX = np.zeros((len(OUTPUTS), N_RIGID))
+OUTPUT_MATRIX[0, S.H] = 1.0
+OUTPUT_MATRIX[1, S.V] = 1.0
+OUTPUT_MATRIX.setflags(write=False)
+
+#: Published actuator ranges (DESIGN §2).
+PHI_BOUNDS = (0.0, 1.2)
+ELEVATOR_LIMIT = math.radians(30.0)
+
+DEFAULT_STEP_S = 0.1
+DEFAULT_STEPS = 30
+DEFAULT_CONTROL_POINTS = (20, 30)
+
+
+# --------------------------------------------------------------------------- inner loop
+
+
+@dataclass(frozen=True)
+class InnerLoop:
+    """The pitch loop that stabilises the vehicle: δe_cmd = clip(w − K·(x − x_K), ±limit).
+
+    ``gain`` and ``reference`` are over the rigid states (h, V, α, θ, Q); internal units (a gain
+    in rad of elevator per unit of state). The same object is used in the prediction model and
+    in the command path.
+    """
+
+    gain: tuple[float, float, float, float, float]
+    reference: tuple[float, float, float, float, float]
+    elevator_limit: float = ELEVATOR_LIMIT
+
+    def __post_init__(self) -> None:
+        if len(self.gain) != N_RIGID or len(self.reference) != N_RIGID:
+            raise ValueError("InnerLoop gain and reference need 5 values (h, V, α, θ, Q)")
+
+    @property
+    def gain_vector(self) -> np.ndarray:
+        return np.asarray(self.gain, dtype=float)
+
+    def unsaturated(self, x, w):
+        """δe_cmd before the clip: w − K·(x − x_K). ``x`` (..., 5+), ``w`` (...)."""
+        x = np.asarray(x, dtype=float)[..., :N_RIGID]
+        return np.asarray(w, dtype=float) - (x - np.asarray(self.reference)) @ self.gain_vector
+
+    def elevator(self, x, w):
+        """Commanded elevator (rad), clipped to ±``elevator_limit``. Broadcasts."""
+        de = np.clip(self.unsaturated(x, w), -self.elevator_limit, self.elevator_limit)
+        return float(de) if np.ndim(de) == 0 else de
+
+    def feedforward(self, x, elevator):
+        """The w that gives ``elevator`` at state ``x`` (inverse of the unsaturated law)."""
+        x = np.asarray(x, dtype=float)[..., :N_RIGID]
+        w = np.asarray(elevator, dtype=float) + (x - np.asarray(self.reference)) @ self.gain_vector
+        return float(w) if np.ndim(w) == 0 else w
+
+
+def rigid_vehicle(vehicle: VehicleParameters) -> VehicleParameters:
+    """The same vehicle with the bending modes decoupled (ψ1 = ψ2 = 0): Q̇ = M/Iyy."""
+    return dataclasses.replace(vehicle, flex=dataclasses.replace(vehicle.flex, psi1=0.0,
+                                                                 psi2=0.0))
+
+
+def design_inner_loop(vehicle: VehicleParameters | None = None, altitude_ft: float = 85_000.0,
+                      speed_fps: float = 7702.08, *, alpha_scale: float = math.radians(0.5),
+                      q_scale: float = math.radians(1.0),
+                      elevator_scale: float = math.radians(2.0),
+                      elevator_effectiveness: float = 1.0) -> InnerLoop:
+    """LQR pitch loop on the short-period pair (α, Q) of the rigid model at trim.
+
+    Weights 1/(scale)²: α 0.5°, Q 1°/s, δe 2° (defaults). ``elevator_effectiveness`` ρ_e scales
+    the elevator column (the LOE-FTC designs for ρ_e = 0.6). The loop's reference is the trim
+    (α_trim, Q = 0), so w = δe_trim holds the trim. Raises ValueError when there is no trim.
+    """
+    vehicle = vehicle if vehicle is not None else nominal()
+    result = trim.trim(altitude_ft, speed_fps, vehicle)
+    if not result.success:
+        raise ValueError(f"design_inner_loop: no trim at {altitude_ft} ft, {speed_fps} ft/s")
+    a, b = dynamics.jacobians(result.state, result.inputs, rigid_vehicle(vehicle))
+    pair = [S.ALPHA, S.Q]
+    a_sp = a[np.ix_(pair, pair)]
+    b_sp = elevator_effectiveness * b[pair, U.ELEVATOR][:, None]
+    q = np.diag([1.0 / alpha_scale**2, 1.0 / q_scale**2])
+    r = np.array([[1.0 / elevator_scale**2]])
+    p = linalg.solve_continuous_are(a_sp, b_sp, q, r)
+    k = np.linalg.solve(r, b_sp.T @ p)[0]
+    gain = [0.0] * N_RIGID
+    gain[S.ALPHA], gain[S.Q] = float(k[0]), float(k[1])
+    reference = [float(v) for v in result.state[:N_RIGID]]
+    reference[S.H] = reference[S.V] = reference[S.THETA] = 0.0  # no gain on them
+    return InnerLoop(gain=tuple(gain), reference=tuple(reference))
+
+
+# --------------------------------------------------------------------------- the model
+
+
+class Prediction(NamedTuple):
+    """A propagated horizon: states (N+1, n) including x_0, and the RK4 stage states
+    (N, 4, n) at which the Jacobians are evaluated."""
+
+    states: np.ndarray
+    stages: np.ndarray
+
+
+def _scalar_rhs(vehicle: VehicleParameters, loop: InnerLoop,
+                effectiveness: float) -> Callable[..., tuple]:
+    """f_cl on Python floats: the rigid equations of hil.dynamics (module docstring there),
+    with the inner loop. Returns (ḣ, V̇, α̇, θ̇, Q̇). Tested equal to hil.dynamics.derivative."""
+    atm, geo, mp = vehicle.atmosphere, vehicle.geometry, vehicle.mass
+    h0, g = atm.h0, atm.gravity
+    inv_hs = 1.0 / atm.hs
+    inv_m, inv_iyy = 1.0 / mp.mass, 1.0 / mp.pitch_inertia
+    chord, z_t = geo.mean_chord, geo.thrust_moment_arm
+    c = vehicle.aero
+    cla, clde, cl0 = c.CL_alpha, c.CL_de, c.CL_0
+    cda2, cda, cdde2, cdde, cd0 = c.CD_alpha2, c.CD_alpha, c.CD_de2, c.CD_de, c.CD_0
+    cma2, cma, cm0, cmde = c.CM_alpha2, c.CM_alpha, c.CM_0, c.CM_de
+    b1, b2, b3, b4, b5, b6, b7, b8 = (float(v) for v in vehicle.thrust.beta)
+    eff = float(effectiveness)
+    # ρ_e (w − K·(x − x_K)) = ρ_e w − Σ e_i x_i + e_0
+    e0, e1, e2, e3, e4 = (eff * float(k) for k in loop.gain)
+    e_ref = sum(eff * float(k) * float(r) for k, r in zip(loop.gain, loop.reference,
+                                                           strict=True))
+    half_rho0_s = 0.5 * atm.rho0 * geo.reference_area
+    exp, sin, cos = math.exp, math.sin, math.cos
+
+    def rhs(h, v, alpha, theta, q, phi, w):
+        # inner loop: δe = ρ_e (w − K·(x − x_K)) (the planner keeps it within ±30°)
+        de = eff * w + e_ref - (e0 * h + e1 * v + e2 * alpha + e3 * theta + e4 * q)
+        # q̄S = ½ ρ0 e^{−(h−h0)/hs} V² S
+        qs = half_rho0_s * exp((h0 - h) * inv_hs) * v * v
+        a2 = alpha * alpha
+        # L = q̄S C_L, D = q̄S C_D, T(α, Φ), M = z_T T + q̄S c̄ C_M
+        lift = qs * (cla * alpha + clde * de + cl0)
+        drag = qs * (cda2 * a2 + cda * alpha + cdde2 * de * de + cdde * de + cd0)
+        thrust = ((b1 * phi + b2) * a2 * alpha + (b3 * phi + b4) * a2 + (b5 * phi + b6) * alpha
+                  + (b7 * phi + b8))
+        moment = z_t * thrust + qs * chord * (cma2 * a2 + cma * alpha + cm0 + cmde * de)
+        gamma = theta - alpha
+        sg = sin(gamma)
+        # ḣ = V sin γ;  V̇ = (T cos α − D)/m − g sin γ;  α̇ = −(T sin α + L)/(mV) + Q + g cos γ/V
+        # θ̇ = Q;  Q̇ = M/Iyy
+        return (v * sg,
+                (thrust * cos(alpha) - drag) * inv_m - g * sg,
+                q - ((thrust * sin(alpha) + lift) * inv_m - g * cos(gamma)) / v,
+                q,
+                moment * inv_iyy)
+
+    return rhs
+
+
+class StabilisedModel:
+    """The rigid HFV closed by the inner loop, discretised by RK4 over ``step_s``.
+
+    ``vehicle`` is the model MPSP predicts with (the twin's coefficients); nothing that depends
+    on it is cached across instances: build one per solve (it costs a few µs).
+    """
+
+    n_states = N_RIGID
+    n_inputs = N_OUTER
+    output_matrix = OUTPUT_MATRIX
+
+    def __init__(self, vehicle: VehicleParameters, inner_loop: InnerLoop,
+                 step_s: float = DEFAULT_STEP_S, elevator_effectiveness: float = 1.0):
+        self.vehicle = vehicle
+        self.rigid = rigid_vehicle(vehicle)
+        self.inner_loop = inner_loop
+        self.step_s = float(step_s)
+        self.elevator_effectiveness = float(elevator_effectiveness)
+        self._rhs = _scalar_rhs(vehicle, inner_loop, self.elevator_effectiveness)
+
+    # -- numpy path (batched, through hil.dynamics) ----------------------------------
+    def _plant_inputs(self, x, v):
+        """(x embedded in 9 states, u = [Φ, ρ_e δe] as the aerodynamics sees it)."""
+        x = np.asarray(x, dtype=float)
+        v = np.asarray(v, dtype=float)
+        batch = np.broadcast_shapes(x.shape[:-1], v.shape[:-1])
+        x9 = np.zeros(batch + (N_STATES,))
+        x9[..., :N_RIGID] = x[..., :N_RIGID]
+        u = np.empty(batch + (2,))
+        u[..., U.PHI] = v[..., 0]
+        u[..., U.ELEVATOR] = self.elevator_effectiveness * self.inner_loop.unsaturated(
+            x, v[..., 1])
+        return x9, u
+
+    def derivative(self, x, v) -> np.ndarray:
+        """f_cl(x, v) through hil.dynamics.derivative; x (..., 5), v (..., 2) → (..., 5)."""
+        x9, u = self._plant_inputs(x, v)
+        return dynamics.derivative(0.0, x9, u, self.rigid)[..., :N_RIGID]
+
+    def jacobians(self, x, v) -> tuple[np.ndarray, np.ndarray]:
+        """Continuous ∂f_cl/∂x (..., 5, 5) and ∂f_cl/∂v (..., 5, 2), one batched call of
+        hil.dynamics.jacobians; chain rule through the inner loop (module docstring)."""
+        ab = self._jacobian_blocks(x, v)
+        return ab[..., :N_RIGID], ab[..., N_RIGID:]
+
+    def _jacobian_blocks(self, x, v) -> np.ndarray:
+        """[∂f_cl/∂x  ∂f_cl/∂v] as one (..., 5, 7) array."""
+        x9, u = self._plant_inputs(x, v)
+        a, b = dynamics.jacobians(x9, u, self.rigid)
+        ab = np.empty(a.shape[:-2] + (N_RIGID, N_RIGID + N_OUTER))
+        # ∂f/∂δe_cmd = ρ_e ∂F/∂δe;  A_cl = ∂F/∂x − (∂f/∂δe_cmd) K,  B_cl = [∂F/∂Φ, ∂f/∂δe_cmd]
+        b_de = self.elevator_effectiveness * b[..., :N_RIGID, U.ELEVATOR]
+        np.subtract(a[..., :N_RIGID, :N_RIGID], b_de[..., :, None] * self.inner_loop.gain_vector,
+                    out=ab[..., :N_RIGID])
+        ab[..., N_RIGID] = b[..., :N_RIGID, U.PHI]
+        ab[..., N_RIGID + 1] = b_de
+        return ab
+
+    def step_numpy(self, x, v) -> np.ndarray:
+        """One RK4 step through hil.dynamics.derivative (reference path; batched)."""
+        h = self.step_s
+        k1 = self.derivative(x, v)
+        k2 = self.derivative(x + 0.5 * h * k1, v)
+        k3 = self.derivative(x + 0.5 * h * k2, v)
+        k4 = self.derivative(x + h * k3, v)
+        return x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+    def propagate_numpy(self, x0, controls) -> Prediction:
+        """:meth:`propagate` through hil.dynamics.derivative (slow; for cross-checks)."""
+        h = self.step_s
+        x = np.asarray(x0, dtype=float)[:N_RIGID]
+        states, stages = [x], []
+        for v in np.asarray(controls, dtype=float):
+            k1 = self.derivative(x, v)
+            s2 = x + 0.5 * h * k1
+            k2 = self.derivative(s2, v)
+            s3 = x + 0.5 * h * k2
+            k3 = self.derivative(s3, v)
+            s4 = x + h * k3
+            k4 = self.derivative(s4, v)
+            stages.append([x, s2, s3, s4])
+            x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            states.append(x)
+        return Prediction(np.array(states), np.array(stages))
+
+    # -- fast path ---------------------------------------------------------------------
+    def propagate(self, x0, controls) -> Prediction:
+        """x_{k+1} = F_k(x_k, v_k) by RK4 on floats, k = 0 … N−1. May raise OverflowError,
+        ValueError or ZeroDivisionError on a diverging prediction (the solver catches them)."""
+        f = self._rhs
+        h = self.step_s
+        hh = 0.5 * h
+        h6 = h / 6.0
+        x_h, x_v, x_a, x_t, x_q = np.asarray(x0, dtype=float)[:N_RIGID].tolist()
+        flat = []  # per step: x_k, then the stage states s2, s3, s4 (20 floats)
+        push = flat.extend
+        for phi, w in np.asarray(controls, dtype=float).tolist():
+            d1h, d1v, d1a, d1t, d1q = f(x_h, x_v, x_a, x_t, x_q, phi, w)
+            s2 = (x_h + hh * d1h, x_v + hh * d1v, x_a + hh * d1a, x_t + hh * d1t,
+                  x_q + hh * d1q)
+            d2h, d2v, d2a, d2t, d2q = f(*s2, phi, w)
+            s3 = (x_h + hh * d2h, x_v + hh * d2v, x_a + hh * d2a, x_t + hh * d2t,
+                  x_q + hh * d2q)
+            d3h, d3v, d3a, d3t, d3q = f(*s3, phi, w)
+            s4 = (x_h + h * d3h, x_v + h * d3v, x_a + h * d3a, x_t + h * d3t, x_q + h * d3q)
+            d4h, d4v, d4a, d4t, d4q = f(*s4, phi, w)
+            push((x_h, x_v, x_a, x_t, x_q))
+            push(s2)
+            push(s3)
+            push(s4)
+            # x_{k+1} = x_k + Δt/6 (k1 + 2k2 + 2k3 + k4)
+            x_h += h6 * (d1h + 2.0 * (d2h + d3h) + d4h)
+            x_v += h6 * (d1v + 2.0 * (d2v + d3v) + d4v)
+            x_a += h6 * (d1a + 2.0 * (d2a + d3a) + d4a)
+            x_t += h6 * (d1t + 2.0 * (d2t + d3t) + d4t)
+            x_q += h6 * (d1q + 2.0 * (d2q + d3q) + d4q)
+        stages = np.array(flat).reshape(-1, 4, N_RIGID)
+        states = np.empty((stages.shape[0] + 1, N_RIGID))
+        states[:-1] = stages[:, 0]
+        states[-1] = (x_h, x_v, x_a, x_t, x_q)
+        return Prediction(states, stages)
+
+    def discrete_jacobians(self, prediction: Prediction,
+                           controls) -> tuple[np.ndarray, np.ndarray]:
+        """∂F_k/∂x_k (N, 5, 5) and ∂F_k/∂v_k (N, 5, 2) of the RK4 step, chain rule through the
+        stages (module docstring), from one batched jacobians call over all N × 4 stages."""
+        h = self.step_s
+        v = np.asarray(controls, dtype=float)
+        ab = self._jacobian_blocks(prediction.stages, v[:, None, :])  # (N, 4, 5, 7)
+        n = N_RIGID
+        # J1 = [A1 B1], J_{i+1} = c_i A_{i+1} J_i + [A_{i+1} B_{i+1}], c = Δt/2, Δt/2, Δt
+        j1 = ab[:, 0]
+        j2 = ab[:, 1] + (0.5 * h) * (ab[:, 1, :, :n] @ j1)
+        j3 = ab[:, 2] + (0.5 * h) * (ab[:, 2, :, :n] @ j2)
+        j4 = ab[:, 3] + h * (ab[:, 3, :, :n] @ j3)
+        # [∂F/∂x ∂F/∂v] = [I 0] + Δt/6 (J1 + 2 J2 + 2 J3 + J4)
+        total = (h / 6.0) * (j1 + 2.0 * (j2 + j3) + j4)
+        total[:, range(n), range(n)] += 1.0
+        return total[..., :n], total[..., n:]
+
+
+class LinearModel:
+    """x_{k+1} = A x_k + B u_k, Y = C x: the same interface as :class:`StabilisedModel`, for
+    checks against closed forms (MPSP on a linear system is exact in one iteration)."""
+
+    def __init__(self, a, b, c):
+        self.a = np.asarray(a, dtype=float)
+        self.b = np.asarray(b, dtype=float)
+        self.output_matrix = np.asarray(c, dtype=float)
+        self.n_states, self.n_inputs = self.b.shape
+
+    def propagate(self, x0, controls) -> Prediction:
+        x = np.asarray(x0, dtype=float)
+        states = [x]
+        for u in np.asarray(controls, dtype=float):
+            x = self.a @ x + self.b @ u
+            states.append(x)
+        states = np.array(states)
+        return Prediction(states, states[:-1, None, :])
+
+    def discrete_jacobians(self, prediction: Prediction, controls):
+        n = np.asarray(controls).shape[0]
+        return (np.broadcast_to(self.a, (n,) + self.a.shape),
+                np.broadcast_to(self.b, (n,) + self.b.shape))
+
+
+# --------------------------------------------------------------------------- MPSP core
+
+
+def _insertion_plan(n_steps: int, outputs) -> tuple[list, int]:
+    """For each step k, the (first row, last row, C_i) of the outputs with n_i − 1 = k."""
+    plan: list[list] = [[] for _ in range(n_steps)]
+    row = 0
+    for n_i, c_i in outputs:
+        block = np.asarray(c_i, dtype=float)
+        block = block.reshape(-1, block.shape[-1])
+        if not 1 <= int(n_i) <= n_steps:
+            raise ValueError(f"output point {n_i} is outside 1…{n_steps}")
+        plan[int(n_i) - 1].append((row, row + block.shape[0], block))
+        row += block.shape[0]
+    return plan, row
+
+
+def _backward(phi: np.ndarray, gamma: np.ndarray, plan: list, rows: int) -> np.ndarray:
+    """The backward recursion of :func:`sensitivities` on a plan of :func:`_insertion_plan`:
+    (N, P, m)."""
+    n_steps, n, _ = phi.shape
+    b0 = np.zeros((n_steps, rows, n))
+    lam = b0[n_steps - 1]
+    for k in range(n_steps - 1, -1, -1):
+        lam = b0[k]
+        if k < n_steps - 1:
+            np.matmul(b0[k + 1], phi[k + 1], out=lam)  # B⁰_k = B⁰_{k+1} ∂F_{k+1}/∂x_{k+1}
+        for first, last, block in plan[k]:
+            lam[first:last] = block  # B⁰_{n_i−1} = ∂y_i/∂x_{n_i}
+    return b0 @ gamma  # B_k = B⁰_k ∂F_k/∂v_k
+
+
+def sensitivities(phi: np.ndarray, gamma: np.ndarray, outputs) -> np.ndarray:
+    """∂y_i/∂v_k for outputs y_i = C_i x_{n_i}: shape (P, N, m), P = Σ rows of the C_i.
+
+    ``outputs`` is a sequence of (n_i, C_i) with 1 ≤ n_i ≤ N and C_i of shape (p_i, n). The
+    backward recursion of eqs. (12)–(13)/(19), every output at once: the rows of output i are
+    set to C_i at k = n_i − 1 (B⁰_{n_i−1} = ∂y_i/∂x_{n_i}), carried back by
+    B⁰_k = B⁰_{k+1} ∂F_{k+1}/∂x_{k+1}, and B_k = B⁰_k ∂F_k/∂v_k. The rows of an output are
+    zero for the steps at and after its point (a control cannot act on the past).
+    """
+    plan, rows = _insertion_plan(phi.shape[0], outputs)
+    return _backward(phi, gamma, plan, rows).transpose(1, 0, 2)
+
+
+@dataclass(frozen=True)
+class PathConstraint:
+    """A scalar c_k = L·x_k + D·v_k + c0 kept within [lower, upper] at every step k = 0 … N−1.
+
+    For the HFV: the elevator deflection of the inner loop, δe_k = w_k − K·(x_k − x_K)
+    (L = −K, D = (0, 1), c0 = K·x_K, bounds ±30°), and the angle of attack (L = e_α).
+    """
+
+    name: str
+    state_row: np.ndarray  # L, (n,)
+    input_row: np.ndarray  # D, (m,)
+    offset: float  # c0
+    lower: float
+    upper: float
+
+
+@dataclass(frozen=True)
+class StaticSolution:
+    """Solution of the static optimisation (eqs. (28)–(32)) with bounds."""
+
+    success: bool
+    controls: np.ndarray  # flattened (N·m,)
+    multipliers: np.ndarray  # λ of the output constraints, (P,)
+    fixed: int  # control entries held at a bound
+    path_active: int  # path constraints held at a bound
+    condition: float  # scaled condition number of A_λ (first pass)
+    message: str
+    feasible: bool = True  # every bound met, output constraints met as posed
+    relaxed: bool = False  # the output constraints had to be softened
+
+
+def _scaled_condition(a: np.ndarray) -> float:
+    """Condition number of D⁻¹ A D⁻¹ with D = sqrt(diag A) (inf if A is not positive)."""
+    diag = np.sqrt(np.abs(np.diagonal(a)))
+    if not (np.all(np.isfinite(a)) and np.all(diag > 0.0)):
+        return math.inf
+    eig = np.linalg.eigvalsh(a / np.outer(diag, diag))
+    return float(eig[-1] / eig[0]) if eig[0] > 0.0 else math.inf
+
+
+def _active_set(g, residual, preferred, weights_inverse, lower, upper, path, softness,
+                max_bound_passes, condition_limit) -> StaticSolution:
+    n_z = preferred.size
+    n_out = g.shape[0]
+    free = np.ones(n_z, dtype=bool)
+    base = preferred.astype(float).copy()
+    if path is not None:
+        h_rows, h0, h_lo, h_hi = path
+        active = np.zeros(h_rows.shape[0], dtype=bool)
+        targets = np.zeros(h_rows.shape[0])
+    condition = math.nan
+    notes: list[str] = []
+    z = np.clip(base, lower, upper)
+    lam = np.zeros(n_out)
+    for attempt in range(max_bound_passes + 1):
+        if path is not None and active.any():
+            rows = np.vstack([g, h_rows[active]])
+            rhs = np.concatenate([residual, targets[active] - h0[active]])
+        else:
+            rows, rhs = g, residual
+        winv = np.where(free, weights_inverse, 0.0)
+        a_lam = (rows * winv) @ rows.T  # A_λ = Σ B_k R⁻¹ B_kᵀ
+        if softness is not None:
+            a_lam[np.arange(n_out), np.arange(n_out)] += softness  # + Σ (soft outputs)
+        b_lam = rows @ base  # b_λ = Σ B_k v̄_k
+        cond = _scaled_condition(a_lam)
+        if attempt == 0:
+            condition = cond
+            if not cond <= condition_limit:
+                return StaticSolution(False, z, lam, 0, 0, condition,
+                                      f"A_λ is singular (scaled condition {cond:.3g})",
+                                      feasible=False)
+        if cond > condition_limit:
+            # the bounds took away the authority some constraints need (dependent rows):
+            # a ridge of 1e-9 of the mean diagonal keeps λ finite (a least-squares λ)
+            ridge = 1e-9 * float(np.mean(np.abs(np.diagonal(a_lam)))) + 1e-300
+            a_lam[np.diag_indices_from(a_lam)] += ridge
+            if "regularised λ" not in notes:
+                notes.append("regularised λ")
+        try:
+            mult = np.linalg.solve(a_lam, rhs - b_lam)  # λ = A_λ⁻¹ (dY − b_λ)
+        except np.linalg.LinAlgError:
+            return StaticSolution(False, z, lam, 0, 0, condition, "A_λ is singular",
+                                  feasible=False)
+        z_new = base + winv * (rows.T @ mult)  # v_k = v̄_k + R⁻¹ B_kᵀ λ
+        if not np.all(np.isfinite(z_new)):
+            return StaticSolution(False, z, lam, 0, 0, condition, "non-finite control update",
+                                  feasible=False)
+        lam = mult[:n_out]
+        z = np.clip(z_new, lower, upper)
+        box_out = (z_new < lower) | (z_new > upper)
+        if path is not None:
+            c = h_rows @ z_new + h0
+            path_out = ((c < h_lo - 1e-9) | (c > h_hi + 1e-9)) & ~active
+        else:
+            path_out = np.zeros(0, dtype=bool)
+        if not box_out.any() and not path_out.any():
+            break
+        if attempt == max_bound_passes:
+            notes.append(f"bounds still violated after {max_bound_passes} re-solves; clipped")
+            break
+        base[box_out] = z[box_out]
+        free &= ~box_out
+        if path_out.any():
+            targets[path_out] = np.clip(c[path_out], h_lo[path_out], h_hi[path_out])
+            active |= path_out
+    n_path = int(active.sum()) if path is not None else 0
+    return StaticSolution(True, z, lam, int(n_z - free.sum()), n_path, condition,
+                          "; ".join(notes) if notes else "ok", feasible=not notes)
+
+
+def static_update(g: np.ndarray, residual: np.ndarray, preferred: np.ndarray,
+                  weights_inverse: np.ndarray, lower: np.ndarray, upper: np.ndarray, *,
+                  path: tuple | None = None, softness: np.ndarray | None = None,
+                  relaxation: np.ndarray | None = None, max_bound_passes: int = 4,
+                  condition_limit: float = 1e12) -> StaticSolution:
+    """min ½ (z − z̄)ᵀ W (z − z̄) s.t. G z = r, lower ≤ z ≤ upper and the path bounds.
+
+    ``g`` (P, n_z), ``residual`` r (P,), ``preferred`` z̄, ``weights_inverse`` diag(W)⁻¹, box
+    bounds (n_z,). ``path`` = (H (K, n_z), h0 (K,), lo (K,), hi (K,)): linearised path values
+    c = H z + h0 to keep within [lo, hi]. ``softness`` σ² (P,) relaxes the output constraints
+    (added to the diagonal of A_λ; None: hard, the paper).
+
+    The first pass is eq. (32): A_λ = G W⁻¹ Gᵀ, b_λ = G z̄, λ = A_λ⁻¹ (r − b_λ),
+    z = z̄ + W⁻¹ Gᵀ λ. Then, up to ``max_bound_passes`` times: control entries outside their
+    box are fixed at the bound (removed from W⁻¹, their value put in z̄), violated path rows
+    are added to the equality constraints at their bound, and the problem is solved again.
+    A singular A_λ on the first pass is a failure. When the bounds make the output constraints
+    unattainable (a singular A_λ on a later pass, or bounds still violated), the problem is
+    solved again with the output constraints softened by ``relaxation`` σ² (P,): the weighted
+    least-squares compromise ½ Σ e_iᵀ Σ⁻¹ e_i + ½ (z − z̄)ᵀ W (z − z̄) within the bounds.
+    """
+    hard = _active_set(g, residual, preferred, weights_inverse, lower, upper, path, softness,
+                       max_bound_passes, condition_limit)
+    if not hard.success or hard.feasible or relaxation is None:
+        return hard
+    sigma2 = relaxation if softness is None else np.maximum(softness, relaxation)
+    soft = _active_set(g, residual, preferred, weights_inverse, lower, upper, path, sigma2,
+                       max_bound_passes, condition_limit)
+    if not soft.success:
+        return hard
+    return dataclasses.replace(soft, relaxed=True, condition=hard.condition,
+                               message=("output constraints relaxed (bounds)"
+                                        + ("" if soft.message == "ok" else
+                                           f"; {soft.message}")))
+
+
+@dataclass(frozen=True)
+class MpspResult:
+    """Outcome of one MPSP solve. ``success`` False means do not trust the plan: ``controls``
+    is then the warm-start guess (a fallback), ``predicted_states`` and ``output_error`` NaN.
+
+    controls (N, m): for the HFV [Φ, w] per step (w the elevator feed-forward of the inner
+    loop, rad); predicted_states (N+1, n): the nonlinear prediction of the returned controls
+    from x_0; output_error (M, p): Y* − Y at the control points (ft, ft/s) of that prediction.
+    """
+
+    success: bool
+    controls: np.ndarray
+    predicted_states: np.ndarray
+    iterations: int
+    output_error: np.ndarray
+    message: str
+    converged: bool = False
+    multipliers: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    fixed_at_bounds: int = 0
+    path_active: int = 0
+    relaxed: bool = False  # the bounds made the output constraints soft on the last update
+    condition: float = math.nan
+    linearised: bool = False  # predicted_states is the first-order prediction (no verify)
+
+    @property
+    def first_control(self) -> np.ndarray:
+        """The control of the current step."""
+        return self.controls[0]
+
+
+class _Layout(NamedTuple):
+    """Everything of a problem that depends on its structure only (not on the model): cached."""
+
+    winv: np.ndarray  # diag(R)⁻¹ tiled over the horizon, (N·m,)
+    lower: np.ndarray  # box bounds tiled, (N·m,)
+    upper: np.ndarray
+    plan: list  # insertion plan of the outputs and path rows (backward recursion)
+    rows: int
+    direct: np.ndarray | None  # ∂c/∂v of the direct term D_j v_k of the path values
+    path_l: np.ndarray | None  # (J, n)
+    path_d: np.ndarray | None  # (J, m)
+    path_c0: np.ndarray | None  # (J,)
+    path_lo: np.ndarray | None  # (N·J,)
+    path_hi: np.ndarray | None
+
+
+@functools.lru_cache(maxsize=64)
+def _layout(n_steps: int, m: int, points: tuple, c_rows: tuple, weights: tuple,
+            lower: tuple, upper: tuple, paths: tuple) -> _Layout:
+    c = np.array(c_rows, dtype=float)
+    outputs = [(k, c) for k in points]
+    winv = np.tile(1.0 / np.array(weights), n_steps)
+    lo, hi = np.tile(np.array(lower), n_steps), np.tile(np.array(upper), n_steps)
+    if not paths:
+        plan, rows = _insertion_plan(n_steps, outputs)
+        return _Layout(winv, lo, hi, plan, rows, None, None, None, None, None, None)
+    path_l = np.array([q[0] for q in paths], dtype=float)  # (J, n)
+    path_d = np.array([q[1] for q in paths], dtype=float)  # (J, m)
+    path_c0 = np.array([q[2] for q in paths], dtype=float)
+    # path values at the states x_1 … x_{N−1} (x_0 is given): one output row per path
+    outputs += [(k, path_l) for k in range(1, n_steps)]
+    plan, rows = _insertion_plan(n_steps, outputs)
+    n_paths = len(paths)
+    # ∂c_{j,k}/∂v of the direct term D_j v_k: (N·J, N·m), rows ordered (k, j)
+    direct = np.zeros((n_steps, n_paths, n_steps, m))
+    direct[np.arange(n_steps), :, np.arange(n_steps), :] = path_d
+    direct = direct.reshape(n_steps * n_paths, n_steps * m)
+    path_lo = np.tile([q[3] for q in paths], n_steps).astype(float)
+    path_hi = np.tile([q[4] for q in paths], n_steps).astype(float)
+    layout = _Layout(winv, lo, hi, plan, rows, direct, path_l, path_d, path_c0, path_lo,
+                     path_hi)
+    for a in (winv, lo, hi, direct, path_l, path_d, path_c0, path_lo, path_hi):
+        a.setflags(write=False)  # shared by every solve of this structure
+    return layout
+
+
+def linear_prediction(phi: np.ndarray, gamma: np.ndarray, states: np.ndarray,
+                      delta: np.ndarray) -> np.ndarray:
+    """States after a control change ``delta`` (N, m) to first order:
+    x_k + dx_k with dx_0 = 0, dx_{k+1} = ∂F_k/∂x_k dx_k + ∂F_k/∂v_k dv_k (eq. (9))."""
+    out = np.array(states, dtype=float)
+    dx = np.zeros(states.shape[1])
+    push = gamma @ delta[:, :, None]  # (N, n, 1)
+    for k in range(phi.shape[0]):
+        dx = phi[k] @ dx + push[k, :, 0]
+        out[k + 1] += dx
+    return out
+
+
+def solve_mpsp(model: Any, x0, guess, targets, control_points, weights, *,
+               preferred=None, lower=None, upper=None, paths=(), max_iterations: int = 1,
+               tolerance=None, softness=None, relaxation=None, verify: bool = True,
+               max_bound_passes: int = 4, condition_limit: float = 1e12) -> MpspResult:
+    """MPSP iterations on ``model`` from the control guess (N, m) towards the output targets
+    (M, p) at ``control_points`` (M,) (1 ≤ n_1 < … < n_M ≤ N).
+
+    ``model`` provides ``propagate(x0, controls) -> Prediction``,
+    ``discrete_jacobians(prediction, controls) -> (∂F/∂x (N,n,n), ∂F/∂u (N,n,m))`` and
+    ``output_matrix`` (p, n). ``weights`` R (m,) (diagonal, the same every step);
+    ``preferred`` v̄ (N, m) or (m,) (None: zero, the paper's minimum-energy cost); ``lower``,
+    ``upper`` (m,) box bounds on the controls; ``paths`` :class:`PathConstraint` s;
+    ``softness`` σ (p,) of soft output constraints (None: hard); ``relaxation`` σ (p,) used
+    only when the bounds make the hard constraints unattainable (see :func:`static_update`).
+
+    Each iteration propagates the current plan, stops if every |Y* − Y| ≤ ``tolerance`` (p,)
+    (converged), else linearises, solves the static problem and takes the new plan; at most
+    ``max_iterations`` updates. ``verify`` propagates the final plan once more (nonlinear
+    ``predicted_states`` and ``output_error``); without it they are the first-order prediction
+    of the last update (:func:`linear_prediction`), and a solve of one iteration costs one
+    propagation. Never raises on a numerical failure: returns ``success=False``.
+    """
+    guess = np.asarray(guess, dtype=float)
+    n_steps, m = guess.shape
+    targets = np.asarray(targets, dtype=float)
+    points = np.asarray(control_points, dtype=int)
+    c = np.asarray(model.output_matrix, dtype=float)
+    p, n = c.shape
+    nan_states = np.full((n_steps + 1, n), np.nan)
+    nan_error = np.full(targets.shape, np.nan)
+
+    def failure(message: str, controls=guess, iterations=0) -> MpspResult:
+        return MpspResult(False, np.array(controls, dtype=float), nan_states, iterations,
+                          nan_error, message)
+
+    if points.ndim != 1 or points.size == 0 or np.any(np.diff(points) <= 0) \
+            or points[0] < 1 or points[-1] > n_steps:
+        return failure(f"control points {points.tolist()} must increase within 1…{n_steps}")
+    if targets.shape != (points.size, p):
+        return failure(f"targets must have shape {(points.size, p)}, got {targets.shape}")
+    x0 = np.asarray(x0, dtype=float)
+    if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(targets))
+            and np.all(np.isfinite(guess))):
+        return failure("non-finite initial state, target or guess")
+    weights = tuple(float(w) for w in np.broadcast_to(np.asarray(weights, dtype=float), (m,)))
+    if not all(w > 0.0 for w in weights):
+        return failure("control weights R must be positive")
+    lower = (-math.inf,) * m if lower is None else \
+        tuple(np.broadcast_to(np.asarray(lower, dtype=float), (m,)).tolist())
+    upper = (math.inf,) * m if upper is None else \
+        tuple(np.broadcast_to(np.asarray(upper, dtype=float), (m,)).tolist())
+    paths = tuple(paths)
+    lay = _layout(n_steps, m, tuple(points.tolist()), tuple(map(tuple, c.tolist())), weights,
+                  lower, upper, tuple((tuple(np.asarray(q.state_row, dtype=float).tolist()),
+                                       tuple(np.asarray(q.input_row, dtype=float).tolist()),
+                                       float(q.offset), float(q.lower), float(q.upper))
+                                      for q in paths))
+    if preferred is None:
+        pref = np.zeros(n_steps * m)
+    else:
+        pref = np.asarray(preferred, dtype=float)
+        pref = np.tile(pref, n_steps) if pref.shape == (m,) else pref.reshape(n_steps * m)
+    tol = np.full(p, np.inf) if tolerance is None else np.asarray(tolerance, float)
+
+    def variances(sigma):
+        if sigma is None:
+            return None
+        return np.tile(np.asarray(sigma, dtype=float) ** 2 * np.ones(p), points.size)
+
+    sigma2, relax2 = variances(softness), variances(relaxation)
+    n_out = points.size * p
+    n_paths = len(paths)
+
+    def predict(controls):
+        try:
+            with np.errstate(all="ignore"):
+                pred = model.propagate(x0, controls)
+        except (OverflowError, ValueError, ZeroDivisionError, FloatingPointError) as exc:
+            return None, f"prediction failed: {exc}"
+        if not np.all(np.isfinite(pred.states)):
+            return None, "prediction is not finite"
+        return pred, ""
+
+    controls = guess.copy()
+    solution = None
+    iterations = 0
+    states = None
+    linearised = False
+    while True:
+        pred, why = predict(controls)
+        if pred is None:
+            return failure(why, guess, iterations)
+        states = pred.states
+        error = targets - states[points] @ c.T
+        if (iterations and np.all(np.abs(error) <= tol)) or iterations >= max_iterations:
+            break
+        with np.errstate(all="ignore"):
+            phi, gamma = model.discrete_jacobians(pred, controls)
+            if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(gamma))):
+                return failure("non-finite Jacobians", controls, iterations)
+            # B_k^i for every control point (and path row), the backward recursion
+            sens = _backward(phi, gamma, lay.plan, lay.rows).transpose(1, 0, 2).reshape(
+                lay.rows, n_steps * m)
+            z0 = controls.ravel()
+            g = sens[:n_out]
+            # linearised output constraints (eqs. (13), (27)): G v = dY + G v⁰
+            residual = error.ravel() + g @ z0
+            path_rows = None
+            if n_paths:
+                # c = L x_k + D v_k + c0 linearised about the plan: c ≈ H v + h0
+                h_rows = lay.direct.copy()
+                h_rows[n_paths:] += sens[n_out:]
+                c_now = (states[:-1] @ lay.path_l.T + controls @ lay.path_d.T
+                         + lay.path_c0).ravel()
+                path_rows = (h_rows, c_now - h_rows @ z0, lay.path_lo, lay.path_hi)
+            solution = static_update(g, residual, pref, lay.winv, lay.lower, lay.upper,
+                                     path=path_rows,
+                                     softness=sigma2, relaxation=relax2,
+                                     max_bound_passes=max_bound_passes,
+                                     condition_limit=condition_limit)
+        if not solution.success:
+            return failure(solution.message, controls, iterations)
+        new_controls = solution.controls.reshape(n_steps, m)
+        iterations += 1
+        if iterations >= max_iterations and not verify:
+            with np.errstate(all="ignore"):
+                states = linear_prediction(phi, gamma, states, new_controls - controls)
+            controls = new_controls
+            error = targets - states[points] @ c.T
+            linearised = True
+            break
+        controls = new_controls
+    converged = bool(np.all(np.abs(error) <= tol))
+    message = "converged" if converged else f"{iterations} iteration(s), not converged"
+    if linearised:
+        message += " (linearised prediction)"
+    if solution is not None and solution.message != "ok":
+        message += f"; {solution.message}"
+    return MpspResult(
+        success=True, controls=controls, predicted_states=states, iterations=iterations,
+        output_error=error, message=message, converged=converged,
+        multipliers=solution.multipliers if solution is not None else np.zeros(0),
+        fixed_at_bounds=solution.fixed if solution is not None else 0,
+        path_active=solution.path_active if solution is not None else 0,
+        relaxed=solution.relaxed if solution is not None else False,
+        condition=solution.condition if solution is not None else math.nan,
+        linearised=linearised)
+
+
+# --------------------------------------------------------------------------- references
+
+
+#: A reference is one of: a :class:`hil.mission.Mission` (its commands through
+#: :func:`hil.mission.reference_commands`); a callable of time (s, array) returning an (n, 2)
+#: array [h_ref, V_ref] or an object with ``altitude_ft`` and ``speed_fps`` (such as
+#: :class:`hil.mission.ReferenceCommands`); or a constant [h_ref, V_ref].
+Reference = Callable[[np.ndarray], Any] | Any
+
+
+def reference_outputs(reference: Reference, times) -> np.ndarray:
+    """The reference [h_ref (ft), V_ref (ft/s)] at ``times`` (s), shape (len(times), 2)."""
+    times = np.asarray(times, dtype=float)
+    if hasattr(reference, "commands") and hasattr(reference, "initial"):
+        value = mission.reference_commands(reference, times)
+    else:
+        value = reference(times) if callable(reference) else reference
+    if hasattr(value, "altitude_ft") and hasattr(value, "speed_fps"):
+        out = np.column_stack([np.broadcast_to(value.altitude_ft, times.shape),
+                               np.broadcast_to(value.speed_fps, times.shape)])
+    else:
+        out = np.asarray(value, dtype=float)
+        if out.shape == (2,):
+            out = np.broadcast_to(out, times.shape + (2,))
+    if out.shape != times.shape + (2,):
+        raise ValueError(f"reference must give shape {times.shape + (2,)}, got {out.shape}")
+    return np.asarray(out, dtype=float)
+
+
+# --------------------------------------------------------------------------- receding horizon
+
+
+@dataclass(frozen=True)
+class MpspConfig:
+    """Settings of the receding-horizon MPSP (internal units)."""
+
+    step_s: float = DEFAULT_STEP_S
+    steps: int = DEFAULT_STEPS
+    control_points: tuple[int, ...] = DEFAULT_CONTROL_POINTS
+    #: R = diag(1/0.05², 1/(0.5°)²) on [Φ, w]: 1/(acceptable deviation)².
+    control_weights: tuple[float, float] = (1.0 / 0.05**2, 1.0 / math.radians(0.5) ** 2)
+    #: "trim" (v̄ = design trim input), "guess" (v̄ = v⁰, incremental) or "zero" (the paper).
+    preferred: str = "trim"
+    max_iterations: int = 1
+    #: iterations of a cold start (no plan to warm-start from)
+    cold_start_iterations: int = 5
+    #: propagate the final plan again (nonlinear prediction in the result); False reports the
+    #: first-order prediction instead and saves one propagation per solve
+    verify: bool = False
+    #: |h* − h| ≤ 0.5 ft and |V* − V| ≤ 0.05 ft/s at every control point: converged.
+    tolerance: tuple[float, float] = (0.5, 0.05)
+    phi_bounds: tuple[float, float] = PHI_BOUNDS
+    feedforward_limit: float = ELEVATOR_LIMIT
+    max_bound_passes: int = 4
+    condition_limit: float = 1e12
+    #: σ (ft, ft/s) of soft output constraints; 0 = the paper's hard constraints.
+    constraint_softness: tuple[float, float] = (0.0, 0.0)
+    #: keep the planned inner-loop elevator within ±this at every step (0: no constraint)
+    planned_elevator_limit: float = ELEVATOR_LIMIT
+    #: keep the planned α within these (rad) at every step (None: no constraint). Off by
+    #: default: as a hard path constraint it can conflict with the elevator's when the
+    #: reference is out of reach, and the elevator's alone keeps the inner loop unsaturated
+    alpha_bounds: tuple[float, float] | None = None
+    #: σ (ft, ft/s) of the output constraints when the bounds make them unattainable
+    relaxation: tuple[float, float] | None = (1.0, 0.1)
+
+    def __post_init__(self) -> None:
+        if self.preferred not in ("trim", "guess", "zero"):
+            raise ValueError(f"preferred must be 'trim', 'guess' or 'zero', got "
+                             f"{self.preferred!r}")
+        points = tuple(self.control_points)
+        if not points or list(points) != sorted(set(points)) or points[0] < 1 \
+                or points[-1] > self.steps:
+            raise ValueError(f"control points {points} must increase within 1…{self.steps}")
+        if not (self.step_s > 0.0 and self.steps >= 1 and self.max_iterations >= 1):
+            raise ValueError("step_s > 0, steps >= 1 and max_iterations >= 1 are required")
+
+    @property
+    def horizon_s(self) -> float:
+        return self.step_s * self.steps
+
+
+class Mpsp:
+    """Receding-horizon MPSP with a warm start. ``solve`` is the only entry point per period.
+
+    ``trim_inputs`` (Φ, w) is the cold-start guess and, with ``preferred="trim"``, v̄.
+    The warm start is the last successful plan shifted to the new time (linear interpolation
+    between step centres: a shift of exactly one step is the classical shift, the last value
+    held), reset when time goes backwards or the plan is older than the horizon.
+    """
+
+    def __init__(self, inner_loop: InnerLoop, trim_inputs, config: MpspConfig | None = None):
+        self.inner_loop = inner_loop
+        self.config = config if config is not None else MpspConfig()
+        self.trim_inputs = np.asarray(trim_inputs, dtype=float).reshape(N_OUTER)
+        self._plan: np.ndarray | None = None
+        self._plan_t = 0.0
+        cfg = self.config
+        self._points = np.asarray(cfg.control_points, dtype=int)
+        self._lower = np.array([cfg.phi_bounds[0], -cfg.feedforward_limit])
+        self._upper = np.array([cfg.phi_bounds[1], cfg.feedforward_limit])
+        self._centres = np.arange(cfg.steps) + 0.5
+
+    def reset(self) -> None:
+        self._plan = None
+
+    def path_constraints(self, loop: InnerLoop) -> tuple[PathConstraint, ...]:
+        """The elevator of the inner loop within ±30° and α within the planning envelope."""
+        cfg = self.config
+        out = []
+        if cfg.planned_elevator_limit > 0.0:
+            gain = loop.gain_vector
+            limit = min(cfg.planned_elevator_limit, loop.elevator_limit)
+            out.append(PathConstraint("elevator", state_row=-gain,
+                                      input_row=np.array([0.0, 1.0]),
+                                      offset=float(gain @ np.asarray(loop.reference)),
+                                      lower=-limit, upper=limit))
+        if cfg.alpha_bounds is not None:
+            row = np.zeros(N_RIGID)
+            row[S.ALPHA] = 1.0
+            out.append(PathConstraint("alpha", state_row=row, input_row=np.zeros(N_OUTER),
+                                      offset=0.0, lower=cfg.alpha_bounds[0],
+                                      upper=cfg.alpha_bounds[1]))
+        return tuple(out)
+
+    def has_plan(self, t: float) -> bool:
+        """Whether a solve at ``t`` can warm-start from the last plan."""
+        if self._plan is None or not math.isfinite(t):
+            return False
+        shift = (t - self._plan_t) / self.config.step_s
+        return 0.0 <= shift < self.config.steps
+
+    def warm_start(self, t: float) -> np.ndarray:
+        """The guess for a solve at ``t``: last plan shifted, or the trim input."""
+        cfg = self.config
+        if self.has_plan(t):
+            # sample the last plan at the centres of the new steps (a shift of exactly one
+            # step is the classical shift; the last value is held)
+            at = self._centres + (t - self._plan_t) / cfg.step_s
+            return np.column_stack([np.interp(at, self._centres, self._plan[:, j])
+                                    for j in range(N_OUTER)])
+        return np.tile(self.trim_inputs, (cfg.steps, 1))
+
+    def solve(self, x0, t: float, reference: Reference, vehicle: VehicleParameters, *,
+              elevator_effectiveness: float = 1.0,
+              inner_loop: InnerLoop | None = None) -> MpspResult:
+        """One receding-horizon update at time ``t`` from state ``x0`` (5 or 9 values), towards
+        ``reference`` (see :data:`Reference`), predicting with ``vehicle``."""
+        cfg = self.config
+        cold = not self.has_plan(t)
+        guess = self.warm_start(t)
+        x0 = np.asarray(x0, dtype=float).ravel()
+        if x0.size not in (N_RIGID, N_STATES):
+            raise ValueError(f"x0 must have 5 or 9 values, got {x0.size}")
+        x0 = x0[:N_RIGID]
+        n_pts = self._points.size
+        try:
+            targets = reference_outputs(reference, t + cfg.step_s * self._points)
+        except (ValueError, TypeError) as exc:
+            return MpspResult(False, guess, np.full((cfg.steps + 1, N_RIGID), np.nan), 0,
+                              np.full((n_pts, 2), np.nan), f"bad reference: {exc}")
+        loop = inner_loop if inner_loop is not None else self.inner_loop
+        model = StabilisedModel(vehicle, loop, cfg.step_s, elevator_effectiveness)
+        paths = self.path_constraints(loop)
+        if cfg.preferred == "trim":
+            preferred = self.trim_inputs
+        elif cfg.preferred == "guess":
+            preferred = guess
+        else:
+            preferred = None
+        result = solve_mpsp(model, x0, guess, targets, self._points, cfg.control_weights,
+                            preferred=preferred, lower=self._lower, upper=self._upper,
+                            paths=paths, max_iterations=(cfg.cold_start_iterations if cold
+                                                         else cfg.max_iterations),
+                            tolerance=cfg.tolerance, max_bound_passes=cfg.max_bound_passes,
+                            softness=cfg.constraint_softness if any(cfg.constraint_softness)
+                            else None, relaxation=cfg.relaxation, verify=cfg.verify,
+                            condition_limit=cfg.condition_limit)
+        if result.success:
+            self._plan = result.controls
+            self._plan_t = float(t)
+        return result

@@ -1,0 +1,512 @@
+"""The onboard estimator against plant truth (noise on), its gating, and its algebra.
+
+The plant is used in-process. The test reads the plant's truth; the estimator sees only the
+sensor frames. Figures (run with ``-s`` to print them): see ``test_paper_flight_figures``.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from filterpy.kalman import update as filterpy_update
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hil import atmosphere, dynamics
+from hil.measurements import (
+    ActuatorSample,
+    AirDataSample,
+    ImuSample,
+    NavSample,
+    SensorFrame,
+)
+from hil.parameters import AtmosphereParameters
+from hil.plant import Plant
+from hil.scenario import load_scenario
+from hil.state import S
+from onboard.estimator import (
+    E,
+    EstimateFlag,
+    Estimator,
+    EstimatorConfig,
+    UpdateStatus,
+    airspeed_from_air_data,
+    gated_update,
+    initial_state,
+    raw_alpha,
+    raw_altitude,
+    raw_gamma,
+    raw_qdot,
+    raw_speed,
+    step,
+)
+from tools.responder import TrimHoldController
+
+DT_US = 4000
+ANY_STREAM_PROBLEM = (EstimateFlag.GYRO_REJECTED | EstimateFlag.ACCEL_REJECTED
+                      | EstimateFlag.NAV_REJECTED | EstimateFlag.AIR_DATA_REJECTED
+                      | EstimateFlag.ACTUATOR_REJECTED | EstimateFlag.GYRO_STUCK
+                      | EstimateFlag.ACCEL_STUCK | EstimateFlag.NAV_STUCK
+                      | EstimateFlag.AIR_DATA_STUCK | EstimateFlag.ACTUATOR_STUCK
+                      | EstimateFlag.STREAM_STALE_GYRO | EstimateFlag.STREAM_STALE_ACCEL
+                      | EstimateFlag.STREAM_STALE_NAV | EstimateFlag.STREAM_STALE_AIR_DATA
+                      | EstimateFlag.STREAM_STALE_ACTUATOR)
+
+
+def _rms(e):
+    return float(np.sqrt(np.mean(np.square(e))))
+
+
+@dataclasses.dataclass
+class Flight:
+    frames: list
+    estimates: list
+    x: np.ndarray  # (n, 9) true state
+    qdot: np.ndarray  # (n,) true Q̇ (flexible coupling included)
+    t: np.ndarray  # (n,) s
+
+    def series(self, name):
+        return np.array([getattr(e, name) for e in self.estimates])
+
+    def flagged(self, flag):
+        return np.array([bool(e.flags & flag) for e in self.estimates])
+
+
+def _truth_frame(plant):
+    """Ideal nav and gyro from the plant's truth: what the test controller flies on, so that
+    a flight is the same whatever sensor fault the estimator is shown."""
+    x = plant.state
+    gamma = x[S.THETA] - x[S.ALPHA]
+    nav = NavSample(plant.t_us, np.array([0.0, 0.0, -x[S.H]]),
+                    np.array([x[S.V] * math.cos(gamma), 0.0, -x[S.V] * math.sin(gamma)]),
+                    float(x[S.THETA]), np.array([0.0, x[S.Q], 0.0]))
+    imu = ImuSample(plant.t_us, np.zeros(3), np.array([0.0, x[S.Q], 0.0]))
+    return SensorFrame(plant.t_us, imu=imu, nav=nav)
+
+
+def _fly(scenario, seconds, events=(), controller_on_truth=False, config=None):
+    """Fly ``scenario`` with tools.responder's LQR; ``events`` = (t_s, unit, type, severity)
+    injected into the plant. The estimator sees every sensor frame."""
+    plant = Plant(scenario)
+    controller = TrimHoldController(scenario)
+    estimator = Estimator(config)
+    pending = sorted(events)
+    frames, estimates, xs, qdots = [], [], [], []
+    for _ in range(int(round(seconds * 1e6 / DT_US))):
+        while pending and pending[0][0] * 1e6 <= plant.t_us:
+            _, unit, kind, severity = pending.pop(0)
+            plant.inject(unit, kind, severity)
+        frame = plant.sense()
+        truth = plant.truth()
+        xs.append(truth.state)
+        qdots.append(dynamics.derivative(0.0, truth.state, truth.inputs, plant.vehicle)[S.Q])
+        frames.append(frame)
+        estimates.append(estimator.update(frame))
+        plant.step(controller.command(_truth_frame(plant) if controller_on_truth else frame))
+    t = np.array([f.t_us for f in frames]) / 1e6
+    return Flight(frames, estimates, np.array(xs), np.array(qdots), t)
+
+
+@pytest.fixture(scope="module")
+def paper_flight():
+    """The paper scenario (noise on, Table 1 damage at 10 s) for 15 s, flown by the responder
+    on the raw sensor frames."""
+    return _fly(load_scenario("paper"), 15.0)
+
+
+def _figures(flight):
+    settled = flight.t >= 0.2
+    nav = np.array([f.nav is not None for f in flight.frames]) & settled
+    raw_a = np.array([raw_alpha(f) for f in flight.frames])
+    raw_qd = np.array([raw_qdot(flight.frames[k - 1] if k else None, f)
+                       for k, f in enumerate(flight.frames)])
+    x = flight.x
+    return {
+        "alpha_raw": _rms((raw_a - x[:, S.ALPHA])[nav]),
+        "alpha_est_nav_frames": _rms((flight.series("alpha") - x[:, S.ALPHA])[nav]),
+        "alpha_est": _rms((flight.series("alpha") - x[:, S.ALPHA])[settled]),
+        "qdot_raw": _rms((raw_qd - flight.qdot)[settled]),
+        "qdot_est": _rms((flight.series("qdot") - flight.qdot)[settled]),
+        "theta": _rms((flight.series("theta") - x[:, S.THETA])[settled]),
+        "q": _rms((flight.series("q") - x[:, S.Q])[settled]),
+        "gamma": _rms((flight.series("gamma") - (x[:, S.THETA] - x[:, S.ALPHA]))[settled]),
+        "h_raw": _rms((np.array([raw_altitude(f) for f in flight.frames]) - x[:, S.H])[nav]),
+        "h": _rms((flight.series("h") - x[:, S.H])[settled]),
+        "h_max": float(np.max(np.abs(flight.series("h") - x[:, S.H])[settled])),
+        "V_raw": _rms((np.array([raw_speed(f) for f in flight.frames]) - x[:, S.V])[nav]),
+        "V": _rms((flight.series("V") - x[:, S.V])[settled]),
+        "V_max": float(np.max(np.abs(flight.series("V") - x[:, S.V])[settled])),
+    }
+
+
+# --------------------------------------------------------------------------- accuracy
+
+
+def test_paper_flight_figures(paper_flight):
+    fig = _figures(paper_flight)
+    print("\npaper scenario, 15 s, noise on (RMS unless max):")
+    for k, v in fig.items():
+        print(f"  {k:22s} {v:.4g}")
+    # the issue's targets: 3x better than the raw sensors for α and Q̇
+    assert fig["alpha_raw"] / fig["alpha_est_nav_frames"] >= 3.0
+    assert fig["qdot_raw"] / fig["qdot_est"] >= 3.0
+    # what this design achieves (measured 6.7x and 10.8x), with margin
+    assert fig["alpha_est"] < 2.5e-5  # rad (raw: 1.1e-4)
+    assert fig["qdot_est"] < 0.01  # rad/s² (raw differenced gyro: 0.07)
+    assert fig["theta"] < 3e-5 and fig["gamma"] < 1.5e-5
+    assert fig["q"] < 1.5e-4  # rad/s (gyro noise 2e-4 per sample)
+    # h and V: stated bounds (raw navigation: 3 ft and 0.3 ft/s)
+    assert fig["h"] < 0.5 and fig["h_max"] < 1.5  # ft
+    assert fig["V"] < 0.1 and fig["V_max"] < 0.3  # ft/s
+
+
+def test_qdot_follows_the_table1_damage_step_without_lag_worth_mentioning(paper_flight):
+    f = paper_flight
+    k = int(np.searchsorted(f.t, 10.0))
+    step_size = f.qdot[k] - f.qdot[k - 1]
+    assert step_size > 0.02  # the damage steps Q̇ by ~0.025 rad/s²
+    err = f.series("qdot") - f.qdot
+    # within 20 ms the estimate has taken the step: the error after it is noise-sized
+    assert abs(np.mean(err[k + 5:k + 50])) < 0.15 * step_size
+    assert _rms(err[k + 5:k + 50]) < 0.01
+    # α is not disturbed by the step (the accelerometer step is re-acquired in 12 ms)
+    assert np.max(np.abs(f.series("alpha") - f.x[:, S.ALPHA])[k - 10:k + 50]) < 6e-5
+    reacquired = f.flagged(EstimateFlag.ACCEL_REACQUIRED)
+    assert reacquired[k:k + 4].any() and reacquired.sum() == 1
+
+
+def test_stated_sigmas_are_honest(paper_flight):
+    f = paper_flight
+    settled = f.t >= 0.2
+    sigma = np.array([e.sigma for e in f.estimates])[settled]
+    x = f.x[settled]
+    errors = {
+        E.H: f.series("h")[settled] - x[:, S.H],
+        E.V: f.series("V")[settled] - x[:, S.V],
+        E.ALPHA: f.series("alpha")[settled] - x[:, S.ALPHA],
+        E.THETA: f.series("theta")[settled] - x[:, S.THETA],
+        E.Q: f.series("q")[settled] - x[:, S.Q],
+        E.QDOT: f.series("qdot")[settled] - f.qdot[settled],
+        E.GAMMA: f.series("gamma")[settled] - (x[:, S.THETA] - x[:, S.ALPHA]),
+    }
+    for index, error in errors.items():
+        ratio = _rms(error) / _rms(sigma[:, index])
+        # measured 0.56 (Q̇, conservative) to 1.07 (h)
+        assert 0.4 < ratio < 1.5, (index.name, ratio)
+        assert np.mean(np.abs(error) > 3.0 * sigma[:, index]) < 0.01, index.name
+
+
+def test_clean_flight_raises_no_stream_flags(paper_flight):
+    flags = np.array([int(e.flags) for e in paper_flight.estimates])
+    assert not np.any(flags & int(EstimateFlag.INITIALISING))
+    problems = (flags & int(ANY_STREAM_PROBLEM)) != 0
+    outside_damage = (paper_flight.t < 10.0) | (paper_flight.t > 10.02)
+    # χ² gate at 0.9999: a rare false rejection is allowed, never a stuck or stale stream
+    assert np.mean(problems[outside_damage]) < 0.005
+    stuck_or_stale = int(EstimateFlag.GYRO_STUCK | EstimateFlag.NAV_STUCK
+                         | EstimateFlag.AIR_DATA_STUCK | EstimateFlag.ACCEL_STUCK
+                         | EstimateFlag.STREAM_STALE_NAV | EstimateFlag.STREAM_STALE_GYRO
+                         | EstimateFlag.STREAM_STALE_AIR_DATA)
+    assert not np.any(flags & stuck_or_stale)
+
+
+def test_covariances_stay_symmetric_psd_along_the_flight(paper_flight):
+    for e in paper_flight.estimates[::25]:
+        c = e.covariance
+        assert c.shape == (7, 7)
+        np.testing.assert_allclose(c, c.T, rtol=0, atol=1e-15 * np.abs(c).max())
+        assert np.linalg.eigvalsh(c).min() >= -1e-12 * np.abs(c).max()
+        assert np.all(np.isfinite(e.specific_force_b)) and e.specific_force_b.shape == (3,)
+
+
+def test_same_frames_give_identical_estimates_and_class_equals_pure_step(paper_flight):
+    frames = paper_flight.frames[:400]
+    config = EstimatorConfig()
+    state = initial_state(config)
+    estimator = Estimator(config)
+    for frame, reference in zip(frames, paper_flight.estimates, strict=False):
+        state, pure = step(state, frame, config)
+        wrapped = estimator.update(frame)
+        for e in (pure, wrapped):
+            assert e.flags == reference.flags
+            np.testing.assert_array_equal(e.rigid_state, reference.rigid_state)
+            np.testing.assert_array_equal(e.covariance, reference.covariance)
+            assert e.qdot == reference.qdot
+
+
+def test_nan_channels_never_produce_nan_estimates(paper_flight):
+    rng = np.random.default_rng(5)
+
+    def holed(a):
+        a = np.array(a, dtype=float)
+        a[rng.random(a.shape) < 0.2] = np.nan
+        return a
+
+    def maybe(v):
+        return math.nan if rng.random() < 0.2 else v
+
+    estimator = Estimator()
+    errors = []
+    for frame, x in zip(paper_flight.frames[:1500], paper_flight.x, strict=False):
+        imu, nav, air, act = frame.imu, frame.nav, frame.air, frame.actuators
+        frame = SensorFrame(
+            frame.t_us,
+            imu=ImuSample(imu.t_us, holed(imu.specific_force_b), holed(imu.rate_b)),
+            nav=None if nav is None else NavSample(
+                nav.t_us, holed(nav.position_ned), holed(nav.velocity_ned), maybe(nav.pitch),
+                holed(nav.rate_b)),
+            air=None if air is None else AirDataSample(
+                air.t_us, maybe(air.static_pressure), maybe(air.pitot_minus_static),
+                maybe(air.pressure_altitude), maybe(air.temperature)),
+            actuators=None if act is None else dataclasses.replace(
+                act, elevator=maybe(act.elevator), phi=maybe(act.phi)))
+        e = estimator.update(frame)
+        np.testing.assert_array_equal(e.full_state[:5], e.rigid_state)
+        values = np.concatenate([e.rigid_state, [e.qdot, e.gamma, e.hdot, e.elevator, e.phi],
+                                 e.specific_force_b, e.covariance.ravel()])
+        assert np.all(np.isfinite(values)), e
+        errors.append(e.alpha - x[S.ALPHA])
+    # a fifth of every channel missing costs little
+    assert _rms(errors[50:]) < 3e-5
+    # a frame of nothing but NaN streams is coasted through
+    e = estimator.update(SensorFrame(paper_flight.frames[1500].t_us,
+                                     imu=ImuSample(0, np.full(3, np.nan), np.full(3, np.nan))))
+    assert np.all(np.isfinite(e.rigid_state))
+
+
+def test_frames_through_the_mavlink_wire_give_the_same_quality_and_no_false_stuck(
+        paper_flight):
+    """float32 on the wire must not create bit-identical repeats (the stuck detector)."""
+    from hil import wire
+
+    mav = wire.new_mavlink(wire.ONBOARD)
+    estimator = Estimator()
+    errors, flags = [], EstimateFlag.NONE
+    for frame, x in zip(paper_flight.frames[:750], paper_flight.x, strict=False):
+        messages = [mav.parse_char(m.pack(mav)) for m in wire.encode_sensor_frame(frame)]
+        e = estimator.update(wire.decode_sensor_frame([m for m in messages if m is not None]))
+        flags |= e.flags
+        errors.append(e.alpha - x[S.ALPHA])
+    assert not flags & ANY_STREAM_PROBLEM
+    in_process = paper_flight.series("alpha")[50:750] - paper_flight.x[50:750, S.ALPHA]
+    assert _rms(errors[50:]) == pytest.approx(_rms(in_process), rel=0.05)
+
+
+def test_out_of_order_frame_is_ignored(paper_flight):
+    estimator = Estimator()
+    for frame in paper_flight.frames[:20]:
+        last = estimator.update(frame)
+    again = estimator.update(paper_flight.frames[10])
+    assert again.has(EstimateFlag.OUT_OF_ORDER)
+    assert again.t_us == last.t_us and again.alpha == last.alpha
+    assert estimator.state.t_us == paper_flight.frames[19].t_us
+
+
+# --------------------------------------------------------------------------- gating
+
+
+ONSET, CLEAR = 1.0, 1.8  # s: during the climb onset, the steepest part of the manoeuvre
+END = 2.2
+
+
+@pytest.fixture(scope="module")
+def no_fault_scenario():
+    return dataclasses.replace(load_scenario("paper"), faults=())
+
+
+def _fault_flight(scenario, unit, kind, severity=0.0, clear=CLEAR, seconds=END):
+    return _fly(scenario, seconds, [(ONSET, unit, kind, severity), (clear, unit, "ok", 0.0)],
+                controller_on_truth=True)
+
+
+def _first(flight, flag, after=0.0):
+    on = flight.flagged(flag) & (flight.t >= after)
+    return float(flight.t[on][0]) if on.any() else math.inf
+
+
+def _last(flight, flag):
+    on = flight.flagged(flag)
+    return float(flight.t[on][-1]) if on.any() else -math.inf
+
+
+def _max_error(flight, name, index, window):
+    a, b = window
+    m = (flight.t >= a) & (flight.t < b)
+    return float(np.max(np.abs(flight.series(name) - flight.x[:, index])[m]))
+
+
+def test_gyro_bias_is_rejected_on_its_first_sample_and_kept_out(no_fault_scenario):
+    f = _fault_flight(no_fault_scenario, "gyro", "wrong", 0.002)  # 10 σ of the gyro noise
+    assert _first(f, EstimateFlag.GYRO_REJECTED) == pytest.approx(ONSET)
+    window = (f.t >= ONSET) & (f.t < CLEAR)
+    assert np.all(f.flagged(EstimateFlag.GYRO_REJECTED)[window])
+    # the nav pitch and rate keep the filter on the truth: Q error well below the bias
+    assert _max_error(f, "q", S.Q, (ONSET, CLEAR)) < 1e-3
+    assert _max_error(f, "alpha", S.ALPHA, (ONSET, CLEAR)) < 5e-5
+    assert not f.flagged(EstimateFlag.NAV_REJECTED)[window].any()
+    # taken back once the consistency window (10 nav samples) has flushed and the probation
+    # (5 samples) is passed
+    assert _last(f, EstimateFlag.GYRO_REJECTED) < CLEAR + 0.25
+
+
+def test_garbage_air_data_is_rejected_at_once_and_h_v_stay_on_truth(no_fault_scenario):
+    f = _fault_flight(no_fault_scenario, "air_data", "garbage")
+    assert _first(f, EstimateFlag.AIR_DATA_REJECTED) == pytest.approx(ONSET)
+    air_frames = np.array([fr.air is not None for fr in f.frames])
+    window = (f.t >= ONSET) & (f.t < CLEAR)
+    assert np.all(f.flagged(EstimateFlag.AIR_DATA_REJECTED)[window & air_frames])
+    assert _max_error(f, "h", S.H, (ONSET, CLEAR)) < 1.5
+    assert _max_error(f, "V", S.V, (ONSET, CLEAR)) < 0.2
+    # back in use after the probation (5 samples at 50 Hz)
+    assert _last(f, EstimateFlag.AIR_DATA_REJECTED) < CLEAR + 0.12
+
+
+def test_stuck_navigation_is_detected_on_its_first_sample(no_fault_scenario):
+    f = _fault_flight(no_fault_scenario, "navigation", "stuck")
+    # the first stuck sample repeats the last good one bit for bit: flagged at once
+    assert _first(f, EstimateFlag.NAV_STUCK) == pytest.approx(ONSET)
+    assert _first(f, EstimateFlag.NAV_REJECTED) == pytest.approx(ONSET)
+    nav_frames = np.array([fr.nav is not None for fr in f.frames])
+    window = (f.t >= ONSET) & (f.t < CLEAR)
+    assert np.all(f.flagged(EstimateFlag.NAV_STUCK)[window & nav_frames])
+    # 0.8 s coasting on gyro, accelerometer and air data during the climb onset: α stays
+    # within the raw sensors' own 1σ (1.1e-4 rad), h and V within a third of theirs
+    assert _max_error(f, "alpha", S.ALPHA, (ONSET, CLEAR)) < 1e-4
+    assert _max_error(f, "h", S.H, (ONSET, CLEAR)) < 1.0
+    assert _max_error(f, "V", S.V, (ONSET, CLEAR)) < 0.1
+    assert _last(f, EstimateFlag.NAV_STUCK) < CLEAR
+    assert _last(f, EstimateFlag.NAV_REJECTED) < CLEAR + 0.12
+
+
+def test_stopped_navigation_is_flagged_stale_and_recovered(no_fault_scenario):
+    config = EstimatorConfig()
+    back = ONSET + 0.5
+    f = _fault_flight(no_fault_scenario, "navigation", "off", clear=back)
+    last_sample = max(t for t, fr in zip(f.t, f.frames, strict=True)
+                      if fr.nav is not None and t < ONSET)
+    stale_at = _first(f, EstimateFlag.STREAM_STALE_NAV)
+    assert config.nav_stale_s < stale_at - last_sample <= config.nav_stale_s + 0.008
+    # cleared on the first sample after the stream returns, and the gate takes it back
+    assert _last(f, EstimateFlag.STREAM_STALE_NAV) < back
+    assert not f.flagged(EstimateFlag.NAV_REJECTED)[f.t >= back].any()
+    assert _max_error(f, "alpha", S.ALPHA, (ONSET, END)) < 1e-4
+    assert _max_error(f, "h", S.H, (ONSET, END)) < 1.5
+    assert _max_error(f, "V", S.V, (ONSET, END)) < 0.2
+
+
+def test_garbage_accelerometer_is_rejected_and_the_flight_path_coasts(no_fault_scenario):
+    f = _fault_flight(no_fault_scenario, "accel", "garbage")
+    assert _first(f, EstimateFlag.ACCEL_REJECTED) == pytest.approx(ONSET)
+    assert not f.flagged(EstimateFlag.NAV_REJECTED).any()  # the nav carries the flight path
+    assert _max_error(f, "V", S.V, (ONSET, END)) < 0.6
+    assert _max_error(f, "alpha", S.ALPHA, (ONSET, END)) < 1.5e-4
+    assert np.all(np.isfinite(np.array([e.specific_force_b for e in f.estimates])))
+
+
+# --------------------------------------------------------------------------- algebra
+
+
+def test_gated_update_matches_filterpy_and_rejects_outliers():
+    rng = np.random.default_rng(2)
+    a = rng.normal(size=(3, 3))
+    P = a @ a.T + np.eye(3)
+    x = rng.normal(size=3)
+    H = np.array([[1.0, 0.0, 2.0]])
+    R = np.array([[0.5]])
+    r = gated_update(x, P, 0.3, H, R)
+    xf, Pf = filterpy_update(x, P, 0.3, R, H)
+    assert r.status is UpdateStatus.ACCEPTED
+    np.testing.assert_allclose(r.x, xf, rtol=1e-14)
+    np.testing.assert_allclose(r.P, 0.5 * (Pf + Pf.T), rtol=1e-14)
+    s = (H @ P @ H.T + R).item()
+    y = 0.3 - (H @ x).item()
+    assert r.nis == pytest.approx(y * y / s, rel=1e-12)
+    # 5σ off: rejected at p = 0.9999 (gate 15.1), nothing changed
+    far = (H @ x).item() + 5.0 * math.sqrt(s)
+    r = gated_update(x, P, far, H, R)
+    assert r.status is UpdateStatus.REJECTED and r.x is x and r.P is P
+    assert gated_update(x, P, math.nan, H, R).status is UpdateStatus.MISSING
+    assert gated_update(x, P, 0.3, H, R, probation=True).status is UpdateStatus.PROBATION
+
+
+def test_raw_helpers_and_airspeed_from_noise_free_air_data():
+    gamma, theta, v = 0.01, 0.04, 7702.08
+    nav = NavSample(0, np.array([0.0, 0.0, -85_000.0]),
+                    np.array([v * math.cos(gamma), 0.0, -v * math.sin(gamma)]), theta,
+                    np.array([0.0, 0.002, 0.0]))
+    frame = SensorFrame(0, nav=nav)
+    assert raw_alpha(frame) == pytest.approx(theta - gamma, abs=1e-15)
+    assert raw_gamma(frame) == pytest.approx(gamma, abs=1e-15)
+    assert raw_speed(frame) == pytest.approx(v, rel=1e-15)
+    assert raw_altitude(frame) == 85_000.0
+    assert math.isnan(raw_alpha(SensorFrame(0)))
+    a = ImuSample(0, np.zeros(3), np.array([0.0, 0.001, 0.0]))
+    b = ImuSample(4000, np.zeros(3), np.array([0.0, 0.003, 0.0]))
+    assert raw_qdot(SensorFrame(0, imu=a), SensorFrame(4000, imu=b)) == pytest.approx(0.5)
+    atm = AtmosphereParameters()
+    for h, speed in [(85_000.0, 7702.08), (80_000.0, 6000.0), (95_000.0, 9000.0)]:
+        p = atmosphere.static_pressure(h, atm)
+        qc = atmosphere.pitot_pressure(atmosphere.mach(speed, h, atm), p) - p
+        air = AirDataSample(0, p, qc, atmosphere.pressure_altitude(p, atm), atm.temperature)
+        assert airspeed_from_air_data(air, atm) == pytest.approx(speed, rel=1e-10)
+    assert math.isnan(airspeed_from_air_data(AirDataSample(0, -1.0, 10.0, 0.0, 400.0), atm))
+
+
+def test_config_rejects_nonsense():
+    with pytest.raises(ValueError, match="gate_probability"):
+        EstimatorConfig(gate_probability=1.0)
+    with pytest.raises(ValueError, match="pitch_jerk_psd"):
+        EstimatorConfig(pitch_jerk_psd=-1.0)
+    assert EstimatorConfig().gate(1) == pytest.approx(15.137, rel=1e-4)
+
+
+# --------------------------------------------------------------------------- property
+
+
+_value = st.one_of(st.floats(-2.0, 2.0), st.just(math.nan), st.floats(-1e6, 1e6))
+
+
+@st.composite
+def _frames(draw):
+    """Random frame sequences: trim-like values with random perturbations, NaN, garbage,
+    missing streams, stuck repeats and time gaps."""
+    n = draw(st.integers(1, 40))
+    t = 0
+    frames = []
+    previous = None
+    for _ in range(n):
+        t += DT_US * draw(st.sampled_from([1, 1, 1, 2, 5, 50]))
+        if previous is not None and draw(st.booleans()) and draw(st.booleans()):
+            frames.append(dataclasses.replace(previous, t_us=t))  # stuck: same values
+            continue
+        d = [draw(_value) for _ in range(12)]
+        imu = None if draw(st.integers(0, 5)) == 0 else ImuSample(
+            t, np.array([1.0 + d[0], d[1] * 0.1, -32.0 + d[2]]), np.array([0.0, 1e-3 * d[3],
+                                                                            0.0]))
+        nav = None if draw(st.booleans()) else NavSample(
+            t, np.array([7.7e3 * t * 1e-6, 0.0, -85_000.0 + d[4]]),
+            np.array([7702.0 + d[5], 0.0, d[6]]), 0.03 + 1e-3 * d[7], np.array([0.0, d[8], 0.0]))
+        air = None if draw(st.booleans()) else AirDataSample(
+            t, 46.3 + d[9], 4000.0 * (1.0 + 0.01 * d[10]), 85_000.0 + 10.0 * d[9], 400.0 + d[11])
+        act = None if draw(st.booleans()) else ActuatorSample(t, 0.2 + 0.01 * d[0], 0.27, 0.2,
+                                                              0.27)
+        previous = SensorFrame(t, imu=imu, air=air, nav=nav, actuators=act)
+        frames.append(previous)
+    return frames
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_frames())
+def test_covariance_symmetric_psd_and_estimates_finite_on_random_sequences(frames):
+    state = initial_state()
+    for frame in frames:
+        state, e = step(state, frame)
+        values = np.concatenate([e.rigid_state, [e.qdot, e.gamma, e.elevator, e.phi],
+                                 e.specific_force_b])
+        assert np.all(np.isfinite(values))
+        for P in (state.pitch_P, state.path_P, state.force_P, e.covariance):
+            assert np.all(np.isfinite(P))
+            np.testing.assert_array_equal(P, P.T)
+            scale = max(np.abs(P).max(), 1e-300)
+            assert np.linalg.eigvalsh(P).min() >= -1e-9 * scale

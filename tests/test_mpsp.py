@@ -1,0 +1,474 @@
+"""MPSP (onboard/mpsp.py) and the controllers built on it (onboard/controllers.py).
+
+Closed forms first (MPSP on a linear system is exact in one iteration), then cross-path
+consistency (the float model against hil.dynamics, Jacobians and sensitivities against finite
+differences), then the HFV: trim is a fixed point, failures are values, bounds hold, and
+closed-loop flights of the paper's scenario in-process (true states, sensors off, 20 ms
+control period = 5 plant frames per command).
+"""
+
+import ast
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil import dynamics, trim
+from hil.measurements import ActuatorCommand
+from hil.mission import Mission
+from hil.parameters import nominal
+from hil.plant import Plant
+from hil.scenario import load_scenario, reference_commands
+from hil.sensors import SensorConfig
+from hil.state import S
+from onboard import controllers, mpsp
+from onboard.controllers import CONTROLLER_NAMES, make_controller
+from tools.responder import TrimHoldController
+
+ROOT = Path(__file__).resolve().parents[1]
+VEHICLE = nominal()
+DAMAGED = VEHICLE.with_aero(VEHICLE.aero.scaled(0.6))
+H0, V0 = 85_000.0, 7702.08
+TRIM = trim.trim(H0, V0, VEHICLE)
+LOOP = mpsp.design_inner_loop(VEHICLE, H0, V0)
+
+
+def _random_rigid_states(rng, n):
+    x = np.zeros((n, 5))
+    x[:, S.H] = rng.uniform(80_000, 90_000, n)
+    x[:, S.V] = rng.uniform(7_000, 8_500, n)
+    x[:, S.ALPHA] = np.radians(rng.uniform(-2, 6, n))
+    x[:, S.THETA] = x[:, S.ALPHA] + np.radians(rng.uniform(-2, 2, n))
+    x[:, S.Q] = np.radians(rng.uniform(-3, 3, n))
+    v = np.column_stack([rng.uniform(0.1, 1.1, n), np.radians(rng.uniform(0, 25, n))])
+    return x, v
+
+
+# --------------------------------------------------------------------------- closed forms
+
+
+def _linear_problem(seed=3, n=4, m=2, steps=20):
+    rng = np.random.default_rng(seed)
+    a = np.eye(n) + 0.1 * rng.standard_normal((n, n))
+    b = 0.1 * rng.standard_normal((n, m))
+    c = rng.standard_normal((2, n))
+    return a, b, c, rng.standard_normal(n), rng.standard_normal(2) * 3.0
+
+
+def test_linear_terminal_constraint_is_exact_in_one_iteration_and_minimum_energy():
+    a, b, c, x0, target = _linear_problem()
+    steps, weights = 20, np.array([2.0, 0.5])
+    model = mpsp.LinearModel(a, b, c)
+    guess = np.random.default_rng(9).standard_normal((steps, 2))  # any guess
+    result = mpsp.solve_mpsp(model, x0, guess, target[None, :], [steps], weights,
+                             preferred=None, max_iterations=1, verify=True)
+    assert result.success and result.iterations == 1
+    # closed form: u_k = R⁻¹ Bᵀ (Aᵀ)^{N−1−k} Cᵀ (C W Cᵀ)⁻¹ (y* − C A^N x0),
+    # W = Σ_k A^{N−1−k} B R⁻¹ Bᵀ (Aᵀ)^{N−1−k}  (the weighted controllability Gramian)
+    r_inv = np.diag(1.0 / weights)
+    powers = [np.linalg.matrix_power(a, j) for j in range(steps + 1)]
+    gram = sum(powers[steps - 1 - k] @ b @ r_inv @ b.T @ powers[steps - 1 - k].T
+               for k in range(steps))
+    lam = np.linalg.solve(c @ gram @ c.T, target - c @ powers[steps] @ x0)
+    closed = np.array([r_inv @ b.T @ powers[steps - 1 - k].T @ c.T @ lam for k in range(steps)])
+    np.testing.assert_allclose(result.controls, closed, rtol=1e-9, atol=1e-12)
+    # the constraint is met exactly by the nonlinear (here linear) propagation
+    np.testing.assert_allclose(result.output_error, 0.0, atol=1e-9)
+    np.testing.assert_allclose(result.multipliers, lam, rtol=1e-9)
+
+
+def test_linear_control_points_match_the_stacked_closed_form():
+    a, b, c, x0, _ = _linear_problem(seed=5)
+    steps, points = 20, [7, 14, 20]
+    targets = np.array([[1.0, -2.0], [0.5, 0.5], [3.0, 1.0]])
+    weights = np.array([1.0, 3.0])
+    preferred = np.array([0.2, -0.1])
+    result = mpsp.solve_mpsp(mpsp.LinearModel(a, b, c), x0, np.zeros((steps, 2)), targets,
+                             points, weights, preferred=preferred, verify=True)
+    # G_{i,k} = C A^{n_i−1−k} B for k < n_i (explicit powers, not the recursion)
+    g = np.zeros((2 * len(points), 2 * steps))
+    free = np.zeros(2 * len(points))
+    for i, n_i in enumerate(points):
+        for k in range(n_i):
+            g[2 * i:2 * i + 2, 2 * k:2 * k + 2] = c @ np.linalg.matrix_power(a, n_i - 1 - k) @ b
+        free[2 * i:2 * i + 2] = c @ np.linalg.matrix_power(a, n_i) @ x0
+    w_inv = np.tile(1.0 / weights, steps)
+    z_bar = np.tile(preferred, steps)
+    lam = np.linalg.solve((g * w_inv) @ g.T, targets.ravel() - free - g @ z_bar)
+    closed = (z_bar + w_inv * (g.T @ lam)).reshape(steps, 2)
+    np.testing.assert_allclose(result.controls, closed, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(result.output_error, 0.0, atol=1e-9)
+    # and the backward recursion gives the same G
+    phi = np.broadcast_to(a, (steps, 4, 4))
+    gam = np.broadcast_to(b, (steps, 4, 2))
+    sens = mpsp.sensitivities(phi, gam, [(n_i, c) for n_i in points])
+    np.testing.assert_allclose(sens.reshape(len(points) * 2, steps * 2), g, atol=1e-13)
+
+
+# --------------------------------------------------------------------------- the HFV model
+
+
+@pytest.mark.parametrize("vehicle, effectiveness", [(VEHICLE, 1.0), (DAMAGED, 1.0),
+                                                    (VEHICLE, 0.6)])
+def test_float_model_equals_hil_dynamics(vehicle, effectiveness):
+    rng = np.random.default_rng(11)
+    xs, vs = _random_rigid_states(rng, 25)
+    model = mpsp.StabilisedModel(vehicle, LOOP, elevator_effectiveness=effectiveness)
+    numpy_path = model.derivative(xs, vs)  # through hil.dynamics.derivative (ψ = 0)
+    floats = np.array([model._rhs(*x, *v) for x, v in zip(xs, vs, strict=True)])
+    scale = np.maximum(np.abs(numpy_path), 1e-9)
+    assert np.max(np.abs(floats - numpy_path) / scale) < 1e-10
+    # whole horizons: the float RK4 against the same RK4 through hil.dynamics
+    controls = vs[:30] if len(vs) >= 30 else np.resize(vs, (30, 2))
+    fast = model.propagate(xs[0], controls)
+    slow = model.propagate_numpy(xs[0], controls)
+    np.testing.assert_allclose(fast.states, slow.states, rtol=1e-11, atol=1e-9)
+    np.testing.assert_allclose(fast.stages, slow.stages, rtol=1e-11, atol=1e-9)
+
+
+def test_rigid_model_is_the_flexible_one_without_coupling():
+    """With ψ1 = ψ2 = 0 the rigid rows of hil.dynamics do not depend on the bending states."""
+    x = TRIM.state.copy()
+    x[S.ETA1:] = [0.3, -0.2, 0.1, 0.4]
+    rigid = mpsp.rigid_vehicle(VEHICLE)
+    with_flex = dynamics.derivative(0.0, x, TRIM.inputs, rigid)[:5]
+    without = dynamics.derivative(0.0, np.r_[x[:5], np.zeros(4)], TRIM.inputs, rigid)[:5]
+    np.testing.assert_array_equal(with_flex, without)
+
+
+def test_inner_loop_stabilises_the_short_period_nominal_and_damaged():
+    for vehicle, worst in ((VEHICLE, -2.0), (DAMAGED, -1.5)):
+        point = trim.trim(H0, V0, vehicle)
+        model = mpsp.StabilisedModel(vehicle, LOOP)
+        w = LOOP.feedforward(point.state[:5], point.inputs[1])
+        a_cl, _ = model.jacobians(point.state[:5], np.array([point.inputs[0], w]))
+        eig = np.linalg.eigvals(a_cl)
+        fast = eig[np.abs(eig) > 0.5]  # the short period (the rest: phugoid, altitude)
+        assert len(fast) == 2 and np.all(fast.real < worst), eig
+        assert np.all(eig.real < 1e-3), eig  # nothing unstable left
+    # the bare vehicle is unstable (DESIGN §2: +1.7 rad/s)
+    a, _ = dynamics.jacobians(TRIM.state, TRIM.inputs, mpsp.rigid_vehicle(VEHICLE))
+    assert np.max(np.linalg.eigvals(a[:5, :5]).real) == pytest.approx(1.67, abs=0.05)
+
+
+def _central(f, x, steps):
+    cols = []
+    for j, h in enumerate(steps):
+        e = np.zeros_like(x)
+        e[j] = h
+        cols.append((f(x + e) - f(x - e)) / (2 * h))
+    return np.stack(cols, axis=-1)
+
+
+def test_closed_loop_jacobians_match_finite_differences():
+    """Chain rule through the inner loop (continuous) and through RK4 (discrete)."""
+    rng = np.random.default_rng(4)
+    xs, vs = _random_rigid_states(rng, 8)
+    x_steps = np.array([1e-2, 1e-3, 1e-7, 1e-7, 1e-7])
+    v_steps = np.array([1e-6, 1e-7])
+    for effectiveness in (1.0, 0.6):
+        model = mpsp.StabilisedModel(DAMAGED, LOOP, elevator_effectiveness=effectiveness)
+        a_cl, b_cl = model.jacobians(xs, vs)  # one batched call
+        for i in range(len(xs)):
+            a_fd = _central(lambda x, i=i: model.derivative(x, vs[i]), xs[i], x_steps)
+            b_fd = _central(lambda v, i=i: model.derivative(xs[i], v), vs[i], v_steps)
+            row_a = np.maximum(np.abs(a_fd).max(axis=1, keepdims=True), 1e-12)
+            row_b = np.maximum(np.abs(b_fd).max(axis=1, keepdims=True), 1e-12)
+            np.testing.assert_allclose(a_cl[i] / row_a, a_fd / row_a, atol=1e-6)
+            np.testing.assert_allclose(b_cl[i] / row_b, b_fd / row_b, atol=1e-6)
+    # discrete: ∂F/∂x and ∂F/∂v of the RK4 step, along a horizon
+    model = mpsp.StabilisedModel(VEHICLE, LOOP)
+    controls = np.tile([0.5, TRIM.inputs[1]], (30, 1)) + 0.01 * rng.standard_normal((30, 2))
+    x0 = TRIM.state[:5] + np.array([20.0, 5.0, 0.01, 0.005, 0.01])
+    pred = model.propagate(x0, controls)
+    phi, gamma = model.discrete_jacobians(pred, controls)
+    assert phi.shape == (30, 5, 5) and gamma.shape == (30, 5, 2)
+
+    def step(x, v):
+        return model.propagate(x, v[None, :]).states[1]
+
+    for k in (0, 13, 29):
+        # larger steps than above: h ≈ 85 000 ft carries round-off of 1e-11 ft
+        xk, vk = pred.states[k], controls[k]
+        phi_fd = _central(lambda x, vk=vk: step(x, vk), xk, 100 * x_steps)
+        gam_fd = _central(lambda v, xk=xk: step(xk, v), vk, 100 * v_steps)
+        row = np.maximum(np.abs(phi_fd).max(axis=1, keepdims=True), 1e-12)
+        np.testing.assert_allclose(phi[k] / row, phi_fd / row, atol=1e-5)
+        row = np.maximum(np.abs(gam_fd).max(axis=1, keepdims=True), 1e-12)
+        np.testing.assert_allclose(gamma[k] / row, gam_fd / row, atol=1e-5)
+
+
+def test_output_sensitivities_match_finite_differences_over_the_horizon():
+    model = mpsp.StabilisedModel(VEHICLE, LOOP)
+    rng = np.random.default_rng(8)
+    controls = np.tile([0.4, TRIM.inputs[1]], (30, 1)) + 0.005 * rng.standard_normal((30, 2))
+    x0 = TRIM.state[:5]
+    points = [10, 20, 30]
+    pred = model.propagate(x0, controls)
+    phi, gamma = model.discrete_jacobians(pred, controls)
+    sens = mpsp.sensitivities(phi, gamma, [(k, mpsp.OUTPUT_MATRIX) for k in points])
+    assert sens.shape == (6, 30, 2)
+
+    def outputs(z):
+        return model.propagate(x0, z.reshape(30, 2)).states[points][:, :2].ravel()
+
+    z = controls.ravel()
+    for j in (0, 1, 17, 30, 41, 58):  # Φ and w at several steps
+        h = 1e-4 if j % 2 == 0 else 1e-5  # h ≈ 85 000 ft: round-off ~1e-11 ft
+        e = np.zeros_like(z)
+        e[j] = h
+        fd = (outputs(z + e) - outputs(z - e)) / (2 * h)
+        np.testing.assert_allclose(sens[:, j // 2, j % 2], fd, rtol=1e-5,
+                                   atol=1e-6 * np.abs(fd).max())
+    assert np.all(sens[0:2, 10:] == 0.0)  # a control cannot move an output before it
+
+
+# --------------------------------------------------------------------------- solves on the HFV
+
+
+def _solver(**config):
+    return mpsp.Mpsp(LOOP, TRIM.inputs, mpsp.MpspConfig(**config))
+
+
+def test_trim_with_no_reference_change_stays_at_trim():
+    solver = _solver()
+    reference = np.array([H0, V0])
+    for t in (0.0, 0.02, 0.04, 0.1, 0.2):
+        result = solver.solve(TRIM.state, t, reference, VEHICLE)
+        assert result.success, result.message
+        np.testing.assert_allclose(result.controls, np.tile(TRIM.inputs, (30, 1)), atol=1e-6)
+        np.testing.assert_allclose(result.output_error, 0.0, atol=1e-6)
+    for name in ("nominal-mpsp", "dt-mpsp", "loe-ftc"):
+        phi, elevator, info = make_controller(name).command(TRIM.state[:5], 0.0, reference)
+        assert info["success"]
+        assert abs(phi - TRIM.inputs[0]) < 1e-6 and abs(elevator - TRIM.inputs[1]) < 1e-6
+
+
+def test_warm_start_is_the_last_plan_shifted():
+    solver = _solver()
+    mission = Mission.of(load_scenario("paper"))
+    first = solver.solve(TRIM.state, 0.0, mission, VEHICLE)
+    assert first.success and first.iterations >= 1
+    shifted = solver.warm_start(0.1)  # exactly one step later
+    np.testing.assert_array_equal(shifted[:-1], first.controls[1:])
+    np.testing.assert_array_equal(shifted[-1], first.controls[-1])
+    np.testing.assert_allclose(solver.warm_start(0.05)[0], first.controls[:2].mean(axis=0))
+    assert not solver.has_plan(-1.0) and not solver.has_plan(3.0)
+
+
+def test_each_solve_predicts_with_the_vehicle_it_is_given():
+    mission = Mission.of(load_scenario("paper"))
+    x = TRIM.state[:5]
+    a = _solver().solve(x, 0.0, mission, VEHICLE)
+    b = _solver().solve(x, 0.0, mission, DAMAGED)
+    assert a.success and b.success
+    assert np.max(np.abs(a.controls - b.controls)) > 1e-3
+    # one solver, the vehicle changed between two solves at the same time and state
+    solver = _solver()
+    solver.solve(x, 0.0, mission, VEHICLE)
+    solver._plan_t = -0.02  # the same warm start for both
+    plan = solver._plan.copy()
+    nominal_again = solver.solve(x, 0.0, mission, VEHICLE)
+    solver._plan, solver._plan_t = plan, -0.02
+    damaged = solver.solve(x, 0.0, mission, DAMAGED)
+    assert np.max(np.abs(nominal_again.controls - damaged.controls)) > 1e-3
+    # the controllers: dt-mpsp uses update_model at the next command, nominal-mpsp ignores it
+    outs = {}
+    for name in ("nominal-mpsp", "dt-mpsp"):
+        before = make_controller(name).command(x, 0.0, mission)
+        updated = make_controller(name)
+        updated.update_model(DAMAGED)
+        outs[name] = (before, updated.command(x, 0.0, mission))
+    (b_phi, b_de, _), (u_phi, u_de, u_info) = outs["dt-mpsp"]
+    assert u_info["model"] == "twin" and u_info["model_updates"] == 1
+    assert abs(u_de - b_de) > 1e-4 or abs(u_phi - b_phi) > 1e-4
+    (b_phi, b_de, _), (u_phi, u_de, u_info) = outs["nominal-mpsp"]
+    assert u_info["model"] == "published" and (u_phi, u_de) == (b_phi, b_de)
+
+
+def test_loe_ftc_assumes_elevator_effectiveness_after_the_declared_fault():
+    loe = make_controller("loe-ftc", fault_time_s=10.0)
+    vehicle, rho, loop, _ = loe.prediction(9.99)
+    assert rho == 1.0 and loop == loe.inner_loop
+    vehicle, rho, loop, label = loe.prediction(10.0)
+    assert vehicle == VEHICLE and rho == controllers.LOE_EFFECTIVENESS and "LOE" in label
+    # the inner loop redesigned for the assumed 0.6 elevator: stronger gains
+    assert abs(loop.gain[S.ALPHA]) > 1.2 * abs(loe.inner_loop.gain[S.ALPHA])
+    oracle = make_controller("oracle-mpsp", true_vehicle=DAMAGED, fault_time_s=10.0)
+    assert oracle.prediction(9.0)[0] == VEHICLE and oracle.prediction(10.0)[0] == DAMAGED
+
+
+def test_bounds_hold_in_a_demanding_plan():
+    solver = _solver(max_iterations=3)
+    result = solver.solve(TRIM.state, 0.0, np.array([H0 + 400.0, V0 + 60.0]), VEHICLE)
+    assert result.success, result.message
+    phi, w = result.controls[:, 0], result.controls[:, 1]
+    assert np.all((phi >= 0.0) & (phi <= 1.2)) and np.all(np.abs(w) <= math.radians(30.0))
+    assert result.fixed_at_bounds > 0  # the bounds were active
+    # the planned elevator of the inner loop (a path constraint, on the linearised prediction)
+    elevator = LOOP.unsaturated(result.predicted_states[:-1], w)
+    assert np.max(np.abs(elevator)) <= math.radians(30.0) + math.radians(0.5)
+    # an α envelope is available as a path constraint too
+    solver = _solver(max_iterations=3, alpha_bounds=(math.radians(-2.0), math.radians(3.0)))
+    result = solver.solve(TRIM.state, 0.0, np.array([H0 + 100.0, V0 + 10.0]), VEHICLE)
+    assert result.success and result.path_active > 0
+    assert np.max(result.predicted_states[:, S.ALPHA]) <= math.radians(3.0) + math.radians(0.1)
+
+
+def test_failures_are_values_not_exceptions():
+    solver = _solver()
+    reference = np.array([H0, V0])
+    bad = TRIM.state[:5].copy()
+    bad[S.ALPHA] = math.nan
+    result = solver.solve(bad, 0.0, reference, VEHICLE)
+    assert not result.success and "non-finite" in result.message
+    assert result.controls.shape == (30, 2) and np.all(np.isfinite(result.controls))
+    # a prediction that overflows
+    wild = TRIM.state[:5].copy()
+    wild[S.H] = -1e8
+    result = solver.solve(wild, 0.0, reference, VEHICLE)
+    assert not result.success and "prediction" in result.message
+    # a non-finite reference
+    assert not solver.solve(TRIM.state, 0.0, np.array([math.nan, V0]), VEHICLE).success
+    # a singular A_λ: controls that cannot move the outputs
+    dead = mpsp.LinearModel(np.eye(3), np.zeros((3, 2)), np.eye(2, 3))
+    result = mpsp.solve_mpsp(dead, np.zeros(3), np.zeros((10, 2)), np.ones((1, 2)), [10],
+                             [1.0, 1.0])
+    assert not result.success and "singular" in result.message
+    # the controller flies on: last command held, the failure logged
+    controller = make_controller("nominal-mpsp")
+    good = controller.command(TRIM.state[:5], 0.0, reference)
+    phi, elevator, info = controller.command(bad, 0.02, reference)
+    assert not info["success"] and info["fallback"]
+    assert (phi, elevator) == good[:2]
+
+
+def test_make_controller_refuses_unknown_names():
+    with pytest.raises(ValueError) as err:
+        make_controller("mpc")
+    for name in CONTROLLER_NAMES:
+        assert name in str(err.value)
+    with pytest.raises(ValueError, match="true_vehicle"):
+        make_controller("oracle-mpsp")
+    made = {n: make_controller(n, **({"true_vehicle": DAMAGED} if n == "oracle-mpsp" else {}))
+            for n in CONTROLLER_NAMES}
+    assert all(c.name == n for n, c in made.items())
+
+
+def test_core_modules_import_no_io():
+    for path in ("onboard/mpsp.py", "onboard/controllers.py"):
+        tree = ast.parse((ROOT / path).read_text())
+        names = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                names |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                names.add((node.module or "").split(".")[0])
+        assert not names & {"pymavlink", "socket", "time"}, (path, names)
+        assert not any(n in names for n in ("hil.scenario", "hil.plant", "hil.faults"))
+        modules = {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
+        assert not modules & {"hil.scenario", "hil.plant", "hil.faults", "hil.effects",
+                              "hil.sensors", "hil.actuators"}, (path, modules)
+
+
+# --------------------------------------------------------------------------- closed loop
+
+CONTROL_FRAMES = 5  # 5 × 4 ms plant frames = the 20 ms control period
+DURATION_S = 20.0
+
+
+def _flight_scenario(fault: bool):
+    base = load_scenario("paper")
+    return dataclasses.replace(base, sensors=SensorConfig(enabled=False),
+                               duration_s=DURATION_S, faults=base.faults if fault else ())
+
+
+def _fly(controller, fault: bool, twin_update_s: float | None = None) -> dict:
+    """Fly the paper's scenario in-process on TRUE states; every control period one command."""
+    scenario = _flight_scenario(fault)
+    plant = Plant(scenario)
+    mission = Mission.of(scenario)
+    log = []
+    while not plant.finished:
+        t = plant.t_us * 1e-6
+        if twin_update_s is not None and abs(t - twin_update_s) < 1e-9:
+            controller.update_model(DAMAGED)  # an ideal twin, one 1 s window after the fault
+        if isinstance(controller, TrimHoldController):
+            answer = controller.command(plant.sense())
+            phi, elevator, info = answer.phi, answer.elevator, None
+        else:
+            phi, elevator, info = controller.command(plant.state, t, mission)
+        ref = reference_commands(scenario, t)
+        x = plant.state
+        log.append((t, x[S.H] - ref.altitude_ft, x[S.V] - ref.speed_fps, phi, elevator,
+                    info["success"] if info else True,
+                    info["result"].controls if info else None))
+        for _ in range(CONTROL_FRAMES):
+            plant.step(ActuatorCommand(plant.t_us, phi, elevator))
+    t = np.array([r[0] for r in log])
+    err = np.array([r[1:3] for r in log])
+    after = t >= 10.0
+
+    def rms(a):
+        return float(np.sqrt(np.mean(a**2)))
+
+    plans = [r[6] for r in log if r[6] is not None]
+    return {
+        "h_rms": rms(err[:, 0]), "v_rms": rms(err[:, 1]),
+        "h_rms_after": rms(err[after, 0]), "v_rms_after": rms(err[after, 1]),
+        "commands": np.array([r[3:5] for r in log]),
+        "plans": np.array(plans) if plans else None,
+        "failures": sum(not r[5] for r in log),
+    }
+
+
+@pytest.fixture(scope="module")
+def flights():
+    return {
+        "nominal": _fly(make_controller("nominal-mpsp"), fault=False),
+        "responder": _fly(TrimHoldController(_flight_scenario(False)), fault=False),
+        "nominal-fault": _fly(make_controller("nominal-mpsp"), fault=True),
+        "oracle-fault": _fly(make_controller("oracle-mpsp", true_vehicle=DAMAGED,
+                                             fault_time_s=10.0), fault=True),
+        "dt-fault": _fly(make_controller("dt-mpsp"), fault=True, twin_update_s=11.0),
+    }
+
+
+def test_mpsp_tracks_the_paper_commands(flights):
+    """+1000 ft / +100 ft/s through the reference models, no fault, 20 s.
+
+    Measured (true states, sensors off): h RMS 3.20 ft, V RMS 4.20 ft/s (the error is the
+    transient of the first 2 s, where the reference asks for 40 ft/s² and Φ saturates);
+    the minimal LQR responder: 84.0 ft, 26.5 ft/s.
+    """
+    mpsp_flight, lqr = flights["nominal"], flights["responder"]
+    assert mpsp_flight["failures"] == 0
+    assert mpsp_flight["h_rms"] < 4.0 and mpsp_flight["v_rms"] < 5.0
+    assert mpsp_flight["h_rms"] < 0.2 * lqr["h_rms"] and mpsp_flight["v_rms"] < 0.3 * lqr["v_rms"]
+
+
+def test_true_model_tracks_better_after_the_fault(flights):
+    """Table 1 damage at 10 s. Measured RMS over 10–20 s: nominal-mpsp 15.7 ft, 11.2 ft/s;
+    oracle-mpsp 1.52 ft, 1.23 ft/s; dt-mpsp given the true model at 11 s 3.53 ft, 3.20 ft/s."""
+    nominal_flight = flights["nominal-fault"]
+    oracle, twin = flights["oracle-fault"], flights["dt-fault"]
+    for flight in (nominal_flight, oracle, twin):
+        assert flight["failures"] == 0
+    assert oracle["h_rms_after"] < 2.5 and oracle["v_rms_after"] < 2.0
+    assert oracle["h_rms_after"] < 0.25 * nominal_flight["h_rms_after"]
+    assert oracle["v_rms_after"] < 0.25 * nominal_flight["v_rms_after"]
+    assert twin["h_rms_after"] < 0.5 * nominal_flight["h_rms_after"]
+    assert twin["v_rms_after"] < 0.5 * nominal_flight["v_rms_after"]
+
+
+def test_commands_and_plans_respect_the_bounds(flights):
+    for name, flight in flights.items():
+        phi, elevator = flight["commands"][:, 0], flight["commands"][:, 1]
+        assert np.all((phi >= 0.0) & (phi <= 1.2)), name
+        assert np.all(np.abs(elevator) <= math.radians(30.0)), name
+        if flight["plans"] is not None:
+            plans = flight["plans"]
+            assert np.all((plans[..., 0] >= 0.0) & (plans[..., 0] <= 1.2)), name
+            assert np.all(np.abs(plans[..., 1]) <= math.radians(30.0)), name

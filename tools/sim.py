@@ -1,0 +1,178 @@
+"""``hfv sim [SCENARIO] --controller NAME --json``: plant and flight computer in one process.
+
+The same plant (:class:`hil.plant.Plant`), the same flight-computer core
+(:class:`onboard.flight_computer.FlightComputer`) and the same scenario as the three-process
+run, without sockets, as fast as the machine allows. The measured values pass through the
+same MAVLink codec as over UDP (:class:`hil.link.MavCodec` on both sides), so both paths see
+the same numbers. Evaluation against truth happens here, outside the flight computer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+from hil import wire
+from hil.evaluation import TrackingStatistics, coefficient_nrmse, percentiles_ms
+from hil.link import MavCodec
+from hil.mission import Mission
+from hil.plant import Plant
+from hil.scenario import Scenario, ScenarioError, load_scenario
+from hil.state import S
+from onboard.controllers import CONTROLLER_NAMES, make_controller
+from onboard.estimator import raw_alpha
+from onboard.flight_computer import Excitation, FlightComputer, FlightComputerConfig
+from onboard.twin import ModelStructure
+
+#: The twin's coefficient error is taken this long after the fault (issue 3).
+NRMSE_DELAY_S = 1.5
+
+
+def first_damage(scenario: Scenario):
+    """(time s, factor) of the scenario's first airframe damage, or None."""
+    for f in scenario.faults:
+        if f.unit == "airframe" and f.type == "damage":
+            return f.time_s, f.severity
+    return None
+
+
+def build_controller(name: str, scenario: Scenario, vehicle):
+    """The named controller; the oracle is handed the scenario's true post-fault model."""
+    kwargs = {"altitude_ft": scenario.initial.altitude_ft,
+              "speed_fps": scenario.initial.speed_fps}
+    damage = first_damage(scenario)
+    if name == "oracle-mpsp":
+        if damage is None:
+            kwargs["true_vehicle"] = vehicle
+        else:
+            kwargs["true_vehicle"] = vehicle.with_aero(vehicle.aero.scaled(damage[1]))
+            kwargs["fault_time_s"] = damage[0]
+    elif name == "loe-ftc" and damage is not None:
+        kwargs["fault_time_s"] = damage[0]
+    return make_controller(name, vehicle, **kwargs)
+
+
+def simulate(scenario: Scenario, controller: str = "dt-mpsp",
+             config: FlightComputerConfig | None = None, record: bool = False) -> dict:
+    """Fly ``scenario``; return the summary dict (and the time histories if ``record``)."""
+    config = config if config is not None else FlightComputerConfig()
+    config = dataclasses.replace(config, controller=controller)
+    plant = Plant(scenario)
+    computer = FlightComputer(Mission.of(scenario), config,
+                              controller=build_controller(controller, scenario,
+                                                          plant.published),
+                              vehicle=plant.published, clock=time.perf_counter)
+    plant_codec, fc_codec = MavCodec(wire.PLANT), MavCodec(wire.ONBOARD)
+    tracking = TrackingStatistics(scenario)
+    damage = first_damage(scenario)
+    nrmse_time_us = round((damage[0] + NRMSE_DELAY_S) * 1e6) if damage else None
+    before_time_us = round(damage[0] * 1e6) - plant.frame_period_us if damage else None
+    nrmse_after = nrmse_before = None
+    alpha_err, raw_alpha_err = [], []
+    history: dict[str, list] = {k: [] for k in ("t", "truth", "command", "twin", "aero")}
+    wall0 = time.perf_counter()
+    while not plant.finished:
+        datagram = b"".join(plant_codec.pack(m) for m in wire.encode_sensor_frame(plant.sense()))
+        frame = wire.decode_sensor_frame(fc_codec.unpack(datagram))
+        command = computer.step(frame)
+        answer = fc_codec.pack(wire.encode_actuator_command(command))
+        truth = plant.truth()
+        est = computer.estimate
+        if est is not None and plant.t_us >= 1_000_000:  # after the filter's start-up
+            alpha_err.append(est.alpha - truth.state[S.ALPHA])
+            if frame.nav is not None:
+                raw_alpha_err.append(raw_alpha(frame) - truth.state[S.ALPHA])
+        if plant.frame_index % 5 == 0:
+            tracking.add_state(plant.t_us, truth.state)
+            if record:
+                history["t"].append(plant.t_us * 1e-6)
+                history["truth"].append(truth.state.tolist())
+                history["command"].append(list(computer.command))
+                tw = computer.telemetry
+                history["twin"].append(tw.twin.tolist() if tw is not None else None)
+                history["aero"].append(truth.aero.tolist())
+        twin_est = computer.twin.estimate
+        if twin_est is not None and plant.t_us == nrmse_time_us:
+            nrmse_after = coefficient_nrmse(twin_est, plant.vehicle.aero)
+        if twin_est is not None and plant.t_us == before_time_us:
+            nrmse_before = coefficient_nrmse(twin_est, plant.vehicle.aero)
+        plant.step(wire.decode_actuator_command(plant_codec.unpack(answer)[0]))
+    wall = time.perf_counter() - wall0
+    summary = tracking.summary()
+    c = computer.counters
+    out = {
+        "scenario": scenario.name,
+        "controller": controller,
+        "before_fault": summary.get("before_fault"),
+        "after_fault": summary.get("after_fault"),
+        "twin_nrmse_before_fault": nrmse_before,
+        "twin_nrmse_after_fault": nrmse_after,
+        "mpsp_solve_ms": percentiles_ms(c.solve_times_s),
+        "estimator_alpha_error_rms_deg": _rms_deg(alpha_err),
+        "raw_alpha_error_rms_deg": _rms_deg(raw_alpha_err),
+        "excitation_deg": config.excitation.amplitude_deg,
+        "control_updates": c.control_updates,
+        "holds": c.holds,
+        "mpsp_failures": c.mpsp_failures,
+        "twin_changes": [{"t_detected_s": e.t_detected, "t_onset_s": e.t_onset,
+                          "channel": e.channel} for e in computer.twin.changes],
+        "sim_time_s": plant.t_us * 1e-6,
+        "wall_time_s": wall,
+        "final_state": plant.truth().state.tolist(),
+    }
+    if record:
+        out["history"] = history
+    return out
+
+
+def _rms_deg(values) -> float:
+    if not values:
+        return math.nan
+    return math.degrees(float(np.sqrt(np.mean(np.square(values)))))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hfv sim", description=__doc__.splitlines()[0])
+    p.add_argument("scenario", nargs="?", default="paper", help="scenario name or TOML path")
+    p.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES)
+    p.add_argument("--excitation-deg", type=float, default=None,
+                   help="elevator multisine amplitude per component, degrees (default: the "
+                        "flight computer's)")
+    p.add_argument("--twin-model", default=None, help="twin model structure file (TOML/JSON)")
+    p.add_argument("--duration", type=float, default=None, help="override duration, s")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario)
+        if args.duration is not None:
+            scenario = dataclasses.replace(scenario, duration_s=args.duration)
+        config = FlightComputerConfig()
+        if args.excitation_deg is not None:
+            if not (math.isfinite(args.excitation_deg) and args.excitation_deg >= 0):
+                raise ValueError("--excitation-deg must be a finite number >= 0")
+            config = dataclasses.replace(config, excitation=Excitation(args.excitation_deg))
+        if args.twin_model:
+            config = dataclasses.replace(config, structure=ModelStructure.load(args.twin_model))
+    except (ScenarioError, ValueError, OSError) as exc:
+        print(f"hfv sim: {exc}", file=sys.stderr)
+        return 2
+    result = simulate(scenario, args.controller, config)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
