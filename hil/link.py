@@ -459,6 +459,20 @@ class MavEndpoint:
         refused, self._refused = self._refused, []
         return refused
 
+    def send_raw(self, data: bytes) -> bool:
+        """Send already-packed bytes to the peer unchanged (forwarding received packets with
+        their original ids, sequence numbers and signatures). Counted like :meth:`send`."""
+        if self._remote is None:
+            self.counters.unsent_no_peer += 1
+            return False
+        try:
+            self._sock.sendto(bytes(data), self._remote)
+        except OSError:
+            self.counters.send_errors += 1
+            return False
+        self.counters.sent += 1
+        return True
+
     def send_to(self, msg: mavlink.MAVLink_message, address: Address,
                 component_id: int | None = None) -> bool:
         """Send one message to ``address`` (not the peer): the answer to a refused packet."""

@@ -66,13 +66,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="fly the paper's scenario in the plant alone and summarise")
     p.set_defaults(func=lambda a: _delegate("tools.demo", a))
 
+    p = sub.add_parser("onboard", help="the flight computer over UDP (see docs/protocol.md)")
+    p.set_defaults(func=lambda a: _delegate("onboard.process", a))
+
     p = sub.add_parser("sim", help="plant + flight computer in one process, JSON summary")
     p.set_defaults(func=lambda a: _delegate("tools.sim", a))
     return parser
 
 
 #: Subcommands that parse their own options (everything after the name is theirs).
-DELEGATED = ("plant", "ground", "demo", "sim")
+DELEGATED = ("plant", "onboard", "ground", "demo", "sim")
 
 
 def _delegate(module: str, args: argparse.Namespace) -> int:

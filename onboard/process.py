@@ -1,0 +1,187 @@
+"""``hfv onboard`` / ``python -m onboard``: the flight computer over UDP (docs/protocol.md).
+
+The imperative shell around :class:`onboard.flight_computer.FlightComputer`. HIL link: it
+sends HEARTBEAT to the plant (which learns its address from it), answers every sensor frame
+with exactly one HIL_ACTUATOR_CONTROLS stamped with the frame's time. Telemetry link: it
+sends HEARTBEAT, its telemetry (DEBUG_FLOAT_ARRAY "onboard", NAMED_VALUE_FLOAT of the twin)
+and forwards, unchanged, every sensor packet it received and every command it sent, so the
+ground log holds the measured data. A frame that cannot be decoded is answered with the last
+command (a logged hold), never a crash. It never sees the plant's truth: it is given a
+mission (JSON, :class:`hil.mission.Mission`), not a scenario.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+
+from hil import wire
+from hil.link import MavEndpoint
+from hil.measurements import ActuatorCommand
+from hil.mission import Mission
+from hil.parameters import AeroCoefficients, nominal
+from onboard.controllers import CONTROLLER_NAMES, make_controller
+from onboard.flight_computer import Excitation, FlightComputer, FlightComputerConfig
+from onboard.twin import ModelStructure
+
+FRAME_TYPES = ("HIL_SENSOR", "ODOMETRY", "ACTUATOR_OUTPUT_STATUS")
+
+
+def _address(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    try:
+        return (host or "127.0.0.1", int(port))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"address must be HOST:PORT, got {text!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hfv onboard", description="HFV flight computer over UDP")
+    p.add_argument("--plant", type=_address, default=(wire.DEFAULT_HOST, wire.HIL_PORT),
+                   help="the plant's HIL link")
+    p.add_argument("--bind", type=_address, default=(wire.DEFAULT_HOST, 0),
+                   help="local address of the HIL link")
+    p.add_argument("--ground", type=_address, default=(wire.DEFAULT_HOST, wire.TELEMETRY_PORT),
+                   help="the ground station's telemetry port")
+    p.add_argument("--mission", default=None,
+                   help="mission JSON (hil.mission.Mission); default: the paper's commands")
+    p.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES)
+    p.add_argument("--oracle", default=None,
+                   help="oracle-mpsp only: JSON {fault_time_s, aero: [12 coefficients]}, the "
+                        "true post-fault model handed over by the evaluator")
+    p.add_argument("--loe-fault-time", type=float, default=None,
+                   help="loe-ftc only: when the fault is declared, s")
+    p.add_argument("--twin-model", default=None, help="twin model structure file")
+    p.add_argument("--excitation-deg", type=float, default=None)
+    p.add_argument("--idle-timeout", type=float, default=5.0,
+                   help="exit when no frame arrived for this long after the first, s")
+    p.add_argument("--telemetry-every", type=int, default=1,
+                   help="send the onboard telemetry every N control updates")
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def _controller(args, mission: Mission):
+    kwargs = {"altitude_ft": mission.initial.altitude_ft, "speed_fps": mission.initial.speed_fps}
+    vehicle = nominal()
+    if args.controller == "oracle-mpsp":
+        if not args.oracle:
+            raise ValueError("oracle-mpsp needs --oracle FILE (the true post-fault model)")
+        data = json.loads(Path(args.oracle).read_text())
+        kwargs["true_vehicle"] = vehicle.with_aero(AeroCoefficients.from_array(data["aero"]))
+        kwargs["fault_time_s"] = data.get("fault_time_s")
+    if args.controller == "loe-ftc" and args.loe_fault_time is not None:
+        kwargs["fault_time_s"] = args.loe_fault_time
+    return make_controller(args.controller, vehicle, **kwargs)
+
+
+class OnboardProcess:
+    def __init__(self, args: argparse.Namespace):
+        mission = (Mission.from_dict(json.loads(Path(args.mission).read_text()))
+                   if args.mission else Mission("paper", 30.0))
+        config = FlightComputerConfig(controller=args.controller)
+        if args.excitation_deg is not None:
+            if not (math.isfinite(args.excitation_deg) and args.excitation_deg >= 0):
+                raise ValueError("--excitation-deg must be a finite number >= 0")
+            config = dataclasses.replace(config, excitation=Excitation(args.excitation_deg))
+        if args.twin_model:
+            config = dataclasses.replace(config, structure=ModelStructure.load(args.twin_model))
+        self.args = args
+        self.computer = FlightComputer(mission, config, controller=_controller(args, mission),
+                                       clock=time.perf_counter)
+        self.hil = MavEndpoint(wire.ONBOARD, bind=args.bind, remote=args.plant,
+                               link_id=wire.HIL_LINK_ID)
+        self.telemetry = MavEndpoint(wire.ONBOARD, bind=(args.bind[0], 0), remote=args.ground,
+                                     link_id=wire.TELEMETRY_LINK_ID)
+        self.stop = False
+        self.counts = {"frames": 0, "answers": 0, "bad_frames": 0, "telemetry": 0}
+        self._updates_sent = 0
+
+    def _answer(self, pending: list) -> None:
+        sensor = pending[-1]
+        for msg in pending:
+            self.telemetry.send_raw(msg.get_msgbuf())  # forward the measured data unchanged
+        self.counts["frames"] += 1
+        try:
+            frame = wire.decode_sensor_frame(pending)
+            command = self.computer.step(frame)
+        except wire.WireError as exc:
+            self.counts["bad_frames"] += 1
+            phi, elevator = self.computer.command
+            command = ActuatorCommand(t_us=int(sensor.time_usec), phi=phi, elevator=elevator)
+            self.telemetry.send_many(wire.encode_statustext(f"bad frame held: {exc}"[:50]))
+        msg = wire.encode_actuator_command(command)
+        self.hil.send(msg)
+        self.telemetry.send_raw(msg.get_msgbuf())
+        self.counts["answers"] += 1
+        updates = self.computer.counters.control_updates
+        if self.computer.telemetry is not None and updates != self._updates_sent \
+                and updates % self.args.telemetry_every == 0:
+            self._updates_sent = updates
+            t = self.computer.telemetry
+            self.telemetry.send(wire.encode_onboard(t))
+            if updates % 10 == 0:
+                self.telemetry.send_many(wire.encode_onboard_named_values(t))
+            self.counts["telemetry"] += 1
+
+    def run(self) -> None:
+        pending: list = []
+        last_frame = None
+        heartbeat_due = 0.0
+        while not self.stop:
+            now = time.monotonic()
+            if now >= heartbeat_due:
+                hb = wire.encode_heartbeat(wire.ONBOARD)
+                self.hil.send(hb)
+                self.telemetry.send(hb)
+                heartbeat_due = now + 1.0
+            if last_frame is not None and now - last_frame > self.args.idle_timeout:
+                break
+            for msg in self.hil.poll(0.2):
+                if msg.get_type() not in FRAME_TYPES:
+                    continue
+                pending.append(msg)
+                if msg.get_type() == "HIL_SENSOR":
+                    last_frame = time.monotonic()
+                    self._answer(pending)
+                    pending = []
+
+    def summary(self) -> dict:
+        c = self.computer.counters
+        from hil.evaluation import percentiles_ms
+
+        return {**self.counts, "control_updates": c.control_updates, "holds": c.holds,
+                "mpsp_failures": c.mpsp_failures, "mpsp_solve_ms": percentiles_ms(c.solve_times_s),
+                "hil_link": dataclasses.asdict(self.hil.counters)}
+
+    def close(self) -> None:
+        self.hil.close()
+        self.telemetry.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        process = OnboardProcess(args)
+    except (ValueError, OSError, KeyError) as exc:
+        print(f"hfv onboard: {exc}", file=sys.stderr)
+        return 2
+
+    def _stop(signum, _frame):
+        process.stop = True
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    try:
+        process.run()
+    finally:
+        process.close()
+    if not args.quiet:
+        print(json.dumps(process.summary()), file=sys.stderr)
+    return 0

@@ -1,0 +1,113 @@
+"""The flight computer as a real process over loopback UDP, and its core on bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from hil import wire
+from hil.link import MavEndpoint
+from hil.measurements import ImuSample, SensorFrame
+from hil.mission import Mission
+from hil.scenario import load_scenario
+from onboard.flight_computer import STATUS_HOLD, FlightComputer
+from tools.demo import free_udp_port
+from tools.sim import simulate
+
+pytestmark = pytest.mark.loopback
+
+
+def _run_pair(tmp_path, duration: float, onboard_args=(), ground_port=None):
+    hil_port, cmd_port, onboard_port = free_udp_port(), free_udp_port(), free_udp_port()
+    ground_port = ground_port or free_udp_port()
+    summary = tmp_path / f"plant-{hil_port}.json"
+    plant = subprocess.Popen([sys.executable, "-m", "hil", "--quiet", "--duration", str(duration),
+                              "--hil-bind", f"127.0.0.1:{hil_port}",
+                              "--cmd-bind", f"127.0.0.1:{cmd_port}", "--summary", str(summary),
+                              "--connect-timeout", "30"])
+    onboard = subprocess.Popen([sys.executable, "-m", "onboard", "--idle-timeout", "2",
+                                "--plant", f"127.0.0.1:{hil_port}",
+                                "--bind", f"127.0.0.1:{onboard_port}",
+                                "--ground", f"127.0.0.1:{ground_port}", *onboard_args],
+                               stderr=subprocess.PIPE, text=True)
+    return plant, onboard, summary, onboard_port
+
+
+def _finish(plant, onboard, summary_path):
+    try:
+        assert plant.wait(timeout=300) == 0
+        _, err = onboard.communicate(timeout=60)
+    finally:
+        for p in (plant, onboard):
+            if p.poll() is None:
+                p.kill()
+    assert onboard.returncode == 0, err
+    return json.loads(summary_path.read_text()), json.loads(err.strip().splitlines()[-1])
+
+
+def test_lockstep_over_udp_flies_the_same_trajectory_as_hfv_sim(tmp_path):
+    plant, onboard, path, _ = _run_pair(tmp_path, 1.5)
+    summary, onboard_summary = _finish(plant, onboard, path)
+    assert summary["counters"]["answers"] == 375 and onboard_summary["bad_frames"] == 0
+    scenario = dataclasses.replace(load_scenario("paper"), duration_s=1.5)
+    in_process = simulate(scenario, "dt-mpsp")
+    assert summary["final_state"] == in_process["final_state"]
+
+
+def test_telemetry_reaches_the_ground_and_bad_frames_are_held(tmp_path):
+    ground_port = free_udp_port()
+    with MavEndpoint(wire.GROUND, bind=("127.0.0.1", ground_port)) as ground:
+        plant, onboard, path, onboard_port = _run_pair(tmp_path, 2.0, ground_port=ground_port)
+        seen: dict[str, int] = {}
+        # a frame with a NaN in a field marked fresh: the flight computer must hold, not crash
+        bad = wire.mavlink.MAVLink_hil_sensor_message(
+            4_000, float("nan"), 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 0)
+        with MavEndpoint(wire.PLANT, bind=("127.0.0.1", 0),
+                         remote=("127.0.0.1", onboard_port)) as attacker:
+            deadline = time.monotonic() + 60
+            while plant.poll() is None and time.monotonic() < deadline:
+                for msg in ground.poll(0.1):
+                    seen[msg.get_type()] = seen.get(msg.get_type(), 0) + 1
+                    if msg.get_type() == "DEBUG_FLOAT_ARRAY" and "bad" not in seen:
+                        attacker.send(bad)
+                        seen["bad"] = 1
+        summary, onboard_summary = _finish(plant, onboard, path)
+    assert seen.get("HEARTBEAT", 0) >= 1
+    assert seen.get("DEBUG_FLOAT_ARRAY", 0) >= 50  # "onboard" telemetry at 50 Hz
+    assert seen.get("NAMED_VALUE_FLOAT", 0) >= 14  # the twin's coefficients for stock GCSs
+    assert seen.get("HIL_SENSOR", 0) >= 400  # forwarded measured data
+    assert seen.get("HIL_ACTUATOR_CONTROLS", 0) >= 400  # and the commands
+    assert onboard_summary["bad_frames"] >= 1
+    assert summary["counters"]["missing"] == 0
+
+
+def test_onboard_refuses_a_bad_configuration(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "onboard", "--controller", "oracle-mpsp"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "--oracle" in out.stderr
+    bad = tmp_path / "mission.json"
+    bad.write_text(json.dumps({"name": "x", "duration_s": 1.0}))
+    out = subprocess.run([sys.executable, "-m", "onboard", "--mission", str(bad)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "mission" in out.stderr
+
+
+def test_core_holds_its_command_when_navigation_stops():
+    """Missing streams: without navigation the estimate goes stale and the flight computer
+    holds its last command and says so."""
+    computer = FlightComputer(Mission("paper", 30.0))
+    imu = lambda t: ImuSample(t, np.array([0.92, 0.0, -32.15]), np.zeros(3))  # noqa: E731
+    statuses = []
+    for k in range(200):
+        t = k * 4000
+        statuses.append(computer.step(SensorFrame(t_us=t, imu=imu(t))))
+    assert computer.telemetry.status & STATUS_HOLD
+    assert computer.counters.holds > 0
+    phi, de = computer.command
+    assert np.isfinite(phi) and np.isfinite(de)
