@@ -28,6 +28,7 @@ scenario's faults itself (it applies them at the first frame ≥ T, before sensi
 
 from __future__ import annotations
 
+import dataclasses
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -145,11 +146,15 @@ def injections_from_scenario(scenario) -> tuple[ScheduledInjection, ...]:
     """
     items = []
     for fault in scenario.faults:
-        command = scenario_fault_command(fault.unit, fault.type, fault.severity, fault.instance)
+        command = dataclasses.replace(
+            scenario_fault_command(fault.unit, fault.type, fault.severity, fault.instance),
+            activation_time_s=fault.time_s)
         items.append(ScheduledInjection(round(fault.time_s * 1e6), command,
                                         fault_label(command)))
         if fault.clear_time_s is not None:
-            clear = scenario_fault_command(fault.unit, "ok", 0.0, fault.instance)
+            clear = dataclasses.replace(
+                scenario_fault_command(fault.unit, "ok", 0.0, fault.instance),
+                activation_time_s=fault.clear_time_s)
             items.append(ScheduledInjection(round(fault.clear_time_s * 1e6), clear,
                                             fault_label(clear)))
     return tuple(sorted(items, key=lambda item: item.time_us))
@@ -200,6 +205,7 @@ class InjectionScheduler:
     """
 
     schedule: tuple[ScheduledInjection, ...]
+    lead_us: int = 2_000_000
     resend_s: float = 1.0
     timeout_s: float = 5.0
     last_truth_us: int | None = None
@@ -213,9 +219,12 @@ class InjectionScheduler:
 
     def on_truth(self, t_us: int) -> list[Injection]:
         """A truth sample at simulation time ``t_us``; returns the injections whose applied
-        interval this sample closes."""
+        interval this sample closes. A command is released ``lead_us`` of simulation time
+        before it is due; it names its activation time (param5), so the plant applies it
+        at exactly that frame whenever the datagram arrived."""
         self.last_truth_us = t_us
-        while self._next < len(self.schedule) and self.schedule[self._next].time_us <= t_us:
+        while (self._next < len(self.schedule)
+               and self.schedule[self._next].time_us - self.lead_us <= t_us):
             self._pending.append((self.schedule[self._next], t_us))
             self._next += 1
         closed = [i for i in self._awaiting_truth if t_us > (i.truth_before_ack_us or -1)]

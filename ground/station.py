@@ -430,9 +430,9 @@ class GroundStation:
         if not injection.exchange.accepted:
             return
         due = injection.scheduled.time_us / 1e6
-        low, high = injection.truth_before_ack_us / 1e6, injection.truth_after_ack_us / 1e6
-        self.display.log(f"[ground] {injection.scheduled.label} applied at a frame in "
-                         f"[{low:.3f}, {high:.3f}) s of simulation time, due {due:.3f} s")
+        self.display.log(f"[ground] {injection.scheduled.label} accepted for sim t = "
+                         f"{due:.3f} s (activation time in param5; the plant applies it at "
+                         "the first frame at or after it)")
 
     # ---------------------------------------------------------------- loop
     def link_counters(self) -> dict:

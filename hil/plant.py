@@ -145,6 +145,14 @@ class Plant:
         self.faults = self.faults.apply(unit, type_, severity)
         self.fault_log.append((self.t_us, unit, type_, severity))
 
+    def schedule(self, t_us: int, unit: str, type_: str, severity: float = 0.0) -> None:
+        """Apply a fault at simulation time ``t_us`` (at the first frame at or after it).
+        Validated now: raises :class:`hil.faults.UnsupportedFault` like :meth:`inject`."""
+        self.faults.apply(unit, type_, severity)  # validate only
+        self._pending.append((t_us, unit, type_, severity))
+        self._pending.sort(key=lambda e: e[0])
+        self._apply_due_faults()
+
     def _apply_due_faults(self) -> None:
         while self._pending and self._pending[0][0] <= self.t_us:
             _, unit, type_, severity = self._pending.pop(0)

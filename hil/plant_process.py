@@ -156,9 +156,18 @@ class PlantProcess:
         except (wire.WireError, UnsupportedFault) as exc:
             self._reply(msg, wire.MAV_RESULT_UNSUPPORTED, str(exc), address)
             return
+        activation_us = round(fault.activation_time_s * 1e6)
+        if activation_us > self.plant.t_us:
+            for unit, type_, severity in actions:
+                self.plant.schedule(activation_us, unit, type_, severity)
+            self._reply(msg, wire.MAV_RESULT_ACCEPTED,
+                        f"{wire.fault_name(fault)} at {fault.activation_time_s:g} s", address)
+            return
         for unit, type_, severity in actions:
             self.plant.inject(unit, type_, severity)
-        self._reply(msg, wire.MAV_RESULT_ACCEPTED, wire.fault_name(fault), address)
+        late = (f" (late: due {fault.activation_time_s:g} s)" if activation_us > 0
+                and activation_us < self.plant.t_us else "")
+        self._reply(msg, wire.MAV_RESULT_ACCEPTED, wire.fault_name(fault) + late, address)
 
     def _reply(self, msg, result: int, text: str, address) -> None:
         name = {wire.MAV_RESULT_ACCEPTED: "commands_accepted", wire.MAV_RESULT_DENIED:

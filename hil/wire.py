@@ -752,6 +752,9 @@ class FaultCommand:
     type: int
     instance: int = FAULT_INSTANCE
     severity: float = 0.0
+    #: param5: simulation time (s) at which the plant applies it; 0 = on arrival. A scheduled
+    #: injection names its time so that a run does not depend on when a datagram arrived.
+    activation_time_s: float = 0.0
 
 
 def _identity(x: float) -> float:
@@ -941,7 +944,8 @@ def encode_fault_command(
     """FaultCommand → COMMAND_LONG(MAV_CMD_INJECT_FAILURE).
 
     param1 unit, param2 type, param3 instance, param4 severity in SI (converted per
-    :data:`FAULT_TABLE`; passed unconverted for triples the table lacks), params 5–7 zero.
+    :data:`FAULT_TABLE`; passed unconverted for triples the table lacks), param5 the
+    activation time in simulation seconds (0 = on arrival), params 6–7 zero.
     """
     severity = _float32(command.severity, "fault severity")
     spec = fault_spec(command)
@@ -952,7 +956,7 @@ def encode_fault_command(
     return mavlink.MAVLink_command_long_message(
         target_system, target_component, MAV_CMD_INJECT_FAILURE, 0,
         float(command.unit), float(command.type), float(command.instance), severity,
-        0.0, 0.0, 0.0,
+        _float32(command.activation_time_s, "activation time"), 0.0, 0.0,
     )
 
 
@@ -976,19 +980,24 @@ def decode_fault_command(msg) -> FaultCommand:
     _expect(msg, "COMMAND_LONG")
     if msg.command != MAV_CMD_INJECT_FAILURE:
         raise WrongMessageError(f"COMMAND_LONG command {msg.command} is not INJECT_FAILURE (420)")
-    params = [msg.param1, msg.param2, msg.param3, msg.param4]
+    params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5]
     for index, value in enumerate(params, start=1):
         if not math.isfinite(value):
             raise NonFiniteError(f"MAV_CMD_INJECT_FAILURE param{index} is {value}")
+    activation = float(params[4])
+    if activation < 0.0:
+        raise OutOfRangeError(f"MAV_CMD_INJECT_FAILURE activation time (param5) {activation} "
+                              "is negative")
     unit = _integer_param(params[0], "unit (param1)", FAILURE_UNITS)
     kind = _integer_param(params[1], "type (param2)", FAILURE_TYPES)
     instance = _integer_param(params[2], "instance (param3)", range(256))
     severity = float(params[3])
-    command = FaultCommand(unit, kind, instance, severity)
+    command = FaultCommand(unit, kind, instance, severity, activation)
     spec = fault_spec(command)
     if spec is not None:
         _check_severity_si(spec, severity)
-        command = FaultCommand(unit, kind, instance, spec.severity_to_internal(severity))
+        command = FaultCommand(unit, kind, instance, spec.severity_to_internal(severity),
+                               activation)
     return command
 
 

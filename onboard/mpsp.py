@@ -76,14 +76,28 @@ Bounds
 Φ ∈ [0, 1.2] and w ∈ ±30° are box bounds on the controls, handled by *clip and re-solve*:
 entries of the update outside their box are fixed at the bound and the static problem is solved
 again over the free entries (the output constraints still hold exactly). The elevator itself,
-δe_k = w_k − K·(x_k − x_K), and α_k are *path* constraints: linear in the controls through the
-state sensitivities (the same backward recursion, one extra output row per step); a violated
-one is added to the equality constraints at its bound and the problem solved again. Up to
-``max_bound_passes`` passes; fixed entries are never released (an active-set heuristic, not a
-full QP). When the bounds make the output constraints unattainable (they do during the paper's
-commanded step, where Φ saturates), the output constraints are softened (σ_h = 1 ft,
-σ_V = 0.1 ft/s) and the weighted least-squares compromise within the bounds is flown:
-``MpspResult.relaxed`` says so. The command path clips δe to ±30° and Φ to [0, 1.2] in any case.
+δe_k = w_k − K·(x_k − x_K) ∈ ±30°, is a *path* constraint (an α envelope can be added,
+``MpspConfig.alpha_bounds``, off by default): linear in the controls through the state
+sensitivities (the same backward recursion, one extra output row per step); a violated row is
+added to the equality constraints at its bound and the problem solved again. Rows enter only
+at steps where the current plan is within 10° of the limit (screening), and a step that the
+update pushes over the limit (seen on the first-order prediction) is added and the problem
+solved again. Up to ``max_bound_passes`` passes; fixed entries are never released (an
+active-set heuristic, not a full QP). When the bounds make the output constraints unattainable
+(they do during the paper's commanded step, where Φ saturates), the output constraints are
+softened (σ_h = 1 ft, σ_V = 0.1 ft/s) and the weighted least-squares compromise within the
+bounds is flown: ``MpspResult.relaxed`` says so. The command path clips δe to ±30° and Φ to
+[0, 1.2] in any case.
+
+Receding horizon
+----------------
+:class:`Mpsp` keeps the last plan and warm-starts the next solve from it, shifted to the new
+time (a shift of exactly one step is the classical one; a 20 ms control period moves the plan
+by a fifth of a 0.1 s step, by linear interpolation between step centres). One iteration per
+solve (a cold start takes up to five); each iteration is one nonlinear propagation, one batched
+Jacobian evaluation, the backward recursion and the static update. With ``verify=False`` (the
+default) the result's ``predicted_states`` are the first-order prediction of the update
+(:func:`linear_prediction`); ``verify=True`` propagates the new plan once more.
 
 Failure is a value: a solve never returns None and never raises on a numerical failure. A
 non-finite state or reference, a prediction that overflows or goes non-finite, or a singular
@@ -221,22 +235,22 @@ def _scalar_rhs(vehicle: VehicleParameters, loop: InnerLoop,
                 effectiveness: float) -> Callable[..., tuple]:
     """f_cl on Python floats: the rigid equations of hil.dynamics (module docstring there),
     with the inner loop. Returns (ḣ, V̇, α̇, θ̇, Q̇). Tested equal to hil.dynamics.derivative."""
+    # Python floats throughout: numpy scalars (a scaled or identified coefficient set holds
+    # them) make this arithmetic several times slower
     atm, geo, mp = vehicle.atmosphere, vehicle.geometry, vehicle.mass
-    h0, g = atm.h0, atm.gravity
-    inv_hs = 1.0 / atm.hs
-    inv_m, inv_iyy = 1.0 / mp.mass, 1.0 / mp.pitch_inertia
-    chord, z_t = geo.mean_chord, geo.thrust_moment_arm
-    c = vehicle.aero
-    cla, clde, cl0 = c.CL_alpha, c.CL_de, c.CL_0
-    cda2, cda, cdde2, cdde, cd0 = c.CD_alpha2, c.CD_alpha, c.CD_de2, c.CD_de, c.CD_0
-    cma2, cma, cm0, cmde = c.CM_alpha2, c.CM_alpha, c.CM_0, c.CM_de
+    h0, g = float(atm.h0), float(atm.gravity)
+    inv_hs = 1.0 / float(atm.hs)
+    inv_m, inv_iyy = 1.0 / float(mp.mass), 1.0 / float(mp.pitch_inertia)
+    chord, z_t = float(geo.mean_chord), float(geo.thrust_moment_arm)
+    (cla, clde, cl0, cda2, cda, cdde2, cdde, cd0,
+     cma2, cma, cm0, cmde) = vehicle.aero.as_array().tolist()
     b1, b2, b3, b4, b5, b6, b7, b8 = (float(v) for v in vehicle.thrust.beta)
     eff = float(effectiveness)
-    # ρ_e (w − K·(x − x_K)) = ρ_e w − Σ e_i x_i + e_0
+    # ρ_e (w − K·(x − x_K)) = ρ_e w − Σ_i e_i x_i + e_ref, e_i = ρ_e K_i, e_ref = ρ_e K·x_K
     e0, e1, e2, e3, e4 = (eff * float(k) for k in loop.gain)
     e_ref = sum(eff * float(k) * float(r) for k, r in zip(loop.gain, loop.reference,
                                                            strict=True))
-    half_rho0_s = 0.5 * atm.rho0 * geo.reference_area
+    half_rho0_s = 0.5 * float(atm.rho0) * float(geo.reference_area)
     exp, sin, cos = math.exp, math.sin, math.cos
 
     def rhs(h, v, alpha, theta, q, phi, w):
@@ -321,15 +335,6 @@ class StabilisedModel:
         ab[..., N_RIGID] = b[..., :N_RIGID, U.PHI]
         ab[..., N_RIGID + 1] = b_de
         return ab
-
-    def step_numpy(self, x, v) -> np.ndarray:
-        """One RK4 step through hil.dynamics.derivative (reference path; batched)."""
-        h = self.step_s
-        k1 = self.derivative(x, v)
-        k2 = self.derivative(x + 0.5 * h * k1, v)
-        k3 = self.derivative(x + 0.5 * h * k2, v)
-        k4 = self.derivative(x + h * k3, v)
-        return x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
     def propagate_numpy(self, x0, controls) -> Prediction:
         """:meth:`propagate` through hil.dynamics.derivative (slow; for cross-checks)."""
@@ -489,6 +494,9 @@ class PathConstraint:
     offset: float  # c0
     lower: float
     upper: float
+    #: rows enter the static problem only at steps where the current plan's value is within
+    #: this distance of a bound (constraint screening; inf: every step)
+    screen: float = math.inf
 
 
 @dataclass(frozen=True)
@@ -628,8 +636,9 @@ class MpspResult:
     is then the warm-start guess (a fallback), ``predicted_states`` and ``output_error`` NaN.
 
     controls (N, m): for the HFV [Φ, w] per step (w the elevator feed-forward of the inner
-    loop, rad); predicted_states (N+1, n): the nonlinear prediction of the returned controls
-    from x_0; output_error (M, p): Y* − Y at the control points (ft, ft/s) of that prediction.
+    loop, rad); predicted_states (N+1, n): the prediction of the returned controls from x_0,
+    nonlinear, or first-order when ``linearised`` (no verifying propagation); output_error
+    (M, p): Y* − Y at the control points (ft, ft/s) of that prediction.
     """
 
     success: bool
@@ -658,57 +667,90 @@ class _Layout(NamedTuple):
     winv: np.ndarray  # diag(R)⁻¹ tiled over the horizon, (N·m,)
     lower: np.ndarray  # box bounds tiled, (N·m,)
     upper: np.ndarray
-    plan: list  # insertion plan of the outputs and path rows (backward recursion)
+    outputs: tuple  # (n_i, C) of the control points
+    plan: list  # insertion plan of the control points alone (backward recursion)
     rows: int
-    direct: np.ndarray | None  # ∂c/∂v of the direct term D_j v_k of the path values
-    path_l: np.ndarray | None  # (J, n)
-    path_d: np.ndarray | None  # (J, m)
-    path_c0: np.ndarray | None  # (J,)
-    path_lo: np.ndarray | None  # (N·J,)
-    path_hi: np.ndarray | None
+    path_l: np.ndarray  # (J, n)
+    path_d: np.ndarray  # (J, m)
+    path_c0: np.ndarray  # (J,)
+    path_lo: np.ndarray  # (J,)
+    path_hi: np.ndarray
+    path_screen: np.ndarray
+    lo_all: np.ndarray  # path bounds and screens tiled over the steps, (N·J,)
+    hi_all: np.ndarray
+    screen_all: np.ndarray
 
 
 @functools.lru_cache(maxsize=64)
 def _layout(n_steps: int, m: int, points: tuple, c_rows: tuple, weights: tuple,
             lower: tuple, upper: tuple, paths: tuple) -> _Layout:
     c = np.array(c_rows, dtype=float)
-    outputs = [(k, c) for k in points]
-    winv = np.tile(1.0 / np.array(weights), n_steps)
-    lo, hi = np.tile(np.array(lower), n_steps), np.tile(np.array(upper), n_steps)
-    if not paths:
-        plan, rows = _insertion_plan(n_steps, outputs)
-        return _Layout(winv, lo, hi, plan, rows, None, None, None, None, None, None)
-    path_l = np.array([q[0] for q in paths], dtype=float)  # (J, n)
-    path_d = np.array([q[1] for q in paths], dtype=float)  # (J, m)
-    path_c0 = np.array([q[2] for q in paths], dtype=float)
-    # path values at the states x_1 … x_{N−1} (x_0 is given): one output row per path
-    outputs += [(k, path_l) for k in range(1, n_steps)]
+    n = c.shape[1]
+    outputs = tuple((k, c) for k in points)
     plan, rows = _insertion_plan(n_steps, outputs)
-    n_paths = len(paths)
-    # ∂c_{j,k}/∂v of the direct term D_j v_k: (N·J, N·m), rows ordered (k, j)
-    direct = np.zeros((n_steps, n_paths, n_steps, m))
-    direct[np.arange(n_steps), :, np.arange(n_steps), :] = path_d
-    direct = direct.reshape(n_steps * n_paths, n_steps * m)
-    path_lo = np.tile([q[3] for q in paths], n_steps).astype(float)
-    path_hi = np.tile([q[4] for q in paths], n_steps).astype(float)
-    layout = _Layout(winv, lo, hi, plan, rows, direct, path_l, path_d, path_c0, path_lo,
-                     path_hi)
-    for a in (winv, lo, hi, direct, path_l, path_d, path_c0, path_lo, path_hi):
+    arrays = [np.tile(1.0 / np.array(weights), n_steps), np.tile(np.array(lower), n_steps),
+              np.tile(np.array(upper), n_steps)]
+    columns = list(zip(*paths, strict=True)) if paths else [()] * 6
+    arrays += [np.array(columns[0], dtype=float).reshape(len(paths), n),
+               np.array(columns[1], dtype=float).reshape(len(paths), m)]
+    arrays += [np.array(col, dtype=float) for col in columns[2:]]
+    for a in arrays:
         a.setflags(write=False)  # shared by every solve of this structure
-    return layout
+    winv, lo, hi, path_l, path_d, c0, p_lo, p_hi, screen = arrays
+    tiled = [np.tile(a, n_steps) for a in (p_lo, p_hi, screen)]
+    for a in tiled:
+        a.setflags(write=False)
+    return _Layout(winv, lo, hi, outputs, plan, rows, path_l, path_d, c0, p_lo, p_hi, screen,
+                   *tiled)
 
 
 def linear_prediction(phi: np.ndarray, gamma: np.ndarray, states: np.ndarray,
                       delta: np.ndarray) -> np.ndarray:
     """States after a control change ``delta`` (N, m) to first order:
     x_k + dx_k with dx_0 = 0, dx_{k+1} = ∂F_k/∂x_k dx_k + ∂F_k/∂v_k dv_k (eq. (9))."""
-    out = np.array(states, dtype=float)
-    dx = np.zeros(states.shape[1])
-    push = gamma @ delta[:, :, None]  # (N, n, 1)
+    dx = np.zeros(states.shape)
+    push = (gamma @ delta[:, :, None])[:, :, 0]  # ∂F_k/∂v_k dv_k, (N, n)
     for k in range(phi.shape[0]):
-        dx = phi[k] @ dx + push[k, :, 0]
-        out[k + 1] += dx
-    return out
+        np.add(phi[k] @ dx[k], push[k], out=dx[k + 1])
+    return states + dx
+
+
+def _static_step(lay: _Layout, phi, gamma, states, controls, z0, error, near, n_paths,
+                 pref, sigma2, relax2, max_bound_passes, condition_limit):
+    """Sensitivities (control points + the path rows ``near``) and the static update; returns
+    (solution, first-order states of the new plan)."""
+    n_steps, m = controls.shape
+    n_out = error.size
+    plan, rows = lay.plan, lay.rows
+    if near.size:
+        extra = tuple((int(i) // n_paths, lay.path_l[int(i) % n_paths][None, :])
+                      for i in near if i >= n_paths)
+        plan, rows = _insertion_plan(n_steps, lay.outputs + extra)
+    # B_k^i for every control point (and path row): the backward recursion
+    sens = _backward(phi, gamma, plan, rows).transpose(1, 0, 2).reshape(rows, n_steps * m)
+    g = sens[:n_out]
+    # linearised output constraints (eqs. (13), (27)): G v = dY + G v⁰
+    residual = error.ravel() + g @ z0
+    path_rows = None
+    if near.size:
+        # c ≈ H v + h0 about the plan: H = D_j at v_k, plus L_j ∂x_k/∂v (k ≥ 1)
+        k_idx, j_idx = np.divmod(near, n_paths)
+        h_rows = np.zeros((near.size, n_steps * m))
+        for r, (k, j) in enumerate(zip(k_idx.tolist(), j_idx.tolist(), strict=True)):
+            h_rows[r, k * m:(k + 1) * m] = lay.path_d[j]
+        h_rows[near >= n_paths] += sens[n_out:]
+        c_now = (states[k_idx] * lay.path_l[j_idx]).sum(axis=1) \
+            + (controls[k_idx] * lay.path_d[j_idx]).sum(axis=1) + lay.path_c0[j_idx]
+        path_rows = (h_rows, c_now - h_rows @ z0, lay.path_lo[j_idx], lay.path_hi[j_idx])
+    solution = static_update(g, residual, pref, lay.winv, lay.lower, lay.upper,
+                             path=path_rows, softness=sigma2, relaxation=relax2,
+                             max_bound_passes=max_bound_passes,
+                             condition_limit=condition_limit)
+    lin_states = None
+    if solution.success:
+        delta = solution.controls.reshape(n_steps, m) - controls
+        lin_states = linear_prediction(phi, gamma, states, delta)
+    return solution, lin_states
 
 
 def solve_mpsp(model: Any, x0, guess, targets, control_points, weights, *,
@@ -766,7 +808,8 @@ def solve_mpsp(model: Any, x0, guess, targets, control_points, weights, *,
     lay = _layout(n_steps, m, tuple(points.tolist()), tuple(map(tuple, c.tolist())), weights,
                   lower, upper, tuple((tuple(np.asarray(q.state_row, dtype=float).tolist()),
                                        tuple(np.asarray(q.input_row, dtype=float).tolist()),
-                                       float(q.offset), float(q.lower), float(q.upper))
+                                       float(q.offset), float(q.lower), float(q.upper),
+                                       float(q.screen))
                                       for q in paths))
     if preferred is None:
         pref = np.zeros(n_steps * m)
@@ -781,7 +824,6 @@ def solve_mpsp(model: Any, x0, guess, targets, control_points, weights, *,
         return np.tile(np.asarray(sigma, dtype=float) ** 2 * np.ones(p), points.size)
 
     sigma2, relax2 = variances(softness), variances(relaxation)
-    n_out = points.size * p
     n_paths = len(paths)
 
     def predict(controls):
@@ -811,33 +853,38 @@ def solve_mpsp(model: Any, x0, guess, targets, control_points, weights, *,
             phi, gamma = model.discrete_jacobians(pred, controls)
             if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(gamma))):
                 return failure("non-finite Jacobians", controls, iterations)
-            # B_k^i for every control point (and path row), the backward recursion
-            sens = _backward(phi, gamma, lay.plan, lay.rows).transpose(1, 0, 2).reshape(
-                lay.rows, n_steps * m)
             z0 = controls.ravel()
-            g = sens[:n_out]
-            # linearised output constraints (eqs. (13), (27)): G v = dY + G v⁰
-            residual = error.ravel() + g @ z0
-            path_rows = None
+            near = np.zeros(0, dtype=int)
             if n_paths:
-                # c = L x_k + D v_k + c0 linearised about the plan: c ≈ H v + h0
-                h_rows = lay.direct.copy()
-                h_rows[n_paths:] += sens[n_out:]
+                # path values of the current plan, c_kj = L_j x_k + D_j v_k + c0_j, rows (k, j).
+                # Screening: only steps near a bound enter the problem; a step the update
+                # pushes over a bound is added and the problem solved again (below)
                 c_now = (states[:-1] @ lay.path_l.T + controls @ lay.path_d.T
                          + lay.path_c0).ravel()
-                path_rows = (h_rows, c_now - h_rows @ z0, lay.path_lo, lay.path_hi)
-            solution = static_update(g, residual, pref, lay.winv, lay.lower, lay.upper,
-                                     path=path_rows,
-                                     softness=sigma2, relaxation=relax2,
-                                     max_bound_passes=max_bound_passes,
-                                     condition_limit=condition_limit)
+                near = np.flatnonzero((c_now - lay.lo_all < lay.screen_all)
+                                      | (lay.hi_all - c_now < lay.screen_all))
+            lin_states = None
+            for _screen_pass in range(3):
+                solution, lin_states = _static_step(
+                    lay, phi, gamma, states, controls, z0, error, near, n_paths, pref,
+                    sigma2, relax2, max_bound_passes, condition_limit)
+                if not (solution.success and n_paths):
+                    break
+                # linearised path values of the new plan at every step
+                new_controls = solution.controls.reshape(n_steps, m)
+                c_lin = (lin_states[:-1] @ lay.path_l.T + new_controls @ lay.path_d.T
+                         + lay.path_c0).ravel()
+                over = (c_lin < lay.lo_all - 1e-6) | (c_lin > lay.hi_all + 1e-6)
+                over[near] = False
+                if not over.any():
+                    break
+                near = np.union1d(near, np.flatnonzero(over))
         if not solution.success:
             return failure(solution.message, controls, iterations)
         new_controls = solution.controls.reshape(n_steps, m)
         iterations += 1
         if iterations >= max_iterations and not verify:
-            with np.errstate(all="ignore"):
-                states = linear_prediction(phi, gamma, states, new_controls - controls)
+            states = lin_states
             controls = new_controls
             error = targets - states[points] @ c.T
             linearised = True
@@ -912,6 +959,7 @@ class MpspConfig:
     #: |h* − h| ≤ 0.5 ft and |V* − V| ≤ 0.05 ft/s at every control point: converged.
     tolerance: tuple[float, float] = (0.5, 0.05)
     phi_bounds: tuple[float, float] = PHI_BOUNDS
+    #: box bound on the feed-forward w (rad): the elevator the loop holds at x = x_K
     feedforward_limit: float = ELEVATOR_LIMIT
     max_bound_passes: int = 4
     condition_limit: float = 1e12
@@ -923,6 +971,9 @@ class MpspConfig:
     #: default: as a hard path constraint it can conflict with the elevator's when the
     #: reference is out of reach, and the elevator's alone keeps the inner loop unsaturated
     alpha_bounds: tuple[float, float] | None = None
+    #: path rows enter the problem only where the current plan is within this of a bound
+    elevator_screen: float = math.radians(10.0)
+    alpha_screen: float = math.radians(2.0)
     #: σ (ft, ft/s) of the output constraints when the bounds make them unattainable
     relaxation: tuple[float, float] | None = (1.0, 0.1)
 
@@ -976,13 +1027,13 @@ class Mpsp:
             out.append(PathConstraint("elevator", state_row=-gain,
                                       input_row=np.array([0.0, 1.0]),
                                       offset=float(gain @ np.asarray(loop.reference)),
-                                      lower=-limit, upper=limit))
+                                      lower=-limit, upper=limit, screen=cfg.elevator_screen))
         if cfg.alpha_bounds is not None:
             row = np.zeros(N_RIGID)
             row[S.ALPHA] = 1.0
             out.append(PathConstraint("alpha", state_row=row, input_row=np.zeros(N_OUTER),
                                       offset=0.0, lower=cfg.alpha_bounds[0],
-                                      upper=cfg.alpha_bounds[1]))
+                                      upper=cfg.alpha_bounds[1], screen=cfg.alpha_screen))
         return tuple(out)
 
     def has_plan(self, t: float) -> bool:

@@ -7,6 +7,8 @@ Pure tests first (no socket, no process); the ``loopback`` ones start the plant
 
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import os
 import shutil
@@ -320,7 +322,8 @@ def test_bad_fault_arguments_say_what_is_wrong(unit, kind, severity, instance, e
 
 def test_paper_scenario_schedules_the_table_1_damage_at_10_s():
     [item] = injections_from_scenario(load_scenario("paper"))
-    assert item.time_us == 10_000_000 and item.command == wire.airframe_damage(0.6)
+    assert item.time_us == 10_000_000
+    assert item.command == dataclasses.replace(wire.airframe_damage(0.6), activation_time_s=10.0)
 
 
 def test_scenario_schedule_has_the_faults_and_their_clears_in_time_order():
@@ -375,7 +378,7 @@ def test_command_exchange_times_out_and_names_an_unauthenticated_denial():
 def test_scheduler_releases_on_simulation_time_and_brackets_the_applying_frame():
     damage = ScheduledInjection(1_000_000, wire.airframe_damage(0.6), "airframe damage 0.6")
     clear = ScheduledInjection(1_000_000, wire.clear_faults(), "airframe+elevator ok")
-    scheduler = InjectionScheduler((damage, clear), resend_s=1.0, timeout_s=5.0)
+    scheduler = InjectionScheduler((damage, clear), lead_us=0, resend_s=1.0, timeout_s=5.0)
     scheduler.on_truth(980_000)
     assert scheduler.messages_due(0.0) == []  # not yet: simulation time, not wall time
     scheduler.on_truth(1_000_000)
@@ -758,17 +761,16 @@ def test_listen_injects_a_scenarios_faults_at_their_simulation_times(tmp_path):
     assert [i["result"] for i in injections] == ["ACCEPTED"] * 3
     for (t_applied, _, _), injection in zip(applied, injections, strict=True):
         # never early; bracketed by the truth stream; late by a few 4 ms frames at most
-        assert t_applied >= injection["time_s"]
-        assert injection["applied_after_sim_s"] <= t_applied < injection["applied_before_sim_s"]
-        assert injection["applied_before_sim_s"] - injection["applied_after_sim_s"] <= 0.0201
-        assert t_applied - injection["time_s"] < 0.1, (injections, err)
+        # sent ahead with its activation time (param5): applied at the first 4 ms frame at
+        # or after it, whenever the datagram arrived
+        assert 0.0 <= t_applied - injection["time_s"] < 0.004, (injections, err)
     assert ground["faults_acknowledged"] == ["airframe damage 0.6"]
-    assert "applied at a frame in [" in err
+    assert "accepted for sim t =" in err
     # the truth in the tlog shows the damage from the frame that applied it on
     truths = _truths(log)
     damage_t = applied[1][0]
     for truth in truths:
-        factor = 0.6 if truth.t_us / 1e6 > damage_t else 1.0
+        factor = 0.6 if truth.t_us / 1e6 >= damage_t else 1.0
         np.testing.assert_allclose(truth.aero, factor * NOMINAL_AERO, rtol=1e-6)
     acks = [m.result for _, m in _records(log, "COMMAND_ACK")]
     assert acks == [wire.MAV_RESULT_ACCEPTED] * 3
@@ -850,3 +852,15 @@ def test_listen_logs_the_telemetry_link_both_ways(tmp_path):
     assert telemetry["received"] == len(from_onboard) and telemetry["sent"] >= 1
     assert ours == ["HEARTBEAT"] * (telemetry["sent"] + summary["links"]["command"]["sent"])
     assert telemetry["by_type"]["ODOMETRY"] >= 1 and telemetry["lost"] == 0
+
+
+def test_scheduler_sends_ahead_with_the_activation_time():
+    damage = ScheduledInjection(
+        10_000_000, dataclasses.replace(wire.airframe_damage(0.6), activation_time_s=10.0),
+        "airframe damage 0.6")
+    scheduler = InjectionScheduler((damage,))
+    scheduler.on_truth(7_980_000)
+    assert scheduler.messages_due(0.0) == []
+    scheduler.on_truth(8_000_000)  # 2 s of simulation time ahead
+    [msg] = scheduler.messages_due(0.1)
+    assert msg.param5 == pytest.approx(10.0)

@@ -172,8 +172,9 @@ def test_closed_loop_jacobians_match_finite_differences():
         model = mpsp.StabilisedModel(DAMAGED, LOOP, elevator_effectiveness=effectiveness)
         a_cl, b_cl = model.jacobians(xs, vs)  # one batched call
         for i in range(len(xs)):
-            a_fd = _central(lambda x, i=i: model.derivative(x, vs[i]), xs[i], x_steps)
-            b_fd = _central(lambda v, i=i: model.derivative(xs[i], v), vs[i], v_steps)
+            f = model.derivative
+            a_fd = _central(lambda x, i=i, f=f: f(x, vs[i]), xs[i], x_steps)
+            b_fd = _central(lambda v, i=i, f=f: f(xs[i], v), vs[i], v_steps)
             row_a = np.maximum(np.abs(a_fd).max(axis=1, keepdims=True), 1e-12)
             row_b = np.maximum(np.abs(b_fd).max(axis=1, keepdims=True), 1e-12)
             np.testing.assert_allclose(a_cl[i] / row_a, a_fd / row_a, atol=1e-6)
@@ -301,20 +302,52 @@ def test_loe_ftc_assumes_elevator_effectiveness_after_the_declared_fault():
 
 
 def test_bounds_hold_in_a_demanding_plan():
-    solver = _solver(max_iterations=3)
-    result = solver.solve(TRIM.state, 0.0, np.array([H0 + 400.0, V0 + 60.0]), VEHICLE)
-    assert result.success, result.message
+    """The paper's commanded step from a cold start: Φ saturates and the planned elevator
+    reaches its ±30° path constraint; both bounds hold exactly in the returned plan."""
+    mission = Mission.of(load_scenario("paper"))
+    result = _solver(verify=True).solve(TRIM.state, 0.0, mission, VEHICLE)
+    assert result.success and result.converged, result.message
     phi, w = result.controls[:, 0], result.controls[:, 1]
     assert np.all((phi >= 0.0) & (phi <= 1.2)) and np.all(np.abs(w) <= math.radians(30.0))
-    assert result.fixed_at_bounds > 0  # the bounds were active
-    # the planned elevator of the inner loop (a path constraint, on the linearised prediction)
+    assert result.fixed_at_bounds > 0 and np.isclose(phi.max(), 1.2)  # Φ at its bound
+    assert result.path_active > 0  # the elevator at its bound on some steps
+    # the planned elevator of the inner loop, on the (verified, nonlinear) prediction
     elevator = LOOP.unsaturated(result.predicted_states[:-1], w)
-    assert np.max(np.abs(elevator)) <= math.radians(30.0) + math.radians(0.5)
+    assert np.max(np.abs(elevator)) <= math.radians(30.0) + math.radians(0.1)
     # an α envelope is available as a path constraint too
     solver = _solver(max_iterations=3, alpha_bounds=(math.radians(-2.0), math.radians(3.0)))
     result = solver.solve(TRIM.state, 0.0, np.array([H0 + 100.0, V0 + 10.0]), VEHICLE)
     assert result.success and result.path_active > 0
     assert np.max(result.predicted_states[:, S.ALPHA]) <= math.radians(3.0) + math.radians(0.1)
+    # out of reach (+400 ft in 2 s): the constraints are relaxed, the box bounds still exact,
+    # and the command path clips the elevator whatever the plan
+    controller = make_controller("nominal-mpsp")
+    phi, elevator, info = controller.command(TRIM.state[:5], 0.0, np.array([H0 + 400.0, V0]))
+    assert info["success"] and info["relaxed"]
+    plan = info["result"].controls
+    assert np.all((plan[:, 0] >= 0.0) & (plan[:, 0] <= 1.2))
+    assert np.all(np.abs(plan[:, 1]) <= math.radians(30.0))
+    assert 0.0 <= phi <= 1.2 and abs(elevator) <= math.radians(30.0)
+
+
+def test_screening_and_verification_do_not_change_the_plan():
+    """Path rows only near the limit give the plan of all rows; the verifying propagation
+    only replaces the first-order prediction by the nonlinear one."""
+    mission = Mission.of(load_scenario("paper"))
+
+    def second_solve(**config):  # a cold start, then one warm-started iteration 20 ms later
+        solver = _solver(**config)
+        solver.solve(TRIM.state, 0.0, mission, VEHICLE)
+        return solver.solve(TRIM.state, 0.02, mission, VEHICLE)
+
+    screened, every_row = second_solve(), second_solve(elevator_screen=math.inf)
+    assert screened.iterations == 1 and screened.path_active > 0
+    np.testing.assert_allclose(screened.controls, every_row.controls, atol=1e-9)
+    verified = second_solve(verify=True)
+    np.testing.assert_array_equal(verified.controls, screened.controls)
+    assert screened.linearised and not verified.linearised
+    gap = np.abs(screened.predicted_states - verified.predicted_states)
+    assert gap[:, S.H].max() < 0.1 and gap[:, S.V].max() < 0.1  # ft, ft/s over 3 s
 
 
 def test_failures_are_values_not_exceptions():

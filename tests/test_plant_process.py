@@ -50,6 +50,14 @@ class PlantRun:
                 return inner(frame)
 
             controller.command = slow
+        self.flying = threading.Event()  # set at the first frame answered
+        inner_command = controller.command
+
+        def command(frame, inner=inner_command):
+            self.flying.set()
+            return inner(frame)
+
+        controller.command = command
         self.endpoint = MavEndpoint(wire.ONBOARD, bind=("127.0.0.1", 0),
                                     remote=("127.0.0.1", self.hil_port))
         self._stop = threading.Event()
@@ -128,7 +136,7 @@ def test_garbage_and_bad_controls_are_survived_and_counted(tmp_path):
         0, [float("nan")] + [0.0] * 15, 0, 1)
     with MavEndpoint(wire.ONBOARD, bind=("127.0.0.1", 0),
                      remote=("127.0.0.1", run.hil_port)) as attacker:
-        time.sleep(0.8)
+        assert run.flying.wait(60)  # the plant is bound and flying
         raw = attacker._sock  # the test sends raw bytes: garbage, truncated, bad CRC
         packet = bytearray(good.pack(wire.encode_heartbeat(wire.ONBOARD)))
         packet[-1] ^= 0xFF
