@@ -8,7 +8,6 @@ Pure tests first (no socket, no process); the ``loopback`` ones start the plant
 from __future__ import annotations
 
 import dataclasses
-
 import json
 import os
 import shutil

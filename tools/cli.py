@@ -69,13 +69,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("onboard", help="the flight computer over UDP (see docs/protocol.md)")
     p.set_defaults(func=lambda a: _delegate("onboard.process", a))
 
+    p = sub.add_parser("run", help="the experiment: plant, onboard and ground as processes")
+    p.set_defaults(func=lambda a: _delegate("tools.run", a))
+
     p = sub.add_parser("sim", help="plant + flight computer in one process, JSON summary")
     p.set_defaults(func=lambda a: _delegate("tools.sim", a))
     return parser
 
 
 #: Subcommands that parse their own options (everything after the name is theirs).
-DELEGATED = ("plant", "onboard", "ground", "demo", "sim")
+DELEGATED = ("plant", "onboard", "ground", "demo", "sim", "run")
 
 
 def _delegate(module: str, args: argparse.Namespace) -> int:
