@@ -20,7 +20,7 @@ $(STAMP_TEST): pyproject.toml | $(PY)
 	touch $@ $(STAMP_RUN)
 
 run: $(STAMP_RUN)
-	$(VENV)/bin/hfv demo
+	$(VENV)/bin/hfv run --compare
 
 test: $(STAMP_TEST)
 	$(PY) -m pytest

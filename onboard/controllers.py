@@ -28,8 +28,8 @@ that model:
     effectiveness, δe_real = ρ·δe_cmd with ρ = 0.6, from the fault time it is told
     (``fault_time_s``) on, and is otherwise designed on the published model. After that time its
     MPSP predicts with the published aerodynamics seeing 0.6·δe, and its inner loop is redesigned
-    by the same LQR for that assumed elevator (K_LOE, used in the prediction and in the command
-    path alike). ``update_model`` is ignored.
+    by the same LQR for that assumed elevator (K_α = −8.12, K_Q = −4.67 s instead of −6.16 and
+    −3.47 s; used in the prediction and in the command path alike). ``update_model`` is ignored.
 ``"oracle-mpsp"``
     an evaluation bound: it is handed the true post-fault vehicle (``true_vehicle``) and the
     fault time by whoever builds it, and predicts with the published model before that time and

@@ -18,6 +18,7 @@ It knows the published model and the mission only (DESIGN §1): never the plant'
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 from collections.abc import Callable
@@ -44,6 +45,15 @@ STATUS_EXCITING = 16  # the excitation multisine is on
 #: Estimator flags that make the estimate unfit to fly on.
 UNTRUSTED = (EstimateFlag.INITIALISING | EstimateFlag.STREAM_STALE_GYRO
              | EstimateFlag.STREAM_STALE_NAV)
+
+#: Frames by which α, δe, C_L, C_D are delayed to line up with the Q̇ estimate (its lag).
+TWIN_ALIGN_FRAMES = 3
+#: Frames averaged into one twin sample (250 Hz → 50 Hz).
+TWIN_AVERAGE_FRAMES = 5
+#: Twin settings for the closed loop (measured, see the issue-3 note): the change detector is
+#: held off for the first 3 s (the climb transient, elevator at its limit, gives large
+#: model-independent errors) and after each alarm, and alarms at a CUSUM of 200.
+CLOSED_LOOP_TWIN = TwinConfig(holdoff_s=3.0, cusum_h=200.0)
 
 #: Extra twin signals the flight computer can supply (beyond α, δe).
 SUPPLIED_SIGNALS = ("qhat", "mach")
@@ -75,7 +85,7 @@ class FlightComputerConfig:
     control_period_us: int = 20_000
     excitation: Excitation = field(default_factory=Excitation)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
-    twin: TwinConfig = field(default_factory=TwinConfig)
+    twin: TwinConfig = CLOSED_LOOP_TWIN
     structure: ModelStructure = field(default_factory=ModelStructure.published)
 
 
@@ -113,6 +123,8 @@ class FlightComputer:
         trim_inputs = self.controller.trim_inputs
         self.command = (float(trim_inputs[0]), float(trim_inputs[1]))
         self._next_control_us = 0
+        self._align: collections.deque = collections.deque(maxlen=TWIN_ALIGN_FRAMES + 1)
+        self._block: list = []
         self._status = 0
         self._last_info: dict = {}
         self._last_solve_ms = math.nan
@@ -120,22 +132,45 @@ class FlightComputer:
         self.telemetry: OnboardTelemetry | None = None
 
     # ------------------------------------------------------------------ twin
-    def _twin_samples(self, est: Estimate) -> Samples:
-        extra = {}
+    def _twin_samples(self, est: Estimate) -> dict[str, float]:
+        """α, δe and the extra signals the twin's structure needs, at this estimate."""
+        values = {"alpha": est.alpha, "elevator": est.elevator}
         signals = self.config.structure.signals()
         if "qhat" in signals:
-            extra["qhat"] = np.array([est.q * self.published.geometry.mean_chord / (2 * est.V)])
+            values["qhat"] = est.q * self.published.geometry.mean_chord / (2 * est.V)
         if "mach" in signals:
-            extra["mach"] = np.array([est.V / atmosphere.speed_of_sound(
-                est.h, self.published.atmosphere)])
-        return Samples(np.array([est.alpha]), np.array([est.elevator]), extra)
+            values["mach"] = est.V / atmosphere.speed_of_sound(est.h, self.published.atmosphere)
+        return values
 
-    def _feed_twin(self, est: Estimate) -> None:
-        loads = reconstruct_estimate(est, self.published)
-        values = np.array([loads.cl, loads.cd, loads.cm], dtype=float)
-        if not np.all(np.isfinite(values)):
+    def _feed_twin(self, est: Estimate, frame: SensorFrame) -> None:
+        """One coefficient sample for the twin, measured as follows (choices measured in
+        closed loop on the paper's flight, see the issue-3 note):
+
+        * C_L, C_D from the raw accelerometer less its estimated bias (the smoothed specific
+          force lags and biased C_D by a few per cent);
+        * C_M from the estimated Q̇, which lags the regressors by about 3 frames (12 ms):
+          α, δe, C_L and C_D are delayed by ``TWIN_ALIGN_FRAMES`` to line up with it;
+        * block averages of ``TWIN_AVERAGE_FRAMES`` frames (250 Hz → 50 Hz) go to the twin.
+        """
+        force = est.specific_force_b
+        if frame.imu is not None and np.all(np.isfinite(frame.imu.specific_force_b)):
+            force = np.asarray(frame.imu.specific_force_b, dtype=float) - est.accel_bias_b
+        loads = reconstruct_estimate(est, self.published, specific_force_b=force)
+        cl, cd, cm = float(loads.cl), float(loads.cd), float(loads.cm)
+        if not all(math.isfinite(v) for v in (cl, cd, cm)):
             return
-        self.twin.add(est.t_us * 1e-6, self._twin_samples(est), *values)
+        self._align.append((self._twin_samples(est), cl, cd))
+        regressors, cl_old, cd_old = self._align[0]
+        self._block.append((regressors, cl_old, cd_old, cm))
+        if len(self._block) < TWIN_AVERAGE_FRAMES:
+            return
+        names = list(self._block[0][0])
+        mean = {n: float(np.mean([b[0][n] for b in self._block])) for n in names}
+        cl_m, cd_m, cm_m = (float(np.mean([b[i] for b in self._block])) for i in (1, 2, 3))
+        self._block = []
+        extra = {n: np.array([v]) for n, v in mean.items() if n not in ("alpha", "elevator")}
+        samples = Samples(np.array([mean["alpha"]]), np.array([mean["elevator"]]), extra)
+        self.twin.add(est.t_us * 1e-6, samples, cl_m, cd_m, cm_m)
         self.counters.twin_samples += 1
 
     def twin_vehicle(self) -> VehicleParameters | None:
@@ -153,7 +188,7 @@ class FlightComputer:
         self.estimate = est
         trusted = not (est.flags & UNTRUSTED)
         if trusted:
-            self._feed_twin(est)
+            self._feed_twin(est, frame)
         if frame.t_us >= self._next_control_us:
             self._next_control_us = frame.t_us + self.config.control_period_us
             self._control(est, trusted)

@@ -797,13 +797,18 @@ def solve_mpsp(model: Any, x0, guess, targets, control_points, weights, *,
     if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(targets))
             and np.all(np.isfinite(guess))):
         return failure("non-finite initial state, target or guess")
-    weights = tuple(float(w) for w in np.broadcast_to(np.asarray(weights, dtype=float), (m,)))
+    def per_input(values, default: float) -> tuple:
+        if values is None:
+            return (default,) * m
+        flat = tuple(float(v) for v in np.ravel(values))
+        return flat * m if len(flat) == 1 else flat
+
+    weights, lower, upper = per_input(weights, 1.0), per_input(lower, -math.inf), \
+        per_input(upper, math.inf)
+    if len(weights) != m or len(lower) != m or len(upper) != m:
+        return failure(f"weights and bounds need {m} values")
     if not all(w > 0.0 for w in weights):
         return failure("control weights R must be positive")
-    lower = (-math.inf,) * m if lower is None else \
-        tuple(np.broadcast_to(np.asarray(lower, dtype=float), (m,)).tolist())
-    upper = (math.inf,) * m if upper is None else \
-        tuple(np.broadcast_to(np.asarray(upper, dtype=float), (m,)).tolist())
     paths = tuple(paths)
     lay = _layout(n_steps, m, tuple(points.tolist()), tuple(map(tuple, c.tolist())), weights,
                   lower, upper, tuple((tuple(np.asarray(q.state_row, dtype=float).tolist()),
@@ -925,8 +930,9 @@ def reference_outputs(reference: Reference, times) -> np.ndarray:
     else:
         value = reference(times) if callable(reference) else reference
     if hasattr(value, "altitude_ft") and hasattr(value, "speed_fps"):
-        out = np.column_stack([np.broadcast_to(value.altitude_ft, times.shape),
-                               np.broadcast_to(value.speed_fps, times.shape)])
+        out = np.empty(times.shape + (2,))
+        out[..., 0] = value.altitude_ft
+        out[..., 1] = value.speed_fps
     else:
         out = np.asarray(value, dtype=float)
         if out.shape == (2,):
@@ -1013,6 +1019,7 @@ class Mpsp:
         self._lower = np.array([cfg.phi_bounds[0], -cfg.feedforward_limit])
         self._upper = np.array([cfg.phi_bounds[1], cfg.feedforward_limit])
         self._centres = np.arange(cfg.steps) + 0.5
+        self._paths: dict[InnerLoop, tuple[PathConstraint, ...]] = {}
 
     def reset(self) -> None:
         self._plan = None
@@ -1074,7 +1081,9 @@ class Mpsp:
                               np.full((n_pts, 2), np.nan), f"bad reference: {exc}")
         loop = inner_loop if inner_loop is not None else self.inner_loop
         model = StabilisedModel(vehicle, loop, cfg.step_s, elevator_effectiveness)
-        paths = self.path_constraints(loop)
+        paths = self._paths.get(loop)
+        if paths is None:  # depends on the loop and the settings only, not on the model
+            paths = self._paths[loop] = self.path_constraints(loop)
         if cfg.preferred == "trim":
             preferred = self.trim_inputs
         elif cfg.preferred == "guess":

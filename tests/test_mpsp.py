@@ -472,9 +472,9 @@ def flights():
 def test_mpsp_tracks_the_paper_commands(flights):
     """+1000 ft / +100 ft/s through the reference models, no fault, 20 s.
 
-    Measured (true states, sensors off): h RMS 3.20 ft, V RMS 4.20 ft/s (the error is the
-    transient of the first 2 s, where the reference asks for 40 ft/s² and Φ saturates);
-    the minimal LQR responder: 84.0 ft, 26.5 ft/s.
+    Measured (true states, sensors off): h RMS 3.10 ft, V RMS 4.00 ft/s (max 12.7 ft,
+    15.8 ft/s: the transient of the first 2 s, where the reference asks for 40 ft/s² and Φ
+    saturates; 0.34 ft, 1.34 ft/s over 10–20 s); the minimal LQR responder: 84.0 ft, 26.5 ft/s.
     """
     mpsp_flight, lqr = flights["nominal"], flights["responder"]
     assert mpsp_flight["failures"] == 0
@@ -483,8 +483,9 @@ def test_mpsp_tracks_the_paper_commands(flights):
 
 
 def test_true_model_tracks_better_after_the_fault(flights):
-    """Table 1 damage at 10 s. Measured RMS over 10–20 s: nominal-mpsp 15.7 ft, 11.2 ft/s;
-    oracle-mpsp 1.52 ft, 1.23 ft/s; dt-mpsp given the true model at 11 s 3.53 ft, 3.20 ft/s."""
+    """Table 1 damage at 10 s. Measured RMS over 10–20 s: nominal-mpsp 15.70 ft, 11.16 ft/s;
+    oracle-mpsp 1.52 ft, 1.24 ft/s; dt-mpsp given the true model at 11 s (an ideal twin with
+    the paper's 1 s window) 3.53 ft, 3.20 ft/s."""
     nominal_flight = flights["nominal-fault"]
     oracle, twin = flights["oracle-fault"], flights["dt-fault"]
     for flight in (nominal_flight, oracle, twin):
