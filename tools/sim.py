@@ -58,12 +58,27 @@ def build_controller(name: str, scenario: Scenario, vehicle):
     return make_controller(name, vehicle, **kwargs)
 
 
+def schedule_faults_over_the_wire(plant: Plant, scenario: Scenario) -> None:
+    """Schedule the scenario's faults as ``hfv run`` does: each as the ground station's
+    MAV_CMD_INJECT_FAILURE, packed and parsed back (so the severity carries the float32 of
+    param4, exactly as over UDP), applied at its activation time."""
+    from ground.schedule import injections_from_scenario
+
+    ground, plant_codec = MavCodec(wire.GROUND), MavCodec(wire.PLANT)
+    for item in injections_from_scenario(scenario):
+        datagram = ground.pack(wire.encode_fault_command(item.command))
+        command = wire.decode_fault_command(plant_codec.unpack(datagram)[0])
+        for unit, type_, severity in wire.plant_fault_actions(command):
+            plant.schedule(round(command.activation_time_s * 1e6), unit, type_, severity)
+
+
 def simulate(scenario: Scenario, controller: str = "dt-mpsp",
              config: FlightComputerConfig | None = None, record: bool = False) -> dict:
     """Fly ``scenario``; return the summary dict (and the time histories if ``record``)."""
     config = config if config is not None else FlightComputerConfig()
     config = dataclasses.replace(config, controller=controller)
-    plant = Plant(scenario)
+    plant = Plant(scenario, apply_scheduled_faults=False)
+    schedule_faults_over_the_wire(plant, scenario)
     computer = FlightComputer(Mission.of(scenario), config,
                               controller=build_controller(controller, scenario,
                                                           plant.published),
