@@ -52,7 +52,7 @@ from ground.schedule import CommandExchange, InjectionScheduler, injections_from
 from ground.status import StationStatus
 from ground.telemetry_log import TelemetryLog, TlogError, wall_clock_us
 from hil import wire
-from hil.link import MavEndpoint, create_key_file, load_key
+from hil.link import MavEndpoint, create_key_file, load_key, parse_address
 
 EXIT_OK = 0
 EXIT_NOT_ACCEPTED = 1
@@ -75,17 +75,6 @@ class StartError(Exception):
 
 
 # --------------------------------------------------------------------------- argv
-
-
-def _address(text: str) -> tuple[str, int]:
-    host, _, port = text.rpartition(":")
-    try:
-        number = int(port)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"address must be HOST:PORT, got {text!r}") from None
-    if not 0 <= number <= 65535:
-        raise argparse.ArgumentTypeError(f"port must be 0..65535, got {number}")
-    return (host or wire.DEFAULT_HOST, number)
 
 
 def _finite(name: str, positive: bool = False, non_negative: bool = False):
@@ -132,12 +121,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="tlog to write (appended to when it exists)")
     p.add_argument("--key-file", default=None, metavar="K",
                    help="command-link signing key (without it the command link is unsigned)")
-    p.add_argument("--plant", type=_address, default=_PLANT_DEFAULT, metavar="HOST:PORT",
+    p.add_argument("--plant", type=parse_address, default=_PLANT_DEFAULT, metavar="HOST:PORT",
                    help="the plant's command link (default %(default)s)")
-    p.add_argument("--cmd-bind", type=_address, default=f"{wire.DEFAULT_HOST}:0",
+    p.add_argument("--cmd-bind", type=parse_address, default=f"{wire.DEFAULT_HOST}:0",
                    metavar="HOST:PORT", help="local address of our command-link socket "
                    "(default: port chosen by the OS; fix it to give the plant --ground)")
-    p.add_argument("--telemetry-bind", type=_address,
+    p.add_argument("--telemetry-bind", type=parse_address,
                    default=f"{wire.DEFAULT_HOST}:{wire.TELEMETRY_PORT}", metavar="HOST:PORT",
                    help="telemetry link: where the flight computer sends (default %(default)s)")
     p.add_argument("--duration", type=_finite("--duration", positive=True), default=None,
@@ -184,9 +173,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--instance", type=_instance, default=wire.FAULT_INSTANCE, metavar="N",
                    help="param3 (default 0 = all; the plant supports only 0)")
     p.add_argument("--key-file", default=None, metavar="K", help="command-link signing key")
-    p.add_argument("--plant", type=_address, default=_PLANT_DEFAULT, metavar="HOST:PORT",
+    p.add_argument("--plant", type=parse_address, default=_PLANT_DEFAULT, metavar="HOST:PORT",
                    help="the plant's command link (default %(default)s)")
-    p.add_argument("--bind", type=_address, default=f"{wire.DEFAULT_HOST}:0", metavar="HOST:PORT",
+    p.add_argument("--bind", type=parse_address, default=f"{wire.DEFAULT_HOST}:0",
+                   metavar="HOST:PORT",
                    help="local address (default: port chosen by the OS)")
     p.add_argument("--timeout", type=_finite("--timeout", non_negative=True), default=5.0,
                    metavar="S", help="give up after S s without an answer (default 5)")

@@ -515,6 +515,23 @@ class MavEndpoint:
         self.close()
 
 
+def parse_address(text: str) -> Address:
+    """``HOST:PORT`` (``:PORT`` means the default host) → (host, port), for argparse ``type=``.
+
+    Raises ``argparse.ArgumentTypeError`` with a clear message for a malformed address or a
+    port outside 0..65535 (0: let the OS choose)."""
+    import argparse
+
+    host, _, port = str(text).rpartition(":")
+    try:
+        number = int(port)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"address must be HOST:PORT, got {text!r}") from None
+    if not 0 <= number <= 65535:
+        raise argparse.ArgumentTypeError(f"port must be 0..65535, got {number}")
+    return (host or wire.DEFAULT_HOST, number)
+
+
 # ---------------------------------------------------------------------------------------------
 # Key files
 # ---------------------------------------------------------------------------------------------

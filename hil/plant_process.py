@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass, field
 from hil import wire
 from hil.evaluation import TrackingStatistics
 from hil.faults import UnsupportedFault
-from hil.link import MavEndpoint, load_key
+from hil.link import MavEndpoint, load_key, parse_address
 from hil.plant import Plant, PlantError
 from hil.scenario import ScenarioError, load_scenario
 
@@ -51,25 +51,17 @@ class LoopCounters:
     notes: list[str] = field(default_factory=list)
 
 
-def _address(text: str) -> tuple[str, int]:
-    host, _, port = text.rpartition(":")
-    try:
-        return (host or "127.0.0.1", int(port))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"address must be HOST:PORT, got {text!r}") from None
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hfv plant", description="HFV plant emulator over UDP")
     p.add_argument("--scenario", default="paper", help="scenario name or TOML path")
-    p.add_argument("--hil-bind", type=_address, default=(wire.DEFAULT_HOST, wire.HIL_PORT),
+    p.add_argument("--hil-bind", type=parse_address, default=(wire.DEFAULT_HOST, wire.HIL_PORT),
                    help="HIL link: local address of the plant (port 0: let the OS choose)")
-    p.add_argument("--onboard", type=_address, default=None,
+    p.add_argument("--onboard", type=parse_address, default=None,
                    help="HIL link: where sensor frames go until the flight computer is heard "
                         "(default: wait to hear it)")
-    p.add_argument("--cmd-bind", type=_address, default=(wire.DEFAULT_HOST, wire.COMMAND_PORT),
+    p.add_argument("--cmd-bind", type=parse_address, default=(wire.DEFAULT_HOST, wire.COMMAND_PORT),
                    help="command link: local address (fault injection, truth stream)")
-    p.add_argument("--ground", type=_address, default=None,
+    p.add_argument("--ground", type=parse_address, default=None,
                    help="command link: where truth goes before the ground station is heard")
     p.add_argument("--key-file", default=None, help="32-byte signing key of the command link")
     p.add_argument("--enable-injection", action="store_true",

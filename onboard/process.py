@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from hil import wire
-from hil.link import MavEndpoint
+from hil.link import MavEndpoint, parse_address
 from hil.measurements import ActuatorCommand
 from hil.mission import Mission
 from hil.parameters import AeroCoefficients, nominal
@@ -33,21 +33,13 @@ from onboard.twin import ModelStructure
 FRAME_TYPES = ("HIL_SENSOR", "ODOMETRY", "ACTUATOR_OUTPUT_STATUS")
 
 
-def _address(text: str) -> tuple[str, int]:
-    host, _, port = text.rpartition(":")
-    try:
-        return (host or "127.0.0.1", int(port))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"address must be HOST:PORT, got {text!r}") from None
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hfv onboard", description="HFV flight computer over UDP")
-    p.add_argument("--plant", type=_address, default=(wire.DEFAULT_HOST, wire.HIL_PORT),
+    p.add_argument("--plant", type=parse_address, default=(wire.DEFAULT_HOST, wire.HIL_PORT),
                    help="the plant's HIL link")
-    p.add_argument("--bind", type=_address, default=(wire.DEFAULT_HOST, 0),
+    p.add_argument("--bind", type=parse_address, default=(wire.DEFAULT_HOST, 0),
                    help="local address of the HIL link")
-    p.add_argument("--ground", type=_address, default=(wire.DEFAULT_HOST, wire.TELEMETRY_PORT),
+    p.add_argument("--ground", type=parse_address, default=(wire.DEFAULT_HOST, wire.TELEMETRY_PORT),
                    help="the ground station's telemetry port")
     p.add_argument("--mission", default=None,
                    help="mission JSON (hil.mission.Mission); default: the paper's commands")
