@@ -7,9 +7,10 @@ shell to time the MPSP solves). One :meth:`FlightComputer.step` per lockstep fra
 2. the forces and moment are rebuilt (:mod:`onboard.reconstruction`, paper §3.1) and the
    coefficient samples go to the digital twin (:mod:`onboard.twin`, §3.3), every frame;
 3. every control period (20 ms) the twin is solved and, for ``dt-mpsp``, its coefficients
-   become the MPSP prediction model (§4); the controller computes Φ and δe, held until the
-   next update; an optional multisine excitation is added to δe (a setting, default off
-   except as configured), because identification from steady flight is weak (Remark 2);
+   become the MPSP prediction model (§4) when every channel is informative, or once the twin
+   has detected a change (:data:`TWIN_AFTER_CHANGE_S`); the controller computes Φ and δe,
+   held until the next update; an optional multisine excitation is added to δe (a setting,
+   off by default), because identification from steady flight is weak (Remark 2);
 4. when the estimate cannot be trusted (initialising, or a stale stream), the flight computer
    holds its last command and says so in its status bits (a logged fallback, never a crash).
 
@@ -54,6 +55,13 @@ TWIN_AVERAGE_FRAMES = 5
 #: held off for the first 3 s (the climb transient, elevator at its limit, gives large
 #: model-independent errors) and after each alarm, and alarms at a CUSUM of 200.
 CLOSED_LOOP_TWIN = TwinConfig(holdoff_s=3.0, cusum_h=200.0)
+
+#: After the twin detects a change, the published model is known to be wrong: from this long
+#: after the alarm (s) dt-mpsp flies on the twin's posterior mean (the data where they are
+#: informative, the relaxed prior around the last estimate elsewhere) even while a channel is
+#: not yet informative. Before any change it uses the twin only when every channel is
+#: informative. Measured on the paper's flight (issue-3 note): 0.15 s.
+TWIN_AFTER_CHANGE_S = 0.15
 
 #: Extra twin signals the flight computer can supply (beyond α, δe).
 SUPPLIED_SIGNALS = ("qhat", "mach")
@@ -202,7 +210,8 @@ class FlightComputer:
         status = self._status & STATUS_CHANGE
         if twin is not None and twin.change_detected:
             status |= STATUS_CHANGE
-        if self.config.controller == "dt-mpsp" and twin is not None and twin.all_informative:
+        if self.config.controller == "dt-mpsp" and twin is not None and (
+                twin.all_informative or self._after_change(t)):
             vehicle = self.twin_vehicle()
             if vehicle is not None:
                 self.controller.update_model(vehicle)
@@ -229,6 +238,11 @@ class FlightComputer:
             self._last_info = {k: v for k, v in info.items() if k != "result"}
         self._status = status
         self.telemetry = self._make_telemetry(est, twin)
+
+    def _after_change(self, t: float) -> bool:
+        """True from ``TWIN_AFTER_CHANGE_S`` after the twin's last detected change on."""
+        changes = self.twin.changes
+        return bool(changes) and t - changes[-1].t_detected >= TWIN_AFTER_CHANGE_S
 
     def _make_telemetry(self, est: Estimate, twin) -> OnboardTelemetry:
         if twin is not None:

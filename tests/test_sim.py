@@ -1,0 +1,79 @@
+"""The four controllers in the fast simulation of the paper's experiment (issue 3 targets).
+
+One 30 s flight per controller (sensor noise on, Table 1 damage at 10 s), computed once.
+Figures measured when written (seed 1): dt-mpsp after-fault altitude RMS 0.54 m, oracle 0.47 m,
+nominal 5.50 m, LOE-FTC 25.1 m; twin NRMSE before the fault 0.30 % / 1.94 % / 0.25 %,
+1.5 s after it 1.4 % / 1.3 % / 7.7 % (C_L / C_D / C_M: the C_M target of 3 % is not met, see
+the issue-3 note); estimator α error 6× below the raw sensors'.
+"""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from hil.scenario import load_scenario
+from onboard.controllers import CONTROLLER_NAMES
+from tools.sim import simulate
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def flights():
+    scenario = load_scenario("paper")
+    return {name: simulate(scenario, name) for name in CONTROLLER_NAMES}
+
+
+def _h_after(summary):
+    return summary["after_fault"]["altitude_error_rms_m"]
+
+
+def test_dt_mpsp_is_within_20_percent_of_the_oracle_and_beats_the_others(flights):
+    dt, oracle = _h_after(flights["dt-mpsp"]), _h_after(flights["oracle-mpsp"])
+    assert dt <= 1.2 * oracle
+    assert dt < 0.5 * _h_after(flights["nominal-mpsp"])
+    assert dt < 0.5 * _h_after(flights["loe-ftc"])
+
+
+def test_twin_accuracy_before_the_fault_meets_the_target(flights):
+    nrmse = flights["dt-mpsp"]["twin_nrmse_before_fault"]
+    assert nrmse["CL"] < 0.02 and nrmse["CD"] < 0.02 and nrmse["CM"] < 0.02
+
+
+def test_twin_after_the_fault_meets_the_target_for_lift_and_drag(flights):
+    nrmse = flights["dt-mpsp"]["twin_nrmse_after_fault"]
+    assert nrmse["CL"] < 0.03 and nrmse["CD"] < 0.03
+    # C_M: 7.7 % measured, the 3 % target is not met (information-limited, issue-3 note);
+    # this bound only guards against regressions
+    assert nrmse["CM"] < 0.10
+
+
+def test_twin_detects_the_fault_and_nothing_else(flights):
+    changes = flights["dt-mpsp"]["twin_changes"]
+    assert len(changes) == 1 and 10.0 <= changes[0]["t_detected_s"] < 10.3
+
+
+def test_estimator_alpha_is_three_times_better_than_the_raw_sensors(flights):
+    for summary in flights.values():
+        assert summary["estimator_alpha_error_rms_deg"] * 3 < summary["raw_alpha_error_rms_deg"]
+
+
+def test_every_controller_flies_without_holds_or_failures(flights):
+    for name, summary in flights.items():
+        assert summary["holds"] == 0, name
+        assert summary["mpsp_failures"] == 0, name
+        assert summary["before_fault"]["altitude_error_rms_m"] < 2.0, name
+
+
+def test_hfv_sim_cli_prints_the_summary_keys():
+    out = subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--duration", "0.5",
+                          "--json"], capture_output=True, text=True, timeout=300, check=True)
+    summary = json.loads(out.stdout)
+    for key in ("before_fault", "after_fault", "twin_nrmse_after_fault", "mpsp_solve_ms",
+                "estimator_alpha_error_rms_deg", "raw_alpha_error_rms_deg"):
+        assert key in summary
+    bad = subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--controller", "pid"],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "dt-mpsp" in bad.stderr
