@@ -233,6 +233,7 @@ class PlantProcess:
     def _wait_answer(self, frame_t_us: int, deadline: float):
         """The answer to the frame at ``frame_t_us``, or None by ``deadline``. Messages read
         after the answer stay in the inbox for the next frame, so each is counted once."""
+        looked = False
         while not self.stop:
             while self._inbox:
                 command = self._accept(self._inbox.pop(0), frame_t_us)
@@ -240,7 +241,13 @@ class PlantProcess:
                     return command
             remaining = deadline - time.monotonic()
             if remaining <= 0.0:
-                return None
+                if looked:
+                    return None
+                # past the deadline (or behind the wall clock): still take, once, what has
+                # already arrived, without waiting
+                looked = True
+                self._inbox.extend(self.hil.poll(0.0))
+                continue
             self._inbox.extend(self.hil.poll(remaining))
         return None
 

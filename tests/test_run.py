@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -58,3 +61,153 @@ def test_three_processes_fly_the_sim_trajectory_and_log_the_injected_fault(tmp_p
     assert dump.returncode == 0 and "COMMAND_ACK" in dump.stdout
     for name in ("tracking.png", "twin_coefficients.png", "inputs.png", "states.png"):
         assert (tmp_path / "dt-mpsp" / name).stat().st_size > 10_000
+
+
+# --------------------------------------------------------------------------- clean stop
+
+LONG = """
+name = "long"
+seed = 4
+duration_s = 60.0
+"""
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` is a live process. A zombie (ended, not yet reaped by its parent, which
+    is not us) counts as gone."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return not Path("/proc").is_dir()
+    return state not in ("Z", "X")
+
+
+def _start_run(tmp_path: Path, text: str, *extra: str) -> tuple[subprocess.Popen, Path]:
+    path = tmp_path / "scenario.toml"
+    path.write_text(text)
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "run", str(path), "--out",
+                             str(out), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    return proc, out
+
+
+def _wait_mid_flight(proc: subprocess.Popen, out: Path, timeout_s: float = 60.0) -> dict:
+    """The pids of the three children, once the flight is under way (the ground station's
+    tlog is growing with the plant's truth stream)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        try:
+            pids = json.loads((out / "pids.json").read_text())
+        except (OSError, ValueError):
+            pids = {}
+        tlog = out / "dt-mpsp.tlog"
+        if "onboard" in pids and tlog.exists() and tlog.stat().st_size > 50_000:
+            return pids
+        time.sleep(0.1)
+    proc.kill()
+    raise AssertionError(f"no flight under way after {timeout_s} s: {proc.communicate()}")
+
+
+def _assert_all_gone(pids: dict, within_s: float = 0.0) -> None:
+    children = {name: pids[name] for name in ("plant", "onboard", "ground")}
+    deadline = time.monotonic() + within_s
+    while True:
+        left = {name: pid for name, pid in children.items() if _alive(pid)}
+        if not left or time.monotonic() >= deadline:
+            break
+        time.sleep(0.1)
+    for pid in left.values():  # do not leave them behind for the next test either
+        os.kill(pid, signal.SIGKILL)
+    assert not left, f"left behind: {left}"
+
+
+@pytest.mark.loopback
+@pytest.mark.parametrize("victim, message", [("onboard", "the flight computer died"),
+                                             ("ground", "the ground station died"),
+                                             ("plant", "the plant exited with -9")])
+def test_a_process_dying_mid_flight_stops_the_others_and_fails(tmp_path, victim, message):
+    proc, out = _start_run(tmp_path, LONG)
+    try:
+        pids = _wait_mid_flight(proc, out)
+        os.kill(pids[victim], signal.SIGKILL)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 1
+    assert message in stderr
+    _assert_all_gone(pids)
+    final = json.loads((out / "pids.json").read_text())["processes"]
+    assert final[victim]["exit_code"] == -signal.SIGKILL
+    assert all(p["exit_code"] is not None for p in final.values())
+
+
+@pytest.mark.loopback
+def test_sigint_mid_flight_stops_all_three_and_exits_130(tmp_path):
+    proc, out = _start_run(tmp_path, LONG)
+    try:
+        pids = _wait_mid_flight(proc, out)
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130
+    assert "interrupted by SIGINT" in stderr
+    _assert_all_gone(pids)
+    final = json.loads((out / "pids.json").read_text())["processes"]
+    # SIGTERM was enough: each child stopped cleanly (exit 0), none was killed
+    assert {name: p["exit_code"] for name, p in final.items()} == {
+        "plant": 0, "onboard": 0, "ground": 0}
+    # the plant stopped early and still wrote its summary
+    assert json.loads((out / "dt-mpsp.plant.json").read_text())["sim_time_s"] < 60.0
+
+
+@pytest.mark.loopback
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_children_stop_even_when_hfv_run_is_killed(tmp_path):
+    proc, out = _start_run(tmp_path, LONG)
+    try:
+        pids = _wait_mid_flight(proc, out)
+        proc.kill()
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    _assert_all_gone(pids, within_s=15.0)
+
+
+# --------------------------------------------------------------------------- realtime
+
+
+@pytest.mark.loopback
+def test_realtime_keeps_pace_with_the_wall_clock_and_reports_its_lag(tmp_path):
+    speed, duration = 2.0, 2.0
+    proc, out = _start_run(tmp_path, SCENARIO.replace("duration_s = 5.0",
+                                                      f"duration_s = {duration}")
+                           .replace("time_s = 3.5", "time_s = 1.5"),
+                           "--realtime", "--speed", str(speed))
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr
+    assert "worst lag" in stdout
+    plant = json.loads((out / "dt-mpsp.plant.json").read_text())
+    realtime = json.loads((out / "summary.json").read_text())["realtime"]
+    assert set(realtime) >= {"speed", "worst_lag_s", "missing_answers"}
+    assert realtime["speed"] == speed
+    assert realtime["worst_lag_s"] == plant["counters"]["worst_lag_s"] >= 0.0
+    assert realtime["missing_answers"] == plant["counters"]["missing"]
+    # paced by the wall clock: never ahead of it (how far behind depends on the machine)
+    assert plant["sim_time_s"] == pytest.approx(duration)
+    assert plant["wall_time_s"] >= duration / speed
+    assert json.loads((out / "dt-mpsp.summary.json").read_text())["realtime"] == realtime

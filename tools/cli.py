@@ -74,11 +74,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sim", help="plant + flight computer in one process, JSON summary")
     p.set_defaults(func=lambda a: _delegate("tools.sim", a))
+
+    p = sub.add_parser("analyze", help="from a tlog's residuals to the effects the model lacks")
+    p.set_defaults(func=lambda a: _delegate("tools.analyze", a))
     return parser
 
 
 #: Subcommands that parse their own options (everything after the name is theirs).
-DELEGATED = ("plant", "onboard", "ground", "demo", "sim", "run")
+DELEGATED = ("plant", "onboard", "ground", "demo", "sim", "run", "analyze")
 
 
 def _delegate(module: str, args: argparse.Namespace) -> int:

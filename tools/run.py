@@ -1,11 +1,17 @@
-"""``hfv run [SCENARIO] [--controller NAME | --compare] [--out DIR]``: the experiment end to end.
+"""``hfv run [SCENARIO] [--controller NAME | --compare] [--out DIR] [--realtime [--speed X]]``:
+the experiment end to end.
 
 For each controller it starts the plant, the flight computer and the ground station as three
 operating-system processes on 127.0.0.1 (lockstep MAVLink 2 over UDP), lets the ground station
 inject the scenario's faults over the signed command link (each sent ahead with its activation
 time, so the log holds each command and its COMMAND_ACK and the flight does not depend on
 datagram timing), flies the scenario to its end and stops all three (also on Ctrl-C or when
-one dies). Everything it reports is computed from the ground station's tlog afterwards:
+one dies; the children's pids are in ``pids.json`` of the run folder, and on Linux a child
+also gets SIGTERM if ``hfv run`` itself is killed). Exit 0; 1 when a process failed; 2 for a
+bad scenario; 128 + N on signal N (130 on Ctrl-C). In lockstep (the default) the flight is
+the same as ``hfv sim``'s; ``--realtime --speed X`` has the plant pace it by the wall clock,
+and the worst lag behind it and the missing answers are printed and put in ``summary.json``
+(``realtime``). Everything it reports is computed from the ground station's tlog afterwards:
 ``summary.json`` (the keys of ``hfv sim``) and figures like the paper's Figs 4–10;
 ``--compare`` adds a table and one overlay figure.
 """
@@ -13,10 +19,15 @@ one dies). Everything it reports is computed from the ground station's tlog afte
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
 import json
 import math
+import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 from datetime import datetime
 from pathlib import Path
@@ -34,21 +45,160 @@ class RunError(RuntimeError):
     pass
 
 
-def _terminate(procs) -> None:
-    for proc in procs:
-        if proc.poll() is None:
-            proc.terminate()
-    for proc in procs:
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+class Interrupted(Exception):
+    """``hfv run`` got SIGINT or SIGTERM while flying; the three processes were stopped."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+#: Wall-clock seconds a process gets to stop on SIGTERM before it is killed.
+STOP_GRACE_S = 5.0
+#: Wall-clock seconds the flight computer and the ground station get to stop on their own
+#: idle timeouts (2 s and 3 s) once the plant has finished.
+END_GRACE_S = 30.0
+#: The children, under their names in ``pids.json`` and their names in messages.
+LABELS = {"ground": "ground station", "plant": "plant", "onboard": "flight computer"}
+
+
+def _die_with_parent():
+    """A ``preexec_fn`` that makes the child receive SIGTERM when ``hfv run`` dies, even by
+    SIGKILL (Linux ``PR_SET_PDEATHSIG``); None elsewhere. Every child stops cleanly on
+    SIGTERM, so not even a killed ``hfv run`` leaves a process behind."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    parent = os.getpid()
+    pr_set_pdeathsig = 1
+
+    def set_pdeathsig() -> None:
+        prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
+        if os.getppid() != parent:  # the parent died before prctl: act as it would have
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    return set_pdeathsig
+
+
+class Child:
+    """One child process. It is reaped with ``os.wait4``, which also gives its resource usage
+    (CPU user and system time of all its threads, peak RSS) at exit."""
+
+    def __init__(self, name: str, argv: list[str]):
+        self.name, self.label = name, LABELS.get(name, name)
+        self.started = time.monotonic()
+        self.proc = subprocess.Popen(argv, preexec_fn=_die_with_parent())
+        self.pid = self.proc.pid
+        self.ended: float | None = None
+        self.rusage = None
+
+    @property
+    def returncode(self) -> int | None:
+        return self.proc.returncode
+
+    def poll(self, block: bool = False) -> int | None:
+        """The exit code (``-N`` for signal N) once the child has ended and is reaped."""
+        if self.proc.returncode is None:
+            try:
+                pid, status, usage = os.wait4(self.pid, 0 if block else os.WNOHANG)
+            except ChildProcessError:  # reaped elsewhere; no usage then
+                self.proc.poll()
+                if self.proc.returncode is not None and self.ended is None:
+                    self.ended = time.monotonic()
+                return self.proc.returncode
+            if pid:
+                self.ended = time.monotonic()
+                self.rusage = usage
+                self.proc.returncode = os.waitstatus_to_exitcode(status)
+        return self.proc.returncode
+
+    def wait(self, timeout_s: float, check=None) -> int | None:
+        """Poll until the child ends or ``timeout_s`` passes (None then); ``check()`` is
+        called each turn (it may raise)."""
+        deadline = time.monotonic() + timeout_s
+        while self.poll() is None:
+            if check is not None:
+                check()
+            if time.monotonic() >= deadline:
+                return None
+            time.sleep(0.02)
+        return self.returncode
+
+    def stats(self, t0: float) -> dict:
+        out = {"pid": self.pid, "exit_code": self.returncode,
+               "started_s": self.started - t0,
+               "ended_s": None if self.ended is None else self.ended - t0}
+        if self.rusage is not None:
+            out.update(cpu_user_s=self.rusage.ru_utime, cpu_sys_s=self.rusage.ru_stime,
+                       cpu_s=self.rusage.ru_utime + self.rusage.ru_stime,
+                       max_rss_mb=self.rusage.ru_maxrss / 1024.0)
+        return out
+
+
+def _terminate(children, grace_s: float = STOP_GRACE_S) -> list[str]:
+    """SIGTERM to every child still running, SIGKILL to those still running ``grace_s``
+    later; all are reaped. Returns the names of those that had to be killed."""
+    running = [c for c in children if c.poll() is None]
+    for child in running:
+        with contextlib.suppress(ProcessLookupError):
+            child.proc.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    killed = []
+    for child in running:
+        if child.wait(max(0.0, deadline - time.monotonic())) is None:
+            with contextlib.suppress(ProcessLookupError):
+                child.proc.kill()
+            child.poll(block=True)
+            killed.append(child.label)
+    return killed
+
+
+@contextlib.contextmanager
+def _signals_caught():
+    """While flying, SIGINT and SIGTERM only set a flag (a list of signal numbers), checked
+    by the loop: an interrupt cannot fall between starting a process and recording it, nor
+    into the cleanup."""
+    caught: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield caught
+        return
+
+    def handler(signum, _frame):
+        caught.append(signum)
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield caught
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _write_json(path: Path, data) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2))
+    os.replace(tmp, path)  # readers never see half a file
 
 
 def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float | None = None,
-            twin_model: str | None = None, timeout_s: float = 1800.0) -> Path:
-    """Fly one controller as three processes; return the tlog path."""
+            twin_model: str | None = None, timeout_s: float = 1800.0, *,
+            realtime: bool = False, speed: float = 1.0, processes: dict | None = None,
+            monitor=None, poll_s: float = 0.2, quiet: bool = False) -> Path:
+    """Fly one controller as three processes; return the tlog path.
+
+    The child pids are in ``out/pids.json`` from the moment each starts (with, at the end,
+    each one's exit code and CPU time). Whatever happens (normal end, a process dying, the
+    timeout, SIGINT/SIGTERM: :class:`Interrupted`), all three are stopped and reaped before
+    this returns or raises. ``realtime``/``speed`` run the plant paced by the wall clock.
+    ``processes``, when given, is filled with each child's pid, exit code, start and end
+    (``time.monotonic()``; in ``pids.json``: s after launch) and CPU times (``os.wait4``);
+    ``monitor(pids)``, when given, is called every turn of the watch loop (every ``poll_s``
+    s) with ``{name: pid}`` of the running children."""
+    if not (math.isfinite(speed) and speed > 0):
+        raise RunError(f"--speed must be a positive number, got {speed}")
     scenario = load_scenario(scenario_ref)
     key = out / "command.key"
     if not key.exists():
@@ -67,6 +217,8 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
              "--hil-bind", f"127.0.0.1:{hil}", "--cmd-bind", f"127.0.0.1:{cmd}",
              "--ground", f"127.0.0.1:{gcmd}", "--enable-injection", "--key-file", str(key),
              "--no-scenario-faults", "--summary", str(out / f"{controller}.plant.json")]
+    if realtime:
+        plant += ["--realtime", "--speed", repr(float(speed))]
     onboard = [py, "-m", "onboard", "--quiet", "--plant", f"127.0.0.1:{hil}",
                "--ground", f"127.0.0.1:{tel}", "--mission", str(mission_file),
                "--controller", controller, "--idle-timeout", "2"]
@@ -86,35 +238,100 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
         onboard += ["--excitation-deg", str(excitation_deg)]
     if twin_model is not None:
         onboard += ["--twin-model", twin_model]
-    procs = []
-    started = time.monotonic()
-    try:
-        procs.append(subprocess.Popen(ground))
-        procs.append(subprocess.Popen(plant))
-        time.sleep(0.5)
-        procs.append(subprocess.Popen(onboard))
-        last_note = 0.0
-        while procs[1].poll() is None:
-            for name, proc in (("ground station", procs[0]), ("flight computer", procs[2])):
-                if proc.poll() is not None:
-                    raise RunError(f"the {name} died (exit {proc.returncode}) mid-flight")
-            elapsed = time.monotonic() - started
-            if elapsed > timeout_s:
-                raise RunError(f"{controller}: no end after {timeout_s:g} s")
-            if elapsed - last_note >= 5.0:
-                last_note = elapsed
-                print(f"  {controller}: flying ({elapsed:.0f} s of wall time)", flush=True)
-            time.sleep(0.2)
-        if procs[1].returncode != 0:
-            raise RunError(f"the plant exited with {procs[1].returncode}")
-        for proc in (procs[2], procs[0]):
-            proc.wait(timeout=30)
-    finally:
-        _terminate(procs)
+
+    children: dict[str, Child] = {}
+    pids_file = out / "pids.json"
+    launched = time.monotonic()
+
+    def record(final: bool = False) -> None:
+        data = {"controller": controller, "hfv_run": os.getpid(),
+                **{name: c.pid for name, c in children.items()}}
+        if final:
+            data["processes"] = {name: c.stats(launched) for name, c in children.items()}
+        _write_json(pids_file, data)
+
+    with _signals_caught() as caught:
+
+        def check() -> None:
+            """Raise on a signal, a dead ground station or flight computer, or the timeout;
+            report progress; call the monitor."""
+            if caught:
+                raise Interrupted(caught[0])
+            for name in ("ground", "onboard"):
+                child = children.get(name)
+                if child is not None and child.poll() is not None and plant_running():
+                    raise RunError(f"the {child.label} died (exit {child.returncode}) "
+                                   "mid-flight")
+            if monitor is not None:
+                monitor({n: c.pid for n, c in children.items() if c.returncode is None})
+
+        def plant_running() -> bool:
+            return "plant" in children and children["plant"].poll() is None
+
+        try:
+            for name, argv in (("ground", ground), ("plant", plant)):
+                children[name] = Child(name, argv)
+                record()
+            deadline = time.monotonic() + 0.5
+            while time.monotonic() < deadline:
+                check()
+                if not plant_running():
+                    break
+                time.sleep(0.05)
+            if plant_running():
+                children["onboard"] = Child("onboard", onboard)
+                record()
+            last_note = 0.0
+            while plant_running():
+                check()
+                elapsed = time.monotonic() - launched
+                if elapsed > timeout_s:
+                    raise RunError(f"{controller}: no end after {timeout_s:g} s")
+                if not quiet and elapsed - last_note >= 5.0:
+                    last_note = elapsed
+                    print(f"  {controller}: flying ({elapsed:.0f} s of wall time)", flush=True)
+                time.sleep(poll_s)
+            check()
+            if children["plant"].returncode != 0:
+                raise RunError(f"the plant exited with {children['plant'].returncode}")
+            # the flight computer and the ground station end on their idle timeouts
+            for name in ("onboard", "ground"):
+                child = children.get(name)
+                if child is None:
+                    continue
+                code = child.wait(END_GRACE_S, check)
+                if code is None:
+                    raise RunError(f"the {child.label} did not stop within {END_GRACE_S:g} s "
+                                   "of the end of the flight")
+                if code != 0:
+                    raise RunError(f"the {child.label} exited with {code}")
+        finally:
+            killed = _terminate(children.values())
+            if killed:
+                print(f"hfv run: {', '.join(killed)} did not stop on SIGTERM within "
+                      f"{STOP_GRACE_S:g} s; killed", file=sys.stderr)
+            record(final=True)
+            if processes is not None:
+                processes.update({name: c.stats(0.0) for name, c in children.items()})
+        if caught:  # a signal during the cleanup itself
+            raise Interrupted(caught[0])
     return tlog
 
 
-def report(scenario_ref: str, controller: str, out: Path) -> dict:
+def realtime_report(out: Path, controller: str, speed: float) -> dict:
+    """How a realtime flight kept pace, from the plant's summary."""
+    plant = json.loads((out / f"{controller}.plant.json").read_text())
+    counters = plant["counters"]
+    return {"speed": speed, "worst_lag_s": counters["worst_lag_s"],
+            "missing_answers": counters["missing"], "late_answers": counters["late"],
+            "frames": counters["frames_sent"], "sim_time_s": plant["sim_time_s"],
+            "wall_time_s": plant["wall_time_s"]}
+
+
+def report(scenario_ref: str, controller: str, out: Path,
+           realtime_speed: float | None = None) -> dict:
+    """Summary and figures from the tlog; with ``realtime_speed``, the summary also has
+    ``realtime`` (:func:`realtime_report`, from the plant's summary)."""
     from tools.plots import plot_run
 
     scenario = load_scenario(scenario_ref)
@@ -122,6 +339,8 @@ def report(scenario_ref: str, controller: str, out: Path) -> dict:
     run = read_run(out / f"{controller}.tlog")
     summary = summarise(run, Mission.of(scenario), damage[0] if damage else None)
     summary = {"scenario": scenario.name, "controller": controller, **summary}
+    if realtime_speed is not None:
+        summary["realtime"] = realtime_report(out, controller, realtime_speed)
     figures = out / controller
     plot_run(run, Mission.of(scenario), figures, title=f"{scenario.name}: {controller}",
              fault_time_s=damage[0] if damage else None)
@@ -149,7 +368,8 @@ def comparison_table(summaries: dict[str, dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="hfv run", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="hfv run", description="the experiment end to end: plant, "
+                                "flight computer and ground station as three processes")
     p.add_argument("scenario", nargs="?", default="paper")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES)
@@ -157,7 +377,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="run folder (default: a new one under runs/)")
     p.add_argument("--excitation-deg", type=float, default=None)
     p.add_argument("--twin-model", default=None)
+    p.add_argument("--realtime", action="store_true",
+                   help="the plant paces the flight by the wall clock (no lockstep); the worst "
+                        "lag behind it and the missing answers are reported")
+    p.add_argument("--speed", type=float, default=1.0,
+                   help="with --realtime: speed factor, 2 flies twice as fast as real time")
     args = p.parse_args(argv)
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        p.error(f"--speed must be a positive number, got {args.speed}")
+    if args.speed != 1.0 and not args.realtime:
+        p.error("--speed needs --realtime (lockstep runs as fast as it can)")
     try:
         load_scenario(args.scenario)
     except ScenarioError as exc:
@@ -170,10 +399,29 @@ def main(argv: list[str] | None = None) -> int:
     summaries = {}
     try:
         for name in controllers:
+            mode = f"realtime x{args.speed:g}" if args.realtime else "lockstep"
             print(f"hfv run: {name} on '{args.scenario}' (plant + onboard + ground on "
-                  f"127.0.0.1) ...", flush=True)
-            fly_one(args.scenario, name, out, args.excitation_deg, args.twin_model)
-            summaries[name] = report(args.scenario, name, out)
+                  f"127.0.0.1, {mode}) ...", flush=True)
+            fly_one(args.scenario, name, out, args.excitation_deg, args.twin_model,
+                    realtime=args.realtime, speed=args.speed)
+            summaries[name] = report(args.scenario, name, out,
+                                     realtime_speed=args.speed if args.realtime else None)
+            if args.realtime:
+                rt = summaries[name]["realtime"]
+                print(f"  {name}: realtime x{rt['speed']:g}: worst lag behind the wall clock "
+                      f"{rt['worst_lag_s'] * 1e3:.1f} ms; {rt['missing_answers']} of "
+                      f"{rt['frames']} frames without an answer in time "
+                      f"({rt['late_answers']} late); {rt['sim_time_s']:g} s of flight in "
+                      f"{rt['wall_time_s']:.2f} s", flush=True)
+                if rt["missing_answers"] > 0.01 * rt["frames"]:
+                    print(f"  {name}: WARNING: {rt['missing_answers'] / rt['frames']:.0%} of "
+                          "the frames were flown on a held command: the flight computer (or "
+                          f"the plant) did not keep up at x{rt['speed']:g} on this machine",
+                          flush=True)
+    except Interrupted as exc:
+        print(f"hfv run: interrupted by {exc}; plant, flight computer and ground station "
+              "stopped", file=sys.stderr)
+        return 128 + exc.signum
     except KeyboardInterrupt:
         print("hfv run: interrupted; processes stopped", file=sys.stderr)
         return 130

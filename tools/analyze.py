@@ -1,0 +1,357 @@
+"""``hfv analyze LOG.tlog [--json] [--out DIR] [--model FILE] [--write-model FILE]``: from the
+residual of the declared model to the effect it lacks (DESIGN §5, issue 5).
+
+Reads only the measured data of the log (docs/protocol.md §4, §5, §7): HIL_SENSOR, ODOMETRY,
+ACTUATOR_OUTPUT_STATUS and HIL_ACTUATOR_CONTROLS. The truth stream and the onboard telemetry
+are never read. Then, as the flight computer does it (onboard/flight_computer.py,
+``_feed_twin``):
+
+* every frame goes through :class:`onboard.estimator.Estimator` (the onboard's own filter);
+  frames whose estimate is not trusted are skipped;
+* C_L, C_D from the raw accelerometer less the estimated bias, C_M from the estimated Q̇
+  (:func:`onboard.reconstruction.reconstruct_estimate`); α, δe, C_L, C_D are delayed by
+  ``TWIN_ALIGN_FRAMES`` frames to line up with Q̇, and blocks of ``TWIN_AVERAGE_FRAMES``
+  frames are averaged (250 Hz → 50 Hz);
+* the declared model (published structure, or ``--model``) is fitted per channel, and the
+  residual diagnosed and explained by :mod:`tools.effects` (the candidate library; names in
+  docs/effects.md).
+
+Held-out data: every third 1 s block (33 %) is kept out of the fit and of the selection;
+``heldout_rms_*`` is the error of the fitted models on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from ground.telemetry_log import TlogError, iter_messages
+from hil import atmosphere, wire
+from hil.parameters import nominal
+from onboard.estimator import Estimator
+
+# the flight computer's alignment, averaging, trust test and the signals it can feed the twin
+from onboard.flight_computer import (
+    SUPPLIED_SIGNALS,
+    TWIN_ALIGN_FRAMES,
+    TWIN_AVERAGE_FRAMES,
+    UNTRUSTED,
+)
+from onboard.reconstruction import reconstruct_estimate
+from onboard.twin import CHANNELS, ModelStructure
+from tools import effects
+
+MEASURED_TYPES = ("HIL_SENSOR", "ODOMETRY", "ACTUATOR_OUTPUT_STATUS", "HIL_ACTUATOR_CONTROLS")
+#: HIL_SENSOR fields the analysis needs (bits of fields_updated, docs/protocol.md §4).
+NEEDED_SENSOR_BITS = {"xacc": 1, "zacc": 4, "ygyro": 16, "abs_pressure": 512,
+                      "diff_pressure": 1024, "pressure_alt": 2048, "temperature": 4096}
+#: Samples before this time are left out: the estimator's start-up and the climb transient
+#: (elevator at its limit) give model-independent errors of C_M up to 0.1 (measured); the
+#: flight computer's twin holds its change detector off for the same 3 s.
+SKIP_S = 3.0
+HELDOUT_BLOCK_S = 1.0
+HELDOUT_EVERY = 3
+MIN_SAMPLES = 100
+
+
+class AnalysisInputError(ValueError):
+    """The log lacks what the analysis needs (exit status 2)."""
+
+
+# ------------------------------------------------------------------------------ reading
+
+
+def read_frames(path):
+    """The measured sensor frames of a tlog, in time order (duplicates, e.g. a packet logged
+    in both directions, are kept once), and the number of frames that failed to decode.
+
+    Raises :class:`AnalysisInputError` naming the missing messages or fields.
+    """
+    by_time: dict[int, dict[str, object]] = defaultdict(dict)
+    counts = dict.fromkeys(MEASURED_TYPES, 0)
+    bits_seen = 0
+    try:
+        for _, msg in iter_messages(path, set(MEASURED_TYPES)):
+            kind = msg.get_type()
+            t = int(msg.time_usec)
+            if kind in by_time[t]:
+                continue
+            by_time[t][kind] = msg
+            counts[kind] += 1
+            if kind == "HIL_SENSOR":
+                bits_seen |= int(msg.fields_updated)
+    except (OSError, TlogError) as exc:
+        raise AnalysisInputError(f"{path}: cannot read the log: {exc}") from exc
+    missing = [k for k in ("HIL_SENSOR", "ODOMETRY", "ACTUATOR_OUTPUT_STATUS") if not counts[k]]
+    if counts["HIL_SENSOR"]:
+        lacking = [f"HIL_SENSOR.{n}" for n, b in NEEDED_SENSOR_BITS.items() if not bits_seen & b]
+        missing += lacking
+    if missing:
+        raise AnalysisInputError(
+            f"{path}: the log lacks measured data the analysis needs: {', '.join(missing)} "
+            f"(docs/protocol.md §4; found {', '.join(f'{k} ×{v}' for k, v in counts.items())})")
+    frames, bad = [], 0
+    for t in sorted(by_time):
+        group = by_time[t]
+        if "HIL_SENSOR" not in group:
+            continue
+        try:
+            frames.append(wire.decode_sensor_frame(group.values()))
+        except wire.WireError:
+            bad += 1
+    return frames, bad, counts
+
+
+def prepare(frames, vehicle=None, skip_s: float = SKIP_S) -> dict:
+    """Per-sample arrays (50 Hz, aligned and averaged as the flight computer does)."""
+    vehicle = vehicle if vehicle is not None else nominal()
+    est = Estimator()
+    chord = vehicle.geometry.mean_chord
+    rows = []  # per trusted frame
+    saturated = 0
+    for frame in frames:
+        e = est.update(frame)
+        if e.flags & UNTRUSTED:
+            continue
+        if frame.actuators is not None and frame.actuators.saturation:
+            saturated = frame.t_us
+        force = e.specific_force_b
+        if frame.imu is not None and np.all(np.isfinite(frame.imu.specific_force_b)):
+            force = np.asarray(frame.imu.specific_force_b, float) - e.accel_bias_b
+        loads = reconstruct_estimate(e, vehicle, specific_force_b=force)
+        cl, cd, cm = float(loads.cl), float(loads.cd), float(loads.cm)
+        if not all(math.isfinite(v) for v in (cl, cd, cm)):
+            continue
+        rows.append((e.t_us * 1e-6, e.alpha, e.elevator, e.q, e.V, e.h, float(loads.qbar),
+                     cl, cd, cm, saturated == frame.t_us))
+    if len(rows) < TWIN_AVERAGE_FRAMES * MIN_SAMPLES:
+        raise AnalysisInputError(f"only {len(rows)} trusted frames in the log: at least "
+                                 f"{TWIN_AVERAGE_FRAMES * MIN_SAMPLES} are needed")
+    a = np.array(rows)
+    t, alpha, de, q, v, h, qbar, cl, cd, cm, sat = a.T
+    k = TWIN_ALIGN_FRAMES
+    max_delay = max(effects.DELAY_FRAMES)
+    start = k + max_delay + 1  # so that every delayed δe exists
+
+    def aligned(x, lag=0):
+        return x[start - k - lag: len(x) - k - lag]
+
+    de_rate = np.gradient(de, t)
+    n_frames = len(t) - start
+    nb = n_frames // TWIN_AVERAGE_FRAMES
+    n_use = nb * TWIN_AVERAGE_FRAMES
+
+    def avg(x):
+        return x[:n_use].reshape(nb, TWIN_AVERAGE_FRAMES).mean(axis=1)
+
+    data = {
+        "t": avg(t[start:]),
+        "alpha": avg(aligned(alpha)),
+        "CL": avg(aligned(cl)), "CD": avg(aligned(cd)), "CM": avg(cm[start:]),
+        "qhat": avg(aligned(q * chord / (2 * v))),
+        "mach": avg(aligned(v / atmosphere.speed_of_sound(h, vehicle.atmosphere))),
+        "qbar": avg(aligned(qbar)),
+        "elevator_delayed": {m: avg(aligned(de, m)) for m in (0, *effects.DELAY_FRAMES)},
+        "elevator_rate_delayed": {m: avg(aligned(de_rate, m))
+                                  for m in (0, *effects.DELAY_FRAMES)},
+        "mass": vehicle.mass.mass, "area": vehicle.geometry.reference_area,
+    }
+    dt = np.diff(data["t"])
+    data["fs"] = 1.0 / float(np.median(dt))
+    v_avg = avg(aligned(v))
+    data["alphadot_hat"] = np.gradient(data["alpha"], data["t"]) * chord / (2 * v_avg)
+    # keep: after the start-up, and blocks in which no actuator limit was hit
+    keep = (data["t"] >= skip_s) & (avg(aligned(sat)) == 0)
+    if keep.sum() < MIN_SAMPLES:
+        raise AnalysisInputError(f"only {int(keep.sum())} usable samples after {skip_s:g} s "
+                                 f"without actuator saturation: at least {MIN_SAMPLES} needed")
+    data["saturated_samples"] = int(((data["t"] >= skip_s) & ~keep).sum())
+    for key, value in list(data.items()):
+        if isinstance(value, np.ndarray) and value.shape == keep.shape:
+            data[key] = value[keep]
+        elif isinstance(value, dict):
+            data[key] = {m: x[keep] for m, x in value.items()}
+    return data
+
+
+def heldout_mask(t: np.ndarray) -> np.ndarray:
+    """True for training samples: every ``HELDOUT_EVERY``-th block of 1 s is held out."""
+    block = np.floor((t - t[0]) / HELDOUT_BLOCK_S).astype(int)
+    return (block % HELDOUT_EVERY) != HELDOUT_EVERY - 1
+
+
+# ------------------------------------------------------------------------------ analysis
+
+
+def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_THRESHOLD):
+    """Everything ``hfv analyze`` reports: (report dict, per-channel results, data)."""
+    structure = structure if structure is not None else ModelStructure.published()
+    unsupported = set(structure.signals()) - {"qhat", "mach"}
+    if unsupported:
+        raise AnalysisInputError(f"the declared model needs signal(s) {sorted(unsupported)} "
+                                 "that the analysis cannot rebuild from measured data")
+    frames, bad, counts = read_frames(path)
+    data = prepare(frames)
+    train = heldout_mask(data["t"])
+    results = {c: effects.select(c, tuple(t.name for t in structure.terms(c)), data, train,
+                                 threshold) for c in CHANNELS}
+    report = {"log": str(path), "samples": int(len(data["t"])), "frames": len(frames),
+              "bad_frames": bad, "messages": counts,
+              "declared_model": structure.to_dict(), "channels": {}, "sensors": {}}
+    for c, res in results.items():
+        aero = [a for a in res.added if effects.BY_NAME[a.effect].kind != "bias"]
+        sensor = [a for a in res.added if effects.BY_NAME[a.effect].kind == "bias"]
+        entry = {"added": [a.as_dict() for a in aero], **res.summary,
+                 "refused": res.refused,
+                 "declared_coefficients": dict(zip(
+                     [t.coefficient_name(c) for t in structure.terms(c)],
+                     res.theta_before.tolist(), strict=False))}
+        if sensor:
+            entry["sensor_effects"] = [a.effect for a in sensor]
+        report["channels"][c] = entry
+        for a in sensor:
+            name = effects.BY_NAME[a.effect].sensor
+            s = report["sensors"].setdefault(name, {"added": []})
+            s["added"].append({**a.as_dict(), "channel": c,
+                               "unit": effects.BY_NAME[a.effect].unit})
+    augmented, notes = effects.augmented_structure(structure, results, tuple(SUPPLIED_SIGNALS))
+    report["augmented_model"] = augmented.to_dict()
+    report["model_notes"] = notes
+    return report, results, data, augmented
+
+
+def print_report(report: dict, out=sys.stdout) -> None:
+    p = lambda *a: print(*a, file=out)  # noqa: E731
+    p(f"hfv analyze: {report['log']}")
+    p(f"  {report['frames']} frames, {report['samples']} samples at 50 Hz "
+      f"({report['bad_frames']} frames failed to decode)")
+    for c, e in report["channels"].items():
+        p(f"\n{c}: residual RMS {e['residual_rms_before']:.3e} -> {e['residual_rms_after']:.3e}"
+          f", held out {e['heldout_rms_before']:.3e} -> {e['heldout_rms_after']:.3e}")
+        p(f"    R² {e['r2_before']:.6f} -> {e['r2_after']:.6f}; Ljung–Box p "
+          f"{e['whiteness_p_before']:.2g} -> {e['whiteness_p_after']:.2g}")
+        for a in e["added"]:
+            extra = (f" at {a['frequency_hz']:.3f} Hz" if "frequency_hz" in a else "")
+            p(f"  + {a['effect']}{extra}: {a['coefficient']:.4g} ± {a['sigma']:.2g} "
+              f"(partial F {a['statistic']:.1f} > {a['threshold']:g})")
+        for s in e.get("sensor_effects", []):
+            p(f"  + sensor effect {s} (see sensors)")
+        r = e.get("refused")
+        if r:
+            p(f"  stop: best remaining {r['effect']} F = {r['statistic']:.1f} "
+              f"(threshold {r['threshold']:g}): {r['reason']}")
+        if not e["added"] and not e.get("sensor_effects"):
+            p("  nothing added: the declared model explains the data")
+    for name, s in report["sensors"].items():
+        for a in s["added"]:
+            p(f"\nsensor {name}: {a['effect']} = {a['coefficient']:.4g} ± {a['sigma']:.2g} "
+              f"{a['unit']} (in {a['channel']}, F {a['statistic']:.1f})")
+    for note in report["model_notes"]:
+        p(f"note: {note}")
+
+
+def plot(results, data, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    t = data["t"]
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    for ax, (c, r) in zip(axes, results.items(), strict=True):
+        ax.plot(t, r.residual_before, lw=0.6, label="declared model")
+        ax.plot(t, r.residual_after, lw=0.6, label="augmented model")
+        ax.set_ylabel(f"{c} residual")
+        ax.legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("t (s)")
+    files.append(out / "residuals.png")
+    fig.savefig(files[-1], dpi=110)
+    plt.close(fig)
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    for ax, (c, r) in zip(axes, results.items(), strict=True):
+        for res, label in ((r.residual_before, "declared"), (r.residual_after, "augmented")):
+            f, pxx = effects.spectrum(res, data["fs"])
+            ax.semilogy(f, pxx, lw=0.8, label=label)
+        ax.set_ylabel(f"{c} PSD")
+        ax.legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("f (Hz)")
+    files.append(out / "spectrum.png")
+    fig.savefig(files[-1], dpi=110)
+    plt.close(fig)
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    for ax, (c, r) in zip(axes, results.items(), strict=True):
+        ax.plot(t, data[c], lw=0.6, color="k", label="measured")
+        ax.plot(t, data[c] - r.residual_before, lw=0.8, label="declared fit")
+        ax.plot(t, data[c] - r.residual_after, lw=0.8, label="augmented fit")
+        ax.set_ylabel(c)
+        ax.legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("t (s)")
+    files.append(out / "fit.png")
+    fig.savefig(files[-1], dpi=110)
+    plt.close(fig)
+    return files
+
+
+def _clean(obj):
+    """JSON-safe: NaN/inf → None, numpy scalars → float."""
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, float | np.floating):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hfv analyze", description=__doc__.splitlines()[0])
+    p.add_argument("log", help="tlog (docs/protocol.md §11) with the measured data")
+    p.add_argument("--model", default=None, help="declared model structure file (TOML/JSON; "
+                   "default: the published structure)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", default=None, help="folder for figures and analysis.json")
+    p.add_argument("--write-model", default=None,
+                   help="write the augmented model structure (for --twin-model)")
+    p.add_argument("--threshold", type=float, default=effects.F_THRESHOLD,
+                   help=f"partial-F threshold (default {effects.F_THRESHOLD:g})")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        structure = ModelStructure.load(args.model) if args.model else None
+        report, results, data, augmented = analyze(args.log, structure, args.threshold)
+    except (AnalysisInputError, ValueError, OSError) as exc:
+        print(f"hfv analyze: {exc}", file=sys.stderr)
+        return 2
+    report = _clean(report)
+    if args.out:
+        out = Path(args.out)
+        report["figures"] = [str(f) for f in plot(results, data, out)]
+        (out / "analysis.json").write_text(json.dumps(report, indent=2))
+    if args.write_model:
+        augmented.save(args.write_model)
+        report["model_file"] = args.write_model
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print_report(report)
+        if args.write_model:
+            print(f"augmented model written to {args.write_model}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
