@@ -13,7 +13,8 @@ answer, and late (stamped with an earlier frame) and missing answers are counted
 flight computer was heard, the plant freewheels (paced by the wall clock, holding the trim
 command) until the first answer, then locksteps. ``--realtime`` paces frames by the wall
 clock (× ``--speed``): each frame waits for its own answer only until the next frame is
-due, then holds the last command (a missing answer).
+due; without it (a missing answer) the plant flies the newest late answer received, or holds
+the last command.
 """
 
 from __future__ import annotations
@@ -111,6 +112,7 @@ class PlantProcess:
         self.tracking = TrackingStatistics(scenario)
         self.wall_s = 0.0
         self._inbox: list = []
+        self._latest_late = None  # realtime: the newest late answer not yet flown
         self.stop = False
         self.lockstep_started = False
         self._last_status_us = -10**9
@@ -217,6 +219,8 @@ class PlantProcess:
             return None
         if command.t_us < frame_t_us:
             self.counters.late += 1
+            if self._latest_late is None or command.t_us > self._latest_late.t_us:
+                self._latest_late = command  # realtime flies the latest command there is
             return None
         if command.t_us > frame_t_us:
             self.counters.rejected += 1
@@ -301,6 +305,10 @@ class PlantProcess:
                         self.lockstep_started = True
                 elif self.lockstep_started or args.realtime:
                     self.counters.missing += 1
+                    if args.realtime and self._latest_late is not None:
+                        # realtime: no answer for this frame in time, so fly the newest
+                        # (late) command received, as a real-time HIL loop does
+                        command, self._latest_late = self._latest_late, None
                 else:
                     self.counters.freewheel_frames += 1
             else:

@@ -61,6 +61,12 @@ def test_three_processes_fly_the_sim_trajectory_and_log_the_injected_fault(tmp_p
     assert dump.returncode == 0 and "COMMAND_ACK" in dump.stdout
     for name in ("tracking.png", "twin_coefficients.png", "inputs.png", "states.png"):
         assert (tmp_path / "dt-mpsp" / name).stat().st_size > 10_000
+    # the log is summarised and plotted again later, without rerunning
+    again = subprocess.run([sys.executable, "-m", "tools.cli", "report", str(tlog), "--scenario",
+                            str(path), "--json", "--out", str(tmp_path / "again")],
+                           capture_output=True, text=True, timeout=300, check=True)
+    assert json.loads(again.stdout)["after_fault"] == summary["after_fault"]
+    assert (tmp_path / "again" / "tracking.png").exists()
 
 
 # --------------------------------------------------------------------------- clean stop

@@ -72,6 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="the experiment: plant, onboard and ground as processes")
     p.set_defaults(func=lambda a: _delegate("tools.run", a))
 
+    p = sub.add_parser("report", help="summarise and plot a logged flight again, from its tlog")
+    p.set_defaults(func=lambda a: _delegate_to("tools.run", "report_main", a))
+
     p = sub.add_parser("sim", help="plant + flight computer in one process, JSON summary")
     p.set_defaults(func=lambda a: _delegate("tools.sim", a))
 
@@ -81,13 +84,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: Subcommands that parse their own options (everything after the name is theirs).
-DELEGATED = ("plant", "onboard", "ground", "demo", "sim", "run", "analyze")
+DELEGATED = ("plant", "onboard", "ground", "demo", "sim", "run", "report", "analyze")
 
 
 def _delegate(module: str, args: argparse.Namespace) -> int:
+    return _delegate_to(module, "main", args)
+
+
+def _delegate_to(module: str, function: str, args: argparse.Namespace) -> int:
     import importlib
 
-    return importlib.import_module(module).main(args.rest)
+    return getattr(importlib.import_module(module), function)(args.rest)
 
 
 def main(argv: list[str] | None = None) -> int:

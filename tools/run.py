@@ -328,24 +328,53 @@ def realtime_report(out: Path, controller: str, speed: float) -> dict:
             "wall_time_s": plant["wall_time_s"]}
 
 
-def report(scenario_ref: str, controller: str, out: Path,
-           realtime_speed: float | None = None) -> dict:
-    """Summary and figures from the tlog; with ``realtime_speed``, the summary also has
-    ``realtime`` (:func:`realtime_report`, from the plant's summary)."""
+def report_log(tlog: Path, scenario_ref: str, figures: Path | None, title: str = "") -> dict:
+    """Summary (the keys of ``hfv sim``) and, if ``figures``, the figures of one logged flight,
+    computed from the tlog alone plus the scenario's mission (references, fault time)."""
     from tools.plots import plot_run
 
     scenario = load_scenario(scenario_ref)
     damage = first_damage(scenario)
-    run = read_run(out / f"{controller}.tlog")
+    run = read_run(tlog)
     summary = summarise(run, Mission.of(scenario), damage[0] if damage else None)
-    summary = {"scenario": scenario.name, "controller": controller, **summary}
+    if figures is not None:
+        plot_run(run, Mission.of(scenario), figures, title=title or scenario.name,
+                 fault_time_s=damage[0] if damage else None)
+    return {"scenario": scenario.name, **summary}
+
+
+def report(scenario_ref: str, controller: str, out: Path,
+           realtime_speed: float | None = None) -> dict:
+    """Summary and figures from the tlog; with ``realtime_speed``, the summary also has
+    ``realtime`` (:func:`realtime_report`, from the plant's summary)."""
+    scenario = load_scenario(scenario_ref)
+    summary = report_log(out / f"{controller}.tlog", scenario_ref, out / controller,
+                         title=f"{scenario.name}: {controller}")
+    summary = {"scenario": summary.pop("scenario"), "controller": controller, **summary}
     if realtime_speed is not None:
         summary["realtime"] = realtime_report(out, controller, realtime_speed)
-    figures = out / controller
-    plot_run(run, Mission.of(scenario), figures, title=f"{scenario.name}: {controller}",
-             fault_time_s=damage[0] if damage else None)
     (out / f"{controller}.summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def report_main(argv: list[str] | None = None) -> int:
+    """``hfv report LOG.tlog [--scenario S] [--out DIR] [--json]``: summarise and plot a log
+    written by ``hfv ground listen`` again, without rerunning the flight."""
+    p = argparse.ArgumentParser(prog="hfv report", description=report_main.__doc__.split(
+        "\n")[0].split(": ", 1)[1])
+    p.add_argument("tlog", type=Path)
+    p.add_argument("--scenario", default="paper",
+                   help="the scenario flown (for the references and the fault time)")
+    p.add_argument("--out", type=Path, default=None, help="write the figures here")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        summary = report_log(args.tlog, args.scenario, args.out)
+    except (ScenarioError, ValueError, OSError) as exc:
+        print(f"hfv report: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary) if args.json else json.dumps(summary, indent=2))
+    return 0
 
 
 def comparison_table(summaries: dict[str, dict]) -> str:
