@@ -62,6 +62,8 @@ def canonical_names(unit: str, kind: str) -> tuple[str, str]:
     """(unit, type) in the plant's vocabulary; raises :class:`FaultArgumentError`."""
     u, t = _normal(unit), _normal(kind)
     u, t = UNIT_ALIASES.get(u, u), TYPE_ALIASES.get(t, t)
+    if u == "ok" and UNIT_ALIASES.get(t, t) in UNITS:
+        u, t = UNIT_ALIASES.get(t, t), "ok"  # `ok UNIT` clears, like `UNIT ok`
     if u not in UNITS:
         swapped = UNIT_ALIASES.get(t, t)
         if u in TYPES and swapped in UNITS:

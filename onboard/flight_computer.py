@@ -268,5 +268,14 @@ class FlightComputer:
         return reference_commands(self.mission, t)
 
 
-def replace_config(config: FlightComputerConfig, **changes) -> FlightComputerConfig:
-    return dataclasses.replace(config, **changes)
+def configure(config: FlightComputerConfig, excitation_deg: float | None = None,
+              twin_model: str | None = None) -> FlightComputerConfig:
+    """``config`` with the user's options (``--excitation-deg``, ``--twin-model FILE``) applied;
+    raises ValueError (or OSError for an unreadable file) with a clear message."""
+    if excitation_deg is not None:
+        if not (math.isfinite(excitation_deg) and excitation_deg >= 0):
+            raise ValueError("--excitation-deg must be a finite number >= 0")
+        config = dataclasses.replace(config, excitation=Excitation(excitation_deg))
+    if twin_model:
+        config = dataclasses.replace(config, structure=ModelStructure.load(twin_model))
+    return config

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import signal
 import sys
 import time
@@ -27,8 +26,7 @@ from hil.measurements import ActuatorCommand
 from hil.mission import Mission
 from hil.parameters import AeroCoefficients, nominal
 from onboard.controllers import CONTROLLER_NAMES, make_controller
-from onboard.flight_computer import Excitation, FlightComputer, FlightComputerConfig
-from onboard.twin import ModelStructure
+from onboard.flight_computer import FlightComputer, FlightComputerConfig, configure
 
 FRAME_TYPES = ("HIL_SENSOR", "ODOMETRY", "ACTUATOR_OUTPUT_STATUS")
 
@@ -78,12 +76,7 @@ class OnboardProcess:
         mission = (Mission.from_dict(json.loads(Path(args.mission).read_text()))
                    if args.mission else Mission("paper", 30.0))
         config = FlightComputerConfig(controller=args.controller)
-        if args.excitation_deg is not None:
-            if not (math.isfinite(args.excitation_deg) and args.excitation_deg >= 0):
-                raise ValueError("--excitation-deg must be a finite number >= 0")
-            config = dataclasses.replace(config, excitation=Excitation(args.excitation_deg))
-        if args.twin_model:
-            config = dataclasses.replace(config, structure=ModelStructure.load(args.twin_model))
+        config = configure(config, args.excitation_deg, args.twin_model)
         self.args = args
         self.computer = FlightComputer(mission, config, controller=_controller(args, mission),
                                        clock=time.perf_counter)

@@ -299,11 +299,13 @@ def test_fault_names_give_the_contract_commands():
     assert wire.encode_fault_command(baro).param4 == pytest.approx(1.0)
     assert fault_command("gps", "off").unit == wire.mavlink.FAILURE_UNIT_SENSOR_GPS
     assert fault_label(fault_command("airframe", "ok")) == "airframe+elevator ok"
+    # the form `hfv ground inject ok UNIT` clears too
+    assert fault_command("ok", "gyro") == fault_command("gyro", "ok")
     assert fault_label(fault_command("gyro", "wrong", 0.002)) == "gyro wrong 0.002 rad/s"
 
 
 @pytest.mark.parametrize("unit, kind, severity, instance, expected", [
-    ("ok", "airframe", None, 0, "airframe ok"),
+    ("damage", "airframe", 0.6, 0, "airframe damage"),
     ("wing", "damage", 0.6, 0, "units: airframe"),
     ("gyro", "wobble", None, 0, "types: ok, off"),
     ("airframe", "damage", None, 0, "needs a severity"),
@@ -478,8 +480,9 @@ def test_status_uses_the_flight_computers_odometry_when_it_sends_one():
 
 
 def test_inject_refuses_bad_arguments_with_exit_2(capsys):
-    assert station.main(["inject", "ok", "airframe"]) == station.EXIT_USAGE
-    assert "`airframe ok`" in capsys.readouterr().err
+    assert station.main(["inject", "damage", "airframe", "--severity", "0.6"]) == \
+        station.EXIT_USAGE
+    assert "`airframe damage`" in capsys.readouterr().err
     assert station.main(["inject", "airframe", "damage"]) == station.EXIT_USAGE
     assert "needs a severity" in capsys.readouterr().err
     assert station.main(["inject", "airframe", "damage", "--severity", "2.5"]) == 2

@@ -27,8 +27,7 @@ from hil.scenario import Scenario, ScenarioError, load_scenario
 from hil.state import S
 from onboard.controllers import CONTROLLER_NAMES, make_controller
 from onboard.estimator import raw_alpha
-from onboard.flight_computer import Excitation, FlightComputer, FlightComputerConfig
-from onboard.twin import ModelStructure
+from onboard.flight_computer import FlightComputer, FlightComputerConfig, configure
 
 #: The twin's coefficient error is taken this long after the fault (issue 3).
 NRMSE_DELAY_S = 1.5
@@ -172,12 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.duration is not None:
             scenario = dataclasses.replace(scenario, duration_s=args.duration)
         config = FlightComputerConfig()
-        if args.excitation_deg is not None:
-            if not (math.isfinite(args.excitation_deg) and args.excitation_deg >= 0):
-                raise ValueError("--excitation-deg must be a finite number >= 0")
-            config = dataclasses.replace(config, excitation=Excitation(args.excitation_deg))
-        if args.twin_model:
-            config = dataclasses.replace(config, structure=ModelStructure.load(args.twin_model))
+        config = configure(config, args.excitation_deg, args.twin_model)
     except (ScenarioError, ValueError, OSError) as exc:
         print(f"hfv sim: {exc}", file=sys.stderr)
         return 2
