@@ -61,16 +61,21 @@ class TrackingStatistics:
 
 
 
-def coefficient_nrmse(estimate, truth: AeroCoefficients) -> dict[str, float]:
+def coefficient_nrmse(estimate, truth: AeroCoefficients,
+                      extra: dict[str, float] | None = None) -> dict[str, float]:
     """Normalised RMS error of predicted C_L, C_D, C_M over the envelope grid.
 
-    ``estimate`` is an :class:`AeroCoefficients` or anything with ``predict(alpha, elevator)
-    -> (CL, CD, CM)``; NRMSE = RMS(predicted − true) / RMS(true) per channel.
+    ``estimate`` is an :class:`AeroCoefficients` or anything with ``predict(alpha, elevator,
+    extra) -> (CL, CD, CM)``; an augmented model's extra signals are held at the values in
+    ``extra`` over the grid (e.g. q̂ = 0: the envelope is steady flight). NRMSE =
+    RMS(predicted − true) / RMS(true) per channel.
     """
     a, d = np.meshgrid(ENVELOPE_ALPHA, ENVELOPE_ELEVATOR, indexing="ij")
     true = aerodynamics.coefficients(a, d, truth)
     if isinstance(estimate, AeroCoefficients):
         predicted = aerodynamics.coefficients(a, d, estimate)
+    elif extra:
+        predicted = estimate.predict(a, d, {k: np.full(a.shape, v) for k, v in extra.items()})
     else:
         predicted = estimate.predict(a, d)
     out = {}

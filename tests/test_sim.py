@@ -77,3 +77,22 @@ def test_hfv_sim_cli_prints_the_summary_keys():
     bad = subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--controller", "pid"],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "dt-mpsp" in bad.stderr
+
+
+def test_an_augmented_twin_model_flies_and_is_evaluated(tmp_path):
+    """hfv sim --twin-model with an extra C_M term (q̂): the twin identifies it and the
+    envelope comparison holds q̂ at 0 (steady flight) instead of failing."""
+    import dataclasses
+    import math
+
+    from onboard.flight_computer import FlightComputerConfig, configure
+
+    model = tmp_path / "augmented.toml"
+    model.write_text('CL = ["alpha", "de", "one"]\n'
+                     'CD = ["alpha2", "alpha", "de2", "de", "one"]\n'
+                     'CM = ["alpha2", "alpha", "de", "one", "qhat"]\n')
+    scenario = dataclasses.replace(load_scenario("paper"), duration_s=11.6)
+    result = simulate(scenario, "dt-mpsp", configure(FlightComputerConfig(), twin_model=model))
+    for phase in ("twin_nrmse_before_fault", "twin_nrmse_after_fault"):
+        assert all(math.isfinite(v) for v in result[phase].values())
+    assert result["twin_nrmse_before_fault"]["CL"] < 0.02

@@ -112,10 +112,12 @@ def simulate(scenario: Scenario, controller: str = "dt-mpsp",
                 history["twin"].append(tw.twin.tolist() if tw is not None else None)
                 history["aero"].append(truth.aero.tolist())
         twin_est = computer.twin.estimate
-        if twin_est is not None and plant.t_us == nrmse_time_us:
-            nrmse_after = coefficient_nrmse(twin_est, plant.vehicle.aero)
-        if twin_est is not None and plant.t_us == before_time_us:
-            nrmse_before = coefficient_nrmse(twin_est, plant.vehicle.aero)
+        if twin_est is not None and plant.t_us in (nrmse_time_us, before_time_us):
+            nrmse = coefficient_nrmse(twin_est, plant.vehicle.aero, envelope_signals(computer))
+            if plant.t_us == nrmse_time_us:
+                nrmse_after = nrmse
+            else:
+                nrmse_before = nrmse
         plant.step(wire.decode_actuator_command(plant_codec.unpack(answer)[0]))
     wall = time.perf_counter() - wall0
     summary = tracking.summary()
@@ -143,6 +145,21 @@ def simulate(scenario: Scenario, controller: str = "dt-mpsp",
     if record:
         out["history"] = history
     return out
+
+
+def envelope_signals(computer: FlightComputer) -> dict[str, float]:
+    """The extra twin signals held constant over the comparison envelope: q̂ = 0 (steady
+    flight) and the Mach number of the current estimate."""
+    signals = computer.config.structure.signals()
+    est = computer.estimate
+    values = {}
+    if "qhat" in signals:
+        values["qhat"] = 0.0
+    if "mach" in signals and est is not None:
+        from hil.atmosphere import speed_of_sound
+
+        values["mach"] = est.V / speed_of_sound(est.h, computer.published.atmosphere)
+    return values
 
 
 def _rms_deg(values) -> float:
