@@ -29,7 +29,7 @@ import numpy as np
 
 from hil import atmosphere
 from hil.measurements import ActuatorCommand, OnboardTelemetry, SensorFrame
-from hil.mission import Mission, reference_commands
+from hil.mission import Mission
 from hil.parameters import AeroCoefficients, VehicleParameters, nominal
 from onboard.controllers import Controller, make_controller
 from onboard.estimator import E, Estimate, EstimateFlag, Estimator, EstimatorConfig
@@ -263,9 +263,6 @@ class FlightComputer:
             estimate_flags=int(est.flags), twin=values, twin_sigma=sig,
             informative=informative, change_detected=change, solve_ms=self._last_solve_ms,
             iterations=int(self._last_info.get("iterations", 0)), status=self._status)
-
-    def reference(self, t: float):
-        return reference_commands(self.mission, t)
 
 
 def configure(config: FlightComputerConfig, excitation_deg: float | None = None,
