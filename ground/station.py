@@ -52,6 +52,7 @@ from ground.schedule import CommandExchange, InjectionScheduler, injections_from
 from ground.status import StationStatus
 from ground.telemetry_log import TelemetryLog, TlogError, wall_clock_us
 from hil import wire
+from hil.arguments import finite_number
 from hil.link import MavEndpoint, create_key_file, load_key, parse_address
 
 EXIT_OK = 0
@@ -75,23 +76,6 @@ class StartError(Exception):
 
 
 # --------------------------------------------------------------------------- argv
-
-
-def _finite(name: str, positive: bool = False, non_negative: bool = False):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: {text!r} is not a number") from None
-        if not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{name}: must be finite, got {text!r}")
-        if positive and not value > 0:
-            raise argparse.ArgumentTypeError(f"{name}: must be > 0, got {text!r}")
-        if non_negative and value < 0:
-            raise argparse.ArgumentTypeError(f"{name}: must be >= 0, got {text!r}")
-        return value
-
-    return parse
 
 
 def _instance(text: str) -> int:
@@ -129,10 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--telemetry-bind", type=parse_address,
                    default=f"{wire.DEFAULT_HOST}:{wire.TELEMETRY_PORT}", metavar="HOST:PORT",
                    help="telemetry link: where the flight computer sends (default %(default)s)")
-    p.add_argument("--duration", type=_finite("--duration", positive=True), default=None,
+    p.add_argument("--duration", type=finite_number("--duration", positive=True), default=None,
                    metavar="S", help="stop after S wall-clock seconds (default: run until "
                    "SIGINT/SIGTERM)")
-    p.add_argument("--idle-timeout", type=_finite("--idle-timeout", positive=True),
+    p.add_argument("--idle-timeout", type=finite_number("--idle-timeout", positive=True),
                    default=None, metavar="S",
                    help="stop once the plant, after being heard, is silent for S seconds")
     p.add_argument("--status", action="store_true",
@@ -144,9 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reference", default=None, metavar="NAME_OR_PATH",
                    help="scenario whose altitude and speed commands the status compares "
                    "with (default: --scenario)")
-    p.add_argument("--ack-timeout", type=_finite("--ack-timeout", positive=True), default=5.0,
+    p.add_argument("--ack-timeout", type=finite_number("--ack-timeout", positive=True), default=5.0,
                    metavar="S", help="give a scheduled command up after S s without answer")
-    p.add_argument("--resend", type=_finite("--resend", positive=True), default=1.0,
+    p.add_argument("--resend", type=finite_number("--resend", positive=True), default=1.0,
                    metavar="S", help="repeat an unanswered command every S s (default 1)")
     p.add_argument("--summary", default=None, metavar="PATH",
                    help="write a JSON summary here at exit")
@@ -168,7 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "navigation")
     p.add_argument("type", metavar="TYPE", help="damage, loss_of_effectiveness (loe), stuck, "
                    "off, garbage, wrong, slow, delayed, intermittent, ok")
-    p.add_argument("--severity", type=_finite("--severity"), default=None, metavar="X",
+    p.add_argument("--severity", type=finite_number("--severity"), default=None, metavar="X",
                    help="param4, SI unit of the fault (see below)")
     p.add_argument("--instance", type=_instance, default=wire.FAULT_INSTANCE, metavar="N",
                    help="param3 (default 0 = all; the plant supports only 0)")
@@ -178,9 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bind", type=parse_address, default=f"{wire.DEFAULT_HOST}:0",
                    metavar="HOST:PORT",
                    help="local address (default: port chosen by the OS)")
-    p.add_argument("--timeout", type=_finite("--timeout", non_negative=True), default=5.0,
+    p.add_argument("--timeout", type=finite_number("--timeout", non_negative=True), default=5.0,
                    metavar="S", help="give up after S s without an answer (default 5)")
-    p.add_argument("--resend", type=_finite("--resend", positive=True), default=1.0,
+    p.add_argument("--resend", type=finite_number("--resend", positive=True), default=1.0,
                    metavar="S", help="repeat the command every S s until answered")
     p.add_argument("--log", default=None, metavar="FILE.tlog",
                    help="append every packet sent and read to this tlog")

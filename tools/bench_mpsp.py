@@ -31,8 +31,6 @@ import dataclasses
 import gc
 import json
 import math
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -52,6 +50,7 @@ from hil.scenario import load_scenario  # noqa: E402
 from hil.sensors import SensorConfig  # noqa: E402
 from onboard import mpsp  # noqa: E402
 from onboard.controllers import make_controller  # noqa: E402
+from tools.bench_plant import machine  # noqa: E402
 
 CONTROL_PERIOD_S = 0.02
 PLANT_FRAMES_PER_COMMAND = 5
@@ -82,24 +81,6 @@ def per_call_us(fn, repeats: int) -> dict:
             gc.enable()
     s = stats_ms(out)
     return {"median_us": s["median_ms"] * 1e3, "p99_us": s["p99_ms"] * 1e3, "n": s["n"]}
-
-
-def machine() -> dict:
-    try:
-        load = [round(x, 2) for x in os.getloadavg()]
-    except OSError:
-        load = None
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cpu_count": os.cpu_count(), "load_average": load,
-            "python": platform.python_version(), "numpy": np.__version__,
-            "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
 
 
 # --------------------------------------------------------------------------- 1. parts

@@ -10,18 +10,7 @@ import json
 import math
 import sys
 
-
-def _finite_float(name: str):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: {text!r} is not a number") from None
-        if not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{name}: must be finite, got {text!r}")
-        return value
-
-    return parse
+from hil.arguments import finite_number
 
 
 def _cmd_trim(args: argparse.Namespace) -> int:
@@ -48,11 +37,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("trim", help="trim the published model (internal units in, JSON out)")
-    p.add_argument("--altitude-ft", type=_finite_float("altitude"), default=85_000.0)
-    p.add_argument("--speed-fps", type=_finite_float("speed"), default=7702.08)
-    p.add_argument("--gamma-deg", type=_finite_float("gamma"), default=0.0,
+    p.add_argument("--altitude-ft", type=finite_number("altitude"), default=85_000.0)
+    p.add_argument("--speed-fps", type=finite_number("speed"), default=7702.08)
+    p.add_argument("--gamma-deg", type=finite_number("gamma"), default=0.0,
                    help="flight-path angle, degrees (default level)")
-    p.add_argument("--aero-scale", type=_finite_float("aero-scale"), default=1.0,
+    p.add_argument("--aero-scale", type=finite_number("aero-scale"), default=1.0,
                    help="multiply every aerodynamic coefficient (Table 1 fault: 0.6)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_trim)
