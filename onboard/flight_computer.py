@@ -116,7 +116,8 @@ class FlightComputer:
         self.mission = mission
         self.config = config if config is not None else FlightComputerConfig()
         self.published = vehicle if vehicle is not None else nominal()
-        missing = set(self.config.structure.signals()) - set(SUPPLIED_SIGNALS)
+        self._signals = self.config.structure.signals()  # fixed for the flight
+        missing = set(self._signals) - set(SUPPLIED_SIGNALS)
         if missing:
             raise ValueError(f"twin model needs signals the flight computer cannot supply: "
                              f"{sorted(missing)}; it supplies {SUPPLIED_SIGNALS}")
@@ -143,7 +144,7 @@ class FlightComputer:
     def _twin_samples(self, est: Estimate) -> dict[str, float]:
         """α, δe and the extra signals the twin's structure needs, at this estimate."""
         values = {"alpha": est.alpha, "elevator": est.elevator}
-        signals = self.config.structure.signals()
+        signals = self._signals
         if "qhat" in signals:
             values["qhat"] = est.q * self.published.geometry.mean_chord / (2 * est.V)
         if "mach" in signals:
