@@ -19,7 +19,6 @@ It knows the published model and the mission only (DESIGN §1): never the plant'
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import math
 from collections.abc import Callable
@@ -33,7 +32,12 @@ from hil.mission import Mission
 from hil.parameters import AeroCoefficients, VehicleParameters, nominal
 from onboard.controllers import Controller, make_controller
 from onboard.estimator import E, Estimate, EstimateFlag, Estimator, EstimatorConfig
-from onboard.reconstruction import reconstruct_estimate
+from onboard.reconstruction import (
+    QDOT_HALF_WINDOW,
+    QDOT_ORDER,
+    CentredPitchAcceleration,
+    reconstruct,
+)
 from onboard.twin import CHANNELS, DigitalTwin, ModelStructure, Samples, TwinConfig
 
 #: Status bits of the flight computer (OnboardTelemetry.status, docs/protocol.md §7).
@@ -47,7 +51,8 @@ STATUS_EXCITING = 16  # the excitation multisine is on
 UNTRUSTED = (EstimateFlag.INITIALISING | EstimateFlag.STREAM_STALE_GYRO
              | EstimateFlag.STREAM_STALE_NAV)
 
-#: Frames by which α, δe, C_L, C_D are delayed to line up with the Q̇ estimate (its lag).
+#: Frames by which tools/analyze.py delays α, δe, C_L, C_D to line up with the Kalman
+#: filter's Q̇ (until it moves to the centred Q̇ the flight computer now uses).
 TWIN_ALIGN_FRAMES = 3
 #: Frames averaged into one twin sample (250 Hz → 50 Hz).
 TWIN_AVERAGE_FRAMES = 5
@@ -95,6 +100,9 @@ class FlightComputerConfig:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     twin: TwinConfig = CLOSED_LOOP_TWIN
     structure: ModelStructure = field(default_factory=ModelStructure.published)
+    #: the twin's centred Q̇ (:class:`onboard.reconstruction.CentredPitchAcceleration`)
+    qdot_half_window: int = QDOT_HALF_WINDOW
+    qdot_order: int = QDOT_ORDER
 
 
 @dataclass
@@ -132,7 +140,8 @@ class FlightComputer:
         trim_inputs = self.controller.trim_inputs
         self.command = (float(trim_inputs[0]), float(trim_inputs[1]))
         self._next_control_us = 0
-        self._align: collections.deque = collections.deque(maxlen=TWIN_ALIGN_FRAMES + 1)
+        self._centre = CentredPitchAcceleration(self.config.qdot_half_window,
+                                                self.config.qdot_order)
         self._block: list = []
         self._status = 0
         self._last_info: dict = {}
@@ -153,24 +162,28 @@ class FlightComputer:
 
     def _feed_twin(self, est: Estimate, frame: SensorFrame) -> None:
         """One coefficient sample for the twin, measured as follows (choices measured in
-        closed loop on the paper's flight, see the issue-3 note):
+        closed loop on the paper's flight, see the issue-3 notes):
 
         * C_L, C_D from the raw accelerometer less its estimated bias (the smoothed specific
           force lags and biased C_D by a few per cent);
-        * C_M from the estimated Q̇, which lags the regressors by about 3 frames (12 ms):
-          α, δe, C_L and C_D are delayed by ``TWIN_ALIGN_FRAMES`` to line up with it;
+        * C_M from the centred derivative of the estimated pitch rate
+          (:class:`onboard.reconstruction.CentredPitchAcceleration`): every quantity of a
+          sample is that of the frame at the centre of the differentiator's window, so α, δe,
+          C_L, C_D and C_M line up without a lag to guess;
         * block averages of ``TWIN_AVERAGE_FRAMES`` frames (250 Hz → 50 Hz) go to the twin.
         """
         force = est.specific_force_b
         if frame.imu is not None and np.all(np.isfinite(frame.imu.specific_force_b)):
             force = np.asarray(frame.imu.specific_force_b, dtype=float) - est.accel_bias_b
-        loads = reconstruct_estimate(est, self.published, specific_force_b=force)
+        centred = self._centre.push(est.t_us, est.q, (est, force))
+        if centred is None:
+            return
+        (est, force), qdot, _ = centred
+        loads = reconstruct(est.alpha, est.h, est.V, qdot, force, est.phi, self.published)
         cl, cd, cm = float(loads.cl), float(loads.cd), float(loads.cm)
         if not all(math.isfinite(v) for v in (cl, cd, cm)):
             return
-        self._align.append((self._twin_samples(est), cl, cd))
-        regressors, cl_old, cd_old = self._align[0]
-        self._block.append((regressors, cl_old, cd_old, cm))
+        self._block.append((self._twin_samples(est), cl, cd, cm))
         if len(self._block) < TWIN_AVERAGE_FRAMES:
             return
         names = list(self._block[0][0])
@@ -198,6 +211,9 @@ class FlightComputer:
         trusted = not (est.flags & UNTRUSTED)
         if trusted:
             self._feed_twin(est, frame)
+        else:
+            self._centre.reset()
+            self._block = []
         if frame.t_us >= self._next_control_us:
             self._next_control_us = frame.t_us + self.config.control_period_us
             self._control(est, trusted)

@@ -37,14 +37,84 @@ Everything broadcasts over leading array axes (a whole data window in one call).
 
 from __future__ import annotations
 
+import collections
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import signal
 
 from hil import atmosphere, propulsion
 from hil.parameters import VehicleParameters, nominal
 
-__all__ = ["AeroReconstruction", "reconstruct", "reconstruct_estimate"]
+__all__ = ["AeroReconstruction", "CentredPitchAcceleration", "centred_qdot_weights",
+           "reconstruct", "reconstruct_estimate"]
+
+#: Q̇ for the twin: a centred Savitzky–Golay differentiator of the estimated pitch rate over
+#: 2·``QDOT_HALF_WINDOW`` + 1 frames, cubic (``QDOT_ORDER``). Our choice, measured on the
+#: paper's flight (session-2 note of issue 3): the Kalman filter's own Q̇ is a causal estimate
+#: whose error is not a pure lag; during the transient after the Table 1 fault it is
+#: systematic (mean −1.9e-3 rad/s² over 10.0–10.5 s, +1.8e-3 over 10.5–11.5 s, i.e. ±1.6e-3 in
+#: C_M), and a least-squares fit of C_M on 10–11.5 s with it misses the true after-fault
+#: coefficients by 9.7 % NRMSE even with true α and δe as regressors; the centred derivative
+#: has no phase lag, and the same fit reaches 1.7–3.2 %. The price: the twin's samples are
+#: ``QDOT_HALF_WINDOW`` frames (40 ms at 250 Hz) old.
+QDOT_HALF_WINDOW = 5
+QDOT_ORDER = 2
+
+
+def centred_qdot_weights(frame_s: float, half_window: int = QDOT_HALF_WINDOW,
+                         order: int = QDOT_ORDER) -> np.ndarray:
+    """Weights w (2·half_window + 1,) with Q̇(t_k) ≈ Σ_j w_j q(t_{k−half_window+j}), for
+    samples ``frame_s`` apart (s): the least-squares polynomial of degree ``order`` through the
+    window, differentiated at its centre (Savitzky–Golay)."""
+    if half_window < 1 or not 1 <= order <= 2 * half_window:
+        raise ValueError(f"centred Q̇ needs half_window >= 1 and 1 <= order <= 2·half_window, "
+                         f"got {half_window}, {order}")
+    if not frame_s > 0.0:
+        raise ValueError(f"frame_s must be > 0, got {frame_s}")
+    return signal.savgol_coeffs(2 * half_window + 1, order, deriv=1, delta=frame_s, use="dot")
+
+
+class CentredPitchAcceleration:
+    """Streaming centred Q̇: :meth:`push` a frame's time (µs), its pitch rate (rad/s) and any
+    payload; once 2·half_window + 1 evenly spaced frames are held, it returns the payload of the
+    centre frame and Q̇ there (rad/s²), else None. A gap or a change of spacing (more than
+    1 µs) restarts the window, so the differentiator only ever sees contiguous frames."""
+
+    def __init__(self, half_window: int = QDOT_HALF_WINDOW, order: int = QDOT_ORDER) -> None:
+        centred_qdot_weights(1.0, half_window, order)  # validates
+        self.half_window, self.order = half_window, order
+        self._frames: collections.deque = collections.deque(maxlen=2 * half_window + 1)
+        self._spacing_us: int | None = None
+        self._weights: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self._frames.clear()
+        self._spacing_us = None
+
+    def push(self, t_us: int, q: float, payload=None, smooth=None):
+        """Returns (centre payload, Q̇ at the centre, ``smooth`` at the centre) or None;
+        ``smooth`` (an array per frame, optional) is smoothed by the same polynomial fit
+        (zero phase), e.g. the specific force."""
+        if self._frames:
+            spacing = t_us - self._frames[-1][0]
+            if spacing <= 0 or (self._spacing_us is not None
+                                and abs(spacing - self._spacing_us) > 1):
+                self.reset()
+            elif self._spacing_us is None:
+                self._spacing_us = spacing
+                self._weights = centred_qdot_weights(spacing * 1e-6, self.half_window,
+                                                     self.order)
+                self._smoothing = signal.savgol_coeffs(2 * self.half_window + 1, self.order,
+                                                       use="dot")
+        self._frames.append((t_us, q, payload, smooth))
+        if len(self._frames) < self._frames.maxlen:
+            return None
+        qdot = float(self._weights @ np.array([f[1] for f in self._frames]))
+        smoothed = None
+        if smooth is not None:
+            smoothed = self._smoothing @ np.array([f[3] for f in self._frames])
+        return self._frames[self.half_window][2], qdot, smoothed
 
 
 @dataclass(frozen=True)

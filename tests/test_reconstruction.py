@@ -140,3 +140,44 @@ def test_reconstruct_estimate_uses_the_estimate_and_allows_a_raw_specific_force(
     biased = reconstruct_estimate(est, v, specific_force_b=f + np.array([0.0, 0.0, -1.0]))
     # f_z 1 ft/s² more negative (more upward force, z is down): ΔL = −m Δf_z cos α
     assert float(biased.lift - rec.lift) == pytest.approx(300.0 * math.cos(x[S.ALPHA]), rel=1e-9)
+
+
+# ---------------------------------------------------------------- the twin's centred Q̇
+
+
+def test_centred_qdot_is_exact_for_a_polynomial_rate_and_has_no_lag():
+    from onboard.reconstruction import CentredPitchAcceleration, centred_qdot_weights
+
+    dt = 0.004
+    # a quadratic q(t) is differentiated exactly at the centre, by the (2,·) fit
+    w = centred_qdot_weights(dt, 5, 2)
+    tt = np.arange(-5, 6) * dt
+    q = 0.01 + 0.3 * tt - 2.0 * tt**2
+    assert w @ q == pytest.approx(0.3, abs=1e-12)
+    # a sine: centred means no phase lag, only the small amplitude loss of the fit
+    c = CentredPitchAcceleration(5, 2)
+    f = 0.5  # Hz, inside the band the twin fits
+    out = []
+    for k in range(100):
+        t_us = 4000 * k
+        r = c.push(t_us, math.sin(2 * math.pi * f * t_us * 1e-6), t_us)
+        if r is not None:
+            out.append(r)
+    assert len(out) == 100 - 10
+    for centre_us, qdot, _ in out:
+        exact = 2 * math.pi * f * math.cos(2 * math.pi * f * centre_us * 1e-6)
+        assert qdot == pytest.approx(exact, abs=2e-3 * 2 * math.pi * f)
+
+
+def test_centred_qdot_restarts_on_a_gap_and_refuses_bad_settings():
+    from onboard.reconstruction import CentredPitchAcceleration, centred_qdot_weights
+
+    c = CentredPitchAcceleration(2, 1)
+    results = [c.push(4000 * k, 0.0) for k in range(5)]
+    assert results[:4] == [None] * 4 and results[4] is not None
+    assert c.push(4000 * 7, 0.0) is None  # a gap of two frames: the window starts again
+    assert [c.push(4000 * k, 0.0) for k in range(8, 12)][-1] is not None
+    with pytest.raises(ValueError, match="half_window"):
+        centred_qdot_weights(0.004, 0, 1)
+    with pytest.raises(ValueError, match="frame_s"):
+        centred_qdot_weights(0.0, 3, 2)

@@ -1,10 +1,11 @@
 """The four controllers in the fast simulation of the paper's experiment (issue 3 targets).
 
 One 30 s flight per controller (sensor noise on, Table 1 damage at 10 s), computed once.
-Figures measured when written (seed 1): dt-mpsp after-fault altitude RMS 0.54 m, oracle 0.47 m,
-nominal 5.50 m, LOE-FTC 25.1 m; twin NRMSE before the fault 0.30 % / 1.94 % / 0.25 %,
-1.5 s after it 1.4 % / 1.3 % / 7.7 % (C_L / C_D / C_M: the C_M target of 3 % is not met, see
-the issue-3 note); estimator α error 6× below the raw sensors'.
+Figures measured (seed 1, with the twin's centred Q̇ of onboard.reconstruction): dt-mpsp
+after-fault altitude RMS 0.52 m, oracle 0.47 m, nominal 5.50 m, LOE-FTC 25.1 m; twin NRMSE
+before the fault 0.30 % / 1.42 % / 0.66 %, 1.5 s after it 0.60 % / 2.12 % / 1.07 % (C_L / C_D /
+C_M; with the Kalman filter's causal Q̇ C_M was 7.7 %); estimator α error 6× below the raw
+sensors'.
 """
 
 import json
@@ -42,12 +43,9 @@ def test_twin_accuracy_before_the_fault_meets_the_target(flights):
     assert nrmse["CL"] < 0.02 and nrmse["CD"] < 0.02 and nrmse["CM"] < 0.02
 
 
-def test_twin_after_the_fault_meets_the_target_for_lift_and_drag(flights):
+def test_twin_accuracy_after_the_fault_meets_the_target(flights):
     nrmse = flights["dt-mpsp"]["twin_nrmse_after_fault"]
-    assert nrmse["CL"] < 0.03 and nrmse["CD"] < 0.03
-    # C_M: 7.7 % measured, the 3 % target is not met (information-limited, issue-3 note);
-    # this bound only guards against regressions
-    assert nrmse["CM"] < 0.10
+    assert nrmse["CL"] < 0.03 and nrmse["CD"] < 0.03 and nrmse["CM"] < 0.03
 
 
 def test_twin_detects_the_fault_and_nothing_else(flights):
