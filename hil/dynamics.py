@@ -23,7 +23,7 @@ linearisation and MPSP all reuse it. Every function broadcasts over leading axes
 whole MPSP horizon can be evaluated in one call (x of shape (N, 9), u of shape (N, 2)).
 The plant's truth may add coefficient increments (hidden effects) through ``increments``, a
 callable ``(x, u) -> (ΔC_L, ΔC_D, ΔC_M)``; the analytic Jacobians are those of the published
-model (``increments=None``).
+model, plus the increments' partials when a caller supplies them (an augmented twin model).
 """
 
 from __future__ import annotations
@@ -139,18 +139,24 @@ def specific_force_body(x, u, vehicle: VehicleParameters,
     return np.stack([fx, np.zeros_like(fx), fz], axis=-1)
 
 
-def jacobians(x, u, vehicle: VehicleParameters) -> tuple[np.ndarray, np.ndarray]:
+def jacobians(x, u, vehicle: VehicleParameters, increments: Increments | None = None,
+              increments_jacobian: Callable | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Analytic ∂F/∂x (..., 9, 9) and ∂F/∂u (..., 9, 2) of the published model.
 
     Derived by hand from the equations in the module docstring; checked against finite
-    differences in tests/test_dynamics.py.
+    differences in tests/test_dynamics.py. With coefficient ``increments`` (as for
+    :func:`derivative`), ``increments_jacobian(x, u)`` must give their partials
+    (∂ΔC/∂x (..., 3, 9), ∂ΔC/∂u (..., 3, 2), rows ΔC_L, ΔC_D, ΔC_M); they enter L, D, M
+    as q̄S ∂ΔC_L, q̄S ∂ΔC_D, q̄Sc̄ ∂ΔC_M (the q̄ partials already use the full C).
     """
+    if (increments is None) != (increments_jacobian is None):
+        raise ValueError("increments and increments_jacobian go together")
     x = np.asarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
     batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
     x = np.broadcast_to(x, batch + (N_STATES,))
     u = np.broadcast_to(u, batch + (N_INPUTS,))
-    ld = loads(x, u, vehicle)
+    ld = loads(x, u, vehicle, increments)
     m, iyy, g = vehicle.mass.mass, vehicle.mass.pitch_inertia, vehicle.atmosphere.gravity
     geo, fl, hs = vehicle.geometry, vehicle.flex, vehicle.atmosphere.hs
     v, alpha, theta = x[..., S.V], x[..., S.ALPHA], x[..., S.THETA]
@@ -206,6 +212,15 @@ def jacobians(x, u, vehicle: VehicleParameters) -> tuple[np.ndarray, np.ndarray]
     dm_x = np.zeros(batch + (N_STATES,))
     dm_x[..., h_], dm_x[..., v_], dm_x[..., al_] = dm_dh, dm_dv, dm_da
     dm_u = np.stack([dm_dphi, dm_dde], axis=-1)
+    if increments_jacobian is not None:
+        dc_x, dc_u = increments_jacobian(x, u)
+        # V̇ row: −q̄S ∂ΔC_D/m;  α̇ row: −q̄S ∂ΔC_L/(mV);  M: + q̄Sc̄ ∂ΔC_M
+        a[..., v_, :] -= (qs / m)[..., None] * dc_x[..., 1, :]
+        b[..., v_, :] -= (qs / m)[..., None] * dc_u[..., 1, :]
+        a[..., al_, :] -= (qs / (m * v))[..., None] * dc_x[..., 0, :]
+        b[..., al_, :] -= (qs / (m * v))[..., None] * dc_u[..., 0, :]
+        dm_x = dm_x + qsc[..., None] * dc_x[..., 2, :]
+        dm_u = dm_u + qsc[..., None] * dc_u[..., 2, :]
     # r_i = −2ζ_iω_i η̇_i − ω_i² η_i + N_i − ψ_i M/Iyy
     r1_x = -fl.psi1 / iyy * dm_x
     r2_x = -fl.psi2 / iyy * dm_x

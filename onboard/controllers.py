@@ -80,6 +80,8 @@ class Controller:
         self.trim_inputs = result.inputs.copy()
         self.mpsp = Mpsp(self.inner_loop, self.trim_inputs, config)
         self.model_updates = 0
+        #: coefficient increments of an augmented twin model (dt-mpsp only), or None
+        self.increment = None
         self._last_command = (float(result.inputs[0]), float(result.inputs[1]))
 
     # -- what differs between the controllers ---------------------------------------------
@@ -87,7 +89,7 @@ class Controller:
         """(vehicle, elevator effectiveness, inner loop, label) to predict with at ``t``."""
         return self.published, 1.0, self.inner_loop, "published"
 
-    def update_model(self, vehicle: VehicleParameters) -> None:
+    def update_model(self, vehicle: VehicleParameters, increment=None) -> None:
         """A new model from the digital twin. Ignored here (counted)."""
         _check_vehicle(vehicle)
         self.model_updates += 1
@@ -107,7 +109,8 @@ class Controller:
         x = x[:mpsp.N_RIGID]
         vehicle, effectiveness, loop, label = self.prediction(t)
         result = self.mpsp.solve(x, t, reference, vehicle,
-                                 elevator_effectiveness=effectiveness, inner_loop=loop)
+                                 elevator_effectiveness=effectiveness, inner_loop=loop,
+                                 increment=self.increment)
         phi_plan, w = (float(v) for v in result.controls[0])
         fallback = None
         if np.all(np.isfinite(x)) and math.isfinite(phi_plan) and math.isfinite(w):
@@ -140,9 +143,12 @@ class DigitalTwinMpsp(Controller):
         super().__init__(vehicle, **kwargs)
         self.model = self.published
 
-    def update_model(self, vehicle: VehicleParameters) -> None:
-        """Predict with ``vehicle`` from the next command on."""
+    def update_model(self, vehicle: VehicleParameters, increment=None) -> None:
+        """Predict with ``vehicle`` (and, for an augmented twin model, the coefficient
+        ``increment`` of its extra terms, :class:`onboard.twin.ModelIncrement`) from the next
+        command on."""
         self.model = _check_vehicle(vehicle)
+        self.increment = increment
         self.model_updates += 1
 
     def prediction(self, t):

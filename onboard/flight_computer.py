@@ -38,7 +38,14 @@ from onboard.reconstruction import (
     CentredPitchAcceleration,
     reconstruct,
 )
-from onboard.twin import CHANNELS, DigitalTwin, ModelStructure, Samples, TwinConfig
+from onboard.twin import (
+    CHANNELS,
+    DigitalTwin,
+    ModelIncrement,
+    ModelStructure,
+    Samples,
+    TwinConfig,
+)
 
 #: Status bits of the flight computer (OnboardTelemetry.status, docs/protocol.md §7).
 STATUS_HOLD = 1  # holding the last command: the estimate is not trusted
@@ -195,12 +202,15 @@ class FlightComputer:
         self.twin.add(est.t_us * 1e-6, samples, cl_m, cd_m, cm_m)
         self.counters.twin_samples += 1
 
-    def twin_vehicle(self) -> VehicleParameters | None:
-        """The published vehicle with the twin's coefficients (published structure only)."""
+    def twin_model(self) -> tuple[VehicleParameters, ModelIncrement | None] | None:
+        """(vehicle, increment): the twin's model as the MPSP predicts with it, the published
+        coefficients in ``vehicle`` and an augmented structure's other terms in ``increment``
+        (:class:`onboard.twin.ModelIncrement`; None for the published structure)."""
         estimate = self.twin.estimate
-        if estimate is None or estimate.aero is None:
+        if estimate is None:
             return None
-        return self.published.with_aero(estimate.aero)
+        return (self.published.with_aero(estimate.base_aero),
+                ModelIncrement.of(estimate, self.published))
 
     # ------------------------------------------------------------------ one frame
     def step(self, frame: SensorFrame) -> ActuatorCommand:
@@ -229,9 +239,9 @@ class FlightComputer:
             status |= STATUS_CHANGE
         if self.config.controller == "dt-mpsp" and twin is not None and (
                 twin.all_informative or self._after_change(t)):
-            vehicle = self.twin_vehicle()
-            if vehicle is not None:
-                self.controller.update_model(vehicle)
+            model = self.twin_model()
+            if model is not None:
+                self.controller.update_model(*model)
                 status |= STATUS_TWIN_IN_USE
         if not trusted:
             self.counters.holds += 1

@@ -232,7 +232,7 @@ class Prediction(NamedTuple):
 
 
 def _scalar_rhs(vehicle: VehicleParameters, loop: InnerLoop,
-                effectiveness: float) -> Callable[..., tuple]:
+                effectiveness: float, increment=None) -> Callable[..., tuple]:
     """f_cl on Python floats: the rigid equations of hil.dynamics (module docstring there),
     with the inner loop. Returns (ḣ, V̇, α̇, θ̇, Q̇). Tested equal to hil.dynamics.derivative."""
     # Python floats throughout: numpy scalars (a scaled or identified coefficient set holds
@@ -252,6 +252,7 @@ def _scalar_rhs(vehicle: VehicleParameters, loop: InnerLoop,
                                                            strict=True))
     half_rho0_s = 0.5 * float(atm.rho0) * float(geo.reference_area)
     exp, sin, cos = math.exp, math.sin, math.cos
+    extra = increment.scalar() if increment is not None else None
 
     def rhs(h, v, alpha, theta, q, phi, w):
         # inner loop: δe = ρ_e (w − K·(x − x_K)) (the planner keeps it within ±30°)
@@ -265,6 +266,11 @@ def _scalar_rhs(vehicle: VehicleParameters, loop: InnerLoop,
         thrust = ((b1 * phi + b2) * a2 * alpha + (b3 * phi + b4) * a2 + (b5 * phi + b6) * alpha
                   + (b7 * phi + b8))
         moment = z_t * thrust + qs * chord * (cma2 * a2 + cma * alpha + cm0 + cmde * de)
+        if extra is not None:  # an augmented twin model's other terms
+            dcl, dcd, dcm = extra(h, v, alpha, q, de)
+            lift += qs * dcl
+            drag += qs * dcd
+            moment += qs * chord * dcm
         gamma = theta - alpha
         sg = sin(gamma)
         # ḣ = V sin γ;  V̇ = (T cos α − D)/m − g sin γ;  α̇ = −(T sin α + L)/(mV) + Q + g cos γ/V
@@ -290,13 +296,18 @@ class StabilisedModel:
     output_matrix = OUTPUT_MATRIX
 
     def __init__(self, vehicle: VehicleParameters, inner_loop: InnerLoop,
-                 step_s: float = DEFAULT_STEP_S, elevator_effectiveness: float = 1.0):
+                 step_s: float = DEFAULT_STEP_S, elevator_effectiveness: float = 1.0,
+                 increment=None):
+        """``increment``: coefficient increments of an augmented twin model (an
+        :class:`onboard.twin.ModelIncrement`: callable ``(x, u) -> (ΔC_L, ΔC_D, ΔC_M)`` with a
+        ``jacobian(x, u)`` and a ``scalar()`` method), or None."""
         self.vehicle = vehicle
         self.rigid = rigid_vehicle(vehicle)
         self.inner_loop = inner_loop
         self.step_s = float(step_s)
         self.elevator_effectiveness = float(elevator_effectiveness)
-        self._rhs = _scalar_rhs(vehicle, inner_loop, self.elevator_effectiveness)
+        self.increment = increment
+        self._rhs = _scalar_rhs(vehicle, inner_loop, self.elevator_effectiveness, increment)
 
     # -- numpy path (batched, through hil.dynamics) ----------------------------------
     def _plant_inputs(self, x, v):
@@ -315,7 +326,7 @@ class StabilisedModel:
     def derivative(self, x, v) -> np.ndarray:
         """f_cl(x, v) through hil.dynamics.derivative; x (..., 5), v (..., 2) → (..., 5)."""
         x9, u = self._plant_inputs(x, v)
-        return dynamics.derivative(0.0, x9, u, self.rigid)[..., :N_RIGID]
+        return dynamics.derivative(0.0, x9, u, self.rigid, self.increment)[..., :N_RIGID]
 
     def jacobians(self, x, v) -> tuple[np.ndarray, np.ndarray]:
         """Continuous ∂f_cl/∂x (..., 5, 5) and ∂f_cl/∂v (..., 5, 2), one batched call of
@@ -326,7 +337,9 @@ class StabilisedModel:
     def _jacobian_blocks(self, x, v) -> np.ndarray:
         """[∂f_cl/∂x  ∂f_cl/∂v] as one (..., 5, 7) array."""
         x9, u = self._plant_inputs(x, v)
-        a, b = dynamics.jacobians(x9, u, self.rigid)
+        inc = self.increment
+        a, b = dynamics.jacobians(x9, u, self.rigid, inc,
+                                  inc.jacobian if inc is not None else None)
         ab = np.empty(a.shape[:-2] + (N_RIGID, N_RIGID + N_OUTER))
         # ∂f/∂δe_cmd = ρ_e ∂F/∂δe;  A_cl = ∂F/∂x − (∂f/∂δe_cmd) K,  B_cl = [∂F/∂Φ, ∂f/∂δe_cmd]
         b_de = self.elevator_effectiveness * b[..., :N_RIGID, U.ELEVATOR]
@@ -1063,7 +1076,7 @@ class Mpsp:
 
     def solve(self, x0, t: float, reference: Reference, vehicle: VehicleParameters, *,
               elevator_effectiveness: float = 1.0,
-              inner_loop: InnerLoop | None = None) -> MpspResult:
+              inner_loop: InnerLoop | None = None, increment=None) -> MpspResult:
         """One receding-horizon update at time ``t`` from state ``x0`` (5 or 9 values), towards
         ``reference`` (see :data:`Reference`), predicting with ``vehicle``."""
         cfg = self.config
@@ -1080,7 +1093,7 @@ class Mpsp:
             return MpspResult(False, guess, np.full((cfg.steps + 1, N_RIGID), np.nan), 0,
                               np.full((n_pts, 2), np.nan), f"bad reference: {exc}")
         loop = inner_loop if inner_loop is not None else self.inner_loop
-        model = StabilisedModel(vehicle, loop, cfg.step_s, elevator_effectiveness)
+        model = StabilisedModel(vehicle, loop, cfg.step_s, elevator_effectiveness, increment)
         paths = self._paths.get(loop)
         if paths is None:  # depends on the loop and the settings only, not on the model
             paths = self._paths[loop] = self.path_constraints(loop)

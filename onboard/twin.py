@@ -742,6 +742,13 @@ class TwinEstimate:
             return None
         return AeroCoefficients(**{n: self.values[n] for n in AeroCoefficients.names()})
 
+    @property
+    def base_aero(self) -> AeroCoefficients:
+        """The published coefficients of the estimate; a published term the structure lacks
+        is 0. With :class:`ModelIncrement` (the other terms) it is the whole model."""
+        return AeroCoefficients(**{n: self.values.get(n, 0.0)
+                                   for n in AeroCoefficients.names()})
+
     def channel_values(self, channel: str) -> np.ndarray:
         """Coefficients of one channel in structure order, shape (p,)."""
         return np.array([self.values[n] for n in self.structure.coefficient_names(channel)])
@@ -760,6 +767,104 @@ class TwinEstimate:
                  for k, v in (extra or {}).items()}
         out = self.predict_samples(Samples(alpha.ravel(), elevator.ravel(), extra))
         return tuple(o.reshape(shape) for o in out)
+
+
+#: Extra signals an augmented model may use in flight prediction (MPSP), from the rigid state.
+FLYABLE_SIGNALS = ("qhat", "mach")
+
+
+class ModelIncrement:
+    """The terms of an augmented structure beyond the published ones, with the twin's
+    coefficients, as coefficient increments of the rigid dynamics:
+    ``(x, u) -> (ΔC_L, ΔC_D, ΔC_M)`` (the ``increments`` of :func:`hil.dynamics.derivative`),
+    :meth:`jacobian`, their partials (∂ΔC/∂x (..., 3, 9), ∂ΔC/∂u (..., 3, 2)), and
+    :meth:`scalar`, the same on Python floats for the MPSP's fast rollout. q̂ = Q·c̄/(2V) and
+    the Mach number V/a are computed from the state with the published geometry and
+    atmosphere (isothermal: a is one number, so ∂M/∂h = 0). Build it with :meth:`of`."""
+
+    def __init__(self, terms, vehicle) -> None:
+        from hil import atmosphere
+
+        self.terms = tuple(terms)  # (channel index, Term, coefficient)
+        self.half_chord = 0.5 * float(vehicle.geometry.mean_chord)
+        self.sound_speed = float(atmosphere.speed_of_sound(0.0, vehicle.atmosphere))
+
+    @classmethod
+    def of(cls, estimate: TwinEstimate, vehicle) -> ModelIncrement | None:
+        """The increment of ``estimate``'s structure beyond the published terms; None when it
+        has none. Raises ValueError for a term that needs a signal the rigid state lacks."""
+        published = ModelStructure.published()
+        terms = []
+        for i, c in enumerate(CHANNELS):
+            base = {t.name for t in published.terms(c)}
+            for t in estimate.structure.terms(c):
+                if t.name in base:
+                    continue
+                missing = set(t.spec.signals) - set(FLYABLE_SIGNALS)
+                if missing:
+                    raise ValueError(f"term {t.name!r} needs {sorted(missing)}, which the "
+                                     f"prediction model cannot compute")
+                terms.append((i, t, float(estimate.values[t.coefficient_name(c)])))
+        return cls(terms, vehicle) if terms else None
+
+    def _samples(self, x, u):
+        from hil.state import S, U
+
+        x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
+        shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        x = np.broadcast_to(x, shape + x.shape[-1:]).reshape(-1, x.shape[-1])
+        u = np.broadcast_to(u, shape + u.shape[-1:]).reshape(-1, u.shape[-1])
+        extra = {"qhat": x[:, S.Q] * self.half_chord / x[:, S.V],
+                 "mach": x[:, S.V] / self.sound_speed}
+        return Samples(x[:, S.ALPHA], u[:, U.ELEVATOR], extra), x, shape
+
+    def __call__(self, x, u):
+        samples, _, shape = self._samples(x, u)
+        out = [np.zeros(len(samples)) for _ in CHANNELS]
+        for i, term, value in self.terms:
+            out[i] = out[i] + value * term.column(samples)
+        return tuple(o.reshape(shape) for o in out)
+
+    def jacobian(self, x, u):
+        """Analytic partials: ∂/∂α and ∂/∂δe from the vocabulary, and for q̂ ∂/∂Q = c̄/(2V),
+        ∂/∂V = −q̂/V, for the Mach number ∂/∂V = 1/a."""
+        from hil.state import N_INPUTS, N_STATES, S, U
+
+        samples, x2, shape = self._samples(x, u)
+        n = len(samples)
+        dx = np.zeros((n, 3, N_STATES))
+        du = np.zeros((n, 3, N_INPUTS))
+        for i, term, value in self.terms:
+            if term.name == "qhat":
+                dx[:, i, S.Q] += value * self.half_chord / x2[:, S.V]
+                dx[:, i, S.V] -= value * samples.extra["qhat"] / x2[:, S.V]
+            elif term.name == "mach":
+                dx[:, i, S.V] += value / self.sound_speed
+            else:
+                da, de = term.partials(samples)
+                dx[:, i, S.ALPHA] += value * da
+                du[:, i, U.ELEVATOR] += value * de
+        return dx.reshape(shape + (3, N_STATES)), du.reshape(shape + (3, N_INPUTS))
+
+    def scalar(self):
+        """``f(h, v, alpha, q, de) -> (ΔC_L, ΔC_D, ΔC_M)`` on Python floats."""
+        half_chord, inv_a = self.half_chord, 1.0 / self.sound_speed
+        columns = {"one": lambda a, d, qh, m: 1.0, "alpha": lambda a, d, qh, m: a,
+                   "alpha2": lambda a, d, qh, m: a * a, "alpha3": lambda a, d, qh, m: a * a * a,
+                   "de": lambda a, d, qh, m: d, "de2": lambda a, d, qh, m: d * d,
+                   "de3": lambda a, d, qh, m: d * d * d,
+                   "alpha_de": lambda a, d, qh, m: a * d,
+                   "qhat": lambda a, d, qh, m: qh, "mach": lambda a, d, qh, m: m}
+        terms = [(i, columns[t.name], v) for i, t, v in self.terms]
+
+        def f(h, v, alpha, q, de):
+            qh, m = q * half_chord / v, v * inv_a
+            out = [0.0, 0.0, 0.0]
+            for i, col, value in terms:
+                out[i] += value * col(alpha, de, qh, m)
+            return out
+
+        return f
 
 
 # ----------------------------------------------------------------------------------------------
