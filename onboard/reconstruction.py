@@ -46,7 +46,7 @@ from scipy import signal
 from hil import atmosphere, propulsion
 from hil.parameters import VehicleParameters, nominal
 
-__all__ = ["AeroReconstruction", "CentredPitchAcceleration", "centred_qdot_weights",
+__all__ = ["AeroReconstruction", "CentredPitchAcceleration", "centred_qdot", "centred_qdot_weights",
            "reconstruct", "reconstruct_estimate"]
 
 #: Q̇ for the twin: a centred Savitzky–Golay differentiator of the estimated pitch rate over
@@ -73,6 +73,23 @@ def centred_qdot_weights(frame_s: float, half_window: int = QDOT_HALF_WINDOW,
     if not frame_s > 0.0:
         raise ValueError(f"frame_s must be > 0, got {frame_s}")
     return signal.savgol_coeffs(2 * half_window + 1, order, deriv=1, delta=frame_s, use="dot")
+
+
+def centred_qdot(t_us, q, half_window: int = QDOT_HALF_WINDOW,
+                 order: int = QDOT_ORDER) -> np.ndarray:
+    """The batch form of :class:`CentredPitchAcceleration` over a whole record: Q̇ (rad/s²) at
+    every frame whose window of 2·half_window + 1 frames is contiguous and evenly spaced
+    (frame times ``t_us`` in µs, pitch rates ``q`` in rad/s), NaN elsewhere. Equal to the
+    streaming form frame by frame (tested)."""
+    t_us = np.asarray(t_us, dtype=np.int64)
+    q = np.asarray(q, dtype=float)
+    out = np.full(q.shape, np.nan)
+    c = CentredPitchAcceleration(half_window, order)
+    for i, (t, v) in enumerate(zip(t_us.tolist(), q.tolist(), strict=True)):
+        r = c.push(t, v, i)
+        if r is not None:
+            out[r[0]] = r[1]
+    return out
 
 
 class CentredPitchAcceleration:

@@ -181,3 +181,22 @@ def test_centred_qdot_restarts_on_a_gap_and_refuses_bad_settings():
         centred_qdot_weights(0.004, 0, 1)
     with pytest.raises(ValueError, match="frame_s"):
         centred_qdot_weights(0.0, 3, 2)
+
+
+def test_batch_centred_qdot_equals_the_streaming_form_and_skips_gaps():
+    from onboard.reconstruction import CentredPitchAcceleration, centred_qdot
+
+    rng = np.random.default_rng(2)
+    t_us = np.concatenate([np.arange(40) * 4000, 200_000 + np.arange(30) * 4000])  # one gap
+    q = rng.normal(0.0, 0.01, t_us.size)
+    batch = centred_qdot(t_us, q, 5, 2)
+    c = CentredPitchAcceleration(5, 2)
+    streamed = {}
+    for i, (t, v) in enumerate(zip(t_us, q, strict=True)):
+        r = c.push(int(t), float(v), i)
+        if r is not None:
+            streamed[r[0]] = r[1]
+    assert set(np.flatnonzero(np.isfinite(batch))) == set(streamed)
+    assert len(streamed) == (40 - 10) + (30 - 10)
+    for i, v in streamed.items():
+        assert batch[i] == v
