@@ -10,7 +10,9 @@ intervals; tables give the median, p90, p99 and max.
    rule through RK4), the backward recursion of the sensitivities, the static update.
 2. at trim: ``Mpsp.solve`` warm-started from its previous plan shifted by one 20 ms control
    period, constant reference (one iteration, 30 steps, control points at 2 and 3 s), with
-   and without the verifying second propagation (``MpspConfig.verify``).
+   and without the verifying second propagation (``MpspConfig.verify``), and with an
+   augmented twin model (the pitch-damping term that ``hfv analyze`` found, as a
+   ``ModelIncrement``).
 3. in flight: the paper's scenario in-process (true states, sensors off; the 20 s flight with
    the Table 1 damage at 10 s), one ``Controller.command`` every 20 ms for nominal-mpsp and
    oracle-mpsp; the time of each solve, over the whole flight, the commanded step (0–2 s,
@@ -50,6 +52,7 @@ from hil.scenario import load_scenario  # noqa: E402
 from hil.sensors import SensorConfig  # noqa: E402
 from onboard import mpsp  # noqa: E402
 from onboard.controllers import make_controller  # noqa: E402
+from onboard.twin import ModelIncrement, Term  # noqa: E402
 from tools.bench_plant import machine  # noqa: E402
 
 CONTROL_PERIOD_S = 0.02
@@ -135,10 +138,14 @@ def bench_trim(repeats: int) -> dict:
     point = trim.trim(85_000.0, 7702.08, vehicle)
     loop = mpsp.design_inner_loop(vehicle)
     reference = np.array([85_000.0, 7702.08])
+    # an augmented twin model: C_M += C_M,q q̂ with the value hfv analyze found on the
+    # pitch_damping flight (docs/models/pitch_damping.toml: −957)
+    damping = ModelIncrement([(2, Term("qhat"), -957.0)], vehicle)
     out = {}
-    for verify in (False, True):
+    for label, verify, increment in (("update", False, None), ("verify", True, None),
+                                     ("update, augmented model (+ C_M,q q̂)", False, damping)):
         solver = mpsp.Mpsp(loop, point.inputs, mpsp.MpspConfig(verify=verify))
-        solver.solve(point.state, 0.0, reference, vehicle)  # cold start
+        solver.solve(point.state, 0.0, reference, vehicle, increment=increment)  # cold start
         samples = []
         t = 0.0
         enabled = gc.isenabled()
@@ -147,14 +154,14 @@ def bench_trim(repeats: int) -> dict:
             for _ in range(repeats):
                 t += CONTROL_PERIOD_S
                 t0 = time.perf_counter()
-                result = solver.solve(point.state, t, reference, vehicle)
+                result = solver.solve(point.state, t, reference, vehicle, increment=increment)
                 samples.append(time.perf_counter() - t0)
                 if not result.success or result.iterations != 1:
                     raise RuntimeError(f"unexpected solve at trim: {result.message}")
         finally:
             if enabled:
                 gc.enable()
-        out["verify" if verify else "update"] = stats_ms(samples)
+        out[label] = stats_ms(samples)
     return out
 
 
@@ -213,8 +220,9 @@ def _print(result: dict) -> None:
         print(f"   {name:58s} median {s['median_us']:8.1f}   p99 {s['p99_us']:8.1f}")
     print("\n2. one warm-started update at trim (1 iteration, 30 steps), ms")
     for name, s in result["trim"].items():
-        label = "update (one propagation)" if name == "update" else "update + verifying propagation"
-        print(f"   {label:34s} median {s['median_ms']:6.3f}  p90 {s['p90_ms']:6.3f}  "
+        label = {"update": "update (one propagation)",
+                 "verify": "update + verifying propagation"}.get(name, name)
+        print(f"   {label:40s} median {s['median_ms']:6.3f}  p90 {s['p90_ms']:6.3f}  "
               f"p99 {s['p99_ms']:6.3f}  max {s['max_ms']:6.3f}  (n={s['n']})")
     print("\n3. in flight (paper scenario, true states, 20 ms period), ms per solve")
     for name, row in result["flight"].items():
