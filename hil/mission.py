@@ -38,6 +38,13 @@ class ReferenceModel:
 class Commands:
     """Altitude and speed steps at ``step_time_s``, each smoothed by its reference model.
 
+    ``altitude_steps``: further altitude steps ((time s, Δh ft), …), each smoothed by the same
+    altitude reference model and added to the main step (the reference model is linear, so
+    h_ref is the sum of the step responses). An identification manoeuvre: alternating steps
+    ±Δh every few seconds (pull-up/push-over doublets) swing α by degrees while the altitude
+    moves by tens of feet (ḧ_ref jumps by ω²·Δh at each step; Δα ≈ m·ḧ/(q̄·S·C_L^α)). Empty
+    by default: the reference is then exactly the single step's.
+
     Default reference models (our choice, DESIGN §4 leaves them open): altitude ω = 0.2 rad/s,
     ζ = 0.9, within 1 % of the step 25.6 s after it, peak climb rate 0.079·Δh/s (79 ft/s for
     1000 ft), initial vertical acceleration ω²·Δh = 40 ft/s²; speed ω = 0.3 rad/s, ζ = 0.9,
@@ -51,6 +58,18 @@ class Commands:
         default_factory=lambda: ReferenceModel(omega_rad_s=0.2, zeta=0.9))
     speed_reference: ReferenceModel = field(
         default_factory=lambda: ReferenceModel(omega_rad_s=0.3, zeta=0.9))
+    altitude_steps: tuple[tuple[float, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        steps = self.altitude_steps
+        if not isinstance(steps, tuple) or not all(
+                isinstance(p, tuple) and len(p) == 2
+                and all(isinstance(v, int | float) and not isinstance(v, bool)
+                        and math.isfinite(v) for v in p) for p in steps):
+            raise ValueError("commands.altitude_steps must be a tuple of (time s, step ft) "
+                             f"pairs of finite numbers, got {steps!r}")
+        if any(t < 0.0 for t, _ in steps):
+            raise ValueError(f"commands.altitude_steps times must be >= 0, got {steps!r}")
 
 
 @dataclass(frozen=True)
@@ -77,10 +96,14 @@ class Mission:
             c = dict(data["commands"])
             c["altitude_reference"] = ReferenceModel(**c["altitude_reference"])
             c["speed_reference"] = ReferenceModel(**c["speed_reference"])
+            if "altitude_steps" in c:
+                c["altitude_steps"] = tuple(tuple(p) for p in c["altitude_steps"])
             mission = cls(str(data["name"]), float(data["duration_s"]),
                           InitialCondition(**data["initial"]), Commands(**c))
         except (KeyError, TypeError) as exc:
             raise ValueError(f"mission: missing or unknown field {exc}") from None
+        except ValueError as exc:
+            raise ValueError(f"mission: {exc}") from None
         values = (mission.duration_s, mission.initial.altitude_ft, mission.initial.speed_fps,
                   mission.commands.altitude_step_ft, mission.commands.speed_step_fps)
         if not all(isinstance(v, int | float) and math.isfinite(v) for v in values):
@@ -151,9 +174,10 @@ def reference_commands(scenario, t) -> ReferenceCommands:
     ``scenario`` is anything with ``initial`` and ``commands``: a :class:`Mission` or a
     :class:`hil.scenario.Scenario`.
 
-    h_ref(t) = h0 + Δh·s_h(t − t_step), V_ref(t) = V0 + ΔV·s_V(t − t_step), with s the unit
-    step response of each reference model (:func:`step_response`); h0, V0 are the initial
-    condition. Pure: the same (scenario, t) always gives the same answer.
+    h_ref(t) = h0 + Δh·s_h(t − t_step) + Σ_i Δh_i·s_h(t − t_i) (the ``altitude_steps``),
+    V_ref(t) = V0 + ΔV·s_V(t − t_step), with s the unit step response of each reference model
+    (:func:`step_response`); h0, V0 are the initial condition. Pure: the same (scenario, t)
+    always gives the same answer.
     """
     c = scenario.commands
     tau = np.asarray(t, dtype=float) - c.step_time_s
@@ -161,10 +185,16 @@ def reference_commands(scenario, t) -> ReferenceCommands:
                                   c.altitude_reference.zeta, tau)
     sv, svd, svdd = step_response(c.speed_reference.omega_rad_s, c.speed_reference.zeta, tau)
     dh, dv = c.altitude_step_ft, c.speed_step_fps
+    h, hd, hdd = dh * sh, dh * shd, dh * shdd
+    for t_i, dh_i in c.altitude_steps:
+        si, sid, sidd = step_response(c.altitude_reference.omega_rad_s,
+                                      c.altitude_reference.zeta,
+                                      np.asarray(t, dtype=float) - t_i)
+        h, hd, hdd = h + dh_i * si, hd + dh_i * sid, hdd + dh_i * sidd
     return ReferenceCommands(
-        altitude_ft=scenario.initial.altitude_ft + dh * sh,
-        altitude_rate_fps=dh * shd,
-        altitude_accel_fps2=dh * shdd,
+        altitude_ft=scenario.initial.altitude_ft + h,
+        altitude_rate_fps=hd,
+        altitude_accel_fps2=hdd,
         speed_fps=scenario.initial.speed_fps + dv * sv,
         speed_rate_fps2=dv * svd,
         speed_accel_fps3=dv * svdd,

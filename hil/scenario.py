@@ -24,6 +24,10 @@ a ``_deg`` (angle) or ``_deg_s`` (angular rate) suffix::
     altitude_step_ft = 1000.0       # [1000]
     speed_step_fps = 100.0          # [100]
     step_time_s = 0.0               # [0], in [0, duration_s)
+    altitude_steps = [[3.0, 500.0], [5.0, -1000.0]]  # [none] further altitude steps
+                                    # [time_s, step_ft], each through the altitude reference
+                                    # model and added (an identification manoeuvre);
+                                    # time_s in [0, duration_s), at most 64 steps
     [commands.altitude_reference]
     omega_rad_s = 0.2               # [0.2], > 0
     zeta = 0.9                      # [0.9], > 0
@@ -348,6 +352,37 @@ def _reference_model(reader: _Reader, default: ReferenceModel) -> ReferenceModel
     )
 
 
+#: Most further altitude steps a scenario may give (each costs one step response per
+#: reference evaluation, and MPSP evaluates the reference over its horizon every update).
+MAX_ALTITUDE_STEPS = 64
+
+
+def _altitude_steps(com: _Reader, duration_s: float) -> tuple[tuple[float, float], ...]:
+    """``[commands] altitude_steps``: an array of [time_s, step_ft] pairs."""
+    if not com.has("altitude_steps"):
+        return ()
+    raw = com.data["altitude_steps"]
+    if not isinstance(raw, list):
+        com.fail(f"[commands] altitude_steps must be an array of [time_s, step_ft] pairs, "
+                 f"got {type(raw).__name__} {raw!r}")
+    if len(raw) > MAX_ALTITUDE_STEPS:
+        com.fail(f"[commands] altitude_steps has {len(raw)} steps; at most "
+                 f"{MAX_ALTITUDE_STEPS} are allowed")
+    out = []
+    for i, pair in enumerate(raw):
+        where = f"[commands] altitude_steps[{i}]"
+        if (not isinstance(pair, list) or len(pair) != 2
+                or any(isinstance(v, bool) or not isinstance(v, int | float) for v in pair)):
+            com.fail(f"{where} must be a pair [time_s, step_ft] of numbers, got {pair!r}")
+        t, dh = float(pair[0]), float(pair[1])
+        if not (math.isfinite(t) and math.isfinite(dh)):
+            com.fail(f"{where} must be finite, got {pair!r}")
+        if not 0.0 <= t < duration_s:
+            com.fail(f"{where} time_s = {t} is outside the flight [0, {duration_s})")
+        out.append((t, dh))
+    return tuple(out)
+
+
 def _sensors(top: _Reader) -> SensorConfig:
     r = top.table("sensors", ("noise", "max_delay_s", "imu", "air_data", "navigation",
                               "actuator_position"))
@@ -430,7 +465,7 @@ def parse_scenario(data: Mapping, source: str = "<mapping>", name: str | None = 
         ini.fail("[initial] trimmed = false is not supported: the plant starts from a trim")
 
     com = top.table("commands", ("altitude_step_ft", "speed_step_fps", "step_time_s",
-                                 "altitude_reference", "speed_reference"))
+                                 "altitude_steps", "altitude_reference", "speed_reference"))
     d_com = Commands()
     step_time_s = com.number("step_time_s", d_com.step_time_s)
     if not 0.0 <= step_time_s < duration_s:
@@ -444,6 +479,7 @@ def parse_scenario(data: Mapping, source: str = "<mapping>", name: str | None = 
             com.table("altitude_reference", ("omega_rad_s", "zeta")), d_com.altitude_reference),
         speed_reference=_reference_model(
             com.table("speed_reference", ("omega_rad_s", "zeta")), d_com.speed_reference),
+        altitude_steps=_altitude_steps(com, duration_s),
     )
 
     sensors = _sensors(top)
