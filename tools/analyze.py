@@ -3,18 +3,19 @@ residual of the declared model to the effect it lacks (DESIGN §5, issue 5).
 
 Reads only the measured data of the log (docs/protocol.md §4, §5, §7): HIL_SENSOR, ODOMETRY,
 ACTUATOR_OUTPUT_STATUS and HIL_ACTUATOR_CONTROLS. The truth stream and the onboard telemetry
-are never read. Then, as the flight computer does it (onboard/flight_computer.py,
-``_feed_twin``):
+are never read. Then, as the flight computer did it before its twin moved to a centred Q̇
+(docs/effects.md says why the analysis keeps the filter's Q̇ for now):
 
 * every frame goes through :class:`onboard.estimator.Estimator` (the onboard's own filter);
   frames whose estimate is not trusted are skipped;
 * C_L, C_D from the raw accelerometer less the estimated bias, C_M from the estimated Q̇
   (:func:`onboard.reconstruction.reconstruct_estimate`); α, δe, C_L, C_D are delayed by
   ``TWIN_ALIGN_FRAMES`` frames to line up with Q̇, and blocks of ``TWIN_AVERAGE_FRAMES``
-  frames are averaged (250 Hz → 50 Hz);
+  frames are averaged (250 Hz → 50 Hz), each block placed so that the navigation update is
+  its frame ``NAV_POSITION`` (measured, see there);
 * the declared model (published structure, or ``--model``) is fitted per channel, and the
   residual diagnosed and explained by :mod:`tools.effects` (the candidate library; names in
-  docs/effects.md).
+  docs/effects.md), all channels together (the elevator delay is shared by them).
 
 Held-out data: every third 1 s block (33 %) is kept out of the fit and of the selection;
 ``heldout_rms_*`` is the error of the fitted models on it.
@@ -45,7 +46,7 @@ from onboard.flight_computer import (
 )
 from onboard.reconstruction import reconstruct_estimate
 from onboard.twin import CHANNELS, ModelStructure
-from tools import effects
+from tools import effects, sensor_bias
 
 MEASURED_TYPES = ("HIL_SENSOR", "ODOMETRY", "ACTUATOR_OUTPUT_STATUS", "HIL_ACTUATOR_CONTROLS")
 #: HIL_SENSOR fields the analysis needs (bits of fields_updated, docs/protocol.md §4).
@@ -58,6 +59,14 @@ SKIP_S = 3.0
 HELDOUT_BLOCK_S = 1.0
 HELDOUT_EVERY = 3
 MIN_SAMPLES = 100
+#: Position (0…4) of the navigation update (50 Hz) inside each 5-frame averaging block. The
+#: estimated Q̇ carries an error synchronous with the navigation updates, so the block phase
+#: matters: measured on a flight with no hidden effect (seed 1) against the truth stream, the
+#: block average of Q̇ lagged by 3 frames (TWIN_ALIGN_FRAMES) matches the true Q̇ to 5.1e-4
+#: rad/s² RMS (0.1–4 Hz) with the update at position 3, 0.7e-3…1.5e-3 at the other
+#: positions (1.5e-3 at position 1, the phase used before); the declared C_M fit's RSS
+#: drops from 4.55e-3 to 3.88e-3.
+NAV_POSITION = 3
 
 
 class AnalysisInputError(ValueError):
@@ -108,8 +117,11 @@ def read_frames(path):
     return frames, bad, counts
 
 
-def prepare(frames, vehicle=None, skip_s: float = SKIP_S) -> dict:
-    """Per-sample arrays (50 Hz, aligned and averaged as the flight computer does)."""
+def prepare(frames, vehicle=None, skip_s: float = SKIP_S, biases=None) -> dict:
+    """Per-sample arrays (50 Hz, aligned and averaged as the flight computer does).
+
+    ``biases``: a :class:`tools.sensor_bias.BiasTracker` fed the estimator's bias states of
+    every trusted frame (or None)."""
     vehicle = vehicle if vehicle is not None else nominal()
     est = Estimator()
     chord = vehicle.geometry.mean_chord
@@ -119,6 +131,8 @@ def prepare(frames, vehicle=None, skip_s: float = SKIP_S) -> dict:
         e = est.update(frame)
         if e.flags & UNTRUSTED:
             continue
+        if biases is not None:
+            biases.add(est, e)
         if frame.actuators is not None and frame.actuators.saturation:
             saturated = frame.t_us
         force = e.specific_force_b
@@ -129,15 +143,19 @@ def prepare(frames, vehicle=None, skip_s: float = SKIP_S) -> dict:
         if not all(math.isfinite(v) for v in (cl, cd, cm)):
             continue
         rows.append((e.t_us * 1e-6, e.alpha, e.elevator, e.q, e.V, e.h, float(loads.qbar),
-                     cl, cd, cm, saturated == frame.t_us))
+                     cl, cd, cm, saturated == frame.t_us, frame.nav is not None))
     if len(rows) < TWIN_AVERAGE_FRAMES * MIN_SAMPLES:
         raise AnalysisInputError(f"only {len(rows)} trusted frames in the log: at least "
                                  f"{TWIN_AVERAGE_FRAMES * MIN_SAMPLES} are needed")
     a = np.array(rows)
-    t, alpha, de, q, v, h, qbar, cl, cd, cm, sat = a.T
+    t, alpha, de, q, v, h, qbar, cl, cd, cm, sat, nav = a.T
     k = TWIN_ALIGN_FRAMES
     max_delay = max(effects.DELAY_FRAMES)
     start = k + max_delay + 1  # so that every delayed δe exists
+    # blocks placed on the navigation updates: the update is frame NAV_POSITION of a block
+    navs = np.flatnonzero(nav[start + NAV_POSITION:] > 0)
+    if len(navs):
+        start += int(navs[0])
 
     def aligned(x, lag=0):
         return x[start - k - lag: len(x) - k - lag]
@@ -197,10 +215,11 @@ def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_T
         raise AnalysisInputError(f"the declared model needs signal(s) {sorted(unsupported)} "
                                  "that the analysis cannot rebuild from measured data")
     frames, bad, counts = read_frames(path)
-    data = prepare(frames)
+    biases = sensor_bias.BiasTracker()
+    data = prepare(frames, biases=biases)
     train = heldout_mask(data["t"])
-    results = {c: effects.select(c, tuple(t.name for t in structure.terms(c)), data, train,
-                                 threshold) for c in CHANNELS}
+    results = effects.select_channels(
+        {c: tuple(t.name for t in structure.terms(c)) for c in CHANNELS}, data, train, threshold)
     report = {"log": str(path), "samples": int(len(data["t"])), "frames": len(frames),
               "bad_frames": bad, "messages": counts,
               "declared_model": structure.to_dict(), "channels": {}, "sensors": {}}
@@ -220,6 +239,11 @@ def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_T
             s = report["sensors"].setdefault(name, {"added": []})
             s["added"].append({**a.as_dict(), "channel": c,
                                "unit": effects.BY_NAME[a.effect].unit})
+    # constant sensor biases: from the estimator's bias states (tools/sensor_bias.py)
+    found, tested = biases.effects(SKIP_S, threshold)
+    for name, s in found.items():
+        report["sensors"].setdefault(name, {"added": []})["added"].extend(s["added"])
+    report["sensor_bias_tests"] = tested
     augmented, notes = effects.augmented_structure(structure, results, tuple(SUPPLIED_SIGNALS))
     report["augmented_model"] = augmented.to_dict()
     report["model_notes"] = notes

@@ -12,18 +12,27 @@ Selection, per channel (C_L, C_D, C_M), on the training samples only:
    (X'X)⁻¹ X'ΩX (X'X)⁻¹ (Newey–West, Bartlett weights over ``HAC_LAGS`` samples; Morelli's
    correction in SIDPAC): the residuals of a closed-loop flight are not white, and the plain
    partial F, which assumes they are, would add spurious terms. For two-column candidates
-   (an oscillator) F is the Wald χ² over 2. For the elevator delay, F is the plain
-   (RSS₀ − RSS_τ*)/s² at the best τ on the grid, scaled by Var_white/Var_colored of the
-   Gauss–Newton sensitivity column ∂ŷ/∂τ;
-3. among the candidates with F > ``F_THRESHOLD``, the one that lowers the predicted squared
-   error PSE = RSS/N + σ²_max·p/N most (σ²_max: residual variance of the declared model) is
-   added, if the PSE drops; otherwise selection stops. Then every remaining candidate is
-   screened again against the new model.
+   (an oscillator) F is the Wald χ² over 2. The elevator delay is one property of the
+   actuator, screened jointly over every channel with a δe term: one τ on the grid,
+   minimising Σ_c RSS_c(τ)/s²_c (each channel's own residual variance), F = Σ_c κ_c·χ²_c,
+   χ²_c = (RSS₀ − RSS_τ*)/s² per channel, κ_c = Var_white/Var_colored of its Gauss–Newton
+   sensitivity column ∂ŷ/∂τ; it is reported in each of those channels with the same τ;
+3. all channels compete on one scale: among the candidates with F > ``F_THRESHOLD``, the one
+   that lowers Σ_c PSE_c/σ²_max,c most (PSE = RSS/N + σ²_max·p/N, σ²_max: residual variance
+   of the channel's declared model; the shared τ is one parameter) is added, if that drops;
+   otherwise selection stops. τ is profiled again after every step (a nonlinear
+   parameter), and an earlier effect whose current statistic is no longer above the
+   threshold is taken out (backward step). Then every remaining candidate is screened again;
+4. exchange: each added effect is dropped in turn and the selection rerun without it; the
+   result replaces the model if its criterion Σ_c RSS_c/(N σ²_max,c) + p/N is lower.
 
 Collinear candidates (a delay and q̂, q̂ and α̇ share most of their signal) are thus decided
-by the criterion (the larger PSE drop among the supported), never by the order of the
-library. Ranking by the corrected F instead was measured to pick α̇·c̄/(2V) over q̂ on a flight
-with pure pitch damping (F 670 vs 575, although q̂ fits better: RSS 4.49e-3 vs 4.60e-3).
+by the criterion, never by the order of the library or of entry. Measured (delay 30 ms +
+C_M,q = −1000, seed 3): forward alone took q̂ in C_L (F 51) before the delay, whose C_M
+evidence was negative (χ² −12) until q̂ entered C_M; the exchange step gives the delay in
+C_L, C_D, C_M (0.024 s) and q̂ −899 in C_M. Ranking by the corrected F instead was
+measured to pick α̇·c̄/(2V) over q̂ on a flight with pure pitch damping (F 670 vs 575,
+although q̂ fits better: RSS 4.49e-3 vs 4.60e-3).
 """
 
 from __future__ import annotations
@@ -33,7 +42,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import signal, stats
+from scipy import linalg, signal, stats
 
 from onboard.twin import ModelStructure, Samples, Term
 
@@ -110,10 +119,16 @@ CANDIDATES: tuple[Candidate, ...] = (
     Candidate("elevator_delay", "delay", "δe-terms at δe(t − τ)", "s", twin_term="de_rate"),
     Candidate("oscillator", "oscillator", "a·sin(2πft) + b·cos(2πft) at a residual peak",
               "amplitude (coefficient units)"),
+    # Accelerometer biases in the aerodynamic residual: kept in the vocabulary but offered to
+    # no channel (channels=()): measured not separable from C^0 (the column varies by 1e-3 of
+    # its mean; a 1 ft/s² z bias left in C_L scored F 5.2, 6.3 without it) and numerically
+    # ill-posed next to `qbar` (1/q̄ ≈ linear in q̄: F 4.3e5 on a cubic-lift flight, refused
+    # only by the PSE). Constant sensor biases are tested on the estimator's bias states
+    # instead (tools/sensor_bias.py, docs/effects.md "Sensor biases").
     Candidate("accel_bias_z", "bias", "accelerometer z bias: −m cos α/(q̄S) in C_L", "m/s²",
-              channels=("CL",), column=_bias_column, sensor="accelerometer", scale=FT_TO_M),
+              channels=(), column=_bias_column, sensor="accelerometer", scale=FT_TO_M),
     Candidate("accel_bias_x", "bias", "accelerometer x bias: −m cos α/(q̄S) in C_D", "m/s²",
-              channels=("CD",), column=_bias_column, sensor="accelerometer", scale=FT_TO_M),
+              channels=(), column=_bias_column, sensor="accelerometer", scale=FT_TO_M),
 )
 BY_NAME = {c.name: c for c in CANDIDATES}
 DE_TERMS = ("de", "de2", "de3", "alpha_de")
@@ -133,7 +148,16 @@ def hac_covariance(x: np.ndarray, e: np.ndarray, lags: int = HAC_LAGS) -> np.nda
         w = 1.0 - lag / (lags + 1.0)
         g = xe[lag:].T @ xe[:-lag]
         omega += w * (g + g.T)
-    inv = np.linalg.pinv(x.T @ x, rcond=1e-12)
+    # (X'X)⁻¹ = R⁻¹R⁻ᵀ from X = QR. Not a pseudo-inverse: pinv drops nearly collinear
+    # directions and gives them zero variance, i.e. a huge F (measured: C_D δe³ with δe
+    # spanning 1°, F 8298 against a white-noise F of 1.55). A numerically singular design
+    # gives infinite variances instead, so its candidate is refused.
+    r = np.linalg.qr(x, mode="r")
+    d = np.abs(np.diag(r))
+    if d.size == 0 or d.min() <= 1e-10 * d.max():
+        return np.full((x.shape[1], x.shape[1]), np.inf)
+    r_inv = linalg.solve_triangular(r, np.eye(r.shape[0]))
+    inv = r_inv @ r_inv.T
     return (inv @ omega @ inv) / np.outer(scale, scale)
 
 
@@ -213,12 +237,68 @@ class ChannelModel:
 def _delay_sensitivity(model: ChannelModel, data, theta, m) -> np.ndarray:
     """∂ŷ/∂τ at delay m frames: −Σ_j θ_j ∂col_j/∂δe · δė(t − τ)."""
     s = model.samples(data, m)
-    names = list(model.declared)
+    names = [*model.declared, *model.columns]
     g = np.zeros(len(s))
     for j, n in enumerate(names):
-        if n in DE_TERMS or n in ("de",):
+        if n in DE_TERMS:
             g -= theta[j] * Term(n).partials(s)[1] * data["elevator_rate_delayed"][m]
     return g
+
+
+def _has_de(model: ChannelModel) -> bool:
+    return any(t in DE_TERMS for t in (*model.declared, *model.columns))
+
+
+def _delay_evidence(model: ChannelModel, data, train, m) -> dict:
+    """One channel's evidence for a delay of m frames: RSS, the plain χ² (RSS₀ − RSS_m)/s²
+    with s² = RSS_m/(n − p − 1), and κ = Var_white/Var_colored of the sensitivity column."""
+    y = data[model.channel][train]
+    _, _, rss0 = _lstsq(model.matrix(data)[train], y)
+    x = model.matrix(data, delay_frames=m)[train]
+    n, p = x.shape
+    theta, _, rss = _lstsq(x, y)
+    g = _delay_sensitivity(model, data, theta, m)[train]
+    xa = np.column_stack([x, g])
+    _, ra, _ = _lstsq(xa, y)
+    sc = np.linalg.norm(xa, axis=0)
+    sc[sc == 0.0] = 1.0
+    white = ((ra @ ra) / max(n - p - 1, 1)
+             * np.linalg.pinv((xa / sc).T @ (xa / sc), rcond=1e-12)[-1, -1] / sc[-1]**2)
+    colored = hac_covariance(xa, ra)[-1, -1]
+    kappa = min(1.0, white / colored) if colored > 0 else 1.0
+    chi2 = (rss0 - rss) / (rss / max(n - p - 1, 1))
+    return {"rss0": rss0, "rss": rss, "chi2": float(chi2), "kappa": float(kappa),
+            "F": float(chi2 * kappa), "sigma": float(math.sqrt(max(colored, 0.0))),
+            "n": n, "p": p}
+
+
+def _screen_delay(models: dict, data, train, sigma2_max: dict) -> dict | None:
+    """The elevator delay, screened jointly: one τ for every channel with a δe term (it is a
+    property of the actuator), τ* minimising Σ_c RSS_c(τ)/s²_c (s²_c: each channel's own
+    residual variance), evidence F = Σ_c κ_c·χ²_c at τ*, one parameter in all."""
+    chans = [c for c, mod in models.items() if _has_de(mod)]
+    if not chans or any(models[c].delay_frames for c in chans):
+        return None
+    weights, rss0 = {}, {}
+    for c in chans:
+        mod = models[c]
+        x0 = mod.matrix(data)[train]
+        _, _, rss0[c] = _lstsq(x0, data[c][train])
+        weights[c] = max(len(x0) - x0.shape[1], 1) / rss0[c]
+    best = None
+    for m in DELAY_FRAMES:
+        total = 0.0
+        for c in chans:
+            _, _, rss = _lstsq(models[c].matrix(data, delay_frames=m)[train], data[c][train])
+            total += (rss0[c] - rss) * weights[c]
+        if best is None or total > best[1]:
+            best = (m, total)
+    m = best[0]
+    per = {c: _delay_evidence(models[c], data, train, m) for c in chans}
+    n = int(train.sum())
+    drop = sum((e["rss0"] - e["rss"]) / (n * sigma2_max[c]) for c, e in per.items()) - 1.0 / n
+    return {"name": "elevator_delay", "F": float(sum(e["F"] for e in per.values())),
+            "m": m, "tau": m * FRAME_S, "channels": per, "drop": float(drop)}
 
 
 def _screen(model: ChannelModel, data, train, sigma2_max, exclude=()) -> list[dict]:
@@ -244,29 +324,7 @@ def _screen(model: ChannelModel, data, train, sigma2_max, exclude=()) -> list[di
             out.append({"name": cand.name, "F": float(f), "rss": rss, "p": p + 1,
                         "apply": lambda m, c=cand.name: m.columns.append(c)})
         elif cand.kind == "delay":
-            if model.delay_frames or not any(t in DE_TERMS for t in model.declared):
-                continue
-            best = None
-            for m in DELAY_FRAMES:
-                _, r, rss = _lstsq(model.matrix(data, delay_frames=m)[train], y)
-                if best is None or rss < best[1]:
-                    best = (m, rss)
-            m, rss = best
-            x = model.matrix(data, delay_frames=m)[train]
-            theta, r, _ = _lstsq(x, y)
-            g = _delay_sensitivity(model, data, theta, m)[train]
-            xa = np.column_stack([x, g])
-            _, ra, _ = _lstsq(xa, y)
-            sc = np.linalg.norm(xa, axis=0)
-            sc[sc == 0.0] = 1.0
-            white = ((ra @ ra) / max(n - p - 1, 1)
-                     * np.linalg.pinv((xa / sc).T @ (xa / sc), rcond=1e-12)[-1, -1] / sc[-1]**2)
-            colored = hac_covariance(xa, ra)[-1, -1]
-            kappa = min(1.0, white / colored) if colored > 0 else 1.0
-            f = (rss0 - rss) / (rss / max(n - p - 1, 1)) * kappa
-            out.append({"name": cand.name, "F": float(f), "rss": rss, "p": p + 1,
-                        "apply": lambda mod, m=m: setattr(mod, "delay_frames", m),
-                        "tau": m * FRAME_S})
+            continue  # screened jointly over the channels: _screen_delay
         elif cand.kind == "oscillator":
             fr = _peak_frequency(data, model, r0, train)
             if fr is None:
@@ -325,39 +383,199 @@ class ChannelResult:
 def select(channel: str, declared: tuple[str, ...], data: dict, train: np.ndarray,
            threshold: float = F_THRESHOLD, max_terms: int = 6,
            exclude: tuple[str, ...] = DEFAULT_EXCLUDED) -> ChannelResult:
-    """Stepwise selection of one channel (module docstring)."""
-    y_all = data[channel]
-    y = y_all[train]
+    """Stepwise selection of one channel alone (module docstring)."""
+    return select_channels({channel: tuple(declared)}, data, train, threshold, max_terms,
+                           exclude)[channel]
+
+
+def select_channels(declared: dict[str, tuple[str, ...]], data: dict, train: np.ndarray,
+                    threshold: float = F_THRESHOLD, max_terms: int = 6,
+                    exclude: tuple[str, ...] = DEFAULT_EXCLUDED) -> dict[str, ChannelResult]:
+    """Stepwise selection of several channels together (module docstring).
+
+    Every channel's candidates and the joint elevator delay compete on one scale: the drop
+    of Σ_c PSE_c/σ²_max,c (each channel's PSE in units of its own declared-model residual
+    variance), so a per-channel term and the one shared τ are compared by their evidence.
+    """
     test = ~train
-    model = ChannelModel(channel, tuple(declared))
-    x0 = model.matrix(data)
-    theta0, r0, rss0 = _lstsq(x0[train], y)
-    n = len(y)
-    sigma2_max = rss0 / max(n - x0.shape[1], 1)
-    pse = rss0 / n + sigma2_max * x0.shape[1] / n
-    added: list[Added] = []
-    refused = None
-    for _ in range(max_terms):
-        screened = _screen(model, data, train, sigma2_max, exclude)
-        if not screened:
+    n = int(train.sum())
+    start, sigma2_max = {}, {}
+    for c, d in declared.items():
+        x0 = ChannelModel(c, tuple(d)).matrix(data)
+        theta0, _, rss0 = _lstsq(x0[train], data[c][train])
+        sigma2_max[c] = rss0 / max(n - x0.shape[1], 1)
+        start[c] = (x0, theta0, rss0)
+    exclude = tuple(exclude)
+
+    def key(action):
+        return ("*", "elevator_delay") if action["name"] == "elevator_delay" \
+            else (action["channel"], action["name"])
+
+    def forward(actions=(), banned=frozenset()):
+        """Replay ``actions``, then add effects while one is supported and lowers the PSE."""
+        models = {c: ChannelModel(c, tuple(d)) for c, d in declared.items()}
+        added: dict[str, list[Added]] = {c: [] for c in models}
+        pse = {}
+
+        def set_pse(c):
+            x = models[c].matrix(data)[train]
+            _, _, rss = _lstsq(x, data[c][train])
+            pse[c] = rss / n + sigma2_max[c] * models[c].n_params / n
+
+        def candidates(c):
+            if len(added[c]) >= max_terms:
+                return []
+            out = [cand for cand in _screen(models[c], data, train, sigma2_max[c], exclude)
+                   if (c, cand["name"]) not in banned]
+            for cand in out:
+                cand["channel"] = c
+                cand["drop"] = (pse[c] - cand["pse"]) / sigma2_max[c]
+            return out
+
+        def joint_delay():
+            if "elevator_delay" in exclude or ("*", "elevator_delay") in banned:
+                return None
+            d = _screen_delay(models, data, train, sigma2_max)
+            if d is not None and any(len(added[c]) >= max_terms for c in d["channels"]):
+                return None
+            return d
+
+        def refit_delay():
+            # τ is a nonlinear parameter: profiled again over the grid after every step
+            chans = [c for c, mod in models.items() if mod.delay_frames]
+            if not chans:
+                return
+            def cost(m):
+                return sum(_lstsq(models[c].matrix(data, delay_frames=m)[train],
+                                  data[c][train])[2] / sigma2_max[c] for c in chans)
+            m = min(DELAY_FRAMES, key=cost)
+            for c in chans:
+                models[c].delay_frames = m
+                set_pse(c)
+
+        def weakest():
+            """The added effect with the lowest current statistic, and that statistic."""
+            out = None
+            for action in done:
+                if action["name"] == "elevator_delay":
+                    m = next(mod.delay_frames for mod in models.values() if mod.delay_frames)
+                    f = 0.0
+                    for c in action["channels"]:
+                        mod = models[c]
+                        mod.delay_frames = 0
+                        f += _delay_evidence(mod, data, train, m)["F"]
+                        mod.delay_frames = m
+                elif action["name"] in models[action["channel"]].columns:
+                    mod = models[action["channel"]]
+                    x = mod.matrix(data)[train]
+                    theta, r, _ = _lstsq(x, data[mod.channel][train])
+                    j = len(mod.declared) + mod.columns.index(action["name"])
+                    var = hac_covariance(x, r)[j, j]
+                    f = theta[j] ** 2 / var if var > 0 else 0.0
+                else:
+                    continue
+                if out is None or f < out[1]:
+                    out = (action, float(f))
+            return out
+
+        def apply(best):
+            if best["name"] == "elevator_delay":
+                for c, e in best["channels"].items():
+                    models[c].delay_frames = best["m"]
+                    added[c].append(Added("elevator_delay", best["F"], threshold, extra={
+                        "channel_statistic": e["F"], "joint_channels": list(best["channels"])}))
+                    set_pse(c)
+                return list(best["channels"])
+            c = best["channel"]
+            best["apply"](models[c])
+            extra = {"frequency_hz": best["frequency_hz"]} if "frequency_hz" in best else {}
+            added[c].append(Added(best["name"], best["F"], threshold, extra=extra))
+            set_pse(c)
+            return [c]
+
+        for c in models:
+            set_pse(c)
+        for best in actions:
+            apply(best)
+        refit_delay()
+        done = list(actions)
+        screened = {c: candidates(c) for c in models}
+        delay = joint_delay()
+        while True:
+            pool = [cand for c in models for cand in screened[c]]
+            if delay is not None:
+                pool.append(delay)
+            passing = [cand for cand in pool if cand["F"] > threshold and cand["drop"] > 0]
+            if not passing:
+                break
+            best = max(passing, key=lambda cand: cand["drop"])
+            apply(best)
+            refit_delay()
+            done.append(best)
+            # backward step: an effect that entered earlier and no longer passes leaves
+            weak = weakest()
+            if weak is not None and weak[1] <= threshold and weak[0] is not best:
+                done.remove(weak[0])
+                return forward(tuple(done), banned | {key(weak[0])})
+            screened = {c: candidates(c) for c in models}
+            delay = joint_delay()
+        # the criterion of the whole model: Σ_c RSS_c/(n σ²_max,c) + (parameters)/n, the
+        # shared τ counted once
+        crit = 0.0
+        for c, mod in models.items():
+            x = mod.matrix(data)[train]
+            _, _, rss = _lstsq(x, data[c][train])
+            crit += rss / (n * sigma2_max[c]) + (mod.n_params - (1 if mod.delay_frames else 0)) / n
+        crit += (1.0 / n) if any(mod.delay_frames for mod in models.values()) else 0.0
+        return {"models": models, "added": added, "screened": screened, "delay": delay,
+                "actions": done, "criterion": crit}
+
+    # forward selection, then exchange: drop each added effect in turn, select again without
+    # it, and keep the result if the whole-model criterion is lower (collinear candidates,
+    # e.g. q̂ in C_L entered first in place of the shared delay, are decided by the criterion,
+    # not by which one happened to enter first)
+    state = forward()
+    for _ in range(2 * max_terms):
+        better = None
+        for i, action in enumerate(state["actions"]):
+            trial = forward(tuple(state["actions"][:i]), frozenset({key(action)}))
+            if trial["criterion"] < state["criterion"] - 1e-12 and (
+                    better is None or trial["criterion"] < better["criterion"]):
+                better = trial
+        if better is None:
             break
-        # among the candidates the data support (F above the threshold), the one that
-        # lowers the PSE most; if none passes, the largest F is reported as refused
-        passing = [c for c in screened if c["F"] > threshold]
-        best = (min(passing, key=lambda c: c["pse"]) if passing
-                else max(screened, key=lambda c: c["F"]))
-        if best["F"] <= threshold or best["pse"] >= pse:
-            refused = {"effect": best["name"], "statistic": best["F"], "threshold": threshold,
-                       "pse_drop": pse - best["pse"],
-                       "reason": ("F below threshold" if best["F"] <= threshold
-                                  else "PSE does not drop")}
-            break
-        best["apply"](model)
-        pse = best["pse"]
-        extra = {}
-        if "frequency_hz" in best:
-            extra["frequency_hz"] = best["frequency_hz"]
-        added.append(Added(best["name"], best["F"], threshold, extra=extra))
+        state = forward(tuple(better["actions"]))  # re-admit the dropped effect if supported
+        if state["criterion"] > better["criterion"]:
+            state = better
+    models, added = state["models"], state["added"]
+    screened, delay = state["screened"], state["delay"]
+    refused: dict[str, dict | None] = dict.fromkeys(models)
+    results = {}
+    for c, mod in models.items():
+        # the best candidate that did not enter, and why
+        pool = list(screened[c])
+        if delay is not None and c in delay["channels"]:
+            pool.append(delay)
+        if pool and len(added[c]) < max_terms:
+            r = max(pool, key=lambda cand: cand["F"])
+            refused[c] = {"effect": r["name"], "statistic": r["F"], "threshold": threshold,
+                          "pse_drop": r["drop"] * sigma2_max[c],
+                          "reason": ("F below threshold" if r["F"] <= threshold
+                                     else "PSE does not drop")}
+        results[c] = _result(mod, data, train, test, start[c], added[c], refused[c])
+    # the joint τ: its σ combines the channels' (σ⁻² = Σ_c σ_c⁻²), reported in each
+    delays = [a for c in results for a in results[c].added if a.effect == "elevator_delay"]
+    inv = sum(1.0 / a.sigma**2 for a in delays if a.sigma > 0)
+    for a in delays:
+        a.extra["channel_sigma"] = a.sigma
+        a.sigma = float(1.0 / math.sqrt(inv)) if inv > 0 else math.nan
+    return results
+
+
+def _result(model, data, train, test, start, added, refused) -> ChannelResult:
+    x0, theta0, rss0 = start
+    y_all = data[model.channel]
+    y = y_all[train]
     x1 = model.matrix(data)
     theta1, r1, rss1 = _lstsq(x1[train], y)
     _fill_coefficients(model, data, train, theta1, added)
@@ -372,7 +590,8 @@ def select(channel: str, declared: tuple[str, ...], data: dict, train: np.ndarra
         "r2_after": 1 - rss1 / tss if tss > 0 else math.nan,
         "whiteness_p_before": ljung_box_p(res0), "whiteness_p_after": ljung_box_p(res1),
     }
-    return ChannelResult(channel, model, added, refused, theta0, theta1, res0, res1, summary)
+    return ChannelResult(model.channel, model, added, refused, theta0, theta1, res0, res1,
+                         summary)
 
 
 def _fill_coefficients(model: ChannelModel, data, train, theta, added: list[Added]) -> None:

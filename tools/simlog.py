@@ -66,3 +66,66 @@ def fly_to_tlog(scenario_ref, out: str | Path, controller: str = "nominal-mpsp",
                 log.write(truth_codec.pack(wire.encode_truth(plant.truth())), stamp)
             plant.step(wire.decode_actuator_command(plant_codec.unpack(answer)[0]))
     return out
+
+
+# ------------------------------------------------------------------ analysis test flights
+
+#: The identification manoeuvre of the analysis test flights (issue 5): pull-up/push-over
+#: altitude doublets, ±200 ft steps every 1.5 s from t = 3 s (net steps +200, then ∓400),
+#: through a faster altitude reference model (ω = 0.5 rad/s, ζ = 0.9: ḧ_ref jumps by
+#: ω²·Δh = 100 ft/s² at a 400 ft step), no main altitude step, +20 ft/s speed step.
+#: Measured (seeds 1–20, nominal-mpsp, 0.2° multisine on top): α swings −1.2° … 3.5° (the
+#: +200 ft step flight: 1.54° … 1.67°), no actuator limit hit. Chosen over ±150 ft every 2 s
+#: (α −1.0° … 3.7°), which gave the same cubic-lift detection but 5 of 20 flights with a
+#: spurious term without any hidden effect (seeds 1–20), against 1 of 20 (7 of 60 on
+#: seeds 1–60; docs/effects.md).
+IDENTIFICATION_MANOEUVRE = """altitude_step_ft = 0.0
+speed_step_fps = 20.0
+step_time_s = 0.0
+altitude_steps = [[3.0, 200.0], [4.5, -400.0], [6.0, 400.0], [7.5, -400.0], [9.0, 400.0],
+                  [10.5, -400.0], [12.0, 400.0], [13.5, -400.0]]
+[commands.altitude_reference]
+omega_rad_s = 0.5
+zeta = 0.9
+"""
+#: The commands of the default analysis test flight: +200 ft, +20 ft/s (the +1000 ft step
+#: sends the elevator to its limit).
+SMALL_STEP = """altitude_step_ft = 200.0
+speed_step_fps = 20.0
+step_time_s = 0.0
+"""
+
+_ANALYSIS_FLIGHT = """name = "{name}"
+seed = {seed}
+duration_s = {duration_s}
+[initial]
+altitude_ft = 85000.0
+speed_fps = 7702.08
+trimmed = true
+[commands]
+{commands}
+[sensors]
+noise = true
+{sensors}
+[hidden_effects]
+{effects}
+"""
+
+
+def analysis_flight_toml(seed: int, manoeuvre: bool = False, effects: dict | None = None,
+                         imu: dict | None = None, name: str = "analysis_flight",
+                         duration_s: float = 15.0) -> str:
+    """The scenario text of an analysis test flight: 15 s from the paper's trim, the small
+    step (:data:`SMALL_STEP`) or the identification manoeuvre
+    (:data:`IDENTIFICATION_MANOEUVRE`), sensor noise on, ``effects`` as ``[hidden_effects]``
+    and ``imu`` as ``[sensors.imu]`` overrides (file units, hil/scenario.py)."""
+    def toml(v):
+        return "[" + ", ".join(repr(float(x)) for x in v) + "]" if isinstance(
+            v, list | tuple) else repr(float(v))
+
+    sensors = ("[sensors.imu]\n" + "\n".join(f"{k} = {toml(v)}" for k, v in imu.items())
+               if imu else "")
+    return _ANALYSIS_FLIGHT.format(
+        name=name, seed=int(seed), duration_s=float(duration_s),
+        commands=IDENTIFICATION_MANOEUVRE if manoeuvre else SMALL_STEP, sensors=sensors,
+        effects="\n".join(f"{k} = {float(v)!r}" for k, v in (effects or {}).items()))
