@@ -108,16 +108,34 @@ def test_no_hidden_effect_nothing_added(tmp_path_factory, seed):
     assert report["sensors"] == {}
 
 
-@pytest.mark.xfail(strict=True, reason="measured: CM_eta1 = 5 shows as its quasi-static "
-                   "part (qhat -584, mach 0.65 in CM, held-out C_M RMS 6.76e-3 -> 3.79e-3). "
-                   "Its aerodynamic stiffness moves mode 1 from 3.34 Hz to about 5.1 Hz and "
-                   "leaves no residual peak there (largest C_M residual peaks 0.2-1.2 Hz; "
-                   "truth eta1 RMS 1.2e-4 in 4.5-8 Hz vs 7.0e-3 below 1 Hz): oscillator "
-                   "F < 20; eta1 rebuilt from measured Qdot through the published mode gives "
-                   "0.75 +- 0.22 (F 11.6), truth eta1 5.57 (F 6171)")
-def test_elastic_moment_found_as_oscillator(tmp_path_factory):
-    report, *_ = analyze.analyze(_flight(tmp_path_factory, "eta", CM_eta1=5.0))
-    assert "oscillator" in _added(report, "CM")
+def test_elastic_moment_found_as_modal_coordinate(tmp_path_factory):
+    """C_M += C_M,η1·η1 with C_M,η1 = 0.5 (ten times hidden_effects.toml's 0.05, sized to be
+    identifiable like C_M,q = −1000): η̂1 rebuilt through the published mode from α and Q̇
+    (tools.effects.modal_coordinate) enters C_M alone. Measured (seeds 1–4): 0.65 ± 0.07,
+    0.66 ± 0.13, 0.52 ± 0.07, 0.54 ± 0.11 (F 86, 27, 56, 26)."""
+    report, *_ = analyze.analyze(_flight(tmp_path_factory, "eta", CM_eta1=0.5))
+    assert _added(report, "CM") == ["eta1"]
+    a = report["channels"]["CM"]["added"][0]
+    # truth 0.5; tolerance 40 % and 3σ (the measured spread over seeds 1–4 is +4 … +32 %)
+    assert a["coefficient"] == pytest.approx(0.5, rel=0.4)
+    assert abs(a["coefficient"] - 0.5) < 3 * a["sigma"]
+    cm = report["channels"]["CM"]
+    assert cm["heldout_rms_after"] < cm["heldout_rms_before"]
+    assert _added(report, "CL") == [] and _added(report, "CD") == []
+    # the flight computer has no η1 to feed the twin: said, and left out
+    assert any("eta1" in n and "left out" in n for n in report["model_notes"])
+
+
+@pytest.mark.xfail(strict=True, reason="measured: CM_eta1 = 5 (aerodynamic stiffness 577 s^-2 "
+                   "> structural 441 s^-2, mode 1 moves from 3.34 to ~5.1 Hz; -1.13 Qdot of "
+                   "quasi-static elastic moment against 0.15 Qdot of inertia) is found as "
+                   "qhat -583 + mach 0.64 in CM (RSS 4.33e-3); eta1 enters first (F 786, "
+                   "4.50 alone, RSS 4.67e-3) and leaves: the 1.5 Hz low-pass of its input "
+                   "drops the 1-4 Hz content of eta1 (8 % of it, x5 in C_M); the truth eta1 "
+                   "gives RSS 4.0e-3")
+def test_large_elastic_moment_found_as_modal_coordinate(tmp_path_factory):
+    report, *_ = analyze.analyze(_flight(tmp_path_factory, "eta5", CM_eta1=5.0))
+    assert _added(report, "CM") == ["eta1"]
 
 
 def test_two_effects_both_found(tmp_path_factory):
@@ -170,3 +188,24 @@ def test_colored_residual_variance_survives_a_nearly_collinear_design():
     reference = 0.01**2 / float(r3 @ r3)
     var = hac_covariance(x, e, lags=0)[2, 2]
     assert 0.8 * reference < var < 1.25 * reference
+
+
+def test_modal_coordinate_matches_the_mode_in_closed_form():
+    """Constant α, Q̇ = 0: η1 = N1(α)/ω1² (the quasi-static limit); a Q̇ sine well below the
+    mode: η1 ≈ −ψ1 Q̇/ω1² (gain error (ω/ω1)² ≈ 0.2 % at 1 rad/s)."""
+    import numpy as np
+
+    from hil.parameters import nominal
+    from tools.effects import modal_coordinate
+
+    v = nominal()
+    fl = v.flex
+    t = np.arange(0.0, 20.0, 0.004)
+    alpha = np.full(t.shape, 0.03)
+    eta = modal_coordinate(t, alpha, np.zeros_like(t), v)
+    assert eta == pytest.approx((fl.N1_alpha * 0.03 + fl.N1_0) / fl.omega1**2, rel=1e-9)
+    qdot = 0.01 * np.sin(1.0 * t)
+    eta = modal_coordinate(t, np.zeros_like(t), qdot, v, lowpass_hz=0.0)
+    quasi = (fl.N1_0 - fl.psi1 * qdot) / fl.omega1**2
+    late = t > 10.0  # the start transient has decayed (ζω = 0.42 s⁻¹)
+    assert np.max(np.abs(eta[late] - quasi[late])) < 0.01 * np.max(np.abs(quasi - quasi.mean()))

@@ -143,12 +143,12 @@ def prepare(frames, vehicle=None, skip_s: float = SKIP_S, biases=None) -> dict:
         if not all(math.isfinite(v) for v in (cl, cd, cm)):
             continue
         rows.append((e.t_us * 1e-6, e.alpha, e.elevator, e.q, e.V, e.h, float(loads.qbar),
-                     cl, cd, cm, saturated == frame.t_us, frame.nav is not None))
+                     cl, cd, cm, saturated == frame.t_us, frame.nav is not None, e.qdot))
     if len(rows) < TWIN_AVERAGE_FRAMES * MIN_SAMPLES:
         raise AnalysisInputError(f"only {len(rows)} trusted frames in the log: at least "
                                  f"{TWIN_AVERAGE_FRAMES * MIN_SAMPLES} are needed")
     a = np.array(rows)
-    t, alpha, de, q, v, h, qbar, cl, cd, cm, sat, nav = a.T
+    t, alpha, de, q, v, h, qbar, cl, cd, cm, sat, nav, qdot = a.T
     k = TWIN_ALIGN_FRAMES
     max_delay = max(effects.DELAY_FRAMES)
     start = k + max_delay + 1  # so that every delayed δe exists
@@ -161,6 +161,9 @@ def prepare(frames, vehicle=None, skip_s: float = SKIP_S, biases=None) -> dict:
         return x[start - k - lag: len(x) - k - lag]
 
     de_rate = np.gradient(de, t)
+    # modal coordinate η1 through the published mode, driven as C_M is: α lined up with Q̇
+    eta1 = effects.modal_coordinate(t[k:], alpha[:len(alpha) - k], qdot[k:], vehicle)
+    eta1 = np.concatenate([np.full(k, eta1[0]), eta1])
     n_frames = len(t) - start
     nb = n_frames // TWIN_AVERAGE_FRAMES
     n_use = nb * TWIN_AVERAGE_FRAMES
@@ -175,6 +178,7 @@ def prepare(frames, vehicle=None, skip_s: float = SKIP_S, biases=None) -> dict:
         "qhat": avg(aligned(q * chord / (2 * v))),
         "mach": avg(aligned(v / atmosphere.speed_of_sound(h, vehicle.atmosphere))),
         "qbar": avg(aligned(qbar)),
+        "eta1_hat": avg(eta1[start:]),
         "elevator_delayed": {m: avg(aligned(de, m)) for m in (0, *effects.DELAY_FRAMES)},
         "elevator_rate_delayed": {m: avg(aligned(de_rate, m))
                                   for m in (0, *effects.DELAY_FRAMES)},

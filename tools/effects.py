@@ -57,6 +57,12 @@ FRAME_S = 0.004
 #: Band searched for a structural-mode peak in the residual spectrum, Hz (above the
 #: short-period and excitation band, below the 50 Hz Nyquist's 25 Hz).
 OSCILLATOR_BAND_HZ = (1.5, 20.0)
+#: Zero-phase low-pass (Hz, 4th-order Butterworth, forward and back) of the input of the
+#: rebuilt modal coordinate (:func:`modal_coordinate`): the lightly damped mode amplifies the
+#: noise of the estimated Q̇ near its frequency (measured unfiltered: C_M,η1 = 5 recovered as
+#: 2.7 ± 0.7, F 17); below 1 Hz the elastic moment is quasi-static and carries most of its
+#: signal (issue 5, docs/effects.md "Elastic-mode moment").
+MODAL_LOWPASS_HZ = 1.5
 #: Welch segment length, samples.
 WELCH_NPERSEG = 256
 #: Ljung–Box lags.
@@ -116,6 +122,8 @@ CANDIDATES: tuple[Candidate, ...] = (
               column=lambda d, s: d["mach"]),
     Candidate("qbar", "term", "dynamic pressure q̄ / 1000 psf", "per 1000 psf",
               column=lambda d, s: d["qbar"] / 1000.0),
+    Candidate("eta1", "term", "η̂1: first bending mode rebuilt from α, Q̇ (modal_coordinate)",
+              "1/[η]", channels=("CM",), column=lambda d, s: d["eta1_hat"]),
     Candidate("elevator_delay", "delay", "δe-terms at δe(t − τ)", "s", twin_term="de_rate"),
     Candidate("oscillator", "oscillator", "a·sin(2πft) + b·cos(2πft) at a residual peak",
               "amplitude (coefficient units)"),
@@ -132,6 +140,39 @@ CANDIDATES: tuple[Candidate, ...] = (
 )
 BY_NAME = {c.name: c for c in CANDIDATES}
 DE_TERMS = ("de", "de2", "de3", "alpha_de")
+
+
+def modal_coordinate(t, alpha, qdot, vehicle, lowpass_hz: float = MODAL_LOWPASS_HZ):
+    """η1 rebuilt from measured data through the published first bending mode.
+
+    Eliminating the aerodynamic moment between the ψ-coupled equations (hil.dynamics) gives,
+    exactly for any moment (so for any hidden term in it, and with the coupling to mode 2
+    left in ψ1ψ2/Iyy·η̈2, neglected here: 1.6 % of the pitch coupling, assumed values):
+
+        (1 − ψ1²/Iyy) η̈1 + 2ζ1ω1 η̇1 + ω1² η1 = N1(α) − ψ1 Q̇
+
+    driven here by the estimated α and Q̇ (``t`` s, ``alpha`` rad, ``qdot`` rad/s², one per
+    frame), low-passed at ``lowpass_hz`` (zero phase), and integrated from rest at the
+    quasi-static value on a uniform grid of the median frame spacing. Returns η1 per frame
+    ([η] of hil.parameters.FlexibleModes, whose values are ASSUMED)."""
+    t = np.asarray(t, float)
+    fl, iyy = vehicle.flex, vehicle.mass.pitch_inertia
+    u = (fl.N1_alpha2 * np.asarray(alpha) ** 2 + fl.N1_alpha * np.asarray(alpha) + fl.N1_0
+         - fl.psi1 * np.asarray(qdot))
+    dt = float(np.median(np.diff(t)))
+    grid = t[0] + dt * np.arange(int(round((t[-1] - t[0]) / dt)) + 1)
+    ug = np.interp(grid, t, u)
+    if lowpass_hz:
+        b, a = signal.butter(4, lowpass_hz, fs=1.0 / dt)
+        ug = signal.filtfilt(b, a, ug)
+    m = 1.0 - fl.psi1**2 / iyy
+    num, den, _ = signal.cont2discrete(([1.0], [m, 2 * fl.zeta1 * fl.omega1, fl.omega1**2]),
+                                       dt, method="bilinear")
+    num = np.ravel(num)
+    eta0 = ug[0] / fl.omega1**2
+    zi = signal.lfiltic(num, den, [eta0, eta0], [ug[0], ug[0]])
+    eta, _ = signal.lfilter(num, den, ug, zi=zi)
+    return np.interp(t, grid, eta)
 
 
 # ------------------------------------------------------------------------------ statistics

@@ -1,6 +1,6 @@
 """False-positive rate of ``hfv analyze`` on flights with no hidden effect (issue 5).
 
-    python tools/false_positives.py --seeds 1-20 [--manoeuvre] [--jobs 2] [--json]
+    python tools/false_positives.py --seeds 1-20 [--manoeuvre] [--jobs 2] [--json] [--logs DIR]
 
 Flies every seed with :func:`tools.simlog.fly_to_tlog` (Plant + FlightComputer in one process,
 nominal-mpsp, 0.2° elevator multisine; the scenario of
@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import sys
 import tempfile
 from concurrent.futures import ProcessPoolExecutor
@@ -85,16 +86,29 @@ def upper_bound(k: int, n: int, confidence: float = 0.95) -> float:
     return float(stats.beta.ppf(confidence, k + 1, n - k))
 
 
-def fly_and_analyze(seed: int, manoeuvre: bool = False, workdir: str | None = None) -> dict:
-    """One seed: fly, analyse, return what was added per channel and under sensors."""
+def fly_and_analyze(seed: int, manoeuvre: bool = False, logs: str | None = None) -> dict:
+    """One seed: fly, analyse, return what was added per channel and under sensors.
+
+    ``logs``: a directory where the flight's tlog is kept (``fp{seed}.tlog``, or
+    ``fp{seed}_manoeuvre.tlog``) and, if it is already there, read instead of flying again."""
     from tools import analyze
     from tools.simlog import analysis_flight_toml, fly_to_tlog
 
-    with tempfile.TemporaryDirectory(dir=workdir) as d:
-        scenario = Path(d) / f"fp{seed}.toml"
-        scenario.write_text(analysis_flight_toml(seed, manoeuvre=manoeuvre,
-                                                 name=f"false_positive_{seed}"))
-        report, _, data, _ = analyze.analyze(fly_to_tlog(scenario, Path(d) / f"fp{seed}.tlog"))
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(logs) if logs is not None else Path(tmp)
+        stem = f"fp{seed}_manoeuvre" if manoeuvre else f"fp{seed}"
+        log = d / f"{stem}.tlog"
+        if logs is None or not log.exists():
+            scenario = Path(tmp) / f"{stem}.toml"
+            scenario.write_text(analysis_flight_toml(seed, manoeuvre=manoeuvre,
+                                                     name=f"false_positive_{seed}"))
+            partial = Path(tmp) / f"{stem}.tlog"
+            fly_to_tlog(scenario, partial)
+            if logs is not None:  # only a finished flight lands in the directory
+                shutil.move(str(partial), str(log))
+                partial = log
+            log = partial
+        report, _, data, _ = analyze.analyze(log)
     alpha = [math.degrees(float(data["alpha"].min())), math.degrees(float(data["alpha"].max()))]
     row = {"seed": seed, "channels": {}, "sensors": report["sensors"], "alpha_deg": alpha,
            "departed": not VALID_ALPHA_DEG[0] <= alpha[0] <= alpha[1] <= VALID_ALPHA_DEG[1],
@@ -183,6 +197,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fly the identification doublets instead of the small step")
     p.add_argument("--jobs", type=int, default=1, help="flights in parallel (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--logs", metavar="DIR",
+                   help="keep the flights' tlogs in DIR and reuse those already there "
+                        "(re-analysis without flying again)")
     return p
 
 
@@ -192,14 +209,17 @@ def main(argv: list[str] | None = None) -> int:
         seeds = parse_seeds(args.seeds)
         if args.jobs < 1:
             raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
+        if args.logs is not None:
+            Path(args.logs).mkdir(parents=True, exist_ok=True)
     except ValueError as exc:
         print(f"false_positives.py: {exc}", file=sys.stderr)
         return 2
     if args.jobs == 1:
-        rows = [fly_and_analyze(s, args.manoeuvre) for s in seeds]
+        rows = [fly_and_analyze(s, args.manoeuvre, args.logs) for s in seeds]
     else:
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-            rows = list(pool.map(fly_and_analyze, seeds, [args.manoeuvre] * len(seeds)))
+            rows = list(pool.map(fly_and_analyze, seeds, [args.manoeuvre] * len(seeds),
+                                 [args.logs] * len(seeds)))
     summary = summarise(rows)
     if args.json:
         print(json.dumps({"manoeuvre": args.manoeuvre, "seeds": seeds, "flights": rows,
