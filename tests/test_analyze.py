@@ -128,10 +128,10 @@ def test_elastic_moment_found_as_modal_coordinate(tmp_path_factory):
 
 @pytest.mark.xfail(strict=True, reason="measured: CM_eta1 = 5 (aerodynamic stiffness 577 s^-2 "
                    "> structural 441 s^-2, mode 1 moves from 3.34 to ~5.1 Hz; -1.13 Qdot of "
-                   "quasi-static elastic moment against 0.15 Qdot of inertia) is found as "
+                   "quasi-static elastic moment against 0.87 Qdot of inertia) is found as "
                    "qhat -583 + mach 0.64 in CM (RSS 4.33e-3); eta1 enters first (F 786, "
                    "4.50 alone, RSS 4.67e-3) and leaves: the 1.5 Hz low-pass of its input "
-                   "drops the 1-4 Hz content of eta1 (8 % of it, x5 in C_M); the truth eta1 "
+                   "drops the 1-4 Hz content of eta1 (7 % of it, x5 in C_M); the truth eta1 "
                    "gives RSS 4.0e-3")
 def test_large_elastic_moment_found_as_modal_coordinate(tmp_path_factory):
     report, *_ = analyze.analyze(_flight(tmp_path_factory, "eta5", CM_eta1=5.0))

@@ -59,9 +59,11 @@ FRAME_S = 0.004
 OSCILLATOR_BAND_HZ = (1.5, 20.0)
 #: Zero-phase low-pass (Hz, 4th-order Butterworth, forward and back) of the input of the
 #: rebuilt modal coordinate (:func:`modal_coordinate`): the lightly damped mode amplifies the
-#: noise of the estimated Q̇ near its frequency (measured unfiltered: C_M,η1 = 5 recovered as
-#: 2.7 ± 0.7, F 17); below 1 Hz the elastic moment is quasi-static and carries most of its
-#: signal (issue 5, docs/effects.md "Elastic-mode moment").
+#: noise of the estimated Q̇ near its frequency (measured, C_M,η1 = 5: 2.16 ± 0.39 unfiltered,
+#: 4.59 ± 0.16 at 1 Hz, 4.50 ± 0.16 at 1.5 Hz); 1.5 Hz was kept for C_M,η1 = 0.5, where the
+#: held-out C_M error fell on seeds 1–4 (at 1 Hz it rose on seed 4). Below it the elastic
+#: moment is quasi-static and carries most of its signal (docs/effects.md "Elastic-mode
+#: moment").
 MODAL_LOWPASS_HZ = 1.5
 #: Welch segment length, samples.
 WELCH_NPERSEG = 256

@@ -94,20 +94,18 @@ def fly_and_analyze(seed: int, manoeuvre: bool = False, logs: str | None = None)
     from tools import analyze
     from tools.simlog import analysis_flight_toml, fly_to_tlog
 
+    stem = f"fp{seed}_manoeuvre" if manoeuvre else f"fp{seed}"
     with tempfile.TemporaryDirectory() as tmp:
-        d = Path(logs) if logs is not None else Path(tmp)
-        stem = f"fp{seed}_manoeuvre" if manoeuvre else f"fp{seed}"
-        log = d / f"{stem}.tlog"
-        if logs is None or not log.exists():
+        log = Path(logs) / f"{stem}.tlog" if logs is not None else None
+        if log is None or not log.exists():
             scenario = Path(tmp) / f"{stem}.toml"
             scenario.write_text(analysis_flight_toml(seed, manoeuvre=manoeuvre,
                                                      name=f"false_positive_{seed}"))
-            partial = Path(tmp) / f"{stem}.tlog"
-            fly_to_tlog(scenario, partial)
-            if logs is not None:  # only a finished flight lands in the directory
-                shutil.move(str(partial), str(log))
-                partial = log
-            log = partial
+            flown = fly_to_tlog(scenario, Path(tmp) / f"{stem}.tlog")
+            if log is None:
+                log = flown
+            else:  # only a finished flight lands in the directory
+                shutil.move(str(flown), str(log))
         report, _, data, _ = analyze.analyze(log)
     alpha = [math.degrees(float(data["alpha"].min())), math.degrees(float(data["alpha"].max()))]
     row = {"seed": seed, "channels": {}, "sensors": report["sensors"], "alpha_deg": alpha,
