@@ -5,8 +5,8 @@ the measured packets written as the ground station logs them; see its docstring)
 paper's start with a small climb (+200 ft, +20 ft/s: the +1000 ft step sends the elevator to
 its limit and, with a 30 ms delay or C_L^α³ = 400, makes nominal-mpsp depart) and a 0.2° per
 component elevator multisine. One hidden effect per flight, sized to be identifiable
-(measured: CM_q = −1000 gives ΔC_M ≈ 1e-3 RMS against a C_M residual of 3.5e-3 RMS, F ≈ 575;
-the 30 ms delay gives F ≈ 77 in C_L).
+(measured: CM_q = −1000 gives ΔC_M ≈ 1e-3 RMS against a C_M residual of 3.5e-3 RMS, F 474;
+the 30 ms delay gives F 834, summed over C_L, C_D and C_M).
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ def test_pitch_damping_found_in_cm_with_its_coefficient(cmq_log, tmp_path, capsy
     # truth −1000; measured −1011 ± 42: tolerance 10 % and 3σ
     assert a["coefficient"] == pytest.approx(-1000.0, rel=0.10)
     assert abs(a["coefficient"] + 1000.0) < 3 * a["sigma"] + 50
-    assert a["statistic"] > a["threshold"] == 20.0
+    assert a["statistic"] > a["threshold"] == 25.0  # measured F 474
     assert cm["heldout_rms_after"] < cm["heldout_rms_before"]
     assert _added(report, "CL") == [] and _added(report, "CD") == []
     # the augmented model flies: the twin accepts it
@@ -112,7 +112,8 @@ def test_elastic_moment_found_as_modal_coordinate(tmp_path_factory):
     """C_M += C_M,η1·η1 with C_M,η1 = 0.5 (ten times hidden_effects.toml's 0.05, sized to be
     identifiable like C_M,q = −1000): η̂1 rebuilt through the published mode from α and Q̇
     (tools.effects.modal_coordinate) enters C_M alone. Measured (seeds 1–4): 0.65 ± 0.07,
-    0.66 ± 0.13, 0.52 ± 0.07, 0.54 ± 0.11 (F 86, 27, 56, 26)."""
+    0.66 ± 0.13, 0.52 ± 0.07, 0.54 ± 0.11 (F 28, 40, 32, 37 against the threshold
+    of 25: the weakest effect in these tests)."""
     report, *_ = analyze.analyze(_flight(tmp_path_factory, "eta", CM_eta1=0.5))
     assert _added(report, "CM") == ["eta1"]
     a = report["channels"]["CM"]["added"][0]
@@ -129,7 +130,7 @@ def test_elastic_moment_found_as_modal_coordinate(tmp_path_factory):
 @pytest.mark.xfail(strict=True, reason="measured: CM_eta1 = 5 (aerodynamic stiffness 577 s^-2 "
                    "> structural 441 s^-2, mode 1 moves from 3.34 to ~5.1 Hz; -1.13 Qdot of "
                    "quasi-static elastic moment against 0.87 Qdot of inertia) is found as "
-                   "qhat -583 + mach 0.64 in CM (RSS 4.33e-3); eta1 enters first (F 786, "
+                   "qhat -583 + mach 0.64 in CM (RSS 4.33e-3); eta1 enters first (F 584, "
                    "4.50 alone, RSS 4.67e-3) and leaves: the 1.5 Hz low-pass of its input "
                    "drops the 1-4 Hz content of eta1 (7 % of it, x5 in C_M); the truth eta1 "
                    "gives RSS 4.0e-3")

@@ -138,12 +138,10 @@ def test_commands_validate_altitude_steps_when_built_directly():
 @pytest.mark.parametrize("seed", [
     1,
     pytest.param(2, marks=pytest.mark.xfail(
-        strict=True, reason="measured (seed 2): alpha2 2.41 ± 0.15 (F 92) and qbar 0.128 "
-        "(F 50) enter C_L instead of alpha3 (α², α·δe and α³ are nearly collinear in closed "
+        strict=True, reason="measured (seed 2): alpha2 2.41 ± 0.15 (F 113) and qbar 0.128 "
+        "(F 26) enter C_L instead of alpha3 (α², α·δe and α³ are nearly collinear in closed "
         "loop); alpha3 is found in C_L on 18 of 20 seeds (docs/effects.md)")),
-    pytest.param(3, marks=pytest.mark.xfail(
-        strict=True, reason="measured (seed 3): alpha3 50.8 ± 3.1 (+27 %) together with a "
-        "spurious qhat −11.8 (F 24.6) in C_L; held-out C_L RMS rises 2.06e-3 -> 2.16e-3")),
+    3,
 ])
 def test_cubic_lift_found_on_the_identification_manoeuvre(tmp_path_factory, seed):
     report = _fly(tmp_path_factory, f"a3m{seed}", seed, manoeuvre=True,
@@ -151,10 +149,11 @@ def test_cubic_lift_found_on_the_identification_manoeuvre(tmp_path_factory, seed
     cl = report["channels"]["CL"]
     assert _added(report, "CL") == ["alpha3"]
     a = cl["added"][0]
-    # truth 40 /rad³; measured 42.6 ± 4.1 (seed 1); over seeds 1–20 the 18 alpha3 estimates
-    # were 41.2 ± 4.9 (mean ± SD), 32.5 … 50.8, 16 of 18 within the tolerance of 20 %
+    # truth 40 /rad³; measured 42.6 ± 4.1 (seed 1), 42.2 ± 4.1 (seed 3); over seeds 1–20
+    # the 18 alpha3 estimates were 41.2 ± 3.7 (mean ± SD), 33.1 … 48.2, 17 of 18 within the
+    # tolerance of 20 %
     assert a["coefficient"] == pytest.approx(CL_ALPHA3, rel=0.20)
-    assert a["statistic"] > a["threshold"] == 20.0  # measured F 109
+    assert a["statistic"] > a["threshold"] == 25.0  # measured F 226 (seed 1), 226 (3)
     # held-out C_L RMS: measured 2.28e-3 → 1.35e-3
     assert cl["heldout_rms_after"] < 0.8 * cl["heldout_rms_before"]
     # nothing elsewhere (measured best refused F: CD oscillator 4.4, CM alpha_de 5.5)
@@ -163,20 +162,17 @@ def test_cubic_lift_found_on_the_identification_manoeuvre(tmp_path_factory, seed
     assert "alpha3" in report["augmented_model"]["CL"]
 
 
-@pytest.mark.parametrize("seed", [
-    1, 2, 3,
-    pytest.param(19, marks=pytest.mark.xfail(
-        strict=True, reason="measured: on 1 of 20 manoeuvre flights without a hidden effect "
-        "something is added (tools/false_positives.py --manoeuvre): seed 19, alpha_de 0.32 "
-        "in C_M, F 26 (docs/effects.md, 'False positives')"))])
+@pytest.mark.parametrize("seed", [1, 2, 3, 19])
 def test_identification_manoeuvre_without_effect_adds_nothing(tmp_path_factory, seed):
     report = _fly(tmp_path_factory, f"m{seed}", seed, manoeuvre=True)
     for c in ("CL", "CD", "CM"):
         assert _added(report, c) == [], (c, report["channels"][c]["added"])
-        # the best refused candidate stays below the threshold (measured F, seeds 1/2/3:
-        # CL oscillator 5.4 / oscillator 17.8 / qhat 9.3; CD oscillator 4.4 / 4.4 / 13.2;
-        # CM alpha_de 5.6 / oscillator 9.3 / qhat 11.8)
-        assert report["channels"][c]["refused"]["statistic"] < 20.0
+        # the best refused candidate stays below the threshold (measured F, seeds 1/2/3/19:
+        # CL de3 5.5 / oscillator 8.8 / qhat 13.3 / oscillator 3.3; CD oscillator 4.8 /
+        # 6.4 / 10.7 / 4.9; CM oscillator 2.4 / oscillator 10.1 / oscillator 6.3 /
+        # alpha_de 6.6). Seed 19 got alpha_de in C_M at F 26 with the colored-residual
+        # F that the prewhitened F replaced (6.6 now).
+        assert report["channels"][c]["refused"]["statistic"] < 25.0
     assert report["sensors"] == {}
 
 
@@ -198,12 +194,12 @@ def test_accelerometer_and_gyro_bias_reported_under_sensors(biased_report):
     assert acc["effect"] == "accel_bias_z" and acc["unit"] == "m/s²"
     # truth 0.3048 m/s² (+ a turn-on draw of σ 1e-3 m/s²); measured 0.3066 ± 0.0293, F 109
     assert acc["coefficient"] == pytest.approx(0.3048, abs=0.015)
-    assert acc["statistic"] > acc["threshold"] == 20.0
+    assert acc["statistic"] > acc["threshold"] == 25.0
     [gyro] = s["gyro"]["added"]
     assert gyro["effect"] == "gyro_bias_y" and gyro["unit"] == "rad/s"
     # truth 0.02 °/s = 3.491e-4 rad/s; measured 3.431e-4 ± 0.279e-4, F 151
     assert gyro["coefficient"] == pytest.approx(math.radians(0.02), abs=3e-5)
-    assert gyro["statistic"] > 20.0
+    assert gyro["statistic"] > 25.0
     # the x accelerometer has no configured bias: measured −0.0039 m/s², F 0.02
     x = next(e for e in biased_report["sensor_bias_tests"] if e["effect"] == "accel_bias_x")
     assert abs(x["coefficient"]) < 0.01 and x["statistic"] < 1.0
@@ -226,12 +222,7 @@ def test_bias_is_removed_before_the_aerodynamics_and_adds_nothing_there(biased_r
 # ------------------------------------------------------------------ false positives
 
 
-@pytest.mark.parametrize("seed", [
-    4, 5, 6, 7, 8, 9,
-    pytest.param(31, marks=pytest.mark.xfail(
-        strict=True, reason="measured: CM oscillator F 22 (the CD de3 F 8298 of the old "
-        "pinv-based hac_covariance is gone with the QR form, F 1.33). 6 of 59 small-step "
-        "flights (seeds 1-60) get a term (docs/effects.md, 'False positives')"))])
+@pytest.mark.parametrize("seed", [4, 5, 6, 7, 8, 9, 29, 31])
 def test_no_hidden_effect_nothing_added_further_seeds(tmp_path_factory, seed):
     report = _fly(tmp_path_factory, f"none{seed}", seed)
     for c in ("CL", "CD", "CM"):
@@ -266,3 +257,20 @@ def test_false_positive_statistics():
                                     "upper95": upper_bound(1, 6)}
     with pytest.raises(ValueError, match="departed"):
         summarise([departed])
+    # the threshold's calibration: the largest first-screening F over the valid flights
+    cal = [{**rows[0], "seed": k, "largest_first_screening": {"statistic": float(v)}}
+           for k, v in enumerate([5, 10, 15, 22, 27, 31], start=10)]
+    q = summarise([*cal, {**departed, "largest_first_screening": {"statistic": 99.0}}])
+    f = q["largest_first_screening_F"]
+    assert f["flights"] == 6 and f["max"] == 31.0 and f["median"] == 18.5
+    assert f["above"] == {"20": 3, "25": 2, "30": 1}
+    assert "largest_first_screening_F" not in s  # rows without it
+
+
+def test_false_positives_refuses_a_log_directory_that_is_a_file(tmp_path, capsys):
+    from tools.false_positives import main
+
+    f = tmp_path / "not_a_dir"
+    f.write_text("x")
+    assert main(["--seeds", "1", "--logs", str(f)]) == 2
+    assert "not a directory" in capsys.readouterr().err

@@ -7,16 +7,22 @@ table in code.
 Selection, per channel (C_L, C_D, C_M), on the training samples only:
 
 1. fit the current model (the declared terms, then each added effect) by least squares;
-2. for every candidate not yet in the model, the statistic of adding it: a partial F computed
-   as a Wald statistic F = θ_c² / Var(θ_c), with Var from the *colored-residual* covariance
-   (X'X)⁻¹ X'ΩX (X'X)⁻¹ (Newey–West, Bartlett weights over ``HAC_LAGS`` samples; Morelli's
-   correction in SIDPAC): the residuals of a closed-loop flight are not white, and the plain
-   partial F, which assumes they are, would add spurious terms. For two-column candidates
-   (an oscillator) F is the Wald χ² over 2. The elevator delay is one property of the
-   actuator, screened jointly over every channel with a δe term: one τ on the grid,
-   minimising Σ_c RSS_c(τ)/s²_c (each channel's own residual variance), F = Σ_c κ_c·χ²_c,
-   χ²_c = (RSS₀ − RSS_τ*)/s² per channel, κ_c = Var_white/Var_colored of its Gauss–Newton
-   sensitivity column ∂ŷ/∂τ; it is reported in each of those channels with the same τ;
+2. for every candidate not yet in the model, the statistic of adding it: the partial F of
+   the model with it against the model without it, computed after prewhitening both by an
+   autoregressive model of the residual (feasible generalised least squares,
+   :func:`prewhitened_f`; the AR order by BIC, at most ``AR_MAX_ORDER``, fitted within the
+   training runs under the alternative). The residuals of a closed-loop flight are colored
+   (C_M's is blue from the differentiated Q̇, C_D's red); the plain partial F, which
+   assumes they are white, rejected 46 % at its 5 % level on synthetic AR noise of that
+   kind (tests/test_prewhitening.py; the prewhitened F 4.75 %). For an oscillator (two
+   columns) F is over 2. The
+   elevator delay is one property of the actuator, screened jointly over every channel
+   with a δe term: one τ on the grid, minimising Σ_c RSS_c(τ)/s²_c (each channel's own
+   residual variance), F = Σ_c F_c, F_c the prewhitened F of the delayed model against
+   the undelayed one in channel c; it is reported in each of those channels with the same
+   τ. The coefficients and their σ are those of ordinary least squares, σ from the
+   colored-residual covariance (X'X)⁻¹ X'ΩX (X'X)⁻¹ (Newey–West, Bartlett weights over
+   ``HAC_LAGS`` samples; Morelli's correction in SIDPAC);
 3. all channels compete on one scale: among the candidates with F > ``F_THRESHOLD``, the one
    that lowers Σ_c PSE_c/σ²_max,c most (PSE = RSS/N + σ²_max·p/N, σ²_max: residual variance
    of the channel's declared model; the shared τ is one parameter) is added, if that drops;
@@ -46,9 +52,17 @@ from scipy import linalg, signal, stats
 
 from onboard.twin import ModelStructure, Samples, Term
 
-#: Partial-F threshold (colored-residual corrected). SIDPAC's default for stepwise regression
-#: is F_in = 4 with white residuals; we use 20 on corrected F (p ≈ 1e-5 for one term).
-F_THRESHOLD = 20.0
+#: Threshold of the prewhitened partial F, calibrated on flights without a hidden effect:
+#: the 99th percentile of the largest F of any candidate, first screening, per flight (the
+#: family-wise statistic, over every channel, the delay grid and the oscillator's frequency
+#: search), over 119 no-effect flights (tools/false_positives.py, seeds 1–60, small step and
+#: manoeuvre): median 9.0, 90 % 16.6, 95 % 20.9, largest 28.2, 1 of 119 above 25. The
+#: nominal F(1, 400) of one test would put p ≈ 1e-6 here; our reading of the heavier tail
+#: (not measured): slow estimation errors of a 12 s flight, which a noise model fitted on
+#: 2 s runs cannot tell from a slow regressor. SIDPAC's default F_in is 4 with white
+#: residuals. Validation on seeds 61–120:
+#: docs/effects.md "False positives".
+F_THRESHOLD = 25.0
 #: Lags of the Newey–West colored-residual covariance (samples at 50 Hz: 1 s).
 HAC_LAGS = 50
 #: Elevator delays tried, in frames of 4 ms (0…100 ms).
@@ -65,6 +79,9 @@ OSCILLATOR_BAND_HZ = (1.5, 20.0)
 #: moment is quasi-static and carries most of its signal (docs/effects.md "Elastic-mode
 #: moment").
 MODAL_LOWPASS_HZ = 1.5
+#: Largest order of the autoregressive noise model with which the residual is prewhitened
+#: before a candidate is tested (:func:`prewhitened_f`), samples at 50 Hz (0.2 s).
+AR_MAX_ORDER = 10
 #: Welch segment length, samples.
 WELCH_NPERSEG = 256
 #: Ljung–Box lags.
@@ -204,6 +221,85 @@ def hac_covariance(x: np.ndarray, e: np.ndarray, lags: int = HAC_LAGS) -> np.nda
     return (inv @ omega @ inv) / np.outer(scale, scale)
 
 
+def training_segments(t: np.ndarray) -> list[slice]:
+    """Runs of evenly spaced samples in ``t`` (the training samples: gaps where blocks are
+    held out or saturated): a break wherever the spacing exceeds 1.5 × the median."""
+    t = np.asarray(t, float)
+    if len(t) < 2:
+        return [slice(0, len(t))]
+    breaks = np.flatnonzero(np.diff(t) > 1.5 * float(np.median(np.diff(t)))) + 1
+    edges = [0, *breaks.tolist(), len(t)]
+    return [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+
+
+def _lagged(v: np.ndarray, segments: list[slice], order: int, start: int):
+    """Rows k ≥ ``start`` of every segment: (v_k, [v_{k−1} … v_{k−order}])."""
+    cur, lags = [], []
+    for seg in segments:
+        x = v[seg]
+        if len(x) <= start:
+            continue
+        cur.append(x[start:])
+        lags.append(np.stack([x[start - j: len(x) - j] for j in range(1, order + 1)], axis=1)
+                    if order else np.zeros((len(x) - start, 0) + x.shape[1:]))
+    if not cur:
+        return np.zeros((0,) + v.shape[1:]), np.zeros((0, order) + v.shape[1:])
+    return np.concatenate(cur), np.concatenate(lags)
+
+
+def ar_noise_model(r: np.ndarray, segments: list[slice],
+                   max_order: int = AR_MAX_ORDER) -> np.ndarray:
+    """Coefficients a of the autoregressive model r_k = Σ_j a_j r_{k−j} + w_k of a residual,
+    by least squares within the segments, the order 0…``max_order`` by BIC (every order
+    scored on the same rows, k ≥ ``max_order`` of each segment)."""
+    r = np.asarray(r, float)
+    y, lags = _lagged(r, segments, max_order, max_order)
+    n = len(y)
+    if n <= 2 * max_order + 1:
+        return np.zeros(0)
+    best = (n * math.log(max(float(y @ y), 1e-300) / n), np.zeros(0))
+    for p in range(1, max_order + 1):
+        a, *_ = np.linalg.lstsq(lags[:, :p], y, rcond=None)
+        w = y - lags[:, :p] @ a
+        bic = n * math.log(max(float(w @ w), 1e-300) / n) + p * math.log(n)
+        if bic < best[0]:
+            best = (bic, a)
+    return best[1]
+
+
+def prewhiten(v: np.ndarray, segments: list[slice], a: np.ndarray) -> np.ndarray:
+    """v_k − Σ_j a_j v_{k−j} within every segment (its first len(a) samples dropped); ``v``
+    a vector or a matrix of columns."""
+    v = np.asarray(v, float)
+    cur, lags = _lagged(v, segments, len(a), len(a))
+    if len(a) == 0:
+        return cur
+    return cur - np.tensordot(lags, a, axes=([1], [0]))
+
+
+def prewhitened_f(x0: np.ndarray, x1: np.ndarray, y: np.ndarray, segments: list[slice],
+                  df: int) -> float:
+    """The statistic with which an effect enters: the F of model ``x1`` against model ``x0``
+    (``df`` parameters more; for the delay, x1 is x0 at the delayed δe), computed after
+    prewhitening y and both designs with the AR noise model of x1's residual (feasible
+    generalised least squares, Cochrane–Orcutt):
+
+        F = (RSS_w(x0) − RSS_w(x1)) / (df · RSS_w(x1)/(n_w − p1))
+
+    The noise model is fitted under the alternative, so that the effect tested is not taken
+    for colored noise; with it, the residuals are white and the F is referred to F(df, ·)."""
+    _, r1, _ = _lstsq(x1, y)
+    a = ar_noise_model(r1, segments)
+    yw = prewhiten(y, segments, a)
+    rss0 = _lstsq(prewhiten(x0, segments, a), yw)[2]
+    x1w = prewhiten(x1, segments, a)
+    rss1 = _lstsq(x1w, yw)[2]
+    dof = len(yw) - x1w.shape[1]
+    if dof <= 0 or rss1 <= 0.0:
+        return 0.0
+    return float((rss0 - rss1) / (df * rss1 / dof))
+
+
 def ljung_box_p(e: np.ndarray, lags: int = WHITENESS_LAGS) -> float:
     """p-value of the Ljung–Box test of whiteness (small p: not white)."""
     e = np.asarray(e, float) - np.mean(e)
@@ -294,9 +390,11 @@ def _has_de(model: ChannelModel) -> bool:
 
 def _delay_evidence(model: ChannelModel, data, train, m) -> dict:
     """One channel's evidence for a delay of m frames: RSS, the plain χ² (RSS₀ − RSS_m)/s²
-    with s² = RSS_m/(n − p − 1), and κ = Var_white/Var_colored of the sensitivity column."""
+    with s² = RSS_m/(n − p − 1), F: the same χ² after prewhitening (:func:`prewhitened_f`),
+    and σ of τ from the colored-residual variance of the sensitivity column."""
     y = data[model.channel][train]
-    _, _, rss0 = _lstsq(model.matrix(data)[train], y)
+    x0 = model.matrix(data)[train]
+    _, _, rss0 = _lstsq(x0, y)
     x = model.matrix(data, delay_frames=m)[train]
     n, p = x.shape
     theta, _, rss = _lstsq(x, y)
@@ -310,9 +408,9 @@ def _delay_evidence(model: ChannelModel, data, train, m) -> dict:
     colored = hac_covariance(xa, ra)[-1, -1]
     kappa = min(1.0, white / colored) if colored > 0 else 1.0
     chi2 = (rss0 - rss) / (rss / max(n - p - 1, 1))
+    f = prewhitened_f(x0, x, y, training_segments(data["t"][train]), 1)
     return {"rss0": rss0, "rss": rss, "chi2": float(chi2), "kappa": float(kappa),
-            "F": float(chi2 * kappa), "sigma": float(math.sqrt(max(colored, 0.0))),
-            "n": n, "p": p}
+            "F": f, "sigma": float(math.sqrt(max(colored, 0.0))), "n": n, "p": p}
 
 
 def _screen_delay(models: dict, data, train, sigma2_max: dict) -> dict | None:
@@ -351,6 +449,7 @@ def _screen(model: ChannelModel, data, train, sigma2_max, exclude=()) -> list[di
     _, r0, rss0 = _lstsq(x0, y)
     n, p = x0.shape
     out = []
+    segs = training_segments(data["t"][train])
     used = set(model.declared) | set(model.columns)
     for cand in CANDIDATES:
         if model.channel not in cand.channels or cand.name in exclude:
@@ -361,10 +460,9 @@ def _screen(model: ChannelModel, data, train, sigma2_max, exclude=()) -> list[di
             x = model.matrix(data, extra_columns=(cand.name,))[train]
             if np.linalg.matrix_rank(x) <= p:
                 continue
-            theta, r, rss = _lstsq(x, y)
-            var = hac_covariance(x, r)[-1, -1]
-            f = theta[-1] ** 2 / var if var > 0 else 0.0
-            out.append({"name": cand.name, "F": float(f), "rss": rss, "p": p + 1,
+            _, _, rss = _lstsq(x, y)
+            f = prewhitened_f(x0, x, y, segs, 1)
+            out.append({"name": cand.name, "F": f, "rss": rss, "p": p + 1,
                         "apply": lambda m, c=cand.name: m.columns.append(c)})
         elif cand.kind == "delay":
             continue  # screened jointly over the channels: _screen_delay
@@ -373,12 +471,8 @@ def _screen(model: ChannelModel, data, train, sigma2_max, exclude=()) -> list[di
             if fr is None:
                 continue
             x = model.matrix(data, oscillators=(fr,))[train]
-            theta, r, rss = _lstsq(x, y)
-            cov = hac_covariance(x, r)[-2:, -2:]
-            try:
-                f = float(theta[-2:] @ np.linalg.solve(cov, theta[-2:])) / 2.0
-            except np.linalg.LinAlgError:
-                continue
+            _, _, rss = _lstsq(x, y)
+            f = prewhitened_f(x0, x, y, segs, 2)
             out.append({"name": cand.name, "F": f, "rss": rss, "p": p + 2,
                         "apply": lambda m, fr=fr: m.oscillators.append(fr),
                         "frequency_hz": fr})
@@ -511,10 +605,9 @@ def select_channels(declared: dict[str, tuple[str, ...]], data: dict, train: np.
                 elif action["name"] in models[action["channel"]].columns:
                     mod = models[action["channel"]]
                     x = mod.matrix(data)[train]
-                    theta, r, _ = _lstsq(x, data[mod.channel][train])
                     j = len(mod.declared) + mod.columns.index(action["name"])
-                    var = hac_covariance(x, r)[j, j]
-                    f = theta[j] ** 2 / var if var > 0 else 0.0
+                    f = prewhitened_f(np.delete(x, j, axis=1), x, data[mod.channel][train],
+                                      training_segments(data["t"][train]), 1)
                 else:
                     continue
                 if out is None or f < out[1]:

@@ -19,6 +19,11 @@ u = Beta⁻¹(0.95; k + 1, n − k) (for k = 0: 1 − 0.05^(1/n), ≈ 3/n):
 * overall (per flight): flights with anything added anywhere, out of n;
 * per channel fit: channel fits with anything added, out of 3n.
 
+Also, per flight, the largest F of any candidate at the first screening (every channel, the
+joint delay, the oscillator's frequency search: the family-wise statistic), and over the
+flights its median, 90/95/99th percentiles, maximum and how many flights exceed F 20, 25, 30:
+the distribution on which ``tools.effects.F_THRESHOLD`` is calibrated.
+
 Prints a table (one row per seed: what was added, F of the best refused candidate) and the
 rates; ``--json`` prints one object instead. Exit 0 (the rate is a measurement, not a test).
 """
@@ -37,6 +42,7 @@ from pathlib import Path
 if __package__ in (None, ""):  # run as a script: make the project importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import numpy as np  # noqa: E402
 from scipy import stats  # noqa: E402
 
 CHANNELS = ("CL", "CD", "CM")
@@ -45,6 +51,15 @@ CHANNELS = ("CL", "CD", "CM")
 #: Measured: small-step seed 39 tumbled (α −195° … −8.6°, δe at its −30° limit) with
 #: nominal-mpsp and no hidden effect.
 VALID_ALPHA_DEG = (-10.0, 15.0)
+#: F levels at which the count of flights whose largest first-screening F exceeds them is
+#: reported.
+CALIBRATION_LEVELS = (20.0, 25.0, 30.0)
+
+
+def effects_threshold() -> float:
+    from tools import effects
+
+    return effects.F_THRESHOLD
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -110,7 +125,8 @@ def fly_and_analyze(seed: int, manoeuvre: bool = False, logs: str | None = None)
     alpha = [math.degrees(float(data["alpha"].min())), math.degrees(float(data["alpha"].max()))]
     row = {"seed": seed, "channels": {}, "sensors": report["sensors"], "alpha_deg": alpha,
            "departed": not VALID_ALPHA_DEG[0] <= alpha[0] <= alpha[1] <= VALID_ALPHA_DEG[1],
-           "saturated_samples": data["saturated_samples"]}
+           "saturated_samples": data["saturated_samples"],
+           "largest_first_screening": largest_first_screening(report, data)}
     for c in CHANNELS:
         e = report["channels"][c]
         row["channels"][c] = {
@@ -122,6 +138,24 @@ def fly_and_analyze(seed: int, manoeuvre: bool = False, logs: str | None = None)
                          "statistic": e["refused"]["statistic"]}),
         }
     return row
+
+
+def largest_first_screening(report: dict, data: dict) -> dict:
+    """The family-wise null statistic of one flight: the largest F of any candidate against
+    the declared model (every channel, the joint delay, the oscillator's frequency search),
+    i.e. the best refused candidate of a selection run with an infinite threshold. The
+    threshold is calibrated on its distribution over flights without an effect."""
+    from onboard.twin import ModelStructure
+    from tools import analyze, effects
+
+    structure = ModelStructure.from_dict(report["declared_model"])
+    results = effects.select_channels(
+        {c: tuple(t.name for t in structure.terms(c)) for c in CHANNELS}, data,
+        analyze.heldout_mask(data["t"]), math.inf)
+    best = max(((c, r.refused) for c, r in results.items() if r.refused),
+               key=lambda cr: cr[1]["statistic"])
+    return {"channel": best[0], "effect": best[1]["effect"],
+            "statistic": float(best[1]["statistic"])}
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -145,6 +179,14 @@ def summarise(rows: list[dict]) -> dict:
                                  "upper95": upper_bound(k, n)}
     out["per_channel_fit"] = {"false_positives": fits, "fits": 3 * n, "rate": fits / (3 * n),
                               "upper95": upper_bound(fits, 3 * n)}
+    largest = [r["largest_first_screening"]["statistic"] for r in rows
+               if r.get("largest_first_screening")]
+    if largest:
+        q = np.percentile(largest, [50, 90, 95, 99])
+        out["largest_first_screening_F"] = {
+            "flights": len(largest), "median": float(q[0]), "p90": float(q[1]),
+            "p95": float(q[2]), "p99": float(q[3]), "max": float(max(largest)),
+            "above": {f"{t:g}": sum(1 for v in largest if v > t) for t in CALIBRATION_LEVELS}}
     return out
 
 
@@ -185,6 +227,13 @@ def print_table(rows: list[dict], summary: dict, manoeuvre: bool, out=sys.stdout
     s = summary["per_channel_fit"]
     p(f"per channel fit: {s['false_positives']}/{s['fits']}, rate {s['rate']:.4f}, "
       f"95 % upper bound {s['upper95']:.4f}")
+    s = summary.get("largest_first_screening_F")
+    if s:
+        above = ", ".join(f"{k}: {v}" for k, v in s["above"].items())
+        p(f"largest first-screening F per flight (the threshold's calibration; threshold "
+          f"{effects_threshold():g}): median {s['median']:.1f}, 90 % {s['p90']:.1f}, "
+          f"95 % {s['p95']:.1f}, 99 % {s['p99']:.1f}, max {s['max']:.1f}; "
+          f"flights above F {above} (of {s['flights']})")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -208,8 +257,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.jobs < 1:
             raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
         if args.logs is not None:
+            if Path(args.logs).exists() and not Path(args.logs).is_dir():
+                raise ValueError(f"--logs: {args.logs} exists and is not a directory")
             Path(args.logs).mkdir(parents=True, exist_ok=True)
-    except ValueError as exc:
+    except (ValueError, OSError) as exc:
         print(f"false_positives.py: {exc}", file=sys.stderr)
         return 2
     if args.jobs == 1:

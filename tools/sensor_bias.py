@@ -16,12 +16,12 @@ tested:
 
     b̂ = mean of the estimate over the analysed samples (t ≥ ``skip_s``, trusted frames),
     σ = mean of the filter's own 1σ of that state over the same samples,
-    statistic = (b̂/σ)², reported when above the threshold (the partial-F threshold, 20).
+    statistic = (b̂/σ)², reported when above the threshold (the analysis' F threshold, 25).
 
 σ is the random-walk-inflated filter σ (0.096 ft/s² for the accelerometer, 2.8e-5 rad/s for
 the gyro, measured), larger than the scatter of b̂, so the test is conservative: an
-accelerometer bias is reported from about 4.5σ = 0.43 ft/s² (0.13 m/s², 13 mg), a pitch-gyro
-bias from 1.2e-4 rad/s (0.007 °/s). On flights without a configured bias the statistic was at
+accelerometer bias is reported from 5σ = 0.48 ft/s² (0.15 m/s², 15 mg), a pitch-gyro bias
+from 1.4e-4 rad/s (0.008 °/s). On flights without a configured bias the statistic was at
 most 0.02 (accelerometer) and 0.05 (gyro). Units reported: m/s² and rad/s (SI, as the wire).
 
 Not covered: an air-data bias (the scenario has no air-data bias setting, and the in-process

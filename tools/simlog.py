@@ -78,7 +78,8 @@ def fly_to_tlog(scenario_ref, out: str | Path, controller: str = "nominal-mpsp",
 #: +200 ft step flight: 1.54° … 1.67°), no actuator limit hit. Chosen over ±150 ft every 2 s
 #: (α −1.0° … 3.7°), which gave the same cubic-lift detection but 5 of 20 flights with a
 #: spurious term without any hidden effect (seeds 1–20), against 1 of 20 (7 of 60 on
-#: seeds 1–60; docs/effects.md).
+#: seeds 1–60), both with the Newey–West F at threshold 20; with the prewhitened F at 25:
+#: 1 of 60 on seeds 1–60, 2 of 60 on seeds 61–120 (docs/effects.md).
 IDENTIFICATION_MANOEUVRE = """altitude_step_ft = 0.0
 speed_step_fps = 20.0
 step_time_s = 0.0
