@@ -59,13 +59,21 @@ Fault handling (the plant's :class:`hil.sensors.SensorFault` types, seen from th
   ``*_STUCK`` and its samples are rejected until it changes. (With ideal, noise-free sensors
   in steady flight a value can repeat legitimately: set ``stuck_repeats = 0`` to switch the
   detector off.)
-* **Re-acquisition (accelerometer only)**: real forces can step (the Table 1 damage changes
-  the lift by 40 % from one frame to the next), so ``accel_reacquire_samples`` consecutive
-  rejected accelerometer samples that agree with each other (each within the gate of their
-  mean) re-initialise the specific-force filter on their mean (``ACCEL_REACQUIRED``). Garbage
-  never agrees with itself; a bias step is then caught by the flight-path filter's bias states.
-  The gyro needs no such rule: the pitch rate is continuous (Q̇ is bounded), and the nav pitch
-  and rate keep the pitch filter on the truth while the gyro is rejected.
+* **Re-acquisition**: real forces can step (the Table 1 damage changes the lift by 40 % from
+  one frame to the next), so ``accel_reacquire_samples`` consecutive rejected accelerometer
+  samples that agree with each other (each within the gate of their mean) re-initialise the
+  specific-force filter on their mean (``ACCEL_REACQUIRED``). Garbage never agrees with
+  itself; a bias step is then caught by the flight-path filter's bias states. The pitch rate
+  is continuous, but Q̇ can rise faster than the pitch filter's jerk model predicts (the
+  elevator going to its limit at the start of a climb): the gyro then fails its gate, the
+  prediction falls further behind, and the nav rate fails too, for good (a gate lock-out,
+  measured on small-step seed 39 and on the `hidden_effects` scenario, where it lost the
+  vehicle, and for 0.16 s at the start of the paper's flight, which resolved itself). So
+  ``pitch_reacquire_nav_samples`` consecutive nav samples at
+  which both rate sensors are refused while they agree with each other (gyro − b̂_q against
+  the nav rate, within the consistency test's gate) re-initialise θ and Q on the nav pitch
+  and rate (``PITCH_REACQUIRED``). A biased gyro disagrees with the nav rate and is left to
+  the gate and the consistency test below.
 * **Stale streams**: a stream with no finite sample for longer than its ``*_stale_s`` is
   flagged ``STREAM_STALE_*`` (its REJECTED/STUCK bits are cleared: there is nothing to judge);
   the filters coast on prediction (covariance growing) and take the stream back, through the
@@ -150,6 +158,9 @@ class EstimateFlag(IntFlag):
       σ_f has never been below :attr:`EstimatorConfig.initialised_sigma`); the values are not
       to be trusted. Latched: once converged it is not set again.
     * ``OUT_OF_ORDER``: the frame was older than the last one and was ignored.
+    * ``PITCH_REACQUIRED``: on this frame the pitch filter was re-initialised on the
+      navigation pitch and rate: the nav rate agreed with the gyro while the filter's gates
+      refused both (a gate lock-out).
     """
 
     GYRO_REJECTED = 1 << 0
@@ -172,6 +183,7 @@ class EstimateFlag(IntFlag):
     ACCEL_BIAS = 1 << 17
     INITIALISING = 1 << 18
     OUT_OF_ORDER = 1 << 19
+    PITCH_REACQUIRED = 1 << 20
 
     NONE = 0
 
@@ -310,6 +322,21 @@ class EstimatorConfig:
     #: Consecutive mutually consistent rejected accelerometer samples that re-initialise the
     #: specific-force filter (a real force step). 3 samples = 12 ms.
     accel_reacquire_samples: int = 3
+    #: Consecutive navigation samples (50 Hz) at which the pitch filter refused both rate
+    #: sensors (the nav rate, and the latest gyro sample by its gate) while gyro − b̂_q and
+    #: the nav rate agreed (within the consistency test's gate, 4.9σ): they re-initialise
+    #: the pitch filter on the nav pitch and rate. A lock-out: the prediction fell behind a
+    #: fast pitch manoeuvre, and every rate measurement then failed its gate. Measured on
+    #: small-step seed 39 (nominal-mpsp): Q̇ reached 0.15 rad/s² within 0.1 s of the start,
+    #: the filter lost the pitch motion for good, and the vehicle tumbled; on the shipped
+    #: `hidden_effects` scenario (`hfv sim`, dt-mpsp) the same lock-out from 0.2 s lost the
+    #: vehicle (α error 375° RMS). A biased gyro disagrees with the nav rate, garbage with
+    #: itself: neither re-initialises. 2 samples = 20 ms: waiting longer was measured to be
+    #: too late (10 samples: hidden_effects re-acquired at 0.34 s, already departing, and
+    #: tumbled). The paper's flight (seed 1) has a lock-out at 0.16 s that used to resolve
+    #: itself by 0.32 s with an α error of 0.07°; it is now re-acquired at 0.18 s (0.005°).
+    #: 0 switches the rule off.
+    pitch_reacquire_nav_samples: int = 2
     gyro_bias_limit: float = 5.0e-4  # rad/s: GYRO_BIAS above this estimated bias
     accel_bias_limit: float = 0.3  # ft/s²: ACCEL_BIAS above this estimated bias
     elevator_rate_limit: float = math.radians(150.0)  # rad/s, plausibility (servo: 100 °/s)
@@ -646,6 +673,9 @@ class EstimatorState:
     phi: float = 0.0
     actuator_t_us: int | None = None  # time of the last accepted actuator reading
     reacquired: bool = False
+    gyro_refused: int = 0  # consecutive gyro samples refused by the gate (not by consistency)
+    pitch_lost: int = 0  # consecutive nav samples with nav pitch, nav rate and gyro refused
+    pitch_reacquired: bool = False
 
 
 def initial_state(config: EstimatorConfig | None = None) -> EstimatorState:
@@ -797,6 +827,11 @@ def step(state: EstimatorState, frame: SensorFrame,
         r = gate(_Group.GYRO, px, pP, gyro[1], _H_GYRO, c.gyro_noise**2)
         px, pP = r.x, r.P
         streams[_Stream.GYRO] = dataclasses.replace(status, rejected=refused(r))
+    gyro_refused = state.gyro_refused
+    if gyro_usable:
+        gyro_refused = (gyro_refused + 1 if streams[_Stream.GYRO].rejected
+                        and not state.gyro_inconsistent else 0)
+    pitch_lost, pitch_reacquired = state.pitch_lost, False
 
     residuals, gyro_inconsistent = state.rate_residuals, state.gyro_inconsistent
     nav = frame.nav
@@ -811,6 +846,18 @@ def step(state: EstimatorState, frame: SensorFrame,
         r = gate(_Group.NAV_RATE, px, pP, nav.rate_b[1], _H_NAV_RATE, c.nav_rate_noise**2)
         px, pP = r.x, r.P
         nav_rejected |= refused(r)
+        rate_refused = refused(r)
+        # lock-out: both rate sensors refused while they agree with each other
+        agree = (gyro_usable and math.isfinite(nav.pitch) and math.isfinite(nav.rate_b[1])
+                 and abs(gyro[1] - px[3] - nav.rate_b[1])
+                 <= math.sqrt(_chi2_threshold(c.rate_consistency_probability, 1)
+                              * (c.gyro_noise**2 + c.nav_rate_noise**2)))
+        pitch_lost = pitch_lost + 1 if (rate_refused and gyro_refused > 0 and agree) else 0
+        if c.pitch_reacquire_nav_samples and pitch_lost >= c.pitch_reacquire_nav_samples:
+            px, pP = _reacquire_pitch(px, pP, nav, c)
+            for g in (_Group.GYRO, _Group.NAV_PITCH, _Group.NAV_RATE):
+                streaks[g] = c.probation_samples
+            pitch_lost, gyro_refused, pitch_reacquired = 0, 0, True
         # gyro q − b̂_q − nav q: zero mean unless the gyro carries a bias step. Taken on the
         # raw samples, whatever the filter's gates say (a biased gyro that slipped through
         # its gate must not starve the test); gross values (garbage) are left to the gates.
@@ -914,6 +961,7 @@ def step(state: EstimatorState, frame: SensorFrame,
         streaks=tuple(streaks), accel_candidates=candidates, accel_used_t_us=accel_used_t,
         rate_residuals=residuals, gyro_inconsistent=gyro_inconsistent,
         elevator=elevator, phi=phi, actuator_t_us=actuator_t, reacquired=reacquired,
+        gyro_refused=gyro_refused, pitch_lost=pitch_lost, pitch_reacquired=pitch_reacquired,
         initialised=state.initialised or _converged(px, pP, hx, hP, fP, c))
     return new, _estimate(new, c)
 
@@ -970,6 +1018,16 @@ def _reacquire(samples, fx, fP, c: EstimatorConfig):
     # the mean of n samples has variance σ²/n; the rate restarts from its prior
     fP[:3, :3] = np.eye(3) * c.accel_noise**2 / n
     return fx, fP
+
+
+def _reacquire_pitch(px, pP, nav, c: EstimatorConfig):
+    """Re-initialise θ and Q on the navigation pitch and rate (their σ), Q̇ kept with its
+    prior σ (the next gyro samples pin it down), the gyro bias kept with its variance."""
+    px = px.copy()
+    px[0], px[1] = float(nav.pitch), float(nav.rate_b[1])
+    bias_var = float(pP[3, 3])
+    pP = np.diag([c.nav_pitch_noise**2, c.nav_rate_noise**2, c.prior_qdot**2, bias_var])
+    return px, pP
 
 
 def _airspeed_measurement(hx, hP, air: AirDataSample, c: EstimatorConfig):
@@ -1062,6 +1120,8 @@ def _estimate(state: EstimatorState, c: EstimatorConfig, extra: EstimateFlag = E
                 flags |= _STUCK[i]
     if state.reacquired:
         flags |= EstimateFlag.ACCEL_REACQUIRED
+    if state.pitch_reacquired:
+        flags |= EstimateFlag.PITCH_REACQUIRED
     if abs(bq) > c.gyro_bias_limit:
         flags |= EstimateFlag.GYRO_BIAS
     if math.hypot(bx, bz) > c.accel_bias_limit:

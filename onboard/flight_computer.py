@@ -65,8 +65,16 @@ TWIN_ALIGN_FRAMES = 3
 TWIN_AVERAGE_FRAMES = 5
 #: Twin settings for the closed loop (measured, see the issue-3 note): the change detector is
 #: held off for the first 3 s (the climb transient, elevator at its limit, gives large
-#: model-independent errors) and after each alarm, and alarms at a CUSUM of 200.
-CLOSED_LOOP_TWIN = TwinConfig(holdoff_s=3.0, cusum_h=200.0)
+#: model-independent errors) and after each alarm, and alarms at a CUSUM of 200. Memory
+#: λ = 0.7 across the 1 s windows (TwinConfig's default is 0.5): the chain is cut at an alarm,
+#: so λ only sets how much of the no-change past the estimate keeps. Measured on the paper's
+#: flight (`hfv sim`, dt-mpsp, seeds 1–5, with the estimator's pitch re-acquisition): the
+#: largest pre-fault envelope error over C_L/C_D/C_M was 2.21, 1.70, 2.25, 1.82, 2.01 % at
+#: λ = 0.5 (the 2 % target missed on 3 of 5 seeds) and 0.98, 1.94, 1.59, 0.90, 1.77 % at
+#: 0.7 (met on all five); 1.5 s after the fault C_D 1.98/6.91/1.21/4.17/3.70 % (0.5:
+#: 1.97/7.27/1.20/4.42/3.81); altitude RMS after the fault 3–8 % higher (seed 1: 0.513 m
+#: against 0.474 m). On seed 1, λ = 0.6 gave 1.18 % and 0.8 gave 0.89 % before the fault.
+CLOSED_LOOP_TWIN = TwinConfig(holdoff_s=3.0, cusum_h=200.0, memory=0.7)
 
 #: After the twin detects a change, the published model is known to be wrong: from this long
 #: after the alarm (s) dt-mpsp flies on the twin's posterior mean (the data where they are

@@ -18,7 +18,8 @@ What this module adds to the paper, and why:
   subtracted, and a direction counts only when the excitation in it is 10× that share (in
   information). Each channel reports whether its data are *informative* and why.
 * **Memory across windows**: the prior of the window ending at t is the posterior of the
-  disjoint window that ended at t − 1 s, forgetting (λ = 0.5) towards the published prior.
+  disjoint window that ended at t − 1 s, forgetting (λ = 0.5 by default; the flight computer
+  uses 0.7, ``onboard.flight_computer.CLOSED_LOOP_TWIN``) towards the published prior.
   The window stays 1 s (the paper's); older data count with weights λ, λ², … With the noise of
   the tests (σ_CL = 0.5 % of C_L) one second alone gives ≈ 2 % envelope error on C_L; two
   windows' worth bring it to ≈ 1 %.

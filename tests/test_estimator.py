@@ -510,3 +510,48 @@ def test_covariance_symmetric_psd_and_estimates_finite_on_random_sequences(frame
             np.testing.assert_array_equal(P, P.T)
             scale = max(np.abs(P).max(), 1e-300)
             assert np.linalg.eigvalsh(P).min() >= -1e-9 * scale
+
+
+def _closed_loop_alpha_error(scenario_path, seconds, estimator_config):
+    """Plant + flight computer (nominal-mpsp, 0.2° multisine) through the MAVLink wire:
+    the largest |α̂ − α| over the flight (rad), and the frames flagged PITCH_REACQUIRED."""
+    from hil import wire
+    from hil.mission import Mission
+    from onboard.flight_computer import Excitation, FlightComputer, FlightComputerConfig
+
+    scenario = load_scenario(str(scenario_path))
+    config = dataclasses.replace(FlightComputerConfig(), controller="nominal-mpsp",
+                                 excitation=Excitation(0.2), estimator=estimator_config)
+    plant = Plant(scenario, apply_scheduled_faults=False)
+    fc = FlightComputer(Mission.of(scenario), config, vehicle=plant.published)
+    worst, reacquired = 0.0, []
+    while plant.t_us < seconds * 1e6:
+        command = fc.step(wire.decode_sensor_frame(wire.encode_sensor_frame(plant.sense())))
+        est = fc.estimate
+        if est.t_us > 0.5e6:  # after the filters' start-up
+            worst = max(worst, abs(est.alpha - plant.state[S.ALPHA]))
+        if est.flags & EstimateFlag.PITCH_REACQUIRED:
+            reacquired.append(est.t_us * 1e-6)
+        plant.step(command)
+    return worst, reacquired
+
+
+def test_pitch_filter_reacquires_after_a_gate_lock_out(tmp_path):
+    """Small-step analysis flight, seed 39 (healthy sensors, no hidden effect): 24 ms after
+    the start the true Q̇ rises faster than the pitch filter predicts, the gyro fails its gate,
+    then the nav pitch and rate do, and without re-acquisition the filter never takes a
+    measurement again: α̂ climbs to 10° while the vehicle pitches down, and nominal-mpsp,
+    flying on it, tumbles the vehicle (measured: largest |α̂ − α| 48.8° in 0.5–3 s). With the
+    rule the gyro and the nav rate agree at the nav samples of 40 and 60 ms, the filter is
+    re-initialised at 60 ms and the flight stays on truth (measured: |α̂ − α| ≤ 0.0016° in
+    0.5–3 s; one re-acquisition)."""
+    from tools.simlog import analysis_flight_toml
+
+    path = tmp_path / "seed39.toml"
+    path.write_text(analysis_flight_toml(39, name="seed39"))
+    worst, reacquired = _closed_loop_alpha_error(path, 3.0, EstimatorConfig())
+    assert math.degrees(worst) < 0.05
+    assert len(reacquired) == 1 and reacquired[0] < 0.1
+    off = dataclasses.replace(EstimatorConfig(), pitch_reacquire_nav_samples=0)
+    worst_off, reacquired_off = _closed_loop_alpha_error(path, 3.0, off)
+    assert math.degrees(worst_off) > 5.0 and reacquired_off == []

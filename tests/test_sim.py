@@ -1,11 +1,11 @@
 """The four controllers in the fast simulation of the paper's experiment (issue 3 targets).
 
 One 30 s flight per controller (sensor noise on, Table 1 damage at 10 s), computed once.
-Figures measured (seed 1, with the twin's centred Q̇ of onboard.reconstruction): dt-mpsp
-after-fault altitude RMS 0.52 m, oracle 0.47 m, nominal 5.50 m, LOE-FTC 25.1 m; twin NRMSE
-before the fault 0.30 % / 1.42 % / 0.66 %, 1.5 s after it 0.60 % / 2.12 % / 1.07 % (C_L / C_D /
-C_M; with the Kalman filter's causal Q̇ C_M was 7.7 %); estimator α error 6× below the raw
-sensors'.
+Figures measured (seed 1, with the twin's centred Q̇ of onboard.reconstruction, the
+estimator's pitch re-acquisition and the twin's memory λ = 0.7): dt-mpsp after-fault altitude
+RMS 0.51 m, oracle 0.47 m, nominal 5.50 m, LOE-FTC 13.4 m; twin NRMSE before the fault
+0.23 % / 0.62 % / 0.98 %, 1.5 s after it 0.78 % / 1.98 % / 1.28 % (C_L / C_D / C_M; with the
+Kalman filter's causal Q̇ C_M was 7.7 %); estimator α error 6× below the raw sensors'.
 """
 
 import json
@@ -94,3 +94,17 @@ def test_an_augmented_twin_model_flies_and_is_evaluated(tmp_path):
     for phase in ("twin_nrmse_before_fault", "twin_nrmse_after_fault"):
         assert all(math.isfinite(v) for v in result[phase].values())
     assert result["twin_nrmse_before_fault"]["CL"] < 0.02
+
+
+def test_hidden_effects_scenario_is_flown_not_lost():
+    """The shipped ``hidden_effects`` scenario (the paper's flight on a plant with effects the
+    published model lacks; dt-mpsp). Before the estimator's pitch re-acquisition, a gate
+    lock-out of the pitch filter at 0.2 s lost the vehicle: measured α error 375° RMS,
+    altitude error 18 km RMS after the fault. Measured with it: α error 0.0011° RMS, altitude
+    RMS after the fault 0.69 m; the twin alarms at 5.46 s (a false alarm: the hidden effects
+    are a model error from the start) and at 10.32 s for the damage."""
+    summary = simulate(load_scenario("hidden_effects"), "dt-mpsp")
+    assert summary["estimator_alpha_error_rms_deg"] < 0.01
+    assert summary["after_fault"]["altitude_error_rms_m"] < 2.0
+    assert len(summary["twin_changes"]) >= 1
+

@@ -55,8 +55,8 @@ from onboard.twin import ModelStructure, Samples, Term
 #: Threshold of the prewhitened partial F, calibrated on flights without a hidden effect:
 #: the 99th percentile of the largest F of any candidate, first screening, per flight (the
 #: family-wise statistic, over every channel, the delay grid and the oscillator's frequency
-#: search), over 119 no-effect flights (tools/false_positives.py, seeds 1–60, small step and
-#: manoeuvre): median 9.0, 90 % 16.6, 95 % 20.9, largest 28.2, 1 of 119 above 25. The
+#: search), over 120 no-effect flights (tools/false_positives.py, seeds 1–60, small step and
+#: manoeuvre): median 9.0, 90 % 16.6, 95 % 20.8, largest 28.2, 1 of 120 above 25. The
 #: nominal F(1, 400) of one test would put p ≈ 1e-6 here; our reading of the heavier tail
 #: (not measured): slow estimation errors of a 12 s flight, which a noise model fitted on
 #: 2 s runs cannot tell from a slow regressor. SIDPAC's default F_in is 4 with white

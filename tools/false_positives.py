@@ -48,7 +48,9 @@ from scipy import stats  # noqa: E402
 CHANNELS = ("CL", "CD", "CM")
 #: A flight whose analysed α leaves this range (deg) has departed (trim 1.64°; the test
 #: flights stay within −1.2° … 3.5°): it is no test of the analysis and is counted apart.
-#: Measured: small-step seed 39 tumbled (α −195° … −8.6°, δe at its −30° limit) with
+#: Measured before the estimator's pitch re-acquisition (onboard.estimator,
+#: ``pitch_reacquire_nav_samples``): small-step seed 39 tumbled (α −195° … −8.6°, δe at its
+#: −30° limit) with
 #: nominal-mpsp and no hidden effect.
 VALID_ALPHA_DEG = (-10.0, 15.0)
 #: F levels at which the count of flights whose largest first-screening F exceeds them is
