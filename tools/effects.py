@@ -33,12 +33,13 @@ Selection, per channel (C_L, C_D, C_M), on the training samples only:
    result replaces the model if its criterion Σ_c RSS_c/(N σ²_max,c) + p/N is lower.
 
 Collinear candidates (a delay and q̂, q̂ and α̇ share most of their signal) are thus decided
-by the criterion, never by the order of the library or of entry. Measured (delay 30 ms +
-C_M,q = −1000, seed 3): forward alone took q̂ in C_L (F 51) before the delay, whose C_M
-evidence was negative (χ² −12) until q̂ entered C_M; the exchange step gives the delay in
-C_L, C_D, C_M (0.024 s) and q̂ −899 in C_M. Ranking by the corrected F instead was
-measured to pick α̇·c̄/(2V) over q̂ on a flight with pure pitch damping (F 670 vs 575,
-although q̂ fits better: RSS 4.49e-3 vs 4.60e-3).
+by the criterion, never by the order of the library or of entry. Measured with the earlier
+Newey–West F (delay 30 ms + C_M,q = −1000, seed 3): forward alone took q̂ in C_L (F 51)
+before the delay, whose C_M evidence was negative (χ² −12) until q̂ entered C_M; the
+exchange step gives the delay in C_L, C_D, C_M (0.024 s) and q̂ −899 in C_M (the same with
+the prewhitened F). Ranking by the Newey–West F instead was measured to pick α̇·c̄/(2V)
+over q̂ on a flight with pure pitch damping (F 670 vs 575, although q̂ fits better: RSS
+4.49e-3 vs 4.60e-3).
 """
 
 from __future__ import annotations
