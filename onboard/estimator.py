@@ -69,10 +69,10 @@ Fault handling (the plant's :class:`hil.sensors.SensorFault` types, seen from th
   prediction falls further behind, and the nav rate fails too, for good (a gate lock-out,
   measured on small-step seed 39 and on the `hidden_effects` scenario, where it lost the
   vehicle, and for 0.16 s at the start of the paper's flight, which resolved itself). So
-  ``pitch_reacquire_nav_samples`` consecutive nav samples at
-  which both rate sensors are refused while they agree with each other (gyro − b̂_q against
-  the nav rate, within the consistency test's gate) re-initialise θ and Q on the nav pitch
-  and rate (``PITCH_REACQUIRED``). A biased gyro disagrees with the nav rate and is left to
+  ``pitch_reacquire_nav_samples`` consecutive nav samples at which both rate sensors are
+  refused while they agree with each other (gyro − b̂_q against the nav rate, within the
+  consistency test's gate) re-initialise θ and Q on the nav pitch and rate
+  (``PITCH_REACQUIRED``). A biased gyro disagrees with the nav rate and is left to
   the gate and the consistency test below.
 * **Stale streams**: a stream with no finite sample for longer than its ``*_stale_s`` is
   flagged ``STREAM_STALE_*`` (its REJECTED/STUCK bits are cleared: there is nothing to judge);
@@ -674,7 +674,7 @@ class EstimatorState:
     actuator_t_us: int | None = None  # time of the last accepted actuator reading
     reacquired: bool = False
     gyro_refused: int = 0  # consecutive gyro samples refused by the gate (not by consistency)
-    pitch_lost: int = 0  # consecutive nav samples with nav pitch, nav rate and gyro refused
+    pitch_lost: int = 0  # consecutive nav samples: nav rate and gyro refused, and agreeing
     pitch_reacquired: bool = False
 
 

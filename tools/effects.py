@@ -233,8 +233,9 @@ def training_segments(t: np.ndarray) -> list[slice]:
     return [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
 
 
-def _lagged(v: np.ndarray, segments: list[slice], order: int, start: int):
-    """Rows k ≥ ``start`` of every segment: (v_k, [v_{k−1} … v_{k−order}])."""
+def _lagged(v: np.ndarray, segments: list[slice], order: int):
+    """Rows k ≥ ``order`` of every segment: (v_k, [v_{k−1} … v_{k−order}])."""
+    start = order
     cur, lags = [], []
     for seg in segments:
         x = v[seg]
@@ -254,7 +255,7 @@ def ar_noise_model(r: np.ndarray, segments: list[slice],
     by least squares within the segments, the order 0…``max_order`` by BIC (every order
     scored on the same rows, k ≥ ``max_order`` of each segment)."""
     r = np.asarray(r, float)
-    y, lags = _lagged(r, segments, max_order, max_order)
+    y, lags = _lagged(r, segments, max_order)
     n = len(y)
     if n <= 2 * max_order + 1:
         return np.zeros(0)
@@ -272,7 +273,7 @@ def prewhiten(v: np.ndarray, segments: list[slice], a: np.ndarray) -> np.ndarray
     """v_k − Σ_j a_j v_{k−j} within every segment (its first len(a) samples dropped); ``v``
     a vector or a matrix of columns."""
     v = np.asarray(v, float)
-    cur, lags = _lagged(v, segments, len(a), len(a))
+    cur, lags = _lagged(v, segments, len(a))
     if len(a) == 0:
         return cur
     return cur - np.tensordot(lags, a, axes=([1], [0]))
@@ -390,34 +391,27 @@ def _has_de(model: ChannelModel) -> bool:
 
 
 def _delay_evidence(model: ChannelModel, data, train, m) -> dict:
-    """One channel's evidence for a delay of m frames: RSS, the plain χ² (RSS₀ − RSS_m)/s²
-    with s² = RSS_m/(n − p − 1), F: the same χ² after prewhitening (:func:`prewhitened_f`),
+    """One channel's evidence for a delay of m frames: the RSS without and with it, F: the
+    prewhitened F of the delayed model against the undelayed one (:func:`prewhitened_f`),
     and σ of τ from the colored-residual variance of the sensitivity column."""
     y = data[model.channel][train]
     x0 = model.matrix(data)[train]
     _, _, rss0 = _lstsq(x0, y)
     x = model.matrix(data, delay_frames=m)[train]
-    n, p = x.shape
     theta, _, rss = _lstsq(x, y)
     g = _delay_sensitivity(model, data, theta, m)[train]
     xa = np.column_stack([x, g])
     _, ra, _ = _lstsq(xa, y)
-    sc = np.linalg.norm(xa, axis=0)
-    sc[sc == 0.0] = 1.0
-    white = ((ra @ ra) / max(n - p - 1, 1)
-             * np.linalg.pinv((xa / sc).T @ (xa / sc), rcond=1e-12)[-1, -1] / sc[-1]**2)
     colored = hac_covariance(xa, ra)[-1, -1]
-    kappa = min(1.0, white / colored) if colored > 0 else 1.0
-    chi2 = (rss0 - rss) / (rss / max(n - p - 1, 1))
     f = prewhitened_f(x0, x, y, training_segments(data["t"][train]), 1)
-    return {"rss0": rss0, "rss": rss, "chi2": float(chi2), "kappa": float(kappa),
-            "F": f, "sigma": float(math.sqrt(max(colored, 0.0))), "n": n, "p": p}
+    return {"rss0": rss0, "rss": rss, "F": f, "sigma": float(math.sqrt(max(colored, 0.0)))}
 
 
 def _screen_delay(models: dict, data, train, sigma2_max: dict) -> dict | None:
     """The elevator delay, screened jointly: one τ for every channel with a δe term (it is a
     property of the actuator), τ* minimising Σ_c RSS_c(τ)/s²_c (s²_c: each channel's own
-    residual variance), evidence F = Σ_c κ_c·χ²_c at τ*, one parameter in all."""
+    residual variance), evidence F = Σ_c F_c at τ* (:func:`_delay_evidence`), one
+    parameter in all."""
     chans = [c for c, mod in models.items() if _has_de(mod)]
     if not chans or any(models[c].delay_frames for c in chans):
         return None

@@ -58,12 +58,6 @@ VALID_ALPHA_DEG = (-10.0, 15.0)
 CALIBRATION_LEVELS = (20.0, 25.0, 30.0)
 
 
-def effects_threshold() -> float:
-    from tools import effects
-
-    return effects.F_THRESHOLD
-
-
 def parse_seeds(text: str) -> list[int]:
     """``"20"`` → 1…20; ``"4-9"`` → 4…9; ``"1,5,7"``; combinations ``"1-3,10"``."""
     text = text.strip()
@@ -231,9 +225,11 @@ def print_table(rows: list[dict], summary: dict, manoeuvre: bool, out=sys.stdout
       f"95 % upper bound {s['upper95']:.4f}")
     s = summary.get("largest_first_screening_F")
     if s:
+        from tools import effects
+
         above = ", ".join(f"{k}: {v}" for k, v in s["above"].items())
         p(f"largest first-screening F per flight (the threshold's calibration; threshold "
-          f"{effects_threshold():g}): median {s['median']:.1f}, 90 % {s['p90']:.1f}, "
+          f"{effects.F_THRESHOLD:g}): median {s['median']:.1f}, 90 % {s['p90']:.1f}, "
           f"95 % {s['p95']:.1f}, 99 % {s['p99']:.1f}, max {s['max']:.1f}; "
           f"flights above F {above} (of {s['flights']})")
 
