@@ -42,6 +42,7 @@ now (``info["fallback"]`` says so); with a non-finite state it holds its last co
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -100,13 +101,28 @@ class Controller:
         self.mpsp.reset()
         self._last_command = (float(self.trim_inputs[0]), float(self.trim_inputs[1]))
 
-    def command(self, estimate_state, t: float,
-                reference: Reference) -> tuple[float, float, dict[str, Any]]:
-        """Φ and δe (rad) for the plant at time ``t`` (s), and an info dict for the log."""
+    def command(self, estimate_state, t: float, reference: Reference,
+                committed: Committed | None = None) -> tuple[float, float, dict[str, Any]]:
+        """Φ and δe (rad) for the plant at time ``t`` (s), and an info dict for the log.
+
+        ``committed``: the actuator positions the aerodynamics will still see before this
+        command reaches it (an elevator delay, :class:`Committed`). The state is then
+        predicted through them on this controller's prediction model
+        (:func:`onboard.mpsp.predict_through_committed`) and the command computed for that
+        state at ``t + committed.duration_s``; ``info["predicted_ahead_s"]`` says by how much.
+        """
         x = np.asarray(estimate_state, dtype=float).ravel()
         if x.size not in (mpsp.N_RIGID, 9):
             raise ValueError(f"{self.name}: the state must have 5 or 9 values, got {x.size}")
         x = x[:mpsp.N_RIGID]
+        ahead = 0.0
+        if committed is not None and committed.duration_s > 0.0 and np.all(np.isfinite(x)):
+            vehicle, effectiveness, _, _ = self.prediction(t)
+            x = mpsp.predict_through_committed(
+                x, vehicle, committed.step_s, committed.elevators, committed.phis,
+                elevator_effectiveness=effectiveness, increment=self.increment)
+            ahead = committed.duration_s
+            t = t + ahead
         vehicle, effectiveness, loop, label = self.prediction(t)
         result = self.mpsp.solve(x, t, reference, vehicle,
                                  elevator_effectiveness=effectiveness, inner_loop=loop,
@@ -125,7 +141,29 @@ class Controller:
             fallback = "last command held (non-finite state)"
         self._last_command = (phi, elevator)
         info = _info(self.name, label, effectiveness, result, w, fallback, self.model_updates)
+        info["predicted_ahead_s"] = ahead
         return phi, elevator, info
+
+
+@dataclass(frozen=True)
+class Committed:
+    """Actuator positions already on their way to the aerodynamics, oldest first, each held
+    for ``step_s`` (s): ``elevators`` (rad, servo positions) and ``phis`` (throttle), one per
+    step. ``duration_s`` = ``step_s`` × their number."""
+
+    step_s: float
+    elevators: tuple[float, ...]
+    phis: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.step_s) and self.step_s > 0.0):
+            raise ValueError(f"Committed.step_s must be > 0, got {self.step_s}")
+        if len(self.elevators) != len(self.phis):
+            raise ValueError("Committed: one phi per elevator position")
+
+    @property
+    def duration_s(self) -> float:
+        return self.step_s * len(self.elevators)
 
 
 class NominalMpsp(Controller):

@@ -19,6 +19,8 @@ It knows the published model and the mission only (DESIGN §1): never the plant'
 
 from __future__ import annotations
 
+import bisect
+import collections
 import dataclasses
 import math
 from collections.abc import Callable
@@ -30,7 +32,7 @@ from hil import atmosphere
 from hil.measurements import ActuatorCommand, OnboardTelemetry, SensorFrame
 from hil.mission import Mission
 from hil.parameters import AeroCoefficients, VehicleParameters, nominal
-from onboard.controllers import Controller, make_controller
+from onboard.controllers import Committed, Controller, make_controller
 from onboard.estimator import E, Estimate, EstimateFlag, Estimator, EstimatorConfig
 from onboard.reconstruction import (
     QDOT_HALF_WINDOW,
@@ -85,6 +87,11 @@ TWIN_AFTER_CHANGE_S = 0.15
 
 #: Extra twin signals the flight computer can supply (beyond α, δe).
 SUPPLIED_SIGNALS = ("qhat", "mach")
+
+#: Frames of elevator history kept for a model with an elevator delay: the longest delay
+#: (onboard.twin.MAX_ELEVATOR_DELAY_S = 0.2 s, 50 frames at 250 Hz) plus the centred
+#: differentiator's lag, with margin.
+ELEVATOR_HISTORY_FRAMES = 128
 
 
 @dataclass(frozen=True)
@@ -158,16 +165,55 @@ class FlightComputer:
         self._centre = CentredPitchAcceleration(self.config.qdot_half_window,
                                                 self.config.qdot_order)
         self._block: list = []
+        #: elevator delay of the twin's model, µs (0: none), and the servo positions
+        #: (t_us, δe, Φ) of the last frames, for δe(t − τ) and the delay compensation
+        self._delay_us = round(self.config.structure.elevator_delay_s * 1e6)
+        self._times: collections.deque = collections.deque(maxlen=ELEVATOR_HISTORY_FRAMES)
+        self._positions: collections.deque = collections.deque(maxlen=ELEVATOR_HISTORY_FRAMES)
         self._status = 0
         self._last_info: dict = {}
         self._last_solve_ms = math.nan
         self.estimate: Estimate | None = None
         self.telemetry: OnboardTelemetry | None = None
 
+    # ------------------------------------------------------------------ elevator delay
+    def _delayed_elevator(self, t_us: int) -> float | None:
+        """The servo's δe at ``t_us`` − τ (the frame nearest to it), as the aerodynamics sees
+        it at ``t_us``; None while the history does not reach back that far."""
+        times = self._times
+        target = t_us - self._delay_us
+        if not times or times[0] > target:
+            return None
+        i = bisect.bisect_left(times, target)
+        if i == len(times) or (i > 0 and target - times[i - 1] <= times[i] - target):
+            i -= 1
+        return self._positions[i][0]
+
+    def _committed(self, t_us: int) -> Committed | None:
+        """The servo positions of the frames in [t − τ, t): what the aerodynamics sees over
+        [t, t + τ) whatever is commanded now. None without a delay or history."""
+        if not self._delay_us or not self._times:
+            return None
+        times = self._times
+        first = bisect.bisect_left(times, t_us - self._delay_us)
+        last = bisect.bisect_left(times, t_us)
+        if first == 0 and times[0] > t_us - self._delay_us or last <= first:
+            return None
+        held = [self._positions[i] for i in range(first, last)]
+        return Committed(step_s=self._delay_us * 1e-6 / len(held),
+                         elevators=tuple(p[0] for p in held), phis=tuple(p[1] for p in held))
+
     # ------------------------------------------------------------------ twin
-    def _twin_samples(self, est: Estimate) -> dict[str, float]:
-        """α, δe and the extra signals the twin's structure needs, at this estimate."""
-        values = {"alpha": est.alpha, "elevator": est.elevator}
+    def _twin_samples(self, est: Estimate) -> dict[str, float] | None:
+        """α, δe and the extra signals the twin's structure needs, at this estimate (δe as
+        the aerodynamics sees it: τ late for a model with an elevator delay); None when that
+        δe is not known yet."""
+        elevator = est.elevator
+        if self._delay_us:
+            elevator = self._delayed_elevator(est.t_us)
+            if elevator is None:
+                return None
+        values = {"alpha": est.alpha, "elevator": elevator}
         signals = self._signals
         if "qhat" in signals:
             values["qhat"] = est.q * self.published.geometry.mean_chord / (2 * est.V)
@@ -198,7 +244,10 @@ class FlightComputer:
         cl, cd, cm = float(loads.cl), float(loads.cd), float(loads.cm)
         if not all(math.isfinite(v) for v in (cl, cd, cm)):
             return
-        self._block.append((self._twin_samples(est), cl, cd, cm))
+        values = self._twin_samples(est)
+        if values is None:
+            return
+        self._block.append((values, cl, cd, cm))
         if len(self._block) < TWIN_AVERAGE_FRAMES:
             return
         names = list(self._block[0][0])
@@ -226,6 +275,12 @@ class FlightComputer:
         self.counters.frames += 1
         est = self.estimator.update(frame)
         self.estimate = est
+        if self._delay_us:
+            if self._times and est.t_us <= self._times[-1]:  # time went back: a new flight
+                self._times.clear()
+                self._positions.clear()
+            self._times.append(est.t_us)
+            self._positions.append((est.elevator, est.phi))
         trusted = not (est.flags & UNTRUSTED)
         if trusted:
             self._feed_twin(est, frame)
@@ -256,7 +311,11 @@ class FlightComputer:
             status |= STATUS_HOLD
         else:
             started = self.clock() if self.clock else None
-            phi, elevator, info = self.controller.command(est.rigid_state, t, self.mission)
+            if self._delay_us:
+                phi, elevator, info = self.controller.command(
+                    est.rigid_state, t, self.mission, committed=self._committed(est.t_us))
+            else:
+                phi, elevator, info = self.controller.command(est.rigid_state, t, self.mission)
             if started is not None:
                 elapsed = self.clock() - started
                 self.counters.solve_times_s.append(elapsed)

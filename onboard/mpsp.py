@@ -284,6 +284,31 @@ def _scalar_rhs(vehicle: VehicleParameters, loop: InnerLoop,
     return rhs
 
 
+def predict_through_committed(x0, vehicle: VehicleParameters, step_s: float, elevators,
+                              phis, *, elevator_effectiveness: float = 1.0,
+                              increment=None) -> np.ndarray:
+    """The rigid state (h, V, α, θ, Q) after the inputs already on their way to the
+    aerodynamics: one classical RK4 step of ``step_s`` (s) per entry of ``elevators`` (rad, as
+    the servo reported them) and ``phis``, each held over its step, open loop (no inner loop:
+    these are positions, not commands). The aerodynamics sees ρ_e·δe and the increments of an
+    augmented twin model, as in :class:`StabilisedModel`. Used by the flight computer's delay
+    compensation (a model with ``elevator_delay_s``): the command computed now reaches the
+    aerodynamics τ later, so it is computed for the state predicted τ ahead."""
+    x = [float(v) for v in np.asarray(x0, dtype=float).ravel()[:N_RIGID]]
+    open_loop = InnerLoop(gain=(0.0,) * N_RIGID, reference=(0.0,) * N_RIGID)
+    rhs = _scalar_rhs(rigid_vehicle(vehicle), open_loop, elevator_effectiveness, increment)
+    dt = float(step_s)
+    for de, phi in zip(np.asarray(elevators, float).tolist(), np.asarray(phis, float).tolist(),
+                       strict=True):
+        k1 = rhs(*x, phi, de)
+        k2 = rhs(*(a + 0.5 * dt * b for a, b in zip(x, k1, strict=True)), phi, de)
+        k3 = rhs(*(a + 0.5 * dt * b for a, b in zip(x, k2, strict=True)), phi, de)
+        k4 = rhs(*(a + dt * b for a, b in zip(x, k3, strict=True)), phi, de)
+        x = [a + dt / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+             for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
+    return np.array(x)
+
+
 class StabilisedModel:
     """The rigid HFV closed by the inner loop, discretised by RK4 over ``step_s``.
 

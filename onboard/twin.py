@@ -81,6 +81,10 @@ from hil.parameters import AeroCoefficients, nominal
 #: The three channels, in this order everywhere.
 CHANNELS: tuple[str, ...] = ("CL", "CD", "CM")
 
+#: Longest elevator delay a :class:`ModelStructure` may declare, s (the flight computer keeps
+#: this much elevator history; the analysis searches 4 … 100 ms).
+MAX_ELEVATOR_DELAY_S = 0.2
+
 #: File format tag of a serialised :class:`ModelStructure`.
 STRUCTURE_FORMAT = "hfv-twin-structure"
 STRUCTURE_VERSION = 1
@@ -250,13 +254,27 @@ class ModelStructure:
         s3 = dataclasses.replace(s, CL=s.CL + (Term("alpha3"),))
 
     Term names are from :data:`VOCABULARY`; plain strings are accepted and converted.
+
+    ``elevator_delay_s`` (s, 0 = none, at most :data:`MAX_ELEVATOR_DELAY_S`): the aerodynamics
+    sees the elevator position τ late, δe_aero(t) = δe_servo(t − τ) (what ``hfv analyze``
+    reports as ``elevator_delay``). The flight computer then feeds the twin δe(t − τ) in every
+    δe term and predicts the state τ ahead through the elevator positions already on their way
+    before it computes a command (``onboard.flight_computer``; a Smith-predictor-like delay
+    compensation).
     """
 
     CL: tuple[Term, ...]
     CD: tuple[Term, ...]
     CM: tuple[Term, ...]
+    elevator_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
+        tau = self.elevator_delay_s
+        if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not (
+                math.isfinite(tau) and 0.0 <= tau <= MAX_ELEVATOR_DELAY_S):
+            raise ValueError(f"elevator_delay_s must be a number of seconds in [0, "
+                             f"{MAX_ELEVATOR_DELAY_S}], got {tau!r}")
+        object.__setattr__(self, "elevator_delay_s", float(tau))
         for channel in CHANNELS:
             terms = _terms(getattr(self, channel))
             if not terms:
@@ -306,8 +324,11 @@ class ModelStructure:
     # --- serialisation -----------------------------------------------------------------------
 
     def to_dict(self) -> dict:
-        """Plain data: ``{"format", "version", "CL": [names], ..., "prior": {coef: {...}}}``."""
+        """Plain data: ``{"format", "version", "CL": [names], ..., "prior": {coef: {...}}}``,
+        and ``"elevator_delay_s"`` when it is not 0."""
         out: dict = {"format": STRUCTURE_FORMAT, "version": STRUCTURE_VERSION}
+        if self.elevator_delay_s:
+            out["elevator_delay_s"] = self.elevator_delay_s
         prior: dict = {}
         for c in CHANNELS:
             out[c] = [t.name for t in self.terms(c)]
@@ -326,7 +347,7 @@ class ModelStructure:
     @classmethod
     def from_dict(cls, data: Mapping) -> ModelStructure:
         """Inverse of :meth:`to_dict`; refuses unknown keys, term names and prior entries."""
-        allowed = {"format", "version", "prior", *CHANNELS}
+        allowed = {"format", "version", "prior", "elevator_delay_s", *CHANNELS}
         unknown = sorted(set(data) - allowed)
         if unknown:
             raise ValueError(f"unknown key(s) {unknown} in model structure: allowed are "
@@ -361,13 +382,15 @@ class ModelStructure:
         if prior:
             raise ValueError(f"prior given for coefficient(s) {sorted(prior)} that the "
                              "structure does not have")
-        return cls(**channels)
+        return cls(**channels, elevator_delay_s=data.get("elevator_delay_s", 0.0))
 
     def to_toml(self) -> str:
         """TOML text (readable by :func:`tomllib.loads` and :meth:`from_toml`)."""
         d = self.to_dict()
         lines = ["# HFV digital-twin model structure (onboard/twin.py; onboard --twin-model FILE)",
                  f'format = "{d["format"]}"', f"version = {d['version']}"]
+        if "elevator_delay_s" in d:
+            lines.append(f"elevator_delay_s = {_toml_float(d['elevator_delay_s'])}  # s")
         for c in CHANNELS:
             lines.append(f"{c} = [{', '.join(json.dumps(n) for n in d[c])}]")
         for coef, entry in d.get("prior", {}).items():

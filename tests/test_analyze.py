@@ -16,6 +16,7 @@ import json
 import pytest
 
 from ground.telemetry_log import TelemetryLog, read_tlog
+from onboard.twin import ModelStructure
 from tools import analyze
 from tools.simlog import fly_to_tlog
 
@@ -93,9 +94,26 @@ def test_elevator_delay_found_in_cl_in_seconds(delay_log):
     # the shared τ also enters C_M (measured: no spurious q̂ after it)
     assert _added(report, "CM") == ["elevator_delay"]
     assert report["channels"]["CM"]["added"][0]["coefficient"] == a["coefficient"]
-    # the delay has no twin term the flight computer can feed: said, and left out
-    assert any("elevator_delay" in n and "left out" in n for n in report["model_notes"])
-    assert "de_rate" not in report["augmented_model"]["CL"]
+    # the augmented model carries the τ (the flight computer flies it:
+    # tests/test_elevator_delay_flown.py), not a δe-rate term
+    assert report["augmented_model"]["elevator_delay_s"] == a["coefficient"]
+    assert not any("elevator_delay" in n for n in report["model_notes"])
+    assert report["augmented_model"]["CL"] == ["alpha", "de", "one"]
+
+
+def test_a_declared_delay_is_taken_into_account_and_nothing_is_added(delay_log, tmp_path):
+    """Re-analysing with the augmented model (--model FILE with elevator_delay_s): δe enters
+    τ late, nothing more is found, and the residual is the augmented one of the first pass."""
+    first, *_ = analyze.analyze(delay_log)
+    model = tmp_path / "augmented.toml"
+    ModelStructure.from_dict(first["augmented_model"]).save(model)
+    second, *_ = analyze.analyze(delay_log, ModelStructure.load(model))
+    for c in ("CL", "CD", "CM"):
+        assert _added(second, c) == [], (c, second["channels"][c]["added"])
+        assert second["channels"][c]["residual_rms_before"] == pytest.approx(
+            first["channels"][c]["residual_rms_after"], rel=1e-9)
+    assert second["augmented_model"]["elevator_delay_s"] == first["augmented_model"][
+        "elevator_delay_s"]
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])

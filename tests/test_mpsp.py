@@ -506,3 +506,59 @@ def test_commands_and_plans_respect_the_bounds(flights):
             plans = flight["plans"]
             assert np.all((plans[..., 0] >= 0.0) & (plans[..., 0] <= 1.2)), name
             assert np.all(np.abs(plans[..., 1]) <= math.radians(30.0)), name
+
+
+# ------------------------------------------------------------------ delay compensation
+
+
+def test_prediction_through_committed_inputs_matches_an_adaptive_integration():
+    """The delay compensation's prediction (fixed 4 ms RK4 steps, Python floats) against
+    scipy's adaptive RK45 of hil.dynamics.derivative on the rigid vehicle, piecewise-constant
+    δe, at a state off trim; and zero inputs leave the state as it is."""
+    from scipy.integrate import solve_ivp
+
+    x0 = TRIM.state[:mpsp.N_RIGID] + np.array([30.0, -5.0, math.radians(0.4), 0.0,
+                                                math.radians(2.0)])
+    elevators = np.radians(np.linspace(-3.0, 12.0, 8))
+    phis = np.full(8, float(TRIM.inputs[0]))
+    step = 0.004
+    got = mpsp.predict_through_committed(x0, VEHICLE, step, elevators, phis)
+    rigid = mpsp.rigid_vehicle(VEHICLE)
+    x = np.zeros(9)
+    x[:5] = x0
+    for de, phi in zip(elevators, phis, strict=True):
+        u = np.array([phi, de])
+        sol = solve_ivp(dynamics.derivative, (0.0, step), x, args=(u, rigid), rtol=1e-11,
+                        atol=1e-12)
+        x = sol.y[:, -1]
+    scale = np.array([1.0, 1.0, 1e-3, 1e-3, 1e-3])  # ft, ft/s, rad, rad, rad/s
+    np.testing.assert_allclose(got / scale, x[:5] / scale, rtol=0, atol=1e-6)
+    assert np.max(np.abs(got - x0)[2:] / scale[2:]) > 1e-3  # the inputs did move the state
+    np.testing.assert_array_equal(mpsp.predict_through_committed(x0, VEHICLE, step, [], []),
+                                  x0)
+
+
+def test_a_command_with_committed_inputs_is_the_command_for_the_predicted_state():
+    """Controller.command(x, t, ref, committed=...) = the command at the state predicted
+    through the committed inputs, at t + their duration (checked against a second controller
+    given that state directly)."""
+    committed = controllers.Committed(step_s=0.004, elevators=(float(TRIM.inputs[1]),) * 8,
+                                      phis=(float(TRIM.inputs[0]),) * 8)
+    x = TRIM.state[:mpsp.N_RIGID] + np.array([0.0, 0.0, math.radians(0.3), 0.0, 0.01])
+    reference = np.array([H0 + 100.0, V0])
+    a = make_controller("nominal-mpsp", VEHICLE, altitude_ft=H0, speed_fps=V0)
+    b = make_controller("nominal-mpsp", VEHICLE, altitude_ft=H0, speed_fps=V0)
+    phi_a, de_a, info = a.command(x, 1.0, reference, committed=committed)
+    ahead = mpsp.predict_through_committed(x, VEHICLE, 0.004, committed.elevators,
+                                           committed.phis)
+    phi_b, de_b, _ = b.command(ahead, 1.0 + 0.032, reference)
+    assert info["predicted_ahead_s"] == pytest.approx(0.032)
+    assert (phi_a, de_a) == (phi_b, de_b)
+    # the prediction matters: Q moved by 5.2e-4 rad/s in the 32 ms (measured), and the
+    # elevator command with it (inner loop K_Q = −3.47 s: about 1.8e-3 rad)
+    assert abs(ahead[S.Q] - x[S.Q]) > 4e-4
+    c = make_controller("nominal-mpsp", VEHICLE, altitude_ft=H0, speed_fps=V0)
+    _, de_c, _ = c.command(x, 1.0, reference)
+    assert abs(de_a - de_c) > 1e-3
+    with pytest.raises(ValueError, match="step_s must be > 0"):
+        controllers.Committed(step_s=0.0, elevators=(), phis=())

@@ -21,6 +21,7 @@ import json
 import math
 import time
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -173,6 +174,37 @@ def test_structure_round_trips_through_toml_and_json(tmp_path):
     assert augmented.coefficient_names("CL")[-1] == "CL_alpha3"
     assert augmented.signals() == ("qhat",)
     assert not augmented.is_published()
+
+
+def test_an_elevator_delay_round_trips_and_is_left_out_when_zero(tmp_path):
+    delayed = dataclasses.replace(ModelStructure.published(), elevator_delay_s=0.032)
+    for name in ("model.toml", "model.json"):
+        path = tmp_path / name
+        delayed.save(path)
+        assert ModelStructure.load(path).elevator_delay_s == 0.032
+    assert tomllib.loads((tmp_path / "model.toml").read_text())["elevator_delay_s"] == 0.032
+    assert "elevator_delay_s" not in ModelStructure.published().to_dict()
+    assert ModelStructure.load(Path(__file__).parents[1] / "docs/models/elevator_delay.toml") \
+        .elevator_delay_s == 0.032
+
+
+def test_the_model_file_example_of_the_docs_is_read_as_documented():
+    import re
+
+    text = (Path(__file__).parents[1] / "docs" / "effects.md").read_text()
+    block = re.search(r"```toml\n(.*?)```", text, re.S).group(1)
+    s = ModelStructure.from_toml(block)
+    assert s.elevator_delay_s == 0.032
+    assert [t.name for t in s.CM][-1] == "qhat"
+    assert s.CM[-1].prior_mean == 0.0 and s.CM[-1].prior_sigma == 100.0
+
+
+@pytest.mark.parametrize("value", [-0.001, math.nan, math.inf, 0.25, "0.03", True])
+def test_a_bad_elevator_delay_is_refused_naming_the_field(tmp_path, value):
+    data = {**ModelStructure.published().to_dict(), "elevator_delay_s": value}
+    with pytest.raises(ValueError, match=r"elevator_delay_s must be a number of seconds in "
+                                         r"\[0, 0.2\]"):
+        ModelStructure.from_dict(data)
 
 
 def test_unknown_term_names_are_refused_with_a_clear_message(tmp_path):

@@ -117,11 +117,14 @@ def read_frames(path):
     return frames, bad, counts
 
 
-def prepare(frames, vehicle=None, skip_s: float = SKIP_S, biases=None) -> dict:
+def prepare(frames, vehicle=None, skip_s: float = SKIP_S, biases=None,
+            elevator_delay_frames: int = 0) -> dict:
     """Per-sample arrays (50 Hz, aligned and averaged as the flight computer does).
 
     ``biases``: a :class:`tools.sensor_bias.BiasTracker` fed the estimator's bias states of
-    every trusted frame (or None)."""
+    every trusted frame (or None). ``elevator_delay_frames``: a declared model's elevator
+    delay, in 4 ms frames: δe is taken that many frames late throughout (the delay candidate
+    then tests a delay on top of it)."""
     vehicle = vehicle if vehicle is not None else nominal()
     est = Estimator()
     chord = vehicle.geometry.mean_chord
@@ -149,9 +152,12 @@ def prepare(frames, vehicle=None, skip_s: float = SKIP_S, biases=None) -> dict:
                                  f"{TWIN_AVERAGE_FRAMES * MIN_SAMPLES} are needed")
     a = np.array(rows)
     t, alpha, de, q, v, h, qbar, cl, cd, cm, sat, nav, qdot = a.T
+    base = int(elevator_delay_frames)
+    if base:  # the declared delay: δe(t − τ0), the first τ0 padded (and left out below)
+        de = np.concatenate([np.full(base, de[0]), de[:-base]])
     k = TWIN_ALIGN_FRAMES
     max_delay = max(effects.DELAY_FRAMES)
-    start = k + max_delay + 1  # so that every delayed δe exists
+    start = k + max_delay + base + 1  # so that every delayed δe exists
     # blocks placed on the navigation updates: the update is frame NAV_POSITION of a block
     navs = np.flatnonzero(nav[start + NAV_POSITION:] > 0)
     if len(navs):
@@ -220,7 +226,8 @@ def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_T
                                  "that the analysis cannot rebuild from measured data")
     frames, bad, counts = read_frames(path)
     biases = sensor_bias.BiasTracker()
-    data = prepare(frames, biases=biases)
+    data = prepare(frames, biases=biases,
+                   elevator_delay_frames=round(structure.elevator_delay_s / effects.FRAME_S))
     train = heldout_mask(data["t"])
     results = effects.select_channels(
         {c: tuple(t.name for t in structure.terms(c)) for c in CHANNELS}, data, train, threshold)

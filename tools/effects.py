@@ -98,7 +98,8 @@ DEFAULT_EXCLUDED = ("alphadot_hat",)
 class Candidate:
     """One kind of effect. ``kind``: 'term' (one linear regressor), 'delay', 'oscillator',
     'bias' (a sensor bias, reported under ``sensors``). ``twin_term``: the onboard.twin
-    VOCABULARY name the effect maps to, or None. ``channels``: where it is offered."""
+    VOCABULARY name the effect maps to, or None (a 'delay' becomes the structure's
+    ``elevator_delay_s`` instead). ``channels``: where it is offered."""
 
     name: str
     kind: str
@@ -144,7 +145,7 @@ CANDIDATES: tuple[Candidate, ...] = (
               column=lambda d, s: d["qbar"] / 1000.0),
     Candidate("eta1", "term", "η̂1: first bending mode rebuilt from α, Q̇ (modal_coordinate)",
               "1/[η]", channels=("CM",), column=lambda d, s: d["eta1_hat"]),
-    Candidate("elevator_delay", "delay", "δe-terms at δe(t − τ)", "s", twin_term="de_rate"),
+    Candidate("elevator_delay", "delay", "δe-terms at δe(t − τ)", "s"),
     Candidate("oscillator", "oscillator", "a·sin(2πft) + b·cos(2πft) at a residual peak",
               "amplitude (coefficient units)"),
     # Accelerometer biases in the aerodynamic residual: kept in the vocabulary but offered to
@@ -777,12 +778,17 @@ def augmented_structure(declared: ModelStructure, results: dict[str, ChannelResu
 
     notes = []
     changes = {}
+    delay = declared.elevator_delay_s
     for channel, res in results.items():
         terms = list(declared.terms(channel))
         names = {t.name for t in terms}
         for a in res.added:
             cand = BY_NAME[a.effect]
             term = cand.twin_term
+            if cand.kind == "delay":
+                # one τ for every channel (an actuator property): on top of a declared one
+                delay = declared.elevator_delay_s + a.coefficient
+                continue
             if cand.kind == "bias":
                 notes.append(f"{channel}: {a.effect} is a sensor effect, not a twin term; "
                              "left out")
@@ -802,4 +808,10 @@ def augmented_structure(declared: ModelStructure, results: dict[str, ChannelResu
                 terms.append(Term(term))
                 names.add(term)
         changes[channel] = tuple(terms)
-    return dataclasses.replace(declared, **changes), notes
+    from onboard.twin import MAX_ELEVATOR_DELAY_S
+
+    if delay > MAX_ELEVATOR_DELAY_S:
+        notes.append(f"elevator_delay: {delay:g} s is beyond the {MAX_ELEVATOR_DELAY_S:g} s a "
+                     f"twin model may declare; left out")
+        delay = declared.elevator_delay_s
+    return dataclasses.replace(declared, **changes, elevator_delay_s=round(delay, 6)), notes

@@ -1,0 +1,77 @@
+"""An elevator delay found by ``hfv analyze`` flies (issue 5, closing the loop).
+
+A twin model with ``elevator_delay_s = τ`` (``docs/models/elevator_delay.toml``, τ = 0.032 s as
+the analysis finds it on a flight of ``hil/scenarios/elevator_delay.toml``, whose plant has
+30 ms) makes the flight computer (a) feed the twin δe(t − τ) and (b) compute each command for
+the state predicted τ ahead through the elevator positions already on their way.
+
+Measured (``hfv sim elevator_delay [--twin-model docs/models/elevator_delay.toml]``, dt-mpsp,
+seed 1): altitude RMS before the fault 39.4 m → 1.44 m, after it 5.47 m → 0.90 m; the twin's
+envelope error before the fault C_L/C_D/C_M 1.1/16.7/12.8 % → 0.34/0.22/0.76 %.
+"""
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from hil.mission import Mission
+from hil.plant import Plant
+from hil.scenario import load_scenario
+from onboard.flight_computer import FlightComputer, FlightComputerConfig, configure
+from onboard.twin import ModelStructure
+from tools.sim import simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = ROOT / "docs" / "models" / "elevator_delay.toml"
+
+
+def test_the_twin_sees_the_elevator_tau_late_and_the_commands_are_computed_tau_ahead():
+    scenario = load_scenario("elevator_delay")
+    structure = dataclasses.replace(ModelStructure.published(), elevator_delay_s=0.032)
+    plant = Plant(scenario, apply_scheduled_faults=False)
+    computer = FlightComputer(Mission.of(scenario),
+                              FlightComputerConfig(structure=structure),
+                              vehicle=plant.published)
+    seen = {}
+    infos = []
+    for _ in range(400):  # 1.6 s
+        command = computer.step(plant.sense())
+        est = computer.estimate
+        seen[est.t_us] = est.elevator
+        if computer._last_info:
+            infos.append(computer._last_info.get("predicted_ahead_s"))
+        plant.step(command)
+    t_now = est.t_us
+    # δe for the twin: the servo position 32 ms (8 frames) earlier
+    assert computer._delayed_elevator(t_now) == seen[t_now - 32_000]
+    assert computer._delayed_elevator(min(seen)) is None  # not known yet at the start
+    committed = computer._committed(t_now)
+    assert committed.elevators == tuple(seen[t_now - 32_000 + 4_000 * i] for i in range(8))
+    assert committed.step_s == pytest.approx(0.004) and committed.duration_s == pytest.approx(
+        0.032)
+    # once the history reaches back, every command is computed 32 ms ahead
+    assert infos[-1] == pytest.approx(0.032)
+    # without a delay in the model, nothing of this
+    plain = FlightComputer(Mission.of(scenario), FlightComputerConfig(),
+                           vehicle=plant.published)
+    assert plain._committed(t_now) is None
+
+
+@pytest.mark.slow
+def test_flying_the_found_delay_recovers_the_tracking_and_the_twin():
+    scenario = load_scenario("elevator_delay")
+    declared = simulate(scenario, "dt-mpsp")
+    augmented = simulate(scenario, "dt-mpsp", configure(FlightComputerConfig(),
+                                                        twin_model=str(MODEL)))
+    h_before = [r["before_fault"]["altitude_error_rms_m"] for r in (declared, augmented)]
+    h_after = [r["after_fault"]["altitude_error_rms_m"] for r in (declared, augmented)]
+    # measured 39.4 → 1.44 m before the fault (1.41 m on the paper's flight without a delay),
+    # 5.47 → 0.90 m after it
+    assert h_before[0] > 20.0 and h_before[1] < 3.0
+    assert h_after[1] < h_after[0] / 3.0
+    # twin envelope error before the fault, worst channel: measured 16.7 % → 0.76 %
+    worst = [max(r["twin_nrmse_before_fault"].values()) for r in (declared, augmented)]
+    assert worst[0] > 0.10 and worst[1] < 0.02
+    for r in (declared, augmented):
+        assert r["holds"] == 0 and r["mpsp_failures"] == 0
