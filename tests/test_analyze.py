@@ -188,6 +188,63 @@ def test_log_without_odometry_gets_a_clear_error(cmq_log, tmp_path, capsys):
     assert "lacks" in err and "ODOMETRY" in err
 
 
+def _rewrite_as_another_source(src, dst, mutate=None):
+    """The measured messages of ``src`` as another MAVLink 2 tool would log them: its own
+    system/component ids and sequence numbers (unsigned, fresh pymavlink encoder), written
+    with plain file writes in the tlog format (8-byte big-endian µs stamp + packet), the
+    messages of a frame in reverse order, a HEARTBEAT of an unrelated system among them, and
+    nothing of our truth or onboard streams."""
+    import struct
+
+    from hil.wire import mavlink
+
+    mav = mavlink.MAVLink(None, srcSystem=42, srcComponent=158)
+    other = mavlink.MAVLink(None, srcSystem=9, srcComponent=1)
+    frame = []
+    with open(dst, "wb") as out:
+        def flush():
+            for stamp, msg in reversed(frame):
+                out.write(struct.pack(">Q", stamp) + msg.pack(mav))
+            frame.clear()
+
+        for stamp, msg in read_tlog(src):
+            if msg.get_type() not in analyze.MEASURED_TYPES:
+                continue
+            if frame and msg.time_usec != frame[0][1].time_usec:
+                flush()
+                hb = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
+                out.write(struct.pack(">Q", stamp) + hb.pack(other))
+            copy = type(msg)(*[getattr(msg, f) for f in msg.fieldnames])
+            if mutate is not None:
+                mutate(copy)
+            frame.append((stamp, copy))
+        flush()
+    return dst
+
+
+def test_a_log_from_another_source_gives_the_same_analysis(cmq_log, tmp_path):
+    ours, *_ = analyze.analyze(cmq_log)
+    theirs, *_ = analyze.analyze(_rewrite_as_another_source(cmq_log, tmp_path / "other.tlog"))
+    assert theirs["frames"] == ours["frames"] and theirs["bad_frames"] == 0
+    for c in ("CL", "CD", "CM"):
+        assert theirs["channels"][c]["added"] == ours["channels"][c]["added"]
+        assert theirs["channels"][c]["residual_rms_after"] == ours["channels"][c][
+            "residual_rms_after"]
+    assert _added(theirs, "CM") == ["qhat"]
+
+
+def test_a_log_without_a_needed_sensor_field_gets_a_clear_error(cmq_log, tmp_path, capsys):
+    """HIL_SENSOR without the x accelerometer (its fields_updated bit 0 clear)."""
+    def no_xacc(msg):
+        if msg.get_type() == "HIL_SENSOR":
+            msg.fields_updated &= ~1
+
+    cut = _rewrite_as_another_source(cmq_log, tmp_path / "no_xacc.tlog", no_xacc)
+    assert analyze.main([str(cut)]) == 2
+    err = capsys.readouterr().err
+    assert "lacks" in err and "HIL_SENSOR.xacc" in err and "zacc" not in err
+
+
 def test_colored_residual_variance_survives_a_nearly_collinear_design():
     """A candidate nearly collinear with the model (cond(X) ≈ 1e7) must get a large variance,
     not the zero a pseudo-inverse gives (which made F huge: C_D δe³ at F 8298 with a
