@@ -42,6 +42,7 @@ from onboard.reconstruction import (
 )
 from onboard.twin import (
     CHANNELS,
+    QBAR_UNIT_PSF,
     DigitalTwin,
     ModelIncrement,
     ModelStructure,
@@ -86,7 +87,7 @@ CLOSED_LOOP_TWIN = TwinConfig(holdoff_s=3.0, cusum_h=200.0, memory=0.7)
 TWIN_AFTER_CHANGE_S = 0.15
 
 #: Extra twin signals the flight computer can supply (beyond α, δe).
-SUPPLIED_SIGNALS = ("qhat", "mach")
+SUPPLIED_SIGNALS = ("qhat", "mach", "qbar")
 
 #: Frames of elevator history kept for a model with an elevator delay: the longest delay
 #: (onboard.twin.MAX_ELEVATOR_DELAY_S = 0.2 s, 50 frames at 250 Hz) plus the centred
@@ -219,6 +220,9 @@ class FlightComputer:
             values["qhat"] = est.q * self.published.geometry.mean_chord / (2 * est.V)
         if "mach" in signals:
             values["mach"] = est.V / atmosphere.speed_of_sound(est.h, self.published.atmosphere)
+        if "qbar" in signals:  # q̄ = ½ρ(h)V², in units of 1000 psf
+            values["qbar"] = (0.5 * float(atmosphere.density(est.h, self.published.atmosphere))
+                              * est.V**2 / QBAR_UNIT_PSF)
         return values
 
     def _feed_twin(self, est: Estimate, frame: SensorFrame) -> None:

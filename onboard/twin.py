@@ -183,6 +183,8 @@ VOCABULARY: Mapping[str, TermSpec] = MappingProxyType({
                          lambda s: (s.elevator.copy(), s.alpha.copy())),
     "qhat": TermSpec("q̂ = Q·c̄/(2V), extra signal 'qhat'", ("qhat",), _extra("qhat"), 100.0),
     "mach": TermSpec("Mach number, extra signal 'mach'", ("mach",), _extra("mach"), 0.01),
+    "qbar": TermSpec("dynamic pressure q̄ = ½ρV² in units of 1000 psf, extra signal 'qbar'",
+                     ("qbar",), _extra("qbar"), 0.01),
     "eta1": TermSpec("first bending mode η1, extra signal 'eta1'", ("eta1",), _extra("eta1"),
                      0.5),
     "eta2": TermSpec("second bending mode η2, extra signal 'eta2'", ("eta2",), _extra("eta2"),
@@ -491,9 +493,10 @@ def prior_for(structure: ModelStructure, published: AeroCoefficients | None = No
 
 
 #: Default ranges of the extra signals over the envelope (our choice): q̂ for |Q| ≤ 0.045 rad/s
-#: at 7700 ft/s with c̄ = 17 ft; Mach of the paper's corridor; bending modes; servo rates.
+#: at 7700 ft/s with c̄ = 17 ft; Mach of the paper's corridor; q̄/1000 psf around its 2000 psf
+#: (85 000 ft, 7702 ft/s); bending modes; servo rates.
 DEFAULT_EXTRA_RANGES: Mapping[str, tuple[float, float]] = {
-    "qhat": (-5e-5, 5e-5), "mach": (6.0, 9.0), "eta1": (-0.01, 0.01),
+    "qhat": (-5e-5, 5e-5), "mach": (6.0, 9.0), "qbar": (1.5, 2.5), "eta1": (-0.01, 0.01),
     "eta2": (-0.01, 0.01), "de_rate": (-0.5, 0.5),
 }
 
@@ -794,7 +797,11 @@ class TwinEstimate:
 
 
 #: Extra signals an augmented model may use in flight prediction (MPSP), from the rigid state.
-FLYABLE_SIGNALS = ("qhat", "mach")
+FLYABLE_SIGNALS = ("qhat", "mach", "qbar")
+
+#: The unit of the ``qbar`` term's signal: q̄ / QBAR_UNIT_PSF (so its coefficient is per 1000
+#: psf, as in tools/effects.py).
+QBAR_UNIT_PSF = 1000.0
 
 
 class ModelIncrement:
@@ -802,9 +809,10 @@ class ModelIncrement:
     coefficients, as coefficient increments of the rigid dynamics:
     ``(x, u) -> (ΔC_L, ΔC_D, ΔC_M)`` (the ``increments`` of :func:`hil.dynamics.derivative`),
     :meth:`jacobian`, their partials (∂ΔC/∂x (..., 3, 9), ∂ΔC/∂u (..., 3, 2)), and
-    :meth:`scalar`, the same on Python floats for the MPSP's fast rollout. q̂ = Q·c̄/(2V) and
-    the Mach number V/a are computed from the state with the published geometry and
-    atmosphere (isothermal: a is one number, so ∂M/∂h = 0). Build it with :meth:`of`."""
+    :meth:`scalar`, the same on Python floats for the MPSP's fast rollout. q̂ = Q·c̄/(2V), the
+    Mach number V/a and q̄/1000 psf = ½ρ0 e^{−(h−h0)/hs} V²/1000 are computed from the state
+    with the published geometry and atmosphere (isothermal: a is one number, so ∂M/∂h = 0).
+    Build it with :meth:`of`."""
 
     def __init__(self, terms, vehicle) -> None:
         from hil import atmosphere
@@ -812,6 +820,9 @@ class ModelIncrement:
         self.terms = tuple(terms)  # (channel index, Term, coefficient)
         self.half_chord = 0.5 * float(vehicle.geometry.mean_chord)
         self.sound_speed = float(atmosphere.speed_of_sound(0.0, vehicle.atmosphere))
+        atm = vehicle.atmosphere
+        self.half_rho0 = 0.5 * float(atm.rho0) / QBAR_UNIT_PSF
+        self.h0, self.hs = float(atm.h0), float(atm.hs)
 
     @classmethod
     def of(cls, estimate: TwinEstimate, vehicle) -> ModelIncrement | None:
@@ -839,8 +850,13 @@ class ModelIncrement:
         x = np.broadcast_to(x, shape + x.shape[-1:]).reshape(-1, x.shape[-1])
         u = np.broadcast_to(u, shape + u.shape[-1:]).reshape(-1, u.shape[-1])
         extra = {"qhat": x[:, S.Q] * self.half_chord / x[:, S.V],
-                 "mach": x[:, S.V] / self.sound_speed}
+                 "mach": x[:, S.V] / self.sound_speed,
+                 "qbar": self._qbar(x[:, S.H], x[:, S.V])}
         return Samples(x[:, S.ALPHA], u[:, U.ELEVATOR], extra), x, shape
+
+    def _qbar(self, h, v):
+        """q̄ / 1000 psf at altitude ``h`` (ft) and speed ``v`` (ft/s)."""
+        return self.half_rho0 * np.exp((self.h0 - h) / self.hs) * v * v
 
     def __call__(self, x, u):
         samples, _, shape = self._samples(x, u)
@@ -851,7 +867,7 @@ class ModelIncrement:
 
     def jacobian(self, x, u):
         """Analytic partials: ∂/∂α and ∂/∂δe from the vocabulary, and for q̂ ∂/∂Q = c̄/(2V),
-        ∂/∂V = −q̂/V, for the Mach number ∂/∂V = 1/a."""
+        ∂/∂V = −q̂/V, for the Mach number ∂/∂V = 1/a, for q̄ ∂/∂h = −q̄/hs, ∂/∂V = 2q̄/V."""
         from hil.state import N_INPUTS, N_STATES, S, U
 
         samples, x2, shape = self._samples(x, u)
@@ -864,6 +880,10 @@ class ModelIncrement:
                 dx[:, i, S.V] -= value * samples.extra["qhat"] / x2[:, S.V]
             elif term.name == "mach":
                 dx[:, i, S.V] += value / self.sound_speed
+            elif term.name == "qbar":
+                qb = samples.extra["qbar"]
+                dx[:, i, S.H] -= value * qb / self.hs
+                dx[:, i, S.V] += value * 2.0 * qb / x2[:, S.V]
             else:
                 da, de = term.partials(samples)
                 dx[:, i, S.ALPHA] += value * da
@@ -873,19 +893,24 @@ class ModelIncrement:
     def scalar(self):
         """``f(h, v, alpha, q, de) -> (ΔC_L, ΔC_D, ΔC_M)`` on Python floats."""
         half_chord, inv_a = self.half_chord, 1.0 / self.sound_speed
-        columns = {"one": lambda a, d, qh, m: 1.0, "alpha": lambda a, d, qh, m: a,
-                   "alpha2": lambda a, d, qh, m: a * a, "alpha3": lambda a, d, qh, m: a * a * a,
-                   "de": lambda a, d, qh, m: d, "de2": lambda a, d, qh, m: d * d,
-                   "de3": lambda a, d, qh, m: d * d * d,
-                   "alpha_de": lambda a, d, qh, m: a * d,
-                   "qhat": lambda a, d, qh, m: qh, "mach": lambda a, d, qh, m: m}
+        half_rho0, h0, inv_hs = self.half_rho0, self.h0, 1.0 / self.hs
+        exp = math.exp
+        columns = {"one": lambda a, d, s: 1.0, "alpha": lambda a, d, s: a,
+                   "alpha2": lambda a, d, s: a * a, "alpha3": lambda a, d, s: a * a * a,
+                   "de": lambda a, d, s: d, "de2": lambda a, d, s: d * d,
+                   "de3": lambda a, d, s: d * d * d,
+                   "alpha_de": lambda a, d, s: a * d,
+                   "qhat": lambda a, d, s: s[0], "mach": lambda a, d, s: s[1],
+                   "qbar": lambda a, d, s: s[2]}
         terms = [(i, columns[t.name], v) for i, t, v in self.terms]
+        needs_qbar = any(t.name == "qbar" for _, t, _ in self.terms)
 
         def f(h, v, alpha, q, de):
-            qh, m = q * half_chord / v, v * inv_a
+            signals = (q * half_chord / v, v * inv_a,
+                       half_rho0 * exp((h0 - h) * inv_hs) * v * v if needs_qbar else 0.0)
             out = [0.0, 0.0, 0.0]
             for i, col, value in terms:
-                out[i] += value * col(alpha, de, qh, m)
+                out[i] += value * col(alpha, de, signals)
             return out
 
         return f

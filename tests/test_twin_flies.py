@@ -16,10 +16,11 @@ from onboard.twin import ModelIncrement, ModelStructure, TwinEstimate
 
 VEHICLE = nominal()
 AUGMENTED = ModelStructure.from_dict({
-    "CL": ["alpha", "de", "one", "alpha3"],
+    "CL": ["alpha", "de", "one", "alpha3", "qbar"],
     "CD": ["alpha2", "alpha", "de2", "de", "one", "mach"],
     "CM": ["alpha2", "alpha", "de", "one", "qhat", "alpha_de"]})
-EXTRA = {"CL_alpha3": 40.0, "CD_mach": 1e-3, "CM_qhat": -1000.0, "CM_alpha_de": 0.5}
+EXTRA = {"CL_alpha3": 40.0, "CL_qbar": 2e-3, "CD_mach": 1e-3, "CM_qhat": -1000.0,
+         "CM_alpha_de": 0.5}
 
 
 def _estimate(structure=AUGMENTED, extra=EXTRA):
@@ -51,7 +52,10 @@ def test_increment_values_are_the_extra_terms_and_none_for_the_published_structu
     x, u = _states(5)
     dcl, dcd, dcm = inc(x, u)
     a, de, q, v = x[:, S.ALPHA], u[:, 1], x[:, S.Q], x[:, S.V]
-    np.testing.assert_allclose(dcl, 40.0 * a**3, rtol=1e-12)
+    h = x[:, S.H]
+    # q̄/1000 psf = ½ρ0 e^{−(h−h0)/hs} V²/1000 (hil.atmosphere, closed form)
+    rho = VEHICLE.atmosphere.rho0 * np.exp(-(h - VEHICLE.atmosphere.h0) / VEHICLE.atmosphere.hs)
+    np.testing.assert_allclose(dcl, 40.0 * a**3 + 2e-3 * 0.5 * rho * v**2 / 1000.0, rtol=1e-12)
     np.testing.assert_allclose(dcm, -1000.0 * q * 8.5 / v + 0.5 * a * de, rtol=1e-12)
     assert np.all((dcd > 1e-3 * 5) & (dcd < 1e-3 * 12))  # Mach 7–8.5 here
     assert ModelIncrement.of(_estimate(ModelStructure.published(), {}), VEHICLE) is None
@@ -111,3 +115,27 @@ def test_dt_mpsp_predicts_with_the_augmented_model():
     np.testing.assert_allclose(p1.states, pn.states, rtol=1e-10, atol=1e-9)
     phi, elevator, info = ctrl.command(x0, 0.0, Mission("m", 10.0))
     assert info["success"] and 0.0 <= phi <= 1.2 and abs(elevator) <= np.radians(30.0)
+
+
+def test_the_flight_computer_feeds_every_flyable_signal():
+    """A structure with q̂, Mach and q̄ terms: the flight computer supplies each signal, q̄ as
+    ½ρ(h)V²/1000 psf of its estimate (the analysis's unit), and the twin fits them."""
+    from hil import atmosphere
+    from hil.plant import Plant
+    from hil.scenario import load_scenario
+    from onboard.flight_computer import FlightComputer, FlightComputerConfig
+
+    scenario = load_scenario("paper")
+    plant = Plant(scenario, apply_scheduled_faults=False)
+    computer = FlightComputer(Mission.of(scenario), FlightComputerConfig(structure=AUGMENTED),
+                              vehicle=plant.published)
+    for _ in range(300):
+        plant.step(computer.step(plant.sense()))
+    est = computer.estimate
+    values = computer._twin_samples(est)
+    rho = float(atmosphere.density(est.h, VEHICLE.atmosphere))
+    assert values["qbar"] == pytest.approx(0.5 * rho * est.V**2 / 1000.0, rel=1e-12)
+    assert 1.5 < values["qbar"] < 2.5  # about 2000 psf at 85 000 ft, Mach 8
+    assert values["mach"] == pytest.approx(
+        est.V / float(atmosphere.speed_of_sound(est.h, VEHICLE.atmosphere)), rel=1e-12)
+    assert "CL_qbar" in computer.twin.solve(est.t_us * 1e-6).values

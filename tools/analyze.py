@@ -220,7 +220,7 @@ def heldout_mask(t: np.ndarray) -> np.ndarray:
 def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_THRESHOLD):
     """Everything ``hfv analyze`` reports: (report dict, per-channel results, data)."""
     structure = structure if structure is not None else ModelStructure.published()
-    unsupported = set(structure.signals()) - {"qhat", "mach"}
+    unsupported = set(structure.signals()) - {"qhat", "mach", "qbar"}
     if unsupported:
         raise AnalysisInputError(f"the declared model needs signal(s) {sorted(unsupported)} "
                                  "that the analysis cannot rebuild from measured data")

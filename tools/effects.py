@@ -141,7 +141,7 @@ CANDIDATES: tuple[Candidate, ...] = (
               column=lambda d, s: d["alphadot_hat"]),
     Candidate("mach", "term", "Mach number", "–", twin_term="mach",
               column=lambda d, s: d["mach"]),
-    Candidate("qbar", "term", "dynamic pressure q̄ / 1000 psf", "per 1000 psf",
+    Candidate("qbar", "term", "dynamic pressure q̄ / 1000 psf", "per 1000 psf", twin_term="qbar",
               column=lambda d, s: d["qbar"] / 1000.0),
     Candidate("eta1", "term", "η̂1: first bending mode rebuilt from α, Q̇ (modal_coordinate)",
               "1/[η]", channels=("CM",), column=lambda d, s: d["eta1_hat"]),
@@ -359,7 +359,8 @@ class ChannelModel:
     def samples(self, data, delay_frames=None) -> Samples:
         m = self.delay_frames if delay_frames is None else delay_frames
         return Samples(data["alpha"], data["elevator_delayed"][m],
-                       {"qhat": data["qhat"], "mach": data["mach"]})
+                       {"qhat": data["qhat"], "mach": data["mach"],
+                        "qbar": data["qbar"] / 1000.0})
 
     def matrix(self, data, delay_frames=None, extra_columns=(), oscillators=()) -> np.ndarray:
         s = self.samples(data, delay_frames)

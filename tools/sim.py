@@ -149,7 +149,7 @@ def simulate(scenario: Scenario, controller: str = "dt-mpsp",
 
 def envelope_signals(computer: FlightComputer) -> dict[str, float]:
     """The extra twin signals held constant over the comparison envelope: q̂ = 0 (steady
-    flight) and the Mach number of the current estimate."""
+    flight), the Mach number and q̄/1000 psf of the current estimate."""
     signals = computer.config.structure.signals()
     est = computer.estimate
     values = {}
@@ -159,6 +159,10 @@ def envelope_signals(computer: FlightComputer) -> dict[str, float]:
         from hil.atmosphere import speed_of_sound
 
         values["mach"] = est.V / speed_of_sound(est.h, computer.published.atmosphere)
+    if "qbar" in signals and est is not None:
+        from hil.atmosphere import density
+
+        values["qbar"] = 0.5 * density(est.h, computer.published.atmosphere) * est.V**2 / 1000.0
     return values
 
 
