@@ -5,25 +5,18 @@ the analysis finds it on a flight of ``hil/scenarios/elevator_delay.toml``, whos
 30 ms) makes the flight computer (a) feed the twin δe(t − τ) and (b) compute each command for
 the state predicted τ ahead through the elevator positions already on their way.
 
-Measured (``hfv sim elevator_delay [--twin-model docs/models/elevator_delay.toml]``, dt-mpsp,
-seed 1): altitude RMS before the fault 39.4 m → 1.44 m, after it 5.47 m → 0.90 m; the twin's
-envelope error before the fault C_L/C_D/C_M 1.1/16.7/12.8 % → 0.34/0.22/0.76 %.
+The flights with and without it: tests/test_closing_the_loop.py.
 """
 
 import dataclasses
-from pathlib import Path
 
 import pytest
 
 from hil.mission import Mission
 from hil.plant import Plant
 from hil.scenario import load_scenario
-from onboard.flight_computer import FlightComputer, FlightComputerConfig, configure
+from onboard.flight_computer import FlightComputer, FlightComputerConfig
 from onboard.twin import ModelStructure
-from tools.sim import simulate
-
-ROOT = Path(__file__).resolve().parents[1]
-MODEL = ROOT / "docs" / "models" / "elevator_delay.toml"
 
 
 def test_the_twin_sees_the_elevator_tau_late_and_the_commands_are_computed_tau_ahead():
@@ -56,22 +49,3 @@ def test_the_twin_sees_the_elevator_tau_late_and_the_commands_are_computed_tau_a
     plain = FlightComputer(Mission.of(scenario), FlightComputerConfig(),
                            vehicle=plant.published)
     assert plain._committed(t_now) is None
-
-
-@pytest.mark.slow
-def test_flying_the_found_delay_recovers_the_tracking_and_the_twin():
-    scenario = load_scenario("elevator_delay")
-    declared = simulate(scenario, "dt-mpsp")
-    augmented = simulate(scenario, "dt-mpsp", configure(FlightComputerConfig(),
-                                                        twin_model=str(MODEL)))
-    h_before = [r["before_fault"]["altitude_error_rms_m"] for r in (declared, augmented)]
-    h_after = [r["after_fault"]["altitude_error_rms_m"] for r in (declared, augmented)]
-    # measured 39.4 → 1.44 m before the fault (1.41 m on the paper's flight without a delay),
-    # 5.47 → 0.90 m after it
-    assert h_before[0] > 20.0 and h_before[1] < 3.0
-    assert h_after[1] < h_after[0] / 3.0
-    # twin envelope error before the fault, worst channel: measured 16.7 % → 0.76 %
-    worst = [max(r["twin_nrmse_before_fault"].values()) for r in (declared, augmented)]
-    assert worst[0] > 0.10 and worst[1] < 0.02
-    for r in (declared, augmented):
-        assert r["holds"] == 0 and r["mpsp_failures"] == 0
