@@ -7,7 +7,8 @@ intervals; tables give the median, p90, p99 and max.
    propagation, the same propagation through ``hil.dynamics.derivative`` step by step (what
    DESIGN §2 measured at 28 ms for a whole update), the continuous Jacobians of all 30 × 4
    RK4 stages in ONE batched ``hil.dynamics.jacobians`` call, the discrete Jacobians (chain
-   rule through RK4), the backward recursion of the sensitivities, the static update.
+   rule through RK4), the backward recursion of the sensitivities, the static update; and
+   the flight computer's elevator-delay compensation (the state predicted 32 ms ahead).
 2. at trim: ``Mpsp.solve`` warm-started from its previous plan shifted by one 20 ms control
    period, constant reference (one iteration, 30 steps, control points at 2 and 3 s), with
    and without the verifying second propagation (``MpspConfig.verify``), and with an
@@ -122,6 +123,9 @@ def bench_parts(repeats: int) -> dict:
         "static update (A_lambda, lambda, eq. 32, bounds)":
             lambda: mpsp.static_update(g, residual, np.tile(point.inputs, 30), winv,
                                        lower, upper),
+        "delay compensation: 32 ms ahead (8 RK4 steps of 4 ms)":
+            lambda: mpsp.predict_through_committed(x0, vehicle, 0.004,
+                                                   [point.inputs[1]] * 8, [point.inputs[0]] * 8),
     }
     out = {}
     for name, fn in rows.items():
