@@ -10,7 +10,10 @@ shell to time the MPSP solves). One :meth:`FlightComputer.step` per lockstep fra
    become the MPSP prediction model (§4) when every channel is informative, or once the twin
    has detected a change (:data:`TWIN_AFTER_CHANGE_S`); the controller computes Φ and δe,
    held until the next update; an optional multisine excitation is added to δe (a setting,
-   off by default), because identification from steady flight is weak (Remark 2);
+   off by default), because identification from steady flight is weak (Remark 2). With an
+   elevator delay τ in the twin's model (``ModelStructure.elevator_delay_s``, what
+   ``hfv analyze`` finds), the twin is fed δe(t − τ) and the command is computed for the
+   state predicted τ ahead through the servo positions already on their way;
 4. when the estimate cannot be trusted (initialising, or a stale stream), the flight computer
    holds its last command and says so in its status bits (a logged fallback, never a crash).
 
