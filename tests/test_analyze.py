@@ -116,6 +116,28 @@ def test_a_declared_delay_is_taken_into_account_and_nothing_is_added(delay_log, 
         "elevator_delay_s"]
 
 
+def test_a_window_restricts_the_analysis_to_part_of_the_log(delay_log, capsys):
+    """--window START:END (e.g. one side of a fault): only those samples are analysed."""
+    whole, *_ = analyze.analyze(delay_log)
+    part, *_ = analyze.analyze(delay_log, window=analyze.parse_window("3:9"))
+    assert part["window_s"] == [3.0, 9.0] and whole["window_s"] == [3.0, None]
+    # 50 samples per second over 6 s, fewer than over 3…15 s
+    assert 280 <= part["samples"] <= 300 < whole["samples"]
+    assert _added(part, "CL") == ["elevator_delay"]  # the delay is there on that part too
+    assert analyze.main([str(delay_log), "--window", "3:9", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["window_s"] == [3.0, 9.0]
+
+
+@pytest.mark.parametrize("window, message", [
+    ("9:3", "0 <= START < END"), ("-1:5", "0 <= START < END"), ("3", "START:END"),
+    ("a:b", "START:END"), ("3:3.5", "at least 100 needed"), ("nan:5", "0 <= START < END"),
+])
+def test_a_bad_window_is_refused_with_a_message(delay_log, capsys, window, message):
+    assert analyze.main([str(delay_log), f"--window={window}"]) == 2
+    err = capsys.readouterr().err
+    assert message in err
+
+
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_no_hidden_effect_nothing_added(tmp_path_factory, seed):
     report, *_ = analyze.analyze(_flight(tmp_path_factory, f"none{seed}", seed=seed))

@@ -118,13 +118,13 @@ def read_frames(path):
 
 
 def prepare(frames, vehicle=None, skip_s: float = SKIP_S, biases=None,
-            elevator_delay_frames: int = 0) -> dict:
+            elevator_delay_frames: int = 0, end_s: float = math.inf) -> dict:
     """Per-sample arrays (50 Hz, aligned and averaged as the flight computer does).
 
     ``biases``: a :class:`tools.sensor_bias.BiasTracker` fed the estimator's bias states of
     every trusted frame (or None). ``elevator_delay_frames``: a declared model's elevator
     delay, in 4 ms frames: δe is taken that many frames late throughout (the delay candidate
-    then tests a delay on top of it)."""
+    then tests a delay on top of it). Samples with ``skip_s`` ≤ t ≤ ``end_s`` are kept."""
     vehicle = vehicle if vehicle is not None else nominal()
     est = Estimator()
     chord = vehicle.geometry.mean_chord
@@ -195,11 +195,13 @@ def prepare(frames, vehicle=None, skip_s: float = SKIP_S, biases=None,
     v_avg = avg(aligned(v))
     data["alphadot_hat"] = np.gradient(data["alpha"], data["t"]) * chord / (2 * v_avg)
     # keep: after the start-up, and blocks in which no actuator limit was hit
-    keep = (data["t"] >= skip_s) & (avg(aligned(sat)) == 0)
+    inside = (data["t"] >= skip_s) & (data["t"] <= end_s)
+    keep = inside & (avg(aligned(sat)) == 0)
     if keep.sum() < MIN_SAMPLES:
-        raise AnalysisInputError(f"only {int(keep.sum())} usable samples after {skip_s:g} s "
+        span = f"after {skip_s:g} s" if math.isinf(end_s) else f"in {skip_s:g}…{end_s:g} s"
+        raise AnalysisInputError(f"only {int(keep.sum())} usable samples {span} "
                                  f"without actuator saturation: at least {MIN_SAMPLES} needed")
-    data["saturated_samples"] = int(((data["t"] >= skip_s) & ~keep).sum())
+    data["saturated_samples"] = int((inside & ~keep).sum())
     for key, value in list(data.items()):
         if isinstance(value, np.ndarray) and value.shape == keep.shape:
             data[key] = value[keep]
@@ -217,21 +219,42 @@ def heldout_mask(t: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------------------ analysis
 
 
-def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_THRESHOLD):
-    """Everything ``hfv analyze`` reports: (report dict, per-channel results, data)."""
+def parse_window(text: str) -> tuple[float, float]:
+    """``START:END`` (s of log time, either side may be empty) → (start, end); the start is
+    never earlier than :data:`SKIP_S`. Raises ValueError with a message."""
+    parts = text.split(":")
+    if len(parts) != 2:
+        raise ValueError(f"--window must be START:END in seconds (e.g. 3:9.9), got {text!r}")
+    try:
+        start = float(parts[0]) if parts[0].strip() else SKIP_S
+        end = float(parts[1]) if parts[1].strip() else math.inf
+    except ValueError:
+        raise ValueError(f"--window must be START:END in seconds, got {text!r}") from None
+    if math.isnan(start) or math.isnan(end) or start < 0 or end <= start:
+        raise ValueError(f"--window needs 0 <= START < END, got {text!r}")
+    return max(start, SKIP_S), end
+
+
+def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_THRESHOLD,
+            window: tuple[float, float] | None = None):
+    """Everything ``hfv analyze`` reports: (report dict, per-channel results, data).
+    ``window`` (start, end) in s of log time restricts the analysed samples (default: from
+    :data:`SKIP_S` to the end), e.g. to one side of a fault."""
     structure = structure if structure is not None else ModelStructure.published()
+    start_s, end_s = window if window is not None else (SKIP_S, math.inf)
     unsupported = set(structure.signals()) - {"qhat", "mach", "qbar"}
     if unsupported:
         raise AnalysisInputError(f"the declared model needs signal(s) {sorted(unsupported)} "
                                  "that the analysis cannot rebuild from measured data")
     frames, bad, counts = read_frames(path)
     biases = sensor_bias.BiasTracker()
-    data = prepare(frames, biases=biases,
+    data = prepare(frames, biases=biases, skip_s=start_s, end_s=end_s,
                    elevator_delay_frames=round(structure.elevator_delay_s / effects.FRAME_S))
     train = heldout_mask(data["t"])
     results = effects.select_channels(
         {c: tuple(t.name for t in structure.terms(c)) for c in CHANNELS}, data, train, threshold)
     report = {"log": str(path), "samples": int(len(data["t"])), "frames": len(frames),
+              "window_s": [start_s, end_s if math.isfinite(end_s) else None],
               "bad_frames": bad, "messages": counts,
               "declared_model": structure.to_dict(), "channels": {}, "sensors": {}}
     for c, res in results.items():
@@ -251,7 +274,7 @@ def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_T
             s["added"].append({**a.as_dict(), "channel": c,
                                "unit": effects.BY_NAME[a.effect].unit})
     # constant sensor biases: from the estimator's bias states (tools/sensor_bias.py)
-    found, tested = biases.effects(SKIP_S, threshold)
+    found, tested = biases.effects(start_s, threshold, end_s)
     for name, s in found.items():
         report["sensors"].setdefault(name, {"added": []})["added"].extend(s["added"])
     report["sensor_bias_tests"] = tested
@@ -266,6 +289,8 @@ def print_report(report: dict, out=sys.stdout) -> None:
     p(f"hfv analyze: {report['log']}")
     p(f"  {report['frames']} frames, {report['samples']} samples at 50 Hz "
       f"({report['bad_frames']} frames failed to decode)")
+    start, end = report["window_s"]
+    p(f"  analysed: {start:g} s to {'the end' if end is None else f'{end:g} s'} of log time")
     for c, e in report["channels"].items():
         p(f"\n{c}: residual RMS {e['residual_rms_before']:.3e} -> {e['residual_rms_after']:.3e}"
           f", held out {e['heldout_rms_before']:.3e} -> {e['heldout_rms_after']:.3e}")
@@ -360,6 +385,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the augmented model structure (for --twin-model)")
     p.add_argument("--threshold", type=float, default=effects.F_THRESHOLD,
                    help=f"partial-F threshold (default {effects.F_THRESHOLD:g})")
+    p.add_argument("--window", default=None, metavar="START:END",
+                   help=f"analyse only this part of the log, s of log time (default "
+                        f"{SKIP_S:g}: to the end; e.g. 3:9.9 for the part before a fault at "
+                        f"10 s)")
     return p
 
 
@@ -367,7 +396,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         structure = ModelStructure.load(args.model) if args.model else None
-        report, results, data, augmented = analyze(args.log, structure, args.threshold)
+        window = parse_window(args.window) if args.window is not None else None
+        report, results, data, augmented = analyze(args.log, structure, args.threshold, window)
     except (AnalysisInputError, ValueError, OSError) as exc:
         print(f"hfv analyze: {exc}", file=sys.stderr)
         return 2

@@ -61,10 +61,12 @@ class BiasTracker:
                           math.sqrt(max(float(s.path_P[4, 4]), 0.0)),
                           math.sqrt(max(float(s.pitch_P[3, 3]), 0.0))))
 
-    def effects(self, skip_s: float, threshold: float) -> tuple[dict, list[dict]]:
-        """(``sensors`` entries that pass, every tested state with its statistic)."""
+    def effects(self, skip_s: float, threshold: float,
+                end_s: float = math.inf) -> tuple[dict, list[dict]]:
+        """(``sensors`` entries that pass, every tested state with its statistic), over the
+        samples with ``skip_s`` ≤ t ≤ ``end_s``."""
         a = np.array(self.rows, float).reshape(-1, 7)
-        a = a[a[:, 0] >= skip_s]
+        a = a[(a[:, 0] >= skip_s) & (a[:, 0] <= end_s)]
         found: dict = {}
         tested = []
         if not len(a):
