@@ -94,6 +94,18 @@ def test_elevator_delay_found_in_cl_in_seconds(delay_log):
     # the shared τ also enters C_M (measured: no spurious q̂ after it)
     assert _added(report, "CM") == ["elevator_delay"]
     assert report["channels"]["CM"]["added"][0]["coefficient"] == a["coefficient"]
+    # the diagnosis against the whole library: the delay leads the first screening
+    top = cl["screening"][0]
+    assert top["effect"] == "elevator_delay" and top["statistic"] == a["statistic"]
+    assert top["tau_s"] == a["coefficient"]
+    assert {r["effect"] for r in cl["screening"]} >= {"alpha3", "qhat", "mach", "qbar", "de2"}
+    # q̂ alone is supported too (measured F 79 in C_L, 66 in C_M, collinear with the delay);
+    # the criterion takes the delay and q̂ does not enter after it
+    assert cl["screening"][1]["effect"] == "qhat" and cl["screening"][1]["statistic"] > 25.0
+    assert all(r["statistic"] < 25.0 for r in cl["screening"][2:])
+    for key in ("spectral_peak_before", "spectral_peak_after"):
+        peak = cl[key]
+        assert 1.5 <= peak["frequency_hz"] <= 20.0 and peak["ratio"] >= 1.0
     # the augmented model carries the τ (the flight computer flies it:
     # tests/test_elevator_delay_flown.py), not a δe-rate term
     assert report["augmented_model"]["elevator_delay_s"] == a["coefficient"]

@@ -251,8 +251,9 @@ def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_T
     data = prepare(frames, biases=biases, skip_s=start_s, end_s=end_s,
                    elevator_delay_frames=round(structure.elevator_delay_s / effects.FRAME_S))
     train = heldout_mask(data["t"])
-    results = effects.select_channels(
-        {c: tuple(t.name for t in structure.terms(c)) for c in CHANNELS}, data, train, threshold)
+    declared = {c: tuple(t.name for t in structure.terms(c)) for c in CHANNELS}
+    results = effects.select_channels(declared, data, train, threshold)
+    screening = effects.first_screening(declared, data, train)
     report = {"log": str(path), "samples": int(len(data["t"])), "frames": len(frames),
               "window_s": [start_s, end_s if math.isfinite(end_s) else None],
               "bad_frames": bad, "messages": counts,
@@ -262,6 +263,11 @@ def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_T
         sensor = [a for a in res.added if effects.BY_NAME[a.effect].kind == "bias"]
         entry = {"added": [a.as_dict() for a in aero], **res.summary,
                  "refused": res.refused,
+                 "screening": screening[c],
+                 "spectral_peak_before": effects.spectral_peak(res.residual_before[train],
+                                                               data["fs"]),
+                 "spectral_peak_after": effects.spectral_peak(res.residual_after[train],
+                                                              data["fs"]),
                  "declared_coefficients": dict(zip(
                      [t.coefficient_name(c) for t in structure.terms(c)],
                      res.theta_before.tolist(), strict=False))}
@@ -296,6 +302,11 @@ def print_report(report: dict, out=sys.stdout) -> None:
           f", held out {e['heldout_rms_before']:.3e} -> {e['heldout_rms_after']:.3e}")
         p(f"    R² {e['r2_before']:.6f} -> {e['r2_after']:.6f}; Ljung–Box p "
           f"{e['whiteness_p_before']:.2g} -> {e['whiteness_p_after']:.2g}")
+        sb, sa = e["spectral_peak_before"], e["spectral_peak_after"]
+        p(f"    spectrum: largest peak {sb['frequency_hz']:.2f} Hz ({sb['ratio']:.0f}× the "
+          f"band median) -> {sa['frequency_hz']:.2f} Hz ({sa['ratio']:.0f}×)")
+        top = ", ".join(f"{r['effect']} {r['statistic']:.1f}" for r in e["screening"][:5])
+        p(f"    screening against the declared model (F): {top}")
         for a in e["added"]:
             extra = (f" at {a['frequency_hz']:.3f} Hz" if "frequency_hz" in a else "")
             p(f"  + {a['effect']}{extra}: {a['coefficient']:.4g} ± {a['sigma']:.2g} "

@@ -727,6 +727,51 @@ def _result(model, data, train, test, start, added, refused) -> ChannelResult:
                          summary)
 
 
+def spectral_peak(e: np.ndarray, fs: float) -> dict:
+    """The largest Welch peak of a residual in the oscillator band (a structural mode shows
+    here): {"frequency_hz", "ratio"}, ratio = its PSD over the band's median PSD."""
+    f, pxx = spectrum(e, fs)
+    band = (f >= OSCILLATOR_BAND_HZ[0]) & (f <= OSCILLATOR_BAND_HZ[1])
+    if not band.any():
+        return {"frequency_hz": math.nan, "ratio": math.nan}
+    i = int(np.argmax(pxx[band]))
+    median = float(np.median(pxx[band]))
+    return {"frequency_hz": float(f[band][i]),
+            "ratio": float(pxx[band][i] / median) if median > 0 else math.nan}
+
+
+def first_screening(declared: dict[str, tuple[str, ...]], data: dict, train: np.ndarray,
+                    exclude: tuple[str, ...] = DEFAULT_EXCLUDED) -> dict[str, list[dict]]:
+    """Every candidate's statistic against the declared model, per channel, largest first:
+    the residual's correlation with the whole library (what the first selection step sees).
+    Entries {"effect", "statistic"} (+ "frequency_hz" for the oscillator); the joint delay is
+    listed in each channel it spans, with the joint F and "tau_s"."""
+    n = int(train.sum())
+    models, sigma2_max = {}, {}
+    for c, d in declared.items():
+        models[c] = ChannelModel(c, tuple(d))
+        _, _, rss0 = _lstsq(models[c].matrix(data)[train], data[c][train])
+        sigma2_max[c] = rss0 / max(n - len(d), 1)
+    out = {}
+    for c, mod in models.items():
+        rows = []
+        for cand in _screen(mod, data, train, sigma2_max[c], exclude):
+            row = {"effect": cand["name"], "statistic": float(cand["F"])}
+            if "frequency_hz" in cand:
+                row["frequency_hz"] = cand["frequency_hz"]
+            rows.append(row)
+        out[c] = rows
+    if "elevator_delay" not in exclude:
+        delay = _screen_delay(models, data, train, sigma2_max)
+        if delay is not None:
+            for c in delay["channels"]:
+                out[c].append({"effect": "elevator_delay", "statistic": delay["F"],
+                               "tau_s": delay["tau"]})
+    for rows in out.values():
+        rows.sort(key=lambda r: -r["statistic"])
+    return out
+
+
 def _fill_coefficients(model: ChannelModel, data, train, theta, added: list[Added]) -> None:
     """Coefficient and colored-residual σ of each added effect, from the final fit."""
     x = model.matrix(data)[train]
