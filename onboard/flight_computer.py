@@ -282,10 +282,9 @@ class FlightComputer:
         self.counters.frames += 1
         est = self.estimator.update(frame)
         self.estimate = est
-        if self._delay_us:
-            if self._times and est.t_us <= self._times[-1]:  # time went back: a new flight
-                self._times.clear()
-                self._positions.clear()
+        if self._delay_us and (not self._times or est.t_us > self._times[-1]):
+            # (an out-of-order frame is ignored by the estimator: its estimate keeps the last
+            # time, and adds nothing here)
             self._times.append(est.t_us)
             self._positions.append((est.elevator, est.phi))
         trusted = not (est.flags & UNTRUSTED)

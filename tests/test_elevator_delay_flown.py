@@ -45,6 +45,10 @@ def test_the_twin_sees_the_elevator_tau_late_and_the_commands_are_computed_tau_a
         0.032)
     # once the history reaches back, every command is computed 32 ms ahead
     assert infos[-1] == pytest.approx(0.032)
+    # an out-of-order frame (older than the last) neither enters nor wipes the history
+    late = dataclasses.replace(plant.sense(), t_us=t_now - 8_000)
+    computer.step(late)
+    assert computer._committed(t_now) == committed
     # without a delay in the model, nothing of this
     plain = FlightComputer(Mission.of(scenario), FlightComputerConfig(),
                            vehicle=plant.published)
