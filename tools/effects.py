@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import linalg, signal, stats
 
-from onboard.twin import ModelStructure, Samples, Term
+from onboard.twin import MAX_ELEVATOR_DELAY_S, ModelStructure, Samples, Term
 
 #: Threshold of the prewhitened partial F, calibrated on flights without a hidden effect:
 #: the 99th percentile of the largest F of any candidate, first screening, per flight (the
@@ -522,6 +522,19 @@ def select(channel: str, declared: tuple[str, ...], data: dict, train: np.ndarra
                            exclude)[channel]
 
 
+def _declared_fits(declared: dict[str, tuple[str, ...]], data: dict, train: np.ndarray):
+    """Per channel, the declared model fitted on the training samples: ({c: (X over all
+    samples, θ, RSS)}, {c: σ²_max = RSS/(N − p)})."""
+    n = int(train.sum())
+    start, sigma2_max = {}, {}
+    for c, d in declared.items():
+        x0 = ChannelModel(c, tuple(d)).matrix(data)
+        theta0, _, rss0 = _lstsq(x0[train], data[c][train])
+        sigma2_max[c] = rss0 / max(n - x0.shape[1], 1)
+        start[c] = (x0, theta0, rss0)
+    return start, sigma2_max
+
+
 def select_channels(declared: dict[str, tuple[str, ...]], data: dict, train: np.ndarray,
                     threshold: float = F_THRESHOLD, max_terms: int = 6,
                     exclude: tuple[str, ...] = DEFAULT_EXCLUDED) -> dict[str, ChannelResult]:
@@ -533,12 +546,7 @@ def select_channels(declared: dict[str, tuple[str, ...]], data: dict, train: np.
     """
     test = ~train
     n = int(train.sum())
-    start, sigma2_max = {}, {}
-    for c, d in declared.items():
-        x0 = ChannelModel(c, tuple(d)).matrix(data)
-        theta0, _, rss0 = _lstsq(x0[train], data[c][train])
-        sigma2_max[c] = rss0 / max(n - x0.shape[1], 1)
-        start[c] = (x0, theta0, rss0)
+    start, sigma2_max = _declared_fits(declared, data, train)
     exclude = tuple(exclude)
 
     def key(action):
@@ -746,12 +754,8 @@ def first_screening(declared: dict[str, tuple[str, ...]], data: dict, train: np.
     the residual's correlation with the whole library (what the first selection step sees).
     Entries {"effect", "statistic"} (+ "frequency_hz" for the oscillator); the joint delay is
     listed in each channel it spans, with the joint F and "tau_s"."""
-    n = int(train.sum())
-    models, sigma2_max = {}, {}
-    for c, d in declared.items():
-        models[c] = ChannelModel(c, tuple(d))
-        _, _, rss0 = _lstsq(models[c].matrix(data)[train], data[c][train])
-        sigma2_max[c] = rss0 / max(n - len(d), 1)
+    models = {c: ChannelModel(c, tuple(d)) for c, d in declared.items()}
+    _, sigma2_max = _declared_fits(declared, data, train)
     out = {}
     for c, mod in models.items():
         rows = []
@@ -854,8 +858,6 @@ def augmented_structure(declared: ModelStructure, results: dict[str, ChannelResu
                 terms.append(Term(term))
                 names.add(term)
         changes[channel] = tuple(terms)
-    from onboard.twin import MAX_ELEVATOR_DELAY_S
-
     if delay > MAX_ELEVATOR_DELAY_S:
         notes.append(f"elevator_delay: {delay:g} s is beyond the {MAX_ELEVATOR_DELAY_S:g} s a "
                      f"twin model may declare; left out")

@@ -122,7 +122,7 @@ def fly_and_analyze(seed: int, manoeuvre: bool = False, logs: str | None = None)
     row = {"seed": seed, "channels": {}, "sensors": report["sensors"], "alpha_deg": alpha,
            "departed": not VALID_ALPHA_DEG[0] <= alpha[0] <= alpha[1] <= VALID_ALPHA_DEG[1],
            "saturated_samples": data["saturated_samples"],
-           "largest_first_screening": largest_first_screening(report, data)}
+           "largest_first_screening": largest_first_screening(report)}
     for c in CHANNELS:
         e = report["channels"][c]
         row["channels"][c] = {
@@ -136,22 +136,14 @@ def fly_and_analyze(seed: int, manoeuvre: bool = False, logs: str | None = None)
     return row
 
 
-def largest_first_screening(report: dict, data: dict) -> dict:
+def largest_first_screening(report: dict) -> dict:
     """The family-wise null statistic of one flight: the largest F of any candidate against
     the declared model (every channel, the joint delay, the oscillator's frequency search),
-    i.e. the best refused candidate of a selection run with an infinite threshold. The
+    from the report's first screening (``screening``, tools.effects.first_screening). The
     threshold is calibrated on its distribution over flights without an effect."""
-    from onboard.twin import ModelStructure
-    from tools import analyze, effects
-
-    structure = ModelStructure.from_dict(report["declared_model"])
-    results = effects.select_channels(
-        {c: tuple(t.name for t in structure.terms(c)) for c in CHANNELS}, data,
-        analyze.heldout_mask(data["t"]), math.inf)
-    best = max(((c, r.refused) for c, r in results.items() if r.refused),
-               key=lambda cr: cr[1]["statistic"])
-    return {"channel": best[0], "effect": best[1]["effect"],
-            "statistic": float(best[1]["statistic"])}
+    channel, best = max(((c, row) for c in CHANNELS for row in report["channels"][c]["screening"]),
+                        key=lambda cr: cr[1]["statistic"])
+    return {"channel": channel, "effect": best["effect"], "statistic": float(best["statistic"])}
 
 
 def summarise(rows: list[dict]) -> dict:

@@ -161,8 +161,10 @@ def envelope_signals(computer: FlightComputer) -> dict[str, float]:
         values["mach"] = est.V / speed_of_sound(est.h, computer.published.atmosphere)
     if "qbar" in signals and est is not None:
         from hil.atmosphere import density
+        from onboard.twin import QBAR_UNIT_PSF
 
-        values["qbar"] = 0.5 * density(est.h, computer.published.atmosphere) * est.V**2 / 1000.0
+        values["qbar"] = (0.5 * density(est.h, computer.published.atmosphere) * est.V**2
+                          / QBAR_UNIT_PSF)
     return values
 
 
