@@ -1,6 +1,6 @@
 """Closing the loop (issue 5): the model ``hfv analyze --write-model`` wrote, flown by
 ``hfv sim`` on the scenario that holds the effect, against the declared model. These are the
-README's two closing-the-loop tables (dt-mpsp, seed 1), one 14 s flight per row.
+README's three closing-the-loop tables (dt-mpsp, seed 1), one flight per row.
 
 * ``pitch_damping`` (C_M,q = −1000), ``docs/models/pitch_damping.toml`` (+ q̂ in C_M). Measured:
   altitude RMS after the fault 2.10 m → 0.82 m; twin C_M error before the fault 12.9 % →
