@@ -39,11 +39,13 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import hmac
+import operator
 import os
 import secrets
 import selectors
 import socket
 import stat
+import struct
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -121,10 +123,25 @@ class MavCodec:
     ``identity`` gives the source system/component of packed messages. With ``key`` (32
     bytes) every outgoing packet is signed with ``link_id`` and every incoming packet must be
     signed with the same key and carry a fresh timestamp.
+
+    Two paths give the same bytes and the same message objects (``tests/test_link.py``
+    checks both on every message type of the dialect, signed and unsigned):
+
+    * ``reference=True``: every packet goes through pymavlink's own ``MAVLink.send`` and
+      ``MAVLink.decode`` (the clear form, and the baseline of ``tools/bench_codec.py``);
+    * the default fast path: the payload is still packed and unpacked by the message class's
+      own pymavlink ``struct`` (``msg.unpacker``) and CRC_EXTRA, but the header, the CRC
+      (``fastcrc``'s CRC-16/MCRF4XX, the function pymavlink itself uses) and the signature are
+      put together here in one pass, without pymavlink's per-packet ``MAVLink_header`` and
+      ``x25crc`` objects, its byte-by-byte trailing-zero loop and its repeated
+      ``bytearray`` copies. On a signed link, received packets still go through pymavlink's
+      ``decode`` (it owns the replay timestamps of each stream).
     """
 
-    def __init__(self, identity: wire.Identity, key: bytes | None = None, link_id: int = 0):
+    def __init__(self, identity: wire.Identity, key: bytes | None = None, link_id: int = 0,
+                 reference: bool = False):
         self._identity = identity
+        self._reference = bool(reference) or _mcrf4xx is None  # no fastcrc: pymavlink
         self._mav = wire.new_mavlink(identity)
         self._mav.file = _Outbox()
         self._key: bytes | None = None
@@ -169,6 +186,55 @@ class MavCodec:
         if self._key is not None:
             signing = self._mav.signing
             signing.timestamp = max(signing.timestamp, signing_timestamp_now())
+        layout = None if self._reference else _layout(type(msg))
+        if layout is None or self._mav.send_callback is not None:
+            return self._pack_with_pymavlink(msg, component_id)
+        try:
+            payload = layout.pack_payload(msg)
+        except Exception as error:  # struct.error, IndexError, ...: a field does not fit
+            raise wire.WireError(f"cannot pack {msg.get_type()}: {error}") from error
+        return self._frame(msg, payload, layout.crc_extra,
+                           self._mav.srcComponent if component_id is None else component_id)
+
+    def _frame(self, msg: mavlink.MAVLink_message, payload: bytes, crc_extra: bytes,
+               component_id: int) -> bytes:
+        """Header + payload + CRC (+ signature) of ``msg``, byte for byte what pymavlink's
+        ``MAVLink_message._pack`` and ``sign_packet`` make; the pymavlink bookkeeping of
+        ``MAVLink.send`` (sequence number, totals) and of the message (``get_msgbuf()``,
+        header, CRC) is done the same way."""
+        mav = self._mav
+        signing = mav.signing
+        # MAVLink 2 drops the payload's trailing zero bytes, keeping at least one byte.
+        stripped = payload.rstrip(b"\x00") or payload[:1]
+        incompat_flags = _IFLAG_SIGNED if signing.sign_outgoing else 0
+        msg_id = msg._header.msgId
+        seq = mav.seq
+        length = len(stripped)
+        body = _HEADER_V2.pack(mavlink.PROTOCOL_MARKER_V2, length, incompat_flags, 0, seq,
+                               mav.srcSystem, component_id, msg_id & 0xFFFF, msg_id >> 16)
+        body += stripped
+        # CRC-16/MCRF4XX over the header after the magic byte, the payload, then CRC_EXTRA.
+        crc = _mcrf4xx(crc_extra, _mcrf4xx(body[1:], 0xFFFF))
+        packet = body + _CRC.pack(crc)
+        if incompat_flags:
+            # signature block: link id, 48-bit timestamp (10 µs units), then the first 6 bytes
+            # of SHA-256(secret key + packet up to and including the timestamp).
+            packet += _SIGNATURE_HEAD.pack(signing.link_id, signing.timestamp)[:7]
+            packet += hashlib.sha256(signing.secret_key + packet).digest()[:_SIGNATURE_LEN]
+            signing.timestamp += 1
+        msg._payload = stripped
+        msg._header = mavlink.MAVLink_header(msg_id, incompat_flags, 0, length, seq,
+                                             mav.srcSystem, component_id)
+        msg._msgbuf = bytearray(packet)
+        msg._crc = crc
+        mav.seq = (seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(packet)
+        return packet
+
+    def _pack_with_pymavlink(self, msg: mavlink.MAVLink_message,
+                             component_id: int | None) -> bytes:
+        """The reference path: pymavlink's ``MAVLink.send``."""
         saved_component = self._mav.srcComponent
         if component_id is not None:
             self._mav.srcComponent = component_id
@@ -231,28 +297,51 @@ class MavCodec:
         self, packet: bytes, payload_len: int, incompat_flags: int
     ) -> mavlink.MAVLink_message | None:
         """Check and decode one framed MAVLink 2 packet; None (and counted) when refused."""
+        if self._reference:
+            return self._accept_with_pymavlink(packet, payload_len, incompat_flags)
         counters = self.counters
         msg_id = packet[7] | packet[8] << 8 | packet[9] << 16
         msg_class = mavlink.mavlink_map.get(msg_id)
         if msg_class is None:
             counters.unknown_message += 1
             return None
+        layout = _layout(msg_class)
         crc_end = _HEADER_LEN_V2 + payload_len
-        crc = mavlink.x25crc(packet[1:crc_end])
-        crc.accumulate(bytes([msg_class.crc_extra]))
-        if crc.crc != packet[crc_end] | packet[crc_end + 1] << 8:
+        crc = packet[crc_end] | packet[crc_end + 1] << 8
+        if _mcrf4xx(layout.crc_extra, _mcrf4xx(packet[1:crc_end], 0xFFFF)) != crc:
             counters.bad_crc += 1
             return None
         if self._key is not None:
-            if not incompat_flags & _IFLAG_SIGNED:
-                counters.unsigned_rejected += 1
-                self._keep_refused("unsigned", packet)
+            if self._signature_refused(packet, incompat_flags):
                 return None
-            expected = hashlib.sha256(self._key + packet[:-_SIGNATURE_LEN]).digest()
-            if not hmac.compare_digest(expected[:_SIGNATURE_LEN], packet[-_SIGNATURE_LEN:]):
-                counters.bad_signature += 1
-                self._keep_refused("bad_signature", packet)
-                return None
+            return self._decode_with_pymavlink(packet)  # replay check: pymavlink's streams
+        try:
+            msg = layout.decode(packet, payload_len, incompat_flags, crc)
+        except Exception:  # a constructor refusing the values: network input never raises
+            counters.malformed += 1
+            return None
+        if incompat_flags & _IFLAG_SIGNED:
+            self._mav.signing.sig_count += 1  # as pymavlink's decode counts them
+        counters.received += 1
+        return msg
+
+    def _signature_refused(self, packet: bytes, incompat_flags: int) -> bool:
+        """On a signed link: True (counted, kept) when ``packet`` is unsigned or not signed
+        with our key."""
+        if not incompat_flags & _IFLAG_SIGNED:
+            self.counters.unsigned_rejected += 1
+            self._keep_refused("unsigned", packet)
+            return True
+        expected = hashlib.sha256(self._key + packet[:-_SIGNATURE_LEN]).digest()
+        if not hmac.compare_digest(expected[:_SIGNATURE_LEN], packet[-_SIGNATURE_LEN:]):
+            self.counters.bad_signature += 1
+            self._keep_refused("bad_signature", packet)
+            return True
+        return False
+
+    def _decode_with_pymavlink(self, packet: bytes) -> mavlink.MAVLink_message | None:
+        """pymavlink's ``decode`` of a framed packet whose CRC (and signature) we checked."""
+        counters = self.counters
         badsig_before = self._mav.signing.badsig_count
         try:
             msg = self._mav.decode(bytearray(packet))
@@ -265,6 +354,26 @@ class MavCodec:
             return None
         counters.received += 1
         return msg
+
+    def _accept_with_pymavlink(
+        self, packet: bytes, payload_len: int, incompat_flags: int
+    ) -> mavlink.MAVLink_message | None:
+        """The reference path of :meth:`_accept`: pymavlink's ``x25crc`` and ``decode``."""
+        counters = self.counters
+        msg_id = packet[7] | packet[8] << 8 | packet[9] << 16
+        msg_class = mavlink.mavlink_map.get(msg_id)
+        if msg_class is None:
+            counters.unknown_message += 1
+            return None
+        crc_end = _HEADER_LEN_V2 + payload_len
+        crc = mavlink.x25crc(packet[1:crc_end])
+        crc.accumulate(bytes([msg_class.crc_extra]))
+        if crc.crc != packet[crc_end] | packet[crc_end + 1] << 8:
+            counters.bad_crc += 1
+            return None
+        if self._key is not None and self._signature_refused(packet, incompat_flags):
+            return None
+        return self._decode_with_pymavlink(packet)
 
     def _keep_refused(self, reason: str, packet: bytes) -> None:
         if len(self.refused) >= MAX_REFUSED_KEPT:
@@ -279,6 +388,134 @@ class MavCodec:
         """The packets refused by signing since the last call (see :attr:`refused`)."""
         refused, self.refused = self.refused, []
         return refused
+
+
+# ---------------------------------------------------------------------------------------------
+# Fast path: one message class's payload layout, taken from pymavlink's generated class
+# ---------------------------------------------------------------------------------------------
+
+_mcrf4xx = mavlink.mcrf4xx  # fastcrc's CRC-16/MCRF4XX, or None without fastcrc
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, id
+_CRC = struct.Struct("<H")
+_SIGNATURE_HEAD = struct.Struct("<BQ")  # link id, timestamp (the first 7 bytes are sent)
+_PAYLOAD_OFFSET_AS_PYMAVLINK = 6  # pymavlink's decode keeps msgbuf[6:-crc] as "_payload"
+
+
+class _Layout:
+    """How pymavlink packs and unpacks one message class, as plain functions.
+
+    Built from the class's own generated description (``ordered_fieldnames``,
+    ``array_lengths``, ``fieldtypes``, ``orders``, ``lengths``, ``unpacker``, ``crc_extra``)
+    following pymavlink 2.4.50's generator: ``pack`` passes the fields in wire order with
+    every non-char array expanded element by element; ``decode`` zero-pads the payload to the
+    struct size, unpacks it and regroups the fields in declaration order (arrays as lists,
+    char arrays as bytes without trailing NULs).
+    """
+
+    def __init__(self, msg_class: type) -> None:
+        self.msg_class = msg_class
+        self.crc_extra = bytes((msg_class.crc_extra,))
+        self.unpacker = msg_class.unpacker
+        # array_lengths follow ordered_fieldnames (wire order), fieldtypes follow fieldnames
+        array_lengths = dict(zip(msg_class.ordered_fieldnames, msg_class.array_lengths,
+                                 strict=True))
+        types = dict(zip(msg_class.fieldnames, msg_class.fieldtypes, strict=True))
+        # A char field whose text the class decodes keeps its raw bytes in ``_<name>_raw``
+        # (PARAM_SET.param_id, ...); its ``pack`` sends those.
+        reads = set(msg_class.pack.__code__.co_names)
+        self._steps = tuple(
+            (f"_{name}_raw" if f"_{name}_raw" in reads else name,
+             array_lengths[name] if types[name] != "char" else 0)
+            for name in msg_class.ordered_fieldnames
+        )
+        #: the attributes the generated ``pack`` reads are exactly these (else: pymavlink)
+        self.matches_pymavlink = {name for name, _ in self._steps} == reads - {
+            "_pack", "crc_extra", "unpacker", "pack"}
+        if any(length for _, length in self._steps):
+            self.pack_payload = self._pack_with_arrays
+        else:
+            fields = operator.attrgetter(*(name for name, _ in self._steps))
+            pack = self.unpacker.pack
+            if len(self._steps) == 1:
+                self.pack_payload = lambda msg: pack(fields(msg))
+            else:
+                self.pack_payload = lambda msg: pack(*fields(msg))
+        orders, lengths = msg_class.orders, msg_class.lengths
+        self._no_arrays = sum(lengths) == len(lengths)
+        self._reorder = operator.itemgetter(*orders) if len(orders) > 1 else None
+        # (first struct item, item count) of each constructor argument, in declaration order
+        self._groups = tuple((sum(lengths[:order]), lengths[order]) for order in orders)
+        self._has_char = "char" in msg_class.fieldtypes
+
+    def _pack_with_arrays(self, msg) -> bytes:
+        args: list = []
+        for name, length in self._steps:
+            value = getattr(msg, name)
+            if length:
+                chunk = value[:length]
+                if len(chunk) != length:  # pymavlink indexes value[0..length-1]
+                    raise IndexError(f"{name} has {len(chunk)} elements, needs {length}")
+                args += chunk
+            else:
+                args.append(value)
+        return self.unpacker.pack(*args)
+
+    def fields(self, payload: bytes) -> list:
+        """The constructor arguments of a payload (shorter payloads zero-padded)."""
+        size = self.unpacker.size
+        if len(payload) < size:
+            payload = payload + bytes(size - len(payload))
+        elif len(payload) > size:
+            payload = payload[:size]
+        items = self.unpacker.unpack(payload)
+        if self._no_arrays:
+            values = list(self._reorder(items)) if self._reorder is not None else list(items)
+        else:
+            values = []
+            for start, count in self._groups:
+                first = items[start]
+                if count == 1 or isinstance(first, bytes):
+                    values.append(first)
+                else:
+                    values.append(list(items[start : start + count]))
+        if self._has_char:
+            for i, value in enumerate(values):
+                if isinstance(value, bytes):
+                    values[i] = value.rstrip(b"\x00")
+        return values
+
+    def decode(self, packet: bytes, payload_len: int, incompat_flags: int,
+               crc: int) -> mavlink.MAVLink_message:
+        """The message object pymavlink's ``MAVLink.decode`` makes of a framed, CRC-checked
+        packet on a link without a key."""
+        signature_len = _SIGNATURE_BLOCK_LEN if incompat_flags & _IFLAG_SIGNED else 0
+        msg = self.msg_class(*self.fields(packet[_HEADER_LEN_V2 : _HEADER_LEN_V2 + payload_len]))
+        msgbuf = bytearray(packet)
+        msg._signed = False
+        msg._msgbuf = msgbuf
+        msg._payload = msgbuf[_PAYLOAD_OFFSET_AS_PYMAVLINK : -(_CRC_LEN + signature_len)]
+        msg._crc = crc
+        msg._header = mavlink.MAVLink_header(
+            packet[7] | packet[8] << 8 | packet[9] << 16, incompat_flags, packet[3],
+            payload_len, packet[4], packet[5], packet[6])
+        return msg
+
+
+_LAYOUTS: dict[type, _Layout | None] = {}
+
+
+def _layout(msg_class: type) -> _Layout | None:
+    """The fast-path layout of a dialect message class; None (use pymavlink) for any other
+    class, or when pymavlink has no ``fastcrc``."""
+    layout = _LAYOUTS.get(msg_class, False)
+    if layout is False:
+        known = (_mcrf4xx is not None
+                 and mavlink.mavlink_map.get(getattr(msg_class, "id", None)) is msg_class)
+        layout = _Layout(msg_class) if known else None
+        if layout is not None and not layout.matches_pymavlink:
+            layout = None
+        _LAYOUTS[msg_class] = layout
+    return layout
 
 
 class _Outbox:

@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 import operator
 import os
+import types
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -642,6 +643,15 @@ def decode_sensor_frame(messages: Iterable) -> SensorFrame:
     if not have_sensor:
         raise InconsistentFrameError("a sensor frame needs its HIL_SENSOR message")
     return SensorFrame(t_us=t_us, imu=imu, air=air, nav=nav, actuators=actuators)
+
+
+#: The frame codec in its clear form, as ``tools/bench_codec.py`` times it against the fast one.
+REFERENCE = types.SimpleNamespace(
+    encode_sensor_frame=encode_sensor_frame,
+    decode_sensor_frame=decode_sensor_frame,
+    encode_actuator_command=encode_actuator_command,
+    decode_actuator_command=decode_actuator_command,
+)
 
 
 # ---------------------------------------------------------------------------------------------

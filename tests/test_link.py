@@ -4,6 +4,7 @@ replay rejection, key files. Socket tests use real 127.0.0.1 sockets on OS-chose
 
 from __future__ import annotations
 
+import math
 import os
 import random
 import socket
@@ -115,6 +116,190 @@ def test_pack_sequence_and_component_override():
     assert (first[4], second[4]) == (0, 1)  # seq
     assert (first[5], first[6]) == (1, 25) and (second[5], second[6]) == (1, 26)
     assert codec.mav.srcComponent == 25
+
+
+# ---------------------------------------------------------------------------------------------
+# the fast path against pymavlink's own send/decode (reference=True): same bytes, same objects
+# ---------------------------------------------------------------------------------------------
+
+_INT_RANGES = {
+    "uint8_t": (0, 2**8 - 1), "int8_t": (-(2**7), 2**7 - 1),
+    "uint16_t": (0, 2**16 - 1), "int16_t": (-(2**15), 2**15 - 1),
+    "uint32_t": (0, 2**32 - 1), "int32_t": (-(2**31), 2**31 - 1),
+    "uint64_t": (0, 2**64 - 1), "int64_t": (-(2**63), 2**63 - 1),
+}
+
+
+def _random_value(rng: random.Random, kind: str, zero: bool):
+    if kind in ("float", "double"):
+        if zero:
+            return 0.0
+        return rng.choice([rng.uniform(-1e6, 1e6), rng.gauss(0.0, 1.0), -0.0, math.nan,
+                           math.inf, 1e-40, 3.4e38])
+    low, high = _INT_RANGES[kind]
+    return 0 if zero else rng.choice([low, high, rng.randint(low, high), 0])
+
+
+def random_message(msg_class, rng: random.Random, zero_tail: float = 0.3):
+    """A message of ``msg_class`` with random field values; each field is zero with
+    probability ``zero_tail`` (so payloads end in zeros, which MAVLink 2 strips)."""
+    return msg_class(*random_arguments(msg_class, rng, zero_tail))
+
+
+def random_arguments(msg_class, rng: random.Random, zero_tail: float = 0.3) -> list:
+    """Constructor arguments of ``msg_class`` (see :func:`random_message`)."""
+    lengths = dict(zip(msg_class.ordered_fieldnames, msg_class.array_lengths, strict=True))
+    args = []
+    for name, kind in zip(msg_class.fieldnames, msg_class.fieldtypes, strict=True):
+        length = lengths[name]
+        zero = rng.random() < zero_tail
+        if kind == "char":
+            size = max(length, 1)
+            text = bytes(rng.randint(1, 255) for _ in range(rng.randint(0, size)))
+            args.append(b"" if zero else text)
+        elif length:
+            args.append([_random_value(rng, kind, zero or rng.random() < zero_tail)
+                         for _ in range(length)])
+        else:
+            args.append(_random_value(rng, kind, zero))
+    return args
+
+
+def _codec_pair(identity=wire.PLANT, key=None, link_id=0):
+    """A fast and a reference codec in the same state (signing clock pinned, far ahead of
+    the wall clock, so both sign with the same timestamps)."""
+    pair = (link.MavCodec(identity, key=key, link_id=link_id),
+            link.MavCodec(identity, key=key, link_id=link_id, reference=True))
+    ahead = link.signing_timestamp_now() + 10**12
+    for codec in pair:
+        codec.mav.signing.timestamp = ahead
+    return pair
+
+
+def message_state(msg) -> str:
+    """Everything a pymavlink message object holds (fields, buffer, header), as text."""
+    header = vars(msg.get_header()) if msg.get_header() is not None else None
+    return repr(({k: v for k, v in vars(msg).items() if k != "_header"}, header))
+
+
+def _all_message_classes():
+    return sorted(mavlink.mavlink_map.values(), key=lambda c: c.id)
+
+
+@pytest.mark.parametrize("key", [None, KEY], ids=["unsigned", "signed"])
+def test_fast_pack_gives_pymavlink_bytes_for_every_message_of_the_dialect(key):
+    rng = random.Random(11)
+    fast, reference = _codec_pair(key=key, link_id=3)
+    for msg_class in _all_message_classes():
+        for trial in range(6):
+            args = random_arguments(msg_class, rng, zero_tail=(0.0, 0.3, 1.0)[trial % 3])
+            msg, twin = msg_class(*args), msg_class(*args)
+            component = rng.choice([None, wire.PLANT_TRUTH.component_id])
+            try:
+                expected = reference.pack(twin, component)
+            except wire.WireError:
+                with pytest.raises(wire.WireError):  # e.g. a float field the struct refuses
+                    fast.pack(msg, component)
+                continue
+            packet = fast.pack(msg, component)
+            assert packet == expected, msg_class.msgname
+            assert message_state(msg) == message_state(twin), msg_class.msgname
+            assert msg.get_msgbuf() == bytearray(packet)
+    assert fast.mav.seq == reference.mav.seq
+    assert fast.mav.signing.timestamp == reference.mav.signing.timestamp
+    assert fast.mav.total_bytes_sent == reference.mav.total_bytes_sent
+
+
+@pytest.mark.parametrize("key", [None, KEY], ids=["unsigned", "signed"])
+def test_fast_unpack_gives_pymavlink_objects_for_every_message_of_the_dialect(key):
+    rng = random.Random(12)
+    sender, _ = _codec_pair(wire.GROUND, key=key, link_id=2)  # the receivers' signing clock
+    fast, reference = _codec_pair(key=key)
+    for msg_class in _all_message_classes():
+        for trial in range(4):
+            try:
+                packet = sender.pack(random_message(msg_class, rng, zero_tail=trial / 3))
+            except wire.WireError:
+                continue
+            got, expected = fast.unpack(packet), reference.unpack(packet)
+            assert [message_state(m) for m in got] == [message_state(m) for m in expected]
+            assert len(got) == 1, msg_class.msgname
+    assert fast.counters == reference.counters
+
+
+def test_fast_unpack_of_a_signed_packet_on_an_unsigned_link_matches_pymavlink():
+    packet = link.MavCodec(wire.GROUND, key=KEY, link_id=5).pack(wire.encode_named_int("s", 7))
+    fast, reference = _codec_pair()
+    (got,), (expected,) = fast.unpack(packet), reference.unpack(packet)
+    assert message_state(got) == message_state(expected)
+    assert fast.mav.signing.sig_count == reference.mav.signing.sig_count == 1
+
+
+def _frame_messages(rng: random.Random) -> list:
+    """(class, arguments) of the hot messages of a lockstep frame and of the command link,
+    random values."""
+    kinds = [mavlink.MAVLink_hil_sensor_message, mavlink.MAVLink_odometry_message,
+             mavlink.MAVLink_actuator_output_status_message,
+             mavlink.MAVLink_hil_actuator_controls_message,
+             mavlink.MAVLink_debug_float_array_message, mavlink.MAVLink_command_long_message,
+             mavlink.MAVLink_heartbeat_message, mavlink.MAVLink_named_value_int_message]
+    chosen = [rng.choice(kinds) for _ in range(rng.randint(1, 4))]
+    return [(kind, random_arguments(kind, rng)) for kind in chosen]
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), signed=st.booleans(), data=st.data())
+def test_fast_and_reference_codecs_agree_on_damaged_datagrams(seed, signed, data):
+    """Datagrams of frame messages, damaged or not, through both paths: the same accepted
+    messages (byte for byte and field for field) and the same rejection counters."""
+    rng = random.Random(seed)
+    key = KEY if signed else None
+    sender_fast, sender_reference = _codec_pair(wire.GROUND, key=key, link_id=1)
+    fast, reference = _codec_pair(key=key)
+    for _ in range(3):
+        messages = _frame_messages(rng)
+        datagram = b"".join(sender_fast.pack(kind(*args)) for kind, args in messages)
+        assert datagram == b"".join(sender_reference.pack(kind(*args)) for kind, args in messages)
+        damaged = bytearray(datagram)
+        for _ in range(data.draw(st.integers(0, 3))):
+            position = data.draw(st.integers(0, len(damaged) - 1))
+            damaged[position] = data.draw(st.integers(0, 255))
+        cut = data.draw(st.integers(0, len(damaged)))
+        damaged = bytes(damaged[:cut])
+        got, expected = fast.unpack(damaged), reference.unpack(damaged)
+        assert [message_state(m) for m in got] == [message_state(m) for m in expected]
+    assert fast.counters == reference.counters
+    assert [r for r, _ in fast.take_refused()] == [r for r, _ in reference.take_refused()]
+
+
+def test_fast_path_keeps_every_rejection_counter():
+    """test_unpack_classifies_each_kind_of_damage on both paths, and the signed refusals."""
+    for reference in (False, True):
+        codec = link.MavCodec(wire.PLANT, reference=reference)
+        good = heartbeat_bytes()
+        bad_crc = bytearray(good)
+        bad_crc[-1] ^= 0xFF
+        unknown = bytearray(good)
+        unknown[7:10] = (0xF0, 0xFF, 0x00)
+        v1 = wire.encode_heartbeat(wire.GROUND).pack(wire.new_mavlink(wire.GROUND),
+                                                     force_mavlink1=True)
+        for datagram in (good + good, bytes(bad_crc), good[:-3], b"\x00garbage", v1,
+                         bytes(unknown)):
+            codec.unpack(datagram)
+        c = codec.counters
+        assert (c.received, c.bad_crc, c.malformed, c.not_mavlink2, c.unknown_message) == (
+            2, 1, 2, 1, 1)
+        signed = link.MavCodec(wire.PLANT, key=KEY, reference=reference)
+        genuine = link.MavCodec(wire.GROUND, key=KEY, link_id=2)
+        packet = genuine.pack(wire.encode_heartbeat(wire.GROUND))
+        forged = link.MavCodec(wire.GROUND, key=OTHER_KEY, link_id=2).pack(
+            wire.encode_heartbeat(wire.GROUND))
+        for datagram in (packet, packet, forged, good):
+            signed.unpack(datagram)
+        c = signed.counters
+        assert (c.received, c.replayed, c.bad_signature, c.unsigned_rejected) == (1, 1, 1, 1)
+        assert [reason for reason, _ in signed.take_refused()] == [
+            "replayed", "bad_signature", "unsigned"]
 
 
 # ---------------------------------------------------------------------------------------------
