@@ -37,6 +37,7 @@ STATUSTEXT              253      human-readable events
 
 from __future__ import annotations
 
+import functools
 import math
 import operator
 import os
@@ -266,7 +267,7 @@ def _normalised(value: float, low: float, high: float, what: str) -> float:
     return min(max(value, low), high)
 
 
-def encode_actuator_command(
+def encode_actuator_command_reference(
     command: ActuatorCommand,
 ) -> mavlink.MAVLink_hil_actuator_controls_message:
     """ActuatorCommand (Φ, δe rad) → HIL_ACTUATOR_CONTROLS.
@@ -285,7 +286,7 @@ def encode_actuator_command(
     return mavlink.MAVLink_hil_actuator_controls_message(t_us, controls, CONTROL_MODE, flags)
 
 
-def decode_actuator_command(msg) -> ActuatorCommand:
+def decode_actuator_command_reference(msg) -> ActuatorCommand:
     """HIL_ACTUATOR_CONTROLS → ActuatorCommand (Φ, δe rad).
 
     Rejects (raises) NaN/inf in any channel, controls[0] outside [−1, 1], controls[1] outside
@@ -347,7 +348,7 @@ AIR_DATA_BITS = (
 HIL_SENSOR_ID = 0
 
 
-def encode_hil_sensor(
+def encode_hil_sensor_reference(
     t_us: int, imu: ImuSample | None, air: AirDataSample | None
 ) -> mavlink.MAVLink_hil_sensor_message:
     """IMU and air data of one frame → HIL_SENSOR (SI).
@@ -418,7 +419,7 @@ def _received_field(msg, name: str, bit: int) -> float:
     return _finite_received(getattr(msg, name), f"HIL_SENSOR.{name}")
 
 
-def decode_hil_sensor(msg) -> tuple[ImuSample | None, AirDataSample | None]:
+def decode_hil_sensor_reference(msg) -> tuple[ImuSample | None, AirDataSample | None]:
     """HIL_SENSOR → (ImuSample or None, AirDataSample or None), internal units.
 
     The IMU sample is present when any accelerometer or gyro bit is set, the air-data sample
@@ -484,7 +485,7 @@ def quaternion_pitch(q: Sequence[float]) -> float:
     return math.remainder(2.0 * math.atan2(q[2], q[0]), 2.0 * math.pi)
 
 
-def encode_odometry(nav: NavSample) -> mavlink.MAVLink_odometry_message:
+def encode_odometry_reference(nav: NavSample) -> mavlink.MAVLink_odometry_message:
     """NavSample → ODOMETRY (SI).
 
     position NED ft → x/y/z m (``frame_id`` LOCAL_NED; origin below the start point at h = 0,
@@ -514,7 +515,7 @@ def encode_odometry(nav: NavSample) -> mavlink.MAVLink_odometry_message:
     )
 
 
-def decode_odometry(msg) -> NavSample:
+def decode_odometry_reference(msg) -> NavSample:
     """ODOMETRY → NavSample (internal units). Frames must be LOCAL_NED; values finite."""
     _expect(msg, "ODOMETRY")
     if msg.frame_id != NAV_FRAME or msg.child_frame_id != NAV_VELOCITY_FRAME:
@@ -571,7 +572,7 @@ def encode_actuator_status(
     return mavlink.MAVLink_actuator_output_status_message(t_us, ACTUATOR_ACTIVE, values)
 
 
-def decode_actuator_status(msg) -> ActuatorSample:
+def decode_actuator_status_reference(msg) -> ActuatorSample:
     """ACTUATOR_OUTPUT_STATUS → ActuatorSample. ``active`` must include the five channels."""
     _expect(msg, "ACTUATOR_OUTPUT_STATUS")
     if msg.active & ACTUATOR_ACTIVE != ACTUATOR_ACTIVE:
@@ -598,30 +599,38 @@ def decode_actuator_status(msg) -> ActuatorSample:
 # ---------------------------------------------------------------------------------------------
 
 
-def encode_sensor_frame(frame: SensorFrame) -> list[mavlink.MAVLink_message]:
+def encode_sensor_frame_reference(frame: SensorFrame) -> list[mavlink.MAVLink_message]:
     """SensorFrame → its messages, in sending order: ODOMETRY (if nav), ACTUATOR_OUTPUT_STATUS
     (if actuators), then HIL_SENSOR, always last and always present (it is the lockstep tick;
     with no IMU or air data its ``fields_updated`` is 0). All carry ``time_usec = frame.t_us``.
     """
     t_us = _time_us(frame.t_us, "sensor frame")
     messages: list[mavlink.MAVLink_message] = []
-    for sample, encode in ((frame.nav, encode_odometry), (frame.actuators, encode_actuator_status)):
+    for sample, encode in ((frame.nav, encode_odometry_reference),
+                           (frame.actuators, encode_actuator_status)):
         if sample is not None:
             if sample.t_us != t_us:
                 raise InconsistentFrameError(
                     f"{type(sample).__name__} at {sample.t_us} µs in the frame of {t_us} µs"
                 )
             messages.append(encode(sample))
-    messages.append(encode_hil_sensor(t_us, frame.imu, frame.air))
+    messages.append(encode_hil_sensor_reference(t_us, frame.imu, frame.air))
     return messages
 
 
-def decode_sensor_frame(messages: Iterable) -> SensorFrame:
+def decode_sensor_frame_reference(messages: Iterable) -> SensorFrame:
     """The messages of one frame (any order) → SensorFrame.
 
     Messages of other types are ignored; all frame messages must share one ``time_usec``
     (else :class:`InconsistentFrameError`), and a HIL_SENSOR must be among them.
     """
+    return _decode_frame(messages, decode_hil_sensor_reference, decode_odometry_reference,
+                         decode_actuator_status_reference)
+
+
+def _decode_frame(messages: Iterable, decode_hil_sensor, decode_odometry,
+                  decode_actuator_status) -> SensorFrame:
+    """decode_sensor_frame with the given message decoders (reference or fast forms)."""
     t_us = None
     imu = air = nav = actuators = None
     have_sensor = False
@@ -645,12 +654,279 @@ def decode_sensor_frame(messages: Iterable) -> SensorFrame:
     return SensorFrame(t_us=t_us, imu=imu, air=air, nav=nav, actuators=actuators)
 
 
+# ---------------------------------------------------------------------------------------------
+# The per-frame codec, fast forms
+# ---------------------------------------------------------------------------------------------
+#
+# Each ``*_reference`` function above is the clear form and the contract (units, checks,
+# errors). The functions below are what the processes call 250 times a second: the same
+# arithmetic on plain Python floats (the same IEEE operations in the same order, so the same
+# values, bit for bit), with one cheap test of the common case ("every value finite and in
+# range, every array a float64 (3,) vector"). Anything else (``return None``, or an
+# exception) goes to the reference form (:func:`_fast_form_of`), which then raises exactly
+# its own error or handles the unusual input its way. tests/test_wire.py checks that both
+# give the same messages and the same samples.
+
+_NAN = math.nan
+_HIL_SENSOR_VALUE_FIELDS = (
+    ("xacc", mavlink.HIL_SENSOR_UPDATED_XACC),
+    ("yacc", mavlink.HIL_SENSOR_UPDATED_YACC),
+    ("zacc", mavlink.HIL_SENSOR_UPDATED_ZACC),
+    ("xgyro", mavlink.HIL_SENSOR_UPDATED_XGYRO),
+    ("ygyro", mavlink.HIL_SENSOR_UPDATED_YGYRO),
+    ("zgyro", mavlink.HIL_SENSOR_UPDATED_ZGYRO),
+    ("abs_pressure", mavlink.HIL_SENSOR_UPDATED_ABS_PRESSURE),
+    ("diff_pressure", mavlink.HIL_SENSOR_UPDATED_DIFF_PRESSURE),
+    ("pressure_alt", mavlink.HIL_SENSOR_UPDATED_PRESSURE_ALT),
+    ("temperature", mavlink.HIL_SENSOR_UPDATED_TEMPERATURE),
+)
+_HIL_SENSOR_VALUES = operator.attrgetter(*(name for name, _ in _HIL_SENSOR_VALUE_FIELDS))
+_HIL_SENSOR_BITS = tuple(bit for _, bit in _HIL_SENSOR_VALUE_FIELDS)
+_ODOMETRY_VALUES = operator.attrgetter("x", "y", "z", "vx", "vy", "vz",
+                                       "rollspeed", "pitchspeed", "yawspeed")
+
+
+def _fast_form_of(reference):
+    """Make ``fast`` (same arguments as ``reference``; returns None to decline) the fast form
+    of ``reference``: its result when it gives one, else the reference's result or error.
+    A fast form never raises itself: any exception in it also hands over to the reference."""
+
+    def make(fast):
+        @functools.wraps(fast)
+        def function(*args, **kwargs):
+            try:
+                result = fast(*args, **kwargs)
+            except Exception:  # unusual input (a type the reference converts or refuses)
+                result = None
+            return reference(*args, **kwargs) if result is None else result
+
+        function.reference = reference
+        return function
+
+    return make
+
+
+def _plain_vector3(values) -> list[float] | None:
+    """A float64 (3,) array as three Python floats; None for anything else."""
+    if type(values) is np.ndarray and values.shape == (3,) and values.dtype == np.float64:
+        return values.tolist()
+    return None
+
+
+def _is_time_us(t_us) -> bool:
+    return type(t_us) is int and 0 <= t_us < _UINT64_LIMIT
+
+
+@_fast_form_of(encode_actuator_command_reference)
+def encode_actuator_command(
+    command: ActuatorCommand,
+) -> mavlink.MAVLink_hil_actuator_controls_message:
+    """ActuatorCommand → HIL_ACTUATOR_CONTROLS: fast form of
+    :func:`encode_actuator_command_reference` (the contract)."""
+    t_us = command.t_us
+    elevator_norm = float(command.elevator) / ELEVATOR_FULL_SCALE
+    phi_norm = float(command.phi) / PHI_FULL_SCALE
+    if not (_is_time_us(t_us)
+            and -1.0 - _CHANNEL_SLACK <= elevator_norm <= 1.0 + _CHANNEL_SLACK
+            and -_CHANNEL_SLACK <= phi_norm <= 1.0 + _CHANNEL_SLACK):
+        return None  # declined: the reference decides
+    controls = [0.0] * N_CONTROL_CHANNELS
+    controls[ELEVATOR_CHANNEL] = min(max(elevator_norm, -1.0), 1.0)
+    controls[PHI_CHANNEL] = min(max(phi_norm, 0.0), 1.0)
+    flags = LOCKSTEP_FLAG if command.lockstep else 0
+    return mavlink.MAVLink_hil_actuator_controls_message(t_us, controls, CONTROL_MODE, flags)
+
+
+@_fast_form_of(decode_actuator_command_reference)
+def decode_actuator_command(msg) -> ActuatorCommand:
+    """HIL_ACTUATOR_CONTROLS → ActuatorCommand: fast form of
+    :func:`decode_actuator_command_reference` (the contract)."""
+    if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+        return None  # declined: the reference decides
+    controls = msg.controls
+    total = sum(controls)  # finite exactly when every channel is (or the reference decides)
+    if not (total - total == 0.0 and len(controls) > PHI_CHANNEL
+            and min(controls) >= -1.0 and max(controls) <= 1.0
+            and controls[PHI_CHANNEL] >= 0.0):
+        return None  # declined: the reference decides
+    return ActuatorCommand(
+        t_us=int(msg.time_usec),
+        phi=controls[PHI_CHANNEL] * PHI_FULL_SCALE,
+        elevator=controls[ELEVATOR_CHANNEL] * ELEVATOR_FULL_SCALE,
+        lockstep=bool(msg.flags & LOCKSTEP_FLAG),
+    )
+
+
+@_fast_form_of(encode_hil_sensor_reference)
+def encode_hil_sensor(
+    t_us: int, imu: ImuSample | None, air: AirDataSample | None
+) -> mavlink.MAVLink_hil_sensor_message:
+    """IMU and air data of one frame → HIL_SENSOR: fast form of
+    :func:`encode_hil_sensor_reference` (the contract and the units)."""
+    if not _is_time_us(t_us):
+        return None  # declined: the reference decides
+    # values in HIL_SENSOR order: x/y/zacc m/s², x/y/zgyro rad/s, abs/diff pressure hPa,
+    # pressure altitude m, temperature °C; NaN = not measured this frame
+    values = [_NAN] * 10
+    if imu is not None:
+        specific_force = _plain_vector3(imu.specific_force_b)
+        rate = _plain_vector3(imu.rate_b)
+        if imu.t_us != t_us or specific_force is None or rate is None:
+            return None  # declined: the reference decides
+        values[0:3] = [ft_to_m(value) for value in specific_force]
+        values[3:6] = rate
+    if air is not None:
+        if air.t_us != t_us:
+            return None  # declined: the reference decides
+        values[6] = psf_to_hpa(float(air.static_pressure))
+        values[7] = psf_to_hpa(float(air.pitot_minus_static))
+        values[8] = ft_to_m(float(air.pressure_altitude))
+        values[9] = rankine_to_celsius(float(air.temperature))
+    bits = 0
+    for index, value in enumerate(values):
+        if value == value:  # measured
+            if not -FLOAT32_MAX <= value <= FLOAT32_MAX:  # ±inf or float32 overflow
+                return None  # declined: the reference decides
+            bits |= _HIL_SENSOR_BITS[index]
+        else:
+            values[index] = 0.0
+    return mavlink.MAVLink_hil_sensor_message(
+        t_us, values[0], values[1], values[2], values[3], values[4], values[5],
+        0.0, 0.0, 0.0,  # magnetometer: not modelled
+        values[6], values[7], values[8], values[9], bits, HIL_SENSOR_ID,
+    )
+
+
+@_fast_form_of(decode_hil_sensor_reference)
+def decode_hil_sensor(msg) -> tuple[ImuSample | None, AirDataSample | None]:
+    """HIL_SENSOR → (ImuSample or None, AirDataSample or None): fast form of
+    :func:`decode_hil_sensor_reference` (the contract and the units)."""
+    if msg.get_type() != "HIL_SENSOR":
+        return None  # declined: the reference decides
+    bits = int(msg.fields_updated)
+    values = []
+    for value, bit in zip(_HIL_SENSOR_VALUES(msg), _HIL_SENSOR_BITS):  # noqa: B905
+        if bits & bit:
+            value = float(value)
+            if value - value != 0.0:  # NaN or ±inf where a measurement is announced
+                return None  # declined: the reference decides
+            values.append(value)
+        else:
+            values.append(_NAN)
+    t_us = int(msg.time_usec)
+    imu = None
+    if bits & IMU_BITS:
+        imu = ImuSample(t_us=t_us,
+                        specific_force_b=np.array([m_to_ft(v) for v in values[0:3]]),
+                        rate_b=np.array(values[3:6]))
+    air = None
+    if bits & AIR_DATA_BITS:
+        air = AirDataSample(
+            t_us=t_us,
+            static_pressure=hpa_to_psf(values[6]),
+            pitot_minus_static=hpa_to_psf(values[7]),
+            pressure_altitude=m_to_ft(values[8]),
+            temperature=celsius_to_rankine(values[9]),
+        )
+    return imu, air
+
+
+@_fast_form_of(encode_odometry_reference)
+def encode_odometry(nav: NavSample) -> mavlink.MAVLink_odometry_message:
+    """NavSample → ODOMETRY: fast form of :func:`encode_odometry_reference` (the contract
+    and the units)."""
+    position = _plain_vector3(nav.position_ned)
+    velocity = _plain_vector3(nav.velocity_ned)
+    rates = _plain_vector3(nav.rate_b)
+    t_us = nav.t_us
+    if position is None or velocity is None or rates is None or not _is_time_us(t_us):
+        return None  # declined: the reference decides
+    position = [ft_to_m(v) for v in position]
+    velocity = [ft_to_m(v) for v in velocity]
+    pitch = float(nav.pitch)
+    for value in (*position, *velocity, *rates, pitch):
+        if not -FLOAT32_MAX <= value <= FLOAT32_MAX:  # NaN, ±inf or float32 overflow
+            return None  # declined: the reference decides
+    return mavlink.MAVLink_odometry_message(
+        t_us, NAV_FRAME, NAV_VELOCITY_FRAME,
+        *position, pitch_quaternion(pitch), *velocity, *rates,
+        _UNKNOWN_COVARIANCE, _UNKNOWN_COVARIANCE,
+        reset_counter=0, estimator_type=NAV_ESTIMATOR_TYPE, quality=0,
+    )
+
+
+@_fast_form_of(decode_odometry_reference)
+def decode_odometry(msg) -> NavSample:
+    """ODOMETRY → NavSample: fast form of :func:`decode_odometry_reference` (the contract and
+    the units)."""
+    if (msg.get_type() != "ODOMETRY" or msg.frame_id != NAV_FRAME
+            or msg.child_frame_id != NAV_VELOCITY_FRAME):
+        return None  # declined: the reference decides
+    values = [float(v) for v in _ODOMETRY_VALUES(msg)]
+    q = [float(v) for v in msg.q]
+    total = sum(values) + sum(q)  # finite exactly when every value is (else: the reference)
+    if total - total != 0.0:
+        return None  # declined: the reference decides
+    return NavSample(
+        t_us=int(msg.time_usec),
+        position_ned=np.array([m_to_ft(v) for v in values[0:3]]),
+        velocity_ned=np.array([m_to_ft(v) for v in values[3:6]]),
+        pitch=quaternion_pitch(q),
+        rate_b=np.array(values[6:9]),
+    )
+
+
+@_fast_form_of(decode_actuator_status_reference)
+def decode_actuator_status(msg) -> ActuatorSample:
+    """ACTUATOR_OUTPUT_STATUS → ActuatorSample: fast form of
+    :func:`decode_actuator_status_reference` (the contract)."""
+    if (msg.get_type() != "ACTUATOR_OUTPUT_STATUS"
+            or msg.active & ACTUATOR_ACTIVE != ACTUATOR_ACTIVE):
+        return None  # declined: the reference decides
+    values = [float(v) for v in msg.actuator[: ACTUATOR_SATURATION + 1]]
+    total = sum(values)
+    saturation = values[ACTUATOR_SATURATION] if len(values) > ACTUATOR_SATURATION else _NAN
+    if not (total - total == 0.0 and 0 <= saturation < _SATURATION_LIMIT
+            and saturation == int(saturation)):
+        return None  # declined: the reference decides
+    return ActuatorSample(
+        t_us=int(msg.time_usec),
+        elevator=values[ACTUATOR_ELEVATOR],
+        phi=values[ACTUATOR_PHI],
+        elevator_command=values[ACTUATOR_ELEVATOR_COMMAND],
+        phi_command=values[ACTUATOR_PHI_COMMAND],
+        saturation=int(saturation),
+    )
+
+
+def encode_sensor_frame(frame: SensorFrame) -> list[mavlink.MAVLink_message]:
+    """SensorFrame → its messages (ODOMETRY if nav, ACTUATOR_OUTPUT_STATUS if actuators,
+    HIL_SENSOR last): fast form of :func:`encode_sensor_frame_reference` (the contract)."""
+    t_us, nav, actuators = frame.t_us, frame.nav, frame.actuators
+    if not (_is_time_us(t_us) and (nav is None or nav.t_us == t_us)
+            and (actuators is None or actuators.t_us == t_us)):
+        return encode_sensor_frame_reference(frame)  # raises its error
+    messages: list[mavlink.MAVLink_message] = []
+    if nav is not None:
+        messages.append(encode_odometry(nav))
+    if actuators is not None:
+        messages.append(encode_actuator_status(actuators))
+    messages.append(encode_hil_sensor(t_us, frame.imu, frame.air))
+    return messages
+
+
+def decode_sensor_frame(messages: Iterable) -> SensorFrame:
+    """The messages of one frame (any order) → SensorFrame: fast form of
+    :func:`decode_sensor_frame_reference` (the contract)."""
+    return _decode_frame(messages, decode_hil_sensor, decode_odometry, decode_actuator_status)
+
+
 #: The frame codec in its clear form, as ``tools/bench_codec.py`` times it against the fast one.
 REFERENCE = types.SimpleNamespace(
-    encode_sensor_frame=encode_sensor_frame,
-    decode_sensor_frame=decode_sensor_frame,
-    encode_actuator_command=encode_actuator_command,
-    decode_actuator_command=decode_actuator_command,
+    encode_sensor_frame=encode_sensor_frame_reference,
+    decode_sensor_frame=decode_sensor_frame_reference,
+    encode_actuator_command=encode_actuator_command_reference,
+    decode_actuator_command=decode_actuator_command_reference,
 )
 
 

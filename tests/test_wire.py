@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil import units, wire
+from hil import link, units, wire
 from hil.measurements import (
     ActuatorCommand,
     ActuatorSample,
@@ -684,3 +684,182 @@ def test_onboard_telemetry_round_trip_through_bytes():
     assert back.informative == 7 and back.change_detected and back.status == 3
     names = [m.name for m in wire.encode_onboard_named_values(t)]
     assert all(len(n) <= 10 for n in names) and len(set(names)) == len(names) == 14
+
+
+# ---------------------------------------------------------------------------------------------
+# the per-frame codec: fast forms against the reference (clear) forms
+# ---------------------------------------------------------------------------------------------
+
+
+def exact(value):
+    """A comparable, bit-exact picture of a codec result: floats by their bytes (so -0.0 and
+    NaN payloads count), arrays by dtype, shape and bytes, messages by all their fields."""
+    import dataclasses
+
+    if isinstance(value, BaseException):
+        return ("raised", type(value).__name__, str(value))
+    if isinstance(value, np.ndarray):
+        return ("array", value.dtype.str, value.shape, value.tobytes())
+    if isinstance(value, np.generic):
+        return ("numpy", type(value).__name__, np.asarray(value).tobytes())
+    if isinstance(value, float):
+        return ("float", struct.pack("<d", value))
+    if isinstance(value, bool | int | str | bytes | bytearray | type(None)):
+        return (type(value).__name__, value)
+    if dataclasses.is_dataclass(value):
+        return (type(value).__name__,
+                tuple(exact(getattr(value, f.name)) for f in dataclasses.fields(value)))
+    if isinstance(value, list | tuple):
+        return (type(value).__name__, tuple(exact(v) for v in value))
+    if isinstance(value, mavlink.MAVLink_message):
+        state = {k: v for k, v in vars(value).items() if k != "_header"}
+        return ("message", value.get_type(), exact(sorted(state.items())),
+                exact(sorted(vars(value.get_header()).items())))
+    raise TypeError(f"exact: {type(value)}")
+
+
+def outcome(function, *args):
+    try:
+        return exact(function(*args))
+    except Exception as error:  # the fast and the reference form must raise alike
+        return exact(error)
+
+
+def assert_same(fast, reference, *args):
+    assert outcome(fast, *args) == outcome(reference, *args)
+
+
+any_float = st.one_of(finite(-1e4, 1e4), st.floats(), st.floats(width=32),
+                      st.sampled_from([0.0, -0.0, math.nan, math.inf, -math.inf, 3.5e38]))
+def _float32_array(values) -> np.ndarray:
+    with np.errstate(over="ignore"):  # beyond the float32 range: inf, as a sender would
+        return np.array(values, dtype=np.float32)
+
+
+odd_vectors = st.one_of(
+    st.tuples(any_float, any_float, any_float).map(np.array),
+    st.tuples(any_float, any_float, any_float).map(list),
+    st.tuples(any_float, any_float, any_float).map(_float32_array),
+    st.just(np.zeros(4)),
+)
+odd_times = st.one_of(times_us, st.sampled_from([-1, 2**64, 2**64 - 1]), st.just(np.int64(7)))
+
+
+@st.composite
+def odd_frames(draw):
+    """Sensor frames near and beyond the envelope: NaN/inf/huge values, odd types, times."""
+    t_us = draw(odd_times)
+
+    def sample_time():
+        return t_us if draw(st.integers(0, 9)) else draw(odd_times)
+
+    imu = draw(st.one_of(st.none(), st.builds(ImuSample, st.builds(sample_time), odd_vectors,
+                                              odd_vectors), imu_samples.map(
+        lambda s: stamped(s, t_us))))
+    air = draw(st.one_of(st.none(), st.builds(
+        AirDataSample, st.builds(sample_time), any_float, any_float, any_float, any_float),
+        air_samples.map(lambda s: stamped(s, t_us))))
+    nav = draw(st.one_of(st.none(), st.builds(
+        NavSample, st.builds(sample_time), odd_vectors, odd_vectors, any_float, odd_vectors),
+        nav_samples.map(lambda s: stamped(s, t_us))))
+    actuators = draw(st.one_of(st.none(), actuator_samples.map(lambda s: stamped(s, t_us))))
+    return SensorFrame(t_us, imu, air, nav, actuators)
+
+
+@settings(max_examples=200, deadline=None)
+@given(odd_frames())
+def test_fast_sensor_frame_encoder_gives_the_reference_messages_or_error(frame):
+    assert_same(wire.encode_sensor_frame, wire.REFERENCE.encode_sensor_frame, frame)
+    assert_same(wire.encode_hil_sensor, wire.encode_hil_sensor_reference,
+                frame.t_us, frame.imu, frame.air)
+    if frame.nav is not None:
+        assert_same(wire.encode_odometry, wire.encode_odometry_reference, frame.nav)
+
+
+@settings(max_examples=150, deadline=None)
+@given(odd_frames(), st.booleans())
+def test_fast_sensor_frame_decoder_gives_the_reference_frame_or_error(frame, through_codec):
+    try:
+        messages = wire.REFERENCE.encode_sensor_frame(frame)
+    except wire.WireError:
+        return
+    if through_codec:  # float32 values, as they arrive
+        packets = b"".join(link.MavCodec(wire.PLANT).pack(m) for m in messages)
+        messages = link.MavCodec(wire.ONBOARD).unpack(packets)
+    assert_same(wire.decode_sensor_frame, wire.REFERENCE.decode_sensor_frame, messages)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.data())
+def test_fast_message_decoders_give_the_reference_result_or_error(data):
+    """Messages as a damaged or foreign sender could make them: any value in any field."""
+    floats = st.lists(any_float, min_size=40, max_size=40).map(iter)
+    values = data.draw(floats)
+    sensor = mavlink.MAVLink_hil_sensor_message(
+        data.draw(odd_times), *[next(values) for _ in range(13)],
+        data.draw(st.integers(0, 2**13 - 1)), 0)
+    assert_same(wire.decode_hil_sensor, wire.decode_hil_sensor_reference, sensor)
+    odometry = mavlink.MAVLink_odometry_message(
+        data.draw(times_us), data.draw(st.sampled_from([wire.NAV_FRAME, 0, 8])),
+        data.draw(st.sampled_from([wire.NAV_VELOCITY_FRAME, 12])),
+        *[next(values) for _ in range(3)], [next(values) for _ in range(4)],
+        *[next(values) for _ in range(6)], [0.0] * 21, [0.0] * 21)
+    assert_same(wire.decode_odometry, wire.decode_odometry_reference, odometry)
+    actuator = [data.draw(st.one_of(any_float, st.sampled_from([0.0, 1.0, 3.0, 2.0**24])))
+                for _ in range(5)] + [0.0] * 27
+    status = mavlink.MAVLink_actuator_output_status_message(
+        data.draw(times_us), data.draw(st.sampled_from([wire.ACTUATOR_ACTIVE, 0b111, 2**32 - 1])),
+        actuator)
+    assert_same(wire.decode_actuator_status, wire.decode_actuator_status_reference, status)
+    controls = [data.draw(st.one_of(finite(-1.0, 1.0), any_float)) for _ in range(16)]
+    command = mavlink.MAVLink_hil_actuator_controls_message(
+        data.draw(times_us), controls, 0, data.draw(st.sampled_from([0, wire.LOCKSTEP_FLAG])))
+    assert_same(wire.decode_actuator_command, wire.decode_actuator_command_reference, command)
+    for msg in (sensor, odometry, status, command):  # a message of another type
+        for fast in (wire.decode_hil_sensor, wire.decode_odometry,
+                     wire.decode_actuator_status, wire.decode_actuator_command):
+            assert_same(fast, fast.reference, msg)
+
+
+@settings(max_examples=150, deadline=None)
+@given(odd_times, any_float, any_float, st.booleans())
+def test_fast_actuator_command_encoder_gives_the_reference_message_or_error(
+        t_us, phi, elevator, lockstep):
+    for phi_value, elevator_value in ((phi, elevator), (phi % 1.2, elevator % 0.5),
+                                      (1.2, wire.ELEVATOR_FULL_SCALE), (0.0, -0.0)):
+        command = ActuatorCommand(t_us, phi_value, elevator_value, lockstep)
+        assert_same(wire.encode_actuator_command, wire.REFERENCE.encode_actuator_command,
+                    command)
+        try:
+            msg = wire.REFERENCE.encode_actuator_command(command)
+        except wire.WireError:
+            continue
+        assert_same(wire.decode_actuator_command, wire.REFERENCE.decode_actuator_command, msg)
+
+
+def test_fast_forms_agree_on_recorded_flight_frames():
+    """Frames of a real flight (the plant, trim-hold control) through both forms."""
+    import dataclasses as dc
+
+    from hil.plant import Plant
+    from hil.scenario import load_scenario
+    from tools.responder import TrimHoldController
+
+    scenario = dc.replace(load_scenario("paper"), duration_s=0.4)
+    plant = Plant(scenario)
+    controller = TrimHoldController(scenario)
+    codec_plant, codec_fc = link.MavCodec(wire.PLANT), link.MavCodec(wire.ONBOARD)
+    while not plant.finished:
+        frame = plant.sense()
+        command = controller.command(frame)
+        messages = wire.encode_sensor_frame(frame)
+        assert exact(messages) == exact(wire.REFERENCE.encode_sensor_frame(frame))
+        received = codec_fc.unpack(b"".join(codec_plant.pack(m) for m in messages))
+        assert exact(wire.decode_sensor_frame(received)) == exact(
+            wire.REFERENCE.decode_sensor_frame(received))
+        answer = wire.encode_actuator_command(command)
+        assert exact(answer) == exact(wire.REFERENCE.encode_actuator_command(command))
+        (back,) = codec_plant.unpack(codec_fc.pack(answer))
+        assert exact(wire.decode_actuator_command(back)) == exact(
+            wire.REFERENCE.decode_actuator_command(back))
+        plant.step(command)
