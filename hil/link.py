@@ -446,6 +446,7 @@ class _Layout:
         # (first struct item, item count) of each constructor argument, in declaration order
         self._groups = tuple((sum(lengths[:order]), lengths[order]) for order in orders)
         self._has_char = "char" in msg_class.fieldtypes
+        self._plain_state = _plain_constructor_state(msg_class)
 
     def _pack_with_arrays(self, msg) -> bytes:
         args: list = []
@@ -489,7 +490,14 @@ class _Layout:
         """The message object pymavlink's ``MAVLink.decode`` makes of a framed, CRC-checked
         packet on a link without a key."""
         signature_len = _SIGNATURE_BLOCK_LEN if incompat_flags & _IFLAG_SIGNED else 0
-        msg = self.msg_class(*self.fields(packet[_HEADER_LEN_V2 : _HEADER_LEN_V2 + payload_len]))
+        values = self.fields(packet[_HEADER_LEN_V2 : _HEADER_LEN_V2 + payload_len])
+        if self._plain_state is None:
+            msg = self.msg_class(*values)
+        else:  # what the generated constructor would do, without its two throw-away objects
+            msg = object.__new__(self.msg_class)
+            state = msg.__dict__
+            state.update(self._plain_state)
+            state.update(zip(self.msg_class.fieldnames, values))  # noqa: B905 (checked)
         msgbuf = bytearray(packet)
         msg._signed = False
         msg._msgbuf = msgbuf
@@ -499,6 +507,32 @@ class _Layout:
             packet[7] | packet[8] << 8 | packet[9] << 16, incompat_flags, packet[3],
             payload_len, packet[4], packet[5], packet[6])
         return msg
+
+
+def _plain_constructor_state(msg_class: type) -> dict | None:
+    """The attributes pymavlink's generated constructor sets besides the fields (in its
+    order, with its values), when that constructor does nothing but store its arguments
+    under the field names after ``MAVLink_message.__init__``; else None (then the decoder
+    calls the constructor). Checked on a probe instance built with marker arguments."""
+    markers = [object() for _ in msg_class.fieldnames]
+    try:
+        probe = msg_class(*markers)
+    except Exception:  # a constructor that works on its arguments (PARAM_SET's text, ...)
+        return None
+    state = vars(probe)
+    names = list(state)
+    fields = list(msg_class.fieldnames)
+    if names[len(names) - len(fields):] != fields or any(
+            state[name] is not marker for name, marker in zip(fields, markers, strict=True)):
+        return None
+    plain = {name: state[name] for name in names[: len(names) - len(fields)]}
+    if any(name in plain for name in fields) or not all(
+            value is None or isinstance(value, bool | int | str | list | bytearray)
+            for value in plain.values() if not isinstance(value, mavlink.MAVLink_header)):
+        return None
+    # _header and _msgbuf are replaced by the decoder; the rest are shared immutable values
+    # or the class's own lists (as in the constructor)
+    return plain
 
 
 _LAYOUTS: dict[type, _Layout | None] = {}
