@@ -315,13 +315,13 @@ class MavCodec:
             if self._signature_refused(packet, incompat_flags):
                 return None
             return self._decode_with_pymavlink(packet)  # replay check: pymavlink's streams
+        if incompat_flags & _IFLAG_SIGNED:
+            self._mav.signing.sig_count += 1  # as pymavlink's decode counts them
         try:
             msg = layout.decode(packet, payload_len, incompat_flags, crc)
         except Exception:  # a constructor refusing the values: network input never raises
             counters.malformed += 1
             return None
-        if incompat_flags & _IFLAG_SIGNED:
-            self._mav.signing.sig_count += 1  # as pymavlink's decode counts them
         counters.received += 1
         return msg
 
@@ -526,12 +526,12 @@ def _plain_constructor_state(msg_class: type) -> dict | None:
             state[name] is not marker for name, marker in zip(fields, markers, strict=True)):
         return None
     plain = {name: state[name] for name in names[: len(names) - len(fields)]}
-    if any(name in plain for name in fields) or not all(
-            value is None or isinstance(value, bool | int | str | list | bytearray)
-            for value in plain.values() if not isinstance(value, mavlink.MAVLink_header)):
-        return None
-    # _header and _msgbuf are replaced by the decoder; the rest are shared immutable values
-    # or the class's own lists (as in the constructor)
+    replaced = {"_header", "_msgbuf", "_payload", "_crc", "_signed"}  # set by the decoder
+    for name, value in plain.items():
+        if name in fields or not (
+                name in replaced or value is None or type(value) in (bool, int, str)
+                or value is msg_class.fieldnames):  # shared, as the constructor shares them
+            return None
     return plain
 
 

@@ -272,6 +272,18 @@ def test_fast_and_reference_codecs_agree_on_damaged_datagrams(seed, signed, data
     assert [r for r, _ in fast.take_refused()] == [r for r, _ in reference.take_refused()]
 
 
+def test_fast_path_is_taken_for_the_messages_of_every_frame():
+    """No silent fallback to the slow path (same bytes, but the speed would be gone)."""
+    assert mavlink.mcrf4xx is not None  # fastcrc, which pymavlink 2.4.50 requires
+    assert not link.MavCodec(wire.PLANT)._reference
+    for msg_class in (mavlink.MAVLink_hil_sensor_message, mavlink.MAVLink_odometry_message,
+                      mavlink.MAVLink_actuator_output_status_message,
+                      mavlink.MAVLink_hil_actuator_controls_message,
+                      mavlink.MAVLink_heartbeat_message, mavlink.MAVLink_command_long_message):
+        layout = link._layout(msg_class)
+        assert layout is not None and layout._plain_state is not None, msg_class.msgname
+
+
 def test_fast_path_keeps_every_rejection_counter():
     """test_unpack_classifies_each_kind_of_damage on both paths, and the signed refusals."""
     for reference in (False, True):

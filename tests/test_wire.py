@@ -852,14 +852,23 @@ def test_fast_forms_agree_on_recorded_flight_frames():
     while not plant.finished:
         frame = plant.sense()
         command = controller.command(frame)
+        # the fast forms take the frame themselves (no silent fallback to the slow form)
+        assert wire.encode_hil_sensor.__wrapped__(frame.t_us, frame.imu, frame.air) is not None
+        assert frame.nav is None or wire.encode_odometry.__wrapped__(frame.nav) is not None
+        assert wire.encode_actuator_command.__wrapped__(command) is not None
         messages = wire.encode_sensor_frame(frame)
         assert exact(messages) == exact(wire.REFERENCE.encode_sensor_frame(frame))
         received = codec_fc.unpack(b"".join(codec_plant.pack(m) for m in messages))
         assert exact(wire.decode_sensor_frame(received)) == exact(
             wire.REFERENCE.decode_sensor_frame(received))
+        for msg in received:
+            fast = {"HIL_SENSOR": wire.decode_hil_sensor, "ODOMETRY": wire.decode_odometry,
+                    "ACTUATOR_OUTPUT_STATUS": wire.decode_actuator_status}[msg.get_type()]
+            assert fast.__wrapped__(msg) is not None
         answer = wire.encode_actuator_command(command)
         assert exact(answer) == exact(wire.REFERENCE.encode_actuator_command(command))
         (back,) = codec_plant.unpack(codec_fc.pack(answer))
+        assert wire.decode_actuator_command.__wrapped__(back) is not None
         assert exact(wire.decode_actuator_command(back)) == exact(
             wire.REFERENCE.decode_actuator_command(back))
         plant.step(command)
