@@ -67,7 +67,7 @@ def record_frames(scenario, duration_s: float) -> tuple[list, list]:
     return frames, answers
 
 
-class Path_:
+class CodecPath:
     """One codec path: the plant's and the flight computer's codec and the wire functions."""
 
     def __init__(self, reference: bool):
@@ -101,7 +101,7 @@ def bench(frames: list, answers: list, passes: int) -> dict:
     try:
         for p in range(passes):
             # fresh codecs each pass: both start at sequence number 0 and must agree
-            old, new = Path_(reference=True), Path_(reference=False)
+            old, new = CodecPath(reference=True), CodecPath(reference=False)
             for i, (frame, command) in enumerate(zip(frames, answers, strict=True)):
                 order = (("old", old), ("new", new)) if (i + p) % 2 == 0 else (
                     ("new", new), ("old", old))
