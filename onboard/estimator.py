@@ -498,6 +498,74 @@ _H_ACCEL = np.hstack([np.eye(3), np.zeros((3, 3))])
 _I2, _I3 = np.eye(2), np.eye(3)
 
 
+class _Constants:
+    """What :func:`step` derives from one configuration, computed once per configuration
+    (its χ² gates, noise covariances and models): the hot path then neither hashes the
+    configuration (an ``lru_cache`` key of ~50 fields) nor rebuilds constant arrays."""
+
+    def __init__(self, c: EstimatorConfig):
+        self.config = c
+        self.gate1, self.gate3 = c.gate(1), c.gate(3)
+        #: |gyro − b̂_q − nav q| agreement limit of the pitch lock-out test
+        self.agree_limit = math.sqrt(_chi2_threshold(c.rate_consistency_probability, 1)
+                                     * (c.gyro_noise**2 + c.nav_rate_noise**2))
+        self.gyro_R, self.nav_pitch_R = c.gyro_noise**2, c.nav_pitch_noise**2
+        self.nav_rate_R, self.nav_position_R = c.nav_rate_noise**2, c.nav_position_noise**2
+        self.pressure_altitude_R = c.pressure_altitude_noise**2
+        self.accel_R = _I3 * c.accel_noise**2
+        self.velocity_R = _I2 * c.nav_velocity_noise**2
+        #: stale timeouts per stream (_Stream order), µs
+        self.stale_us = tuple(s * 1e6 for s in (c.imu_stale_s, c.imu_stale_s, c.nav_stale_s,
+                                                c.air_data_stale_s, c.actuator_stale_s))
+        for m in (self.accel_R, self.velocity_R):
+            m.setflags(write=False)
+        self._models: dict[float, tuple] = {}
+        self._path: dict[tuple[float, float], tuple] = {}
+
+    def models(self, dt: float):
+        """(pitch F, Q, specific-force F, Q) of :func:`_constant_models` for ``dt``."""
+        m = self._models.get(dt)
+        if m is None:
+            m = self._models[dt] = _constant_models(dt, self.config)
+        return m
+
+    def flight_path_model(self, dt: float, theta: float, psd: float):
+        """:func:`flight_path_model` (the same numbers): B, Q and the θ-free entries of F
+        cached per (dt, PSD), the θ entries set on a copy."""
+        key = (dt, psd)
+        cached = self._path.get(key)
+        if cached is None:
+            F, B, Q = flight_path_model(dt, 0.0, self.config, psd)
+            for m in (F, B, Q):
+                m.setflags(write=False)
+            cached = self._path[key] = (F, B, Q, 0.5 * dt * dt)
+        F0, B, Q, half = cached
+        s, c = math.sin(theta), math.cos(theta)
+        F = F0.copy()
+        F[0, 3], F[0, 4] = -half * s, half * c
+        F[1, 3], F[1, 4] = -dt * s, dt * c
+        F[2, 3], F[2, 4] = -dt * c, -dt * s
+        return F, B, Q
+
+
+_CONSTANTS: dict[int, _Constants] = {}
+
+
+@functools.lru_cache(maxsize=1)
+def _default_config() -> EstimatorConfig:
+    return EstimatorConfig()
+
+
+def _constants(c: EstimatorConfig) -> _Constants:
+    """The :class:`_Constants` of ``c`` (by identity; a few configurations per process)."""
+    k = _CONSTANTS.get(id(c))
+    if k is None or k.config is not c:
+        if len(_CONSTANTS) > 64:
+            _CONSTANTS.clear()
+        k = _CONSTANTS[id(c)] = _Constants(c)
+    return k
+
+
 # --------------------------------------------------------------------------- gated update
 
 
@@ -545,8 +613,168 @@ def gated_update(x, P, z, H, R, probability: float = 0.9999,
 
 
 def _predict(x, P, F, Q, u=0.0, B=1.0):
+    """filterpy's ``predict`` and ½(P + Pᵀ): the clear form of :func:`_fast_predict`."""
     x, P = kf_predict(x, P, F=F, Q=Q, u=u, B=B)
     return x, 0.5 * (P + P.T)
+
+
+# --------------------------------------------------------------------------- fast update
+#
+# The hot path of :func:`step`. :func:`gated_update` computes y and S for the gate, then
+# filterpy's ``update`` computes them again and inverts S; here each is computed once and the
+# gate's S serves the update. The arithmetic is filterpy's, operation for operation (the same
+# BLAS calls on the same operands wherever the result depends on the order of a sum):
+#
+#   y = z − Hx,  S = HPHᵀ + R,  ν = yᵀS⁻¹y  (gate),
+#   K = PHᵀS⁻¹,  x' = x + Ky,  P' = (I − KH)P(I − KH)ᵀ + KRKᵀ  (Joseph form),  ½(P' + P'ᵀ).
+#
+# H is a measurement made of 0/1 entries (every H of this module but the airspeed row), so
+# Hx, HPHᵀ, PHᵀ and KH pick (sums of two) entries of x, P and K: the same numbers as the
+# products with H, without the products. With one measurement S⁻¹ = 1/S (LAPACK's inverse of
+# a 1×1 matrix), and the products by 1×1 or n×1 factors (K = PHᵀ·S⁻¹, Ky, KRKᵀ) are single
+# roundings, i.e. elementwise products. What sums over several terms, (I − KH)P(I − KH)ᵀ and,
+# with several measurements, PHᵀS⁻¹, Ky and (KR)Kᵀ, stays numpy's (BLAS, fused multiply-adds):
+# plain floats would round differently. tests/test_estimator.py checks the fast update against
+# :func:`gated_update` and filterpy's ``update`` (bit for bit) on random states.
+
+
+class _Rows:
+    """A measurement matrix H for the fast update: ``H`` (numpy), and how H picks states.
+
+    ``ones``: for one measurement, the columns of its 1 entries (at most two, so that
+    the sums Hx, HPHᵀ, PHᵀ have one rounding whatever their order). ``block``: for several
+    measurements, (lo, hi) when H = [0 I 0] picks the states lo…hi−1. None: a general H
+    (done with the matrix products, as filterpy does).
+    """
+
+    __slots__ = ("H", "ones", "block", "eye")
+
+    def __init__(self, H: np.ndarray):
+        self.H = H = np.atleast_2d(np.asarray(H, dtype=float))
+        self.H.setflags(write=False)
+        m, n = H.shape
+        self.eye = np.eye(n)
+        self.ones = self.block = None
+        binary = bool(np.all((H == 0.0) | (H == 1.0)))
+        if m == 1 and binary and 1 <= np.count_nonzero(H) <= 2:
+            self.ones = tuple(int(i) for i in np.flatnonzero(H[0]))
+        elif binary and m > 1:
+            lo = int(np.argmax(H[0]))
+            if np.array_equal(H, np.eye(n)[lo:lo + m]):
+                self.block = (lo, lo + m)
+
+
+def _fast_gated_update(x, P, z, rows: _Rows, R, probability: float = 0.9999,
+                       probation: bool = False) -> GatedUpdate:
+    """:func:`gated_update` for one scalar z (``rows.ones``) or a block (``rows.block``),
+    with y, S and S⁻¹ computed once. Same results, bit
+    for bit (see above); anything else (non-finite channels, a general H) goes through the
+    general fused form :func:`_fused_gated_update`."""
+    ones = rows.ones
+    if ones is not None:
+        z = float(z)
+        if not math.isfinite(z):
+            return GatedUpdate(x, P, math.nan, UpdateStatus.MISSING)
+        r = float(R)
+        i = ones[0]
+        if len(ones) == 1:
+            # y = z − x_i,  S = P_ii + r
+            y = z - float(x[i])
+            s = float(P[i, i]) + r
+            pht = P[:, i]
+        else:
+            j = ones[1]
+            # y = z − (x_i + x_j),  S = (P_ii + P_ji) + (P_ij + P_jj) + r
+            y = z - (float(x[i]) + float(x[j]))
+            s = (float(P[i, i]) + float(P[j, i])) + (float(P[i, j]) + float(P[j, j])) + r
+            pht = P[:, i] + P[:, j]
+        nis = y * y / s
+        if not nis <= _chi2_threshold(probability, 1):
+            return GatedUpdate(x, P, nis, UpdateStatus.REJECTED)
+        if probation:
+            return GatedUpdate(x, P, nis, UpdateStatus.PROBATION)
+        # K = PHᵀ S⁻¹,  x' = x + K y
+        K = pht * (1.0 / s)
+        x = x + K * y
+        # P' = (I − KH) P (I − KH)ᵀ + K r Kᵀ
+        I_KH = rows.eye - np.multiply.outer(K, rows.H[0])
+        P = np.dot(np.dot(I_KH, P), I_KH.T) + np.multiply.outer(K * r, K)
+        return GatedUpdate(x, 0.5 * (P + P.T), nis, UpdateStatus.ACCEPTED)
+    if rows.block is None:
+        return _fused_gated_update(x, P, z, rows.H, R, probability, probation)
+    z = np.asarray(z, dtype=float)
+    if not np.isfinite(z).all():
+        return _fused_gated_update(x, P, z, rows.H, R, probability, probation)
+    lo, hi = rows.block
+    # y = z − x[lo:hi],  S = P[lo:hi, lo:hi] + R,  ν = yᵀ S⁻¹ y
+    y = z - x[lo:hi]
+    S = P[lo:hi, lo:hi] + R
+    # A diagonal S (the specific-force filter's axes are uncoupled: its cross-axis
+    # covariances are exact zeros): LAPACK's S⁻¹y and S⁻¹ are y/d and diag(1/d), and the
+    # products by S⁻¹ single roundings, PHᵀ·(1/d) per column (tested).
+    diagonal = np.count_nonzero(S) == hi - lo
+    if diagonal:
+        d = S.diagonal()
+        nis = float(y @ (y / d))
+    else:
+        nis = float(y @ np.linalg.solve(S, y))
+    if not nis <= _chi2_threshold(probability, hi - lo):
+        return GatedUpdate(x, P, nis, UpdateStatus.REJECTED)
+    if probation:
+        return GatedUpdate(x, P, nis, UpdateStatus.PROBATION)
+    # K = PHᵀ S⁻¹,  x' = x + K y
+    K = P[:, lo:hi] * (1.0 / d) if diagonal else np.dot(P[:, lo:hi], np.linalg.inv(S))
+    x = x + np.dot(K, y)
+    # P' = (I − KH) P (I − KH)ᵀ + K R Kᵀ
+    I_KH = rows.eye.copy()
+    I_KH[:, lo:hi] -= K
+    P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(np.dot(K, R), K.T)
+    return GatedUpdate(x, 0.5 * (P + P.T), nis, UpdateStatus.ACCEPTED)
+
+
+def _fused_gated_update(x, P, z, H, R, probability: float = 0.9999,
+                        probation: bool = False) -> GatedUpdate:
+    """:func:`gated_update` with filterpy's update written out after the gate, so that y and
+    S are computed once (any H; the same matrix products as filterpy)."""
+    z = np.atleast_1d(np.asarray(z, dtype=float))
+    H = np.atleast_2d(H)
+    R = np.atleast_2d(R)
+    finite = np.isfinite(z)
+    if not finite.any():
+        return GatedUpdate(x, P, math.nan, UpdateStatus.MISSING)
+    if not finite.all():
+        z, H, R = z[finite], H[finite], R[np.ix_(finite, finite)]
+    # y = z − Hx,  S = H P Hᵀ + R,  ν = yᵀ S⁻¹ y
+    y = z - np.dot(H, x)
+    S = np.dot(np.dot(H, P), H.T) + R
+    nis = float(y[0] * y[0] / S[0, 0]) if z.size == 1 else float(y @ np.linalg.solve(S, y))
+    if not nis <= _chi2_threshold(probability, int(z.size)):
+        return GatedUpdate(x, P, nis, UpdateStatus.REJECTED)
+    if probation:
+        return GatedUpdate(x, P, nis, UpdateStatus.PROBATION)
+    # K = P Hᵀ S⁻¹,  x' = x + K y
+    K = np.dot(np.dot(P, H.T), np.linalg.inv(S))
+    x = x + np.dot(K, y)
+    # P' = (I − KH) P (I − KH)ᵀ + K R Kᵀ
+    I_KH = np.eye(x.shape[0]) - np.dot(K, H)
+    P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(np.dot(K, R), K.T)
+    return GatedUpdate(x, 0.5 * (P + P.T), nis, UpdateStatus.ACCEPTED)
+
+
+def _fast_predict(x, P, F, Q, u=None, B=None):
+    """filterpy's ``predict`` (x' = Fx + Bu, P' = FPFᵀ + Q; the fading factor α = 1 left
+    out, an exact identity), then ½(P' + P'ᵀ). Without an input, Fx + 0.0 as filterpy's
+    ``dot(1.0, 0.0)`` adds (only the sign of a zero could differ without it)."""
+    x = np.dot(F, x) + (0.0 if u is None else np.dot(B, u))
+    P = np.dot(np.dot(F, P), F.T) + Q
+    return x, 0.5 * (P + P.T)
+
+
+# The measurement matrices of :func:`step` in the fast update's form.
+_ROWS_GYRO, _ROWS_NAV_PITCH, _ROWS_NAV_RATE = _Rows(_H_GYRO), _Rows(_H_NAV_PITCH), \
+    _Rows(_H_NAV_RATE)
+_ROWS_ALTITUDE, _ROWS_VELOCITY, _ROWS_ACCEL = _Rows(_H_ALTITUDE), _Rows(_H_VELOCITY), \
+    _Rows(_H_ACCEL)
 
 
 # --------------------------------------------------------------------------- air data
@@ -641,7 +869,7 @@ class StreamStatus:
     """Bookkeeping of one input stream (for stuck/stale detection and the flags)."""
 
     last_t_us: int | None = None  # time of the last sample with a finite channel
-    last_value: np.ndarray | None = None  # its channel vector (stuck detector)
+    last_value: tuple[float, ...] | None = None  # its channel values (stuck detector)
     repeats: int = 0  # exact repeats of last_value in a row
     rejected: bool = False  # last sample (or one of its groups) not used
     stuck: bool = False
@@ -756,20 +984,44 @@ class Estimate:
 # --------------------------------------------------------------------------- one frame
 
 
-def _channels_equal(a: np.ndarray, b: np.ndarray | None) -> bool:
-    """Bit-for-bit the same values, NaN in the same channels."""
-    return b is not None and a.shape == b.shape and bool(np.array_equal(a, b, equal_nan=True))
+def _channels_equal(a: tuple[float, ...], b: tuple[float, ...] | None) -> bool:
+    """The same values (== per channel, as ``np.array_equal``), NaN in the same channels.
+    Floats compared one by one: on 2–10 channels np.array_equal costs ~20× more."""
+    if b is None or len(a) != len(b):
+        return False
+    for u, v in zip(a, b, strict=True):
+        if u != v and not (u != u and v != v):
+            return False
+    return True
 
 
-def _observe(status: StreamStatus, t_us: int, values: np.ndarray | None,
+def _floats(values) -> tuple[float, ...]:
+    """A channel vector (array or sequence) as a tuple of Python floats."""
+    if isinstance(values, np.ndarray):
+        return tuple(values.astype(float, copy=False).ravel().tolist())
+    return tuple(float(v) for v in values)
+
+
+def _observe(status: StreamStatus, t_us: int, values: tuple[float, ...] | None,
              config: EstimatorConfig) -> StreamStatus:
     """Record a sample's arrival (values None or all NaN: nothing arrived) and check stuck."""
-    if values is None or not np.isfinite(values).any():
+    if values is None:
+        return status
+    for v in values:
+        if math.isfinite(v):
+            break
+    else:
         return status
     repeats = status.repeats + 1 if _channels_equal(values, status.last_value) else 0
     stuck = config.stuck_repeats > 0 and repeats >= config.stuck_repeats
-    return StreamStatus(last_t_us=t_us, last_value=values.copy(), repeats=repeats,
+    return StreamStatus(last_t_us=t_us, last_value=values, repeats=repeats,
                         rejected=stuck, stuck=stuck)
+
+
+def _with_rejected(status: StreamStatus, rejected: bool) -> StreamStatus:
+    """``dataclasses.replace(status, rejected=rejected)``, at a quarter of its cost."""
+    return StreamStatus(status.last_t_us, status.last_value, status.repeats, rejected,
+                        status.stuck)
 
 
 def _fresh(status: StreamStatus, t_us: int) -> bool:
@@ -787,7 +1039,8 @@ def step(state: EstimatorState, frame: SensorFrame,
     and the new NED acceleration; nav position and velocity, pressure altitude, airspeed),
     actuator positions. A frame older than the previous one is ignored (``OUT_OF_ORDER``).
     """
-    c = config if config is not None else EstimatorConfig()
+    c = config if config is not None else _default_config()
+    k = _constants(c)
     t = int(frame.t_us)
     if state.t_us is not None and t < state.t_us:
         return state, _estimate(state, c, extra=EstimateFlag.OUT_OF_ORDER, t_us=state.t_us)
@@ -800,8 +1053,9 @@ def step(state: EstimatorState, frame: SensorFrame,
         """χ² gate with probation: after a rejection, ``probation_samples`` consecutive
         passes are needed before the group's measurements are used again."""
         passes = streaks[group]
-        r = gated_update(x, P, z, H, R, c.gate_probability,
-                         probation=passes + 1 < c.probation_samples)
+        update = _fast_gated_update if isinstance(H, _Rows) else _fused_gated_update
+        r = update(x, P, z, H, R, c.gate_probability,
+                   probation=passes + 1 < c.probation_samples)
         if r.status is UpdateStatus.REJECTED:
             streaks[group] = 0
         elif r.status is not UpdateStatus.MISSING:
@@ -815,18 +1069,19 @@ def step(state: EstimatorState, frame: SensorFrame,
     px, pP = state.pitch_x, state.pitch_P
     theta_before = float(px[0])
     if dt > 0.0:
-        F_pitch, Q_pitch, F_force, Q_force = _constant_models(dt, c)
-        px, pP = _predict(px, pP, F_pitch, Q_pitch)
-    gyro = None if frame.imu is None else np.asarray(frame.imu.rate_b, dtype=float)
+        F_pitch, Q_pitch, F_force, Q_force = k.models(dt)
+        px, pP = _fast_predict(px, pP, F_pitch, Q_pitch)
+    imu = frame.imu
+    gyro = None if imu is None else _floats(imu.rate_b)
     streams[_Stream.GYRO] = status = _observe(streams[_Stream.GYRO], t, gyro, c)
     gyro_usable = _fresh(status, t) and not status.stuck
     if gyro_usable and state.gyro_inconsistent:
         streaks[_Group.GYRO] = 0  # refused: on probation once consistent again
-        streams[_Stream.GYRO] = dataclasses.replace(status, rejected=True)
+        streams[_Stream.GYRO] = _with_rejected(status, True)
     elif gyro_usable:
-        r = gate(_Group.GYRO, px, pP, gyro[1], _H_GYRO, c.gyro_noise**2)
+        r = gate(_Group.GYRO, px, pP, gyro[1], _ROWS_GYRO, k.gyro_R)
         px, pP = r.x, r.P
-        streams[_Stream.GYRO] = dataclasses.replace(status, rejected=refused(r))
+        streams[_Stream.GYRO] = _with_rejected(status, refused(r))
     gyro_refused = state.gyro_refused
     if gyro_usable:
         gyro_refused = (gyro_refused + 1 if streams[_Stream.GYRO].rejected
@@ -840,18 +1095,16 @@ def step(state: EstimatorState, frame: SensorFrame,
     nav_usable = _fresh(nav_status, t) and not nav_status.stuck
     nav_rejected = False
     if nav_usable:
-        r = gate(_Group.NAV_PITCH, px, pP, nav.pitch, _H_NAV_PITCH, c.nav_pitch_noise**2)
+        r = gate(_Group.NAV_PITCH, px, pP, nav.pitch, _ROWS_NAV_PITCH, k.nav_pitch_R)
         px, pP = r.x, r.P
         nav_rejected |= refused(r)
-        r = gate(_Group.NAV_RATE, px, pP, nav.rate_b[1], _H_NAV_RATE, c.nav_rate_noise**2)
+        r = gate(_Group.NAV_RATE, px, pP, nav.rate_b[1], _ROWS_NAV_RATE, k.nav_rate_R)
         px, pP = r.x, r.P
         nav_rejected |= refused(r)
         rate_refused = refused(r)
         # lock-out: both rate sensors refused while they agree with each other
         agree = (gyro_usable and math.isfinite(nav.pitch) and math.isfinite(nav.rate_b[1])
-                 and abs(gyro[1] - px[3] - nav.rate_b[1])
-                 <= math.sqrt(_chi2_threshold(c.rate_consistency_probability, 1)
-                              * (c.gyro_noise**2 + c.nav_rate_noise**2)))
+                 and abs(gyro[1] - px[3] - nav.rate_b[1]) <= k.agree_limit)
         pitch_lost = pitch_lost + 1 if (rate_refused and gyro_refused > 0 and agree) else 0
         if c.pitch_reacquire_nav_samples and pitch_lost >= c.pitch_reacquire_nav_samples:
             px, pP = _reacquire_pitch(px, pP, nav, c)
@@ -873,14 +1126,15 @@ def step(state: EstimatorState, frame: SensorFrame,
     # ---------------------------------------------------------------- specific force
     fx, fP = state.force_x, state.force_P
     if dt > 0.0:
-        fx, fP = _predict(fx, fP, F_force, Q_force)
-    accel = None if frame.imu is None else np.asarray(frame.imu.specific_force_b, dtype=float)
-    streams[_Stream.ACCEL] = status = _observe(streams[_Stream.ACCEL], t, accel, c)
+        fx, fP = _fast_predict(fx, fP, F_force, Q_force)
+    accel = None if imu is None else np.asarray(imu.specific_force_b, dtype=float)
+    streams[_Stream.ACCEL] = status = _observe(
+        streams[_Stream.ACCEL], t, None if accel is None else _floats(accel), c)
     candidates = state.accel_candidates
     reacquired = False
     accel_used_t = state.accel_used_t_us
     if _fresh(status, t) and not status.stuck:
-        r = gate(_Group.ACCEL, fx, fP, accel, _H_ACCEL, _I3 * c.accel_noise**2)
+        r = gate(_Group.ACCEL, fx, fP, accel, _ROWS_ACCEL, k.accel_R)
         fx, fP = r.x, r.P
         if r.status is UpdateStatus.REJECTED:
             candidates = (*candidates, accel)[-c.accel_reacquire_samples:]
@@ -893,8 +1147,8 @@ def step(state: EstimatorState, frame: SensorFrame,
         used = reacquired or r.status is UpdateStatus.ACCEPTED
         if used:
             accel_used_t = t
-        streams[_Stream.ACCEL] = dataclasses.replace(status, rejected=not used
-                                                     and r.status is not UpdateStatus.MISSING)
+        streams[_Stream.ACCEL] = _with_rejected(status, not used
+                                                and r.status is not UpdateStatus.MISSING)
     elif status.stuck:
         candidates = ()
     accel_age = t - (accel_used_t if accel_used_t is not None else first)
@@ -911,29 +1165,28 @@ def step(state: EstimatorState, frame: SensorFrame,
         # a fresh accelerometer sample the input is a held value: coasting process noise
         psd = c.acceleration_psd if accel_age == 0 else c.acceleration_psd_coasting
         u = 0.5 * (state.acceleration + acceleration)
-        F, B, Q = flight_path_model(dt, 0.5 * (theta_before + float(px[0])), c, psd)
-        hx, hP = _predict(hx, hP, F, Q, u=u, B=B)
+        F, B, Q = k.flight_path_model(dt, 0.5 * (theta_before + float(px[0])), psd)
+        hx, hP = _fast_predict(hx, hP, F, Q, u=u, B=B)
     if nav_usable:
-        r = gate(_Group.NAV_POSITION, hx, hP, -nav.position_ned[2], _H_ALTITUDE,
-                 c.nav_position_noise**2)
+        r = gate(_Group.NAV_POSITION, hx, hP, -nav.position_ned[2], _ROWS_ALTITUDE,
+                 k.nav_position_R)
         hx, hP = r.x, r.P
         nav_rejected |= refused(r)
         r = gate(_Group.NAV_VELOCITY, hx, hP,
-                 np.array([-nav.velocity_ned[2], nav.velocity_ned[0]]), _H_VELOCITY,
-                 _I2 * c.nav_velocity_noise**2)
+                 np.array([-nav.velocity_ned[2], nav.velocity_ned[0]]), _ROWS_VELOCITY,
+                 k.velocity_R)
         hx, hP = r.x, r.P
         nav_rejected |= refused(r)
     if _fresh(nav_status, t):
-        streams[_Stream.NAV] = dataclasses.replace(nav_status,
-                                                   rejected=nav_rejected or nav_status.stuck)
+        streams[_Stream.NAV] = _with_rejected(nav_status, nav_rejected or nav_status.stuck)
 
     air = frame.air
-    air_values = None if air is None else np.array(
-        [air.static_pressure, air.pitot_minus_static, air.temperature])
+    air_values = None if air is None else (
+        float(air.static_pressure), float(air.pitot_minus_static), float(air.temperature))
     streams[_Stream.AIR] = status = _observe(streams[_Stream.AIR], t, air_values, c)
     if _fresh(status, t) and not status.stuck:
-        r = gate(_Group.PRESSURE_ALTITUDE, hx, hP, air.pressure_altitude, _H_ALTITUDE,
-                 c.pressure_altitude_noise**2)
+        r = gate(_Group.PRESSURE_ALTITUDE, hx, hP, air.pressure_altitude, _ROWS_ALTITUDE,
+                 k.pressure_altitude_R)
         hx, hP = r.x, r.P
         air_rejected = refused(r)
         z, H, R = _airspeed_measurement(hx, hP, air, c)
@@ -943,17 +1196,17 @@ def step(state: EstimatorState, frame: SensorFrame,
             r = gate(_Group.AIRSPEED, hx, hP, z, H, R)
             hx, hP = r.x, r.P
             air_rejected |= refused(r)
-        streams[_Stream.AIR] = dataclasses.replace(status, rejected=air_rejected)
+        streams[_Stream.AIR] = _with_rejected(status, air_rejected)
 
     # ---------------------------------------------------------------- actuators
     elevator, phi, actuator_t = state.elevator, state.phi, state.actuator_t_us
     act = frame.actuators
-    act_values = None if act is None else np.array([act.elevator, act.phi])
+    act_values = None if act is None else (float(act.elevator), float(act.phi))
     streams[_Stream.ACTUATOR] = status = _observe(streams[_Stream.ACTUATOR], t, act_values, c)
     if _fresh(status, t) and not status.stuck:
         elevator, phi, actuator_t, rejected = _actuator_update(
             act_values, elevator, phi, actuator_t, t, c)
-        streams[_Stream.ACTUATOR] = dataclasses.replace(status, rejected=rejected)
+        streams[_Stream.ACTUATOR] = _with_rejected(status, rejected)
 
     new = EstimatorState(
         t_us=t, first_t_us=first, pitch_x=px, pitch_P=pP, path_x=hx, path_P=hP,
@@ -973,10 +1226,10 @@ def _converged(px, pP, hx, hP, fP, c: EstimatorConfig) -> bool:
                 and max(hP[1, 1], hP[2, 2]) <= s_v**2 and max(fP[0, 0], fP[2, 2]) <= s_f**2)
 
 
-def _nav_vector(nav: NavSample) -> np.ndarray:
-    return np.concatenate([np.asarray(nav.position_ned, float), np.asarray(nav.velocity_ned,
-                                                                           float),
-                           [float(nav.pitch)], np.asarray(nav.rate_b, float)])
+def _nav_vector(nav: NavSample) -> tuple[float, ...]:
+    """The navigation channels (position, velocity, pitch, rates) for the stuck detector."""
+    return (*_floats(nav.position_ned), *_floats(nav.velocity_ned), float(nav.pitch),
+            *_floats(nav.rate_b))
 
 
 def _rates_inconsistent(residuals: tuple[float, ...], bias_variance: float,
@@ -1080,23 +1333,19 @@ def _actuator_update(values, elevator, phi, actuator_t, t, c: EstimatorConfig):
 def _estimate(state: EstimatorState, c: EstimatorConfig, extra: EstimateFlag = EstimateFlag.NONE,
               t_us: int | None = None) -> Estimate:
     """Assemble the :class:`Estimate` (outputs, their covariance and the flags)."""
-    theta, q, qdot, bq = (float(v) for v in state.pitch_x)
-    h, hdot, vn, bx, bz = (float(v) for v in state.path_x)
+    theta, q, qdot, bq = state.pitch_x.tolist()
+    h, hdot, vn, bx, bz = state.path_x.tolist()
     speed = math.hypot(hdot, vn)
     gamma = math.atan2(hdot, vn) if speed > 0.0 else 0.0
     # J: d[h, V, α, θ, Q, Q̇, γ]/d[θ, Q, Q̇, b_q, h, ḣ, v_N, b_x, b_z]
-    J = np.zeros((N_ESTIMATES, 9))
     v2 = max(speed * speed, 1e-12)
-    dgamma = np.array([vn / v2, -hdot / v2])  # ∂γ/∂(ḣ, v_N)
-    dspeed = np.array([hdot, vn]) / max(speed, 1e-6)  # ∂V/∂(ḣ, v_N)
-    J[E.H, 4] = 1.0
-    J[E.V, 5:7] = dspeed
-    J[E.ALPHA, 0] = 1.0
-    J[E.ALPHA, 5:7] = -dgamma
-    J[E.THETA, 0] = 1.0
-    J[E.Q, 1] = 1.0
-    J[E.QDOT, 2] = 1.0
-    J[E.GAMMA, 5:7] = dgamma
+    dg_hdot, dg_vn = vn / v2, -hdot / v2  # ∂γ/∂(ḣ, v_N)
+    ds = max(speed, 1e-6)
+    dv_hdot, dv_vn = hdot / ds, vn / ds  # ∂V/∂(ḣ, v_N)
+    J = _J_CONSTANT.copy()
+    J[1, 5], J[1, 6] = dv_hdot, dv_vn  # E.V
+    J[2, 5], J[2, 6] = -dg_hdot, -dg_vn  # E.ALPHA
+    J[6, 5], J[6, 6] = dg_hdot, dg_vn  # E.GAMMA
     P = np.zeros((9, 9))
     P[:4, :4] = state.pitch_P
     P[4:, 4:] = state.path_P
@@ -1104,36 +1353,49 @@ def _estimate(state: EstimatorState, c: EstimatorConfig, extra: EstimateFlag = E
     cov = 0.5 * (cov + cov.T)
 
     t = state.t_us if t_us is None else t_us
-    flags = EstimateFlag(extra)
+    flags = int(extra)  # int bits, one EstimateFlag at the end (IntFlag | costs ~1 µs)
     if t is not None:
         first = state.first_t_us if state.first_t_us is not None else t
-        timeouts = (c.imu_stale_s, c.imu_stale_s, c.nav_stale_s, c.air_data_stale_s,
-                    c.actuator_stale_s)
         for i, status in enumerate(state.streams):
             last = status.last_t_us if status.last_t_us is not None else first
-            if t - last > timeouts[i] * 1e6:
-                flags |= _STALE[i]
+            if t - last > _constants(c).stale_us[i]:
+                flags |= _STALE_BITS[i]
                 continue
             if status.rejected:
-                flags |= _REJECTED[i]
+                flags |= _REJECTED_BITS[i]
             if status.stuck:
-                flags |= _STUCK[i]
+                flags |= _STUCK_BITS[i]
     if state.reacquired:
-        flags |= EstimateFlag.ACCEL_REACQUIRED
+        flags |= _ACCEL_REACQUIRED_BIT
     if state.pitch_reacquired:
-        flags |= EstimateFlag.PITCH_REACQUIRED
+        flags |= _PITCH_REACQUIRED_BIT
     if abs(bq) > c.gyro_bias_limit:
-        flags |= EstimateFlag.GYRO_BIAS
+        flags |= _GYRO_BIAS_BIT
     if math.hypot(bx, bz) > c.accel_bias_limit:
-        flags |= EstimateFlag.ACCEL_BIAS
+        flags |= _ACCEL_BIAS_BIT
     if not state.initialised:
-        flags |= EstimateFlag.INITIALISING
-    force = state.force_x[:3] - np.array([bx, 0.0, bz])
+        flags |= _INITIALISING_BIT
+    bias = np.array([bx, 0.0, bz])
     return Estimate(
         t_us=int(t if t is not None else 0), h=h, V=speed, alpha=theta - gamma, theta=theta,
-        q=q, qdot=qdot, gamma=gamma, hdot=hdot, specific_force_b=force,
-        elevator=state.elevator, phi=state.phi, covariance=cov, flags=flags, gyro_bias=bq,
-        accel_bias_b=np.array([bx, 0.0, bz]))
+        q=q, qdot=qdot, gamma=gamma, hdot=hdot, specific_force_b=state.force_x[:3] - bias,
+        elevator=state.elevator, phi=state.phi, covariance=cov, flags=EstimateFlag(flags),
+        gyro_bias=bq, accel_bias_b=bias)
+
+
+#: The constant entries of the output Jacobian of :func:`_estimate` (h, α, θ, Q, Q̇).
+_J_CONSTANT = np.zeros((N_ESTIMATES, 9))
+_J_CONSTANT[E.H, 4] = _J_CONSTANT[E.ALPHA, 0] = _J_CONSTANT[E.THETA, 0] = 1.0
+_J_CONSTANT[E.Q, 1] = _J_CONSTANT[E.QDOT, 2] = 1.0
+_J_CONSTANT.setflags(write=False)
+_STALE_BITS = tuple(int(f) for f in _STALE)
+_REJECTED_BITS = tuple(int(f) for f in _REJECTED)
+_STUCK_BITS = tuple(int(f) for f in _STUCK)
+_ACCEL_REACQUIRED_BIT = int(EstimateFlag.ACCEL_REACQUIRED)
+_PITCH_REACQUIRED_BIT = int(EstimateFlag.PITCH_REACQUIRED)
+_GYRO_BIAS_BIT = int(EstimateFlag.GYRO_BIAS)
+_ACCEL_BIAS_BIT = int(EstimateFlag.ACCEL_BIAS)
+_INITIALISING_BIT = int(EstimateFlag.INITIALISING)
 
 
 # --------------------------------------------------------------------------- class wrapper

@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from filterpy.kalman import predict as filterpy_predict
 from filterpy.kalman import update as filterpy_update
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -25,6 +26,7 @@ from hil.parameters import AtmosphereParameters
 from hil.plant import Plant
 from hil.scenario import load_scenario
 from hil.state import S
+from onboard import estimator
 from onboard.estimator import (
     E,
     EstimateFlag,
@@ -32,6 +34,7 @@ from onboard.estimator import (
     EstimatorConfig,
     UpdateStatus,
     airspeed_from_air_data,
+    flight_path_model,
     gated_update,
     initial_state,
     raw_alpha,
@@ -428,6 +431,102 @@ def test_gated_update_matches_filterpy_and_rejects_outliers():
     assert r.status is UpdateStatus.REJECTED and r.x is x and r.P is P
     assert gated_update(x, P, math.nan, H, R).status is UpdateStatus.MISSING
     assert gated_update(x, P, 0.3, H, R, probation=True).status is UpdateStatus.PROBATION
+
+
+def _same_update(a, b) -> bool:
+    return (a.status is b.status and np.array_equal(a.x, b.x) and np.array_equal(a.P, b.P)
+            and (a.nis == b.nis or (math.isnan(a.nis) and math.isnan(b.nis))))
+
+
+def _random_covariance(rng, n):
+    a = rng.normal(size=(n, n)) * rng.lognormal(0.0, 2.0, n)
+    P = a @ a.T
+    return 0.5 * (P + P.T)
+
+
+@pytest.mark.parametrize("H", [estimator._H_GYRO, estimator._H_NAV_PITCH,
+                               estimator._H_NAV_RATE, estimator._H_ALTITUDE,
+                               estimator._H_VELOCITY, estimator._H_ACCEL,
+                               np.array([[0.0, 0.3, 0.9, 0.0, 0.0]])])  # airspeed-like row
+def test_fast_update_equals_gated_update_and_filterpy_bit_for_bit(H):
+    """The hot path's update (y, S, S⁻¹ once; sums over 0/1 rows picked) gives exactly the
+    numbers of :func:`gated_update` (filterpy's ``update`` after the gate), accepted,
+    rejected, on probation, missing and with missing channels; and filterpy's own update
+    where it is accepted."""
+    rng = np.random.default_rng(11)
+    rows = estimator._Rows(H)
+    m, n = H.shape
+    seen = set()
+    for i in range(400):
+        P, x = _random_covariance(rng, n), rng.normal(size=n) * 10.0
+        R = np.eye(m) * rng.lognormal(0.0, 2.0) if m > 1 else float(rng.lognormal(0.0, 2.0))
+        S = H @ P @ H.T + np.atleast_2d(R)
+        z = H @ x + rng.normal(size=m) * np.sqrt(np.diag(S)) * rng.choice([0.5, 2.0, 4.5])
+        if m > 1 and i % 7 == 0:
+            z[rng.integers(m)] = np.nan
+        if i % 31 == 0:
+            z[:] = np.nan
+        z = z[0] if m == 1 else z
+        for probation in (False, True):
+            reference = gated_update(x, P, z, H, R, 0.9999, probation)
+            fast = estimator._fast_gated_update(x, P, z, rows, R, 0.9999, probation)
+            assert _same_update(reference, fast)
+            seen.add(fast.status)
+            if fast.status is UpdateStatus.ACCEPTED and np.isfinite(z).all():
+                xf, Pf = filterpy_update(x, P, z, np.atleast_2d(R), H)
+                assert np.array_equal(fast.x, xf) and np.array_equal(fast.P, 0.5 * (Pf + Pf.T))
+    assert seen == set(UpdateStatus)
+
+
+def test_fast_update_of_the_uncoupled_specific_force_filter_bit_for_bit():
+    """The specific-force filter's S is diagonal (its axes uncoupled): the shortcut
+    S⁻¹ = diag(1/d) gives filterpy's numbers exactly."""
+    rng = np.random.default_rng(12)
+    for i in range(300):
+        P = np.zeros((6, 6))
+        for axis in range(3):
+            P[np.ix_([axis, axis + 3], [axis, axis + 3])] = _random_covariance(rng, 2)
+        x, R = rng.normal(size=6) * 10.0, np.eye(3) * rng.lognormal(0.0, 2.0)
+        S = P[:3, :3] + R
+        z = x[:3] + rng.normal(size=3) * np.sqrt(np.diag(S)) * rng.choice([0.5, 2.0, 4.5])
+        if i % 9 == 0:
+            z[rng.integers(3)] = np.nan
+        for probation in (False, True):
+            assert _same_update(
+                gated_update(x, P, z, estimator._H_ACCEL, R, 0.9999, probation),
+                estimator._fast_gated_update(x, P, z, estimator._ROWS_ACCEL, R, 0.9999,
+                                             probation))
+
+
+def test_fast_predict_and_models_equal_filterpy_and_the_documented_models():
+    rng = np.random.default_rng(13)
+    c = EstimatorConfig()
+    k = estimator._constants(c)
+    for _ in range(200):
+        n = 5
+        F, Q = rng.normal(size=(n, n)), np.diag(rng.random(n))
+        P, x = _random_covariance(rng, n), rng.normal(size=n)
+        B, u = rng.normal(size=(n, 2)), rng.normal(size=2)
+        xf, Pf = filterpy_predict(x, P, F=F, Q=Q)
+        xs, Ps = estimator._fast_predict(x, P, F, Q)
+        assert np.array_equal(xs, xf) and np.array_equal(Ps, 0.5 * (Pf + Pf.T))
+        xf, Pf = filterpy_predict(x, P, F=F, Q=Q, u=u, B=B)
+        xs, Ps = estimator._fast_predict(x, P, F, Q, u=u, B=B)
+        assert np.array_equal(xs, xf) and np.array_equal(Ps, 0.5 * (Pf + Pf.T))
+        dt, theta = rng.choice([0.004, 0.008]), rng.normal() * 0.3
+        for psd in (c.acceleration_psd, c.acceleration_psd_coasting):
+            for fast, documented in zip(k.flight_path_model(dt, theta, psd),
+                                        flight_path_model(dt, theta, c, psd), strict=True):
+                assert np.array_equal(fast, documented)
+
+
+def test_stuck_comparison_is_array_equal_with_nan():
+    for a, b in [((1.0, 2.0), (1.0, 2.0)), ((1.0, math.nan), (1.0, math.nan)),
+                 ((0.0,), (-0.0,)), ((1.0, 2.0), (1.0, 2.5)), ((math.nan,), (1.0,)),
+                 ((1.0,), (1.0, 1.0))]:
+        expected = len(a) == len(b) and np.array_equal(a, b, equal_nan=True)
+        assert estimator._channels_equal(a, b) is bool(expected)
+    assert not estimator._channels_equal((1.0,), None)
 
 
 def test_raw_helpers_and_airspeed_from_noise_free_air_data():

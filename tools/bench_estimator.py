@@ -1,0 +1,124 @@
+"""Estimator cost per 4 ms frame: the recorded frames of one flight replayed through the
+estimator of this checkout and, if given, a reference version of ``onboard/estimator.py``
+(loaded under another module name), alternately in one run.
+
+    python tools/bench_estimator.py                       # record (or reuse) frames, time
+    python tools/bench_estimator.py --reference /tmp/ref-est/onboard/estimator.py
+
+The frames are the :class:`hil.measurements.SensorFrame` objects that the flight computer of
+a ``tools.sim.simulate`` flight (paper scenario, dt-mpsp) received, after the MAVLink codec;
+they are pickled to ``--frames`` (default /tmp/hfv_estimator_frames.pkl) on the first run.
+Each repetition replays the whole flight through a fresh :class:`onboard.estimator.Estimator`
+and times every ``update`` call (``time.perf_counter_ns``); the figures are the median and
+99th percentile over all frames of all repetitions, with the load average beside them. With a
+reference, the estimates of both are compared field by field (bit-for-bit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib.util
+import os
+import pickle
+import sys
+import time
+
+import numpy as np
+
+
+def record_frames(path: str) -> list:
+    """Fly the paper scenario (dt-mpsp) and keep every frame the estimator receives."""
+    from hil.scenario import load_scenario
+    from onboard import estimator
+    from tools import sim
+
+    frames = []
+    original = estimator.Estimator.update
+
+    def update(self, frame):
+        frames.append(frame)
+        return original(self, frame)
+
+    estimator.Estimator.update = update
+    try:
+        sim.simulate(load_scenario("paper"), "dt-mpsp")
+    finally:
+        estimator.Estimator.update = original
+    with open(path, "wb") as f:
+        pickle.dump(frames, f)
+    return frames
+
+
+def load_module(path: str, name: str):
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def replay(module, frames) -> tuple[np.ndarray, list]:
+    """(per-frame ns, estimates) of one pass over the flight."""
+    est = module.Estimator()
+    update = est.update
+    clock = time.perf_counter_ns
+    times = np.empty(len(frames))
+    out = []
+    for i, frame in enumerate(frames):
+        t0 = clock()
+        e = update(frame)
+        times[i] = clock() - t0
+        out.append(e)
+    return times, out
+
+
+def same(a, b) -> bool:
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            if not np.array_equal(x, y):
+                return False
+        elif int(x) != int(y) if f.name == "flags" else x != y:
+            return False
+    return True
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--frames", default="/tmp/hfv_estimator_frames.pkl")
+    parser.add_argument("--reference", help="path of a reference onboard/estimator.py")
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+
+    if os.path.exists(args.frames):
+        with open(args.frames, "rb") as f:
+            frames = pickle.load(f)
+    else:
+        frames = record_frames(args.frames)
+    from onboard import estimator as current
+
+    versions = {"current": current}
+    if args.reference:
+        versions = {"reference": load_module(args.reference, "estimator_reference"), **versions}
+    times = {name: [] for name in versions}
+    outputs = {}
+    print(f"{len(frames)} frames; load average before {os.getloadavg()}")
+    for _ in range(args.repeats):
+        for name, module in versions.items():
+            t, out = replay(module, frames)
+            times[name].append(t)
+            outputs[name] = out
+    for name, t in times.items():
+        t = np.concatenate(t) * 1e-3
+        print(f"{name:>9}: {np.median(t):7.1f} µs median, {np.percentile(t, 99):7.1f} µs p99, "
+              f"{t.mean():7.1f} µs mean per frame")
+    if args.reference:
+        pairs = zip(outputs["reference"], outputs["current"], strict=True)
+        mismatch = sum(not same(a, b) for a, b in pairs)
+        print(f"estimates differing from the reference: {mismatch} of {len(frames)}")
+    print(f"load average after {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
