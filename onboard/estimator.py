@@ -696,10 +696,13 @@ def _fast_gated_update(x, P, z, rows: _Rows, R, probability: float = 0.9999,
         # K = PHᵀ S⁻¹,  x' = x + K y
         K = pht * (1.0 / s)
         x = x + K * y
-        # P' = (I − KH) P (I − KH)ᵀ + K r Kᵀ
-        I_KH = rows.eye - np.multiply.outer(K, rows.H[0])
-        P = np.dot(np.dot(I_KH, P), I_KH.T) + np.multiply.outer(K * r, K)
-        return GatedUpdate(x, 0.5 * (P + P.T), nis, UpdateStatus.ACCEPTED)
+        # P' = (I − KH) P (I − KH)ᵀ + K r Kᵀ  (KH and K r Kᵀ: products of one term each)
+        column = K[:, None]
+        I_KH = column * rows.H
+        np.subtract(rows.eye, I_KH, out=I_KH)
+        P = np.dot(np.dot(I_KH, P), I_KH.T)
+        P += (column * r) * K
+        return GatedUpdate(x, _symmetrised(P), nis, UpdateStatus.ACCEPTED)
     if rows.block is None:
         return _fused_gated_update(x, P, z, rows.H, R, probability, probation)
     z = np.asarray(z, dtype=float)
@@ -728,8 +731,9 @@ def _fast_gated_update(x, P, z, rows: _Rows, R, probability: float = 0.9999,
     # P' = (I − KH) P (I − KH)ᵀ + K R Kᵀ
     I_KH = rows.eye.copy()
     I_KH[:, lo:hi] -= K
-    P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(np.dot(K, R), K.T)
-    return GatedUpdate(x, 0.5 * (P + P.T), nis, UpdateStatus.ACCEPTED)
+    P = np.dot(np.dot(I_KH, P), I_KH.T)
+    P += np.dot(np.dot(K, R), K.T)
+    return GatedUpdate(x, _symmetrised(P), nis, UpdateStatus.ACCEPTED)
 
 
 def _fused_gated_update(x, P, z, H, R, probability: float = 0.9999,
@@ -765,9 +769,20 @@ def _fast_predict(x, P, F, Q, u=None, B=None):
     """filterpy's ``predict`` (x' = Fx + Bu, P' = FPFᵀ + Q; the fading factor α = 1 left
     out, an exact identity), then ½(P' + P'ᵀ). Without an input, Fx + 0.0 as filterpy's
     ``dot(1.0, 0.0)`` adds (only the sign of a zero could differ without it)."""
-    x = np.dot(F, x) + (0.0 if u is None else np.dot(B, u))
-    P = np.dot(np.dot(F, P), F.T) + Q
-    return x, 0.5 * (P + P.T)
+    x = np.dot(F, x)
+    x += 0.0 if u is None else np.dot(B, u)
+    P = np.dot(np.dot(F, P), F.T)
+    P += Q
+    return x, _symmetrised(P)
+
+
+def _symmetrised(P: np.ndarray) -> np.ndarray:
+    """½(P + Pᵀ), the same numbers (P_ji + P_ij = P_ij + P_ji): the transposed copy first,
+    as adding a transposed view costs numpy several times more than a copy."""
+    S = P.T.copy()
+    S += P
+    S *= 0.5
+    return S
 
 
 # The measurement matrices of :func:`step` in the fast update's form.
@@ -803,9 +818,8 @@ def airspeed_from_air_data(air: AirDataSample, atm: AtmosphereParameters,
     for _ in range(iterations):
         # Newton on r(M) = p_t(M)/p − ratio, central-difference slope
         dm = 1e-6 * m
-        r0 = atmosphere.pitot_pressure(m, 1.0) - ratio
-        slope = (atmosphere.pitot_pressure(m + dm, 1.0)
-                 - atmosphere.pitot_pressure(m - dm, 1.0)) / (2.0 * dm)
+        r0 = _pitot_ratio(m) - ratio
+        slope = (_pitot_ratio(m + dm) - _pitot_ratio(m - dm)) / (2.0 * dm)
         if not (math.isfinite(slope) and slope > 0.0):
             return math.nan
         m_next = m - r0 / slope
@@ -818,6 +832,24 @@ def airspeed_from_air_data(air: AirDataSample, atm: AtmosphereParameters,
             break
         m = m_next
     return m * math.sqrt(GAMMA_AIR * GAS_CONSTANT_AIR * temperature)
+
+
+def _pitot_ratio(mach_number: float) -> float:
+    """p_t/p of :func:`hil.atmosphere.pitot_pressure` (``pitot_pressure(M, 1.0)``) in plain
+    floats, the same operations in the same order (the same numbers: tested), for the Newton
+    iteration above: its numpy form on 0-d arrays costs ~20× more.
+
+    Rayleigh pitot formula for M > 1 (NACA 1135 eq. 100),
+    p_t/p = ((γ+1)²M²/(4γM² − 2(γ−1)))^(γ/(γ−1)) · (2γM² − (γ−1))/(γ+1);
+    isentropic below (eq. 44), p0/p = (1 + (γ−1)/2·M²)^(γ/(γ−1)).
+    """
+    g = GAMMA_AIR
+    e = g / (g - 1.0)
+    m2 = mach_number * mach_number
+    if mach_number > 1.0:
+        return ((g + 1.0) ** 2 * m2 / (4.0 * g * m2 - 2.0 * (g - 1.0))) ** e * (
+            (2.0 * g * m2 - (g - 1.0)) / (g + 1.0))
+    return (1.0 + 0.5 * (g - 1.0) * m2) ** e
 
 
 # --------------------------------------------------------------------------- raw estimates
@@ -1349,16 +1381,16 @@ def _estimate(state: EstimatorState, c: EstimatorConfig, extra: EstimateFlag = E
     P = np.zeros((9, 9))
     P[:4, :4] = state.pitch_P
     P[4:, 4:] = state.path_P
-    cov = J @ P @ J.T
-    cov = 0.5 * (cov + cov.T)
+    cov = _symmetrised(np.dot(np.dot(J, P), J.T))  # J P Jᵀ (np.dot: J @ P's numbers)
 
     t = state.t_us if t_us is None else t_us
     flags = int(extra)  # int bits, one EstimateFlag at the end (IntFlag | costs ~1 µs)
     if t is not None:
         first = state.first_t_us if state.first_t_us is not None else t
+        stale_us = _constants(c).stale_us
         for i, status in enumerate(state.streams):
             last = status.last_t_us if status.last_t_us is not None else first
-            if t - last > _constants(c).stale_us[i]:
+            if t - last > stale_us[i]:
                 flags |= _STALE_BITS[i]
                 continue
             if status.rejected:

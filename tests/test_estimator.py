@@ -520,6 +520,14 @@ def test_fast_predict_and_models_equal_filterpy_and_the_documented_models():
                 assert np.array_equal(fast, documented)
 
 
+def test_float_pitot_ratio_equals_the_atmosphere_model_bit_for_bit():
+    rng = np.random.default_rng(14)
+    machs = np.concatenate([rng.uniform(0.0, 1.2, 2000), rng.uniform(1.0, 12.0, 5000),
+                            7.0 + rng.normal(0.0, 0.01, 2000), [1.0, 0.0]])
+    for m in machs.tolist():
+        assert estimator._pitot_ratio(m) == atmosphere.pitot_pressure(m, 1.0)
+
+
 def test_stuck_comparison_is_array_equal_with_nan():
     for a, b in [((1.0, 2.0), (1.0, 2.0)), ((1.0, math.nan), (1.0, math.nan)),
                  ((0.0,), (-0.0,)), ((1.0, 2.0), (1.0, 2.5)), ((math.nan,), (1.0,)),

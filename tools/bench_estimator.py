@@ -9,7 +9,8 @@ The frames are the :class:`hil.measurements.SensorFrame` objects that the flight
 a ``tools.sim.simulate`` flight (paper scenario, dt-mpsp) received, after the MAVLink codec;
 they are pickled to ``--frames`` (default /tmp/hfv_estimator_frames.pkl) on the first run.
 Each repetition replays the whole flight through a fresh :class:`onboard.estimator.Estimator`
-and times every ``update`` call (``time.perf_counter_ns``); the figures are the median and
+and times every ``update`` call (CPU time, ``time.process_time_ns``, so that other processes
+on the 2 cores inflate it less than wall time); the figures are the median and
 99th percentile over all frames of all repetitions, with the load average beside them. With a
 reference, the estimates of both are compared field by field (bit-for-bit).
 """
@@ -62,7 +63,7 @@ def replay(module, frames) -> tuple[np.ndarray, list]:
     """(per-frame ns, estimates) of one pass over the flight."""
     est = module.Estimator()
     update = est.update
-    clock = time.perf_counter_ns
+    clock = time.process_time_ns  # CPU time of this process: less sensitive to load
     times = np.empty(len(frames))
     out = []
     for i, frame in enumerate(frames):
