@@ -1029,9 +1029,9 @@ def _channels_equal(a: tuple[float, ...], b: tuple[float, ...] | None) -> bool:
 
 def _floats(values) -> tuple[float, ...]:
     """A channel vector (array or sequence) as a tuple of Python floats."""
-    if isinstance(values, np.ndarray):
-        return tuple(values.astype(float, copy=False).ravel().tolist())
-    return tuple(float(v) for v in values)
+    if isinstance(values, np.ndarray) and values.ndim == 1 and values.dtype.kind == "f":
+        return tuple(values.tolist())
+    return tuple(float(v) for v in np.ravel(values))
 
 
 def _observe(status: StreamStatus, t_us: int, values: tuple[float, ...] | None,
