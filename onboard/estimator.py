@@ -6,9 +6,12 @@ due is ``None``, a missing channel is NaN) and needs, with covariances, the stat
 twin (§3.1 of Zhang et al. 2024: α, h, V, Q̇, the specific force) and of the MPSP controller
 (h, V, α, θ, Q). Internal units: ft, slug, s, lbf, rad.
 
-Filter choice: three decoupled **linear** Kalman filters on kinematic models, run with
-filterpy's ``predict``/``update`` functions (Joseph-form update), predicted on every frame
-with dt taken from the frame time stamps:
+Filter choice: three decoupled **linear** Kalman filters on kinematic models with
+filterpy's ``predict``/``update`` equations (Joseph-form update), predicted on every frame
+with dt taken from the frame time stamps. :func:`gated_update` is the clear form (the gate,
+then filterpy's ``update``); :func:`step` runs the same operations written out once (the
+gate's y, S and S⁻¹ serve the update; see "fast update" below), bit for bit the same numbers
+(tests/test_estimator.py compares them with filterpy's ``predict`` and ``update``):
 
 * **pitch filter** x = [θ, Q, Q̇, b_q] (white-jerk triple integrator plus a random-walk gyro
   bias), measured by the gyro q (250 Hz: Q + b_q), the navigation pitch θ and the navigation
@@ -31,8 +34,9 @@ be wrong after the fault and would feed the twin its own prior. The kinematic fi
 only the accelerometer, which measures the true forces whatever the fault. A UKF would cost
 about ten times as much per frame for no measurable gain on these (almost) linear models.
 
-Decoupling (three small filters instead of one 15-state filter) keeps the cost near 0.3 ms
-per 4 ms frame (most of it filterpy's per-call overhead). The one coupling neglected in the
+Decoupling (three small filters instead of one 15-state filter) keeps the cost small: about
+0.2 ms per 4 ms frame (``python tools/bench_estimator.py``; most of it numpy's per-call
+overhead on these 4–6 element arrays, ~70 calls a frame). The one coupling neglected in the
 covariances is the θ error inside the flight-path input (g·σ_θ ≈ 6e-4 ft/s², 0.2 % of the
 accelerometer noise); the output covariance treats the pitch and flight-path filters as
 independent.
@@ -102,7 +106,6 @@ from enum import IntEnum, IntFlag
 from typing import NamedTuple
 
 import numpy as np
-from filterpy.kalman import predict as kf_predict
 from filterpy.kalman import update as kf_update
 from scipy.stats import chi2
 
@@ -505,7 +508,6 @@ class _Constants:
 
     def __init__(self, c: EstimatorConfig):
         self.config = c
-        self.gate1, self.gate3 = c.gate(1), c.gate(3)
         #: |gyro − b̂_q − nav q| agreement limit of the pitch lock-out test
         self.agree_limit = math.sqrt(_chi2_threshold(c.rate_consistency_probability, 1)
                                      * (c.gyro_noise**2 + c.nav_rate_noise**2))
@@ -526,6 +528,8 @@ class _Constants:
         """(pitch F, Q, specific-force F, Q) of :func:`_constant_models` for ``dt``."""
         m = self._models.get(dt)
         if m is None:
+            if len(self._models) >= 16:  # bounded, as the lru_cache (jittered time stamps)
+                self._models.clear()
             m = self._models[dt] = _constant_models(dt, self.config)
         return m
 
@@ -535,6 +539,8 @@ class _Constants:
         key = (dt, psd)
         cached = self._path.get(key)
         if cached is None:
+            if len(self._path) >= 16:
+                self._path.clear()
             F, B, Q = flight_path_model(dt, 0.0, self.config, psd)
             for m in (F, B, Q):
                 m.setflags(write=False)
@@ -610,12 +616,6 @@ def gated_update(x, P, z, H, R, probability: float = 0.9999,
         return GatedUpdate(x, P, nis, UpdateStatus.PROBATION)
     x, P = kf_update(x, P, z, R, H)
     return GatedUpdate(x, 0.5 * (P + P.T), nis, UpdateStatus.ACCEPTED)
-
-
-def _predict(x, P, F, Q, u=0.0, B=1.0):
-    """filterpy's ``predict`` and ½(P + Pᵀ): the clear form of :func:`_fast_predict`."""
-    x, P = kf_predict(x, P, F=F, Q=Q, u=u, B=B)
-    return x, 0.5 * (P + P.T)
 
 
 # --------------------------------------------------------------------------- fast update
