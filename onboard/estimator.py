@@ -503,8 +503,9 @@ _I2, _I3 = np.eye(2), np.eye(3)
 
 class _Constants:
     """What :func:`step` derives from one configuration, computed once per configuration
-    (its χ² gates, noise covariances and models): the hot path then neither hashes the
-    configuration (an ``lru_cache`` key of ~50 fields) nor rebuilds constant arrays."""
+    (noise covariances, models, the lock-out limit, stale timeouts): the hot path then
+    neither hashes the configuration (an ``lru_cache`` key of ~50 fields) nor rebuilds
+    constant arrays."""
 
     def __init__(self, c: EstimatorConfig):
         self.config = c
@@ -580,6 +581,9 @@ class UpdateStatus(IntEnum):
     ACCEPTED = 1
     REJECTED = 2  # failed the χ² gate
     PROBATION = 3  # passed the gate but not applied (``probation=True``)
+
+
+_REFUSED = (UpdateStatus.REJECTED, UpdateStatus.PROBATION)  # not applied
 
 
 class GatedUpdate(NamedTuple):
@@ -1051,7 +1055,10 @@ def _observe(status: StreamStatus, t_us: int, values: tuple[float, ...] | None,
 
 
 def _with_rejected(status: StreamStatus, rejected: bool) -> StreamStatus:
-    """``dataclasses.replace(status, rejected=rejected)``, at a quarter of its cost."""
+    """``dataclasses.replace(status, rejected=rejected)``, at a quarter of its cost (and
+    ``status`` itself when nothing changes: frozen, so it may be shared)."""
+    if status.rejected == rejected:
+        return status
     return StreamStatus(status.last_t_us, status.last_value, status.repeats, rejected,
                         status.stuck)
 
@@ -1095,7 +1102,7 @@ def step(state: EstimatorState, frame: SensorFrame,
         return r
 
     def refused(r: GatedUpdate) -> bool:
-        return r.status in (UpdateStatus.REJECTED, UpdateStatus.PROBATION)
+        return r.status in _REFUSED
 
     # ---------------------------------------------------------------- pitch filter
     px, pP = state.pitch_x, state.pitch_P
