@@ -106,6 +106,7 @@ from enum import IntEnum, IntFlag
 from typing import NamedTuple
 
 import numpy as np
+from filterpy.kalman import predict as kf_predict
 from filterpy.kalman import update as kf_update
 from scipy.stats import chi2
 
@@ -770,13 +771,13 @@ def _fused_gated_update(x, P, z, H, R, probability: float = 0.9999,
 
 
 def _fast_predict(x, P, F, Q, u=None, B=None):
-    """filterpy's ``predict`` (x' = Fx + Bu, P' = FPFᵀ + Q; the fading factor α = 1 left
-    out, an exact identity), then ½(P' + P'ᵀ). Without an input, Fx + 0.0 as filterpy's
-    ``dot(1.0, 0.0)`` adds (only the sign of a zero could differ without it)."""
-    x = np.dot(F, x)
-    x += 0.0 if u is None else np.dot(B, u)
-    P = np.dot(np.dot(F, P), F.T)
-    P += Q
+    """filterpy's ``predict`` (x' = Fx + Bu, P' = FPFᵀ + Q), then ½(P' + P'ᵀ). filterpy does
+    the time update itself (issue 11 keeps the cleaning in filterpy; it costs 2-3 µs a call);
+    the measurement update is the fast form of :func:`gated_update`, bit for bit filterpy's."""
+    if u is None:
+        x, P = kf_predict(x, P, F, Q)
+    else:
+        x, P = kf_predict(x, P, F, Q, u=u, B=B)
     return x, _symmetrised(P)
 
 
