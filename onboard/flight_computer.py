@@ -41,7 +41,7 @@ from onboard.reconstruction import (
     QDOT_HALF_WINDOW,
     QDOT_ORDER,
     CentredPitchAcceleration,
-    reconstruct,
+    reconstruct_scalar,
 )
 from onboard.twin import (
     CHANNELS,
@@ -49,7 +49,6 @@ from onboard.twin import (
     DigitalTwin,
     ModelIncrement,
     ModelStructure,
-    Samples,
     TwinConfig,
 )
 
@@ -240,16 +239,24 @@ class FlightComputer:
           C_L, C_D and C_M line up without a lag to guess;
         * block averages of ``TWIN_AVERAGE_FRAMES`` frames (250 Hz → 50 Hz) go to the twin.
         """
+        # (in plain floats: the same IEEE operations as the arrays, so the same bits; tested)
         force = est.specific_force_b
-        if frame.imu is not None and np.all(np.isfinite(frame.imu.specific_force_b)):
-            force = np.asarray(frame.imu.specific_force_b, dtype=float) - est.accel_bias_b
+        if frame.imu is not None:
+            imu = frame.imu.specific_force_b
+            fx, fy, fz = float(imu[0]), float(imu[1]), float(imu[2])
+            if math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz):
+                bias = est.accel_bias_b
+                force = (fx - float(bias[0]), fz - float(bias[2]))
+        if len(force) == 3:
+            force = (float(force[0]), float(force[2]))
         centred = self._centre.push(est.t_us, est.q, (est, force))
         if centred is None:
             return
-        (est, force), qdot, _ = centred
-        loads = reconstruct(est.alpha, est.h, est.V, qdot, force, est.phi, self.published)
-        cl, cd, cm = float(loads.cl), float(loads.cd), float(loads.cm)
-        if not all(math.isfinite(v) for v in (cl, cd, cm)):
+        (est, (fx, fz)), qdot, _ = centred
+        # reconstruct(...) on one sample (f_y is not used)
+        cl, cd, cm = reconstruct_scalar(est.alpha, est.h, est.V, qdot, fx, fz, est.phi,
+                                        self.published)
+        if not (math.isfinite(cl) and math.isfinite(cd) and math.isfinite(cm)):
             return
         values = self._twin_samples(est)
         if values is None:
@@ -257,14 +264,24 @@ class FlightComputer:
         self._block.append((values, cl, cd, cm))
         if len(self._block) < TWIN_AVERAGE_FRAMES:
             return
-        names = list(self._block[0][0])
-        mean = {n: float(np.mean([b[0][n] for b in self._block])) for n in names}
-        cl_m, cd_m, cm_m = (float(np.mean([b[i] for b in self._block])) for i in (1, 2, 3))
-        self._block = []
-        extra = {n: np.array([v]) for n, v in mean.items() if n not in ("alpha", "elevator")}
-        samples = Samples(np.array([mean["alpha"]]), np.array([mean["elevator"]]), extra)
-        self.twin.add(est.t_us * 1e-6, samples, cl_m, cd_m, cm_m)
+        block, self._block = self._block, []
+        mean = {n: self._mean([b[0][n] for b in block]) for n in block[0][0]}
+        cl_m, cd_m, cm_m = (self._mean([b[i] for b in block]) for i in (1, 2, 3))
+        alpha, elevator = mean.pop("alpha"), mean.pop("elevator")
+        self.twin.add_sample(est.t_us * 1e-6, alpha, elevator, cl_m, cd_m, cm_m, mean)
         self.counters.twin_samples += 1
+
+    @staticmethod
+    def _mean(values: list[float]) -> float:
+        """``float(np.mean(values))`` of a few floats: numpy adds from 0 left to right below
+        8 values (its pairwise summation starts at 8), then divides by n; the same (tested)."""
+        n = len(values)
+        if n >= 8:
+            return float(np.mean(values))
+        total = 0.0
+        for v in values:
+            total += v
+        return float(total / n)
 
     def twin_model(self) -> tuple[VehicleParameters, ModelIncrement | None] | None:
         """(vehicle, increment): the twin's model as the MPSP predicts with it, the published

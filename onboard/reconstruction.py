@@ -38,6 +38,7 @@ Everything broadcasts over leading array axes (a whole data window in one call).
 from __future__ import annotations
 
 import collections
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,7 +48,7 @@ from hil import atmosphere, propulsion
 from hil.parameters import VehicleParameters, nominal
 
 __all__ = ["AeroReconstruction", "CentredPitchAcceleration", "centred_qdot", "centred_qdot_weights",
-           "reconstruct", "reconstruct_estimate"]
+           "reconstruct", "reconstruct_estimate", "reconstruct_scalar"]
 
 #: Q̇ for the twin: a centred Savitzky–Golay differentiator of the estimated pitch rate over
 #: 2·``QDOT_HALF_WINDOW`` + 1 frames, cubic (``QDOT_ORDER``). Our choice, measured on the
@@ -186,6 +187,31 @@ def reconstruct(alpha, h, V, qdot, specific_force_b, phi,
     return AeroReconstruction(qbar=qbar, thrust=thrust, lift=lift, drag=drag, moment=moment,
                               aero_moment=aero_moment, cl=lift / qs, cd=drag / qs,
                               cm=aero_moment / (qs * geo.mean_chord))
+
+
+def reconstruct_scalar(alpha: float, h: float, V: float, qdot: float, fx: float, fz: float,
+                       phi: float, vehicle: VehicleParameters) -> tuple[float, float, float]:
+    """(C_L, C_D, C_M) of :func:`reconstruct` for one sample in plain floats (f_x, f_z the body
+    specific force, ft/s²): the same equations in the same IEEE operations, so the same bits
+    (tested; ``math.sin``/``cos``/``exp`` agree with numpy's on this platform, and numpy's
+    ``α**3`` is C ``pow`` as Python's). For the flight computer's 250 Hz feed, where the
+    arrays cost more than the arithmetic."""
+    m, iyy = vehicle.mass.mass, vehicle.mass.pitch_inertia
+    geo, atm = vehicle.geometry, vehicle.atmosphere
+    sin_a, cos_a = math.sin(alpha), math.cos(alpha)
+    # q̄ = ½ ρ(h) V²,  ρ = ρ0 exp(−(h − h0)/hs)
+    qbar = 0.5 * (atm.rho0 * math.exp(-(h - atm.h0) / atm.hs)) * (V * V)
+    # T = T(α, Φ), published thrust fit (hil.propulsion.thrust)
+    b = vehicle.thrust.beta
+    thrust = ((b[0] * phi + b[1]) * alpha**3 + (b[2] * phi + b[3]) * (alpha * alpha)
+              + (b[4] * phi + b[5]) * alpha + (b[6] * phi + b[7]))
+    # L = m (f_x sin α − f_z cos α) − T sin α;  D = −m (f_x cos α + f_z sin α) + T cos α
+    lift = m * (fx * sin_a - fz * cos_a) - thrust * sin_a
+    drag = -m * (fx * cos_a + fz * sin_a) + thrust * cos_a
+    # M_aero = Iyy Q̇ − z_T T
+    aero_moment = iyy * qdot - geo.thrust_moment_arm * thrust
+    qs = qbar * geo.reference_area
+    return lift / qs, drag / qs, aero_moment / (qs * geo.mean_chord)
 
 
 def reconstruct_estimate(estimate, vehicle: VehicleParameters | None = None,

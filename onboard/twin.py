@@ -151,6 +151,16 @@ class TermSpec:
     #: (∂column/∂α, ∂column/∂δe): how sensor noise on α, δe enters the regressor.
     partials: Callable[[Samples], tuple[np.ndarray, np.ndarray]] = (
         lambda s: (np.zeros_like(s.alpha), np.zeros_like(s.alpha)))
+    #: The same for one sample in plain floats, ``(α, δe, extra) -> (column, ∂/∂α, ∂/∂δe)``,
+    #: with the very operations of ``column``/``partials`` (so the same bits: numpy's
+    #: ``a**2`` is ``a*a``, its ``a**3`` is C ``pow`` as Python's; tested). None: the
+    #: one-sample path (:meth:`DigitalTwin.add_sample`) goes through the arrays.
+    row: Callable[[float, float, Mapping[str, float]], tuple[float, float, float]] | None = None
+
+
+def _extra_row(name: str) -> Callable[[float, float, Mapping[str, float]],
+                                      tuple[float, float, float]]:
+    return lambda a, d, extra: (float(extra[name]), 0.0, 0.0)
 
 
 def _extra(name: str) -> Callable[[Samples], np.ndarray]:
@@ -168,29 +178,39 @@ def _unit(s: Samples) -> np.ndarray:
 #: The documented term vocabulary: name → regressor. α, δe in rad, Q in rad/s, V in ft/s.
 #: Extra signals are taken as noise-free (only the noise of α and δe is modelled).
 VOCABULARY: Mapping[str, TermSpec] = MappingProxyType({
-    "one": TermSpec("1 (constant)", (), _unit, 0.05, lambda s: (_zero(s), _zero(s))),
-    "alpha": TermSpec("α", (), lambda s: s.alpha, 1.0, lambda s: (_unit(s), _zero(s))),
+    "one": TermSpec("1 (constant)", (), _unit, 0.05, lambda s: (_zero(s), _zero(s)),
+                    lambda a, d, x: (1.0, 0.0, 0.0)),
+    "alpha": TermSpec("α", (), lambda s: s.alpha, 1.0, lambda s: (_unit(s), _zero(s)),
+                      lambda a, d, x: (a, 1.0, 0.0)),
     "alpha2": TermSpec("α²", (), lambda s: s.alpha**2, 5.0,
-                       lambda s: (2.0 * s.alpha, _zero(s))),
+                       lambda s: (2.0 * s.alpha, _zero(s)),
+                       lambda a, d, x: (a * a, 2.0 * a, 0.0)),
     "alpha3": TermSpec("α³", (), lambda s: s.alpha**3, 100.0,
-                       lambda s: (3.0 * s.alpha**2, _zero(s))),
-    "de": TermSpec("δe", (), lambda s: s.elevator, 1.0, lambda s: (_zero(s), _unit(s))),
+                       lambda s: (3.0 * s.alpha**2, _zero(s)),
+                       lambda a, d, x: (a**3, 3.0 * (a * a), 0.0)),
+    "de": TermSpec("δe", (), lambda s: s.elevator, 1.0, lambda s: (_zero(s), _unit(s)),
+                   lambda a, d, x: (d, 0.0, 1.0)),
     "de2": TermSpec("δe²", (), lambda s: s.elevator**2, 1.0,
-                    lambda s: (_zero(s), 2.0 * s.elevator)),
+                    lambda s: (_zero(s), 2.0 * s.elevator),
+                    lambda a, d, x: (d * d, 0.0, 2.0 * d)),
     "de3": TermSpec("δe³", (), lambda s: s.elevator**3, 10.0,
-                    lambda s: (_zero(s), 3.0 * s.elevator**2)),
+                    lambda s: (_zero(s), 3.0 * s.elevator**2),
+                    lambda a, d, x: (d**3, 0.0, 3.0 * (d * d))),
     "alpha_de": TermSpec("α·δe", (), lambda s: s.alpha * s.elevator, 10.0,
-                         lambda s: (s.elevator.copy(), s.alpha.copy())),
-    "qhat": TermSpec("q̂ = Q·c̄/(2V), extra signal 'qhat'", ("qhat",), _extra("qhat"), 100.0),
-    "mach": TermSpec("Mach number, extra signal 'mach'", ("mach",), _extra("mach"), 0.01),
+                         lambda s: (s.elevator.copy(), s.alpha.copy()),
+                         lambda a, d, x: (a * d, d, a)),
+    "qhat": TermSpec("q̂ = Q·c̄/(2V), extra signal 'qhat'", ("qhat",), _extra("qhat"), 100.0,
+                     row=_extra_row("qhat")),
+    "mach": TermSpec("Mach number, extra signal 'mach'", ("mach",), _extra("mach"), 0.01,
+                     row=_extra_row("mach")),
     "qbar": TermSpec("dynamic pressure q̄ = ½ρV² in units of 1000 psf, extra signal 'qbar'",
-                     ("qbar",), _extra("qbar"), 0.01),
+                     ("qbar",), _extra("qbar"), 0.01, row=_extra_row("qbar")),
     "eta1": TermSpec("first bending mode η1, extra signal 'eta1'", ("eta1",), _extra("eta1"),
-                     0.5),
+                     0.5, row=_extra_row("eta1")),
     "eta2": TermSpec("second bending mode η2, extra signal 'eta2'", ("eta2",), _extra("eta2"),
-                     0.5),
+                     0.5, row=_extra_row("eta2")),
     "de_rate": TermSpec("δe rate, rad/s, extra signal 'de_rate' (a lag: δe(t−τ) ≈ δe − τ·δe')",
-                        ("de_rate",), _extra("de_rate"), 0.05),
+                        ("de_rate",), _extra("de_rate"), 0.05, row=_extra_row("de_rate")),
 })
 
 
@@ -322,6 +342,24 @@ class ModelStructure:
         """(∂X/∂α, ∂X/∂δe) of a channel, each shape (n, p)."""
         parts = [t.partials(samples) for t in self.terms(channel)]
         return (np.column_stack([q[0] for q in parts]), np.column_stack([q[1] for q in parts]))
+
+    def regressor_row(self, channel: str, alpha: float, elevator: float,
+                      extra: Mapping[str, float] | None = None
+                      ) -> tuple[list[float], list[float], list[float]] | None:
+        """One sample's row of X, ∂X/∂α, ∂X/∂δe in plain floats (bit for bit row 0 of
+        :meth:`regressors` and :meth:`regressor_partials` of that one sample; tested); None
+        when a term has no float form (:attr:`TermSpec.row`)."""
+        extra = {} if extra is None else extra
+        x, ja, je = [], [], []
+        for t in self.terms(channel):
+            row = t.spec.row
+            if row is None:
+                return None
+            v, da, de = row(alpha, elevator, extra)
+            x.append(v)
+            ja.append(da)
+            je.append(de)
+        return x, ja, je
 
     # --- serialisation -----------------------------------------------------------------------
 
@@ -721,6 +759,107 @@ def information(x: np.ndarray, noise_var: float, reference_sigma: np.ndarray,
 
 
 # ----------------------------------------------------------------------------------------------
+# The hot path of DigitalTwin.solve: the functions above in the same operations, without their
+# per-call overhead (tests/test_twin.py checks that both give the same bits)
+# ----------------------------------------------------------------------------------------------
+#
+# On 3×3 … 5×5 matrices numpy.linalg's wrappers cost more than LAPACK does: each call checks
+# its argument and enters an ``errstate`` (measured: np.linalg.cholesky 6.6 µs against 1.7 µs
+# for the gufunc it calls; eigh 12.4 → 5.8; inv 7.2 → 3.3; svd of 50×5 22.6 → 14.5). The forms
+# below call those same gufuncs: the same LAPACK routines on the same arrays, so the same bits.
+# LAPACK's failure shows as NaN in the result (with numpy's RuntimeWarning); then the wrapper is
+# called, which raises LinAlgError as before.
+
+try:
+    from numpy.linalg import _umath_linalg as _gufuncs
+except ImportError:  # pragma: no cover - a numpy without it: the wrappers only
+    _gufuncs = None
+
+
+def _cholesky(a: np.ndarray) -> np.ndarray:
+    """``np.linalg.cholesky(a)`` of a float64 matrix (lower factor)."""
+    if _gufuncs is not None:
+        r = _gufuncs.cholesky_lo(a, signature="d->d")
+        if r[-1, -1] == r[-1, -1]:
+            return r
+    return np.linalg.cholesky(a)
+
+
+def _inv(a: np.ndarray) -> np.ndarray:
+    """``np.linalg.inv(a)`` of a float64 matrix."""
+    if _gufuncs is not None:
+        r = _gufuncs.inv(a, signature="d->d")
+        if r[-1, -1] == r[-1, -1]:
+            return r
+    return np.linalg.inv(a)
+
+
+def _eigh(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.linalg.eigh(a)`` (lower triangle) of a float64 symmetric matrix."""
+    if _gufuncs is not None:
+        w, v = _gufuncs.eigh_lo(a, signature="d->dd")
+        if w[-1] == w[-1]:
+            return w, v
+    return tuple(np.linalg.eigh(a))
+
+
+def _svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``np.linalg.svd(a, full_matrices=False)`` of a float64 matrix."""
+    if _gufuncs is not None:
+        u, s, vt = _gufuncs.svd_s(a, signature="d->ddd")
+        if s[0] == s[0]:
+            return u, s, vt
+    return tuple(np.linalg.svd(a, full_matrices=False))
+
+
+def _spd_inverse_fast(a: np.ndarray) -> np.ndarray:
+    """:func:`_spd_inverse`."""
+    inv_chol = _inv(_cholesky(a))
+    return inv_chol.T @ inv_chol
+
+
+class _ChannelConstants:
+    """What does not change between two solves of one channel: names, the reference prior's
+    whitening D = diag(σ_ref), W_D = D W D and tr(W_D) of the information measure, I and
+    (1 − λ) I of the chained prior, ν0 σ0² of the noise estimate."""
+
+    def __init__(self, names: tuple[str, ...], reference: Prior, moment: np.ndarray,
+                 config: TwinConfig, channel: str) -> None:
+        self.names = names
+        self.p = len(names)
+        d = np.asarray(reference.sigma, dtype=float)
+        self.ref_chol = np.diag(d)
+        self.ref_chol_t = self.ref_chol.T
+        self.wd = moment * np.outer(d, d)  # D W D
+        self.trace_wd = np.trace(self.wd)
+        self.eye = np.eye(self.p)
+        self.forget_eye = (1.0 - config.memory) * np.eye(self.p)
+        self.noise_prior = config.noise_prior_samples * config.noise_sigma[channel] ** 2
+        self.inf_sigmas = [math.inf] * self.p
+        self.all_true = np.ones(self.p, dtype=bool)
+
+
+def _whitened_fast(xtx: np.ndarray, chol: np.ndarray, chol_t: np.ndarray, noise_var: float,
+                   noise_xtx: np.ndarray, excitation_snr: float, eye: np.ndarray):
+    """:func:`whitened_update` with Σ_u given, as (V_k, λ_k, all λ, V, Cov(z|y))."""
+    f = chol_t @ xtx @ chol / noise_var
+    fu = chol_t @ noise_xtx @ chol / noise_var
+    d = f - fu
+    lam, vec = _eigh(0.5 * (d + d.T))
+    fake = np.einsum("ij,ik,kj->j", vec, fu, vec)  # v_jᵀ F_u v_j
+    keep = (lam > 0.0) & (lam >= excitation_snr * fake)
+    # (vec[:, keep] is Fortran-ordered: BLAS then sums in another order than on vec itself)
+    v = vec[:, keep]
+    if keep.all():
+        values = all_values = lam
+    else:
+        values, all_values = lam[keep], np.where(keep, lam, 0.0)
+    # Cov(z | y) = I − V_k diag(λ/(1+λ)) V_kᵀ
+    cov_z = eye - (v * (values / (1.0 + values))) @ v.T
+    return v, values, all_values, vec, cov_z
+
+
+# ----------------------------------------------------------------------------------------------
 # The estimate
 # ----------------------------------------------------------------------------------------------
 
@@ -997,6 +1136,24 @@ class _Buffer:
             block[self.end:self.end + n] = rows[key]
         self.end += n
 
+    def stage(self, t: float, rows: Mapping[tuple[str, str], Sequence[float]]
+              ) -> dict[tuple[str, str], np.ndarray]:
+        """Write one row (``rows[(channel, kind)]`` of its width) after the last, not yet in
+        the window (:meth:`commit` takes it in); returns views of it, shape (width,)."""
+        if self.end + 1 > self.t.size:
+            self._compact(1)
+        e = self.end
+        self.t[e] = t
+        views = {}
+        for key, block in self.blocks.items():
+            block[e] = rows[key]
+            views[key] = block[e]
+        return views
+
+    def commit(self) -> None:
+        """Take the row written by :meth:`stage` into the window."""
+        self.end += 1
+
     def _compact(self, extra: int) -> None:
         n = len(self)
         capacity = self.t.size
@@ -1020,6 +1177,53 @@ class _Buffer:
     def get(self, channel: str, kind: str) -> np.ndarray:
         block = self.blocks[(channel, kind)][self.start:self.end]
         return block[:, 0] if kind == "y" else block
+
+
+class _Deferred(Mapping):
+    """A read-only mapping computed when first read, as ``make(*args)`` (a dict): what a
+    50 Hz solve returns but the flight never reads (the reasons in words, the data-only σ)."""
+
+    def __init__(self, make: Callable[..., dict], *args) -> None:
+        self._make, self._args, self._data = make, args, None
+
+    def _dict(self) -> dict:
+        if self._data is None:
+            self._data = self._make(*self._args)
+            self._make = self._args = None
+        return self._data
+
+    def __getitem__(self, key):
+        return self._dict()[key]
+
+    def __iter__(self):
+        return iter(self._dict())
+
+    def __len__(self) -> int:
+        return len(self._dict())
+
+    def __repr__(self) -> str:
+        return repr(self._dict())
+
+
+def _reason_texts(args: Mapping[str, tuple]) -> dict[str, str]:
+    """Channel → :func:`_reason_text` of its arguments."""
+    return {c: _reason_text(*a) for c, a in args.items()}
+
+
+def _ls_sigma_values(parts: Sequence[tuple]) -> dict[str, float]:
+    """Coefficient → data-only σ, √diag(σ²_LS (XᵀX)⁻¹) (:attr:`LeastSquaresFit.sigmas`), from
+    each channel's (names, σ list) or (names, Vᵀ, S, scale, σ²_LS) of the SVD of the scaled X:
+    (XᵀX)⁻¹ = diag(1/scale) V S⁻² Vᵀ diag(1/scale)."""
+    out = {}
+    for names, *svd in parts:
+        if len(svd) == 1:
+            sd = svd[0]
+        else:
+            vt, sv, scale, sigma2 = svd
+            inv = (vt.T / sv**2) @ vt / np.outer(scale, scale)
+            sd = np.sqrt(np.diag(sigma2 * inv)).tolist()
+        out.update(zip(names, sd, strict=True))
+    return out
 
 
 class DigitalTwin:
@@ -1062,6 +1266,19 @@ class DigitalTwin:
         self._unreported = False
         self._candidates: list[tuple[float, dict[str, Prior]]] = []
         self._estimate: TwinEstimate | None = None
+        # Hot path (bit for bit the clear path, tested): per-channel constants, the Cholesky
+        # factor of the prior in force and of the anchor (recomputed only when they change),
+        # the float form of a sample's regressor row.
+        self._fast = True
+        self._constants = {c: _ChannelConstants(self.structure.coefficient_names(c),
+                                                self._reference[c], self._moment[c],
+                                                self.config, c) for c in CHANNELS}
+        self._prior_chol: dict[str, tuple[Prior, np.ndarray, np.ndarray]] = {}
+        self._anchor_factor: dict[str, tuple[Prior, np.ndarray, np.ndarray]] = {}
+        self._signals = self.structure.signals()
+        self._term_names = {c: tuple(t.name for t in self.structure.terms(c)) for c in CHANNELS}
+        self._has_rows = all(t.spec.row is not None for c in CHANNELS
+                             for t in self.structure.terms(c))
 
     # --- data in -----------------------------------------------------------------------------
 
@@ -1122,6 +1339,43 @@ class DigitalTwin:
         self._buffer.drop_until(self._t_last - self.config.window_s)
         return tuple(found)
 
+    def add_sample(self, t: float, alpha: float, elevator: float, cl: float, cd: float,
+                   cm: float, extra: Mapping[str, float] | None = None
+                   ) -> tuple[ChangeEvent, ...]:
+        """One sample in plain floats (α, δe rad; ``extra`` the structure's signals): the same
+        as ``add(t, Samples(alpha, elevator, extra), cl, cd, cm)``, bit for bit (tested),
+        without building arrays for it (the flight computer's 50 Hz feed)."""
+        t = float(t)
+        extra = {} if extra is None else extra
+        if not self._has_rows:
+            return self.add(t, Samples(alpha, elevator, extra), cl, cd, cm)
+        if t < self._t_last:
+            raise ValueError("sample times must not decrease")
+        for name in self._signals:
+            if name not in extra:
+                raise KeyError(f"term needs the extra signal {name!r}, which these samples "
+                               f"lack (they have {sorted(extra) or 'none'})")
+        alpha, elevator = float(alpha), float(elevator)
+        rows = {}
+        for c, v in zip(CHANNELS, (cl, cd, cm), strict=True):
+            rows[(c, "x")], rows[(c, "ja")], rows[(c, "je")] = self.structure.regressor_row(
+                c, alpha, elevator, extra)
+            rows[(c, "y")] = (float(v),)
+        if self._armed_at is None:
+            self._armed_at = t + self.config.holdoff_s
+            self._last_zero = {c: t for c in CHANNELS}
+        row = self._buffer.stage(t, rows)
+        found = ()
+        if t >= self._armed_at:
+            event = self._detect(t, row)
+            if event is not None:
+                found = (event,)
+                self._on_change(event)
+        self._buffer.commit()
+        self._t_last = t
+        self._buffer.drop_until(t - self.config.window_s)
+        return found
+
     def _detect(self, t: float, row: Mapping[tuple[str, str], np.ndarray]) -> ChangeEvent | None:
         """One CUSUM step per channel; returns an event for the first channel that alarms."""
         cfg = self.config
@@ -1168,38 +1422,25 @@ class DigitalTwin:
         cfg = self.config
         t = self._t_last if t is None else float(t)
         self._activate_candidate()
-        values, sigmas, ls_sigmas, covs = {}, {}, {}, {}
+        values, sigmas, ls_parts, covs = {}, {}, [], {}
         informative, reasons, ratios, infos, conds, noise = {}, {}, {}, {}, {}, {}
         n = len(self._buffer)
+        fit = self._fit_fast if self._fast and n > 0 else self._fit_clear
         for c in CHANNELS:
-            names = self.structure.coefficient_names(c)
-            x, y = self._buffer.get(c, "x"), self._buffer.get(c, "y")
-            p = x.shape[1]
-            noise_xtx = regressor_noise(self._buffer.get(c, "ja"), self._buffer.get(c, "je"),
-                                        cfg.alpha_noise, cfg.elevator_noise)
-            ls = least_squares(x, y)
-            # σ̂² = (ν0 σ0² + RSS_LS)/(ν0 + N − rank)
-            nu0 = cfg.noise_prior_samples
-            noise_var = ((nu0 * cfg.noise_sigma[c] ** 2 + ls.rss)
-                         / (nu0 + max(n - ls.rank, 0)))
-            theta, cov = bayesian_least_squares(x, y, self._prior[c], noise_var, noise_xtx,
-                                                cfg.excitation_snr)
-            info = information(x, noise_var, self._reference[c].sigma, self._moment[c],
-                               noise_xtx, cfg.excitation_snr)
+            names = self._constants[c].names
+            p = len(names)
+            theta, cov, noise_var, ls_sd, condition, info = fit(c, n)
             ok = n > 0 and info.variance_ratio <= cfg.informative_ratio
             self._noise_var[c], self._theta[c], self._cov[c] = noise_var, theta, cov
-            sd = np.sqrt(np.diag(cov))
-            ls_sd = ls.sigmas if n > p else np.full(p, np.inf)
-            for j, name in enumerate(names):
-                values[name] = float(theta[j])
-                sigmas[name] = float(sd[j])
-                ls_sigmas[name] = float(ls_sd[j])
+            values.update(zip(names, theta.tolist(), strict=True))
+            sigmas.update(zip(names, np.sqrt(cov.diagonal()).tolist(), strict=True))
+            ls_parts.append((names, *ls_sd))
             covs[c] = cov
             informative[c] = ok
-            reasons[c] = self._reason(c, n, p, info, ok)
+            reasons[c] = (self._term_names[c], cfg.informative_ratio, n, p, info, ok)
             ratios[c] = info.variance_ratio
             infos[c] = info.min_information
-            conds[c] = ls.condition
+            conds[c] = condition
             noise[c] = math.sqrt(noise_var)
         fresh = not self._candidates or self._candidates[-1][0] < self._t_last
         if cfg.memory > 0.0 and n > 0 and fresh:
@@ -1207,13 +1448,103 @@ class DigitalTwin:
                                                     for c in CHANNELS}))
         last = self._changes[-1] if self._changes else None
         self._estimate = TwinEstimate(
-            t=t, structure=self.structure, values=values, sigmas=sigmas, ls_sigmas=ls_sigmas,
-            covariances=covs, informative=informative, reasons=reasons, variance_ratio=ratios,
-            min_information=infos, condition=conds, noise_sigma=noise,
+            t=t, structure=self.structure, values=values, sigmas=sigmas,
+            ls_sigmas=_Deferred(_ls_sigma_values, ls_parts),
+            covariances=covs, informative=informative, reasons=_Deferred(_reason_texts, reasons),
+            variance_ratio=ratios, min_information=infos, condition=conds, noise_sigma=noise,
             prior_relaxed={c: self._relaxed for c in CHANNELS}, samples_used=n,
             change_detected=self._unreported, last_change=last)
         self._unreported = False
         return self._estimate
+
+    def _fit_clear(self, c: str, n: int):
+        """One channel on the window by the pure functions: (θ, P, σ̂², data-only σ of each
+        coefficient, condition, :class:`Information`)."""
+        cfg = self.config
+        x, y = self._buffer.get(c, "x"), self._buffer.get(c, "y")
+        p = x.shape[1]
+        noise_xtx = regressor_noise(self._buffer.get(c, "ja"), self._buffer.get(c, "je"),
+                                    cfg.alpha_noise, cfg.elevator_noise)
+        ls = least_squares(x, y)
+        # σ̂² = (ν0 σ0² + RSS_LS)/(ν0 + N − rank)
+        nu0 = cfg.noise_prior_samples
+        noise_var = ((nu0 * cfg.noise_sigma[c] ** 2 + ls.rss)
+                     / (nu0 + max(n - ls.rank, 0)))
+        theta, cov = bayesian_least_squares(x, y, self._prior[c], noise_var, noise_xtx,
+                                            cfg.excitation_snr)
+        info = information(x, noise_var, self._reference[c].sigma, self._moment[c],
+                           noise_xtx, cfg.excitation_snr)
+        ls_sd = ls.sigmas if n > p else np.full(p, np.inf)
+        return theta, cov, noise_var, ([float(v) for v in ls_sd],), ls.condition, info
+
+    def _fit_fast(self, c: str, n: int):
+        """:meth:`_fit_clear` for n > 0 in the same operations (tested bit for bit): the
+        regressor Gram matrix XᵀX formed once for the posterior and the information measure,
+        the prior's Cholesky factor and the reference whitening reused, no LeastSquaresFit /
+        WhitenedUpdate objects, LAPACK called through numpy's gufuncs."""
+        cfg = self.config
+        k = self._constants[c]
+        buf = self._buffer
+        x, y, ja, je = buf.get(c, "x"), buf.get(c, "y"), buf.get(c, "ja"), buf.get(c, "je")
+        p = k.p
+        # Σ_u = σ_α² J_αᵀJ_α + σ_δ² J_δᵀJ_δ   (regressor_noise)
+        noise_xtx = (cfg.alpha_noise**2 * (ja.T @ ja)
+                     + cfg.elevator_noise**2 * (je.T @ je))
+        # --- least_squares: SVD of X with unit-norm columns
+        scale = np.sqrt(np.add.reduce(x * x, axis=0))  # np.linalg.norm(x, axis=0)
+        if 0.0 in scale.tolist():
+            scale[scale == 0.0] = 1.0
+        u, sv, vt = _svd(x / scale)
+        svl = sv.tolist()
+        sv0 = svl[0]
+        # keep σ_j > rcond σ_0 (the same comparisons on floats)
+        kept = [s > 1e-10 * sv0 for s in svl] if sv0 > 0 else [False] * len(svl)
+        rank = sum(kept)
+        # θ_s = V S⁻¹ Uᵀ y over the kept singular values; θ = θ_s / scale
+        # (u[:, keep] is Fortran-ordered: BLAS then sums in another order than on u itself,
+        # so the mask is applied even when it keeps all)
+        if rank == len(svl):
+            keep, sv_kept = k.all_true[:rank], sv
+        else:
+            keep = np.array(kept)
+            sv_kept = sv[keep]
+        theta_ls = (vt[keep].T @ ((u[:, keep].T @ y) / sv_kept)) / scale
+        resid = y - x @ theta_ls
+        rss = float(resid @ resid)
+        dof = n - rank
+        if rank == p and sv.size == p:
+            condition = float((sv0 / sv[-1]) ** 2)
+            # Cov_LS = σ²_LS (XᵀX)⁻¹, formed only if read (TwinEstimate.ls_sigmas)
+            ls_sd = (vt, sv, scale, rss / dof) if n > p else (k.inf_sigmas,)
+        else:
+            condition = math.inf
+            ls_sd = (k.inf_sigmas,)
+        # σ̂² = (ν0 σ0² + RSS_LS)/(ν0 + N − rank)
+        noise_var = (k.noise_prior + rss) / (cfg.noise_prior_samples + max(dof, 0))
+        # --- bayesian_least_squares in the prior's whitened coordinates
+        prior = self._prior[c]
+        cached = self._prior_chol.get(c)
+        if cached is None or cached[0] is not prior:
+            chol = _cholesky(prior.covariance)
+            cached = (prior, chol, chol.T)
+            self._prior_chol[c] = cached
+        _, chol, chol_t = cached
+        xtx = x.T @ x
+        corrected = xtx - noise_xtx
+        v, lam, _, _, cov_z = _whitened_fast(xtx, chol, chol_t, noise_var, noise_xtx,
+                                             cfg.excitation_snr, k.eye)
+        # b = Lᵀ(Xᵀy − (XᵀX − Σ_u)m)/σ̂²;  θ = m + L V_k diag(1/(1+λ)) V_kᵀ b;  P = L Cov(z|y) Lᵀ
+        b = chol_t @ (x.T @ y - corrected @ prior.mean) / noise_var
+        theta = prior.mean + chol @ (v @ ((v.T @ b) / (1.0 + lam)))
+        covariance = chol @ cov_z @ chol_t
+        cov = 0.5 * (covariance + covariance.T)
+        # --- information: the same update under the reference prior N(·, D²)
+        _, lam_ref, all_ref, vec_ref, cov_ref = _whitened_fast(
+            xtx, k.ref_chol, k.ref_chol_t, noise_var, noise_xtx, cfg.excitation_snr, k.eye)
+        ratio = float(np.trace(k.wd @ cov_ref) / k.trace_wd)
+        j = int(np.argmin(all_ref))
+        info = Information(ratio, float(all_ref[j]), vec_ref[:, j], int(lam_ref.size))
+        return theta, cov, noise_var, ls_sd, condition, info
 
     def step(self, t, samples: Samples, cl, cd, cm) -> TwinEstimate:
         """:meth:`add` then :meth:`solve`."""
@@ -1230,23 +1561,56 @@ class DigitalTwin:
         _, posteriors = self._candidates[ready[-1]]
         del self._candidates[:ready[-1] + 1]
         for c in CHANNELS:
-            self._prior[c] = chained_prior(posteriors[c], self._anchor[c], self.config.memory)
+            if self._fast:
+                self._prior[c] = self._chained_prior_fast(c, posteriors[c])
+            else:
+                self._prior[c] = chained_prior(posteriors[c], self._anchor[c],
+                                               self.config.memory)
+
+    def _chained_prior_fast(self, c: str, previous: Prior) -> Prior:
+        """:func:`chained_prior` of ``previous`` and the channel's anchor, in the same
+        operations (tested bit for bit), the anchor's Cholesky factor and its inverse kept
+        while the anchor stays (it changes only at a detected change)."""
+        memory = self.config.memory
+        anchor = self._anchor[c]
+        if memory <= 0.0:
+            return anchor
+        cached = self._anchor_factor.get(c)
+        if cached is None or cached[0] is not anchor:
+            la = _cholesky(anchor.covariance)
+            cached = (anchor, la, _inv(la))
+            self._anchor_factor[c] = cached
+        _, la, la_inv = cached
+        p_prev = la_inv @ previous.covariance @ la_inv.T  # whitened previous posterior
+        d_prev = la_inv @ (previous.mean - anchor.mean)
+        # Λ = λ P_prev⁻¹ + (1 − λ) I  (anchor-whitened);  m = Λ⁻¹ λ P_prev⁻¹ d_prev
+        weighted = memory * _spd_inverse_fast(p_prev)
+        cov_w = _spd_inverse_fast(weighted + self._constants[c].forget_eye)
+        mean_w = cov_w @ (weighted @ d_prev)
+        covariance = la @ cov_w @ la.T
+        return Prior(anchor.mean + la @ mean_w, 0.5 * (covariance + covariance.T))
 
     def _reason(self, c: str, n: int, p: int, info: Information, ok: bool) -> str:
-        rho_max = self.config.informative_ratio
-        if n == 0:
-            return "not informative: no samples in the window (estimate = prior)"
-        head = (f"envelope variance ratio {info.variance_ratio:.3g} "
-                f"{'<=' if ok else '>'} {rho_max:g}")
-        if ok:
-            return f"informative: {head}"
-        names = [t.name for t in self.structure.terms(c)]
-        order = np.argsort(-np.abs(info.weakest))[:2]
-        direction = ", ".join(f"{names[j]} ({info.weakest[j]:+.2f})" for j in order)
-        tail = f"; only {n} samples for {p} terms" if n < p else ""
-        return (f"not informative: {head}; the data excite {info.directions} of {p} "
-                f"directions; weakest ~ {direction} (information {info.min_information:.3g})"
-                f"{tail}")
+        """Why channel c is (not) informative, in words."""
+        return _reason_text(tuple(t.name for t in self.structure.terms(c)),
+                            self.config.informative_ratio, n, p, info, ok)
+
+
+def _reason_text(names: Sequence[str], rho_max: float, n: int, p: int, info: Information,
+                 ok: bool) -> str:
+    """The reason string of a channel with terms ``names`` (TwinEstimate.reasons)."""
+    if n == 0:
+        return "not informative: no samples in the window (estimate = prior)"
+    head = (f"envelope variance ratio {info.variance_ratio:.3g} "
+            f"{'<=' if ok else '>'} {rho_max:g}")
+    if ok:
+        return f"informative: {head}"
+    order = np.argsort(-np.abs(info.weakest))[:2]
+    direction = ", ".join(f"{names[j]} ({info.weakest[j]:+.2f})" for j in order)
+    tail = f"; only {n} samples for {p} terms" if n < p else ""
+    return (f"not informative: {head}; the data excite {info.directions} of {p} "
+            f"directions; weakest ~ {direction} (information {info.min_information:.3g})"
+            f"{tail}")
 
 
 __all__ = [
