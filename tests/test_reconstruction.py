@@ -14,7 +14,8 @@ from hil import dynamics, trim
 from hil.parameters import nominal
 from hil.state import N_STATES, S, U
 from onboard.estimator import E, Estimate, EstimateFlag
-from onboard.reconstruction import reconstruct, reconstruct_estimate
+from onboard.flight_computer import FlightComputer
+from onboard.reconstruction import reconstruct, reconstruct_estimate, reconstruct_scalar
 
 RTOL = 1e-9
 
@@ -200,3 +201,31 @@ def test_batch_centred_qdot_equals_the_streaming_form_and_skips_gaps():
     assert len(streamed) == (40 - 10) + (30 - 10)
     for i, v in streamed.items():
         assert batch[i] == v
+
+
+def test_the_float_reconstruction_is_the_array_one_bit_for_bit():
+    """reconstruct_scalar (the flight computer's 250 Hz feed) gives exactly reconstruct's
+    C_L, C_D, C_M, sample by sample, over and beyond the envelope."""
+    rng = np.random.default_rng(11)
+    vehicle = nominal()
+    x, u = _random_states(rng, 3000)
+    qdot = rng.uniform(-0.2, 0.2, 3000)
+    f = rng.uniform(-100.0, 100.0, (3000, 3))
+    batch = reconstruct(x[:, S.ALPHA], x[:, S.H], x[:, S.V], qdot, f, u[:, U.PHI], vehicle)
+    for i in range(3000):
+        one = reconstruct(x[i, S.ALPHA], x[i, S.H], x[i, S.V], qdot[i], f[i], u[i, U.PHI],
+                          vehicle)
+        fast = reconstruct_scalar(float(x[i, S.ALPHA]), float(x[i, S.H]), float(x[i, S.V]),
+                                  float(qdot[i]), float(f[i, 0]), float(f[i, 2]),
+                                  float(u[i, U.PHI]), vehicle)
+        assert fast == (float(one.cl), float(one.cd), float(one.cm))
+        assert fast == (batch.cl[i], batch.cd[i], batch.cm[i])
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 7, 8, 13])
+def test_the_feed_block_mean_is_numpys_mean_bit_for_bit(n):
+    rng = np.random.default_rng(n)
+    for _ in range(2000):
+        values = (rng.standard_normal(n) * 10.0 ** rng.integers(-8, 4)).tolist()
+        assert FlightComputer._mean(values) == float(np.mean(values))
+    assert math.copysign(1.0, FlightComputer._mean([-0.0] * n)) == 1.0  # as np.mean

@@ -30,6 +30,7 @@ from hil import aerodynamics
 from hil.parameters import AeroCoefficients, nominal
 from onboard.twin import (
     CHANNELS,
+    VOCABULARY,
     DigitalTwin,
     ModelStructure,
     Prior,
@@ -547,3 +548,119 @@ def test_solve_is_fast_enough_for_50_hz(paper_flight):
         times.append(time.perf_counter() - start)
     print(f"solve median {np.median(times) * 1e3:.2f} ms")
     assert np.median(times) < 0.005
+
+
+# --- the hot path is the clear path, bit for bit ------------------------------------------------
+
+
+def _estimate_record(est):
+    """Everything an estimate says, for exact comparison."""
+    return (est.t, dict(est.values), dict(est.sigmas), dict(est.ls_sigmas),
+            {c: est.covariances[c].tolist() for c in CHANNELS}, dict(est.informative),
+            dict(est.reasons), dict(est.variance_ratio), dict(est.min_information),
+            dict(est.condition), dict(est.noise_sigma), dict(est.prior_relaxed),
+            est.samples_used, est.change_detected, est.last_change)
+
+
+def _fly_fast_and_clear(duration, **trajectory_kw):
+    fast, clear = DigitalTwin(), DigitalTwin()
+    clear._fast = False
+    _, fast_history = fly(duration=duration, twin=fast, **trajectory_kw)
+    _, clear_history = fly(duration=duration, twin=clear, **trajectory_kw)
+    return fast, clear, fast_history, clear_history
+
+
+@pytest.mark.parametrize("manoeuvre", [True, False])
+def test_the_fast_solve_is_the_clear_solve_bit_for_bit(manoeuvre):
+    """DigitalTwin's hot path (cached factorisations, gufunc LAPACK calls, deferred strings)
+    gives exactly the estimate of the pure functions, through a fault, a detected change and
+    the chained priors, and in steady flight where directions are left to the prior."""
+    fast, clear, fh, ch = _fly_fast_and_clear(11.5, manoeuvre=manoeuvre)
+    assert len(fh) == len(ch) > 500
+    for (_, a, _), (_, b, _) in zip(fh, ch, strict=True):
+        assert _estimate_record(a) == _estimate_record(b)
+    assert fast.changes == clear.changes
+    if manoeuvre:
+        assert fast.changes  # the fault was detected: the relaxed anchor was exercised
+    for c in CHANNELS:
+        np.testing.assert_array_equal(fast.prior(c).mean, clear.prior(c).mean)
+        np.testing.assert_array_equal(fast.prior(c).covariance, clear.prior(c).covariance)
+
+
+def test_the_fast_chained_prior_is_chained_prior_bit_for_bit():
+    twin = DigitalTwin()
+    rng = np.random.default_rng(4)
+    for c in CHANNELS:
+        p = len(twin.structure.terms(c))
+        for _ in range(20):
+            a = rng.standard_normal((p, 2 * p))
+            cov = a @ a.T / (2 * p) * twin.prior(c).covariance.diagonal().mean()
+            previous = Prior(twin.prior(c).mean + 0.1 * rng.standard_normal(p),
+                             0.5 * (cov + cov.T))
+            fast = twin._chained_prior_fast(c, previous)
+            clear = chained_prior(previous, twin._anchor[c], twin.config.memory)
+            np.testing.assert_array_equal(fast.mean, clear.mean)
+            np.testing.assert_array_equal(fast.covariance, clear.covariance)
+
+
+#: A structure with every vocabulary term in some channel, for the one-sample path.
+_EVERY_TERM = ModelStructure(
+    CL=("alpha", "de", "one", "alpha3", "qhat", "eta1"),
+    CD=("alpha2", "alpha", "de2", "de", "one", "de3", "mach", "eta2"),
+    CM=("alpha2", "alpha", "de", "one", "alpha_de", "qbar", "de_rate"))
+
+
+def test_every_vocabulary_term_has_a_float_row_equal_to_its_column():
+    assert set(VOCABULARY) == {t.name for c in CHANNELS for t in _EVERY_TERM.terms(c)}
+    rng = np.random.default_rng(5)
+    signals = _EVERY_TERM.signals()
+    for _ in range(200):
+        a, d = rng.uniform(-0.3, 0.5), rng.uniform(-0.6, 0.6)
+        extra = {s: float(rng.standard_normal()) for s in signals}
+        samples = Samples(a, d, extra)
+        for c in CHANNELS:
+            x, ja, je = _EVERY_TERM.regressor_row(c, a, d, extra)
+            pa, pe = _EVERY_TERM.regressor_partials(c, samples)
+            assert x == _EVERY_TERM.regressors(c, samples)[0].tolist()
+            assert ja == pa[0].tolist() and je == pe[0].tolist()
+
+
+@pytest.mark.parametrize("structure", [None, _EVERY_TERM], ids=["published", "every_term"])
+def test_add_sample_is_add_of_one_sample_bit_for_bit(structure):
+    """The flight computer's one-sample path: the same window, detector and estimates as
+    ``add(t, Samples(...))``, through the Table 1 fault."""
+    config = TwinConfig(holdoff_s=1.0)
+    twins = [DigitalTwin(structure, config=config) for _ in range(2)]
+    rng = np.random.default_rng(6)
+    t = np.arange(0, 12.0, 0.02)
+    alpha, elevator = trajectory(t)
+    signals = twins[0].structure.signals()
+    for k, tk in enumerate(t):
+        truth = FAULTED if tk >= 10.0 else NOMINAL
+        seen, cl, cd, cm = measure(alpha[k:k + 1], elevator[k:k + 1], truth, rng)
+        extra = {s: float(rng.uniform(-1e-3, 1e-3)) for s in signals}
+        a, d = float(seen.alpha[0]), float(seen.elevator[0])
+        y = (float(cl[0]), float(cd[0]), float(cm[0]))
+        found = [twins[0].add(float(tk), Samples(a, d, extra), *y),
+                 twins[1].add_sample(float(tk), a, d, *y, extra)]
+        assert found[0] == found[1]
+        if k % 2:
+            assert _estimate_record(twins[0].solve()) == _estimate_record(twins[1].solve())
+    assert twins[0].changes and twins[0].changes == twins[1].changes
+    for c in CHANNELS:
+        for kind in ("x", "ja", "je", "y"):
+            np.testing.assert_array_equal(twins[0]._buffer.get(c, kind),
+                                          twins[1]._buffer.get(c, kind))
+    with pytest.raises(ValueError, match="must not decrease"):
+        twins[1].add_sample(1.0, 0.05, 0.2, 0.3, 0.05, 0.0, {s: 0.0 for s in signals})
+    if signals:
+        with pytest.raises(KeyError, match=signals[0]):
+            twins[1].add_sample(20.0, 0.05, 0.2, 0.3, 0.05, 0.0)
+
+
+def test_deferred_fields_read_like_dicts():
+    twin, est, _ = one_window(NOMINAL)
+    assert set(est.reasons) == set(CHANNELS) and len(est.reasons) == 3
+    assert dict(est.reasons) == {c: est.reasons[c] for c in CHANNELS}
+    assert set(est.ls_sigmas) == set(est.values)
+    assert repr(est.reasons).startswith("{")
