@@ -795,10 +795,12 @@ def _inv(a: np.ndarray) -> np.ndarray:
 
 
 def _eigh(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``np.linalg.eigh(a)`` (lower triangle) of a float64 symmetric matrix."""
+    """``np.linalg.eigh(a)`` (lower triangle) of a float64 symmetric matrix or a stack of
+    them (LAPACK on each matrix in turn, as for one)."""
     if _gufuncs is not None:
         w, v = _gufuncs.eigh_lo(a, signature="d->dd")
-        if w[-1] == w[-1]:
+        last = w[..., -1].tolist()
+        if all(x == x for x in (last if isinstance(last, list) else (last,))):
             return w, v
     return tuple(np.linalg.eigh(a))
 
@@ -810,6 +812,17 @@ def _svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if s[0] == s[0]:
             return u, s, vt
     return tuple(np.linalg.svd(a, full_matrices=False))
+
+
+def _trace(a: np.ndarray) -> float:
+    """``a.trace()``: below 8 terms numpy adds from 0 left to right (its pairwise summation
+    starts at 8), as here on floats, without the reduction's overhead."""
+    if a.shape[0] >= 8:
+        return float(a.trace())
+    total = 0.0
+    for v in a.diagonal().tolist():
+        total += v
+    return total
 
 
 def _spd_inverse_fast(a: np.ndarray) -> np.ndarray:
@@ -831,32 +844,44 @@ class _ChannelConstants:
         self.ref_chol = np.diag(d)
         self.ref_chol_t = self.ref_chol.T
         self.wd = moment * np.outer(d, d)  # D W D
-        self.trace_wd = np.trace(self.wd)
+        self.trace_wd = float(np.trace(self.wd))
         self.eye = np.eye(self.p)
         self.forget_eye = (1.0 - config.memory) * np.eye(self.p)
         self.noise_prior = config.noise_prior_samples * config.noise_sigma[channel] ** 2
         self.inf_sigmas = [math.inf] * self.p
         self.all_true = np.ones(self.p, dtype=bool)
+        #: [XᵀX, Σ_u] and [L, D] of the solve in progress (L: the prior in force)
+        self.gram = np.empty((2, self.p, self.p))
+        self.chols = np.empty((2, self.p, self.p))
+        self.chols[1] = self.ref_chol
+        self.chols_t = self.chols.transpose(0, 2, 1)
 
 
-def _whitened_fast(xtx: np.ndarray, chol: np.ndarray, chol_t: np.ndarray, noise_var: float,
-                   noise_xtx: np.ndarray, excitation_snr: float, eye: np.ndarray):
-    """:func:`whitened_update` with Σ_u given, as (V_k, λ_k, all λ, V, Cov(z|y))."""
-    f = chol_t @ xtx @ chol / noise_var
-    fu = chol_t @ noise_xtx @ chol / noise_var
-    d = f - fu
-    lam, vec = _eigh(0.5 * (d + d.T))
-    fake = np.einsum("ij,ik,kj->j", vec, fu, vec)  # v_jᵀ F_u v_j
+def _whitened_pair(gram: np.ndarray, chols: np.ndarray, chols_t: np.ndarray, noise_var: float,
+                   excitation_snr: float, eye: np.ndarray):
+    """:func:`whitened_update` under two priors at once, ``chols`` = [L, D] (2, p, p), of
+    ``gram`` = [XᵀX, Σ_u] (2, p, p): numpy's stacked matmul, eigh and einsum do on each matrix
+    what they do on one (tested). Returns, per prior, (V_k, λ_k, all λ, V, Cov(z|y))."""
+    # F_i = L_iᵀ XᵀX L_i/σ², F_u,i = L_iᵀ Σ_u L_i/σ²
+    f = chols_t[:, None] @ gram @ chols[:, None] / noise_var
+    fu = f[:, 1]
+    d = f[:, 0] - fu
+    lam, vec = _eigh(0.5 * (d + d.transpose(0, 2, 1)))
+    fake = np.einsum("...ij,...ik,...kj->...j", vec, fu, vec)  # v_jᵀ F_u v_j
     keep = (lam > 0.0) & (lam >= excitation_snr * fake)
-    # (vec[:, keep] is Fortran-ordered: BLAS then sums in another order than on vec itself)
-    v = vec[:, keep]
-    if keep.all():
-        values = all_values = lam
-    else:
-        values, all_values = lam[keep], np.where(keep, lam, 0.0)
-    # Cov(z | y) = I − V_k diag(λ/(1+λ)) V_kᵀ
-    cov_z = eye - (v * (values / (1.0 + values))) @ v.T
-    return v, values, all_values, vec, cov_z
+    kept = keep.tolist()
+    out = []
+    for i in (0, 1):
+        ki, li, vi = keep[i], lam[i], vec[i]
+        # (vi[:, ki] is Fortran-ordered: BLAS then sums in another order than on vi itself)
+        v = vi[:, ki]
+        if all(kept[i]):
+            values = all_values = li
+        else:
+            values, all_values = li[ki], np.where(ki, li, 0.0)
+        # Cov(z | y) = I − V_k diag(λ/(1+λ)) V_kᵀ
+        out.append((v, values, all_values, vi, eye - (v * (values / (1.0 + values))) @ v.T))
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1487,9 +1512,10 @@ class DigitalTwin:
         buf = self._buffer
         x, y, ja, je = buf.get(c, "x"), buf.get(c, "y"), buf.get(c, "ja"), buf.get(c, "je")
         p = k.p
+        gram = k.gram
         # Σ_u = σ_α² J_αᵀJ_α + σ_δ² J_δᵀJ_δ   (regressor_noise)
-        noise_xtx = (cfg.alpha_noise**2 * (ja.T @ ja)
-                     + cfg.elevator_noise**2 * (je.T @ je))
+        noise_xtx = np.add(cfg.alpha_noise**2 * (ja.T @ ja),
+                           cfg.elevator_noise**2 * (je.T @ je), out=gram[1])
         # --- least_squares: SVD of X with unit-norm columns
         scale = np.sqrt(np.add.reduce(x * x, axis=0))  # np.linalg.norm(x, axis=0)
         if 0.0 in scale.tolist():
@@ -1528,21 +1554,21 @@ class DigitalTwin:
             chol = _cholesky(prior.covariance)
             cached = (prior, chol, chol.T)
             self._prior_chol[c] = cached
+            k.chols[0] = chol
         _, chol, chol_t = cached
-        xtx = x.T @ x
+        xtx = np.matmul(x.T, x, out=gram[0])
         corrected = xtx - noise_xtx
-        v, lam, _, _, cov_z = _whitened_fast(xtx, chol, chol_t, noise_var, noise_xtx,
-                                             cfg.excitation_snr, k.eye)
+        # the data update under the prior in force (L) and under the reference (D)
+        (v, lam, _, _, cov_z), (_, lam_ref, all_ref, vec_ref, cov_ref) = _whitened_pair(
+            gram, k.chols, k.chols_t, noise_var, cfg.excitation_snr, k.eye)
         # b = Lᵀ(Xᵀy − (XᵀX − Σ_u)m)/σ̂²;  θ = m + L V_k diag(1/(1+λ)) V_kᵀ b;  P = L Cov(z|y) Lᵀ
         b = chol_t @ (x.T @ y - corrected @ prior.mean) / noise_var
         theta = prior.mean + chol @ (v @ ((v.T @ b) / (1.0 + lam)))
         covariance = chol @ cov_z @ chol_t
         cov = 0.5 * (covariance + covariance.T)
-        # --- information: the same update under the reference prior N(·, D²)
-        _, lam_ref, all_ref, vec_ref, cov_ref = _whitened_fast(
-            xtx, k.ref_chol, k.ref_chol_t, noise_var, noise_xtx, cfg.excitation_snr, k.eye)
-        ratio = float(np.trace(k.wd @ cov_ref) / k.trace_wd)
-        j = int(np.argmin(all_ref))
+        # information: ρ = tr(W_D Cov(z|y)_ref)/tr(W_D), the weakest direction
+        ratio = _trace(k.wd @ cov_ref) / k.trace_wd
+        j = int(all_ref.argmin())
         info = Information(ratio, float(all_ref[j]), vec_ref[:, j], int(lam_ref.size))
         return theta, cov, noise_var, ls_sd, condition, info
 

@@ -628,9 +628,11 @@ def test_every_vocabulary_term_has_a_float_row_equal_to_its_column():
 @pytest.mark.parametrize("structure", [None, _EVERY_TERM], ids=["published", "every_term"])
 def test_add_sample_is_add_of_one_sample_bit_for_bit(structure):
     """The flight computer's one-sample path: the same window, detector and estimates as
-    ``add(t, Samples(...))``, through the Table 1 fault."""
+    ``add(t, Samples(...))``, through the Table 1 fault; and the fast solve the clear one
+    (twins[2]) on structures of up to 8 terms a channel, with extra signals."""
     config = TwinConfig(holdoff_s=1.0)
-    twins = [DigitalTwin(structure, config=config) for _ in range(2)]
+    twins = [DigitalTwin(structure, config=config) for _ in range(3)]
+    twins[2]._fast = False
     rng = np.random.default_rng(6)
     t = np.arange(0, 12.0, 0.02)
     alpha, elevator = trajectory(t)
@@ -642,10 +644,12 @@ def test_add_sample_is_add_of_one_sample_bit_for_bit(structure):
         a, d = float(seen.alpha[0]), float(seen.elevator[0])
         y = (float(cl[0]), float(cd[0]), float(cm[0]))
         found = [twins[0].add(float(tk), Samples(a, d, extra), *y),
-                 twins[1].add_sample(float(tk), a, d, *y, extra)]
-        assert found[0] == found[1]
+                 twins[1].add_sample(float(tk), a, d, *y, extra),
+                 twins[2].add(float(tk), Samples(a, d, extra), *y)]
+        assert found[0] == found[1] == found[2]
         if k % 2:
-            assert _estimate_record(twins[0].solve()) == _estimate_record(twins[1].solve())
+            records = [_estimate_record(twin.solve()) for twin in twins]
+            assert records[0] == records[1] == records[2]
     assert twins[0].changes and twins[0].changes == twins[1].changes
     for c in CHANNELS:
         for kind in ("x", "ja", "je", "y"):
