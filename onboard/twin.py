@@ -1581,11 +1581,15 @@ class DigitalTwin:
         """Chain: the prior in force becomes :func:`chained_prior` of the newest posterior whose
         window has wholly left the current one (solved at or before t_last − window_s)."""
         horizon = self._t_last - self.config.window_s
-        ready = [k for k, (tc, _) in enumerate(self._candidates) if tc <= horizon]
+        ready = 0  # candidates are in time order (solve appends only newer ones)
+        for tc, _ in self._candidates:
+            if tc > horizon:
+                break
+            ready += 1
         if not ready:
             return
-        _, posteriors = self._candidates[ready[-1]]
-        del self._candidates[:ready[-1] + 1]
+        _, posteriors = self._candidates[ready - 1]
+        del self._candidates[:ready]
         for c in CHANNELS:
             if self._fast:
                 self._prior[c] = self._chained_prior_fast(c, posteriors[c])
