@@ -1254,9 +1254,16 @@ def _ls_sigma_values(parts: Sequence[tuple]) -> dict[str, float]:
 class DigitalTwin:
     """Sliding-window Bayesian least-squares twin with change detection.
 
-    Use: ``twin.add(t, samples, cl, cd, cm)`` as data arrive (any rate, one or more samples),
-    ``twin.solve()`` when a model is needed (e.g. 50 Hz), or ``twin.step(...)`` for both.
-    The change detector runs in :meth:`add` against the latest :meth:`solve`.
+    Use: ``twin.add(t, samples, cl, cd, cm)`` as data arrive (any rate, one or more samples;
+    :meth:`add_sample` for one sample in plain floats), ``twin.solve()`` when a model is
+    needed (e.g. 50 Hz), or ``twin.step(...)`` for both. The change detector runs in
+    :meth:`add` against the latest :meth:`solve`.
+
+    :meth:`solve` computes each channel with :meth:`_fit_fast`, the pure functions
+    (:func:`least_squares`, :func:`bayesian_least_squares`, :func:`information`,
+    :func:`chained_prior`) in the same floating-point operations with what does not change
+    between solves kept (tests/test_twin.py checks them bit for bit against :meth:`_fit_clear`,
+    which calls the functions themselves; ``_fast = False`` selects it).
 
     Priors: the *reference* is the published prior (it defines the information measure);
     the *anchor* is what the chain forgets towards (the reference, or after a detected change

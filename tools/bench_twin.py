@@ -1,7 +1,6 @@
 """Benchmark of the digital twin (onboard/twin.py) in flight: solve and feed. Not a test.
 
-It measures and prints; it asserts nothing. Times are ``time.perf_counter`` wall-clock
-intervals of each call (median, p90, p99, max).
+It measures and prints; it asserts nothing. Times are per call (median, p90, p99, mean).
 
 1. record: the paper's scenario flown in-process with dt-mpsp (``tools.sim.simulate``, as
    ``hfv sim``), keeping what the flight computer hands its twin: the estimate and sensor frame
@@ -9,8 +8,10 @@ intervals of each call (median, p90, p99, max).
    50 Hz solve. Written to a pickle (``--record FILE`` to keep it, ``--replay FILE`` to reuse).
 2. replay: a fresh ``FlightComputer`` is given the same frames in the same order;
    ``FlightComputer._feed_twin`` (centred Q̇, reconstruction, block average and
-   ``DigitalTwin.add``, 250 Hz) and ``DigitalTwin.solve`` (all three channels, 50 Hz) are
-   timed call by call. "per channel" is the solve time / 3.
+   ``DigitalTwin.add_sample``, 250 Hz) and ``DigitalTwin.solve`` (all three channels, 50 Hz) are
+   timed call by call, in wall-clock time (``time.perf_counter``) and in this thread's CPU
+   time (``time.thread_time``: what a loaded machine's preemptions do not inflate).
+   "per channel" is the solve time / 3.
 3. with ``--reference DIR`` (e.g. a checkout of an older commit,
    ``git worktree add /tmp/ref-twin e856f27``), the replay also runs on DIR's code in a
    subprocess, alternating with this tree's ``--rounds`` times, and the two replays'
@@ -92,24 +93,28 @@ def replay(path: Path, root: Path) -> dict:
     events = pickle.loads(path.read_bytes())
     computer = FlightComputer(Mission.of(load_scenario("paper")), FlightComputerConfig(),
                               vehicle=nominal())
-    feed_s, solve_s = [], []
+    feed_s, solve_s, feed_cpu, solve_cpu = [], [], [], []
     digest = hashlib.sha256()
-    clock = time.perf_counter
+    clock, cpu = time.perf_counter, time.thread_time
     enabled = gc.isenabled()
     gc.disable()
     try:
         for event in events:
             if event[0] == "feed":
-                t0 = clock()
+                c0, t0 = cpu(), clock()
                 computer._feed_twin(event[1], event[2])
-                feed_s.append(clock() - t0)
+                t1, c1 = clock(), cpu()
+                feed_s.append(t1 - t0)
+                feed_cpu.append(c1 - c0)
             elif event[0] == "reset":
                 computer._centre.reset()
                 computer._block = []
             else:
-                t0 = clock()
+                c0, t0 = cpu(), clock()
                 est = computer.twin.solve(event[1])
-                solve_s.append(clock() - t0)
+                t1, c1 = clock(), cpu()
+                solve_s.append(t1 - t0)
+                solve_cpu.append(c1 - c0)
                 digest.update(repr((est.t, sorted(est.values.items()),
                                     sorted(est.sigmas.items()),
                                     sorted(est.ls_sigmas.items()),
@@ -125,7 +130,8 @@ def replay(path: Path, root: Path) -> dict:
             gc.enable()
     changes = [(e.t_detected, e.t_onset, e.channel) for e in computer.twin.changes]
     digest.update(repr(changes).encode())
-    return {"feed_s": feed_s, "solve_s": solve_s, "digest": digest.hexdigest(),
+    return {"feed_s": feed_s, "solve_s": solve_s, "feed_cpu_s": feed_cpu,
+            "solve_cpu_s": solve_cpu, "digest": digest.hexdigest(),
             "changes": changes}
 
 
@@ -184,12 +190,13 @@ def main(argv: list[str] | None = None) -> int:
               "load_average_after": [round(x, 2) for x in load_after], "rounds": args.rounds,
               "trees": {k: str(v) for k, v in trees.items()}}
     for name, rs in runs.items():
-        solve = [s for r in rs for s in r["solve_s"]]
-        feed = [s for r in rs for s in r["feed_s"]]
-        result[name] = {"solve": _stats_us(solve),
-                        "solve_per_channel": _stats_us([s / 3 for s in solve]),
-                        "feed_per_frame": _stats_us(feed),
-                        "digest": rs[0]["digest"], "changes": rs[0]["changes"]}
+        result[name] = {"digest": rs[0]["digest"], "changes": rs[0]["changes"]}
+        for clock, suffix in (("wall", ""), ("cpu", "_cpu")):
+            solve = [s for r in rs for s in r["solve" + suffix + "_s"]]
+            feed = [s for r in rs for s in r["feed" + suffix + "_s"]]
+            result[name][clock] = {"solve": _stats_us(solve),
+                                   "solve_per_channel": _stats_us([s / 3 for s in solve]),
+                                   "feed_per_frame": _stats_us(feed)}
     if "reference" in runs:
         result["identical_estimates"] = result["this"]["digest"] == \
             result["reference"]["digest"]
@@ -198,13 +205,15 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print(f"load average {result['load_average_before']} -> {result['load_average_after']}, "
           f"{args.rounds} rounds")
-    print(f"{'tree':10s} {'part':18s} {'median µs':>10s} {'p90 µs':>9s} {'p99 µs':>9s} "
-          f"{'max µs':>9s} {'n':>7s}")
-    for name in runs:
-        for part in ("solve", "solve_per_channel", "feed_per_frame"):
-            s = result[name][part]
-            print(f"{name:10s} {part:18s} {s['median_us']:10.1f} {s['p90_us']:9.1f} "
-                  f"{s['p99_us']:9.1f} {s['max_us']:9.1f} {s['n']:7d}")
+    print(f"{'clock':5s} {'tree':10s} {'part':18s} {'median µs':>10s} {'p90 µs':>9s} "
+          f"{'p99 µs':>9s} {'mean µs':>9s} {'n':>7s}")
+    for clock in ("wall", "cpu"):
+        for name in runs:
+            for part in ("solve", "solve_per_channel", "feed_per_frame"):
+                s = result[name][clock][part]
+                print(f"{clock:5s} {name:10s} {part:18s} {s['median_us']:10.1f} "
+                      f"{s['p90_us']:9.1f} {s['p99_us']:9.1f} {s['mean_us']:9.1f} "
+                      f"{s['n']:7d}")
     if "reference" in runs:
         print(f"estimates bit-identical to the reference: {result['identical_estimates']}")
     return 0
