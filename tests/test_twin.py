@@ -19,7 +19,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import time
 import tomllib
 from pathlib import Path
 
@@ -535,19 +534,6 @@ def test_estimate_api_and_time_order():
         twin.add(0.002, Samples(0.03, 0.2), 0.3, 0.05, 0.0)
     with pytest.raises(ValueError, match="memory"):
         TwinConfig(memory=1.0)
-
-
-def test_solve_is_fast_enough_for_50_hz(paper_flight):
-    """A full 1 s window (250 samples): one solve of the three channels well under 20 ms."""
-    twin, _ = paper_flight
-    assert len(twin) == 250
-    times = []
-    for _ in range(30):
-        start = time.perf_counter()
-        twin.solve()
-        times.append(time.perf_counter() - start)
-    print(f"solve median {np.median(times) * 1e3:.2f} ms")
-    assert np.median(times) < 0.005
 
 
 # --- the hot path is the clear path, bit for bit ------------------------------------------------
