@@ -48,7 +48,13 @@ def limited_commands(command, params: ActuatorParameters) -> tuple[np.ndarray, i
 
     ``command`` is (Φ, δe) with δe in rad; returns ((Φ, δe), saturation mask).
     """
-    phi_cmd, de_cmd = float(command[0]), float(command[1])
+    phi_c, de_c, bits = limited_commands_scalar(float(command[0]), float(command[1]), params)
+    return np.array([phi_c, de_c]), bits
+
+
+def limited_commands_scalar(phi_cmd: float, de_cmd: float,
+                            params: ActuatorParameters) -> tuple[float, float, int]:
+    """:func:`limited_commands` over floats: (Φ_c', δe_c', saturation mask)."""
     phi_c = min(max(phi_cmd, params.phi_min), params.phi_max)
     de_c = min(max(de_cmd, -params.elevator_limit), params.elevator_limit)
     bits = 0
@@ -56,7 +62,7 @@ def limited_commands(command, params: ActuatorParameters) -> tuple[np.ndarray, i
         bits |= ActuatorSaturation.ELEVATOR_POSITION
     if phi_c != phi_cmd:
         bits |= ActuatorSaturation.PHI_POSITION
-    return np.array([phi_c, de_c]), bits
+    return phi_c, de_c, bits
 
 
 def actuator_rates(position, limited_command, params: ActuatorParameters,

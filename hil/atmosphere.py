@@ -29,6 +29,8 @@ scalar input, an array otherwise.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from hil.parameters import GAMMA_AIR, GAS_CONSTANT_AIR, AtmosphereParameters
@@ -179,3 +181,44 @@ def mach_from_pitot(p_pitot, p_static):
     result = np.where(sup, m_sup, m_sub)
     result = np.where(valid, result, np.nan)
     return _out(result)
+
+
+# --------------------------------------------------------------------------- scalar fast forms
+#
+# The plant's sensors evaluate these once per frame on one altitude: the float forms below
+# are the same equations with the same IEEE operations in the same order as the array forms
+# above (``math.exp``/``log``/``sqrt`` and ``**`` agree with numpy's on this build; checked
+# against the array forms in tests/test_atmosphere.py).
+
+
+def static_pressure_scalar(h: float, atm: AtmosphereParameters) -> float:
+    """:func:`static_pressure` for one float altitude (ft): p = ρ0·exp(−(h − h0)/hs)·g·hs."""
+    return atm.rho0 * math.exp(-(h - atm.h0) / atm.hs) * atm.gravity * atm.hs
+
+
+def speed_of_sound_scalar(atm: AtmosphereParameters) -> float:
+    """:func:`speed_of_sound` of the isothermal atmosphere, ft/s (independent of h)."""
+    return math.sqrt(GAMMA_AIR * GAS_CONSTANT_AIR * atm.temperature)
+
+
+def pitot_pressure_scalar(mach_number: float, p_static: float) -> float:
+    """:func:`pitot_pressure` for one float Mach number and static pressure."""
+    g = GAMMA_AIR
+    e = g / (g - 1.0)
+    m2 = mach_number * mach_number
+    if mach_number > 1.0:
+        # Rayleigh pitot formula (NACA 1135 eq. 100)
+        ratio = ((g + 1.0) ** 2 * m2 / (4.0 * g * m2 - 2.0 * (g - 1.0))) ** e * (
+            (2.0 * g * m2 - (g - 1.0)) / (g + 1.0))
+    else:
+        # isentropic (NACA 1135 eq. 44)
+        ratio = (1.0 + 0.5 * (g - 1.0) * m2) ** e
+    return ratio * p_static
+
+
+def pressure_altitude_scalar(p: float, atm: AtmosphereParameters) -> float:
+    """:func:`pressure_altitude` for one float pressure (psf); non-positive or nan p → nan."""
+    if not p > 0.0:
+        return math.nan
+    p0 = atm.rho0 * atm.gravity * atm.hs
+    return atm.h0 - atm.hs * math.log(p / p0)

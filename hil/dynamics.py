@@ -28,6 +28,7 @@ model, plus the increments' partials when a caller supplies them (an augmented t
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -245,3 +246,189 @@ def jacobians(x, u, vehicle: VehicleParameters, increments: Increments | None = 
     a[..., S.ETA2_DOT, :] = e2_x
     b[..., S.ETA2_DOT, :] = e2_u
     return a, b
+
+
+# --------------------------------------------------------------------------- scalar fast form
+#
+# The plant integrates one 9-state vehicle at 500 Hz, four derivative evaluations per step:
+# there a 9-element numpy array costs more in call overhead than in arithmetic. The functions
+# below are the same equations over Python floats, written with the same IEEE operations in
+# the same order as :func:`loads` / :func:`derivative` / :func:`specific_force_body`
+# (Python float + − × ÷ equal numpy float64's; ``a**2`` is written ``a*a`` as numpy's
+# ``power`` does it; ``math.exp``/``sin``/``cos`` and ``a**3`` agree with numpy's on this
+# build, checked in tests/test_dynamics.py), so the plant's flight is bit-for-bit the one
+# the clear form gives. The clear form stays the reference (trim, MPSP and tests use it).
+
+
+class ScalarModel(NamedTuple):
+    """A vehicle's constants as plain floats, computed once per vehicle (and hidden-effect
+    set) for :func:`derivative_scalar`. Build it with :func:`scalar_model`.
+
+    The optional increments are the hidden effects of :mod:`hil.effects` in their closed
+    form ΔC_L = ``cl_alpha3``·α³, ΔC_D = 0, ΔC_M = ``cm_q``·Q·c̄/(2V) + ``cm_eta1``·η1 +
+    ``cm_eta2``·η2 (``increments`` False: no increment is added, as ``increments=None``).
+    """
+
+    rho0: float
+    h0: float
+    hs: float
+    gravity: float
+    mass: float
+    iyy: float
+    area: float
+    mean_chord: float  # c̄ (q̄S·c̄·C_M is formed in the clear form's order)
+    z_t: float
+    cl_alpha: float
+    cl_de: float
+    cl_0: float
+    cd_alpha2: float
+    cd_alpha: float
+    cd_de2: float
+    cd_de: float
+    cd_0: float
+    cm_alpha2: float
+    cm_alpha: float
+    cm_0: float
+    cm_de: float
+    beta: tuple
+    psi1: float
+    psi2: float
+    damping1: float  # −2ζ1ω1
+    stiffness1: float  # ω1²
+    damping2: float  # −2ζ2ω2
+    stiffness2: float  # ω2²
+    n1_alpha2: float
+    n1_alpha: float
+    n1_0: float
+    n2_alpha2: float
+    n2_alpha: float
+    n2_de: float
+    n2_0: float
+    coupling: float  # c = ψ1ψ2/Iyy
+    one_minus_c2: float  # 1 − c²
+    increments: bool = False
+    cl_alpha3: float = 0.0
+    cm_q: float = 0.0
+    half_chord: float = 0.0
+    cm_eta1: float = 0.0
+    cm_eta2: float = 0.0
+
+
+def scalar_model(vehicle: VehicleParameters, increment_coefficients=None) -> ScalarModel:
+    """The :class:`ScalarModel` of ``vehicle``. ``increment_coefficients``, if given, is
+    (CL_alpha3, CM_q, CM_eta1, CM_eta2) of the hidden effects (see :class:`ScalarModel`);
+    None means no increments."""
+    a, g, fl, at = vehicle.aero, vehicle.geometry, vehicle.flex, vehicle.atmosphere
+    c = _coupling(vehicle)
+    extra = {}
+    if increment_coefficients is not None:
+        cl_alpha3, cm_q, cm_eta1, cm_eta2 = increment_coefficients
+        extra = dict(increments=True, cl_alpha3=float(cl_alpha3), cm_q=float(cm_q),
+                     half_chord=0.5 * g.mean_chord, cm_eta1=float(cm_eta1),
+                     cm_eta2=float(cm_eta2))
+    return ScalarModel(
+        rho0=at.rho0, h0=at.h0, hs=at.hs, gravity=at.gravity,
+        mass=vehicle.mass.mass, iyy=vehicle.mass.pitch_inertia,
+        area=g.reference_area, mean_chord=g.mean_chord, z_t=g.thrust_moment_arm,
+        cl_alpha=a.CL_alpha, cl_de=a.CL_de, cl_0=a.CL_0,
+        cd_alpha2=a.CD_alpha2, cd_alpha=a.CD_alpha, cd_de2=a.CD_de2, cd_de=a.CD_de,
+        cd_0=a.CD_0, cm_alpha2=a.CM_alpha2, cm_alpha=a.CM_alpha, cm_0=a.CM_0, cm_de=a.CM_de,
+        beta=tuple(float(b) for b in vehicle.thrust.beta),
+        psi1=fl.psi1, psi2=fl.psi2,
+        damping1=-2.0 * fl.zeta1 * fl.omega1, stiffness1=fl.omega1**2,
+        damping2=-2.0 * fl.zeta2 * fl.omega2, stiffness2=fl.omega2**2,
+        n1_alpha2=fl.N1_alpha2, n1_alpha=fl.N1_alpha, n1_0=fl.N1_0,
+        n2_alpha2=fl.N2_alpha2, n2_alpha=fl.N2_alpha, n2_de=fl.N2_de, n2_0=fl.N2_0,
+        coupling=c, one_minus_c2=1.0 - c * c, **extra)
+
+
+def loads_scalar(x, phi: float, de: float, k: ScalarModel):
+    """(T, L, D, M) of :func:`loads` for one state: ``x`` a sequence of (at least) 9 floats in
+    S order, Φ and δe floats. Same operations in the same order as the clear form."""
+    (rho0, h0, hs, _, _, _, area, mean_chord, z_t, cl_alpha, cl_de, cl_0, cd_alpha2, cd_alpha,
+     cd_de2, cd_de, cd_0, cm_alpha2, cm_alpha, cm_0, cm_de, b, _, _, _, _, _, _, _, _, _, _, _,
+     _, _, _, _, increments, cl_alpha3, cm_q, half_chord, cm_eta1, cm_eta2) = k
+    h, v, alpha = x[0], x[1], x[2]
+    # q̄ = ½ ρ(h) V²,  ρ = ρ0 exp(−(h − h0)/hs)
+    qbar = 0.5 * (rho0 * math.exp(-(h - h0) / hs)) * (v * v)
+    a2 = alpha * alpha
+    a3 = alpha**3
+    # C_L, C_D, C_M of eq. (3)
+    cl = cl_alpha * alpha + cl_de * de + cl_0
+    cd = cd_alpha2 * a2 + cd_alpha * alpha + cd_de2 * (de * de) + cd_de * de + cd_0
+    cm = cm_alpha2 * a2 + cm_alpha * alpha + cm_0 + cm_de * de
+    if increments:
+        # ΔC_L = C_L^α³ α³,  ΔC_D = 0,  ΔC_M = C_M,q Q c̄/(2V) + C_M^η1 η1 + C_M^η2 η2
+        cl = cl + cl_alpha3 * a3
+        cd = cd + 0.0 * alpha
+        cm = cm + (cm_q * x[4] * half_chord / v + cm_eta1 * x[5] + cm_eta2 * x[7])
+    # L = q̄ S C_L, D = q̄ S C_D, M_aero = q̄ S c̄ C_M
+    qs = qbar * area
+    # T = (β1Φ+β2)α³ + (β3Φ+β4)α² + (β5Φ+β6)α + (β7Φ+β8)
+    thrust = ((b[0] * phi + b[1]) * a3 + (b[2] * phi + b[3]) * a2
+              + (b[4] * phi + b[5]) * alpha + (b[6] * phi + b[7]))
+    # M = z_T T + q̄ S c̄ C_M
+    return thrust, qs * cl, qs * cd, z_t * thrust + qs * mean_chord * cm
+
+
+def derivative_scalar(x, phi: float, de: float, k: ScalarModel) -> tuple:
+    """ẋ of :func:`derivative` for one state, over Python floats: ``x`` a sequence of (at
+    least) 9 floats in S order, inputs Φ and δe (as the aerodynamics sees them); returns a
+    tuple of 9 floats. Bit-for-bit equal to the clear form (tests/test_dynamics.py).
+
+    The loads are those of :func:`loads_scalar`, written out here (one call less: the
+    plant evaluates this 2000 times per simulated second)."""
+    (rho0, h0, hs, g, m, iyy, area, mean_chord, z_t, cl_alpha, cl_de, cl_0, cd_alpha2,
+     cd_alpha, cd_de2, cd_de, cd_0, cm_alpha2, cm_alpha, cm_0, cm_de, b, psi1, psi2, damping1,
+     stiffness1, damping2, stiffness2, n1_alpha2, n1_alpha, n1_0, n2_alpha2, n2_alpha, n2_de,
+     n2_0, c, one_minus_c2, increments, cl_alpha3, cm_q, half_chord, cm_eta1, cm_eta2) = k
+    h, v, alpha, theta, q = x[0], x[1], x[2], x[3], x[4]
+    # --- loads, eqs. (2)-(3), as loads_scalar
+    qbar = 0.5 * (rho0 * math.exp(-(h - h0) / hs)) * (v * v)
+    a2 = alpha * alpha
+    a3 = alpha**3
+    cl = cl_alpha * alpha + cl_de * de + cl_0
+    cd = cd_alpha2 * a2 + cd_alpha * alpha + cd_de2 * (de * de) + cd_de * de + cd_0
+    cm = cm_alpha2 * a2 + cm_alpha * alpha + cm_0 + cm_de * de
+    if increments:
+        cl = cl + cl_alpha3 * a3
+        cd = cd + 0.0 * alpha
+        cm = cm + (cm_q * q * half_chord / v + cm_eta1 * x[5] + cm_eta2 * x[7])
+    qs = qbar * area
+    lift, drag = qs * cl, qs * cd
+    thrust = ((b[0] * phi + b[1]) * a3 + (b[2] * phi + b[3]) * a2
+              + (b[4] * phi + b[5]) * alpha + (b[6] * phi + b[7]))
+    moment = z_t * thrust + qs * mean_chord * cm
+    # --- equations of motion, eq. (1)
+    gamma = theta - alpha
+    sin_a, cos_a = math.sin(alpha), math.cos(alpha)
+    sin_g = math.sin(gamma)
+    # N1(α), N2(α, δe) of eq. (2)
+    n1 = n1_alpha2 * a2 + n1_alpha * alpha + n1_0
+    n2 = n2_alpha2 * a2 + n2_alpha * alpha + n2_de * de + n2_0
+    # r_i = −2ζ_iω_i η̇_i − ω_i² η_i + N_i − ψ_i M/Iyy
+    r1 = damping1 * x[6] - stiffness1 * x[5] + n1 - psi1 * moment / iyy
+    r2 = damping2 * x[8] - stiffness2 * x[7] + n2 - psi2 * moment / iyy
+    # [[1, c], [c, 1]] [η̈1, η̈2] = [r1, r2]
+    eta1_dd = (r1 - c * r2) / one_minus_c2
+    eta2_dd = (r2 - c * r1) / one_minus_c2
+    return (
+        v * sin_g,  # ḣ = V sin γ
+        (thrust * cos_a - drag) / m - g * sin_g,  # V̇ = (T cos α − D)/m − g sin γ
+        # α̇ = −(T sin α + L)/(mV) + Q + g cos γ / V
+        -(thrust * sin_a + lift) / (m * v) + q + g * math.cos(gamma) / v,
+        q,  # θ̇ = Q
+        (moment + psi1 * eta1_dd + psi2 * eta2_dd) / iyy,  # Iyy Q̇ = M + ψ1η̈1 + ψ2η̈2
+        x[6],  # η̇1
+        eta1_dd,
+        x[8],  # η̇2
+        eta2_dd,
+    )
+
+
+def specific_force_scalar(x, phi: float, de: float, k: ScalarModel) -> tuple:
+    """(f_x, f_y, f_z) of :func:`specific_force_body` for one state, over Python floats."""
+    thrust, lift, drag, _ = loads_scalar(x, phi, de, k)
+    alpha, m = x[2], k[4]  # k.mass
+    sin_a, cos_a = math.sin(alpha), math.cos(alpha)
+    return ((thrust + lift * sin_a - drag * cos_a) / m, 0.0, -(lift * cos_a + drag * sin_a) / m)

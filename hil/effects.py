@@ -65,3 +65,12 @@ def increments(effects: HiddenEffects, geometry):
         return dcl, 0.0 * alpha, dcm
 
     return delta
+
+
+def increment_coefficients(effects: HiddenEffects) -> tuple[float, float, float, float] | None:
+    """(CL_alpha3, CM_q, CM_eta1, CM_eta2): the aerodynamic effects as the constants of
+    :func:`hil.dynamics.scalar_model` (the plant's fast form of :func:`increments`, same
+    equations). None when no aerodynamic effect is on, as for :func:`increments`."""
+    if not (effects.CM_q or effects.CL_alpha3 or effects.CM_eta1 or effects.CM_eta2):
+        return None
+    return (effects.CL_alpha3, effects.CM_q, effects.CM_eta1, effects.CM_eta2)

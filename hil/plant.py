@@ -13,12 +13,26 @@ Contract (the same as Gymnasium's reset/step, with time owned here):
 Integration: RK4 at ``frame_period / substeps`` (default 4 ms / 2 = 2 ms, argued in
 :mod:`hil.integrator`) on the augmented state y = [x (9), Φ, δe (actuator positions),
 north position]. The elevator delay (hidden effect) is realised on that grid.
+
+Two forms of the same frame (``Plant(..., fast=...)``):
+
+* the clear form (``fast=False``): :func:`hil.integrator.rk4_step` over numpy arrays with
+  :func:`hil.dynamics.derivative`, :func:`hil.actuators.actuator_rates` and the sensors fed a
+  :class:`hil.sensors.SensorTruth`: the reference;
+* the fast form (default): the same RK4 over a list of 12 Python floats with
+  :func:`hil.dynamics.derivative_scalar` (the vehicle's constants and the hidden effects'
+  coefficients taken once per fault change, :class:`hil.dynamics.ScalarModel`), and the
+  sensors fed floats (:meth:`hil.sensors.SensorModels.sample_values`). Same IEEE operations
+  in the same order, so the flight is bit-for-bit the clear form's
+  (tests/test_plant.py flies both side by side, with faults and hidden effects); a 4 ms
+  frame costs tens of µs instead of about a millisecond (tools/bench_plant.py).
 """
 
 from __future__ import annotations
 
 import collections
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,7 +69,10 @@ class Plant:
 
     def __init__(self, scenario: Scenario, vehicle: VehicleParameters | None = None,
                  frame_period_us: int = DEFAULT_FRAME_PERIOD_US,
-                 substeps: int = DEFAULT_SUBSTEPS, apply_scheduled_faults: bool = True):
+                 substeps: int = DEFAULT_SUBSTEPS, apply_scheduled_faults: bool = True,
+                 fast: bool = True):
+        """``fast`` selects the float form of the frame (default) or the clear numpy form;
+        both fly the same (see the module docstring)."""
         if frame_period_us <= 0 or substeps <= 0:
             raise PlantError("frame period and sub-steps must be positive")
         self.scenario = scenario
@@ -66,7 +83,11 @@ class Plant:
         self.substeps = substeps
         self.dt = frame_period_us * 1e-6 / substeps
         self.faults = FaultState()
+        self.fast = fast
         self._increments = effects.increments(self.effects, self.published.geometry)
+        self._increment_coefficients = effects.increment_coefficients(self.effects)
+        self._in_force_key: tuple | None = None  # (published, aero factor) of the cache below
+        self._extra = np.array([getattr(self.effects, n) for n in effects.HiddenEffects.names()])
         start = scenario.initial
         result = trim.trim(start.altitude_ft, start.speed_fps, self.published,
                            increments=self._increments)
@@ -91,10 +112,26 @@ class Plant:
     # ------------------------------------------------------------------ truth model
     @property
     def vehicle(self) -> VehicleParameters:
-        """The true vehicle in force (published model with the airframe damage applied)."""
-        if self.faults.aero_factor == 1.0:
-            return self.published
-        return self.published.with_aero(self.published.aero.scaled(self.faults.aero_factor))
+        """The true vehicle in force (published model with the airframe damage applied).
+
+        Built once per airframe fault change, not on every access."""
+        self._update_in_force()
+        return self._vehicle
+
+    def _update_in_force(self) -> None:
+        """Refresh the vehicle in force and what is derived from it (its scalar model and
+        coefficient array) when the published model or the airframe damage changed."""
+        factor = self.faults.aero_factor
+        key = self._in_force_key
+        if key is not None and key[0] is self.published and key[1] == factor:
+            return
+        vehicle = (self.published if factor == 1.0
+                   else self.published.with_aero(self.published.aero.scaled(factor)))
+        self._vehicle = vehicle
+        self._model = dynamics.scalar_model(vehicle, self._increment_coefficients)
+        self._aero = vehicle.aero.as_array()
+        self._aero.flags.writeable = False  # shared by every TruthSample until the next fault
+        self._in_force_key = (self.published, factor)
 
     @property
     def state(self) -> np.ndarray:
@@ -161,6 +198,8 @@ class Plant:
     # ------------------------------------------------------------------ contract
     def sense(self) -> SensorFrame:
         """The sensor frame at the current time (streams that are due)."""
+        if self.fast:
+            return self._sense_fast()
         limited, bits = actuators.limited_commands(self.command, self.actuator_params)
         positions = self._y[_PHI:_DE + 1]
         if actuators.rate_saturated(positions, limited, self.actuator_params):
@@ -182,25 +221,91 @@ class Plant:
                                                 held_commands=self.counters.held_commands + 1)
         else:
             self.command = np.array([command.phi, command.elevator], dtype=float)
-        limited, _ = actuators.limited_commands(self.command, self.actuator_params)
-        f = self._rhs(limited, self.vehicle)
-        t = self.t_us * 1e-6
-        for _ in range(self.substeps):
-            self._y = rk4_step(f, t, self._y, self.dt)
-            t += self.dt
-            self._elevator_history.append(self._y[_DE])
+        if self.fast:
+            self._step_fast()
+        else:
+            limited, _ = actuators.limited_commands(self.command, self.actuator_params)
+            f = self._rhs(limited, self.vehicle)
+            t = self.t_us * 1e-6
+            for _ in range(self.substeps):
+                self._y = rk4_step(f, t, self._y, self.dt)
+                t += self.dt
+                self._elevator_history.append(self._y[_DE])
         self.t_us += self.frame_period_us
         self.frame_index += 1
         self.counters = dataclasses.replace(self.counters, frames=self.counters.frames + 1)
         self._apply_due_faults()
 
     def truth(self) -> TruthSample:
-        """True state, the inputs the aerodynamics sees and the coefficients in force."""
-        positions = self._y[_PHI:_DE + 1]
-        inputs = np.array([positions[U.PHI], self._aero_elevator(positions[U.ELEVATOR])])
-        extra = np.array([getattr(self.effects, n) for n in effects.HiddenEffects.names()])
-        return TruthSample(t_us=self.t_us, state=self.state, inputs=inputs,
-                           aero=self.vehicle.aero.as_array(), extra=extra)
+        """True state, the inputs the aerodynamics sees and the coefficients in force.
+
+        ``state`` and ``inputs`` are new arrays; ``aero`` and ``extra`` are read-only arrays
+        shared until the next airframe fault."""
+        self._update_in_force()
+        y = self._y
+        inputs = np.array([y[_PHI], self._aero_elevator(y[_DE])])
+        return TruthSample(t_us=self.t_us, state=y[:N_STATES].copy(), inputs=inputs,
+                           aero=self._aero, extra=self._extra)
+
+    # ------------------------------------------------------------------ fast form
+    def _sense_fast(self) -> SensorFrame:
+        """:meth:`sense` over floats (same values as the clear form)."""
+        params = self.actuator_params
+        phi_cmd, de_cmd = self.command.tolist()
+        phi_c, de_c, bits = actuators.limited_commands_scalar(phi_cmd, de_cmd, params)
+        y = self._y.tolist()
+        phi, de = y[_PHI], y[_DE]
+        # rate saturation: |(δe_c' − δe)/τ_e| > rate_max (actuators.rate_saturated)
+        if abs((de_c - de) / params.elevator_time_constant_s) > params.elevator_rate_limit:
+            bits |= ActuatorSaturation.ELEVATOR_RATE
+        self._update_in_force()
+        force = dynamics.specific_force_scalar(y, phi, self._aero_elevator(de), self._model)
+        return self.sensors.sample_values(self.t_us, self.frame_index, y, force, y[_NORTH],
+                                          phi, de, phi_c, de_c, bits, self.faults.sensors)
+
+    def _step_fast(self) -> None:
+        """Integrate one frame: :func:`hil.integrator.rk4_step` of :meth:`_rhs`, over a
+        list of 12 floats (same operations in the same order as the clear form)."""
+        params = self.actuator_params
+        phi_cmd, de_cmd = self.command.tolist()
+        phi_c, de_c, _ = actuators.limited_commands_scalar(phi_cmd, de_cmd, params)
+        self._update_in_force()
+        model = self._model
+        effectiveness = self.faults.elevator_effectiveness
+        stuck = self.faults.elevator_stuck
+        tau_phi, tau_e = params.phi_time_constant_s, params.elevator_time_constant_s
+        rate_max = params.elevator_rate_limit
+        history = self._elevator_history
+        delayed = len(history) > 1
+        derivative = dynamics.derivative_scalar
+        cos = math.cos
+
+        def f(y):
+            # δe as the aerodynamics sees it: delayed (hidden effect), scaled (LOE fault)
+            de_aero = effectiveness * (history[0] if delayed else y[_DE])
+            xdot = derivative(y, y[_PHI], de_aero, model)
+            # dΦ/dt = (Φ_c' − Φ)/τ_Φ;  dδe/dt = clip((δe_c' − δe)/τ_e, ±rate_max), 0 if stuck
+            dphi = (phi_c - y[_PHI]) / tau_phi
+            if stuck:
+                dde = 0.0
+            else:
+                dde = min(max((de_c - y[_DE]) / tau_e, -rate_max), rate_max)
+            # downrange: ẋ_N = V cos γ
+            return xdot + (dphi, dde, y[S.V] * cos(y[S.THETA] - y[S.ALPHA]))
+
+        dt = self.dt
+        half, sixth = 0.5 * dt, dt / 6.0
+        y = self._y.tolist()
+        for _ in range(self.substeps):
+            # classical RK4, as hil.integrator.rk4_step
+            k1 = f(y)
+            k2 = f([a + half * b for a, b in zip(y, k1, strict=True)])
+            k3 = f([a + half * b for a, b in zip(y, k2, strict=True)])
+            k4 = f([a + dt * b for a, b in zip(y, k3, strict=True)])
+            y = [a + sixth * (p + 2.0 * q + 2.0 * r + s)
+                 for a, p, q, r, s in zip(y, k1, k2, k3, k4, strict=True)]
+            history.append(y[_DE])
+        self._y = np.array(y)
 
     @property
     def finished(self) -> bool:

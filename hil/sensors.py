@@ -84,6 +84,7 @@ __all__ = [
     "SensorTruth",
     "SensorUnit",
     "decimation",
+    "ideal_channels",
     "ideal_measurements",
     "is_due",
 ]
@@ -385,6 +386,33 @@ def _noise_sigma(config: SensorConfig, unit: SensorUnit, ideal: np.ndarray) -> n
     return np.array([a.elevator_noise, a.phi_noise])
 
 
+def ideal_channels(unit: SensorUnit, state, specific_force_b, north_position: float,
+                   phi: float, elevator: float, atm: AtmosphereParameters) -> list[float]:
+    """One unit's noise-free channel vector of :func:`ideal_measurements`, over floats.
+
+    The fast form the plant uses every frame (only the units that are due are evaluated):
+    ``state`` a sequence of 9 floats (S order), ``specific_force_b`` 3 floats. The same
+    operations as :func:`ideal_measurements`, hence the same values (tests/test_sensors.py).
+    """
+    if unit is SensorUnit.GYRO:
+        return [0.0, state[S.Q], 0.0]
+    if unit is SensorUnit.ACCEL:
+        return [specific_force_b[0], specific_force_b[1], specific_force_b[2]]
+    if unit is SensorUnit.ACTUATOR_POSITION:
+        return [elevator, phi]
+    h, V = state[S.H], state[S.V]
+    if unit is SensorUnit.AIR_DATA:
+        p_static = atmosphere.static_pressure_scalar(h, atm)
+        # Pitot behind the normal shock (Rayleigh) minus static.
+        mach = V / atmosphere.speed_of_sound_scalar(atm)
+        q_c = atmosphere.pitot_pressure_scalar(mach, p_static) - p_static
+        return [p_static, q_c, atm.temperature]
+    theta = state[S.THETA]
+    gamma = theta - state[S.ALPHA]
+    return [north_position, 0.0, -h, V * math.cos(gamma), 0.0, -V * math.sin(gamma), theta,
+            0.0, state[S.Q], 0.0]
+
+
 # --------------------------------------------------------------------------- the models
 
 
@@ -396,6 +424,9 @@ class _UnitState:
     fault_rng: np.random.Generator
     bias: np.ndarray
     history: deque  # (t_us, measured vector) of every due sample, newest last
+    decimation: int = 1  # frames per sample of the unit's stream
+    bias_values: tuple = ()  # ``bias`` as floats
+    sigma: tuple | None = None  # constant per-channel noise σ (None: depends on the reading)
     last_output: np.ndarray | None = None
     fault: SensorFault | None = None
     stuck_value: np.ndarray | None = None
@@ -421,11 +452,17 @@ class SensorModels:
             fault_rng = np.random.default_rng(seeds[2 * i + 1])
             rate = config.rate_of(unit)
             depth = int(math.ceil(config.max_delay_s * rate)) + 2
+            bias = self._initial_bias(unit, noise_rng)
+            probe = np.ones(len(bias))  # σ of units other than air data does not depend on it
             self._units[unit] = _UnitState(
                 noise_rng=noise_rng,
                 fault_rng=fault_rng,
-                bias=self._initial_bias(unit, noise_rng),
+                bias=bias,
                 history=deque(maxlen=depth),
+                decimation=decimation(rate, config.frame_rate_hz),
+                bias_values=tuple(bias.tolist()),
+                sigma=None if unit is SensorUnit.AIR_DATA
+                else tuple(_noise_sigma(config, unit, probe).tolist()),
             )
 
     def _initial_bias(self, unit: SensorUnit, rng: np.random.Generator) -> np.ndarray:
@@ -449,13 +486,23 @@ class SensorModels:
 
     # ---------------------------------------------------------------- one unit
 
-    def _measure(self, unit: SensorUnit, ideal: np.ndarray) -> np.ndarray:
-        """ideal + bias + white noise (the noise is drawn even with noise off)."""
+    def _measure(self, unit: SensorUnit, ideal) -> np.ndarray:
+        """ideal + bias + white noise (the noise is drawn even with noise off).
+
+        ``ideal`` is the unit's channel vector (a sequence of floats); per channel
+        measured = (ideal + bias) + σ·w, w ~ N(0, 1), σ from :func:`_noise_sigma`.
+        """
         state = self._units[unit]
-        white = state.noise_rng.standard_normal(ideal.shape)
+        white = state.noise_rng.standard_normal(len(ideal))
         if not self.config.enabled:
-            return ideal.copy()
-        return ideal + state.bias + _noise_sigma(self.config, unit, ideal) * white
+            return np.array(ideal, dtype=float)
+        sigma = state.sigma
+        if sigma is None:  # air data: σ relative to the reading
+            a = self.config.air_data
+            sigma = (a.static_pressure_noise_rel * abs(ideal[0]),
+                     a.pitot_noise_rel * abs(ideal[1]), a.temperature_noise)
+        return np.array([v + b + s * w for v, b, s, w
+                         in zip(ideal, state.bias_values, sigma, white.tolist(), strict=True)])
 
     def _apply_fault(self, unit: SensorUnit, t_us: int, measured: np.ndarray,
                      fault: SensorFault | None) -> np.ndarray | None:
@@ -463,9 +510,12 @@ class SensorModels:
         state = self._units[unit]
         # Draw fault randomness every due sample, whatever the fault, so a fault's random
         # pattern depends only on the seed and the sample index.
-        u_drop = state.fault_rng.random()
-        u_garbage = state.fault_rng.random(measured.shape)
-        kind = fault.type if fault is not None else SensorFaultType.OK
+        # One call: random(1 + n) gives the same numbers as random() then random(n).
+        draws = state.fault_rng.random(1 + measured.shape[0])
+        if fault is None:
+            return measured
+        u_drop, u_garbage = draws[0], draws[1:]
+        kind = fault.type
         if kind is SensorFaultType.OK:
             return measured
         if kind is SensorFaultType.OFF:
@@ -517,28 +567,40 @@ class SensorModels:
         ``faults`` maps a unit to its active fault; a unit absent (or ``OK``) is healthy.
         Call once per plant frame, in frame order.
         """
+        return self.sample_values(
+            truth.t_us, truth.frame_index, truth.state.tolist(),
+            truth.specific_force_b.tolist(), float(truth.north_position), float(truth.phi),
+            float(truth.elevator), float(truth.phi_command), float(truth.elevator_command),
+            int(truth.saturation), faults)
+
+    def sample_values(self, t_us: int, frame_index: int, state, specific_force_b,
+                      north_position: float, phi: float, elevator: float, phi_command: float,
+                      elevator_command: float, saturation: int = 0,
+                      faults: Mapping[SensorUnit, SensorFault] | None = None) -> SensorFrame:
+        """:meth:`sample` with the truth given as floats (the fields of
+        :class:`SensorTruth`, unchecked; ``state`` 9 floats, ``specific_force_b`` 3 floats):
+        the plant's per-frame call, without building and validating a SensorTruth."""
         faults = {} if faults is None else faults
         for unit in faults:
             SensorUnit(unit)  # unknown key → ValueError
-        ideal = ideal_measurements(truth, self.atmosphere)
         outputs: dict[SensorUnit, np.ndarray | None] = {}
-        for unit in SensorUnit:
+        for unit, unit_state in self._units.items():
             self._update_fault(unit, faults.get(unit))
-            if not is_due(truth.frame_index, self.config.rate_of(unit), self.config.frame_rate_hz):
+            if frame_index % unit_state.decimation:
                 outputs[unit] = None
                 continue
-            state = self._units[unit]
-            measured = self._measure(unit, ideal[unit])
-            state.history.append((truth.t_us, measured))
-            out = self._apply_fault(unit, truth.t_us, measured, state.fault)
+            ideal = ideal_channels(unit, state, specific_force_b, north_position, phi, elevator,
+                                   self.atmosphere)
+            measured = self._measure(unit, ideal)
+            unit_state.history.append((t_us, measured))
+            out = self._apply_fault(unit, t_us, measured, unit_state.fault)
             if out is not None:
-                state.last_output = out
+                unit_state.last_output = out
             outputs[unit] = out
-        return self._frame(truth, outputs)
+        return self._frame(t_us, phi_command, elevator_command, saturation, outputs)
 
-    def _frame(self, truth: SensorTruth,
+    def _frame(self, t: int, phi_command: float, elevator_command: float, saturation: int,
                outputs: Mapping[SensorUnit, np.ndarray | None]) -> SensorFrame:
-        t = truth.t_us
         gyro, accel = outputs[SensorUnit.GYRO], outputs[SensorUnit.ACCEL]
         imu = None
         if gyro is not None or accel is not None:
@@ -552,7 +614,8 @@ class SensorModels:
                 t_us=t,
                 static_pressure=float(a[0]),
                 pitot_minus_static=float(a[1]),
-                pressure_altitude=float(atmosphere.pressure_altitude(a[0], self.atmosphere)),
+                pressure_altitude=atmosphere.pressure_altitude_scalar(float(a[0]),
+                                                                      self.atmosphere),
                 temperature=float(a[2]),
             )
         nav = None
@@ -562,7 +625,6 @@ class SensorModels:
         act = None
         if (p := outputs[SensorUnit.ACTUATOR_POSITION]) is not None:
             act = ActuatorSample(t_us=t, elevator=float(p[0]), phi=float(p[1]),
-                                 elevator_command=float(truth.elevator_command),
-                                 phi_command=float(truth.phi_command),
-                                 saturation=int(truth.saturation))
+                                 elevator_command=elevator_command,
+                                 phi_command=phi_command, saturation=saturation)
         return SensorFrame(t_us=t, imu=imu, air=air, nav=nav, actuators=act)

@@ -142,3 +142,23 @@ def test_core_module_imports_no_wall_clock_or_sockets():
     source = open(atm_mod.__file__, encoding="utf-8").read()
     for forbidden in ("import time", "import socket", "pymavlink"):
         assert forbidden not in source
+
+
+def test_scalar_forms_equal_the_array_forms():
+    """The sensors' float forms give the array forms' values bit for bit."""
+    atm = AtmosphereParameters()
+    rng = np.random.default_rng(11)
+    h = rng.uniform(0.0, 200_000.0, 2001)
+    m = np.concatenate([rng.uniform(0.0, 1.0, 500), [1.0], rng.uniform(1.0, 20.0, 1500)])
+    p = np.concatenate([rng.uniform(1.0, 3000.0, 1990), [0.0, -1.0, math.nan, math.inf] * 2,
+                        [1e-300, 1e300]])
+    a = atm_mod.speed_of_sound_scalar(atm)
+    assert a == atm_mod.speed_of_sound(85_000.0, atm)
+    for hi, mi in zip(h.tolist(), m.tolist(), strict=True):
+        assert atm_mod.static_pressure_scalar(hi, atm) == static_pressure(hi, atm)
+        assert mach(7700.0, hi, atm) == 7700.0 / a
+        assert atm_mod.pitot_pressure_scalar(mi, 46.3) == pitot_pressure(mi, 46.3)
+    for pi in p.tolist():
+        expected = pressure_altitude(pi, atm)
+        got = atm_mod.pressure_altitude_scalar(pi, atm)
+        assert got == expected or (math.isnan(got) and math.isnan(expected))

@@ -156,3 +156,70 @@ def test_specific_force_at_level_trim_balances_gravity():
     assert f[2] == pytest.approx(-g * math.cos(theta), rel=1e-9)
     assert f[1] == 0.0
     assert result.inputs[U.PHI] > 0
+
+
+# ----------------------------------------------------------------------------- scalar form
+
+_HIDDEN = (40.0, -20.0, 0.002, -0.003)  # (CL_alpha3, CM_q, CM_eta1, CM_eta2)
+
+
+def _clear_increments(coefficients):
+    """The clear (array) increments of hil.effects for these coefficients."""
+    from hil import effects
+
+    cl_alpha3, cm_q, cm_eta1, cm_eta2 = coefficients
+    return effects.increments(effects.HiddenEffects(CM_q=cm_q, CL_alpha3=cl_alpha3,
+                                                    CM_eta1=cm_eta1, CM_eta2=cm_eta2),
+                              VEHICLE.geometry)
+
+
+def test_math_functions_agree_with_numpys_on_this_build():
+    """The scalar form's bit-for-bit claim rests on math.exp/sin/cos/log/sqrt and float ** n
+    giving numpy's float64 results on the flight range (true of glibc and numpy's AVX2 loops;
+    this test says so if a build differs)."""
+    rng = np.random.default_rng(7)
+    angles = rng.uniform(-0.6, 0.6, 100_000)
+    exponents = -(rng.uniform(60_000, 110_000, 100_000) - 85_000.0) / 21_358.8
+    ratios = rng.uniform(1.0, 100.0, 20_000)
+    for fn, np_fn, values in ((math.sin, np.sin, angles), (math.cos, np.cos, angles),
+                              (math.exp, np.exp, exponents),
+                              (math.log, np.log, ratios), (math.sqrt, np.sqrt, ratios),
+                              (lambda a: a**3, lambda a: a**3, angles),
+                              (lambda a: a * a, lambda a: a**2, angles),
+                              (lambda r: r**3.5, lambda r: r**3.5, ratios)):
+        expected = np_fn(values)
+        assert [fn(v) for v in values.tolist()] == expected.tolist()
+        # 0-d arrays (what the clear form computes on one state) take the same loop
+        assert float(np_fn(np.asarray(values[0]))) == expected[0]
+
+
+@pytest.mark.parametrize("case", ["published", "table1_damage", "hidden_effects"])
+def test_scalar_derivative_equals_the_clear_form_bit_for_bit(case):
+    vehicle = VEHICLE.with_aero(VEHICLE.aero.scaled(0.6)) if case == "table1_damage" \
+        else VEHICLE
+    coefficients = _HIDDEN if case == "hidden_effects" else None
+    increments = _clear_increments(coefficients) if coefficients else None
+    model = dynamics.scalar_model(vehicle, coefficients)
+    x, u = _random_states(np.random.default_rng(3), 3000)
+    clear = dynamics.derivative(0.0, x, u, vehicle, increments)
+    force = dynamics.specific_force_body(x, u, vehicle, increments)
+    for i in range(len(x)):
+        xi, phi, de = x[i].tolist(), float(u[i, 0]), float(u[i, 1])
+        # one state at a time, as the plant calls the clear form
+        one = dynamics.derivative(0.0, x[i], u[i], vehicle, increments)
+        np.testing.assert_array_equal(one, clear[i])
+        assert dynamics.derivative_scalar(xi, phi, de, model) == tuple(one.tolist())
+        one_force = dynamics.specific_force_body(x[i], u[i], vehicle, increments)
+        np.testing.assert_array_equal(one_force, force[i])
+        assert dynamics.specific_force_scalar(xi, phi, de, model) == tuple(one_force.tolist())
+        ld = dynamics.loads(x[i], u[i], vehicle, increments)
+        assert dynamics.loads_scalar(xi, phi, de, model) == (
+            float(ld.thrust), float(ld.lift), float(ld.drag), float(ld.moment))
+
+
+def test_scalar_model_reads_the_vehicle():
+    model = dynamics.scalar_model(VEHICLE)
+    assert not model.increments and model.mass == VEHICLE.mass.mass
+    assert model.coupling == pytest.approx(100.0 * 80.0 / 5.0e5)
+    damaged = dynamics.scalar_model(VEHICLE.with_aero(VEHICLE.aero.scaled(0.6)))
+    assert damaged.cm_de == 0.6 * VEHICLE.aero.CM_de

@@ -141,3 +141,80 @@ def test_hidden_cubic_lift_changes_the_truth_and_the_trim():
     lift_needed = 300.0 * 32.17 - plant.initial_trim.thrust * math.sin(alpha)
     qbar_s = 0.5 * 6.7429e-5 * 7702.08**2 * 17.0
     assert lift_needed / qbar_s == pytest.approx(published_cl + 50.0 * alpha**3, rel=1e-8)
+
+
+# ----------------------------------------------------------------------------- fast form
+
+
+def _frames_equal(a, b):
+    """Two SensorFrames are equal, field by field, arrays bit for bit (NaN equal to NaN)."""
+    assert a.t_us == b.t_us
+    for name in ("imu", "air", "nav", "actuators"):
+        sa, sb = getattr(a, name), getattr(b, name)
+        assert (sa is None) == (sb is None), name
+        if sa is None:
+            continue
+        for field in dataclasses.fields(sa):
+            va, vb = getattr(sa, field.name), getattr(sb, field.name)
+            np.testing.assert_array_equal(va, vb, err_msg=f"{name}.{field.name}")
+
+
+def _fly_both(scenario, frames, schedule=(), seed=0):
+    """Fly the clear form and the fast form of the plant with the same commands (trim plus
+    a random walk, elevator to its rate limit now and then) and assert every sensor frame,
+    every truth sample and the state are equal, bit for bit."""
+    plants = [Plant(scenario, fast=False), Plant(scenario, fast=True)]
+    for plant in plants:
+        for t_us, unit, type_, severity in schedule:
+            plant.schedule(t_us, unit, type_, severity)
+    rng = np.random.default_rng(seed)
+    phi0, de0 = plants[0].initial_trim.inputs
+    phi, de = phi0, de0
+    for k in range(frames):
+        sensed = [p.sense() for p in plants]
+        _frames_equal(*sensed)
+        truths = [p.truth() for p in plants]
+        for field in dataclasses.fields(truths[0]):
+            np.testing.assert_array_equal(getattr(truths[0], field.name),
+                                          getattr(truths[1], field.name))
+        phi = min(max(phi + 0.01 * rng.standard_normal(), 0.0), 1.3)
+        de = de0 + math.radians(2.0) * math.sin(0.02 * k) + math.radians(0.5) * \
+            rng.standard_normal()
+        command = None if k % 7 == 3 else ActuatorCommand(plants[0].t_us, phi, de)
+        for p in plants:
+            p.step(command)
+        np.testing.assert_array_equal(plants[0]._y, plants[1]._y)
+    assert plants[0].fault_log == plants[1].fault_log
+    return plants
+
+
+@pytest.mark.parametrize("name", ["paper", "hidden_effects", "elevator_delay", "pitch_damping"])
+def test_fast_form_flies_bit_for_bit_as_the_clear_form(name):
+    scenario = dataclasses.replace(load_scenario(name), faults=())
+    _fly_both(scenario, 300)
+
+
+@pytest.mark.parametrize("faults", [
+    [(200_000, "airframe", "damage", 0.6)],  # Table 1
+    [(100_000, "elevator", "loss_of_effectiveness", 0.5)],
+    [(150_000, "elevator", "stuck", 0.0), (600_000, "elevator", "ok", 0.0)],
+    [(100_000, "airframe", "damage", 0.6), (300_000, "airframe", "ok", 0.0),
+     (200_000, "gyro", "garbage", 0.5), (250_000, "air_data", "wrong", 20.0),
+     (300_000, "navigation", "delayed", 0.1), (350_000, "accel", "intermittent", 0.5)],
+], ids=["table1_damage", "elevator_loe", "elevator_stuck_then_ok", "mixed"])
+def test_fast_form_equals_the_clear_form_through_faults(faults):
+    scenario = dataclasses.replace(load_scenario("hidden_effects"), faults=())
+    plants = _fly_both(scenario, 220, schedule=faults, seed=1)
+    assert plants[1].fault_log  # the faults were applied
+
+
+def test_vehicle_in_force_is_built_once_per_fault_change():
+    plant = Plant(_quiet())
+    assert plant.vehicle is plant.published
+    plant.inject("airframe", "damage", 0.6)
+    damaged = plant.vehicle
+    assert plant.vehicle is damaged  # not rebuilt on every access
+    assert damaged.aero == plant.published.aero.scaled(0.6)
+    np.testing.assert_array_equal(plant.truth().aero, damaged.aero.as_array())
+    plant.inject("airframe", "ok")
+    assert plant.vehicle is plant.published

@@ -171,7 +171,12 @@ def test_same_seed_same_frames_different_seed_differs():
     b = run(models(seed=3), range(300))
     c = run(models(seed=4), range(300))
     for fa, fb in zip(a, b, strict=True):
-        assert repr(fa) == repr(fb)
+        assert fa.t_us == fb.t_us
+        for name in ("imu", "air", "nav", "actuators"):
+            sa, sb = getattr(fa, name), getattr(fb, name)
+            assert (sa is None) == (sb is None)
+            for field in dataclasses.fields(sa) if sa is not None else ():
+                np.testing.assert_array_equal(getattr(sa, field.name), getattr(sb, field.name))
     assert any(repr(fa) != repr(fc) for fa, fc in zip(a, c, strict=True))
 
 
@@ -376,3 +381,85 @@ def test_core_module_imports_no_wall_clock_or_sockets():
     for forbidden in ("import time", "import socket", "pymavlink", "random.seed",
                       "np.random.rand("):
         assert forbidden not in source
+
+
+# ----------------------------------------------------------------------------- fast forms
+
+
+def _random_truth(rng, k: int) -> SensorTruth:
+    x = np.zeros(9)
+    x[S.H] = rng.uniform(60_000.0, 110_000.0)
+    x[S.V] = rng.uniform(300.0, 9_000.0)  # subsonic to Mach 9: both pitot branches
+    x[S.ALPHA], x[S.THETA] = rng.uniform(-0.2, 0.2, 2)
+    x[S.Q:] = rng.normal(0.0, 0.05, 5)
+    return SensorTruth(t_us=k * FRAME_US, frame_index=k, state=x,
+                       specific_force_b=rng.normal(0.0, 30.0, 3),
+                       north_position=rng.uniform(0.0, 3e5), phi=rng.uniform(0.0, 1.2),
+                       elevator=rng.uniform(-0.5, 0.5), phi_command=0.3, elevator_command=0.1)
+
+
+def test_ideal_channels_equal_ideal_measurements():
+    rng = np.random.default_rng(5)
+    for k in range(500):
+        truth = _random_truth(rng, k)
+        ideal = sensors_mod.ideal_measurements(truth, ATM)
+        for unit in SensorUnit:
+            fast = sensors_mod.ideal_channels(unit, truth.state.tolist(),
+                                              truth.specific_force_b.tolist(),
+                                              truth.north_position, truth.phi, truth.elevator,
+                                              ATM)
+            assert fast == ideal[unit].tolist(), unit
+
+
+def test_measurement_is_ideal_plus_bias_plus_sigma_times_the_same_draws():
+    """The float form of the noise equals the clear array formula, with the generator's
+    draws in the same order: N(0, 1) per channel from the unit's noise stream, then one
+    uniform for the drop and one per channel for garbage from its fault stream."""
+    import copy
+
+    m = models(seed=3)
+    twin = copy.deepcopy(m)  # the same generator states
+    rng = np.random.default_rng(2)
+    for k in range(50):
+        truth = dataclasses.replace(_random_truth(rng, k), frame_index=0)  # all units due
+        frame = m.sample(truth, {})
+        ideal = sensors_mod.ideal_measurements(truth, ATM)
+        expected = {}
+        for unit in SensorUnit:
+            state = twin._units[unit]
+            white = state.noise_rng.standard_normal(ideal[unit].shape)
+            state.fault_rng.random()
+            state.fault_rng.random(ideal[unit].shape)
+            sigma = sensors_mod._noise_sigma(m.config, unit, ideal[unit])
+            expected[unit] = ideal[unit] + state.bias + sigma * white
+        np.testing.assert_array_equal(frame.imu.rate_b, expected[U.GYRO])
+        np.testing.assert_array_equal(frame.imu.specific_force_b, expected[U.ACCEL])
+        a = expected[U.AIR_DATA]
+        assert (frame.air.static_pressure, frame.air.pitot_minus_static,
+                frame.air.temperature) == tuple(a.tolist())
+        assert frame.air.pressure_altitude == atmosphere.pressure_altitude(a[0], ATM)
+        n = expected[U.NAVIGATION]
+        np.testing.assert_array_equal(frame.nav.position_ned, n[0:3])
+        np.testing.assert_array_equal(frame.nav.velocity_ned, n[3:6])
+        assert frame.nav.pitch == n[6]
+        np.testing.assert_array_equal(frame.nav.rate_b, n[7:10])
+        p = expected[U.ACTUATOR_POSITION]
+        assert (frame.actuators.elevator, frame.actuators.phi) == tuple(p.tolist())
+
+
+def test_sample_values_equals_sample():
+    a, b = models(seed=4), models(seed=4)
+    faults = {U.GYRO: SensorFault(F.WRONG, 0.01), U.NAVIGATION: SensorFault(F.DELAYED, 0.04)}
+    for k in range(120):
+        truth = truth_at(k)
+        fa = a.sample(truth, faults if k > 30 else {})
+        fb = b.sample_values(truth.t_us, truth.frame_index, truth.state.tolist(),
+                             truth.specific_force_b.tolist(), truth.north_position, truth.phi,
+                             truth.elevator, truth.phi_command, truth.elevator_command,
+                             truth.saturation, faults if k > 30 else {})
+        assert fa.t_us == fb.t_us
+        for name in ("imu", "air", "nav", "actuators"):
+            sa, sb = getattr(fa, name), getattr(fb, name)
+            assert (sa is None) == (sb is None)
+            for field in dataclasses.fields(sa) if sa is not None else ():
+                np.testing.assert_array_equal(getattr(sa, field.name), getattr(sb, field.name))

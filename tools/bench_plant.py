@@ -6,19 +6,25 @@ median and the 90th/99th percentiles (and the mean where a throughput follows fr
 
 1. model: ``hil.dynamics.derivative`` and ``hil.dynamics.jacobians`` on one state and
    batched over a 30-step horizon (x of shape (30, 9)); µs per call and per state.
-2. frame, in-process: ``Plant.sense()`` + ``Plant.step(cmd)`` (one 4 ms frame = 2 RK4
+2. forms: the plant frame in its clear form (``Plant(fast=False)``: numpy arrays, the
+   reference) and its fast form (the default: Python floats), side by side in one run: two
+   plants fly the same commands, and every frame times ``sense()``, ``step(cmd)`` and
+   ``truth()`` of both, alternately, so a change of load hits both alike; the two final
+   states are compared (they must be equal, bit for bit).
+3. frame, in-process: ``Plant.sense()`` + ``Plant.step(cmd)`` (one 4 ms frame = 2 RK4
    sub-steps) flying the scenario closed-loop with the minimal responder's controller (its
    cost is not counted); then the wire encode of each recorded frame
    (``wire.encode_sensor_frame`` + ``MavCodec(wire.PLANT).pack``). Real-time factor =
    frame period / cost.
-3. loopback, lockstep: the plant (``python -m hil``) and the minimal responder
+4. loopback, lockstep: the plant (``python -m hil``) and the minimal responder
    (``python -m tools.responder``) as two processes over 127.0.0.1 at the default rates,
    launched by ``tools.demo.fly``; the real-time factor and counters of the plant's summary.
-4. loopback, realtime: the same with ``--realtime --speed 1``; worst lag behind the wall
+5. loopback, realtime: the same with ``--realtime --speed 1``; worst lag behind the wall
    clock and missing answers.
 
     python tools/bench_plant.py            # readable tables
     python tools/bench_plant.py --json     # one JSON object on stdout
+    python tools/bench_plant.py --forms-only   # section 2 alone (clear vs fast frame)
 """
 
 from __future__ import annotations
@@ -165,7 +171,10 @@ def bench_model(scenario, samples: int) -> dict:
     rng = np.random.default_rng(0)  # a horizon of distinct states near trim
     xs = x + 1e-3 * np.abs(x).clip(1e-3) * rng.standard_normal((HORIZON, x.size))
     us = u + 1e-3 * rng.standard_normal((HORIZON, u.size))
+    model = dynamics.scalar_model(vehicle)
+    xl, phi, de = x.tolist(), float(u[0]), float(u[1])
     cases = [
+        ("derivative_scalar", 1, lambda: dynamics.derivative_scalar(xl, phi, de, model)),
         ("derivative", 1, lambda: dynamics.derivative(0.0, x, u, vehicle)),
         ("derivative", HORIZON, lambda: dynamics.derivative(0.0, xs, us, vehicle)),
         ("jacobians", 1, lambda: dynamics.jacobians(x, u, vehicle)),
@@ -180,7 +189,63 @@ def bench_model(scenario, samples: int) -> dict:
     return {"rows": rows}
 
 
-# --------------------------------------------------------------------------- 2. frames
+# --------------------------------------------------------------------------- 2. forms
+
+
+def bench_forms(scenario, duration_s: float | None) -> dict:
+    """Clear and fast plant frames side by side (see the module docstring, section 2)."""
+    if duration_s is not None:
+        scenario = dataclasses.replace(scenario, duration_s=duration_s)
+    plants = {"clear": Plant(scenario, fast=False), "fast": Plant(scenario, fast=True)}
+    controller = TrimHoldController(scenario)
+    times = {form: {"sense": [], "step": [], "truth": []} for form in plants}
+    clock = time.perf_counter
+    fast = plants["fast"]
+    while not fast.finished:
+        frames = {}
+        for form, plant in plants.items():
+            t0 = clock()
+            frames[form] = plant.sense()
+            t1 = clock()
+            plant.truth()
+            t2 = clock()
+            times[form]["sense"].append(t1 - t0)
+            times[form]["truth"].append(t2 - t1)
+        command = controller.command(frames["fast"])  # not timed
+        for form, plant in plants.items():
+            t0 = clock()
+            plant.step(command)
+            times[form]["step"].append(clock() - t0)
+    out: dict = {"scenario": scenario.name, "sim_time_s": fast.t_us * 1e-6,
+                 "frames": fast.frame_index,
+                 "final_states_equal": bool(np.array_equal(plants["clear"]._y, fast._y))}
+    for form, parts in times.items():
+        per = {part: np.asarray(v) * 1e6 for part, v in parts.items()}
+        total = per["sense"] + per["step"] + per["truth"]
+        out[form] = {**{part: stats(v) for part, v in per.items()}, "frame": stats(total)}
+    out["speed_up_median"] = {part: out["clear"][part]["median_us"] / out["fast"][part][
+        "median_us"] for part in ("sense", "step", "truth", "frame")}
+    try:
+        out["load_average"] = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        out["load_average"] = None
+    return out
+
+
+def print_forms(fo: dict) -> None:
+    print(_head(f"2. plant frame, clear form vs fast form, side by side: scenario "
+                f"'{fo['scenario']}', {fo['sim_time_s']:g} s = {fo['frames']} frames; load "
+                f"average after {fo['load_average']}"))
+    for part, label in (("sense", "sense()"), ("step", "step(cmd)"), ("truth", "truth()"),
+                        ("frame", "sense + step + truth")):
+        print(_row(f"{label:<22} clear (numpy)", fo["clear"][part]))
+        print(_row(f"{'':<22} fast (floats)", fo["fast"][part]))
+    speed = ", ".join(f"{k} ×{v:.1f}" for k, v in fo["speed_up_median"].items())
+    print(f"  speed-up of the medians: {speed}; final states equal: "
+          f"{fo['final_states_equal']}")
+
+
+# --------------------------------------------------------------------------- 3. frames
 
 
 def bench_frames(scenario, duration_s: float | None, wire_passes: int) -> tuple[dict, dict]:
@@ -393,7 +458,10 @@ def print_report(r: dict) -> None:
             print(_row(f"{row['function']} {HORIZON}-step horizon, / state", row["per_state"]))
 
     f, w = r["frame"], r["wire"]
-    print(_head(f"2. plant frame in-process: scenario '{f['scenario']}', "
+    if "forms" in r:
+        print_forms(r["forms"])
+
+    print(_head(f"3. plant frame in-process: scenario '{f['scenario']}', "
                 f"{f['sim_time_s']:g} s = {f['frames']} frames of {f['frame_period_us'] / 1e3:g}"
                 f" ms ({f['substeps']} RK4 sub-steps of {f['integrator_step_s'] * 1e3:g} ms)"))
     print(_row("Plant.sense()", f["sense"]))
@@ -432,7 +500,7 @@ def print_report(r: dict) -> None:
 
     lb = r.get("loopback")
     if lb is not None:
-        print(f"\n3. plant + minimal responder as processes, lockstep MAVLink 2 over 127.0.0.1"
+        print(f"\n4. plant + minimal responder as processes, lockstep MAVLink 2 over 127.0.0.1"
               f" (scenario '{lb['scenario']}', {lb['duration_s']:g} s, default rates)")
         loop_table(lb["runs"])
         spread = ("" if lb["repeat"] == 1 else
@@ -443,7 +511,7 @@ def print_report(r: dict) -> None:
         print("  (freewheel frames, before the first answer, are paced by the wall clock)")
     rt = r.get("realtime")
     if rt is not None:
-        print(f"\n4. the same, realtime mode ({rt['mode']}, {rt['sim_time_s']:g} s)")
+        print(f"\n5. the same, realtime mode ({rt['mode']}, {rt['sim_time_s']:g} s)")
         loop_table([rt])
         if not rt["paced_by_wall_clock"]:
             print(f"  NOTE: {rt['sim_time_s']:g} s of simulation took {rt['wall_time_s']:.2f} s"
@@ -472,7 +540,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wire-passes", type=int, default=3,
                    help="encode passes over the recorded frames (default 3)")
     p.add_argument("--no-loopback", action="store_true",
-                   help="skip the process benchmarks (3 and 4)")
+                   help="skip the process benchmarks (4 and 5)")
+    p.add_argument("--forms-only", action="store_true",
+                   help="run section 2 alone (clear vs fast plant frame)")
+    p.add_argument("--forms-duration", type=float, default=10.0,
+                   help="simulated seconds of section 2 (default 10)")
     return p
 
 
@@ -503,16 +575,25 @@ def main(argv: list[str] | None = None) -> int:
                      "samples": args.samples, "wire_passes": args.wire_passes,
                      "horizon": HORIZON},
     }
-    progress("1/4 model evaluation ...")
+    if args.forms_only:
+        forms = bench_forms(scenario, args.forms_duration)
+        if args.json:
+            print(json.dumps({"machine": report["machine"], "forms": forms}, indent=2))
+        else:
+            print_forms(forms)
+        return 0
+    progress("1/5 model evaluation ...")
     report["model"] = bench_model(scenario, args.samples)
-    progress("2/4 plant frames in-process ...")
+    progress("2/5 plant frame, clear vs fast form ...")
+    report["forms"] = bench_forms(scenario, args.forms_duration)
+    progress("3/5 plant frames in-process ...")
     report["frame"], report["wire"] = bench_frames(scenario, args.inprocess_duration,
                                                    args.wire_passes)
     if not args.no_loopback and args.duration > 0:
-        progress(f"3/4 lockstep loopback, {args.repeat} x {args.duration:g} s ...")
+        progress(f"4/5 lockstep loopback, {args.repeat} x {args.duration:g} s ...")
         report["loopback"] = bench_loopback(args.scenario, args.duration, args.repeat)
     if not args.no_loopback and args.realtime_duration > 0:
-        progress(f"4/4 realtime loopback, {args.realtime_duration:g} s ...")
+        progress(f"5/5 realtime loopback, {args.realtime_duration:g} s ...")
         report["realtime"] = loopback_run(args.scenario, args.realtime_duration,
                                           realtime=True, speed=1.0)
     if args.json:
