@@ -290,7 +290,14 @@ class ScalarModel(NamedTuple):
     cm_alpha: float
     cm_0: float
     cm_de: float
-    beta: tuple
+    beta1: float  # thrust fit β1…β8 (ThrustFit.beta)
+    beta2: float
+    beta3: float
+    beta4: float
+    beta5: float
+    beta6: float
+    beta7: float
+    beta8: float
     psi1: float
     psi2: float
     damping1: float  # −2ζ1ω1
@@ -333,7 +340,7 @@ def scalar_model(vehicle: VehicleParameters, increment_coefficients=None) -> Sca
         cl_alpha=a.CL_alpha, cl_de=a.CL_de, cl_0=a.CL_0,
         cd_alpha2=a.CD_alpha2, cd_alpha=a.CD_alpha, cd_de2=a.CD_de2, cd_de=a.CD_de,
         cd_0=a.CD_0, cm_alpha2=a.CM_alpha2, cm_alpha=a.CM_alpha, cm_0=a.CM_0, cm_de=a.CM_de,
-        beta=tuple(float(b) for b in vehicle.thrust.beta),
+        **{f"beta{i}": float(b) for i, b in enumerate(vehicle.thrust.beta, start=1)},
         psi1=fl.psi1, psi2=fl.psi2,
         damping1=-2.0 * fl.zeta1 * fl.omega1, stiffness1=fl.omega1**2,
         damping2=-2.0 * fl.zeta2 * fl.omega2, stiffness2=fl.omega2**2,
@@ -346,8 +353,9 @@ def loads_scalar(x, phi: float, de: float, k: ScalarModel):
     """(T, L, D, M) of :func:`loads` for one state: ``x`` a sequence of (at least) 9 floats in
     S order, Φ and δe floats. Same operations in the same order as the clear form."""
     (rho0, h0, hs, _, _, _, area, mean_chord, z_t, cl_alpha, cl_de, cl_0, cd_alpha2, cd_alpha,
-     cd_de2, cd_de, cd_0, cm_alpha2, cm_alpha, cm_0, cm_de, b, _, _, _, _, _, _, _, _, _, _, _,
-     _, _, _, _, increments, cl_alpha3, cm_q, half_chord, cm_eta1, cm_eta2) = k
+     cd_de2, cd_de, cd_0, cm_alpha2, cm_alpha, cm_0, cm_de, b1, b2, b3, b4, b5, b6, b7, b8,
+     _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, increments, cl_alpha3, cm_q, half_chord,
+     cm_eta1, cm_eta2) = k
     h, v, alpha = x[0], x[1], x[2]
     # q̄ = ½ ρ(h) V²,  ρ = ρ0 exp(−(h − h0)/hs)
     qbar = 0.5 * (rho0 * math.exp(-(h - h0) / hs)) * (v * v)
@@ -365,8 +373,8 @@ def loads_scalar(x, phi: float, de: float, k: ScalarModel):
     # L = q̄ S C_L, D = q̄ S C_D, M_aero = q̄ S c̄ C_M
     qs = qbar * area
     # T = (β1Φ+β2)α³ + (β3Φ+β4)α² + (β5Φ+β6)α + (β7Φ+β8)
-    thrust = ((b[0] * phi + b[1]) * a3 + (b[2] * phi + b[3]) * a2
-              + (b[4] * phi + b[5]) * alpha + (b[6] * phi + b[7]))
+    thrust = ((b1 * phi + b2) * a3 + (b3 * phi + b4) * a2
+              + (b5 * phi + b6) * alpha + (b7 * phi + b8))
     # M = z_T T + q̄ S c̄ C_M
     return thrust, qs * cl, qs * cd, z_t * thrust + qs * mean_chord * cm
 
@@ -379,7 +387,8 @@ def derivative_scalar(x, phi: float, de: float, k: ScalarModel) -> tuple:
     The loads are those of :func:`loads_scalar`, written out here (one call less: the
     plant evaluates this 2000 times per simulated second)."""
     (rho0, h0, hs, g, m, iyy, area, mean_chord, z_t, cl_alpha, cl_de, cl_0, cd_alpha2,
-     cd_alpha, cd_de2, cd_de, cd_0, cm_alpha2, cm_alpha, cm_0, cm_de, b, psi1, psi2, damping1,
+     cd_alpha, cd_de2, cd_de, cd_0, cm_alpha2, cm_alpha, cm_0, cm_de, b1, b2, b3, b4, b5, b6,
+     b7, b8, psi1, psi2, damping1,
      stiffness1, damping2, stiffness2, n1_alpha2, n1_alpha, n1_0, n2_alpha2, n2_alpha, n2_de,
      n2_0, c, one_minus_c2, increments, cl_alpha3, cm_q, half_chord, cm_eta1, cm_eta2) = k
     h, v, alpha, theta, q = x[0], x[1], x[2], x[3], x[4]
@@ -396,8 +405,8 @@ def derivative_scalar(x, phi: float, de: float, k: ScalarModel) -> tuple:
         cm = cm + (cm_q * q * half_chord / v + cm_eta1 * x[5] + cm_eta2 * x[7])
     qs = qbar * area
     lift, drag = qs * cl, qs * cd
-    thrust = ((b[0] * phi + b[1]) * a3 + (b[2] * phi + b[3]) * a2
-              + (b[4] * phi + b[5]) * alpha + (b[6] * phi + b[7]))
+    thrust = ((b1 * phi + b2) * a3 + (b3 * phi + b4) * a2
+              + (b5 * phi + b6) * alpha + (b7 * phi + b8))
     moment = z_t * thrust + qs * mean_chord * cm
     # --- equations of motion, eq. (1)
     gamma = theta - alpha

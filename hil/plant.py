@@ -31,7 +31,6 @@ Two forms of the same frame (``Plant(..., fast=...)``):
 from __future__ import annotations
 
 import collections
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -216,9 +215,10 @@ class Plant:
 
     def step(self, command: ActuatorCommand | None) -> None:
         """Apply ``command`` (None holds the last one) and integrate one frame."""
+        counters = self.counters
         if command is None:
-            self.counters = dataclasses.replace(self.counters,
-                                                held_commands=self.counters.held_commands + 1)
+            counters = PlantCounters(frames=counters.frames,
+                                     held_commands=counters.held_commands + 1)
         else:
             self.command = np.array([command.phi, command.elevator], dtype=float)
         if self.fast:
@@ -233,7 +233,8 @@ class Plant:
                 self._elevator_history.append(self._y[_DE])
         self.t_us += self.frame_period_us
         self.frame_index += 1
-        self.counters = dataclasses.replace(self.counters, frames=self.counters.frames + 1)
+        self.counters = PlantCounters(frames=counters.frames + 1,
+                                      held_commands=counters.held_commands)
         self._apply_due_faults()
 
     def truth(self) -> TruthSample:
@@ -295,18 +296,51 @@ class Plant:
 
         dt = self.dt
         half, sixth = 0.5 * dt, dt / 6.0
-        y = self._y.tolist()
+        y = tuple(self._y.tolist())
         for _ in range(self.substeps):
             # classical RK4, as hil.integrator.rk4_step
             k1 = f(y)
-            k2 = f([a + half * b for a, b in zip(y, k1, strict=True)])
-            k3 = f([a + half * b for a, b in zip(y, k2, strict=True)])
-            k4 = f([a + dt * b for a, b in zip(y, k3, strict=True)])
-            y = [a + sixth * (p + 2.0 * q + 2.0 * r + s)
-                 for a, p, q, r, s in zip(y, k1, k2, k3, k4, strict=True)]
+            k2 = f(_axpy(y, half, k1))
+            k3 = f(_axpy(y, half, k2))
+            k4 = f(_axpy(y, dt, k3))
+            y = _rk4_sum(y, sixth, k1, k2, k3, k4)
             history.append(y[_DE])
         self._y = np.array(y)
 
     @property
     def finished(self) -> bool:
         return self.t_us >= round(self.scenario.duration_s * 1e6)
+
+
+# The RK4 stage arithmetic of the fast form on the 12 floats of the augmented state, written
+# out element by element: in CPython that is three times faster than a comprehension over
+# zip(), and it is the same arithmetic as hil.integrator.rk4_step's array expressions.
+
+
+def _axpy(y, h, k):
+    """y + h·k for 12-tuples (an RK4 stage state)."""
+    y0, y1, y2, y3, y4, y5, y6, y7, y8, y9, y10, y11 = y
+    k0, k1, k2, k3, k4, k5, k6, k7, k8, k9, k10, k11 = k
+    return (y0 + h * k0, y1 + h * k1, y2 + h * k2, y3 + h * k3, y4 + h * k4, y5 + h * k5,
+            y6 + h * k6, y7 + h * k7, y8 + h * k8, y9 + h * k9, y10 + h * k10, y11 + h * k11)
+
+
+def _rk4_sum(y, sixth, k1, k2, k3, k4):
+    """y + (dt/6)·(k1 + 2 k2 + 2 k3 + k4) for 12-tuples (the RK4 update)."""
+    y0, y1, y2, y3, y4, y5, y6, y7, y8, y9, y10, y11 = y
+    a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11 = k1
+    b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11 = k2
+    c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11 = k3
+    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11 = k4
+    return (y0 + sixth * (a0 + 2.0 * b0 + 2.0 * c0 + d0),
+            y1 + sixth * (a1 + 2.0 * b1 + 2.0 * c1 + d1),
+            y2 + sixth * (a2 + 2.0 * b2 + 2.0 * c2 + d2),
+            y3 + sixth * (a3 + 2.0 * b3 + 2.0 * c3 + d3),
+            y4 + sixth * (a4 + 2.0 * b4 + 2.0 * c4 + d4),
+            y5 + sixth * (a5 + 2.0 * b5 + 2.0 * c5 + d5),
+            y6 + sixth * (a6 + 2.0 * b6 + 2.0 * c6 + d6),
+            y7 + sixth * (a7 + 2.0 * b7 + 2.0 * c7 + d7),
+            y8 + sixth * (a8 + 2.0 * b8 + 2.0 * c8 + d8),
+            y9 + sixth * (a9 + 2.0 * b9 + 2.0 * c9 + d9),
+            y10 + sixth * (a10 + 2.0 * b10 + 2.0 * c10 + d10),
+            y11 + sixth * (a11 + 2.0 * b11 + 2.0 * c11 + d11))

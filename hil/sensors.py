@@ -416,6 +416,31 @@ def ideal_channels(unit: SensorUnit, state, specific_force_b, north_position: fl
 # --------------------------------------------------------------------------- the models
 
 
+#: Samples of random numbers each unit draws from its generators at once. A block of
+#: ``standard_normal((k, n))`` (or ``random``) holds, row by row, exactly the numbers that k
+#: successive calls ``standard_normal(n)`` would return (numpy's Generator fills in order and
+#: keeps no state between calls but the bit generator's), so drawing ahead changes no value,
+#: it only saves a numpy call per sample (checked in tests/test_sensors.py).
+_DRAW_BLOCK = 256
+
+
+class _Draws:
+    """Rows of ``n`` numbers from one generator, drawn ``_DRAW_BLOCK`` rows at a time:
+    ``next()`` gives the list that ``draw(n)`` would give on the same call."""
+
+    __slots__ = ("_draw", "_n", "_rows", "_i")
+
+    def __init__(self, draw, n: int) -> None:
+        self._draw, self._n, self._rows, self._i = draw, n, [], 0
+
+    def next(self) -> list[float]:
+        if self._i == len(self._rows):
+            self._rows, self._i = self._draw((_DRAW_BLOCK, self._n)).tolist(), 0
+        row = self._rows[self._i]
+        self._i += 1
+        return row
+
+
 @dataclass
 class _UnitState:
     """Mutable per-unit state of :class:`SensorModels` (history, last output, fault phase)."""
@@ -427,6 +452,8 @@ class _UnitState:
     decimation: int = 1  # frames per sample of the unit's stream
     bias_values: tuple = ()  # ``bias`` as floats
     sigma: tuple | None = None  # constant per-channel noise σ (None: depends on the reading)
+    white: _Draws | None = None  # N(0, 1) per channel, from noise_rng
+    uniforms: _Draws | None = None  # [drop, garbage per channel] uniforms, from fault_rng
     last_output: np.ndarray | None = None
     fault: SensorFault | None = None
     stuck_value: np.ndarray | None = None
@@ -463,6 +490,8 @@ class SensorModels:
                 bias_values=tuple(bias.tolist()),
                 sigma=None if unit is SensorUnit.AIR_DATA
                 else tuple(_noise_sigma(config, unit, probe).tolist()),
+                white=_Draws(noise_rng.standard_normal, len(bias)),
+                uniforms=_Draws(fault_rng.random, 1 + len(bias)),
             )
 
     def _initial_bias(self, unit: SensorUnit, rng: np.random.Generator) -> np.ndarray:
@@ -493,7 +522,7 @@ class SensorModels:
         measured = (ideal + bias) + σ·w, w ~ N(0, 1), σ from :func:`_noise_sigma`.
         """
         state = self._units[unit]
-        white = state.noise_rng.standard_normal(len(ideal))
+        white = state.white.next()  # = noise_rng.standard_normal(n), drawn ahead
         if not self.config.enabled:
             return np.array(ideal, dtype=float)
         sigma = state.sigma
@@ -502,7 +531,7 @@ class SensorModels:
             sigma = (a.static_pressure_noise_rel * abs(ideal[0]),
                      a.pitot_noise_rel * abs(ideal[1]), a.temperature_noise)
         return np.array([v + b + s * w for v, b, s, w
-                         in zip(ideal, state.bias_values, sigma, white.tolist(), strict=True)])
+                         in zip(ideal, state.bias_values, sigma, white, strict=True)])
 
     def _apply_fault(self, unit: SensorUnit, t_us: int, measured: np.ndarray,
                      fault: SensorFault | None) -> np.ndarray | None:
@@ -510,11 +539,11 @@ class SensorModels:
         state = self._units[unit]
         # Draw fault randomness every due sample, whatever the fault, so a fault's random
         # pattern depends only on the seed and the sample index.
-        # One call: random(1 + n) gives the same numbers as random() then random(n).
-        draws = state.fault_rng.random(1 + measured.shape[0])
+        # = fault_rng.random() then fault_rng.random(n): the same numbers, drawn ahead
+        draws = state.uniforms.next()
         if fault is None:
             return measured
-        u_drop, u_garbage = draws[0], draws[1:]
+        u_drop, u_garbage = draws[0], np.array(draws[1:])
         kind = fault.type
         if kind is SensorFaultType.OK:
             return measured
