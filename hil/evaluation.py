@@ -24,37 +24,51 @@ ENVELOPE_ELEVATOR = np.radians(np.linspace(-10.0, 25.0, 36))
 
 class TrackingStatistics:
     """Truth-side evaluation: altitude and speed error against the scenario's reference,
-    before and after the first scheduled fault (RMS and max, ft and ft/s; also SI)."""
+    before and after the first scheduled fault (RMS and max, ft and ft/s; also SI).
+
+    Adding a sample only records (t, h, V): the references are evaluated in
+    :meth:`summary`, over all the samples at once (the same elementwise arithmetic as one
+    :func:`hil.mission.reference_commands` call per sample, so the same figures; a test
+    checks it), because the plant process adds a sample on every 4 ms frame.
+    """
 
     def __init__(self, scenario):
         self.scenario = scenario
         self.fault_us = min((round(f.time_s * 1e6) for f in scenario.faults), default=None)
-        self._errors: dict[str, list[tuple[float, float]]] = {"before_fault": [],
-                                                              "after_fault": []}
+        self._samples: dict[str, list[tuple[int, float, float]]] = {"before_fault": [],
+                                                                    "after_fault": []}
 
     def add(self, plant) -> None:
         self.add_state(plant.t_us, plant.state)
 
     def add_state(self, t_us: int, x) -> None:
         """Add the true state ``x`` (9,) at simulation time ``t_us``."""
-        ref = reference_commands(self.scenario, t_us * 1e-6)
         phase = ("after_fault" if self.fault_us is not None and t_us >= self.fault_us
                  else "before_fault")
-        self._errors[phase].append((x[S.H] - ref.altitude_ft, x[S.V] - ref.speed_fps))
+        self._samples[phase].append((t_us, x[S.H], x[S.V]))
+
+    def errors(self, phase: str) -> np.ndarray:
+        """(n, 2) altitude and speed errors h − h_ref (ft), V − V_ref (ft/s) of a phase."""
+        samples = self._samples[phase]
+        if not samples:
+            return np.zeros((0, 2))
+        t_us, h, v = (np.array(column) for column in zip(*samples, strict=True))
+        ref = reference_commands(self.scenario, t_us * 1e-6)
+        return np.stack([h - ref.altitude_ft, v - ref.speed_fps], axis=-1)
 
     def summary(self) -> dict:
         out = {}
-        for phase, errors in self._errors.items():
-            if not errors:
+        for phase, samples in self._samples.items():
+            if not samples:
                 continue
-            e = np.asarray(errors)
+            e = self.errors(phase)
             rms, worst = np.sqrt(np.mean(e**2, axis=0)), np.max(np.abs(e), axis=0)
             out[phase] = {
                 "altitude_error_rms_m": float(rms[0] * M_PER_FT),
                 "altitude_error_max_m": float(worst[0] * M_PER_FT),
                 "speed_error_rms_mps": float(rms[1] * M_PER_FT),
                 "speed_error_max_mps": float(worst[1] * M_PER_FT),
-                "samples": len(errors),
+                "samples": len(samples),
             }
         return out
 

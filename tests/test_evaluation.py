@@ -35,3 +35,33 @@ def test_tracking_statistics_split_at_the_fault_and_convert_to_si():
 def test_percentiles_in_ms():
     p = percentiles_ms(np.arange(1, 101) * 1e-3)
     assert p["p50"] == pytest.approx(50.5) and p["max"] == pytest.approx(100.0)
+
+
+def test_tracking_summary_equals_the_per_sample_reference():
+    """Evaluating the references over all samples at once gives the figures of one
+    reference_commands call per sample, exactly."""
+    import math
+
+    from hil.units import M_PER_FT
+
+    scenario = load_scenario("paper")
+    stats = TrackingStatistics(scenario)
+    rng = np.random.default_rng(4)
+    per_sample = {"before_fault": [], "after_fault": []}
+    for t_us in range(0, 30_000_000, 4000 * 5):
+        x = np.zeros(9)
+        x[S.H], x[S.V] = 85_000.0 + rng.normal(0, 500.0), 7702.08 + rng.normal(0, 50.0)
+        stats.add_state(t_us, x)
+        ref = reference_commands(scenario, t_us * 1e-6)
+        phase = "after_fault" if t_us >= stats.fault_us else "before_fault"
+        per_sample[phase].append((x[S.H] - ref.altitude_ft, x[S.V] - ref.speed_fps))
+    summary = stats.summary()
+    for phase, errors in per_sample.items():
+        e = np.asarray(errors)
+        np.testing.assert_array_equal(stats.errors(phase), e)
+        rms = np.sqrt(np.mean(e**2, axis=0))
+        assert summary[phase]["altitude_error_rms_m"] == float(rms[0] * M_PER_FT)
+        assert summary[phase]["speed_error_max_mps"] == float(
+            np.max(np.abs(e), axis=0)[1] * M_PER_FT)
+        assert summary[phase]["samples"] == len(errors)
+    assert not math.isnan(summary["after_fault"]["altitude_error_rms_m"])
