@@ -43,6 +43,14 @@ class ActuatorParameters:
                              f"phi_max ({self.phi_max})")
 
 
+def clip(value: float, low: float, high: float) -> float:
+    """min(max(value, low), high) for floats, the same result (NaN stays NaN; at a tie the
+    first argument, as min/max return it), written as comparisons: the builtins' argument
+    handling costs more than the comparison on this hot path."""
+    value = low if low > value else value
+    return high if high < value else value
+
+
 def limited_commands(command, params: ActuatorParameters) -> tuple[np.ndarray, int]:
     """Commands after the position limits, and the position-saturation bits.
 
@@ -55,8 +63,8 @@ def limited_commands(command, params: ActuatorParameters) -> tuple[np.ndarray, i
 def limited_commands_scalar(phi_cmd: float, de_cmd: float,
                             params: ActuatorParameters) -> tuple[float, float, int]:
     """:func:`limited_commands` over floats: (Φ_c', δe_c', saturation mask)."""
-    phi_c = min(max(phi_cmd, params.phi_min), params.phi_max)
-    de_c = min(max(de_cmd, -params.elevator_limit), params.elevator_limit)
+    phi_c = clip(phi_cmd, params.phi_min, params.phi_max)
+    de_c = clip(de_cmd, -params.elevator_limit, params.elevator_limit)
     bits = 0
     if de_c != de_cmd:
         bits |= ActuatorSaturation.ELEVATOR_POSITION

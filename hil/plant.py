@@ -280,6 +280,7 @@ class Plant:
         delayed = len(history) > 1
         derivative = dynamics.derivative_scalar
         cos = math.cos
+        clip = actuators.clip
 
         def f(y):
             # δe as the aerodynamics sees it: delayed (hidden effect), scaled (LOE fault)
@@ -290,7 +291,7 @@ class Plant:
             if stuck:
                 dde = 0.0
             else:
-                dde = min(max((de_c - y[_DE]) / tau_e, -rate_max), rate_max)
+                dde = clip((de_c - y[_DE]) / tau_e, -rate_max, rate_max)
             # downrange: ẋ_N = V cos γ
             return xdot + (dphi, dde, y[S.V] * cos(y[S.THETA] - y[S.ALPHA]))
 

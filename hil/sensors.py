@@ -614,7 +614,9 @@ class SensorModels:
             SensorUnit(unit)  # unknown key → ValueError
         outputs: dict[SensorUnit, np.ndarray | None] = {}
         for unit, unit_state in self._units.items():
-            self._update_fault(unit, faults.get(unit))
+            fault = faults.get(unit) if faults else None
+            if fault is not unit_state.fault:  # (_update_fault returns early when equal)
+                self._update_fault(unit, fault)
             if frame_index % unit_state.decimation:
                 outputs[unit] = None
                 continue
@@ -633,10 +635,9 @@ class SensorModels:
         gyro, accel = outputs[SensorUnit.GYRO], outputs[SensorUnit.ACCEL]
         imu = None
         if gyro is not None or accel is not None:
-            nan3 = np.full(3, np.nan)
             imu = ImuSample(t_us=t,
-                            specific_force_b=accel if accel is not None else nan3,
-                            rate_b=gyro if gyro is not None else nan3.copy())
+                            specific_force_b=accel if accel is not None else np.full(3, np.nan),
+                            rate_b=gyro if gyro is not None else np.full(3, np.nan))
         air = None
         if (a := outputs[SensorUnit.AIR_DATA]) is not None:
             air = AirDataSample(

@@ -218,3 +218,16 @@ def test_vehicle_in_force_is_built_once_per_fault_change():
     np.testing.assert_array_equal(plant.truth().aero, damaged.aero.as_array())
     plant.inject("airframe", "ok")
     assert plant.vehicle is plant.published
+
+
+def test_actuator_clip_is_min_max():
+    """actuators.clip (the plant's fast form) gives min(max(v, lo), hi), NaN included."""
+    from hil.actuators import clip
+
+    rng = np.random.default_rng(0)
+    values = np.concatenate([rng.normal(0.0, 2.0, 1000), [0.0, -0.0, 1.0, -1.0, math.nan,
+                                                           math.inf, -math.inf]])
+    for v in values.tolist():
+        expected, got = min(max(v, -1.0), 1.0), clip(v, -1.0, 1.0)
+        assert got == expected or (math.isnan(got) and math.isnan(expected))
+        assert math.copysign(1.0, got) == math.copysign(1.0, expected)
