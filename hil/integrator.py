@@ -28,7 +28,10 @@ DEFAULT_STEP_S = 0.002
 
 def rk4_step(f: Callable[[float, np.ndarray], np.ndarray], t: float, y: np.ndarray,
              dt: float) -> np.ndarray:
-    """One classical RK4 step of y' = f(t, y). Returns a new array; ``y`` is not modified."""
+    """One classical RK4 step of y' = f(t, y). Returns a new array; ``y`` is not modified.
+
+    The plant's fast form (:meth:`hil.plant.Plant._step_fast`) writes these same stage
+    expressions out over its 12 floats, in the same order, so both give the same numbers."""
     k1 = f(t, y)
     k2 = f(t + 0.5 * dt, y + 0.5 * dt * k1)
     k3 = f(t + 0.5 * dt, y + 0.5 * dt * k2)
