@@ -266,7 +266,7 @@ class Plant:
 
     def _step_fast(self) -> None:
         """Integrate one frame: :func:`hil.integrator.rk4_step` of :meth:`_rhs`, over a
-        list of 12 floats (same operations in the same order as the clear form)."""
+        tuple of 12 floats (same operations in the same order as the clear form)."""
         params = self.actuator_params
         phi_cmd, de_cmd = self.command.tolist()
         phi_c, de_c, _ = actuators.limited_commands_scalar(phi_cmd, de_cmd, params)
