@@ -515,13 +515,14 @@ class SensorModels:
 
     # ---------------------------------------------------------------- one unit
 
-    def _measure(self, unit: SensorUnit, ideal) -> np.ndarray:
+    def _measure(self, unit: SensorUnit, ideal, state: _UnitState | None = None) -> np.ndarray:
         """ideal + bias + white noise (the noise is drawn even with noise off).
 
         ``ideal`` is the unit's channel vector (a sequence of floats); per channel
         measured = (ideal + bias) + σ·w, w ~ N(0, 1), σ from :func:`_noise_sigma`.
+        ``state`` is the unit's (looked up when not given).
         """
-        state = self._units[unit]
+        state = self._units[unit] if state is None else state
         white = state.white.next()  # = noise_rng.standard_normal(n), drawn ahead
         if not self.config.enabled:
             return np.array(ideal, dtype=float)
@@ -534,9 +535,10 @@ class SensorModels:
                          in zip(ideal, state.bias_values, sigma, white, strict=True)])
 
     def _apply_fault(self, unit: SensorUnit, t_us: int, measured: np.ndarray,
-                     fault: SensorFault | None) -> np.ndarray | None:
+                     fault: SensorFault | None,
+                     state: _UnitState | None = None) -> np.ndarray | None:
         """The unit's output on a due frame, after its fault (None: no fresh value)."""
-        state = self._units[unit]
+        state = self._units[unit] if state is None else state
         # Draw fault randomness every due sample, whatever the fault, so a fault's random
         # pattern depends only on the seed and the sample index.
         # = fault_rng.random() then fault_rng.random(n): the same numbers, drawn ahead
@@ -612,34 +614,36 @@ class SensorModels:
         faults = {} if faults is None else faults
         for unit in faults:
             SensorUnit(unit)  # unknown key → ValueError
-        outputs: dict[SensorUnit, np.ndarray | None] = {}
+        # in SensorUnit order (self._units was filled in it), no enum hashing on this path
+        outputs: list[np.ndarray | None] = []
         for unit, unit_state in self._units.items():
             fault = faults.get(unit) if faults else None
             if fault is not unit_state.fault:  # (_update_fault returns early when equal)
                 self._update_fault(unit, fault)
             if frame_index % unit_state.decimation:
-                outputs[unit] = None
+                outputs.append(None)
                 continue
             ideal = ideal_channels(unit, state, specific_force_b, north_position, phi, elevator,
                                    self.atmosphere)
-            measured = self._measure(unit, ideal)
+            measured = self._measure(unit, ideal, unit_state)
             unit_state.history.append((t_us, measured))
-            out = self._apply_fault(unit, t_us, measured, unit_state.fault)
+            out = self._apply_fault(unit, t_us, measured, unit_state.fault, unit_state)
             if out is not None:
                 unit_state.last_output = out
-            outputs[unit] = out
-        return self._frame(t_us, phi_command, elevator_command, saturation, outputs)
+            outputs.append(out)
+        return self._frame(t_us, phi_command, elevator_command, saturation, *outputs)
 
     def _frame(self, t: int, phi_command: float, elevator_command: float, saturation: int,
-               outputs: Mapping[SensorUnit, np.ndarray | None]) -> SensorFrame:
-        gyro, accel = outputs[SensorUnit.GYRO], outputs[SensorUnit.ACCEL]
+               gyro, accel, a, n, p) -> SensorFrame:
+        """The SensorFrame of the units' outputs (gyro, accel, air data, navigation,
+        actuator position; None where a unit has no fresh value)."""
         imu = None
         if gyro is not None or accel is not None:
             imu = ImuSample(t_us=t,
                             specific_force_b=accel if accel is not None else np.full(3, np.nan),
                             rate_b=gyro if gyro is not None else np.full(3, np.nan))
         air = None
-        if (a := outputs[SensorUnit.AIR_DATA]) is not None:
+        if a is not None:
             air = AirDataSample(
                 t_us=t,
                 static_pressure=float(a[0]),
@@ -649,11 +653,11 @@ class SensorModels:
                 temperature=float(a[2]),
             )
         nav = None
-        if (n := outputs[SensorUnit.NAVIGATION]) is not None:
+        if n is not None:
             nav = NavSample(t_us=t, position_ned=n[0:3].copy(), velocity_ned=n[3:6].copy(),
                             pitch=float(n[6]), rate_b=n[7:10].copy())
         act = None
-        if (p := outputs[SensorUnit.ACTUATOR_POSITION]) is not None:
+        if p is not None:
             act = ActuatorSample(t_us=t, elevator=float(p[0]), phi=float(p[1]),
                                  elevator_command=elevator_command,
                                  phi_command=phi_command, saturation=saturation)
