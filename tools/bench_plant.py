@@ -5,7 +5,8 @@ Every figure is timed with ``time.perf_counter`` over repeated samples; the tabl
 median and the 90th/99th percentiles (and the mean where a throughput follows from it).
 
 1. model: ``hil.dynamics.derivative`` and ``hil.dynamics.jacobians`` on one state and
-   batched over a 30-step horizon (x of shape (30, 9)); µs per call and per state.
+   batched over a 30-step horizon (x of shape (30, 9)); µs per call and per state; and
+   ``hil.dynamics.derivative_scalar`` (the plant's float form) on one state.
 2. forms: the plant frame in its clear form (``Plant(fast=False)``: numpy arrays, the
    reference) and its fast form (the default: Python floats), side by side in one run: two
    plants fly the same commands, and every frame times ``sense()``, ``step(cmd)`` and
