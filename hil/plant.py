@@ -51,6 +51,7 @@ DEFAULT_FRAME_PERIOD_US = 4000
 DEFAULT_SUBSTEPS = 2
 
 _PHI, _DE, _NORTH = N_STATES, N_STATES + 1, N_STATES + 2
+_V, _ALPHA, _THETA = int(S.V), int(S.ALPHA), int(S.THETA)  # plain ints: fast indices
 
 
 class PlantError(RuntimeError):
@@ -276,11 +277,11 @@ class Plant:
         stuck = self.faults.elevator_stuck
         tau_phi, tau_e = params.phi_time_constant_s, params.elevator_time_constant_s
         rate_max = params.elevator_rate_limit
+        low = -rate_max
         history = self._elevator_history
         delayed = len(history) > 1
         derivative = dynamics.derivative_scalar
         cos = math.cos
-        clip = actuators.clip
 
         def f(y):
             # δe as the aerodynamics sees it: delayed (hidden effect), scaled (LOE fault)
@@ -291,9 +292,12 @@ class Plant:
             if stuck:
                 dde = 0.0
             else:
-                dde = clip((de_c - y[_DE]) / tau_e, -rate_max, rate_max)
+                dde = (de_c - y[_DE]) / tau_e
+                # actuators.clip(dde, −rate_max, rate_max), written out (8 calls a frame)
+                dde = low if low > dde else dde
+                dde = rate_max if rate_max < dde else dde
             # downrange: ẋ_N = V cos γ
-            return xdot + (dphi, dde, y[S.V] * cos(y[S.THETA] - y[S.ALPHA]))
+            return xdot + (dphi, dde, y[_V] * cos(y[_THETA] - y[_ALPHA]))
 
         dt = self.dt
         half, sixth = 0.5 * dt, dt / 6.0

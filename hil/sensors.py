@@ -395,22 +395,22 @@ def ideal_channels(unit: SensorUnit, state, specific_force_b, north_position: fl
     operations as :func:`ideal_measurements`, hence the same values (tests/test_sensors.py).
     """
     if unit is SensorUnit.GYRO:
-        return [0.0, state[S.Q], 0.0]
+        return [0.0, state[4], 0.0]  # (0, Q, 0)
     if unit is SensorUnit.ACCEL:
         return [specific_force_b[0], specific_force_b[1], specific_force_b[2]]
     if unit is SensorUnit.ACTUATOR_POSITION:
         return [elevator, phi]
-    h, V = state[S.H], state[S.V]
+    h, V = state[0], state[1]  # S.H, S.V (plain indices: this runs every frame)
     if unit is SensorUnit.AIR_DATA:
         p_static = atmosphere.static_pressure_scalar(h, atm)
         # Pitot behind the normal shock (Rayleigh) minus static.
         mach = V / atmosphere.speed_of_sound_scalar(atm)
         q_c = atmosphere.pitot_pressure_scalar(mach, p_static) - p_static
         return [p_static, q_c, atm.temperature]
-    theta = state[S.THETA]
-    gamma = theta - state[S.ALPHA]
+    theta = state[3]  # S.THETA
+    gamma = theta - state[2]  # γ = θ − α
     return [north_position, 0.0, -h, V * math.cos(gamma), 0.0, -V * math.sin(gamma), theta,
-            0.0, state[S.Q], 0.0]
+            0.0, state[4], 0.0]
 
 
 # --------------------------------------------------------------------------- the models
