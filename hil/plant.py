@@ -13,12 +13,25 @@ Contract (the same as Gymnasium's reset/step, with time owned here):
 Integration: RK4 at ``frame_period / substeps`` (default 4 ms / 2 = 2 ms, argued in
 :mod:`hil.integrator`) on the augmented state y = [x (9), Φ, δe (actuator positions),
 north position]. The elevator delay (hidden effect) is realised on that grid.
+
+Two forms of the same frame (``Plant(..., fast=...)``):
+
+* the clear form (``fast=False``): :func:`hil.integrator.rk4_step` over numpy arrays with
+  :func:`hil.dynamics.derivative`, :func:`hil.actuators.actuator_rates` and the sensors fed a
+  :class:`hil.sensors.SensorTruth`: the reference;
+* the fast form (default): the same RK4 over a list of 12 Python floats with
+  :func:`hil.dynamics.derivative_scalar` (the vehicle's constants and the hidden effects'
+  coefficients taken once per fault change, :class:`hil.dynamics.ScalarModel`), and the
+  sensors fed floats (:meth:`hil.sensors.SensorModels.sample_values`). Same IEEE operations
+  in the same order, so the flight is bit-for-bit the clear form's
+  (tests/test_plant.py flies both side by side, with faults and hidden effects); a 4 ms
+  frame costs tens of µs instead of about a millisecond (tools/bench_plant.py).
 """
 
 from __future__ import annotations
 
 import collections
-import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +51,7 @@ DEFAULT_FRAME_PERIOD_US = 4000
 DEFAULT_SUBSTEPS = 2
 
 _PHI, _DE, _NORTH = N_STATES, N_STATES + 1, N_STATES + 2
+_V, _ALPHA, _THETA = int(S.V), int(S.ALPHA), int(S.THETA)  # plain ints: fast indices
 
 
 class PlantError(RuntimeError):
@@ -55,7 +69,10 @@ class Plant:
 
     def __init__(self, scenario: Scenario, vehicle: VehicleParameters | None = None,
                  frame_period_us: int = DEFAULT_FRAME_PERIOD_US,
-                 substeps: int = DEFAULT_SUBSTEPS, apply_scheduled_faults: bool = True):
+                 substeps: int = DEFAULT_SUBSTEPS, apply_scheduled_faults: bool = True,
+                 fast: bool = True):
+        """``fast`` selects the float form of the frame (default) or the clear numpy form;
+        both fly the same (see the module docstring)."""
         if frame_period_us <= 0 or substeps <= 0:
             raise PlantError("frame period and sub-steps must be positive")
         self.scenario = scenario
@@ -66,7 +83,11 @@ class Plant:
         self.substeps = substeps
         self.dt = frame_period_us * 1e-6 / substeps
         self.faults = FaultState()
+        self.fast = fast
         self._increments = effects.increments(self.effects, self.published.geometry)
+        self._increment_coefficients = effects.increment_coefficients(self.effects)
+        self._in_force_key: tuple | None = None  # (published, aero factor) of the cache below
+        self._extra = np.array([getattr(self.effects, n) for n in effects.HiddenEffects.names()])
         start = scenario.initial
         result = trim.trim(start.altitude_ft, start.speed_fps, self.published,
                            increments=self._increments)
@@ -91,10 +112,26 @@ class Plant:
     # ------------------------------------------------------------------ truth model
     @property
     def vehicle(self) -> VehicleParameters:
-        """The true vehicle in force (published model with the airframe damage applied)."""
-        if self.faults.aero_factor == 1.0:
-            return self.published
-        return self.published.with_aero(self.published.aero.scaled(self.faults.aero_factor))
+        """The true vehicle in force (published model with the airframe damage applied).
+
+        Built once per airframe fault change, not on every access."""
+        self._update_in_force()
+        return self._vehicle
+
+    def _update_in_force(self) -> None:
+        """Refresh the vehicle in force and what is derived from it (its scalar model and
+        coefficient array) when the published model or the airframe damage changed."""
+        factor = self.faults.aero_factor
+        key = self._in_force_key
+        if key is not None and key[0] is self.published and key[1] == factor:
+            return
+        vehicle = (self.published if factor == 1.0
+                   else self.published.with_aero(self.published.aero.scaled(factor)))
+        self._vehicle = vehicle
+        self._model = dynamics.scalar_model(vehicle, self._increment_coefficients)
+        self._aero = vehicle.aero.as_array()
+        self._aero.flags.writeable = False  # shared by every TruthSample until the next fault
+        self._in_force_key = (self.published, factor)
 
     @property
     def state(self) -> np.ndarray:
@@ -161,6 +198,8 @@ class Plant:
     # ------------------------------------------------------------------ contract
     def sense(self) -> SensorFrame:
         """The sensor frame at the current time (streams that are due)."""
+        if self.fast:
+            return self._sense_fast()
         limited, bits = actuators.limited_commands(self.command, self.actuator_params)
         positions = self._y[_PHI:_DE + 1]
         if actuators.rate_saturated(positions, limited, self.actuator_params):
@@ -177,31 +216,136 @@ class Plant:
 
     def step(self, command: ActuatorCommand | None) -> None:
         """Apply ``command`` (None holds the last one) and integrate one frame."""
+        counters = self.counters
         if command is None:
-            self.counters = dataclasses.replace(self.counters,
-                                                held_commands=self.counters.held_commands + 1)
+            counters = PlantCounters(frames=counters.frames,
+                                     held_commands=counters.held_commands + 1)
         else:
             self.command = np.array([command.phi, command.elevator], dtype=float)
-        limited, _ = actuators.limited_commands(self.command, self.actuator_params)
-        f = self._rhs(limited, self.vehicle)
-        t = self.t_us * 1e-6
-        for _ in range(self.substeps):
-            self._y = rk4_step(f, t, self._y, self.dt)
-            t += self.dt
-            self._elevator_history.append(self._y[_DE])
+        if self.fast:
+            self._step_fast()
+        else:
+            limited, _ = actuators.limited_commands(self.command, self.actuator_params)
+            f = self._rhs(limited, self.vehicle)
+            t = self.t_us * 1e-6
+            for _ in range(self.substeps):
+                self._y = rk4_step(f, t, self._y, self.dt)
+                t += self.dt
+                self._elevator_history.append(self._y[_DE])
         self.t_us += self.frame_period_us
         self.frame_index += 1
-        self.counters = dataclasses.replace(self.counters, frames=self.counters.frames + 1)
+        self.counters = PlantCounters(frames=counters.frames + 1,
+                                      held_commands=counters.held_commands)
         self._apply_due_faults()
 
     def truth(self) -> TruthSample:
-        """True state, the inputs the aerodynamics sees and the coefficients in force."""
-        positions = self._y[_PHI:_DE + 1]
-        inputs = np.array([positions[U.PHI], self._aero_elevator(positions[U.ELEVATOR])])
-        extra = np.array([getattr(self.effects, n) for n in effects.HiddenEffects.names()])
-        return TruthSample(t_us=self.t_us, state=self.state, inputs=inputs,
-                           aero=self.vehicle.aero.as_array(), extra=extra)
+        """True state, the inputs the aerodynamics sees and the coefficients in force.
+
+        ``state`` and ``inputs`` are new arrays; ``aero`` and ``extra`` are read-only arrays
+        shared until the next airframe fault."""
+        self._update_in_force()
+        y = self._y
+        inputs = np.array([y[_PHI], self._aero_elevator(y[_DE])])
+        return TruthSample(t_us=self.t_us, state=y[:N_STATES].copy(), inputs=inputs,
+                           aero=self._aero, extra=self._extra)
+
+    # ------------------------------------------------------------------ fast form
+    def _sense_fast(self) -> SensorFrame:
+        """:meth:`sense` over floats (same values as the clear form)."""
+        params = self.actuator_params
+        phi_cmd, de_cmd = self.command.tolist()
+        phi_c, de_c, bits = actuators.limited_commands_scalar(phi_cmd, de_cmd, params)
+        y = self._y.tolist()
+        phi, de = y[_PHI], y[_DE]
+        # rate saturation: |(δe_c' − δe)/τ_e| > rate_max (actuators.rate_saturated)
+        if abs((de_c - de) / params.elevator_time_constant_s) > params.elevator_rate_limit:
+            bits |= ActuatorSaturation.ELEVATOR_RATE
+        self._update_in_force()
+        force = dynamics.specific_force_scalar(y, phi, self._aero_elevator(de), self._model)
+        return self.sensors.sample_values(self.t_us, self.frame_index, y, force, y[_NORTH],
+                                          phi, de, phi_c, de_c, bits, self.faults.sensors)
+
+    def _step_fast(self) -> None:
+        """Integrate one frame: :func:`hil.integrator.rk4_step` of :meth:`_rhs`, over a
+        tuple of 12 floats (same operations in the same order as the clear form)."""
+        params = self.actuator_params
+        phi_cmd, de_cmd = self.command.tolist()
+        phi_c, de_c, _ = actuators.limited_commands_scalar(phi_cmd, de_cmd, params)
+        self._update_in_force()
+        model = self._model
+        effectiveness = self.faults.elevator_effectiveness
+        stuck = self.faults.elevator_stuck
+        tau_phi, tau_e = params.phi_time_constant_s, params.elevator_time_constant_s
+        rate_max = params.elevator_rate_limit
+        low = -rate_max
+        history = self._elevator_history
+        delayed = len(history) > 1
+        derivative = dynamics.derivative_scalar
+        cos = math.cos
+
+        def f(y):
+            # δe as the aerodynamics sees it: delayed (hidden effect), scaled (LOE fault)
+            de_aero = effectiveness * (history[0] if delayed else y[_DE])
+            xdot = derivative(y, y[_PHI], de_aero, model)
+            # dΦ/dt = (Φ_c' − Φ)/τ_Φ;  dδe/dt = clip((δe_c' − δe)/τ_e, ±rate_max), 0 if stuck
+            dphi = (phi_c - y[_PHI]) / tau_phi
+            if stuck:
+                dde = 0.0
+            else:
+                dde = (de_c - y[_DE]) / tau_e
+                # actuators.clip(dde, −rate_max, rate_max), written out (8 calls a frame)
+                dde = low if low > dde else dde
+                dde = rate_max if rate_max < dde else dde
+            # downrange: ẋ_N = V cos γ
+            return xdot + (dphi, dde, y[_V] * cos(y[_THETA] - y[_ALPHA]))
+
+        dt = self.dt
+        half, sixth = 0.5 * dt, dt / 6.0
+        y = tuple(self._y.tolist())
+        for _ in range(self.substeps):
+            # classical RK4, as hil.integrator.rk4_step
+            k1 = f(y)
+            k2 = f(_axpy(y, half, k1))
+            k3 = f(_axpy(y, half, k2))
+            k4 = f(_axpy(y, dt, k3))
+            y = _rk4_sum(y, sixth, k1, k2, k3, k4)
+            history.append(y[_DE])
+        self._y = np.array(y)
 
     @property
     def finished(self) -> bool:
         return self.t_us >= round(self.scenario.duration_s * 1e6)
+
+
+# The RK4 stage arithmetic of the fast form on the 12 floats of the augmented state, written
+# out element by element: in CPython that is three times faster than a comprehension over
+# zip(), and it is the same arithmetic as hil.integrator.rk4_step's array expressions.
+
+
+def _axpy(y, h, k):
+    """y + h·k for 12-tuples (an RK4 stage state)."""
+    y0, y1, y2, y3, y4, y5, y6, y7, y8, y9, y10, y11 = y
+    k0, k1, k2, k3, k4, k5, k6, k7, k8, k9, k10, k11 = k
+    return (y0 + h * k0, y1 + h * k1, y2 + h * k2, y3 + h * k3, y4 + h * k4, y5 + h * k5,
+            y6 + h * k6, y7 + h * k7, y8 + h * k8, y9 + h * k9, y10 + h * k10, y11 + h * k11)
+
+
+def _rk4_sum(y, sixth, k1, k2, k3, k4):
+    """y + (dt/6)·(k1 + 2 k2 + 2 k3 + k4) for 12-tuples (the RK4 update)."""
+    y0, y1, y2, y3, y4, y5, y6, y7, y8, y9, y10, y11 = y
+    a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11 = k1
+    b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11 = k2
+    c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11 = k3
+    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11 = k4
+    return (y0 + sixth * (a0 + 2.0 * b0 + 2.0 * c0 + d0),
+            y1 + sixth * (a1 + 2.0 * b1 + 2.0 * c1 + d1),
+            y2 + sixth * (a2 + 2.0 * b2 + 2.0 * c2 + d2),
+            y3 + sixth * (a3 + 2.0 * b3 + 2.0 * c3 + d3),
+            y4 + sixth * (a4 + 2.0 * b4 + 2.0 * c4 + d4),
+            y5 + sixth * (a5 + 2.0 * b5 + 2.0 * c5 + d5),
+            y6 + sixth * (a6 + 2.0 * b6 + 2.0 * c6 + d6),
+            y7 + sixth * (a7 + 2.0 * b7 + 2.0 * c7 + d7),
+            y8 + sixth * (a8 + 2.0 * b8 + 2.0 * c8 + d8),
+            y9 + sixth * (a9 + 2.0 * b9 + 2.0 * c9 + d9),
+            y10 + sixth * (a10 + 2.0 * b10 + 2.0 * c10 + d10),
+            y11 + sixth * (a11 + 2.0 * b11 + 2.0 * c11 + d11))

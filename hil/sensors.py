@@ -84,6 +84,7 @@ __all__ = [
     "SensorTruth",
     "SensorUnit",
     "decimation",
+    "ideal_channels",
     "ideal_measurements",
     "is_due",
 ]
@@ -385,7 +386,59 @@ def _noise_sigma(config: SensorConfig, unit: SensorUnit, ideal: np.ndarray) -> n
     return np.array([a.elevator_noise, a.phi_noise])
 
 
+def ideal_channels(unit: SensorUnit, state, specific_force_b, north_position: float,
+                   phi: float, elevator: float, atm: AtmosphereParameters) -> list[float]:
+    """One unit's noise-free channel vector of :func:`ideal_measurements`, over floats.
+
+    The fast form the plant uses every frame (only the units that are due are evaluated):
+    ``state`` a sequence of 9 floats (S order), ``specific_force_b`` 3 floats. The same
+    operations as :func:`ideal_measurements`, hence the same values (tests/test_sensors.py).
+    """
+    if unit is SensorUnit.GYRO:
+        return [0.0, state[4], 0.0]  # (0, Q, 0)
+    if unit is SensorUnit.ACCEL:
+        return [specific_force_b[0], specific_force_b[1], specific_force_b[2]]
+    if unit is SensorUnit.ACTUATOR_POSITION:
+        return [elevator, phi]
+    h, V = state[0], state[1]  # S.H, S.V (plain indices: this runs every frame)
+    if unit is SensorUnit.AIR_DATA:
+        p_static = atmosphere.static_pressure_scalar(h, atm)
+        # Pitot behind the normal shock (Rayleigh) minus static.
+        mach = V / atmosphere.speed_of_sound_scalar(atm)
+        q_c = atmosphere.pitot_pressure_scalar(mach, p_static) - p_static
+        return [p_static, q_c, atm.temperature]
+    theta = state[3]  # S.THETA
+    gamma = theta - state[2]  # γ = θ − α
+    return [north_position, 0.0, -h, V * math.cos(gamma), 0.0, -V * math.sin(gamma), theta,
+            0.0, state[4], 0.0]
+
+
 # --------------------------------------------------------------------------- the models
+
+
+#: Samples of random numbers each unit draws from its generators at once. A block of
+#: ``standard_normal((k, n))`` (or ``random``) holds, row by row, exactly the numbers that k
+#: successive calls ``standard_normal(n)`` would return (numpy's Generator fills in order and
+#: keeps no state between calls but the bit generator's), so drawing ahead changes no value,
+#: it only saves a numpy call per sample (checked in tests/test_sensors.py).
+_DRAW_BLOCK = 256
+
+
+class _Draws:
+    """Rows of ``n`` numbers from one generator, drawn ``_DRAW_BLOCK`` rows at a time:
+    ``next()`` gives the list that ``draw(n)`` would give on the same call."""
+
+    __slots__ = ("_draw", "_n", "_rows", "_i")
+
+    def __init__(self, draw, n: int) -> None:
+        self._draw, self._n, self._rows, self._i = draw, n, [], 0
+
+    def next(self) -> list[float]:
+        if self._i == len(self._rows):
+            self._rows, self._i = self._draw((_DRAW_BLOCK, self._n)).tolist(), 0
+        row = self._rows[self._i]
+        self._i += 1
+        return row
 
 
 @dataclass
@@ -396,6 +449,11 @@ class _UnitState:
     fault_rng: np.random.Generator
     bias: np.ndarray
     history: deque  # (t_us, measured vector) of every due sample, newest last
+    decimation: int = 1  # frames per sample of the unit's stream
+    bias_values: tuple = ()  # ``bias`` as floats
+    sigma: tuple | None = None  # constant per-channel noise σ (None: depends on the reading)
+    white: _Draws | None = None  # N(0, 1) per channel, from noise_rng
+    uniforms: _Draws | None = None  # [drop, garbage per channel] uniforms, from fault_rng
     last_output: np.ndarray | None = None
     fault: SensorFault | None = None
     stuck_value: np.ndarray | None = None
@@ -421,11 +479,19 @@ class SensorModels:
             fault_rng = np.random.default_rng(seeds[2 * i + 1])
             rate = config.rate_of(unit)
             depth = int(math.ceil(config.max_delay_s * rate)) + 2
+            bias = self._initial_bias(unit, noise_rng)
+            probe = np.ones(len(bias))  # σ of units other than air data does not depend on it
             self._units[unit] = _UnitState(
                 noise_rng=noise_rng,
                 fault_rng=fault_rng,
-                bias=self._initial_bias(unit, noise_rng),
+                bias=bias,
                 history=deque(maxlen=depth),
+                decimation=decimation(rate, config.frame_rate_hz),
+                bias_values=tuple(bias.tolist()),
+                sigma=None if unit is SensorUnit.AIR_DATA
+                else tuple(_noise_sigma(config, unit, probe).tolist()),
+                white=_Draws(noise_rng.standard_normal, len(bias)),
+                uniforms=_Draws(fault_rng.random, 1 + len(bias)),
             )
 
     def _initial_bias(self, unit: SensorUnit, rng: np.random.Generator) -> np.ndarray:
@@ -449,23 +515,38 @@ class SensorModels:
 
     # ---------------------------------------------------------------- one unit
 
-    def _measure(self, unit: SensorUnit, ideal: np.ndarray) -> np.ndarray:
-        """ideal + bias + white noise (the noise is drawn even with noise off)."""
-        state = self._units[unit]
-        white = state.noise_rng.standard_normal(ideal.shape)
+    def _measure(self, unit: SensorUnit, ideal, state: _UnitState | None = None) -> np.ndarray:
+        """ideal + bias + white noise (the noise is drawn even with noise off).
+
+        ``ideal`` is the unit's channel vector (a sequence of floats); per channel
+        measured = (ideal + bias) + σ·w, w ~ N(0, 1), σ from :func:`_noise_sigma`.
+        ``state`` is the unit's (looked up when not given).
+        """
+        state = self._units[unit] if state is None else state
+        white = state.white.next()  # = noise_rng.standard_normal(n), drawn ahead
         if not self.config.enabled:
-            return ideal.copy()
-        return ideal + state.bias + _noise_sigma(self.config, unit, ideal) * white
+            return np.array(ideal, dtype=float)
+        sigma = state.sigma
+        if sigma is None:  # air data: σ relative to the reading
+            a = self.config.air_data
+            sigma = (a.static_pressure_noise_rel * abs(ideal[0]),
+                     a.pitot_noise_rel * abs(ideal[1]), a.temperature_noise)
+        return np.array([v + b + s * w for v, b, s, w
+                         in zip(ideal, state.bias_values, sigma, white, strict=True)])
 
     def _apply_fault(self, unit: SensorUnit, t_us: int, measured: np.ndarray,
-                     fault: SensorFault | None) -> np.ndarray | None:
+                     fault: SensorFault | None,
+                     state: _UnitState | None = None) -> np.ndarray | None:
         """The unit's output on a due frame, after its fault (None: no fresh value)."""
-        state = self._units[unit]
+        state = self._units[unit] if state is None else state
         # Draw fault randomness every due sample, whatever the fault, so a fault's random
         # pattern depends only on the seed and the sample index.
-        u_drop = state.fault_rng.random()
-        u_garbage = state.fault_rng.random(measured.shape)
-        kind = fault.type if fault is not None else SensorFaultType.OK
+        # = fault_rng.random() then fault_rng.random(n): the same numbers, drawn ahead
+        draws = state.uniforms.next()
+        if fault is None:
+            return measured
+        u_drop, u_garbage = draws[0], np.array(draws[1:])
+        kind = fault.type
         if kind is SensorFaultType.OK:
             return measured
         if kind is SensorFaultType.OFF:
@@ -517,52 +598,67 @@ class SensorModels:
         ``faults`` maps a unit to its active fault; a unit absent (or ``OK``) is healthy.
         Call once per plant frame, in frame order.
         """
+        return self.sample_values(
+            truth.t_us, truth.frame_index, truth.state.tolist(),
+            truth.specific_force_b.tolist(), float(truth.north_position), float(truth.phi),
+            float(truth.elevator), float(truth.phi_command), float(truth.elevator_command),
+            int(truth.saturation), faults)
+
+    def sample_values(self, t_us: int, frame_index: int, state, specific_force_b,
+                      north_position: float, phi: float, elevator: float, phi_command: float,
+                      elevator_command: float, saturation: int = 0,
+                      faults: Mapping[SensorUnit, SensorFault] | None = None) -> SensorFrame:
+        """:meth:`sample` with the truth given as floats (the fields of
+        :class:`SensorTruth`, unchecked; ``state`` 9 floats, ``specific_force_b`` 3 floats):
+        the plant's per-frame call, without building and validating a SensorTruth."""
         faults = {} if faults is None else faults
         for unit in faults:
             SensorUnit(unit)  # unknown key → ValueError
-        ideal = ideal_measurements(truth, self.atmosphere)
-        outputs: dict[SensorUnit, np.ndarray | None] = {}
-        for unit in SensorUnit:
-            self._update_fault(unit, faults.get(unit))
-            if not is_due(truth.frame_index, self.config.rate_of(unit), self.config.frame_rate_hz):
-                outputs[unit] = None
+        # in SensorUnit order (self._units was filled in it), no enum hashing on this path
+        outputs: list[np.ndarray | None] = []
+        for unit, unit_state in self._units.items():
+            fault = faults.get(unit) if faults else None
+            if fault is not unit_state.fault:  # (_update_fault returns early when equal)
+                self._update_fault(unit, fault)
+            if frame_index % unit_state.decimation:
+                outputs.append(None)
                 continue
-            state = self._units[unit]
-            measured = self._measure(unit, ideal[unit])
-            state.history.append((truth.t_us, measured))
-            out = self._apply_fault(unit, truth.t_us, measured, state.fault)
+            ideal = ideal_channels(unit, state, specific_force_b, north_position, phi, elevator,
+                                   self.atmosphere)
+            measured = self._measure(unit, ideal, unit_state)
+            unit_state.history.append((t_us, measured))
+            out = self._apply_fault(unit, t_us, measured, unit_state.fault, unit_state)
             if out is not None:
-                state.last_output = out
-            outputs[unit] = out
-        return self._frame(truth, outputs)
+                unit_state.last_output = out
+            outputs.append(out)
+        return self._frame(t_us, phi_command, elevator_command, saturation, *outputs)
 
-    def _frame(self, truth: SensorTruth,
-               outputs: Mapping[SensorUnit, np.ndarray | None]) -> SensorFrame:
-        t = truth.t_us
-        gyro, accel = outputs[SensorUnit.GYRO], outputs[SensorUnit.ACCEL]
+    def _frame(self, t: int, phi_command: float, elevator_command: float, saturation: int,
+               gyro, accel, a, n, p) -> SensorFrame:
+        """The SensorFrame of the units' outputs (gyro, accel, air data, navigation,
+        actuator position; None where a unit has no fresh value)."""
         imu = None
         if gyro is not None or accel is not None:
-            nan3 = np.full(3, np.nan)
             imu = ImuSample(t_us=t,
-                            specific_force_b=accel if accel is not None else nan3,
-                            rate_b=gyro if gyro is not None else nan3.copy())
+                            specific_force_b=accel if accel is not None else np.full(3, np.nan),
+                            rate_b=gyro if gyro is not None else np.full(3, np.nan))
         air = None
-        if (a := outputs[SensorUnit.AIR_DATA]) is not None:
+        if a is not None:
             air = AirDataSample(
                 t_us=t,
                 static_pressure=float(a[0]),
                 pitot_minus_static=float(a[1]),
-                pressure_altitude=float(atmosphere.pressure_altitude(a[0], self.atmosphere)),
+                pressure_altitude=atmosphere.pressure_altitude_scalar(float(a[0]),
+                                                                      self.atmosphere),
                 temperature=float(a[2]),
             )
         nav = None
-        if (n := outputs[SensorUnit.NAVIGATION]) is not None:
+        if n is not None:
             nav = NavSample(t_us=t, position_ned=n[0:3].copy(), velocity_ned=n[3:6].copy(),
                             pitch=float(n[6]), rate_b=n[7:10].copy())
         act = None
-        if (p := outputs[SensorUnit.ACTUATOR_POSITION]) is not None:
+        if p is not None:
             act = ActuatorSample(t_us=t, elevator=float(p[0]), phi=float(p[1]),
-                                 elevator_command=float(truth.elevator_command),
-                                 phi_command=float(truth.phi_command),
-                                 saturation=int(truth.saturation))
+                                 elevator_command=elevator_command,
+                                 phi_command=phi_command, saturation=saturation)
         return SensorFrame(t_us=t, imu=imu, air=air, nav=nav, actuators=act)
