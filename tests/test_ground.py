@@ -506,13 +506,14 @@ def test_inject_with_an_unreadable_key_file_exits_2(tmp_path, capsys):
 @pytest.mark.loopback
 def test_inject_resends_with_incremented_confirmation_then_times_out(tmp_path, capsys):
     """A plant that never answers: the command is repeated, then the result is 'timed out'
-    (exit 3), and every send is in the tlog."""
+    (exit 3), and every send is in the tlog. About 10 sends are due in the 1.05 s; at least 5
+    must be there (the margin is for a loaded machine, where the suite runs on every core)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
         silent.bind(("127.0.0.1", 0))
         port = silent.getsockname()[1]
         log = tmp_path / "unanswered.tlog"
         code = station.main(["inject", "elevator", "stuck", "--plant", f"127.0.0.1:{port}",
-                             "--timeout", "0.55", "--resend", "0.1", "--log", str(log)])
+                             "--timeout", "1.05", "--resend", "0.1", "--log", str(log)])
         silent.settimeout(1.0)
         heard = MavCodec(wire.PLANT).unpack(silent.recv(1000))
     assert code == station.EXIT_TIMEOUT
