@@ -309,6 +309,16 @@ def predict_through_committed(x0, vehicle: VehicleParameters, step_s: float, ele
     return np.array(x)
 
 
+def _rigid_jacobian_constants(vehicle: VehicleParameters) -> tuple[float, ...]:
+    """The numbers of ``vehicle`` that :meth:`StabilisedModel._rigid_jacobian_blocks` uses,
+    in its order: ρ0, h0, hs, g, m, Iyy, S, c̄, z_T, the 12 aerodynamic coefficients, β1…β8."""
+    atm, geo, mp = vehicle.atmosphere, vehicle.geometry, vehicle.mass
+    values = [atm.rho0, atm.h0, atm.hs, atm.gravity, mp.mass, mp.pitch_inertia,
+              geo.reference_area, geo.mean_chord, geo.thrust_moment_arm]
+    values += vehicle.aero.as_array().tolist() + list(vehicle.thrust.beta)
+    return tuple(float(v) for v in values)
+
+
 class StabilisedModel:
     """The rigid HFV closed by the inner loop, discretised by RK4 over ``step_s``.
 
@@ -327,12 +337,19 @@ class StabilisedModel:
         :class:`onboard.twin.ModelIncrement`: callable ``(x, u) -> (ΔC_L, ΔC_D, ΔC_M)`` with a
         ``jacobian(x, u)`` and a ``scalar()`` method), or None."""
         self.vehicle = vehicle
-        self.rigid = rigid_vehicle(vehicle)
         self.inner_loop = inner_loop
         self.step_s = float(step_s)
         self.elevator_effectiveness = float(elevator_effectiveness)
         self.increment = increment
         self._rhs = _scalar_rhs(vehicle, inner_loop, self.elevator_effectiveness, increment)
+        # ψ1, ψ2 do not enter the rigid rows: the published vehicle's numbers are the rigid's
+        self._fast_jacobian = _rigid_jacobian_constants(vehicle) if increment is None \
+            else None
+
+    @functools.cached_property
+    def rigid(self) -> VehicleParameters:
+        """The prediction vehicle with the bending modes decoupled (:func:`rigid_vehicle`)."""
+        return rigid_vehicle(self.vehicle)
 
     # -- numpy path (batched, through hil.dynamics) ----------------------------------
     def _plant_inputs(self, x, v):
@@ -372,6 +389,95 @@ class StabilisedModel:
                     out=ab[..., :N_RIGID])
         ab[..., N_RIGID] = b[..., :N_RIGID, U.PHI]
         ab[..., N_RIGID + 1] = b_de
+        return ab
+
+    def _rigid_jacobian_blocks(self, x, v) -> np.ndarray:
+        """:meth:`_jacobian_blocks` without an increment, computing only what the rigid model
+        needs: the rows and columns of h, V, α, θ, Q of :func:`hil.dynamics.jacobians`, the
+        same expressions in the same order (tested bit-equal), without the 9 × 9 matrices,
+        the flexible block (ψ1 = ψ2 = 0 makes its contribution to Q̇ exactly zero) and the
+        embedding of the state in 9 values. ``x`` (..., 5), ``v`` (..., 2) → (..., 5, 7)."""
+        (rho0, h0, hs, g, m, iyy, area, chord, z_t,
+         cla, clde, cl0, cda2, cda, cdde2, cdde, cd0, cma2, cma, cm0, cmde,
+         b0, b1, b2, b3, b4, b5, b6, b7) = self._fast_jacobian
+        x = np.asarray(x, dtype=float)
+        v = np.asarray(v, dtype=float)
+        h, vel, alpha, theta = x[..., S.H], x[..., S.V], x[..., S.ALPHA], x[..., S.THETA]
+        phi = v[..., 0]
+        # the aerodynamics sees δe = ρ_e (w − K·(x − x_K))
+        de = self.elevator_effectiveness * self.inner_loop.unsaturated(x, v[..., 1])
+        # loads (hil.dynamics.loads): q̄ = ½ ρ0 e^{−(h−h0)/hs} V², C_L, C_D, C_M, T
+        qbar = 0.5 * (rho0 * np.exp(-(h - h0) / hs)) * vel**2
+        a2 = alpha**2
+        cl = cla * alpha + clde * de + cl0
+        cd = cda2 * a2 + cda * alpha + cdde2 * de**2 + cdde * de + cd0
+        cm = cma2 * a2 + cma * alpha + cm0 + cmde * de
+        a3 = alpha**3
+        thrust = ((b0 * phi + b1) * a3 + (b2 * phi + b3) * a2 + (b4 * phi + b5) * alpha
+                  + (b6 * phi + b7))
+        qs = qbar * area
+        lift = qs * cl
+        gamma = theta - alpha
+        sg, cg = np.sin(gamma), np.cos(gamma)
+        sa, ca = np.sin(alpha), np.cos(alpha)
+        qsc = qs * chord
+        # partials (hil.aerodynamics.coefficient_partials, hil.propulsion.thrust_partials);
+        # ∂C_L/∂α, ∂C_L/∂δe and ∂C_M/∂δe are constants
+        dcd_da = 2.0 * cda2 * alpha + cda
+        dcm_da = 2.0 * cma2 * alpha + cma
+        dcd_dde = 2.0 * cdde2 * de + cdde
+        dt_da = (3.0 * (b0 * phi + b1) * a2 + 2.0 * (b2 * phi + b3) * alpha + (b4 * phi + b5))
+        dt_dphi = b0 * a3 + b2 * a2 + b4 * alpha + b6
+        # ∂q̄/∂h = −q̄/hs, ∂q̄/∂V = 2q̄/V
+        dqbar_dh = -qbar / hs
+        dqbar_dv = 2.0 * qbar / vel
+        dl_dh, dl_dv = dqbar_dh * area * cl, dqbar_dv * area * cl
+        dd_dh, dd_dv = dqbar_dh * area * cd, dqbar_dv * area * cd
+        dl_da, dl_dde = qs * cla, qs * clde
+        dd_da, dd_dde = qs * dcd_da, qs * dcd_dde
+        cm_area = area * chord * cm
+        dm_dh, dm_dv = dqbar_dh * cm_area, dqbar_dv * cm_area
+        dm_da = z_t * dt_da + qsc * dcm_da
+        dm_dphi = z_t * dt_dphi
+        dm_dde = qsc * cmde
+        mv = m * vel
+        ab = np.zeros(x.shape[:-1] + (N_RIGID, N_RIGID + N_OUTER))
+        a = ab[..., :N_RIGID]
+        h_, v_, al_, th_, q_ = S.H, S.V, S.ALPHA, S.THETA, S.Q
+        # ḣ = V sin γ
+        a[..., h_, v_] = sg
+        a[..., h_, al_] = -vel * cg
+        a[..., h_, th_] = vel * cg
+        # V̇ = (T cos α − D)/m − g sin γ
+        a[..., v_, h_] = -dd_dh / m
+        a[..., v_, v_] = -dd_dv / m
+        a[..., v_, al_] = (dt_da * ca - thrust * sa - dd_da) / m + g * cg
+        a[..., v_, th_] = -g * cg
+        # α̇ = −(T sin α + L)/(mV) + Q + g cos γ / V
+        a[..., al_, h_] = -dl_dh / mv
+        a[..., al_, v_] = ((thrust * sa + lift) / (m * vel**2) - dl_dv / mv
+                           - g * cg / vel**2)
+        a[..., al_, al_] = -(dt_da * sa + thrust * ca + dl_da) / mv + g * sg / vel
+        a[..., al_, th_] = -g * sg / vel
+        a[..., al_, q_] = 1.0
+        # θ̇ = Q
+        a[..., th_, q_] = 1.0
+        # Q̇ = M/Iyy
+        a[..., q_, h_] = dm_dh / iyy
+        a[..., q_, v_] = dm_dv / iyy
+        a[..., q_, al_] = dm_da / iyy
+        # the plant's input columns, then the chain rule through the inner loop (as in
+        # _jacobian_blocks): A_cl = ∂F/∂x − (ρ_e ∂F/∂δe) K, B_cl = [∂F/∂Φ, ρ_e ∂F/∂δe]
+        b_phi = ab[..., N_RIGID]
+        b_phi[..., v_] = dt_dphi * ca / m
+        b_phi[..., al_] = -dt_dphi * sa / mv
+        b_phi[..., q_] = dm_dphi / iyy
+        eff = self.elevator_effectiveness
+        b_de = ab[..., N_RIGID + 1]
+        b_de[..., v_] = eff * (-dd_dde / m)
+        b_de[..., al_] = eff * (-dl_dde / mv)
+        b_de[..., q_] = eff * (dm_dde / iyy)
+        np.subtract(a, b_de[..., :, None] * self.inner_loop.gain_vector, out=a)
         return ab
 
     def propagate_numpy(self, x0, controls) -> Prediction:
@@ -435,7 +541,10 @@ class StabilisedModel:
         stages (module docstring), from one batched jacobians call over all N × 4 stages."""
         h = self.step_s
         v = np.asarray(controls, dtype=float)
-        ab = self._jacobian_blocks(prediction.stages, v[:, None, :])  # (N, 4, 5, 7)
+        if self._fast_jacobian is not None:  # the same numbers, rigid rows only
+            ab = self._rigid_jacobian_blocks(prediction.stages, v[:, None, :])
+        else:
+            ab = self._jacobian_blocks(prediction.stages, v[:, None, :])  # (N, 4, 5, 7)
         n = N_RIGID
         # J1 = [A1 B1], J_{i+1} = c_i A_{i+1} J_i + [A_{i+1} B_{i+1}], c = Δt/2, Δt/2, Δt
         j1 = ab[:, 0]
@@ -847,6 +956,32 @@ def solve_mpsp(model: Any, x0, guess, targets, control_points, weights, *,
         return failure(f"weights and bounds need {m} values")
     if not all(w > 0.0 for w in weights):
         return failure("control weights R must be positive")
+    posed = _pose(n_steps, m, points, c, weights, lower, upper, paths, tolerance, softness,
+                  relaxation, max_bound_passes, condition_limit)
+    return _iterate(model, posed, x0, guess, targets, _preferred_vector(preferred, n_steps, m),
+                    max_iterations, verify)
+
+
+class _Posed(NamedTuple):
+    """What :func:`solve_mpsp` derives from a problem's structure and settings (not from its
+    instance: state, guess, targets, model): :class:`Mpsp` keeps it between solves."""
+
+    lay: _Layout
+    points: np.ndarray  # control points (M,)
+    c: np.ndarray  # output matrix (p, n)
+    tol: np.ndarray  # (p,)
+    sigma2: np.ndarray | None  # σ² of soft outputs, (M·p,)
+    relax2: np.ndarray | None  # σ² of the relaxation, (M·p,)
+    n_paths: int
+    max_bound_passes: int
+    condition_limit: float
+
+
+def _pose(n_steps: int, m: int, points: np.ndarray, c: np.ndarray, weights: tuple,
+          lower: tuple, upper: tuple, paths, tolerance, softness, relaxation,
+          max_bound_passes: int, condition_limit: float) -> _Posed:
+    """The structure of a problem (``weights``, ``lower``, ``upper`` tuples of m floats)."""
+    p = c.shape[0]
     paths = tuple(paths)
     lay = _layout(n_steps, m, tuple(points.tolist()), tuple(map(tuple, c.tolist())), weights,
                   lower, upper, tuple((tuple(np.asarray(q.state_row, dtype=float).tolist()),
@@ -854,11 +989,6 @@ def solve_mpsp(model: Any, x0, guess, targets, control_points, weights, *,
                                        float(q.offset), float(q.lower), float(q.upper),
                                        float(q.screen))
                                       for q in paths))
-    if preferred is None:
-        pref = np.zeros(n_steps * m)
-    else:
-        pref = np.asarray(preferred, dtype=float)
-        pref = np.tile(pref, n_steps) if pref.shape == (m,) else pref.reshape(n_steps * m)
     tol = np.full(p, np.inf) if tolerance is None else np.asarray(tolerance, float)
 
     def variances(sigma):
@@ -866,8 +996,29 @@ def solve_mpsp(model: Any, x0, guess, targets, control_points, weights, *,
             return None
         return np.tile(np.asarray(sigma, dtype=float) ** 2 * np.ones(p), points.size)
 
-    sigma2, relax2 = variances(softness), variances(relaxation)
-    n_paths = len(paths)
+    return _Posed(lay, points, c, tol, variances(softness), variances(relaxation), len(paths),
+                  max_bound_passes, condition_limit)
+
+
+def _preferred_vector(preferred, n_steps: int, m: int) -> np.ndarray:
+    """v̄ flattened over the horizon (N·m,): zero for None, tiled for (m,)."""
+    if preferred is None:
+        return np.zeros(n_steps * m)
+    pref = np.asarray(preferred, dtype=float)
+    return np.tile(pref, n_steps) if pref.shape == (m,) else pref.reshape(n_steps * m)
+
+
+def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
+             targets: np.ndarray, pref: np.ndarray, max_iterations: int,
+             verify: bool) -> MpspResult:
+    """The MPSP iterations of :func:`solve_mpsp` on a posed problem and checked inputs."""
+    lay, points, c, tol, sigma2, relax2, n_paths, max_bound_passes, condition_limit = posed
+    n_steps, m = guess.shape
+
+    def failure(message: str, controls=guess, iterations=0) -> MpspResult:
+        return MpspResult(False, np.array(controls, dtype=float),
+                          np.full((n_steps + 1, c.shape[1]), np.nan), iterations,
+                          np.full(targets.shape, np.nan), message)
 
     def predict(controls):
         try:
@@ -1058,6 +1209,9 @@ class Mpsp:
         self._upper = np.array([cfg.phi_bounds[1], cfg.feedforward_limit])
         self._centres = np.arange(cfg.steps) + 0.5
         self._paths: dict[InnerLoop, tuple[PathConstraint, ...]] = {}
+        # the posed problem (structure, settings) per inner loop, and the last model
+        self._posed: dict[InnerLoop, _Posed | None] = {}
+        self._model: tuple | None = None
 
     def reset(self) -> None:
         self._plan = None
@@ -1080,6 +1234,19 @@ class Mpsp:
                                       offset=0.0, lower=cfg.alpha_bounds[0],
                                       upper=cfg.alpha_bounds[1], screen=cfg.alpha_screen))
         return tuple(out)
+
+    def _prediction_model(self, vehicle: VehicleParameters, loop: InnerLoop,
+                          effectiveness: float, increment) -> StabilisedModel:
+        """The :class:`StabilisedModel` of these; the last one is kept while the same objects
+        come again (parameters are frozen: the same object, the same numbers; a new
+        coefficient set from the twin is a new object and gets a new model)."""
+        last = self._model
+        if last is not None and last[0] is vehicle and last[1] is loop \
+                and last[2] == effectiveness and last[3] is increment:
+            return last[4]
+        model = StabilisedModel(vehicle, loop, self.config.step_s, effectiveness, increment)
+        self._model = (vehicle, loop, effectiveness, increment, model)
+        return model
 
     def has_plan(self, t: float) -> bool:
         """Whether a solve at ``t`` can warm-start from the last plan."""
@@ -1118,7 +1285,7 @@ class Mpsp:
             return MpspResult(False, guess, np.full((cfg.steps + 1, N_RIGID), np.nan), 0,
                               np.full((n_pts, 2), np.nan), f"bad reference: {exc}")
         loop = inner_loop if inner_loop is not None else self.inner_loop
-        model = StabilisedModel(vehicle, loop, cfg.step_s, elevator_effectiveness, increment)
+        model = self._prediction_model(vehicle, loop, elevator_effectiveness, increment)
         paths = self._paths.get(loop)
         if paths is None:  # depends on the loop and the settings only, not on the model
             paths = self._paths[loop] = self.path_constraints(loop)
@@ -1128,14 +1295,29 @@ class Mpsp:
             preferred = guess
         else:
             preferred = None
-        result = solve_mpsp(model, x0, guess, targets, self._points, cfg.control_weights,
-                            preferred=preferred, lower=self._lower, upper=self._upper,
-                            paths=paths, max_iterations=(cfg.cold_start_iterations if cold
-                                                         else cfg.max_iterations),
-                            tolerance=cfg.tolerance, max_bound_passes=cfg.max_bound_passes,
-                            softness=cfg.constraint_softness if any(cfg.constraint_softness)
-                            else None, relaxation=cfg.relaxation, verify=cfg.verify,
-                            condition_limit=cfg.condition_limit)
+        iterations = cfg.cold_start_iterations if cold else cfg.max_iterations
+        softness = cfg.constraint_softness if any(cfg.constraint_softness) else None
+        posed = self._posed.get(loop, False)
+        if posed is False:  # what solve_mpsp derives from the settings, once per loop
+            weights = tuple(float(w) for w in cfg.control_weights)
+            posed = self._posed[loop] = _pose(
+                cfg.steps, N_OUTER, self._points, OUTPUT_MATRIX, weights,
+                tuple(self._lower.tolist()), tuple(self._upper.tolist()), paths,
+                cfg.tolerance, softness, cfg.relaxation, cfg.max_bound_passes,
+                cfg.condition_limit) if len(weights) == N_OUTER and min(weights) > 0.0 else None
+        if posed is not None and math.isfinite(float(np.sum(x0) + np.sum(targets)
+                                                     + np.sum(guess))):
+            # the checks of solve_mpsp hold (a NaN or inf anywhere makes the sum non-finite)
+            result = _iterate(model, posed, x0, guess, targets,
+                              _preferred_vector(preferred, cfg.steps, N_OUTER), iterations,
+                              cfg.verify)
+        else:
+            result = solve_mpsp(model, x0, guess, targets, self._points, cfg.control_weights,
+                                preferred=preferred, lower=self._lower, upper=self._upper,
+                                paths=paths, max_iterations=iterations,
+                                tolerance=cfg.tolerance, max_bound_passes=cfg.max_bound_passes,
+                                softness=softness, relaxation=cfg.relaxation,
+                                verify=cfg.verify, condition_limit=cfg.condition_limit)
         if result.success:
             self._plan = result.controls
             self._plan_t = float(t)
