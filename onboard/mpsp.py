@@ -284,6 +284,10 @@ def _scalar_rhs(vehicle: VehicleParameters, loop: InnerLoop,
     return rhs
 
 
+#: No inner loop (zero gain): δe is the position itself.
+_OPEN_LOOP = InnerLoop(gain=(0.0,) * N_RIGID, reference=(0.0,) * N_RIGID)
+
+
 def predict_through_committed(x0, vehicle: VehicleParameters, step_s: float, elevators,
                               phis, *, elevator_effectiveness: float = 1.0,
                               increment=None) -> np.ndarray:
@@ -295,8 +299,8 @@ def predict_through_committed(x0, vehicle: VehicleParameters, step_s: float, ele
     compensation (a model with ``elevator_delay_s``): the command computed now reaches the
     aerodynamics τ later, so it is computed for the state predicted τ ahead."""
     x = [float(v) for v in np.asarray(x0, dtype=float).ravel()[:N_RIGID]]
-    open_loop = InnerLoop(gain=(0.0,) * N_RIGID, reference=(0.0,) * N_RIGID)
-    rhs = _scalar_rhs(rigid_vehicle(vehicle), open_loop, elevator_effectiveness, increment)
+    # the rigid equations do not read ψ1, ψ2: the vehicle as given is its rigid model
+    rhs = _scalar_rhs(vehicle, _OPEN_LOOP, elevator_effectiveness, increment)
     dt = float(step_s)
     for de, phi in zip(np.asarray(elevators, float).tolist(), np.asarray(phis, float).tolist(),
                        strict=True):

@@ -20,11 +20,26 @@ intervals; tables give the median, p90, p99 and max.
    where the bounds make the problem infeasible and the constraints are relaxed), steady
    tracking (3–9.5 s) and around the fault (9.5–12.5 s). The plant's own cost is not counted.
 
+4. against CasADi + IPOPT (``--ipopt``, needs the ``bench`` extra): the paper flight of
+   ``hfv sim --controller dt-mpsp`` (sensors, estimator, twin) is flown once and every
+   ``Mpsp.solve`` recorded (state, time, reference, model, warm start). On each instance,
+   alternately and ``--instance-repeats`` times (median kept): ``Mpsp.solve`` from the warm
+   start it had in flight, and IPOPT on the same problem (:class:`IpoptProblem`: same model,
+   RK4 discretisation, horizon, control points, cost, box and path bounds, started from the
+   same guess); where IPOPT finds the hard problem infeasible, it then solves the relaxed one
+   MPSP flies there, and its time is the sum. Printed: p50/p99 of both, their ratio, the cost
+   ratio (MPSP's cost / IPOPT's, both plans' outputs from the nonlinear prediction: equal
+   tracking at 1.0000), iterations, infeasible instances, the load average before and after.
+   ``--compare-with CHECKOUT`` times another checkout's MPSP beside this one (before/after)
+   and compares the plans bit for bit.
+
 The control period is 20 ms; DESIGN §2 reports 2.4 ms for a batched numpy MPSP update and
 13 ms median / 37 ms worst for CasADi + IPOPT.
 
-    python tools/bench_mpsp.py            # readable tables
+    python tools/bench_mpsp.py            # readable tables (sections 1-3)
     python tools/bench_mpsp.py --json     # one JSON object on stdout
+    python tools/bench_mpsp.py --ipopt    # section 4 (about 5 minutes)
+    python tools/bench_mpsp.py --ipopt --compare-with /tmp/ref   # and an older MPSP beside
 """
 
 from __future__ import annotations
@@ -34,9 +49,11 @@ import dataclasses
 import gc
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
@@ -213,6 +230,449 @@ def bench_flight(duration_s: float) -> dict:
     return out
 
 
+# --------------------------------------------------------------------------- 4. against IPOPT
+
+
+class Instance(NamedTuple):
+    """One MPSP problem of a flight, as the controller posed it: the state and time, the
+    reference, the prediction model (vehicle, elevator effectiveness, inner loop, twin
+    increment) and the warm start (the solver's previous plan and its time; None: cold)."""
+
+    x0: np.ndarray
+    t: float
+    reference: object
+    vehicle: object
+    effectiveness: float
+    loop: mpsp.InnerLoop
+    increment: object
+    plan: np.ndarray | None
+    plan_t: float
+
+
+def record_instances(controller: str = "dt-mpsp", scenario_name: str = "paper") -> tuple:
+    """Fly ``scenario_name`` with ``tools.sim.simulate`` (sensors, estimator, twin, MAVLink
+    codec: the flight ``hfv sim`` flies) and record the arguments of every ``Mpsp.solve``.
+    Recording wraps the method for the duration of the flight only. Returns (instances,
+    flight summary)."""
+    from tools.sim import simulate
+
+    recorded: list[Instance] = []
+    original = mpsp.Mpsp.solve
+
+    def recording(self, x0, t, reference, vehicle, *, elevator_effectiveness=1.0,
+                  inner_loop=None, increment=None):
+        plan = None if self._plan is None else self._plan.copy()  # the warm start it will use
+        recorded.append(Instance(np.array(x0, dtype=float), float(t), reference, vehicle,
+                                 float(elevator_effectiveness),
+                                 inner_loop if inner_loop is not None else self.inner_loop,
+                                 increment, plan, float(self._plan_t)))
+        return original(self, x0, t, reference, vehicle,
+                        elevator_effectiveness=elevator_effectiveness, inner_loop=inner_loop,
+                        increment=increment)
+
+    mpsp.Mpsp.solve = recording
+    try:
+        summary = simulate(load_scenario(scenario_name), controller)
+    finally:
+        mpsp.Mpsp.solve = original
+    return recorded, summary
+
+
+def replay_mpsp(solver: mpsp.Mpsp, inst: Instance, new_model: bool = True):
+    """``solver.solve`` on a recorded instance, from the warm start it had in flight; returns
+    (result, seconds). ``new_model``: the model was new in flight (the solver's kept
+    prediction model is dropped, as it was then)."""
+    solver._plan = None if inst.plan is None else inst.plan.copy()
+    solver._plan_t = inst.plan_t
+    if new_model:
+        solver._model = None
+    t0 = time.perf_counter()
+    result = solver.solve(inst.x0, inst.t, inst.reference, inst.vehicle,
+                          elevator_effectiveness=inst.effectiveness, inner_loop=inst.loop,
+                          increment=inst.increment)
+    return result, time.perf_counter() - t0
+
+
+#: Order of the model parameters of the CasADi problem (see :func:`model_parameters`).
+N_MODEL_PARAMETERS = 9 + 12 + 8 + 1 + 5 + 5
+
+
+def model_parameters(vehicle, effectiveness: float, loop: mpsp.InnerLoop) -> list[float]:
+    """ρ0, h0, hs, g, m, Iyy, S, c̄, z_T, the 12 aerodynamic coefficients, β1…β8, ρ_e, the
+    inner-loop gain K (5) and reference x_K (5): every number of the prediction model, so one
+    NLP serves every instance (the twin changes the coefficients from solve to solve)."""
+    atm, geo, mp = vehicle.atmosphere, vehicle.geometry, vehicle.mass
+    values = [atm.rho0, atm.h0, atm.hs, atm.gravity, mp.mass, mp.pitch_inertia,
+              geo.reference_area, geo.mean_chord, geo.thrust_moment_arm]
+    values += vehicle.aero.as_array().tolist() + list(vehicle.thrust.beta)
+    values += [effectiveness, *loop.gain, *loop.reference]
+    return [float(v) for v in values]
+
+
+def casadi_rhs(ca, x, v, par):
+    """f_cl(x, v) of :class:`onboard.mpsp.StabilisedModel` (the rigid equations of
+    hil.dynamics closed by the inner loop) on CasADi symbols; ``par`` as
+    :func:`model_parameters`. Checked against the float form at start-up."""
+    h, vel, alpha, theta, q = (x[i] for i in range(5))
+    phi, w = v[0], v[1]
+    (rho0, h0, hs, g, m, iyy, area, chord, z_t,
+     cla, clde, cl0, cda2, cda, cdde2, cdde, cd0, cma2, cma, cm0, cmde,
+     b1, b2, b3, b4, b5, b6, b7, b8, eff) = (par[i] for i in range(30))
+    gain, ref = [par[30 + i] for i in range(5)], [par[35 + i] for i in range(5)]
+    # δe = ρ_e (w − K·(x − x_K))
+    de = eff * (w - sum(gain[i] * (x[i] - ref[i]) for i in range(5)))
+    qs = 0.5 * rho0 * ca.exp(-(h - h0) / hs) * vel * vel * area
+    lift = qs * (cla * alpha + clde * de + cl0)
+    drag = qs * (cda2 * alpha**2 + cda * alpha + cdde2 * de**2 + cdde * de + cd0)
+    thrust = ((b1 * phi + b2) * alpha**3 + (b3 * phi + b4) * alpha**2 + (b5 * phi + b6) * alpha
+              + (b7 * phi + b8))
+    moment = z_t * thrust + qs * chord * (cma2 * alpha**2 + cma * alpha + cm0 + cmde * de)
+    gamma = theta - alpha
+    return ca.vertcat(vel * ca.sin(gamma),
+                      (thrust * ca.cos(alpha) - drag) / m - g * ca.sin(gamma),
+                      q - ((thrust * ca.sin(alpha) + lift) / m - g * ca.cos(gamma)) / vel,
+                      q,
+                      moment / iyy)
+
+
+class IpoptProblem:
+    """MPSP's problem for CasADi + IPOPT, on the same RK4 discretisation of f_cl::
+
+        min ½ Σ_k (v_k − v̄)ᵀ R (v_k − v̄)                         (+ ½ Σ_i e_iᵀ Σ⁻¹ e_i, relaxed)
+        s.t. C x_{n_i} = Y*_i at the control points               (hard form only)
+             Φ ∈ [0, 1.2], w ∈ ±30°,  δe_k = w_k − K·(x_k − x_K) ∈ ±30°,  k = 0 … N−1
+
+    with e_i = Y*_i − C x_{n_i} and Σ = diag(σ²) of ``MpspConfig.relaxation``: the hard
+    problem, and the one MPSP flies when the bounds make it infeasible. ``form``:
+    ``"multiple"`` shooting (decision variables v_0 … v_{N−1} and x_1 … x_N, the RK4 steps as
+    equality constraints: sparse, the usual CasADi formulation) or ``"single"`` shooting (v
+    only, states by RK4 of the controls: MPSP's own variables, a dense Hessian). Exact Hessian,
+    MUMPS, IPOPT's defaults otherwise (tol 1e-8); warm-started from MPSP's guess (and, in
+    multiple shooting, the states of its prediction, computed outside the timing).
+    """
+
+    def __init__(self, config: mpsp.MpspConfig, form: str = "multiple", max_iter: int = 3000):
+        import casadi as ca
+
+        if form not in ("multiple", "single"):
+            raise ValueError(f"form must be 'multiple' or 'single', got {form!r}")
+        self.config, self.form = config, form
+        n, m, dt = config.steps, mpsp.N_OUTER, config.step_s
+        self.n_points = len(config.control_points)
+        controls = ca.SX.sym("v", n * m)
+        x0 = ca.SX.sym("x0", 5)
+        targets = ca.SX.sym("y", self.n_points * 2)
+        pref = ca.SX.sym("vbar", m)
+        par = ca.SX.sym("model", N_MODEL_PARAMETERS)
+        xs, sx = ca.SX.sym("xs", 5), ca.SX.sym("vs", m)
+        self._f = ca.Function("f", [xs, sx, par], [casadi_rhs(ca, xs, sx, par)])
+        k1 = self._f(xs, sx, par)
+        k2 = self._f(xs + 0.5 * dt * k1, sx, par)
+        k3 = self._f(xs + 0.5 * dt * k2, sx, par)
+        k4 = self._f(xs + dt * k3, sx, par)
+        step = ca.Function("F", [xs, sx, par], [xs + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)])
+        states = ca.SX.sym("x", 5 * n) if form == "multiple" else None
+        x = x0
+        path, outputs, shooting, trajectory = [], {}, [], []
+        gain, ref = par[30:35], par[35:40]
+        for k in range(n):
+            v = controls[k * m:(k + 1) * m]
+            # the inner loop's elevator at step k (the planner's path constraint)
+            path.append(v[1] - ca.dot(gain, x - ref))
+            nxt = step(x, v, par)
+            if states is not None:
+                x = states[5 * k:5 * (k + 1)]
+                shooting.append(x - nxt)  # x_{k+1} = F_k(x_k, v_k)
+            else:
+                x = nxt
+            trajectory.append(x)
+            if k + 1 in config.control_points:
+                outputs[k + 1] = x[:2]
+        y = ca.vertcat(*(outputs[k] for k in config.control_points))
+        weights = ca.DM(list(config.control_weights))
+        dv = ca.reshape(controls, m, n) - ca.repmat(pref, 1, n)
+        cost = 0.5 * ca.sum2(ca.sum1(ca.repmat(weights, 1, n) * dv * dv))
+        sigma2 = ca.DM([s**2 for s in config.relaxation] * self.n_points)
+        error = targets - y
+        soft = 0.5 * ca.sum1(error * error / sigma2)
+        p = ca.vertcat(x0, targets, pref, par)
+        z = ca.vertcat(controls, states) if states is not None else controls
+        options = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                   "ipopt.max_iter": max_iter}
+        self.hard = ca.nlpsol("hard", "ipopt", {"x": z, "p": p, "f": cost,
+                                                "g": ca.vertcat(*shooting, y, *path)}, options)
+        self.relaxed = ca.nlpsol("relaxed", "ipopt", {"x": z, "p": p, "f": cost + soft,
+                                                      "g": ca.vertcat(*shooting, *path)},
+                                 options)
+        # the cost of a plan with the nonlinear prediction (single shooting, for both forms)
+        along = self._propagate(step, x0, controls, par, n, m)
+        yy = ca.vertcat(*(along[k - 1][:2] for k in config.control_points))
+        e2 = targets - yy
+        self._cost = ca.Function("cost", [controls, p], [cost, 0.5 * ca.sum1(e2 * e2 / sigma2),
+                                                         yy])
+        self._trajectory = ca.Function("trajectory", [controls, p],
+                                       [ca.vertcat(*self._propagate(step, x0, controls, par,
+                                                                    n, m))])
+        limit = min(config.planned_elevator_limit, mpsp.ELEVATOR_LIMIT)
+        self.n_shooting = 5 * n if states is not None else 0
+        lbx = np.tile([config.phi_bounds[0], -config.feedforward_limit], n)
+        ubx = np.tile([config.phi_bounds[1], config.feedforward_limit], n)
+        self.lbx = np.concatenate([lbx, np.full(self.n_shooting, -np.inf)])
+        self.ubx = np.concatenate([ubx, np.full(self.n_shooting, np.inf)])
+        self.path_bounds = (np.full(n, -limit), np.full(n, limit))
+
+    @staticmethod
+    def _propagate(step, x0, controls, par, n, m):
+        x, out = x0, []
+        for k in range(n):
+            x = step(x, controls[k * m:(k + 1) * m], par)
+            out.append(x)
+        return out
+
+    def parameters(self, inst: Instance, targets: np.ndarray, pref) -> np.ndarray:
+        return np.concatenate([inst.x0[:5], np.ravel(targets), np.ravel(pref),
+                               model_parameters(inst.vehicle, inst.effectiveness, inst.loop)])
+
+    def initial(self, guess: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """The starting point: MPSP's guess, and in multiple shooting its predicted states."""
+        if not self.n_shooting:
+            return guess.ravel()
+        return np.concatenate([guess.ravel(),
+                               np.array(self._trajectory(guess.ravel(), p)).ravel()])
+
+    def solve(self, hard: bool, p: np.ndarray, start: np.ndarray) -> dict:
+        """One IPOPT solve from ``start`` (:meth:`initial`); returns the controls, success,
+        status, iterations and seconds."""
+        lo, hi = self.path_bounds
+        zero = np.zeros(self.n_shooting)
+        if hard:
+            solver = self.hard
+            y = p[5:5 + 2 * self.n_points]
+            lbg, ubg = np.concatenate([zero, y, lo]), np.concatenate([zero, y, hi])
+        else:
+            solver = self.relaxed
+            lbg, ubg = np.concatenate([zero, lo]), np.concatenate([zero, hi])
+        t0 = time.perf_counter()
+        out = solver(x0=start, p=p, lbx=self.lbx, ubx=self.ubx, lbg=lbg, ubg=ubg)
+        seconds = time.perf_counter() - t0
+        stats = solver.stats()
+        n_v = self.lbx.size - self.n_shooting
+        return {"controls": np.array(out["x"]).ravel()[:n_v].reshape(-1, 2),
+                "success": stats["success"], "status": stats["return_status"],
+                "iterations": int(stats["iter_count"]), "seconds": seconds}
+
+    def costs(self, controls: np.ndarray, p: np.ndarray) -> tuple[float, float, np.ndarray]:
+        """(½ Σ ΔvᵀRΔv, ½ Σ eᵀΣ⁻¹e, outputs at the control points) of a plan, the outputs
+        from the nonlinear RK4 prediction."""
+        cost, soft, y = self._cost(controls.ravel(), p)
+        return float(cost), float(soft), np.array(y).ravel()
+
+
+def _check_casadi_model(problem: IpoptProblem, inst: Instance, model) -> float:
+    """Largest relative difference between the CasADi f_cl and the float one on ``inst``."""
+    par = model_parameters(inst.vehicle, inst.effectiveness, inst.loop)
+    worst = 0.0
+    for w in (-0.05, 0.0, 0.05):
+        x = inst.x0[:5]
+        v = [0.3, float(inst.loop.reference[2]) * 0 + w]
+        ref = np.array(model._rhs(*x.tolist(), *v))
+        got = np.array(problem._f(x, v, par)).ravel()
+        worst = max(worst, float(np.max(np.abs(got - ref) / (np.abs(ref) + 1e-12))))
+    return worst
+
+
+def load_other_mpsp(checkout: str):
+    """``onboard/mpsp.py`` of another checkout (an older commit, say), imported as a separate
+    module (it uses this checkout's ``hil``), to time it beside this one."""
+    import importlib.util
+
+    path = Path(checkout) / "onboard" / "mpsp.py"
+    spec = importlib.util.spec_from_file_location("mpsp_other", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["mpsp_other"] = module  # dataclasses resolve their module by name
+    spec.loader.exec_module(module)
+    return module
+
+
+def bench_ipopt(controller: str = "dt-mpsp", every: int = 1, max_iter: int = 3000,
+                form: str = "multiple", repeats: int = 3, other: str | None = None) -> dict:
+    """MPSP (``Mpsp.solve``, all of it: warm start, reference, model, iteration) and IPOPT (the
+    solver call; building the NLP is not counted) on every ``every``-th instance of a flight,
+    timed alternately, instance by instance, in this one run: each ``repeats`` times, the
+    median kept (a solve preempted by another process on a loaded machine then does not set
+    the figure for either). ``other``: a checkout whose MPSP is timed too, alternately on
+    the same instances (before/after in one run), and its plans compared bit for bit."""
+    instances, summary = record_instances(controller)
+    solver = make_controller(controller).mpsp
+    cfg = solver.config
+    built = time.perf_counter()
+    problem = IpoptProblem(cfg, form=form, max_iter=max_iter)
+    built = time.perf_counter() - built
+    model = mpsp.StabilisedModel(instances[0].vehicle, instances[0].loop, cfg.step_s,
+                                 instances[0].effectiveness)
+    check = _check_casadi_model(problem, instances[0], model)
+    other_solver = None
+    if other is not None:
+        mod = load_other_mpsp(other)
+        other_solver = mod.Mpsp(solver.inner_loop, solver.trim_inputs,
+                                mod.MpspConfig(**dataclasses.asdict(cfg)))
+    rows, skipped = [], 0
+    enabled = gc.isenabled()
+    for index in range(0, len(instances), every):
+        inst = instances[index]
+        before = instances[index - 1] if index else None
+        # in flight, was the model the one of the solve before (kept) or a new one?
+        new_model = before is None or not (before.vehicle is inst.vehicle
+                                           and before.loop is inst.loop
+                                           and before.effectiveness == inst.effectiveness)
+        if inst.increment is not None:  # an augmented twin model: not in the CasADi model
+            skipped += 1
+            continue
+        targets = mpsp.reference_outputs(inst.reference, inst.t + cfg.step_s
+                                         * np.asarray(cfg.control_points))
+        pref = solver.trim_inputs if cfg.preferred == "trim" else np.zeros(2)
+        p = problem.parameters(inst, targets, pref)
+        solver._plan = None if inst.plan is None else inst.plan.copy()
+        solver._plan_t = inst.plan_t
+        start = problem.initial(solver.warm_start(inst.t), p)  # the guess MPSP starts from
+        mpsp_times, ipopt_times, hard_times, other_times = [], [], [], []
+        for _ in range(repeats):  # alternately, so that both see the same load
+            gc.disable()
+            try:
+                result, mpsp_s = replay_mpsp(solver, inst, new_model)
+                if other_solver is not None:
+                    other_result, other_s = replay_mpsp(other_solver, inst, new_model)
+                    other_times.append(other_s)
+                hard = problem.solve(True, p, start)
+                relaxed = None if hard["success"] else problem.solve(False, p, start)
+            finally:
+                if enabled:
+                    gc.enable()
+            mpsp_times.append(mpsp_s)
+            hard_times.append(hard["seconds"])
+            ipopt_times.append(hard["seconds"] + (relaxed["seconds"] if relaxed else 0.0))
+        mpsp_s = float(np.median(mpsp_times))
+        ipopt = relaxed if relaxed is not None else hard
+        c_m, s_m, y_m = problem.costs(result.controls, p)
+        c_i, s_i, y_i = problem.costs(ipopt["controls"], p)
+        soft = relaxed is not None
+        # equal tracking: the cost each plan attains in the problem it answers (the relaxed
+        # objective where IPOPT found the hard one infeasible or MPSP relaxed it)
+        both = (c_m + s_m, c_i + s_i) if soft or result.relaxed else (c_m, c_i)
+        if other_solver is not None:
+            extra = {"other_mpsp_s": float(np.median(other_times)),
+                     "identical_to_other": bool(np.array_equal(result.controls,
+                                                               other_result.controls))}
+        else:
+            extra = {}
+        rows.append({
+            **extra,
+            "t": inst.t, "mpsp_s": mpsp_s, "mpsp_iterations": result.iterations,
+            "mpsp_relaxed": bool(result.relaxed), "mpsp_success": bool(result.success),
+            "ipopt_s": float(np.median(ipopt_times)),
+            "ipopt_hard_s": float(np.median(hard_times)),
+            "ipopt_hard_iterations": hard["iterations"],
+            "ipopt_hard_status": hard["status"], "infeasible": soft,
+            "ipopt_iterations": hard["iterations"] + (relaxed["iterations"] if soft else 0),
+            "ipopt_success": bool(ipopt["success"]),
+            "cost_ratio": both[0] / both[1] if both[1] > 0.0 else 1.0 + both[0],
+            "mpsp_output_error": np.abs(targets.ravel() - y_m).tolist(),
+            "ipopt_output_error": np.abs(targets.ravel() - y_i).tolist(),
+        })
+    return {"controller": controller, "form": form, "repeats": repeats,
+            "nlp_build_s": built, "instances": len(instances),
+            "compared": len(rows),
+            "skipped_augmented": skipped, "casadi_model_check_rel": check,
+            "flight": {k: summary[k] for k in ("before_fault", "after_fault", "final_state")},
+            "summary": _ipopt_summary(rows), "rows": rows}
+
+
+def _ipopt_summary(rows: list[dict]) -> dict:
+    windows = {"all": lambda r: True, "commanded step 0-2 s": lambda r: r["t"] < 2.0,
+               "after the step (t >= 2 s)": lambda r: r["t"] >= 2.0,
+               "feasible instances": lambda r: not r["infeasible"]}
+    out = {}
+    for name, keep in windows.items():
+        sel = [r for r in rows if keep(r)]
+        if not sel:
+            continue
+        a = np.array([r["mpsp_s"] for r in sel]) * 1e3
+        b = np.array([r["ipopt_s"] for r in sel]) * 1e3
+        ratio = np.array([r["cost_ratio"] for r in sel])
+        feasible = [r for r in sel if not r["infeasible"]]
+        infeasible = [r for r in sel if r["infeasible"]]
+        err = np.array([r["mpsp_output_error"] for r in feasible]) if feasible else None
+        if "other_mpsp_s" in sel[0]:
+            o = np.array([r["other_mpsp_s"] for r in sel]) * 1e3
+            other = {"other_mpsp_p50_ms": float(np.percentile(o, 50)),
+                     "other_mpsp_p99_ms": float(np.percentile(o, 99)),
+                     "identical_to_other": int(sum(r["identical_to_other"] for r in sel))}
+        else:
+            other = {}
+        out[name] = {
+            **other,
+            "n": len(sel),
+            "mpsp_p50_ms": float(np.percentile(a, 50)), "mpsp_p99_ms": float(np.percentile(a, 99)),
+            "mpsp_max_ms": float(a.max()),
+            "ipopt_p50_ms": float(np.percentile(b, 50)),
+            "ipopt_p99_ms": float(np.percentile(b, 99)), "ipopt_max_ms": float(b.max()),
+            "ratio_p50": float(np.percentile(b, 50) / np.percentile(a, 50)),
+            "ratio_p99": float(np.percentile(b, 99) / np.percentile(a, 99)),
+            "cost_ratio_median": float(np.median(ratio)),
+            "cost_ratio_min": float(ratio.min()), "cost_ratio_max": float(ratio.max()),
+            "mpsp_iterations_max": int(max(r["mpsp_iterations"] for r in sel)),
+            "ipopt_iterations_median": float(np.median([r["ipopt_iterations"] for r in sel])),
+            "ipopt_iterations_max": int(max(r["ipopt_iterations"] for r in sel)),
+            "infeasible": len(infeasible),
+            "mpsp_relaxed": int(sum(r["mpsp_relaxed"] for r in sel)),
+            "infeasible_hard_iterations_max": int(max((r["ipopt_hard_iterations"]
+                                                       for r in infeasible), default=0)),
+            "infeasible_hard_ms_max": float(max((r["ipopt_hard_s"] for r in infeasible),
+                                                default=0.0) * 1e3),
+            "ipopt_failed": int(sum(not r["ipopt_success"] for r in sel)),
+            "mpsp_max_output_error_ft_fps": ([float(e) for e in err.reshape(len(feasible), -1,
+                                                                               2).max(axis=(0, 1))]
+                                             if err is not None else None),
+        }
+    return out
+
+
+def _print_ipopt(result: dict) -> None:
+    m = result["machine"]
+    print(f"MPSP against CasADi + IPOPT  ({m['cpu']}, {m['cpu_count']} CPUs, load before "
+          f"{m['load_average']}, after {result['load_after']})")
+    r = result["ipopt"]
+    print(f"   {r['controller']} on the paper flight, IPOPT {r['form']} shooting, median of "
+          f"{r['repeats']} solves per instance (NLP built in {r['nlp_build_s']:.1f} s): "
+          f"{r['instances']} instances, "
+          f"{r['compared']} compared, {r['skipped_augmented']} skipped (augmented model); "
+          f"CasADi model vs float model: {r['casadi_model_check_rel']:.1e} relative")
+    print(f"   {'window':28s} {'n':>5s} {'MPSP p50':>9s} {'p99':>7s} {'IPOPT p50':>10s} "
+          f"{'p99':>8s} {'x p50':>6s} {'x p99':>6s} {'cost ratio':>10s} {'it MPSP':>7s} "
+          f"{'it IPOPT':>9s} {'infeas.':>7s}")
+    for name, s in r["summary"].items():
+        print(f"   {name:28s} {s['n']:5d} {s['mpsp_p50_ms']:9.3f} {s['mpsp_p99_ms']:7.3f} "
+              f"{s['ipopt_p50_ms']:10.2f} {s['ipopt_p99_ms']:8.2f} {s['ratio_p50']:6.1f} "
+              f"{s['ratio_p99']:6.1f} {s['cost_ratio_median']:10.4f} "
+              f"{s['mpsp_iterations_max']:7d} {s['ipopt_iterations_median']:4.0f}/"
+              f"{s['ipopt_iterations_max']:<4d} {s['infeasible']:7d}")
+    s = r["summary"]["all"]
+    print(f"   infeasible (IPOPT, hard form): {s['infeasible']} of {s['n']}, up to "
+          f"{s['infeasible_hard_iterations_max']} iterations ({s['infeasible_hard_ms_max']:.0f} "
+          f"ms) to say so; MPSP relaxed {s['mpsp_relaxed']}; cost ratio "
+          f"{s['cost_ratio_min']:.4f} … {s['cost_ratio_max']:.4f}; MPSP plan's largest output "
+          f"error on feasible instances (nonlinear) {s['mpsp_max_output_error_ft_fps']} ft, "
+          f"ft/s; IPOPT failures {s['ipopt_failed']}")
+    if "other_mpsp_p50_ms" in s:
+        print(f"   MPSP of {result['compare_with']}: " + "; ".join(
+            f"{name} p50 {w['other_mpsp_p50_ms']:.3f} p99 {w['other_mpsp_p99_ms']:.3f} ms "
+            f"(this one {w['mpsp_p50_ms']:.3f} / {w['mpsp_p99_ms']:.3f}; plans bit-identical "
+            f"{w['identical_to_other']} of {w['n']})"
+            for name, w in r["summary"].items() if name in ("all", "commanded step 0-2 s")))
+    print("   (ms per solve; x = IPOPT / MPSP; IPOPT time on an infeasible instance is the hard "
+          "attempt plus the relaxed solve)")
+
+
 # --------------------------------------------------------------------------- main
 
 
@@ -250,7 +710,32 @@ def main(argv: list[str] | None = None) -> int:
                         help="samples of each micro-benchmark and of the trim solve")
     parser.add_argument("--duration", type=float, default=20.0,
                         help="flight length, s (the fault is at 10 s)")
+    parser.add_argument("--ipopt", action="store_true",
+                        help="only section 4: MPSP against CasADi + IPOPT on the instances of "
+                             "the paper flight (needs the bench extra: pip install -e .[bench])")
+    parser.add_argument("--controller", default="dt-mpsp", help="controller of section 4")
+    parser.add_argument("--every", type=int, default=1,
+                        help="section 4: compare every n-th instance of the flight")
+    parser.add_argument("--form", choices=("multiple", "single"), default="multiple",
+                        help="section 4: IPOPT's formulation (shooting)")
+    parser.add_argument("--instance-repeats", type=int, default=3,
+                        help="section 4: solves of each instance by each solver (median kept)")
+    parser.add_argument("--compare-with", metavar="CHECKOUT",
+                        help="section 4: also time the MPSP of this checkout (e.g. a git "
+                             "worktree of an older commit) on the same instances")
     args = parser.parse_args(argv)
+    if args.ipopt:
+        result = {"machine": machine(),
+                  "ipopt": bench_ipopt(args.controller, max(1, args.every),
+                                       form=args.form, repeats=max(1, args.instance_repeats),
+                                       other=args.compare_with)}
+        result["load_after"] = [round(x, 2) for x in os.getloadavg()]
+        result["compare_with"] = args.compare_with
+        if args.json:
+            print(json.dumps(result, indent=2))
+        else:
+            _print_ipopt(result)
+        return 0
     result = {"machine": machine(), "parts": bench_parts(args.repeats),
               "trim": bench_trim(args.repeats), "flight": bench_flight(args.duration),
               "design_reference_ms": {"batched_numpy": DESIGN_BATCHED_MS,
