@@ -128,6 +128,78 @@ def test_float_model_equals_hil_dynamics(vehicle, effectiveness):
     np.testing.assert_allclose(fast.stages, slow.stages, rtol=1e-11, atol=1e-9)
 
 
+@pytest.mark.parametrize("vehicle, effectiveness", [(VEHICLE, 1.0), (DAMAGED, 1.0),
+                                                    (VEHICLE, 0.6)])
+def test_fast_rigid_jacobian_is_bit_equal_to_the_one_through_hil_dynamics(vehicle,
+                                                                         effectiveness):
+    """The fast form (rigid rows only) against the clear one (hil.dynamics.jacobians of the
+    9-state model, then the chain rule through the inner loop): the same numbers, bit for
+    bit, on a horizon of stage states (N, 4, 5) with controls held per step, as
+    discrete_jacobians calls them."""
+    rng = np.random.default_rng(21)
+    xs, vs = _random_rigid_states(rng, 120)
+    loop = mpsp.design_inner_loop(VEHICLE, H0, V0, elevator_effectiveness=effectiveness)
+    model = mpsp.StabilisedModel(vehicle, loop, elevator_effectiveness=effectiveness)
+    stages, controls = xs.reshape(30, 4, 5), vs[::4][:, None, :]
+    fast = model._rigid_jacobian_blocks(stages, controls)
+    clear = model._jacobian_blocks(stages, controls)
+    assert fast.shape == clear.shape == (30, 4, 5, 7)
+    np.testing.assert_array_equal(fast, clear)
+    # and the discrete Jacobians (which use the fast form) on a propagated horizon
+    pred = model.propagate(xs[0], vs[:30])
+    phi, gamma = model.discrete_jacobians(pred, vs[:30])
+    ab = model._jacobian_blocks(pred.stages, vs[:30, None, :])
+    h = model.step_s
+    j1 = ab[:, 0]
+    j2 = ab[:, 1] + (0.5 * h) * (ab[:, 1, :, :5] @ j1)
+    j3 = ab[:, 2] + (0.5 * h) * (ab[:, 2, :, :5] @ j2)
+    j4 = ab[:, 3] + h * (ab[:, 3, :, :5] @ j3)
+    total = (h / 6.0) * (j1 + 2.0 * (j2 + j3) + j4)
+    total[:, range(5), range(5)] += 1.0
+    np.testing.assert_array_equal(phi, total[..., :5])
+    np.testing.assert_array_equal(gamma, total[..., 5:])
+
+
+def test_kept_model_and_posed_problem_give_the_plans_of_a_fresh_solve():
+    """Mpsp.solve keeps its prediction model (same vehicle object) and the posed problem
+    between solves: along a warm-started sequence (the commanded step, with bounds, path
+    rows and relaxation), every plan equals solve_mpsp's on a freshly built model."""
+    mission = Mission.of(load_scenario("paper"))
+    solver = _solver()
+    config = solver.config
+    x = TRIM.state[:5].copy()
+    active = 0
+    for i in range(12):
+        t = 0.02 * i
+        guess = solver.warm_start(t)
+        cold = not solver.has_plan(t)
+        vehicle = VEHICLE if i < 6 else DAMAGED  # a new model half-way
+        result = solver.solve(x, t, mission, vehicle)
+        fresh = mpsp.solve_mpsp(
+            mpsp.StabilisedModel(vehicle, LOOP, config.step_s), x, guess,
+            mpsp.reference_outputs(mission, t + config.step_s
+                                   * np.asarray(config.control_points)),
+            config.control_points, config.control_weights, preferred=TRIM.inputs,
+            lower=[config.phi_bounds[0], -config.feedforward_limit],
+            upper=[config.phi_bounds[1], config.feedforward_limit],
+            paths=solver.path_constraints(LOOP),
+            max_iterations=config.cold_start_iterations if cold else config.max_iterations,
+            tolerance=config.tolerance, max_bound_passes=config.max_bound_passes,
+            relaxation=config.relaxation, verify=config.verify,
+            condition_limit=config.condition_limit)
+        assert result.success and fresh.success
+        np.testing.assert_array_equal(result.controls, fresh.controls)
+        np.testing.assert_array_equal(result.predicted_states, fresh.predicted_states)
+        assert (result.relaxed, result.path_active, result.fixed_at_bounds) == \
+            (fresh.relaxed, fresh.path_active, fresh.fixed_at_bounds)
+        active += result.path_active + result.fixed_at_bounds
+        x = result.predicted_states[1] * 0.2 + x * 0.8  # move along the plan
+    assert active > 0  # the bounds took part
+    # a non-finite state takes the checked path and fails as a value
+    bad = solver.solve(np.full(5, np.nan), 0.3, mission, VEHICLE)
+    assert not bad.success and "non-finite" in bad.message
+
+
 def test_rigid_model_is_the_flexible_one_without_coupling():
     """With ψ1 = ψ2 = 0 the rigid rows of hil.dynamics do not depend on the bending states."""
     x = TRIM.state.copy()
