@@ -2,8 +2,9 @@
 
 Pure core: numbers in, numbers out. No sockets, no clock, no MAVLink; the caller owns time
 (``t`` is an argument) and the model (a :class:`~hil.parameters.VehicleParameters` passed to
-every solve, so a new coefficient set from the twin is used by the very next solve; nothing
-that depends on the coefficients is cached between solves).
+every solve, so a new coefficient set from the twin is used by the very next solve; what
+depends on the coefficients is kept only while the same parameter object comes again: they are
+frozen, so the same object holds the same numbers, and a new set is a new object).
 
 What is predicted
 -----------------
@@ -32,8 +33,10 @@ Discretisation
 Classical RK4 over each step Δt = 0.1 s with v held (zero-order hold) and the inner loop acting
 continuously inside the step (it is part of f_cl): x_{k+1} = F_k(x_k, v_k). The discrete
 Jacobians follow by the chain rule through the four RK4 stages, from the continuous
-closed-loop Jacobians at every stage of the whole horizon, all from ONE batched call of
-:func:`hil.dynamics.jacobians` (30 steps × 4 stages)::
+closed-loop Jacobians at every stage of the whole horizon, all from ONE batched evaluation
+(30 steps × 4 stages) of the rigid rows of :func:`hil.dynamics.jacobians` (its expressions,
+restricted to h, V, α, θ, Q: :meth:`StabilisedModel._rigid_jacobian_blocks`, tested bit-equal
+to the 9-state call it replaces, which an augmented twin model still uses)::
 
     A_cl = ∂F/∂x − ρ_e ∂F/∂δe · K,      B_cl = [∂F/∂Φ, ρ_e ∂F/∂δe]       (chain rule, f_cl)
     J1 = [A1 B1],  J2 = (Δt/2) A2 J1 + [A2 B2],  J3 = (Δt/2) A3 J2 + [A3 B3],
@@ -327,7 +330,8 @@ class StabilisedModel:
     """The rigid HFV closed by the inner loop, discretised by RK4 over ``step_s``.
 
     ``vehicle`` is the model MPSP predicts with (the twin's coefficients); nothing that depends
-    on it is cached across instances: build one per solve (it costs a few µs).
+    on it is cached across instances: :class:`Mpsp` builds one per new vehicle object (a few
+    tens of µs) and keeps it while the same object comes again.
     """
 
     n_states = N_RIGID
