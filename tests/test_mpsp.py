@@ -608,6 +608,14 @@ def test_prediction_through_committed_inputs_matches_an_adaptive_integration():
     assert np.max(np.abs(got - x0)[2:] / scale[2:]) > 1e-3  # the inputs did move the state
     np.testing.assert_array_equal(mpsp.predict_through_committed(x0, VEHICLE, step, [], []),
                                   x0)
+    # the published vehicle as given (ψ does not enter the rigid equations) and its rigid
+    # copy give the same numbers, bit for bit
+    for vehicle, effectiveness in ((VEHICLE, 1.0), (DAMAGED, 0.6)):
+        np.testing.assert_array_equal(
+            mpsp.predict_through_committed(x0, vehicle, step, elevators, phis,
+                                           elevator_effectiveness=effectiveness),
+            mpsp.predict_through_committed(x0, mpsp.rigid_vehicle(vehicle), step, elevators,
+                                           phis, elevator_effectiveness=effectiveness))
 
 
 def test_a_command_with_committed_inputs_is_the_command_for_the_predicted_state():
