@@ -536,11 +536,14 @@ def bench_ipopt(controller: str = "dt-mpsp", every: int = 1, max_iter: int = 300
         solver._plan_t = inst.plan_t
         start = problem.initial(solver.warm_start(inst.t), p)  # the guess MPSP starts from
         mpsp_times, ipopt_times, hard_times, other_times = [], [], [], []
-        for _ in range(repeats):  # alternately, so that both see the same load
+        for rep in range(repeats):  # alternately, so that both see the same load
             gc.disable()
             try:
+                if other_solver is not None and rep % 2:  # the other MPSP first, every other
+                    other_result, other_s = replay_mpsp(other_solver, inst, new_model)
+                    other_times.append(other_s)
                 result, mpsp_s = replay_mpsp(solver, inst, new_model)
-                if other_solver is not None:
+                if other_solver is not None and not rep % 2:
                     other_result, other_s = replay_mpsp(other_solver, inst, new_model)
                     other_times.append(other_s)
                 hard = problem.solve(True, p, start)
@@ -598,10 +601,15 @@ def _ipopt_summary(rows: list[dict]) -> dict:
             continue
         a = np.array([r["mpsp_s"] for r in sel]) * 1e3
         b = np.array([r["ipopt_s"] for r in sel]) * 1e3
-        ratio = np.array([r["cost_ratio"] for r in sel])
-        feasible = [r for r in sel if not r["infeasible"]]
+        # both solved the hard problem (MPSP did not relax it, IPOPT found it feasible): the
+        # cost ratio and MPSP's tracking there; elsewhere the relaxed objective's ratio
+        hard = [r for r in sel if not (r["infeasible"] or r["mpsp_relaxed"])]
+        soft = [r for r in sel if r["infeasible"]]
+        only_mpsp = sum(r["mpsp_relaxed"] and not r["infeasible"] for r in sel)
+        ratio = np.array([r["cost_ratio"] for r in hard] or [math.nan])
+        soft_ratio = np.array([r["cost_ratio"] for r in soft] or [math.nan])
         infeasible = [r for r in sel if r["infeasible"]]
-        err = np.array([r["mpsp_output_error"] for r in feasible]) if feasible else None
+        err = np.array([r["mpsp_output_error"] for r in hard]) if hard else None
         if "other_mpsp_s" in sel[0]:
             o = np.array([r["other_mpsp_s"] for r in sel]) * 1e3
             other = {"other_mpsp_p50_ms": float(np.percentile(o, 50)),
@@ -618,8 +626,14 @@ def _ipopt_summary(rows: list[dict]) -> dict:
             "ipopt_p99_ms": float(np.percentile(b, 99)), "ipopt_max_ms": float(b.max()),
             "ratio_p50": float(np.percentile(b, 50) / np.percentile(a, 50)),
             "ratio_p99": float(np.percentile(b, 99) / np.percentile(a, 99)),
+            "hard_instances": len(hard),
             "cost_ratio_median": float(np.median(ratio)),
             "cost_ratio_min": float(ratio.min()), "cost_ratio_max": float(ratio.max()),
+            "relaxed_instances": len(soft),
+            "mpsp_relaxed_ipopt_feasible": int(only_mpsp),
+            "relaxed_cost_ratio_median": float(np.median(soft_ratio)),
+            "relaxed_cost_ratio_min": float(soft_ratio.min()),
+            "relaxed_cost_ratio_max": float(soft_ratio.max()),
             "mpsp_iterations_max": int(max(r["mpsp_iterations"] for r in sel)),
             "ipopt_iterations_median": float(np.median([r["ipopt_iterations"] for r in sel])),
             "ipopt_iterations_max": int(max(r["ipopt_iterations"] for r in sel)),
@@ -630,7 +644,7 @@ def _ipopt_summary(rows: list[dict]) -> dict:
             "infeasible_hard_ms_max": float(max((r["ipopt_hard_s"] for r in infeasible),
                                                 default=0.0) * 1e3),
             "ipopt_failed": int(sum(not r["ipopt_success"] for r in sel)),
-            "mpsp_max_output_error_ft_fps": ([float(e) for e in err.reshape(len(feasible), -1,
+            "mpsp_max_output_error_ft_fps": ([float(e) for e in err.reshape(len(hard), -1,
                                                                                2).max(axis=(0, 1))]
                                              if err is not None else None),
         }
@@ -657,12 +671,19 @@ def _print_ipopt(result: dict) -> None:
               f"{s['mpsp_iterations_max']:7d} {s['ipopt_iterations_median']:4.0f}/"
               f"{s['ipopt_iterations_max']:<4d} {s['infeasible']:7d}")
     s = r["summary"]["all"]
+    err = s["mpsp_max_output_error_ft_fps"] or [math.nan, math.nan]
     print(f"   infeasible (IPOPT, hard form): {s['infeasible']} of {s['n']}, up to "
           f"{s['infeasible_hard_iterations_max']} iterations ({s['infeasible_hard_ms_max']:.0f} "
-          f"ms) to say so; MPSP relaxed {s['mpsp_relaxed']}; cost ratio "
-          f"{s['cost_ratio_min']:.4f} … {s['cost_ratio_max']:.4f}; MPSP plan's largest output "
-          f"error on feasible instances (nonlinear) {s['mpsp_max_output_error_ft_fps']} ft, "
-          f"ft/s; IPOPT failures {s['ipopt_failed']}")
+          f"ms) to say so; MPSP relaxed {s['mpsp_relaxed']}; IPOPT failures {s['ipopt_failed']}")
+    print(f"   cost ratio where both solved the hard problem ({s['hard_instances']}): median "
+          f"{s['cost_ratio_median']:.4f}, {s['cost_ratio_min']:.4f} … "
+          f"{s['cost_ratio_max']:.4f}; MPSP's plan misses the targets there by at most "
+          f"{err[0]:.3f} ft, {err[1]:.4f} ft/s (nonlinear prediction, one iteration)")
+    print(f"   relaxed objective where IPOPT found the hard problem infeasible "
+          f"({s['relaxed_instances']}): median {s['relaxed_cost_ratio_median']:.4f}, "
+          f"{s['relaxed_cost_ratio_min']:.4f} … {s['relaxed_cost_ratio_max']:.4f}; MPSP relaxed "
+          f"where IPOPT met the hard constraints: {s['mpsp_relaxed_ipopt_feasible']} (not in "
+          f"either ratio)")
     if "other_mpsp_p50_ms" in s:
         print(f"   MPSP of {result['compare_with']}: " + "; ".join(
             f"{name} p50 {w['other_mpsp_p50_ms']:.3f} p99 {w['other_mpsp_p99_ms']:.3f} ms "
