@@ -133,6 +133,8 @@ def bench_parts(repeats: int) -> dict:
             lambda: model.propagate_numpy(x0, controls),
         "continuous Jacobians, 30x4 stages, one batched call":
             lambda: model.jacobians(pred.stages, controls[:, None, :]),
+        "the same, rigid rows only (the fast form discrete_jacobians uses)":
+            lambda: model._rigid_jacobian_blocks(pred.stages, controls[:, None, :]),
         "discrete Jacobians (incl. the batched call)":
             lambda: model.discrete_jacobians(pred, controls),
         "backward recursion (2 control points + 29 path rows)":
@@ -703,7 +705,7 @@ def _print(result: dict) -> None:
           f"Python {m['python']}, numpy {m['numpy']})")
     print("\n1. parts of one update (30 steps), µs per call")
     for name, s in result["parts"].items():
-        print(f"   {name:58s} median {s['median_us']:8.1f}   p99 {s['p99_us']:8.1f}")
+        print(f"   {name:66s} median {s['median_us']:8.1f}   p99 {s['p99_us']:8.1f}")
     print("\n2. one warm-started update at trim (1 iteration, 30 steps), ms")
     for name, s in result["trim"].items():
         label = {"update": "update (one propagation)",
