@@ -23,7 +23,7 @@ run: $(STAMP_RUN)
 	$(VENV)/bin/hfv run --compare
 
 test: $(STAMP_TEST)
-	$(PY) -m pytest
+	$(PY) -m pytest -n auto --dist loadfile
 
 lint: $(STAMP_TEST)
 	$(VENV)/bin/ruff check .
