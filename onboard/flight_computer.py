@@ -1,7 +1,13 @@
 """The flight computer's core: sensor frame in, actuator command and telemetry out.
 
 Numbers in, numbers out; no sockets, no clock (a ``clock`` callable may be injected by the
-shell to time the MPSP solves). One :meth:`FlightComputer.step` per lockstep frame (4 ms):
+shell to time the MPSP solves). Each lockstep frame (4 ms) is two calls, in this order:
+
+* :meth:`FlightComputer.answer` — the answer to the frame: the command already in force,
+  computed from the frames before it. It costs nothing and depends on nothing in the frame
+  but its time, so the shell sends it before anything else (docs/protocol.md §5, "Command
+  latency"): no estimator, twin or MPSP work can delay a 250 Hz answer;
+* :meth:`FlightComputer.update` — the frame's work, once the answer is out:
 
 1. the Kalman filter (:mod:`onboard.estimator`) fuses the frame;
 2. the forces and moment are rebuilt (:mod:`onboard.reconstruction`, paper §3.1) and the
@@ -16,6 +22,14 @@ shell to time the MPSP solves). One :meth:`FlightComputer.step` per lockstep fra
    state predicted τ ahead through the servo positions already on their way;
 4. when the estimate cannot be trusted (initialising, or a stale stream), the flight computer
    holds its last command and says so in its status bits (a logged fallback, never a crash).
+
+A command computed in the update of frame *k* is therefore first flown in the answer to
+frame *k* + 1: one frame (4 ms) after the estimate it was computed from, in lockstep and in
+realtime alike, and in ``hfv sim`` (:meth:`FlightComputer.step` is ``answer`` then ``update``).
+The controller plans for it (``FlightComputerConfig.compensate_latency``): it is handed the
+actuator positions of now as committed over that frame, predicts the state 4 ms ahead and
+computes the command for t + 4 ms (with an elevator delay τ in the twin's model, τ + 4 ms
+ahead through the positions of [t − τ, t]; :meth:`FlightComputer._until_applied`).
 
 It knows the published model and the mission only (DESIGN §1): never the plant's truth.
 """
@@ -122,6 +136,12 @@ class Excitation:
 class FlightComputerConfig:
     controller: str = "dt-mpsp"
     control_period_us: int = 20_000
+    #: the plant's frame period, µs (docs/protocol.md §3): the command latency, since a
+    #: command computed in a frame's update is first flown from the next frame on
+    frame_period_us: int = 4_000
+    #: plan for the state one frame ahead, predicted through the actuator positions of now
+    #: (the latency compensation, below); False plans from the estimate's time
+    compensate_latency: bool = True
     excitation: Excitation = field(default_factory=Excitation)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     twin: TwinConfig = CLOSED_LOOP_TWIN
@@ -207,6 +227,26 @@ class FlightComputer:
         return Committed(step_s=self._delay_us * 1e-6 / len(held),
                          elevators=tuple(p[0] for p in held), phis=tuple(p[1] for p in held))
 
+    def _until_applied(self, est: Estimate) -> Committed:
+        """What the aerodynamics sees before a command computed now reaches it: the command
+        is first flown one frame later (answered to the next frame), so over [t, t + T)
+        (T the frame period) the servo is still driven by the command in force; it is taken
+        to hold its position of now, ``est.elevator``, ``est.phi`` (a 4 ms approximation:
+        the servo moves little in a frame). With an elevator delay τ, the positions of the
+        frames in [t − τ, t) (:meth:`_committed`) come first, so the whole window is
+        [t − τ, t + T) seen over [t, t + τ + T). The controller then computes the command for
+        the state predicted T (or τ + T) ahead."""
+        period_us = self.config.frame_period_us
+        # (the command in force where a position is not known)
+        elevator = est.elevator if math.isfinite(est.elevator) else self.command[1]
+        phi = est.phi if math.isfinite(est.phi) else self.command[0]
+        held = self._committed(est.t_us) if self._delay_us else None
+        if held is None:
+            return Committed(step_s=period_us * 1e-6, elevators=(elevator,), phis=(phi,))
+        elevators = (*held.elevators, elevator)
+        return Committed(step_s=(self._delay_us + period_us) * 1e-6 / len(elevators),
+                         elevators=elevators, phis=(*held.phis, phi))
+
     # ------------------------------------------------------------------ twin
     def _twin_samples(self, est: Estimate) -> dict[str, float] | None:
         """α, δe and the extra signals the twin's structure needs, at this estimate (δe as
@@ -277,8 +317,24 @@ class FlightComputer:
                 ModelIncrement.of(estimate, self.published))
 
     # ------------------------------------------------------------------ one frame
+    def answer(self, t_us: int) -> ActuatorCommand:
+        """The answer to the sensor frame stamped ``t_us``: the command in force, computed by
+        the updates of the frames before it (the trim command before the first update).
+        Send it first, then call :meth:`update` with the frame."""
+        phi, elevator = self.command
+        return ActuatorCommand(t_us=t_us, phi=phi, elevator=elevator, lockstep=True)
+
     def step(self, frame: SensorFrame) -> ActuatorCommand:
-        """The answer to one sensor frame (stamped with the frame's time)."""
+        """:meth:`answer` to ``frame``, then :meth:`update` with it; returns the answer (the
+        in-process sequence, the same as the flight computer process's)."""
+        command = self.answer(frame.t_us)
+        self.update(frame)
+        return command
+
+    def update(self, frame: SensorFrame) -> None:
+        """The work of one frame, after its answer: the estimator fuses the frame, the twin is
+        fed and, every control period, solved, and the controller computes the command the
+        next answer carries (:attr:`command`)."""
         self.counters.frames += 1
         est = self.estimator.update(frame)
         self.estimate = est
@@ -296,8 +352,6 @@ class FlightComputer:
         if frame.t_us >= self._next_control_us:
             self._next_control_us = frame.t_us + self.config.control_period_us
             self._control(est, trusted)
-        phi, elevator = self.command
-        return ActuatorCommand(t_us=frame.t_us, phi=phi, elevator=elevator, lockstep=True)
 
     def _control(self, est: Estimate, trusted: bool) -> None:
         t = est.t_us * 1e-6
@@ -317,9 +371,11 @@ class FlightComputer:
             status |= STATUS_HOLD
         else:
             started = self.clock() if self.clock else None
-            if self._delay_us:
+            committed = (self._until_applied(est) if self.config.compensate_latency
+                         else self._committed(est.t_us) if self._delay_us else None)
+            if committed is not None:
                 phi, elevator, info = self.controller.command(
-                    est.rigid_state, t, self.mission, committed=self._committed(est.t_us))
+                    est.rigid_state, t, self.mission, committed=committed)
             else:
                 phi, elevator, info = self.controller.command(est.rigid_state, t, self.mission)
             if started is not None:

@@ -2,12 +2,15 @@
 
 The imperative shell around :class:`onboard.flight_computer.FlightComputer`. HIL link: it
 sends HEARTBEAT to the plant (which learns its address from it), answers every sensor frame
-with exactly one HIL_ACTUATOR_CONTROLS stamped with the frame's time. Telemetry link: it
-sends HEARTBEAT, its telemetry (DEBUG_FLOAT_ARRAY "onboard", NAMED_VALUE_FLOAT of the twin)
-and forwards, unchanged, every sensor packet it received and every command it sent, so the
-ground log holds the measured data. A frame that cannot be decoded is answered with the last
-command (a logged hold), never a crash. It never sees the plant's truth: it is given a
-mission (JSON, :class:`hil.mission.Mission`), not a scenario.
+with exactly one HIL_ACTUATOR_CONTROLS stamped with the frame's time, sent before the frame
+is processed (it carries the command computed from the frames before: one frame of command
+latency, docs/protocol.md §5). Telemetry link: it sends HEARTBEAT, its telemetry
+(DEBUG_FLOAT_ARRAY "onboard", NAMED_VALUE_FLOAT of the twin) and forwards, unchanged, every
+sensor packet it received and every command it sent, so the ground log holds the measured
+data: one datagram per frame, after the frame's work. A frame that cannot be decoded is
+answered all the same and adds nothing to the estimate (a logged hold), never a crash. It
+never sees the plant's truth: it is given a mission (JSON, :class:`hil.mission.Mission`), not
+a scenario.
 """
 
 from __future__ import annotations
@@ -22,7 +25,6 @@ from pathlib import Path
 
 from hil import wire
 from hil.link import MavEndpoint, parse_address
-from hil.measurements import ActuatorCommand
 from hil.mission import Mission
 from hil.parameters import AeroCoefficients, nominal
 from onboard.controllers import CONTROLLER_NAMES, make_controller
@@ -53,6 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="exit when no frame arrived for this long after the first, s")
     p.add_argument("--telemetry-every", type=int, default=1,
                    help="send the onboard telemetry every N control updates")
+    p.add_argument("--summary", default=None,
+                   help="write the summary (counters, answer latency, frame work) here at exit")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -71,6 +75,35 @@ def _controller(args, mission: Mission):
     return make_controller(args.controller, vehicle, **kwargs)
 
 
+class FrameTiming:
+    """Wall-clock times of each frame in the process (``time.perf_counter``, s):
+
+    * answer latency: from the poll that returned the frame to the answer handed to the OS
+      (the flight computer's share of the plant's wait; it includes neither the two socket
+      hops nor, for a frame that queued behind the previous frame's work, that wait: see
+      ``queued``);
+    * work: the frame's :meth:`FlightComputer.update` (estimator, twin, every 5th frame the
+      twin solve and the MPSP), done after the answer;
+    * queued: frames found already waiting when the previous frame's work ended (their
+      answer waited for that work: a frame's work longer than a frame period).
+    """
+
+    def __init__(self):
+        self.answer_s: list[float] = []
+        self.work_s: list[float] = []
+        self.queued = 0
+
+    def add(self, received: float, answered: float, done: float) -> None:
+        self.answer_s.append(answered - received)
+        self.work_s.append(done - answered)
+
+    def summary(self) -> dict:
+        from hil.evaluation import percentiles_ms
+
+        return {"answer_latency_ms": percentiles_ms(self.answer_s),
+                "frame_work_ms": percentiles_ms(self.work_s), "queued_frames": self.queued}
+
+
 class OnboardProcess:
     def __init__(self, args: argparse.Namespace):
         mission = (Mission.from_dict(json.loads(Path(args.mission).read_text()))
@@ -86,34 +119,47 @@ class OnboardProcess:
                                      link_id=wire.TELEMETRY_LINK_ID)
         self.stop = False
         self.counts = {"frames": 0, "answers": 0, "bad_frames": 0, "telemetry": 0}
+        self.timing = FrameTiming()
         self._updates_sent = 0
 
-    def _answer(self, pending: list) -> None:
+    def _answer(self, pending: list, received: float) -> None:
+        """One frame, in this order: (1) the answer to the plant, the command computed from
+        the frames before this one (:meth:`FlightComputer.answer`), so that no estimator,
+        twin or MPSP work can delay it; (2) the frame's work (:meth:`FlightComputer.update`),
+        the 50 Hz twin solve and MPSP included; (3) one datagram to the ground: the frame's
+        packets forwarded byte for byte, the answer, and the telemetry of this update.
+        ``received``: ``time.perf_counter()`` when the poll returned the frame."""
         sensor = pending[-1]
-        for msg in pending:
-            self.telemetry.send_raw(msg.get_msgbuf())  # forward the measured data unchanged
         self.counts["frames"] += 1
+        msg = wire.encode_actuator_command(self.computer.answer(int(sensor.time_usec)))
+        self.hil.send(msg)
+        answered = time.perf_counter()
+        self.counts["answers"] += 1
+        # forwarded unchanged (a datagram may hold several packets, docs/protocol.md §1)
+        parts = [m.get_msgbuf() for m in pending]
+        parts.append(msg.get_msgbuf())
         try:
             frame = wire.decode_sensor_frame(pending)
-            command = self.computer.step(frame)
         except wire.WireError as exc:
+            frame = None  # answered with the command in force all the same: a logged hold
             self.counts["bad_frames"] += 1
-            phi, elevator = self.computer.command
-            command = ActuatorCommand(t_us=int(sensor.time_usec), phi=phi, elevator=elevator)
-            self.telemetry.send_many(wire.encode_statustext(f"bad frame held: {exc}"[:50]))
-        msg = wire.encode_actuator_command(command)
-        self.hil.send(msg)
-        self.telemetry.send_raw(msg.get_msgbuf())
-        self.counts["answers"] += 1
+            parts += [self.telemetry.codec.pack(m)
+                      for m in wire.encode_statustext(f"bad frame held: {exc}"[:50])]
+        if frame is not None:
+            self.computer.update(frame)
+        done = time.perf_counter()
+        self.timing.add(received, answered, done)
         updates = self.computer.counters.control_updates
         if self.computer.telemetry is not None and updates != self._updates_sent \
                 and updates % self.args.telemetry_every == 0:
             self._updates_sent = updates
             t = self.computer.telemetry
-            self.telemetry.send(wire.encode_onboard(t))
+            parts.append(self.telemetry.codec.pack(wire.encode_onboard(t)))
             if updates % 10 == 0:
-                self.telemetry.send_many(wire.encode_onboard_named_values(t))
+                parts += [self.telemetry.codec.pack(m)
+                          for m in wire.encode_onboard_named_values(t)]
             self.counts["telemetry"] += 1
+        self.telemetry.send_raw(b"".join(parts))
 
     def run(self) -> None:
         pending: list = []
@@ -128,14 +174,19 @@ class OnboardProcess:
                 heartbeat_due = now + 1.0
             if last_frame is not None and now - last_frame > self.args.idle_timeout:
                 break
-            for msg in self.hil.poll(0.2):
+            messages = self.hil.poll(0.2)
+            received = polled = time.perf_counter()
+            for msg in messages:
                 if msg.get_type() not in FRAME_TYPES:
                     continue
                 pending.append(msg)
                 if msg.get_type() == "HIL_SENSOR":
+                    if last_frame is not None and received != polled:
+                        self.timing.queued += 1  # it arrived during the last frame's work
                     last_frame = time.monotonic()
-                    self._answer(pending)
+                    self._answer(pending, received)
                     pending = []
+                    received = time.perf_counter()  # a queued frame waited until now
 
     def summary(self) -> dict:
         c = self.computer.counters
@@ -143,6 +194,7 @@ class OnboardProcess:
 
         return {**self.counts, "control_updates": c.control_updates, "holds": c.holds,
                 "mpsp_failures": c.mpsp_failures, "mpsp_solve_ms": percentiles_ms(c.solve_times_s),
+                **self.timing.summary(),
                 "hil_link": dataclasses.asdict(self.hil.counters)}
 
     def close(self) -> None:
@@ -167,6 +219,9 @@ def main(argv: list[str] | None = None) -> int:
         process.run()
     finally:
         process.close()
+    summary = process.summary()
+    if args.summary:
+        Path(args.summary).write_text(json.dumps(summary, indent=2))
     if not args.quiet:
-        print(json.dumps(process.summary()), file=sys.stderr)
+        print(json.dumps(summary), file=sys.stderr)
     return 0

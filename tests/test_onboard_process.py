@@ -111,3 +111,50 @@ def test_core_holds_its_command_when_navigation_stops():
     assert computer.counters.holds > 0
     phi, de = computer.command
     assert np.isfinite(phi) and np.isfinite(de)
+
+
+def test_each_answer_is_the_command_of_the_frames_before_it_one_frame_of_latency():
+    """The answer to a frame is computed before the frame is looked at (docs/protocol.md §5,
+    command latency): it is the command left by the updates of the frames before it, so a
+    command computed at a control frame is first answered to the next frame; step() is
+    answer() then update(), the process's order, and the controller plans one frame ahead."""
+    from hil.plant import Plant
+
+    scenario = dataclasses.replace(load_scenario("paper"), duration_s=0.2)
+    plant = Plant(scenario, apply_scheduled_faults=False)
+    computer = FlightComputer(Mission.of(scenario), vehicle=plant.published)
+    twin = FlightComputer(Mission.of(scenario), vehicle=plant.published)
+    changed_after_update = []
+    while not plant.finished:
+        frame = wire.decode_sensor_frame(wire.encode_sensor_frame(plant.sense()))
+        in_force = computer.command
+        answer = computer.answer(frame.t_us)
+        assert (answer.t_us, answer.phi, answer.elevator) == (frame.t_us, *in_force)
+        updates = computer.counters.control_updates
+        computer.update(frame)
+        if computer.counters.control_updates > updates:  # a control frame: k mod 5 = 0
+            assert frame.t_us % 20_000 == 0
+            changed_after_update.append(computer.command != in_force)
+            assert computer._last_info["predicted_ahead_s"] == pytest.approx(0.004)
+        assert twin.step(frame) == answer  # the in-process sequence is the same
+        plant.step(answer)
+    assert computer.counters.control_updates == 10 and any(changed_after_update)
+    # without the compensation, the controller plans from the estimate's time
+    plain = FlightComputer(Mission.of(scenario), dataclasses.replace(
+        computer.config, compensate_latency=False), vehicle=plant.published)
+    plain.step(wire.decode_sensor_frame(wire.encode_sensor_frame(
+        Plant(scenario, apply_scheduled_faults=False).sense())))
+    assert plain._last_info.get("predicted_ahead_s", 0.0) == 0.0
+
+
+def test_the_onboard_summary_reports_answer_latency_and_frame_work(tmp_path):
+    out = tmp_path / "onboard.json"
+    plant, onboard, path, _ = _run_pair(tmp_path, 0.5, onboard_args=("--summary", str(out)))
+    summary, onboard_summary = _finish(plant, onboard, path)
+    written = json.loads(out.read_text())
+    assert written["answers"] == summary["counters"]["answers"] == 125
+    for key in ("answer_latency_ms", "frame_work_ms"):
+        assert set(written[key]) == {"p50", "p99", "max"}
+        assert 0.0 <= written[key]["p50"] <= written[key]["max"]
+    assert written["queued_frames"] >= 0
+    assert set(summary["answer_wait_ms"]) == {"p50", "p99", "max"}

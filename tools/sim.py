@@ -94,8 +94,11 @@ def simulate(scenario: Scenario, controller: str = "dt-mpsp",
     while not plant.finished:
         datagram = b"".join(plant_codec.pack(m) for m in wire.encode_sensor_frame(plant.sense()))
         frame = wire.decode_sensor_frame(fc_codec.unpack(datagram))
-        command = computer.step(frame)
+        # the flight computer process's order: the answer (the command computed from the
+        # frames before this one) first, then the frame's work (docs/protocol.md §5)
+        command = computer.answer(frame.t_us)
         answer = fc_codec.pack(wire.encode_actuator_command(command))
+        computer.update(frame)
         truth = plant.truth()
         est = computer.estimate
         if est is not None and plant.t_us >= 1_000_000:  # after the filter's start-up
@@ -107,7 +110,7 @@ def simulate(scenario: Scenario, controller: str = "dt-mpsp",
             if record:
                 history["t"].append(plant.t_us * 1e-6)
                 history["truth"].append(truth.state.tolist())
-                history["command"].append(list(computer.command))
+                history["command"].append([command.phi, command.elevator])  # as flown
                 tw = computer.telemetry
                 history["twin"].append(tw.twin.tolist() if tw is not None else None)
                 history["aero"].append(truth.aero.tolist())
