@@ -28,7 +28,7 @@ import time
 from dataclasses import asdict, dataclass, field
 
 from hil import wire
-from hil.evaluation import TrackingStatistics
+from hil.evaluation import TrackingStatistics, percentiles_ms
 from hil.faults import UnsupportedFault
 from hil.link import MavEndpoint, load_key, parse_address
 from hil.plant import Plant, PlantError
@@ -113,6 +113,8 @@ class PlantProcess:
         self.wall_s = 0.0
         self._inbox: list = []
         self._latest_late = None  # realtime: the newest late answer not yet flown
+        self._lags_s: list[float] = []  # paced frames: how late each went out, s
+        self._waits_s: list[float] = []  # answered frames: frame sent → answer taken, s
         self.stop = False
         self.lockstep_started = False
         self._last_status_us = -10**9
@@ -278,29 +280,38 @@ class PlantProcess:
         self._wait_for_flight_computer()
         wall0 = time.monotonic()
         sim0_us = plant.t_us
+        period_s = plant.frame_period_us * 1e-6
         while not self.stop and not plant.finished:
             frame = plant.sense()
+            paced = args.realtime or not self.lockstep_started
+            if paced:
+                # paced by the wall clock: frame k is sent at wall0 + t_k/speed (the plant
+                # stepped and sensed it in the time left after the last answer) and its
+                # answer is awaited until the next frame's time; the lag is how late the
+                # frame went out
+                speed = args.speed if args.realtime else 1.0
+                sent_due = wall0 + (frame.t_us - sim0_us) * 1e-6 / speed
+                remaining = sent_due - time.monotonic()
+                if remaining > 0.0:
+                    time.sleep(remaining)
+                lag = time.monotonic() - sent_due
+                self._lags_s.append(lag)
+                self.counters.worst_lag_s = max(self.counters.worst_lag_s, lag)
             self.hil.send_many(wire.encode_sensor_frame(frame))
+            sent = time.monotonic()
             self.counters.frames_sent += 1
             if plant.frame_index % self._truth_every == 0:
                 self.cmd.send(wire.encode_truth(plant.truth()),
                               component_id=wire.PLANT_TRUTH.component_id)
+                # the tracking error at the truth stream's rate (50 Hz), as hfv sim takes it
+                self.tracking.add_state(plant.t_us, plant.state)
             self._service_command_link()
             self._send_status()
-            if args.realtime or not self.lockstep_started:
-                # paced by the wall clock: frame k is sent at wall0 + t_k/speed and stepped at
-                # the next frame's time; the lag is how late the frame was sent
-                speed = args.speed if args.realtime else 1.0
-                sent_due = wall0 + (frame.t_us - sim0_us) * 1e-6 / speed
-                self.counters.worst_lag_s = max(self.counters.worst_lag_s,
-                                                time.monotonic() - sent_due)
-                due = sent_due + plant.frame_period_us * 1e-6 / speed
-                command = self._wait_answer(frame.t_us, due)
-                remaining = due - time.monotonic()
-                if remaining > 0.0:
-                    time.sleep(remaining)
+            if paced:
+                command = self._wait_answer(frame.t_us, sent_due + period_s / speed)
                 if command is not None:
                     self.counters.answers += 1
+                    self._waits_s.append(time.monotonic() - sent)
                     if not args.realtime:
                         self.lockstep_started = True
                 elif self.lockstep_started or args.realtime:
@@ -317,7 +328,7 @@ class PlantProcess:
                     self.counters.missing += 1
                 else:
                     self.counters.answers += 1
-            self.tracking.add(plant)
+                    self._waits_s.append(time.monotonic() - sent)
             plant.step(command)
         self.wall_s = time.monotonic() - wall0
         return 0
@@ -332,6 +343,10 @@ class PlantProcess:
             "real_time_factor": sim_s / self.wall_s if self.wall_s > 0 else math.inf,
             "frames": plant.counters.frames,
             "counters": {k: v for k, v in asdict(self.counters).items() if k != "notes"},
+            # wall clock: frame sent → its answer taken (every answered frame), and how late
+            # each paced frame went out (realtime and freewheel), ms
+            "answer_wait_ms": percentiles_ms(self._waits_s),
+            "lag_ms": percentiles_ms(self._lags_s),
             "notes": self.counters.notes,
             "hil_link": asdict(self.hil.counters),
             "command_link": asdict(self.cmd.counters),

@@ -257,6 +257,13 @@ def test_realtime_mode_paces_by_the_wall_clock(tmp_path):
     assert summary["counters"]["freewheel_frames"] == 0
     assert summary["counters"]["answers"] + summary["counters"]["missing"] == 250
     assert summary["counters"]["worst_lag_s"] >= 0.0
+    # every paced frame's lag is reported, the worst being worst_lag_s
+    assert summary["lag_ms"]["max"] == pytest.approx(summary["counters"]["worst_lag_s"] * 1e3)
+    assert 0.0 <= summary["lag_ms"]["p50"] <= summary["lag_ms"]["max"]
+    if summary["counters"]["answers"]:
+        assert set(summary["answer_wait_ms"]) == {"p50", "p99", "max"}
+    # the tracking error is sampled at the truth stream's 50 Hz, as hfv sim samples it
+    assert sum(p["samples"] for p in summary["tracking"].values()) == 50
 
 
 def test_bad_speed_is_refused(tmp_path):
