@@ -69,6 +69,10 @@ RECLAIM_SILENCE_S = 0.25
 RECLAIM_GIVE_UP_S = 5.0
 #: How long ``listen`` waits on the command link per loop turn (its reaction time).
 POLL_S = 0.005
+#: ``listen`` hands its tlog records to the OS at least this often (wall clock, s): one
+#: ``write`` per record cost a syscall per packet. A station killed by SIGKILL loses at most
+#: this much of its log, which still reads to its last record (ground/telemetry_log.py).
+TLOG_FLUSH_S = 0.2
 
 
 class StartError(Exception):
@@ -189,11 +193,11 @@ def _load_key(path: str | None) -> bytes | None:
         raise StartError(f"cannot use key file: {exc}") from None
 
 
-def _open_tlog(path: str | None) -> TelemetryLog | None:
+def _open_tlog(path: str | None, flush_interval_s: float | None = None) -> TelemetryLog | None:
     if path is None:
         return None
     try:
-        return TelemetryLog(path)
+        return TelemetryLog(path, flush_interval_s=flush_interval_s)
     except (OSError, TlogError) as exc:
         raise StartError(f"cannot open the tlog: {exc}") from None
 
@@ -310,7 +314,7 @@ class GroundStation:
                                             timeout_s=args.ack_timeout)
         self.status = StationStatus(mission)
         self.stop = False
-        self.tlog = _open_tlog(args.out)
+        self.tlog = _open_tlog(args.out, flush_interval_s=TLOG_FLUSH_S)
         self.command = self.telemetry = None
         try:
             # the plant's address is fixed: nobody else may redirect our commands
@@ -427,6 +431,7 @@ class GroundStation:
                 self._send("command", msg)
             self._read("command", POLL_S)
             self._read("telemetry", 0.0)
+            self.tlog.flush_if_due()
             if self.display.due(now_s):
                 counters = self.link_counters()
                 self.display.show(now_s, self.status.render_block(

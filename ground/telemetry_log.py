@@ -13,11 +13,18 @@ One record per packet, in both directions (a datagram of several packets gives s
 records). A packet's own ``time_usec`` fields carry simulation time; the record's timestamp
 is the wall clock.
 
-Durability: every record is handed to the operating system with one ``write`` as soon as it
-is logged (the file is unbuffered), so a killed process loses at most the record it was
-writing. :func:`read_tlog` ignores such a cut final record; :class:`TelemetryLog` opened on an
-existing file appends after its last complete record (cutting a partial one off) and refuses
-a file that is not a tlog.
+Durability: by default every record is handed to the operating system with one ``write`` as
+soon as it is logged (the file is unbuffered), so a killed process loses at most the record
+it was writing. With ``flush_interval_s`` (what ``hfv ground listen`` uses: one ``write`` per
+record was a syscall per packet, 5–6 a frame) records are gathered in memory and handed to
+the OS together, whole records only, at least every ``flush_interval_s`` seconds of wall
+clock (checked on each record and by :meth:`TelemetryLog.flush_if_due`), when 64 KiB are
+waiting, and at :meth:`TelemetryLog.close`. A process killed then (SIGKILL) loses at most the
+last ``flush_interval_s`` of records; the file still ends on a record boundary, or, if the
+kill fell inside a ``write``, with a cut record, and every record before is intact.
+:func:`read_tlog` ignores such a cut final record; :class:`TelemetryLog` opened on an existing
+file appends after its last complete record (cutting a partial one off) and refuses a file
+that is not a tlog.
 """
 
 from __future__ import annotations
@@ -188,18 +195,30 @@ def iter_messages(path: str | os.PathLike, types: set[str] | None = None
 # --------------------------------------------------------------------------- writing
 
 
+#: A buffered log hands its records to the OS once this many bytes are waiting.
+FLUSH_BYTES = 64 * 1024
+
+
 class TelemetryLog:
-    """Append-only tlog writer; every record reaches the OS as soon as it is written.
+    """Append-only tlog writer.
 
     ``TelemetryLog(path)`` opens (creating the file, or appending to an existing tlog after
     its last complete record); use it as a context manager or call :meth:`close`.
     An existing file that is not a tlog raises :class:`TlogError` and is left untouched.
+    Every record reaches the OS as soon as it is written, unless ``flush_interval_s`` is
+    given: then records wait in memory at most that long (wall clock; see the module's
+    note on durability).
     """
 
-    def __init__(self, path: str | os.PathLike):
+    def __init__(self, path: str | os.PathLike, flush_interval_s: float | None = None):
+        if flush_interval_s is not None and not flush_interval_s >= 0:
+            raise ValueError(f"flush_interval_s must be >= 0, got {flush_interval_s}")
         self.path = Path(path)
         self.records = 0  # records written by this object
         self.bytes_written = 0
+        self.flush_interval_s = flush_interval_s
+        self._pending = bytearray()  # whole records not yet handed to the OS
+        self._flushed_s = time.monotonic()
         self._fh = None
         self.open()
 
@@ -234,12 +253,38 @@ class TelemetryLog:
         if self._fh is None:
             raise ValueError(f"tlog {self.path} is closed")
         record = encode_record(packet, wall_clock_us() if timestamp_us is None else timestamp_us)
-        view = memoryview(record)
+        self.records += 1
+        self.bytes_written += len(record)
+        if self.flush_interval_s is None:
+            self._write_out(record)
+            return
+        self._pending += record
+        if len(self._pending) >= FLUSH_BYTES:
+            self.flush()
+        else:
+            self.flush_if_due()
+
+    def _write_out(self, data) -> None:
+        view = memoryview(data)
         while view:  # an unbuffered write may be partial
             written = self._fh.write(view)
             view = view[written:]
-        self.records += 1
-        self.bytes_written += len(record)
+
+    def flush(self) -> None:
+        """Hand every waiting record to the OS now (one ``write``)."""
+        self._flushed_s = time.monotonic()
+        if self._pending and self._fh is not None:
+            data, self._pending = self._pending, bytearray()
+            self._write_out(data)
+
+    def flush_if_due(self, now_s: float | None = None) -> None:
+        """:meth:`flush` if ``flush_interval_s`` has passed since the last one (``now_s``:
+        ``time.monotonic()``, read here when None). The writer's loop calls it every turn,
+        so a quiet link still reaches the disk in time."""
+        if self._pending:
+            now_s = time.monotonic() if now_s is None else now_s
+            if now_s - self._flushed_s >= self.flush_interval_s:
+                self.flush()
 
     def write_many(self, packets, timestamp_us: int | None = None) -> None:
         """Log several packets with one timestamp (one datagram's packets)."""
@@ -250,8 +295,11 @@ class TelemetryLog:
     def close(self) -> None:
         """Close the file (idempotent)."""
         if self._fh is not None:
-            fh, self._fh = self._fh, None
-            fh.close()
+            try:
+                self.flush()
+            finally:
+                fh, self._fh = self._fh, None
+                fh.close()
 
     def __enter__(self) -> TelemetryLog:
         return self

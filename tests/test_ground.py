@@ -250,6 +250,55 @@ def test_a_killed_writer_process_loses_at_most_its_last_record(tmp_path):
     assert path.stat().st_size - scan.valid_bytes < 8 + 280  # at most one record's worth
 
 
+def test_a_buffered_log_reaches_the_os_on_flush_on_its_interval_and_at_close(tmp_path):
+    path = tmp_path / "buffered.tlog"
+    log = TelemetryLog(path, flush_interval_s=3600.0)
+    messages = [_packed(wire.encode_named_int("rx_bad", i)) for i in range(4)]
+    for i, msg in enumerate(messages[:3]):
+        log.write(msg, TS0 + i)
+    assert read_tlog(path) == [] and log.records == 3  # waiting in memory
+    log.flush_if_due()  # not due for an hour
+    assert read_tlog(path) == []
+    log.flush_if_due(time.monotonic() + 3600.0)
+    assert [t for t, _ in read_tlog(path)] == [TS0, TS0 + 1, TS0 + 2]
+    log.write(messages[3], TS0 + 3)
+    log.close()  # flushes
+    assert [m.value for _, m in read_tlog(path)] == [0, 1, 2, 3]
+    assert scan_tlog(path).tail == "none"
+    with pytest.raises(ValueError):
+        TelemetryLog(tmp_path / "x.tlog", flush_interval_s=-1.0)
+
+
+_BUFFERED_WRITER = _WRITER.replace("TelemetryLog(sys.argv[1])",
+                                   "TelemetryLog(sys.argv[1], flush_interval_s=0.01)").replace(
+    'print("ready", flush=True)', 'log.flush(); print("ready", flush=True)')
+
+
+@pytest.mark.loopback
+def test_a_killed_buffered_writer_leaves_a_log_readable_to_its_last_record(tmp_path):
+    """What ``hfv ground listen`` writes (records handed to the OS every 0.2 s): killed by
+    SIGKILL, it loses what was waiting, never a record in the middle, and the file reads (with
+    pymavlink's own tool too) up to its last complete record."""
+    assert _BUFFERED_WRITER != _WRITER
+    path = tmp_path / "sigkill-buffered.tlog"
+    proc = subprocess.Popen([sys.executable, "-c", _BUFFERED_WRITER, str(path)], cwd=ROOT,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        time.sleep(0.1)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    scan = scan_tlog(path)
+    stamps = [t - 1_700_000_000_000_000 for t, _ in scan.records]
+    assert len(stamps) > 200 and stamps == list(range(len(stamps)))  # no gap, no damage
+    assert scan.tail in ("none", "cut")
+    dump = subprocess.run([sys.executable, str(_mavlogdump()), "--types", "NAMED_VALUE_INT",
+                           str(path)], capture_output=True, text=True, timeout=120)
+    assert dump.returncode == 0
+    assert dump.stdout.count("NAMED_VALUE_INT") >= len(stamps) - 1
+
+
 def test_tlog_refuses_to_append_to_a_file_that_is_not_a_tlog(tmp_path):
     path = tmp_path / "notes.txt"
     path.write_text("my flight notes, not a log\n")
