@@ -200,10 +200,9 @@ def test_children_stop_even_when_hfv_run_is_killed(tmp_path):
 @pytest.mark.loopback
 def test_realtime_keeps_pace_with_the_wall_clock_and_reports_its_lag(tmp_path):
     speed, duration = 2.0, 2.0
-    proc, out = _start_run(tmp_path, SCENARIO.replace("duration_s = 5.0",
-                                                      f"duration_s = {duration}")
-                           .replace("time_s = 3.5", "time_s = 1.5"),
-                           "--realtime", "--speed", str(speed))
+    # the scenario's 5 s cut to 2 s by --duration (the fault at 1.5 s still flown)
+    proc, out = _start_run(tmp_path, SCENARIO.replace("time_s = 3.5", "time_s = 1.5"),
+                           "--realtime", "--speed", str(speed), "--duration", str(duration))
     stdout, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 0, stderr
     assert "worst lag" in stdout
@@ -213,6 +212,11 @@ def test_realtime_keeps_pace_with_the_wall_clock_and_reports_its_lag(tmp_path):
     assert realtime["speed"] == speed
     assert realtime["worst_lag_s"] == plant["counters"]["worst_lag_s"] >= 0.0
     assert realtime["missing_answers"] == plant["counters"]["missing"]
+    assert realtime["lag_ms"] == plant["lag_ms"]
+    # the flight computer's side: its answer latency and its work per frame
+    assert set(realtime["answer_latency_ms"]) == set(realtime["frame_work_ms"]) == {
+        "p50", "p99", "max"}
+    assert "answer wait" in stdout
     # paced by the wall clock: never ahead of it (how far behind depends on the machine)
     assert plant["sim_time_s"] == pytest.approx(duration)
     assert plant["wall_time_s"] >= duration / speed

@@ -21,11 +21,21 @@ rates (plant frames at 250 Hz, ``tools.run.fly_one``). It reports
      times from ``os.wait4`` when ``fly_one`` reaps the process.
 
    A share above 100 % means more than one core busy (threads); the machine's number of
-   cores bounds the sum.
+   cores bounds the sum;
+3. ``hfv run --realtime --speed 1`` (the plant paced by the wall clock) on the scenario
+   stretched or cut to ``--realtime-duration`` seconds (default 60; 0 skips it): the frames
+   flown without an answer in time (``ls_miss``), the worst lag of a frame behind the wall
+   clock and the lag's p50/p99, the plant's wait from a frame sent to its answer taken, and
+   the flight computer's side: its answer latency (poll return → answer sent) and its work
+   per frame (estimator, twin, the 50 Hz twin solve and MPSP, all done after the answer),
+   plus the frames that queued behind the previous frame's work.
+
+The load average (``os.getloadavg()``) is printed before each part and at the end.
 
     python tools/bench_run.py                  # readable tables
     python tools/bench_run.py --json           # one JSON object on stdout
     python tools/bench_run.py --duration 30 --controller nominal-mpsp
+    python tools/bench_run.py --realtime-duration 0   # lockstep only
 """
 
 from __future__ import annotations
@@ -52,7 +62,7 @@ if str(ROOT) not in sys.path:
 from hil.scenario import ScenarioError, available_scenarios, load_scenario  # noqa: E402
 from onboard.controllers import CONTROLLER_NAMES  # noqa: E402
 from tools.bench_plant import machine  # noqa: E402
-from tools.run import RunError, fly_one  # noqa: E402
+from tools.run import RunError, fly_one, realtime_report  # noqa: E402
 
 NAMES = ("plant", "onboard", "ground")
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
@@ -172,7 +182,16 @@ def gap_around(series: list[tuple[float, float]], t: float) -> float:
 # --------------------------------------------------------------------------- benchmark
 
 
-def bench(scenario: str, controller: str, duration_s: float, poll_s: float) -> dict:
+def load_average() -> list[float] | None:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
+
+
+def bench(scenario: str, controller: str, duration_s: float, poll_s: float,
+          realtime: bool = False) -> dict:
+    load_before = load_average()
     with tempfile.TemporaryDirectory(prefix="bench_run_") as tmp:
         folder = Path(tmp)
         path, dropped = cut_scenario(scenario, duration_s, folder)
@@ -181,10 +200,12 @@ def bench(scenario: str, controller: str, duration_s: float, poll_s: float) -> d
         # wall clock (file times) to monotonic: the offset, taken around a monotonic reading
         offset = time.time() - time.monotonic()
         fly_one(str(path), controller, folder, processes=processes, monitor=sampler,
-                poll_s=poll_s, quiet=True, timeout_s=120.0 + 50.0 * duration_s)
+                poll_s=poll_s, quiet=True, timeout_s=120.0 + 50.0 * duration_s,
+                realtime=realtime, speed=1.0)
         summary_file = folder / f"{controller}.plant.json"
         plant = json.loads(summary_file.read_text())
         written = summary_file.stat().st_mtime_ns * 1e-9 - offset
+        paced = realtime_report(folder, controller, 1.0)
     flight_wall = plant["wall_time_s"]
     end = min(written, processes["plant"]["ended_s"])
     start = end - flight_wall
@@ -221,7 +242,14 @@ def bench(scenario: str, controller: str, duration_s: float, poll_s: float) -> d
         "duration_s": duration_s,
         "faults_dropped": dropped,
         "faults_applied": plant["faults_applied"],
-        "mode": "lockstep",
+        "mode": "realtime x1" if realtime else "lockstep",
+        "load_average_before": load_before,
+        "load_average_after": load_average(),
+        "realtime": paced if realtime else None,
+        "answer_wait_ms": paced.get("answer_wait_ms"),
+        "onboard_answer_latency_ms": paced.get("answer_latency_ms"),
+        "onboard_frame_work_ms": paced.get("frame_work_ms"),
+        "onboard_queued_frames": paced.get("queued_frames"),
         "sim_time_s": plant["sim_time_s"],
         "wall_time_s": flight_wall,
         "real_time_factor": plant["real_time_factor"],
@@ -264,7 +292,9 @@ def print_report(r: dict) -> None:
           f"(plant loop, frame 0 to end): real-time factor {b['real_time_factor']:.2f}; "
           f"{b['wall_us_per_frame']:.0f} µs of wall time per 4 ms frame")
     print(f"  frames {b['frames']}, answers {b['answers']}, missing {b['missing']}, "
-          f"late {b['late']}, rejected {b['rejected']}")
+          f"late {b['late']}, rejected {b['rejected']}; load average before "
+          f"{b['load_average_before']}, after {b['load_average_after']}")
+    _print_latencies(b)
     during = f"--- during the flight ({b['wall_time_s']:.2f} s) ---"
     print(f"\n2. CPU time (user + system, all threads) per process; share = CPU s / wall s"
           f"\n  {'':<9}{during:>29}   {'------------- whole life -------------':>49}")
@@ -286,6 +316,37 @@ def print_report(r: dict) -> None:
           f"whole life includes it and the idle timeouts at the end (onboard 2 s, ground 3 s)")
 
 
+def _ms(p: dict | None) -> str:
+    if not p:
+        return "n/a"
+    return f"p50 {p['p50']:.3f} / p99 {p['p99']:.3f} / max {p['max']:.3f} ms"
+
+
+def _print_latencies(b: dict) -> None:
+    print(f"  plant: frame sent -> its answer taken   {_ms(b['answer_wait_ms'])}")
+    print(f"  onboard: poll return -> answer sent      {_ms(b['onboard_answer_latency_ms'])}")
+    print(f"  onboard: frame work after the answer     {_ms(b['onboard_frame_work_ms'])}; "
+          f"frames queued behind the previous frame's work: {b['onboard_queued_frames']}")
+
+
+def print_realtime(b: dict) -> None:
+    rt = b["realtime"]
+    dropped = (f"; {b['faults_dropped']} fault(s) at or after the end dropped"
+               if b["faults_dropped"] else "")
+    print(f"\n3. hfv run --realtime --speed 1: scenario '{b['scenario']}' set to "
+          f"{b['duration_s']:g} s{dropped}; controller {b['controller']}; load average before "
+          f"{b['load_average_before']}, after {b['load_average_after']}")
+    print(f"  {rt['sim_time_s']:.2f} s of simulation in {rt['wall_time_s']:.2f} s of wall time; "
+          f"missed frames (no answer by the next frame's time) {rt['missing_answers']} of "
+          f"{rt['frames']}, late answers {rt['late_answers']}")
+    print(f"  worst lag of a frame behind the wall clock {rt['worst_lag_s'] * 1e3:.3f} ms; "
+          f"lag {_ms(rt.get('lag_ms'))}")
+    _print_latencies(b)
+    print("  CPU during the flight: " + ", ".join(
+        f"{name} {p['flight_share_of_wall']:.0%} ({p['flight_cpu_s_per_frame_us']:.0f} µs/frame)"
+        for name, p in b["processes"].items()))
+
+
 # --------------------------------------------------------------------------- main
 
 
@@ -297,6 +358,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES)
     p.add_argument("--duration", type=float, default=10.0,
                    help="simulated seconds of the flight (default 10)")
+    p.add_argument("--realtime-duration", type=float, default=60.0,
+                   help="simulated seconds of the realtime x1 flight (default 60; 0: skip)")
     p.add_argument("--poll", type=float, default=0.05,
                    help="seconds between /proc samples of the children (default 0.05)")
     return p
@@ -313,18 +376,31 @@ def main(argv: list[str] | None = None) -> int:
     if not args.json:
         print(f"[bench] flying {args.duration:g} s of '{args.scenario}' with {args.controller}"
               " as three processes ...", file=sys.stderr, flush=True)
+    if not (math.isfinite(args.realtime_duration) and args.realtime_duration >= 0):
+        raise SystemExit("bench_run: --realtime-duration must be >= 0")
     try:
         loop = bench(args.scenario, args.controller, args.duration, args.poll)
+        realtime = None
+        if args.realtime_duration > 0:
+            if not args.json:
+                print(f"[bench] flying {args.realtime_duration:g} s of '{args.scenario}' with "
+                      f"{args.controller}, realtime x1 ...", file=sys.stderr, flush=True)
+            realtime = bench(args.scenario, args.controller, args.realtime_duration, args.poll,
+                             realtime=True)
     except (ScenarioError, RunError, OSError) as exc:
         raise SystemExit(f"bench_run: {exc}") from None
     report = {"machine": machine(),
               "settings": {"scenario": args.scenario, "controller": args.controller,
-                           "duration_s": args.duration, "poll_s": args.poll},
-              "loop": loop}
+                           "duration_s": args.duration, "poll_s": args.poll,
+                           "realtime_duration_s": args.realtime_duration},
+              "loop": loop, "realtime": realtime, "load_average_end": load_average()}
     if args.json:
         print(json.dumps(report, indent=2))
     else:
         print_report(report)
+        if realtime is not None:
+            print_realtime(realtime)
+        print(f"\nload average at the end {report['load_average_end']}")
     return 0
 
 

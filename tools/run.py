@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import ctypes
+import dataclasses
 import json
 import math
 import os
@@ -185,14 +186,17 @@ def _write_json(path: Path, data) -> None:
 
 def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float | None = None,
             twin_model: str | None = None, timeout_s: float = 1800.0, *,
-            realtime: bool = False, speed: float = 1.0, processes: dict | None = None,
-            monitor=None, poll_s: float = 0.2, quiet: bool = False) -> Path:
+            realtime: bool = False, speed: float = 1.0, duration_s: float | None = None,
+            processes: dict | None = None, monitor=None, poll_s: float = 0.2,
+            quiet: bool = False) -> Path:
     """Fly one controller as three processes; return the tlog path.
 
     The child pids are in ``out/pids.json`` from the moment each starts (with, at the end,
     each one's exit code and CPU time). Whatever happens (normal end, a process dying, the
     timeout, SIGINT/SIGTERM: :class:`Interrupted`), all three are stopped and reaped before
-    this returns or raises. ``realtime``/``speed`` run the plant paced by the wall clock.
+    this returns or raises. ``realtime``/``speed`` run the plant paced by the wall clock;
+    ``duration_s`` overrides the scenario's duration (the mission handed to the flight
+    computer too).
     ``processes``, when given, is filled with each child's pid, exit code, start and end
     (``time.monotonic()``; in ``pids.json``: s after launch) and CPU times (``os.wait4``);
     ``monitor(pids)``, when given, is called every turn of the watch loop (every ``poll_s``
@@ -200,6 +204,10 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
     if not (math.isfinite(speed) and speed > 0):
         raise RunError(f"--speed must be a positive number, got {speed}")
     scenario = load_scenario(scenario_ref)
+    if duration_s is not None:
+        if not (math.isfinite(duration_s) and duration_s > 0):
+            raise RunError(f"--duration must be a positive number, got {duration_s}")
+        scenario = dataclasses.replace(scenario, duration_s=float(duration_s))
     key = out / "command.key"
     if not key.exists():
         create_key_file(key)
@@ -219,9 +227,12 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
              "--no-scenario-faults", "--summary", str(out / f"{controller}.plant.json")]
     if realtime:
         plant += ["--realtime", "--speed", repr(float(speed))]
+    if duration_s is not None:
+        plant += ["--duration", repr(float(duration_s))]
     onboard = [py, "-m", "onboard", "--quiet", "--plant", f"127.0.0.1:{hil}",
                "--ground", f"127.0.0.1:{tel}", "--mission", str(mission_file),
-               "--controller", controller, "--idle-timeout", "2"]
+               "--controller", controller, "--idle-timeout", "2",
+               "--summary", str(out / f"{controller}.onboard.json")]
     damage = first_damage(scenario)
     if controller == "oracle-mpsp":
         # the evaluation bound is handed the true post-fault model, by us, explicitly
@@ -322,10 +333,17 @@ def realtime_report(out: Path, controller: str, speed: float) -> dict:
     """How a realtime flight kept pace, from the plant's summary."""
     plant = json.loads((out / f"{controller}.plant.json").read_text())
     counters = plant["counters"]
-    return {"speed": speed, "worst_lag_s": counters["worst_lag_s"],
-            "missing_answers": counters["missing"], "late_answers": counters["late"],
-            "frames": counters["frames_sent"], "sim_time_s": plant["sim_time_s"],
-            "wall_time_s": plant["wall_time_s"]}
+    report = {"speed": speed, "worst_lag_s": counters["worst_lag_s"],
+              "missing_answers": counters["missing"], "late_answers": counters["late"],
+              "frames": counters["frames_sent"], "sim_time_s": plant["sim_time_s"],
+              "wall_time_s": plant["wall_time_s"],
+              "lag_ms": plant.get("lag_ms"), "answer_wait_ms": plant.get("answer_wait_ms")}
+    onboard = out / f"{controller}.onboard.json"
+    if onboard.exists():  # the flight computer's side: answer latency, work per frame
+        data = json.loads(onboard.read_text())
+        report.update({k: data.get(k) for k in ("answer_latency_ms", "frame_work_ms",
+                                                "queued_frames")})
+    return report
 
 
 def report_log(tlog: Path, scenario_ref: str, figures: Path | None, title: str = "") -> dict:
@@ -411,7 +429,11 @@ def main(argv: list[str] | None = None) -> int:
                         "lag behind it and the missing answers are reported")
     p.add_argument("--speed", type=float, default=1.0,
                    help="with --realtime: speed factor, 2 flies twice as fast as real time")
+    p.add_argument("--duration", type=float, default=None,
+                   help="simulated seconds to fly (default: the scenario's)")
     args = p.parse_args(argv)
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        p.error(f"--duration must be a positive number, got {args.duration}")
     if not (math.isfinite(args.speed) and args.speed > 0):
         p.error(f"--speed must be a positive number, got {args.speed}")
     if args.speed != 1.0 and not args.realtime:
@@ -432,7 +454,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"hfv run: {name} on '{args.scenario}' (plant + onboard + ground on "
                   f"127.0.0.1, {mode}) ...", flush=True)
             fly_one(args.scenario, name, out, args.excitation_deg, args.twin_model,
-                    realtime=args.realtime, speed=args.speed)
+                    realtime=args.realtime, speed=args.speed, duration_s=args.duration)
             summaries[name] = report(args.scenario, name, out,
                                      realtime_speed=args.speed if args.realtime else None)
             if args.realtime:
@@ -442,6 +464,11 @@ def main(argv: list[str] | None = None) -> int:
                       f"{rt['frames']} frames without an answer in time "
                       f"({rt['late_answers']} late); {rt['sim_time_s']:g} s of flight in "
                       f"{rt['wall_time_s']:.2f} s", flush=True)
+                wait = rt.get("answer_wait_ms") or {}
+                if wait:
+                    print(f"  {name}: answer wait (frame sent -> answer taken) p50 "
+                          f"{wait['p50']:.2f} ms, p99 {wait['p99']:.2f} ms, max "
+                          f"{wait['max']:.2f} ms", flush=True)
                 if rt["missing_answers"] > 0.01 * rt["frames"]:
                     print(f"  {name}: WARNING: {rt['missing_answers'] / rt['frames']:.0%} of "
                           "the frames were flown on a held command: the flight computer (or "
