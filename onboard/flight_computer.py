@@ -26,7 +26,8 @@ shell to time the MPSP solves). Each lockstep frame (4 ms) is two calls, in this
 A command computed in the update of frame *k* is therefore first flown in the answer to
 frame *k* + 1: one frame (4 ms) after the estimate it was computed from, in lockstep and in
 realtime alike, and in ``hfv sim`` (:meth:`FlightComputer.step` is ``answer`` then ``update``).
-The controller plans for it (``FlightComputerConfig.compensate_latency``): it is handed the
+The controller plans from the estimate's time, as if its command applied at once; with
+``FlightComputerConfig.compensate_latency`` (off by default, see there) it is handed the
 actuator positions of now as committed over that frame, predicts the state 4 ms ahead and
 computes the command for t + 4 ms (with an elevator delay τ in the twin's model, τ + 4 ms
 ahead through the positions of [t − τ, t]; :meth:`FlightComputer._until_applied`).
@@ -140,8 +141,12 @@ class FlightComputerConfig:
     #: command computed in a frame's update is first flown from the next frame on
     frame_period_us: int = 4_000
     #: plan for the state one frame ahead, predicted through the actuator positions of now
-    #: (the latency compensation, below); False plans from the estimate's time
-    compensate_latency: bool = True
+    #: (:meth:`FlightComputer._until_applied`); off by default: measured (issue 11) on the
+    #: paper's flight it helps (dt-mpsp altitude RMS after the fault 0.494 m against 0.559 m
+    #: without), but on the shipped hidden_effects scenario flown with the declared model
+    #: it loses the vehicle after the fault (altitude RMS 11 km, 59 MPSP failures, against
+    #: 0.72 m without)
+    compensate_latency: bool = False
     excitation: Excitation = field(default_factory=Excitation)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     twin: TwinConfig = CLOSED_LOOP_TWIN

@@ -85,7 +85,9 @@ class FrameTiming:
     * work: the frame's :meth:`FlightComputer.update` (estimator, twin, every 5th frame the
       twin solve and the MPSP), done after the answer;
     * queued: frames found already waiting when the previous frame's work ended (their
-      answer waited for that work: a frame's work longer than a frame period).
+      answer waited for that work). In lockstep that is every frame whose predecessor's work
+      outlasted the plant's step, which runs meanwhile; in realtime, a work longer than a
+      frame period, or a process that did not get the CPU in time.
     """
 
     def __init__(self):
@@ -174,19 +176,24 @@ class OnboardProcess:
                 heartbeat_due = now + 1.0
             if last_frame is not None and now - last_frame > self.args.idle_timeout:
                 break
-            messages = self.hil.poll(0.2)
-            received = polled = time.perf_counter()
+            # what is already waiting arrived during the last frame's work (or before): it
+            # queued behind it; otherwise wait for the next datagram
+            messages = self.hil.poll(0.0)
+            queued = bool(messages) and last_frame is not None
+            if not messages:
+                messages = self.hil.poll(0.2)
+            received = time.perf_counter()
             for msg in messages:
                 if msg.get_type() not in FRAME_TYPES:
                     continue
                 pending.append(msg)
                 if msg.get_type() == "HIL_SENSOR":
-                    if last_frame is not None and received != polled:
-                        self.timing.queued += 1  # it arrived during the last frame's work
+                    self.timing.queued += queued
                     last_frame = time.monotonic()
                     self._answer(pending, received)
                     pending = []
-                    received = time.perf_counter()  # a queued frame waited until now
+                    received = time.perf_counter()  # the next frame of the batch waited
+                    queued = True  # for this one's work
 
     def summary(self) -> dict:
         c = self.computer.counters

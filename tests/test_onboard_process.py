@@ -117,7 +117,7 @@ def test_each_answer_is_the_command_of_the_frames_before_it_one_frame_of_latency
     """The answer to a frame is computed before the frame is looked at (docs/protocol.md §5,
     command latency): it is the command left by the updates of the frames before it, so a
     command computed at a control frame is first answered to the next frame; step() is
-    answer() then update(), the process's order, and the controller plans one frame ahead."""
+    answer() then update(), the process's order; planning one frame ahead is an option."""
     from hil.plant import Plant
 
     scenario = dataclasses.replace(load_scenario("paper"), duration_s=0.2)
@@ -135,16 +135,16 @@ def test_each_answer_is_the_command_of_the_frames_before_it_one_frame_of_latency
         if computer.counters.control_updates > updates:  # a control frame: k mod 5 = 0
             assert frame.t_us % 20_000 == 0
             changed_after_update.append(computer.command != in_force)
-            assert computer._last_info["predicted_ahead_s"] == pytest.approx(0.004)
+            assert computer._last_info["predicted_ahead_s"] == 0.0  # planned from now
         assert twin.step(frame) == answer  # the in-process sequence is the same
         plant.step(answer)
     assert computer.counters.control_updates == 10 and any(changed_after_update)
-    # without the compensation, the controller plans from the estimate's time
-    plain = FlightComputer(Mission.of(scenario), dataclasses.replace(
-        computer.config, compensate_latency=False), vehicle=plant.published)
-    plain.step(wire.decode_sensor_frame(wire.encode_sensor_frame(
+    # with the compensation, the controller plans one frame ahead
+    ahead = FlightComputer(Mission.of(scenario), dataclasses.replace(
+        computer.config, compensate_latency=True), vehicle=plant.published)
+    ahead.step(wire.decode_sensor_frame(wire.encode_sensor_frame(
         Plant(scenario, apply_scheduled_faults=False).sense())))
-    assert plain._last_info.get("predicted_ahead_s", 0.0) == 0.0
+    assert ahead._last_info["predicted_ahead_s"] == pytest.approx(0.004)
 
 
 def test_the_onboard_summary_reports_answer_latency_and_frame_work(tmp_path):
