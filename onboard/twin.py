@@ -37,7 +37,8 @@ Equations (per channel; X is N×p, row i = χ_iᵀ; y is N; prior N(m, Σ0 = L L
 * regressor noise:  Σ_u = σ_α² J_αᵀJ_α + σ_δ² J_δᵀJ_δ, J = ∂X/∂α, ∂X/∂δe (so E[XᵀX] =
   X_trueᵀX_true + Σ_u).
 * posterior, in whitened coordinates z = L⁻¹(θ − m):  F_c = Lᵀ(XᵀX − Σ_u)L/σ̂² = V diag(λ) Vᵀ;
-  keep direction j if λ_j > 0 and λ_j ≥ γ v_jᵀ(LᵀΣ_uL/σ̂²)v_j, γ = 10;
+  keep direction j if λ_j > 0 (beyond rounding: > p ε max|λ|) and λ_j ≥ γ v_jᵀ(LᵀΣ_uL/σ̂²)v_j,
+  γ = 10;
   b = Lᵀ(Xᵀy − (XᵀX − Σ_u)m)/σ̂²;  E[z|y] = V_k diag(1/(1+λ_k)) V_kᵀ b;
   θ = m + L E[z|y];  P = L (I − V_k diag(λ_k/(1+λ_k)) V_kᵀ) Lᵀ.
   With Σ_u = 0 this is exactly θ = (Σ0⁻¹ + XᵀX/σ²)⁻¹(Σ0⁻¹m + Xᵀy/σ²), P = (Σ0⁻¹ + XᵀX/σ²)⁻¹.
@@ -661,6 +662,10 @@ class WhitenedUpdate:
         return v @ ((v.T @ b) / (1.0 + self.values))
 
 
+#: Machine epsilon of float64.
+_EPS = float(np.finfo(float).eps)
+
+
 def whitened_update(xtx: np.ndarray, chol: np.ndarray, noise_var: float,
                     noise_xtx: np.ndarray | None = None,
                     excitation_snr: float = 10.0) -> WhitenedUpdate:
@@ -670,7 +675,9 @@ def whitened_update(xtx: np.ndarray, chol: np.ndarray, noise_var: float,
     fu = np.zeros((p, p)) if noise_xtx is None else chol.T @ noise_xtx @ chol / noise_var
     lam, vec = np.linalg.eigh(0.5 * (f - fu + (f - fu).T))
     fake = np.einsum("ij,ik,kj->j", vec, fu, vec)  # v_jᵀ F_u v_j
-    keep = (lam > 0.0) & (lam >= excitation_snr * fake)
+    # λ_j > 0 beyond rounding: LAPACK's eigenvalues are exact to ~p ε max|λ|, so below that a
+    # sign is noise (a window of fewer samples than terms has such null directions)
+    keep = (lam > p * _EPS * float(np.abs(lam).max())) & (lam >= excitation_snr * fake)
     all_values = np.where(keep, lam, 0.0)
     return WhitenedUpdate(vec[:, keep], lam[keep], all_values, vec)
 
@@ -736,7 +743,8 @@ class Information:
 
     variance_ratio: float  # ρ = tr(W P_ref)/tr(W Σ_ref): envelope variance the data leave
     min_information: float  # smallest λ of F_c (0 for a direction left to the prior)
-    weakest: np.ndarray  # unit vector (reference-whitened coordinates) of that direction
+    weakest: np.ndarray  # unit vector (reference-whitened coordinates) of that direction,
+    # its largest component positive
     directions: int  # how many of the p directions the data excite
 
 
@@ -754,87 +762,247 @@ def information(x: np.ndarray, noise_var: float, reference_sigma: np.ndarray,
     wd = envelope_moment * np.outer(d, d)  # D W D
     ratio = float(np.trace(wd @ update.covariance) / np.trace(wd))
     j = int(np.argmin(update.all_values))
-    return Information(ratio, float(update.all_values[j]), update.all_vectors[:, j],
-                       int(update.values.size))
+    weakest = update.all_vectors[:, j]
+    # an eigenvector's sign is arbitrary: report the one whose largest component is positive
+    if weakest[int(np.argmax(np.abs(weakest)))] < 0.0:
+        weakest = -weakest
+    return Information(ratio, float(update.all_values[j]), weakest, int(update.values.size))
 
 
 # ----------------------------------------------------------------------------------------------
-# The hot path of DigitalTwin.solve: the functions above in the same operations, without their
-# per-call overhead (tests/test_twin.py checks that both give the same bits)
+# The hot path of DigitalTwin.solve: the functions above as one compiled kernel per channel
+# (tests/test_twin.py checks that both give the same estimates, floats to rtol 1e-9, decisions
+# identical)
 # ----------------------------------------------------------------------------------------------
 #
-# On 3×3 … 5×5 matrices numpy.linalg's wrappers cost more than LAPACK does: each call checks
-# its argument and enters an ``errstate`` (measured: np.linalg.cholesky 6.6 µs against 1.7 µs
-# for the gufunc it calls; eigh 12.4 → 5.8; inv 7.2 → 3.3; svd of 50×5 22.6 → 14.5). The forms
-# below call those same gufuncs: the same LAPACK routines on the same arrays, so the same bits.
-# LAPACK's failure shows as NaN in the result (with numpy's RuntimeWarning); then the wrapper is
-# called, which raises LinAlgError as before.
+# On 3×3 … 8×8 matrices and a 50-row window, numpy's per-call overhead (1–7 µs a call, ~70
+# calls a channel) costs far more than the arithmetic. The kernels below do the very equations
+# of least_squares, regressor_noise, whitened_update, bayesian_least_squares, information and
+# chained_prior in one numba call each (loops for the small products; LAPACK, through numba,
+# for the SVD of X, the two eigen-analyses and the Cholesky factors). The sums are taken in
+# another order than numpy's BLAS, so the results agree with the clear path to rounding, not
+# bit for bit. A LAPACK failure (non-finite data, a prior that is not positive definite) raises
+# LinAlgError, and the solve then takes the clear path, which reports it as before.
 
 try:
-    from numpy.linalg import _umath_linalg as _gufuncs
-except ImportError:  # pragma: no cover - a numpy without it: the wrappers only
-    _gufuncs = None
+    from numba import njit
+except ImportError:  # pragma: no cover - without numba the twin takes the clear path
+    njit = None
 
 
-def _cholesky(a: np.ndarray) -> np.ndarray:
-    """``np.linalg.cholesky(a)`` of a float64 matrix (lower factor)."""
-    if _gufuncs is not None:
-        r = _gufuncs.cholesky_lo(a, signature="d->d")
-        if r[-1, -1] == r[-1, -1]:
-            return r
-    return np.linalg.cholesky(a)
+def _congruence(c: np.ndarray, a: np.ndarray, scale: float) -> np.ndarray:
+    """Cᵀ A C · scale, (p, p)."""
+    p = a.shape[0]
+    ac = np.zeros((p, p))
+    for i in range(p):
+        for k in range(p):
+            aik = a[i, k]
+            for j in range(p):
+                ac[i, j] += aik * c[k, j]
+    out = np.zeros((p, p))
+    for i in range(p):
+        for k in range(p):
+            cki = c[k, i] * scale
+            for j in range(p):
+                out[i, j] += cki * ac[k, j]
+    return out
 
 
-def _inv(a: np.ndarray) -> np.ndarray:
-    """``np.linalg.inv(a)`` of a float64 matrix."""
-    if _gufuncs is not None:
-        r = _gufuncs.inv(a, signature="d->d")
-        if r[-1, -1] == r[-1, -1]:
-            return r
-    return np.linalg.inv(a)
+def _whitened_kernel(xtx: np.ndarray, noise_xtx: np.ndarray, chol: np.ndarray,
+                     noise_var: float, excitation_snr: float):
+    """:func:`whitened_update`: (λ, V, keep mask, Cov(z|y))."""
+    p = xtx.shape[0]
+    inv_var = 1.0 / noise_var
+    f = _congruence(chol, xtx, inv_var)  # F = Lᵀ XᵀX L/σ²
+    fu = _congruence(chol, noise_xtx, inv_var)  # F_u = Lᵀ Σ_u L/σ²
+    d = np.empty((p, p))
+    for i in range(p):
+        for j in range(p):
+            d[i, j] = 0.5 * ((f[i, j] - fu[i, j]) + (f[j, i] - fu[j, i]))
+    lam, vec = np.linalg.eigh(d)
+    keep = np.zeros(p, dtype=np.bool_)
+    tiny = 0.0  # λ_j > 0 beyond rounding (whitened_update)
+    for j in range(p):
+        tiny = max(tiny, abs(lam[j]))
+    tiny *= p * _EPS
+    cov_z = np.eye(p)
+    for j in range(p):
+        fake = 0.0  # v_jᵀ F_u v_j
+        for i in range(p):
+            s = 0.0
+            for k in range(p):
+                s += fu[i, k] * vec[k, j]
+            fake += vec[i, j] * s
+        keep[j] = lam[j] > tiny and lam[j] >= excitation_snr * fake
+        if keep[j]:
+            # Cov(z | y) = I − V_k diag(λ/(1+λ)) V_kᵀ
+            w = lam[j] / (1.0 + lam[j])
+            for a in range(p):
+                for b in range(p):
+                    cov_z[a, b] -= w * vec[a, j] * vec[b, j]
+    return lam, vec, keep, cov_z
 
 
-def _eigh(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``np.linalg.eigh(a)`` (lower triangle) of a float64 symmetric matrix or a stack of
-    them (LAPACK on each matrix in turn, as for one)."""
-    if _gufuncs is not None:
-        w, v = _gufuncs.eigh_lo(a, signature="d->dd")
-        last = w[..., -1].tolist()
-        if all(x == x for x in (last if isinstance(last, list) else (last,))):
-            return w, v
-    return tuple(np.linalg.eigh(a))
+def _fit_kernel(x, y, ja, je, mean, prior_cov, ref_chol, wd, consts):
+    """One channel of :meth:`DigitalTwin._fit_clear` (n ≥ 1). ``consts`` = (σ_α², σ_δ², γ,
+    ν0 σ0², ν0, tr(W_D)). Returns θ, P, Vᵀ, S and scale of the SVD of the scaled X, the
+    weakest direction, and (σ̂², RSS_LS, rank, N − rank, condition, ρ, min λ, directions)."""
+    n, p = x.shape
+    sa2, se2, snr, noise_prior, nu0, trace_wd = (consts[0], consts[1], consts[2], consts[3],
+                                                 consts[4], consts[5])
+    # XᵀX, Xᵀy and Σ_u = σ_α² J_αᵀJ_α + σ_δ² J_δᵀJ_δ  (regressor_noise)
+    xtx = np.zeros((p, p))
+    jaa = np.zeros((p, p))
+    jee = np.zeros((p, p))
+    xty = np.zeros(p)
+    for r in range(n):
+        yr = y[r]
+        for i in range(p):
+            xi, ai, ei = x[r, i], ja[r, i], je[r, i]
+            xty[i] += xi * yr
+            for j in range(p):
+                xtx[i, j] += xi * x[r, j]
+                jaa[i, j] += ai * ja[r, j]
+                jee[i, j] += ei * je[r, j]
+    noise_xtx = sa2 * jaa + se2 * jee
+    # --- least_squares: SVD of X with unit-norm columns
+    scale = np.empty(p)
+    for j in range(p):
+        s = 0.0
+        for r in range(n):
+            s += x[r, j] * x[r, j]
+        s = math.sqrt(s)
+        scale[j] = 1.0 if s == 0.0 else s
+    xs = np.empty((n, p))
+    for r in range(n):
+        for j in range(p):
+            xs[r, j] = x[r, j] / scale[j]
+    u, sv, vt = np.linalg.svd(xs, full_matrices=False)
+    k = sv.size
+    rank = 0
+    theta_ls = np.zeros(p)
+    for j in range(k):
+        if sv[0] > 0.0 and sv[j] > 1e-10 * sv[0]:  # keep σ_j > rcond σ_0
+            rank += 1
+            # θ = V S⁻¹ Uᵀ y / scale over the kept singular values
+            coef = 0.0
+            for r in range(n):
+                coef += u[r, j] * y[r]
+            coef /= sv[j]
+            for i in range(p):
+                theta_ls[i] += vt[j, i] * coef
+    rss = 0.0
+    for r in range(n):
+        e = y[r]
+        for i in range(p):
+            e -= x[r, i] * (theta_ls[i] / scale[i])
+        rss += e * e
+    dof = n - rank
+    condition = (sv[0] / sv[k - 1]) ** 2 if rank == p and k == p else math.inf
+    # σ̂² = (ν0 σ0² + RSS_LS)/(ν0 + N − rank)
+    noise_var = (noise_prior + rss) / (nu0 + max(dof, 0))
+    # --- bayesian_least_squares in the prior's whitened coordinates z = L⁻¹(θ − m)
+    chol = np.linalg.cholesky(prior_cov)
+    lam, vec, keep, cov_z = _whitened_kernel(xtx, noise_xtx, chol, noise_var, snr)
+    # b = Lᵀ(Xᵀy − (XᵀX − Σ_u)m)/σ̂²
+    resid_m = np.empty(p)
+    for i in range(p):
+        s = xty[i]
+        for j in range(p):
+            s -= (xtx[i, j] - noise_xtx[i, j]) * mean[j]
+        resid_m[i] = s
+    b = np.zeros(p)
+    for i in range(p):
+        for kk in range(p):
+            b[i] += chol[kk, i] * resid_m[kk]
+        b[i] /= noise_var
+    # E[z|y] = V_k diag(1/(1+λ)) V_kᵀ b;  θ = m + L E[z|y]
+    z = np.zeros(p)
+    for j in range(p):
+        if keep[j]:
+            vb = 0.0
+            for i in range(p):
+                vb += vec[i, j] * b[i]
+            vb /= 1.0 + lam[j]
+            for i in range(p):
+                z[i] += vec[i, j] * vb
+    theta = mean.copy()
+    for i in range(p):
+        for j in range(i + 1):
+            theta[i] += chol[i, j] * z[j]
+    # P = L Cov(z|y) Lᵀ, symmetrised
+    lc = np.zeros((p, p))
+    for i in range(p):
+        for kk in range(i + 1):
+            lik = chol[i, kk]
+            for j in range(p):
+                lc[i, j] += lik * cov_z[kk, j]
+    cov = np.zeros((p, p))
+    for i in range(p):
+        for j in range(p):
+            s = 0.0
+            for kk in range(j + 1):
+                s += lc[i, kk] * chol[j, kk]
+            cov[i, j] = s
+    cov = 0.5 * (cov + cov.T)
+    # --- information: the update under the reference prior N(·, D²), D = diag(σ_ref);
+    # ρ = tr(W_D Cov(z|y)_ref)/tr(W_D), the weakest direction
+    lam_r, vec_r, keep_r, cov_r = _whitened_kernel(xtx, noise_xtx, ref_chol, noise_var, snr)
+    tr = 0.0
+    for i in range(p):
+        for j in range(p):
+            tr += wd[i, j] * cov_r[j, i]
+    ratio = tr / trace_wd
+    weakest_j, weakest_v, directions = 0, math.inf, 0
+    for j in range(p):
+        v = lam_r[j] if keep_r[j] else 0.0
+        directions += 1 if keep_r[j] else 0
+        if v < weakest_v:
+            weakest_j, weakest_v = j, v
+    weakest = vec_r[:, weakest_j].copy()
+    big = 0  # the sign whose largest component is positive (information())
+    for i in range(p):
+        if abs(weakest[i]) > abs(weakest[big]):
+            big = i
+    if weakest[big] < 0.0:
+        weakest = -weakest
+    out = np.array([noise_var, rss, float(rank), float(dof), condition, ratio, weakest_v,
+                    float(directions)])
+    return theta, cov, vt, sv, scale, weakest, out
 
 
-def _svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``np.linalg.svd(a, full_matrices=False)`` of a float64 matrix."""
-    if _gufuncs is not None:
-        u, s, vt = _gufuncs.svd_s(a, signature="d->ddd")
-        if s[0] == s[0]:
-            return u, s, vt
-    return tuple(np.linalg.svd(a, full_matrices=False))
-
-
-def _trace(a: np.ndarray) -> float:
-    """``a.trace()``: below 8 terms numpy adds from 0 left to right (its pairwise summation
-    starts at 8), as here on floats, without the reduction's overhead."""
-    if a.shape[0] >= 8:
-        return float(a.trace())
-    total = 0.0
-    for v in a.diagonal().tolist():
-        total += v
-    return total
-
-
-def _spd_inverse_fast(a: np.ndarray) -> np.ndarray:
+def _spd_inverse_kernel(a: np.ndarray) -> np.ndarray:
     """:func:`_spd_inverse`."""
-    inv_chol = _inv(_cholesky(a))
+    inv_chol = np.linalg.inv(np.linalg.cholesky(a))
     return inv_chol.T @ inv_chol
+
+
+def _chain_kernel(prev_mean, prev_cov, anchor_mean, anchor_cov, memory):
+    """:func:`chained_prior` (memory > 0): (mean, covariance)."""
+    p = prev_mean.size
+    la = np.linalg.cholesky(anchor_cov)
+    la_inv = np.linalg.inv(la)
+    p_prev = la_inv @ np.ascontiguousarray(prev_cov) @ la_inv.T  # whitened previous posterior
+    d_prev = la_inv @ (prev_mean - anchor_mean)
+    # Λ = λ P_prev⁻¹ + (1 − λ) I  (anchor-whitened);  m = Λ⁻¹ λ P_prev⁻¹ d_prev
+    weighted = memory * _spd_inverse_kernel(p_prev)
+    cov_w = _spd_inverse_kernel(weighted + (1.0 - memory) * np.eye(p))
+    mean_w = cov_w @ (weighted @ d_prev)
+    covariance = la @ cov_w @ la.T
+    return anchor_mean + la @ mean_w, 0.5 * (covariance + covariance.T)
+
+
+if njit is not None:
+    _congruence = njit(cache=True)(_congruence)
+    _whitened_kernel = njit(cache=True)(_whitened_kernel)
+    _fit_kernel = njit(cache=True)(_fit_kernel)
+    _spd_inverse_kernel = njit(cache=True)(_spd_inverse_kernel)
+    _chain_kernel = njit(cache=True)(_chain_kernel)
 
 
 class _ChannelConstants:
     """What does not change between two solves of one channel: names, the reference prior's
-    whitening D = diag(σ_ref), W_D = D W D and tr(W_D) of the information measure, I and
-    (1 − λ) I of the chained prior, ν0 σ0² of the noise estimate."""
+    whitening D = diag(σ_ref), W_D = D W D and the kernel's constants."""
 
     def __init__(self, names: tuple[str, ...], reference: Prior, moment: np.ndarray,
                  config: TwinConfig, channel: str) -> None:
@@ -842,46 +1010,12 @@ class _ChannelConstants:
         self.p = len(names)
         d = np.asarray(reference.sigma, dtype=float)
         self.ref_chol = np.diag(d)
-        self.ref_chol_t = self.ref_chol.T
         self.wd = moment * np.outer(d, d)  # D W D
-        self.trace_wd = float(np.trace(self.wd))
-        self.eye = np.eye(self.p)
-        self.forget_eye = (1.0 - config.memory) * np.eye(self.p)
-        self.noise_prior = config.noise_prior_samples * config.noise_sigma[channel] ** 2
+        self.consts = np.array([config.alpha_noise**2, config.elevator_noise**2,
+                                config.excitation_snr,
+                                config.noise_prior_samples * config.noise_sigma[channel] ** 2,
+                                config.noise_prior_samples, float(np.trace(self.wd))])
         self.inf_sigmas = [math.inf] * self.p
-        self.all_true = np.ones(self.p, dtype=bool)
-        #: [XᵀX, Σ_u] and [L, D] of the solve in progress (L: the prior in force)
-        self.gram = np.empty((2, self.p, self.p))
-        self.chols = np.empty((2, self.p, self.p))
-        self.chols[1] = self.ref_chol
-        self.chols_t = self.chols.transpose(0, 2, 1)
-
-
-def _whitened_pair(gram: np.ndarray, chols: np.ndarray, chols_t: np.ndarray, noise_var: float,
-                   excitation_snr: float, eye: np.ndarray):
-    """:func:`whitened_update` under two priors at once, ``chols`` = [L, D] (2, p, p), of
-    ``gram`` = [XᵀX, Σ_u] (2, p, p): numpy's stacked matmul, eigh and einsum do on each matrix
-    what they do on one (tested). Returns, per prior, (V_k, λ_k, all λ, V, Cov(z|y))."""
-    # F_i = L_iᵀ XᵀX L_i/σ², F_u,i = L_iᵀ Σ_u L_i/σ²
-    f = chols_t[:, None] @ gram @ chols[:, None] / noise_var
-    fu = f[:, 1]
-    d = f[:, 0] - fu
-    lam, vec = _eigh(0.5 * (d + d.transpose(0, 2, 1)))
-    fake = np.einsum("...ij,...ik,...kj->...j", vec, fu, vec)  # v_jᵀ F_u v_j
-    keep = (lam > 0.0) & (lam >= excitation_snr * fake)
-    kept = keep.tolist()
-    out = []
-    for i in (0, 1):
-        ki, li, vi = keep[i], lam[i], vec[i]
-        # (vi[:, ki] is Fortran-ordered: BLAS then sums in another order than on vi itself)
-        v = vi[:, ki]
-        if all(kept[i]):
-            values = all_values = li
-        else:
-            values, all_values = li[ki], np.where(ki, li, 0.0)
-        # Cov(z | y) = I − V_k diag(λ/(1+λ)) V_kᵀ
-        out.append((v, values, all_values, vi, eye - (v * (values / (1.0 + values))) @ v.T))
-    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1298,15 +1432,12 @@ class DigitalTwin:
         self._unreported = False
         self._candidates: list[tuple[float, dict[str, Prior]]] = []
         self._estimate: TwinEstimate | None = None
-        # Hot path (bit for bit the clear path, tested): per-channel constants, the Cholesky
-        # factor of the prior in force and of the anchor (recomputed only when they change),
-        # the float form of a sample's regressor row.
-        self._fast = True
+        # Hot path (the clear path's equations compiled, tested to rtol 1e-9): per-channel
+        # constants, the float form of a sample's regressor row. Without numba: the clear path.
+        self._fast = njit is not None
         self._constants = {c: _ChannelConstants(self.structure.coefficient_names(c),
                                                 self._reference[c], self._moment[c],
                                                 self.config, c) for c in CHANNELS}
-        self._prior_chol: dict[str, tuple[Prior, np.ndarray, np.ndarray]] = {}
-        self._anchor_factor: dict[str, tuple[Prior, np.ndarray, np.ndarray]] = {}
         self._signals = self.structure.signals()
         self._term_names = {c: tuple(t.name for t in self.structure.terms(c)) for c in CHANNELS}
         self._has_rows = all(t.spec.row is not None for c in CHANNELS
@@ -1510,73 +1641,25 @@ class DigitalTwin:
         return theta, cov, noise_var, ([float(v) for v in ls_sd],), ls.condition, info
 
     def _fit_fast(self, c: str, n: int):
-        """:meth:`_fit_clear` for n > 0 in the same operations (tested bit for bit): the
-        regressor Gram matrix XᵀX formed once for the posterior and the information measure,
-        the prior's Cholesky factor and the reference whitening reused, no LeastSquaresFit /
-        WhitenedUpdate objects, LAPACK called through numpy's gufuncs."""
-        cfg = self.config
+        """:meth:`_fit_clear` for n > 0 by :func:`_fit_kernel` (the same equations, compiled;
+        tested against the clear path to rtol 1e-9 with the same decisions); the clear path
+        when LAPACK fails in it."""
         k = self._constants[c]
         buf = self._buffer
-        x, y, ja, je = buf.get(c, "x"), buf.get(c, "y"), buf.get(c, "ja"), buf.get(c, "je")
-        p = k.p
-        gram = k.gram
-        # Σ_u = σ_α² J_αᵀJ_α + σ_δ² J_δᵀJ_δ   (regressor_noise)
-        noise_xtx = np.add(cfg.alpha_noise**2 * (ja.T @ ja),
-                           cfg.elevator_noise**2 * (je.T @ je), out=gram[1])
-        # --- least_squares: SVD of X with unit-norm columns
-        scale = np.sqrt(np.add.reduce(x * x, axis=0))  # np.linalg.norm(x, axis=0)
-        if 0.0 in scale.tolist():
-            scale[scale == 0.0] = 1.0
-        u, sv, vt = _svd(x / scale)
-        svl = sv.tolist()
-        sv0 = svl[0]
-        # keep σ_j > rcond σ_0 (the same comparisons on floats)
-        kept = [s > 1e-10 * sv0 for s in svl] if sv0 > 0 else [False] * len(svl)
-        rank = sum(kept)
-        # θ_s = V S⁻¹ Uᵀ y over the kept singular values; θ = θ_s / scale
-        # (u[:, keep] is Fortran-ordered: BLAS then sums in another order than on u itself,
-        # so the mask is applied even when it keeps all)
-        if rank == len(svl):
-            keep, sv_kept = k.all_true[:rank], sv
-        else:
-            keep = np.array(kept)
-            sv_kept = sv[keep]
-        theta_ls = (vt[keep].T @ ((u[:, keep].T @ y) / sv_kept)) / scale
-        resid = y - x @ theta_ls
-        rss = float(resid @ resid)
-        dof = n - rank
-        if rank == p and sv.size == p:
-            condition = float((sv0 / sv[-1]) ** 2)
-            # Cov_LS = σ²_LS (XᵀX)⁻¹, formed only if read (TwinEstimate.ls_sigmas)
-            ls_sd = (vt, sv, scale, rss / dof) if n > p else (k.inf_sigmas,)
-        else:
-            condition = math.inf
-            ls_sd = (k.inf_sigmas,)
-        # σ̂² = (ν0 σ0² + RSS_LS)/(ν0 + N − rank)
-        noise_var = (k.noise_prior + rss) / (cfg.noise_prior_samples + max(dof, 0))
-        # --- bayesian_least_squares in the prior's whitened coordinates
         prior = self._prior[c]
-        cached = self._prior_chol.get(c)
-        if cached is None or cached[0] is not prior:
-            chol = _cholesky(prior.covariance)
-            cached = (prior, chol, chol.T)
-            self._prior_chol[c] = cached
-            k.chols[0] = chol
-        _, chol, chol_t = cached
-        xtx = np.matmul(x.T, x, out=gram[0])
-        corrected = xtx - noise_xtx
-        # the data update under the prior in force (L) and under the reference (D)
-        (v, lam, _, _, cov_z), (_, lam_ref, all_ref, vec_ref, cov_ref) = _whitened_pair(
-            gram, k.chols, k.chols_t, noise_var, cfg.excitation_snr, k.eye)
-        # b = Lᵀ(Xᵀy − (XᵀX − Σ_u)m)/σ̂²;  θ = m + L V_k diag(1/(1+λ)) V_kᵀ b;  P = L Cov(z|y) Lᵀ
-        b = chol_t @ (x.T @ y - corrected @ prior.mean) / noise_var
-        theta = prior.mean + chol @ (v @ ((v.T @ b) / (1.0 + lam)))
-        covariance = chol @ cov_z @ chol_t
-        cov = 0.5 * (covariance + covariance.T)
-        # information: ρ = tr(W_D Cov(z|y)_ref)/tr(W_D), the weakest direction
-        ratio = _trace(k.wd @ cov_ref) / k.trace_wd
-        j = int(all_ref.argmin())
-        info = Information(ratio, float(all_ref[j]), vec_ref[:, j], int(lam_ref.size))
+        try:
+            theta, cov, vt, sv, scale, weakest, out = _fit_kernel(
+                buf.get(c, "x"), buf.get(c, "y"), buf.get(c, "ja"), buf.get(c, "je"),
+                prior.mean, prior.covariance, k.ref_chol, k.wd, k.consts)
+        except np.linalg.LinAlgError:
+            return self._fit_clear(c, n)
+        noise_var, rss, rank, dof, condition, ratio, min_info, directions = out.tolist()
+        if rank == k.p and sv.size == k.p and n > k.p:
+            # Cov_LS = σ²_LS (XᵀX)⁻¹, formed only if read (TwinEstimate.ls_sigmas)
+            ls_sd = (vt, sv, scale, rss / dof)
+        else:
+            ls_sd = (k.inf_sigmas,)
+        info = Information(ratio, min_info, weakest, int(directions))
         return theta, cov, noise_var, ls_sd, condition, info
 
     def step(self, t, samples: Samples, cl, cd, cm) -> TwinEstimate:
@@ -1605,27 +1688,18 @@ class DigitalTwin:
                                                self.config.memory)
 
     def _chained_prior_fast(self, c: str, previous: Prior) -> Prior:
-        """:func:`chained_prior` of ``previous`` and the channel's anchor, in the same
-        operations (tested bit for bit), the anchor's Cholesky factor and its inverse kept
-        while the anchor stays (it changes only at a detected change)."""
+        """:func:`chained_prior` of ``previous`` and the channel's anchor by
+        :func:`_chain_kernel` (tested against it to rtol 1e-9)."""
         memory = self.config.memory
         anchor = self._anchor[c]
         if memory <= 0.0:
             return anchor
-        cached = self._anchor_factor.get(c)
-        if cached is None or cached[0] is not anchor:
-            la = _cholesky(anchor.covariance)
-            cached = (anchor, la, _inv(la))
-            self._anchor_factor[c] = cached
-        _, la, la_inv = cached
-        p_prev = la_inv @ previous.covariance @ la_inv.T  # whitened previous posterior
-        d_prev = la_inv @ (previous.mean - anchor.mean)
-        # Λ = λ P_prev⁻¹ + (1 − λ) I  (anchor-whitened);  m = Λ⁻¹ λ P_prev⁻¹ d_prev
-        weighted = memory * _spd_inverse_fast(p_prev)
-        cov_w = _spd_inverse_fast(weighted + self._constants[c].forget_eye)
-        mean_w = cov_w @ (weighted @ d_prev)
-        covariance = la @ cov_w @ la.T
-        return Prior(anchor.mean + la @ mean_w, 0.5 * (covariance + covariance.T))
+        try:
+            mean, covariance = _chain_kernel(previous.mean, previous.covariance, anchor.mean,
+                                             anchor.covariance, memory)
+        except np.linalg.LinAlgError:
+            return chained_prior(previous, anchor, memory)
+        return Prior(mean, covariance)
 
     def _reason(self, c: str, n: int, p: int, info: Information, ok: bool) -> str:
         """Why channel c is (not) informative, in words."""

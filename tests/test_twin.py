@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import tomllib
 from pathlib import Path
 
@@ -330,12 +331,12 @@ def test_twin_solve_is_the_pure_functions_on_its_window():
         ls = least_squares(x, y)
         noise_var = (10.0 * cfg.noise_sigma[c] ** 2 + ls.rss) / (10.0 + y.size - ls.rank)
         theta, cov = bayesian_least_squares(x, y, prior_for(s)[c], noise_var, nxx)
-        np.testing.assert_allclose(est.channel_values(c), theta, rtol=1e-12)
-        np.testing.assert_allclose(est.covariances[c], cov, rtol=1e-12)
+        np.testing.assert_allclose(est.channel_values(c), theta, rtol=1e-9)
+        np.testing.assert_allclose(est.covariances[c], cov, rtol=1e-9, atol=1e-9 * cov.max())
         np.testing.assert_allclose([est.ls_sigmas[n] for n in s.coefficient_names(c)],
-                                   ls.sigmas, rtol=1e-12)
+                                   ls.sigmas, rtol=1e-9)
         info = information(x, noise_var, prior_for(s)[c].sigma, twin._moment[c], nxx)
-        assert est.variance_ratio[c] == pytest.approx(info.variance_ratio, rel=1e-12)
+        assert est.variance_ratio[c] == pytest.approx(info.variance_ratio, rel=1e-9)
 
 
 # --- Remark 2: informative or not -------------------------------------------------------------
@@ -548,6 +549,46 @@ def _estimate_record(est):
             est.samples_used, est.change_detected, est.last_change)
 
 
+def _assert_estimates_agree(a, b):
+    """The compiled solve (a) against the clear one (b): every decision identical (flags,
+    reasons, directions, changes), the floats to rounding. The windows are ill-conditioned
+    (cond(XᵀX) of the scaled regressors up to 1e15 in flight), so what the data barely inform
+    moves with the order of XᵀX's sums: the clear path given a Fortran-ordered X (another BLAS
+    summation order) moves θ by 5e-7 of its σ and min λ by 7e-7 (measured; the compiled
+    solve differs from it by 5e-8 σ on the published structure, 1.5e-6 on an 8-term one).
+    Hence θ within 1e-5 σ, P within 1e-5 √(P_ii P_jj), σ and min λ to rtol 1e-5; the
+    well-conditioned figures (σ̂, data-only σ, condition, ρ) to rtol 1e-9 … 1e-7."""
+    assert (a.t, dict(a.informative), dict(a.prior_relaxed), a.samples_used,
+            a.change_detected, a.last_change) == (b.t, dict(b.informative),
+                                                  dict(b.prior_relaxed), b.samples_used,
+                                                  b.change_detected, b.last_change)
+    for c in CHANNELS:
+        ra, rb = a.reasons[c], b.reasons[c]
+        if " excite " in rb:
+            excited = int(rb.split(" excite ")[1].split(" of ")[0])
+            if len(b.structure.terms(c)) - excited > 1:
+                # several directions left to the prior (information 0): the weakest is any
+                # vector of that subspace, which LAPACK picks by rounding
+                ra, rb = (re.sub(r"weakest ~ .*? \(information", "weakest ~ (information", r)
+                          for r in (ra, rb))
+        assert ra == rb
+    names = list(b.values)
+    assert list(a.values) == names
+    sigma = np.array([b.sigmas[n] for n in names])
+    theta_a, theta_b = (np.array([e.values[n] for n in names]) for e in (a, b))
+    assert np.all(np.abs(theta_a - theta_b) <= 1e-5 * sigma)
+    np.testing.assert_allclose([a.sigmas[n] for n in names], sigma, rtol=1e-5)
+    np.testing.assert_allclose([a.ls_sigmas[n] for n in names],
+                               [b.ls_sigmas[n] for n in names], rtol=1e-9)
+    for c in CHANNELS:
+        pa, pb = a.covariances[c], b.covariances[c]
+        assert np.all(np.abs(pa - pb) <= 1e-5 * np.sqrt(np.outer(pb.diagonal(), pb.diagonal())))
+        assert a.noise_sigma[c] == pytest.approx(b.noise_sigma[c], rel=1e-9)
+        assert a.condition[c] == pytest.approx(b.condition[c], rel=1e-9)
+        assert a.variance_ratio[c] == pytest.approx(b.variance_ratio[c], rel=1e-7)
+        assert a.min_information[c] == pytest.approx(b.min_information[c], rel=1e-5)
+
+
 def _fly_fast_and_clear(duration, **trajectory_kw):
     fast, clear = DigitalTwin(), DigitalTwin()
     clear._fast = False
@@ -557,23 +598,26 @@ def _fly_fast_and_clear(duration, **trajectory_kw):
 
 
 @pytest.mark.parametrize("manoeuvre", [True, False])
-def test_the_fast_solve_is_the_clear_solve_bit_for_bit(manoeuvre):
-    """DigitalTwin's hot path (cached factorisations, gufunc LAPACK calls, deferred strings)
-    gives exactly the estimate of the pure functions, through a fault, a detected change and
-    the chained priors, and in steady flight where directions are left to the prior."""
+def test_the_fast_solve_agrees_with_the_clear_solve(manoeuvre):
+    """DigitalTwin's hot path (the compiled kernels, deferred strings) gives the estimate of
+    the pure functions (_assert_estimates_agree), through a fault, a detected change and the
+    chained priors, and in steady flight where directions are left to the prior."""
     fast, clear, fh, ch = _fly_fast_and_clear(11.5, manoeuvre=manoeuvre)
+    assert fast._fast and not clear._fast
     assert len(fh) == len(ch) > 500
     for (_, a, _), (_, b, _) in zip(fh, ch, strict=True):
-        assert _estimate_record(a) == _estimate_record(b)
+        _assert_estimates_agree(a, b)
     assert fast.changes == clear.changes
     if manoeuvre:
         assert fast.changes  # the fault was detected: the relaxed anchor was exercised
     for c in CHANNELS:
-        np.testing.assert_array_equal(fast.prior(c).mean, clear.prior(c).mean)
-        np.testing.assert_array_equal(fast.prior(c).covariance, clear.prior(c).covariance)
+        sd = clear.prior(c).sigma
+        assert np.all(np.abs(fast.prior(c).mean - clear.prior(c).mean) <= 1e-6 * sd)
+        np.testing.assert_allclose(fast.prior(c).covariance, clear.prior(c).covariance,
+                                   rtol=0, atol=1e-6 * sd.max() ** 2)
 
 
-def test_the_fast_chained_prior_is_chained_prior_bit_for_bit():
+def test_the_fast_chained_prior_is_chained_prior():
     twin = DigitalTwin()
     rng = np.random.default_rng(4)
     for c in CHANNELS:
@@ -585,8 +629,10 @@ def test_the_fast_chained_prior_is_chained_prior_bit_for_bit():
                              0.5 * (cov + cov.T))
             fast = twin._chained_prior_fast(c, previous)
             clear = chained_prior(previous, twin._anchor[c], twin.config.memory)
-            np.testing.assert_array_equal(fast.mean, clear.mean)
-            np.testing.assert_array_equal(fast.covariance, clear.covariance)
+            sd = clear.sigma
+            np.testing.assert_allclose(fast.mean, clear.mean, rtol=0, atol=1e-9 * sd.max())
+            np.testing.assert_allclose(fast.covariance, clear.covariance, rtol=1e-9,
+                                       atol=1e-12 * sd.max() ** 2)
 
 
 #: A structure with every vocabulary term in some channel, for the one-sample path.
@@ -615,7 +661,8 @@ def test_every_vocabulary_term_has_a_float_row_equal_to_its_column():
 def test_add_sample_is_add_of_one_sample_bit_for_bit(structure):
     """The flight computer's one-sample path: the same window, detector and estimates as
     ``add(t, Samples(...))``, through the Table 1 fault; and the fast solve the clear one
-    (twins[2]) on structures of up to 8 terms a channel, with extra signals."""
+    (twins[2], _assert_estimates_agree) on structures of up to 8 terms a channel, with extra
+    signals."""
     config = TwinConfig(holdoff_s=1.0)
     twins = [DigitalTwin(structure, config=config) for _ in range(3)]
     twins[2]._fast = False
@@ -634,8 +681,9 @@ def test_add_sample_is_add_of_one_sample_bit_for_bit(structure):
                  twins[2].add(float(tk), Samples(a, d, extra), *y)]
         assert found[0] == found[1] == found[2]
         if k % 2:
-            records = [_estimate_record(twin.solve()) for twin in twins]
-            assert records[0] == records[1] == records[2]
+            estimates = [twin.solve() for twin in twins]
+            assert _estimate_record(estimates[0]) == _estimate_record(estimates[1])
+            _assert_estimates_agree(estimates[1], estimates[2])
     assert twins[0].changes and twins[0].changes == twins[1].changes
     for c in CHANNELS:
         for kind in ("x", "ja", "je", "y"):

@@ -15,7 +15,9 @@ It measures and prints; it asserts nothing. Times are per call (median, p90, p99
 3. with ``--reference DIR`` (e.g. a checkout of an older commit,
    ``git worktree add /tmp/ref-twin e856f27``), the replay also runs on DIR's code in a
    subprocess, alternating with this tree's ``--rounds`` times, and the two replays'
-   estimates are compared bit for bit (every value, σ and flag of every solve).
+   estimates are compared: bit for bit (every value, σ and flag of every solve), and, as the
+   compiled twin agrees with the numpy one to rounding only, by the largest |Δθ|/σ and Δσ/σ
+   and whether every informative flag and change report is the same.
 
     python tools/bench_twin.py                              # record + replay, this tree
     python tools/bench_twin.py --reference /tmp/ref-twin    # old vs new in one run
@@ -93,7 +95,7 @@ def replay(path: Path, root: Path) -> dict:
     events = pickle.loads(path.read_bytes())
     computer = FlightComputer(Mission.of(load_scenario("paper")), FlightComputerConfig(),
                               vehicle=nominal())
-    feed_s, solve_s, feed_cpu, solve_cpu = [], [], [], []
+    feed_s, solve_s, feed_cpu, solve_cpu, solves = [], [], [], [], []
     digest = hashlib.sha256()
     clock, cpu = time.perf_counter, time.thread_time
     enabled = gc.isenabled()
@@ -115,6 +117,9 @@ def replay(path: Path, root: Path) -> dict:
                 t1, c1 = clock(), cpu()
                 solve_s.append(t1 - t0)
                 solve_cpu.append(c1 - c0)
+                names = sorted(est.values)
+                solves.append(([est.values[n] for n in names], [est.sigmas[n] for n in names],
+                               sorted(est.informative.items()), est.change_detected))
                 digest.update(repr((est.t, sorted(est.values.items()),
                                     sorted(est.sigmas.items()),
                                     sorted(est.ls_sigmas.items()),
@@ -132,7 +137,7 @@ def replay(path: Path, root: Path) -> dict:
     digest.update(repr(changes).encode())
     return {"feed_s": feed_s, "solve_s": solve_s, "feed_cpu_s": feed_cpu,
             "solve_cpu_s": solve_cpu, "digest": digest.hexdigest(),
-            "changes": changes}
+            "changes": changes, "solves": solves}
 
 
 def _stats_us(samples_s) -> dict:
@@ -142,6 +147,21 @@ def _stats_us(samples_s) -> dict:
     p50, p90, p99 = np.percentile(a, [50, 90, 99])
     return {"median_us": float(p50), "p90_us": float(p90), "p99_us": float(p99),
             "max_us": float(a.max()), "mean_us": float(a.mean()), "n": int(a.size)}
+
+
+def _agreement(this: list, reference: list) -> dict:
+    """How far this tree's estimates are from the reference's, solve by solve: the largest
+    |Δθ| in units of the reference's posterior σ, the largest relative Δσ, and whether every
+    informative flag and change report is the same."""
+    dtheta = dsigma = 0.0
+    same = len(this) == len(reference)
+    for (va, sa, fa, ca), (vb, sb, fb, cb) in zip(this, reference, strict=False):
+        for x, y, s in zip(va, vb, sb, strict=True):
+            dtheta = max(dtheta, abs(x - y) / s)
+        for x, y in zip(sa, sb, strict=True):
+            dsigma = max(dsigma, abs(x - y) / y)
+        same = same and [list(f) for f in fa] == [list(f) for f in fb] and ca == cb
+    return {"max_dtheta_over_sigma": dtheta, "max_sigma_rel": dsigma, "same_flags": same}
 
 
 def _child(path: Path, root: Path) -> dict:
@@ -200,6 +220,9 @@ def main(argv: list[str] | None = None) -> int:
     if "reference" in runs:
         result["identical_estimates"] = result["this"]["digest"] == \
             result["reference"]["digest"]
+        result["agreement"] = _agreement(runs["this"][0]["solves"],
+                                         runs["reference"][0]["solves"])
+        result["same_changes"] = result["this"]["changes"] == result["reference"]["changes"]
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
@@ -215,7 +238,11 @@ def main(argv: list[str] | None = None) -> int:
                       f"{s['p90_us']:9.1f} {s['p99_us']:9.1f} {s['mean_us']:9.1f} "
                       f"{s['n']:7d}")
     if "reference" in runs:
-        print(f"estimates bit-identical to the reference: {result['identical_estimates']}")
+        a = result["agreement"]
+        print(f"estimates bit-identical to the reference: {result['identical_estimates']}; "
+              f"max |Δθ|/σ {a['max_dtheta_over_sigma']:.2g}, max σ rel. diff "
+              f"{a['max_sigma_rel']:.2g}, informative flags and change reports identical: "
+              f"{a['same_flags']}, same detected changes: {result['same_changes']}")
     return 0
 
 
