@@ -808,6 +808,65 @@ def _congruence(c: np.ndarray, a: np.ndarray, scale: float) -> np.ndarray:
     return out
 
 
+def _eigh_kernel(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (ascending) and eigenvectors (columns) of a small symmetric matrix by
+    cyclic Jacobi rotations (as accurate as LAPACK's eigh: each eigenvalue to ~ε‖A‖; on
+    p ≤ 8 several times cheaper than the call into LAPACK)."""
+    p = a.shape[0]
+    d = a.copy()
+    v = np.eye(p)
+    for sweep in range(60):
+        off = 0.0
+        for i in range(p):
+            for j in range(i + 1, p):
+                off += abs(d[i, j])
+        if off == 0.0:
+            break
+        for i in range(p):
+            for j in range(i + 1, p):
+                aij = d[i, j]
+                g = 100.0 * abs(aij)
+                if sweep > 3 and abs(d[i, i]) + g == abs(d[i, i]) \
+                        and abs(d[j, j]) + g == abs(d[j, j]):
+                    d[i, j] = d[j, i] = 0.0  # below the rounding of both diagonals
+                    continue
+                if aij == 0.0:
+                    continue
+                h = d[j, j] - d[i, i]
+                if abs(h) + g == abs(h):
+                    t = aij / h
+                else:
+                    theta = 0.5 * h / aij
+                    t = 1.0 / (abs(theta) + math.sqrt(1.0 + theta * theta))
+                    if theta < 0.0:
+                        t = -t
+                c = 1.0 / math.sqrt(1.0 + t * t)
+                sn = t * c
+                # rotate rows/columns i, j of d and columns i, j of v
+                for k in range(p):
+                    dki, dkj = d[k, i], d[k, j]
+                    d[k, i] = c * dki - sn * dkj
+                    d[k, j] = sn * dki + c * dkj
+                for k in range(p):
+                    dik, djk = d[i, k], d[j, k]
+                    d[i, k] = c * dik - sn * djk
+                    d[j, k] = sn * dik + c * djk
+                d[i, j] = d[j, i] = 0.0
+                for k in range(p):
+                    vki, vkj = v[k, i], v[k, j]
+                    v[k, i] = c * vki - sn * vkj
+                    v[k, j] = sn * vki + c * vkj
+    lam = np.empty(p)
+    for i in range(p):
+        lam[i] = d[i, i]
+    order = np.argsort(lam)
+    vec = np.empty((p, p))
+    for j in range(p):
+        for k in range(p):
+            vec[k, j] = v[k, order[j]]
+    return lam[order], vec
+
+
 def _whitened_kernel(xtx: np.ndarray, noise_xtx: np.ndarray, chol: np.ndarray,
                      noise_var: float, excitation_snr: float):
     """:func:`whitened_update`: (λ, V, keep mask, Cov(z|y))."""
@@ -819,7 +878,7 @@ def _whitened_kernel(xtx: np.ndarray, noise_xtx: np.ndarray, chol: np.ndarray,
     for i in range(p):
         for j in range(p):
             d[i, j] = 0.5 * ((f[i, j] - fu[i, j]) + (f[j, i] - fu[j, i]))
-    lam, vec = np.linalg.eigh(d)
+    lam, vec = _eigh_kernel(d)
     keep = np.zeros(p, dtype=np.bool_)
     tiny = 0.0  # λ_j > 0 beyond rounding (whitened_update)
     for j in range(p):
@@ -902,7 +961,7 @@ def _fit_kernel(x, y, ja, je, mean, prior_cov, ref_chol, wd, consts):
     # σ̂² = (ν0 σ0² + RSS_LS)/(ν0 + N − rank)
     noise_var = (noise_prior + rss) / (nu0 + max(dof, 0))
     # --- bayesian_least_squares in the prior's whitened coordinates z = L⁻¹(θ − m)
-    chol = np.linalg.cholesky(prior_cov)
+    chol = _cholesky_kernel(prior_cov)
     lam, vec, keep, cov_z = _whitened_kernel(xtx, noise_xtx, chol, noise_var, snr)
     # b = Lᵀ(Xᵀy − (XᵀX − Σ_u)m)/σ̂²
     resid_m = np.empty(p)
@@ -971,31 +1030,90 @@ def _fit_kernel(x, y, ja, je, mean, prior_cov, ref_chol, wd, consts):
     return theta, cov, vt, sv, scale, weakest, out
 
 
+def _cholesky_kernel(a: np.ndarray) -> np.ndarray:
+    """Lower Cholesky factor of a symmetric positive-definite matrix (its lower triangle);
+    LinAlgError when it is not positive definite (as np.linalg.cholesky)."""
+    p = a.shape[0]
+    chol = np.zeros((p, p))
+    for j in range(p):
+        s = a[j, j]
+        for k in range(j):
+            s -= chol[j, k] * chol[j, k]
+        if not s > 0.0:
+            raise np.linalg.LinAlgError("Matrix is not positive definite")
+        d = math.sqrt(s)
+        chol[j, j] = d
+        for i in range(j + 1, p):
+            s = a[i, j]
+            for k in range(j):
+                s -= chol[i, k] * chol[j, k]
+            chol[i, j] = s / d
+    return chol
+
+
+def _lower_inverse_kernel(chol: np.ndarray) -> np.ndarray:
+    """L⁻¹ of a lower-triangular L (forward substitution), lower-triangular."""
+    p = chol.shape[0]
+    inv = np.zeros((p, p))
+    for j in range(p):
+        inv[j, j] = 1.0 / chol[j, j]
+        for i in range(j + 1, p):
+            s = 0.0
+            for k in range(j, i):
+                s -= chol[i, k] * inv[k, j]
+            inv[i, j] = s / chol[i, i]
+    return inv
+
+
 def _spd_inverse_kernel(a: np.ndarray) -> np.ndarray:
-    """:func:`_spd_inverse`."""
-    inv_chol = np.linalg.inv(np.linalg.cholesky(a))
-    return inv_chol.T @ inv_chol
+    """:func:`_spd_inverse`: A⁻¹ = L⁻ᵀ L⁻¹, symmetric."""
+    p = a.shape[0]
+    inv_chol = _lower_inverse_kernel(_cholesky_kernel(a))
+    out = np.empty((p, p))
+    for i in range(p):
+        for j in range(i + 1):
+            s = 0.0
+            for k in range(i, p):  # (L⁻¹)_ki = 0 for k < i
+                s += inv_chol[k, i] * inv_chol[k, j]
+            out[i, j] = s
+            out[j, i] = s
+    return out
 
 
 def _chain_kernel(prev_mean, prev_cov, anchor_mean, anchor_cov, memory):
     """:func:`chained_prior` (memory > 0): (mean, covariance)."""
     p = prev_mean.size
-    la = np.linalg.cholesky(anchor_cov)
-    la_inv = np.linalg.inv(la)
-    p_prev = la_inv @ np.ascontiguousarray(prev_cov) @ la_inv.T  # whitened previous posterior
-    d_prev = la_inv @ (prev_mean - anchor_mean)
-    # Λ = λ P_prev⁻¹ + (1 − λ) I  (anchor-whitened);  m = Λ⁻¹ λ P_prev⁻¹ d_prev
+    la = _cholesky_kernel(anchor_cov)
+    la_inv = _lower_inverse_kernel(la)
+    # whitened previous posterior P_w = La⁻¹ P_prev La⁻ᵀ, d = La⁻¹(θ_prev − m_a)
+    p_prev = _congruence(la_inv.T.copy(), prev_cov, 1.0)
+    d_prev = np.zeros(p)
+    for i in range(p):
+        for k in range(i + 1):
+            d_prev[i] += la_inv[i, k] * (prev_mean[k] - anchor_mean[k])
+    # Λ = λ P_w⁻¹ + (1 − λ) I  (anchor-whitened);  m_w = Λ⁻¹ λ P_w⁻¹ d
     weighted = memory * _spd_inverse_kernel(p_prev)
-    cov_w = _spd_inverse_kernel(weighted + (1.0 - memory) * np.eye(p))
-    mean_w = cov_w @ (weighted @ d_prev)
-    covariance = la @ cov_w @ la.T
-    return anchor_mean + la @ mean_w, 0.5 * (covariance + covariance.T)
+    info = weighted.copy()
+    for i in range(p):
+        info[i, i] += 1.0 - memory
+    cov_w = _spd_inverse_kernel(info)
+    wdp = weighted @ d_prev
+    mean = anchor_mean.copy()
+    mean_w = cov_w @ wdp
+    for i in range(p):
+        for k in range(i + 1):
+            mean[i] += la[i, k] * mean_w[k]
+    covariance = _congruence(la.T.copy(), cov_w, 1.0)  # La Cov_w Laᵀ
+    return mean, 0.5 * (covariance + covariance.T)
 
 
 if njit is not None:
     _congruence = njit(cache=True)(_congruence)
+    _eigh_kernel = njit(cache=True)(_eigh_kernel)
     _whitened_kernel = njit(cache=True)(_whitened_kernel)
     _fit_kernel = njit(cache=True)(_fit_kernel)
+    _cholesky_kernel = njit(cache=True)(_cholesky_kernel)
+    _lower_inverse_kernel = njit(cache=True)(_lower_inverse_kernel)
     _spd_inverse_kernel = njit(cache=True)(_spd_inverse_kernel)
     _chain_kernel = njit(cache=True)(_chain_kernel)
 
