@@ -867,6 +867,88 @@ def _eigh_kernel(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lam[order], vec
 
 
+def _svd_kernel(xs: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The thin SVD xs = U S Vᵀ (n × p, n ≥ p) as (S descending, Vᵀ, Uᵀy): Householder QR
+    xs = Q R (Qᵀ applied to y alongside), then one-sided Jacobi rotations on R until its
+    columns are orthogonal to rounding (R = U_R S Vᵀ, U = Q U_R). Backward stable as LAPACK's
+    SVD; on 50 × 5 a fraction of the call into it."""
+    n, p = xs.shape
+    r = np.empty((n, p + 1))  # [xs | y], reduced in place to [R | Qᵀy]
+    for i in range(n):
+        for j in range(p):
+            r[i, j] = xs[i, j]
+        r[i, p] = y[i]
+    v = np.empty(n)
+    for k in range(p):
+        norm2 = 0.0
+        for i in range(k, n):
+            norm2 += r[i, k] * r[i, k]
+        if norm2 == 0.0:
+            continue
+        alpha = -math.sqrt(norm2) if r[k, k] >= 0.0 else math.sqrt(norm2)
+        vv = 0.0
+        for i in range(k, n):
+            v[i] = r[i, k]
+        v[k] -= alpha
+        for i in range(k, n):
+            vv += v[i] * v[i]
+        for j in range(k, p + 1):  # H = I − 2 v vᵀ/(vᵀv) on the remaining columns
+            sj = 0.0
+            for i in range(k, n):
+                sj += v[i] * r[i, j]
+            sj *= 2.0 / vv
+            for i in range(k, n):
+                r[i, j] -= sj * v[i]
+    a = np.zeros((p, p))
+    for i in range(p):
+        for j in range(i, p):
+            a[i, j] = r[i, j]
+    vec = np.eye(p)
+    for _sweep in range(60):
+        rotated = False
+        for i in range(p):
+            for j in range(i + 1, p):
+                al = be = ga = 0.0
+                for k in range(p):
+                    al += a[k, i] * a[k, i]
+                    be += a[k, j] * a[k, j]
+                    ga += a[k, i] * a[k, j]
+                if ga == 0.0 or abs(ga) <= _EPS * math.sqrt(al * be):
+                    continue
+                rotated = True
+                zeta = (be - al) / (2.0 * ga)
+                t = 1.0 / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                if zeta < 0.0:
+                    t = -t
+                c = 1.0 / math.sqrt(1.0 + t * t)
+                sn = c * t
+                for k in range(p):
+                    aki, akj = a[k, i], a[k, j]
+                    a[k, i] = c * aki - sn * akj
+                    a[k, j] = sn * aki + c * akj
+                    vki, vkj = vec[k, i], vec[k, j]
+                    vec[k, i] = c * vki - sn * vkj
+                    vec[k, j] = sn * vki + c * vkj
+        if not rotated:
+            break
+    sv = np.empty(p)
+    uty = np.empty(p)
+    for j in range(p):
+        s2 = 0.0
+        proj = 0.0
+        for k in range(p):
+            s2 += a[k, j] * a[k, j]
+            proj += a[k, j] * r[k, p]
+        sv[j] = math.sqrt(s2)
+        uty[j] = proj / sv[j] if sv[j] > 0.0 else 0.0  # u_jᵀ y, u_j = Q a_j/σ_j
+    order = np.argsort(-sv)
+    vt = np.empty((p, p))
+    for j in range(p):
+        for k in range(p):
+            vt[j, k] = vec[k, order[j]]
+    return sv[order], vt, uty[order]
+
+
 def _whitened_kernel(xtx: np.ndarray, noise_xtx: np.ndarray, chol: np.ndarray,
                      noise_var: float, excitation_snr: float):
     """:func:`whitened_update`: (λ, V, keep mask, Cov(z|y))."""
@@ -936,7 +1018,15 @@ def _fit_kernel(x, y, ja, je, mean, prior_cov, ref_chol, wd, consts):
     for r in range(n):
         for j in range(p):
             xs[r, j] = x[r, j] / scale[j]
-    u, sv, vt = np.linalg.svd(xs, full_matrices=False)
+    if n >= p:
+        sv, vt, uty = _svd_kernel(xs, y)
+    else:  # fewer samples than terms (after a change): the thin SVD's n values and vectors,
+        # of X padded with zero rows (its other p − n singular values are 0 to rounding)
+        pad, ypad = np.zeros((p, p)), np.zeros(p)
+        pad[:n] = xs
+        ypad[:n] = y
+        sv, vt, uty = _svd_kernel(pad, ypad)
+        sv, vt, uty = sv[:n].copy(), vt[:n].copy(), uty[:n].copy()
     k = sv.size
     rank = 0
     theta_ls = np.zeros(p)
@@ -944,10 +1034,7 @@ def _fit_kernel(x, y, ja, je, mean, prior_cov, ref_chol, wd, consts):
         if sv[0] > 0.0 and sv[j] > 1e-10 * sv[0]:  # keep σ_j > rcond σ_0
             rank += 1
             # θ = V S⁻¹ Uᵀ y / scale over the kept singular values
-            coef = 0.0
-            for r in range(n):
-                coef += u[r, j] * y[r]
-            coef /= sv[j]
+            coef = uty[j] / sv[j]
             for i in range(p):
                 theta_ls[i] += vt[j, i] * coef
     rss = 0.0
@@ -1097,9 +1184,15 @@ def _chain_kernel(prev_mean, prev_cov, anchor_mean, anchor_cov, memory):
     for i in range(p):
         info[i, i] += 1.0 - memory
     cov_w = _spd_inverse_kernel(info)
-    wdp = weighted @ d_prev
+    wdp = np.zeros(p)
+    for i in range(p):
+        for k in range(p):
+            wdp[i] += weighted[i, k] * d_prev[k]
+    mean_w = np.zeros(p)
+    for i in range(p):
+        for k in range(p):
+            mean_w[i] += cov_w[i, k] * wdp[k]
     mean = anchor_mean.copy()
-    mean_w = cov_w @ wdp
     for i in range(p):
         for k in range(i + 1):
             mean[i] += la[i, k] * mean_w[k]
@@ -1110,12 +1203,34 @@ def _chain_kernel(prev_mean, prev_cov, anchor_mean, anchor_cov, memory):
 if njit is not None:
     _congruence = njit(cache=True)(_congruence)
     _eigh_kernel = njit(cache=True)(_eigh_kernel)
+    _svd_kernel = njit(cache=True)(_svd_kernel)
     _whitened_kernel = njit(cache=True)(_whitened_kernel)
     _fit_kernel = njit(cache=True)(_fit_kernel)
     _cholesky_kernel = njit(cache=True)(_cholesky_kernel)
     _lower_inverse_kernel = njit(cache=True)(_lower_inverse_kernel)
     _spd_inverse_kernel = njit(cache=True)(_spd_inverse_kernel)
     _chain_kernel = njit(cache=True)(_chain_kernel)
+
+
+_warm = False
+
+
+def _warm_up_kernels() -> None:
+    """Call each kernel once on a small window (once a process): numba loads its compiled
+    code (and its own modules, ~0.4 s of CPU) here, when a twin is built, rather than in the
+    first 50 Hz solve of a flight."""
+    global _warm
+    if _warm or njit is None:
+        return
+    _warm = True
+    x = np.linspace(0.5, 1.5, 12).reshape(4, 3)
+    x[:, 2] = 1.0
+    eye = np.eye(3)
+    _fit_kernel(x, x[:, 0].copy(), x, x, np.zeros(3), eye, eye, eye,
+                np.array([1e-8, 1e-8, 10.0, 1e-6, 10.0, 3.0]))
+    _fit_kernel(x[:2].copy(), x[:2, 0].copy(), x[:2].copy(), x[:2].copy(), np.zeros(3), eye,
+                eye, eye, np.array([1e-8, 1e-8, 10.0, 1e-6, 10.0, 3.0]))
+    _chain_kernel(np.zeros(3), eye, np.zeros(3), eye, 0.5)
 
 
 class _ChannelConstants:
@@ -1553,6 +1668,8 @@ class DigitalTwin:
         # Hot path (the clear path's equations compiled, tested to rtol 1e-9): per-channel
         # constants, the float form of a sample's regressor row. Without numba: the clear path.
         self._fast = njit is not None
+        if self._fast:
+            _warm_up_kernels()
         self._constants = {c: _ChannelConstants(self.structure.coefficient_names(c),
                                                 self._reference[c], self._moment[c],
                                                 self.config, c) for c in CHANNELS}

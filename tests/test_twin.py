@@ -557,7 +557,7 @@ def _assert_estimates_agree(a, b):
     summation order) moves θ by 5e-7 of its σ and min λ by 7e-7 (measured; the compiled
     solve differs from it by 5e-8 σ on the published structure, 1.5e-6 on an 8-term one).
     Hence θ within 1e-5 σ, P within 1e-5 √(P_ii P_jj), σ and min λ to rtol 1e-5; the
-    well-conditioned figures (σ̂, data-only σ, condition, ρ) to rtol 1e-9 … 1e-7."""
+    condition and the data-only σ to rtol 1e-9 + 8ε√condition; σ̂ and ρ to rtol 1e-9, 1e-7."""
     assert (a.t, dict(a.informative), dict(a.prior_relaxed), a.samples_used,
             a.change_detected, a.last_change) == (b.t, dict(b.informative),
                                                   dict(b.prior_relaxed), b.samples_used,
@@ -578,13 +578,20 @@ def _assert_estimates_agree(a, b):
     theta_a, theta_b = (np.array([e.values[n] for n in names]) for e in (a, b))
     assert np.all(np.abs(theta_a - theta_b) <= 1e-5 * sigma)
     np.testing.assert_allclose([a.sigmas[n] for n in names], sigma, rtol=1e-5)
-    np.testing.assert_allclose([a.ls_sigmas[n] for n in names],
-                               [b.ls_sigmas[n] for n in names], rtol=1e-9)
     for c in CHANNELS:
+        # the data-only least squares (SVD of the scaled X): its smallest singular value, so
+        # the condition and the data-only σ, are exact to ~ε·√condition (LAPACK's or ours)
+        rtol = 1e-9 + 8.0 * np.finfo(float).eps * math.sqrt(b.condition[c])
+        if math.isfinite(b.condition[c]):
+            assert a.condition[c] == pytest.approx(b.condition[c], rel=rtol)
+        else:
+            assert a.condition[c] == b.condition[c]
+        own = b.structure.coefficient_names(c)
+        np.testing.assert_allclose([a.ls_sigmas[n] for n in own],
+                                   [b.ls_sigmas[n] for n in own], rtol=rtol)
         pa, pb = a.covariances[c], b.covariances[c]
         assert np.all(np.abs(pa - pb) <= 1e-5 * np.sqrt(np.outer(pb.diagonal(), pb.diagonal())))
         assert a.noise_sigma[c] == pytest.approx(b.noise_sigma[c], rel=1e-9)
-        assert a.condition[c] == pytest.approx(b.condition[c], rel=1e-9)
         assert a.variance_ratio[c] == pytest.approx(b.variance_ratio[c], rel=1e-7)
         assert a.min_information[c] == pytest.approx(b.min_information[c], rel=1e-5)
 
