@@ -987,7 +987,8 @@ def _whitened_kernel(xtx: np.ndarray, noise_xtx: np.ndarray, chol: np.ndarray,
 def _fit_kernel(x, y, ja, je, mean, prior_cov, ref_chol, wd, consts):
     """One channel of :meth:`DigitalTwin._fit_clear` (n ≥ 1). ``consts`` = (σ_α², σ_δ², γ,
     ν0 σ0², ν0, tr(W_D)). Returns θ, P, Vᵀ, S and scale of the SVD of the scaled X, the
-    weakest direction, and (σ̂², RSS_LS, rank, N − rank, condition, ρ, min λ, directions)."""
+    weakest direction, and (σ̂², RSS_LS, rank, N − rank, condition, ρ, min λ, directions,
+    √diag P)."""
     n, p = x.shape
     sa2, se2, snr, noise_prior, nu0, trace_wd = (consts[0], consts[1], consts[2], consts[3],
                                                  consts[4], consts[5])
@@ -1112,8 +1113,11 @@ def _fit_kernel(x, y, ja, je, mean, prior_cov, ref_chol, wd, consts):
             big = i
     if weakest[big] < 0.0:
         weakest = -weakest
-    out = np.array([noise_var, rss, float(rank), float(dof), condition, ratio, weakest_v,
-                    float(directions)])
+    out = np.empty(8 + p)
+    out[:8] = (noise_var, rss, float(rank), float(dof), condition, ratio, weakest_v,
+               float(directions))
+    for i in range(p):
+        out[8 + i] = math.sqrt(cov[i, i])  # posterior σ
     return theta, cov, vt, sv, scale, weakest, out
 
 
@@ -1657,6 +1661,8 @@ class DigitalTwin:
         # The latest solve, used by the change detector.
         self._theta = {c: self._prior[c].mean.copy() for c in CHANNELS}
         self._cov = {c: self._prior[c].covariance.copy() for c in CHANNELS}
+        self._theta_f = {c: self._theta[c].tolist() for c in CHANNELS}  # the same, floats
+        self._cov_f = {c: self._cov[c].tolist() for c in CHANNELS}
         self._cusum = {c: 0.0 for c in CHANNELS}
         self._last_zero = {c: -math.inf for c in CHANNELS}
         self._armed_at: float | None = None
@@ -1724,7 +1730,7 @@ class DigitalTwin:
             ti = float(t[i])
             if ti < self._armed_at:
                 continue
-            event = self._detect(ti, {key: r[i] for key, r in rows.items()})
+            event = self._detect(ti, {key: r[i].tolist() for key, r in rows.items()})
             if event is not None:
                 # Rows before i are pre-change or carry the change; keep them until the onset
                 # cut: append them, then forget up to the onset.
@@ -1762,10 +1768,10 @@ class DigitalTwin:
         if self._armed_at is None:
             self._armed_at = t + self.config.holdoff_s
             self._last_zero = {c: t for c in CHANNELS}
-        row = self._buffer.stage(t, rows)
+        self._buffer.stage(t, rows)
         found = ()
         if t >= self._armed_at:
-            event = self._detect(t, row)
+            event = self._detect(t, rows)
             if event is not None:
                 found = (event,)
                 self._on_change(event)
@@ -1774,17 +1780,28 @@ class DigitalTwin:
         self._buffer.drop_until(t - self.config.window_s)
         return found
 
-    def _detect(self, t: float, row: Mapping[tuple[str, str], np.ndarray]) -> ChangeEvent | None:
-        """One CUSUM step per channel; returns an event for the first channel that alarms."""
+    def _detect(self, t: float, row: Mapping[tuple[str, str], Sequence[float]]
+                ) -> ChangeEvent | None:
+        """One CUSUM step per channel on one sample's rows (lists of floats); returns an event
+        for the first channel that alarms."""
         cfg = self.config
         event = None
         for c in CHANNELS:
-            x, theta = row[(c, "x")], self._theta[c]
-            # z = (y − χᵀθ)/√(σ̂² + χᵀPχ + (θᵀJ_α)²σ_α² + (θᵀJ_δ)²σ_δ²)
-            var = (self._noise_var[c] + float(x @ self._cov[c] @ x)
-                   + (float(row[(c, "ja")] @ theta) * cfg.alpha_noise) ** 2
-                   + (float(row[(c, "je")] @ theta) * cfg.elevator_noise) ** 2)
-            z2 = (float(row[(c, "y")][0]) - float(x @ theta)) ** 2 / var
+            x, theta, cov = row[(c, "x")], self._theta_f[c], self._cov_f[c]
+            # z = (y − χᵀθ)/√(σ̂² + χᵀPχ + (θᵀJ_α)²σ_α² + (θᵀJ_δ)²σ_δ²), on floats
+            xpx = xt = at = et = 0.0
+            for xi, ai, ei, ti, pi in zip(x, row[(c, "ja")], row[(c, "je")], theta, cov,
+                                          strict=True):
+                xp = 0.0
+                for xj, pij in zip(x, pi, strict=True):
+                    xp += xj * pij
+                xpx += xp * xi
+                xt += xi * ti
+                at += ai * ti
+                et += ei * ti
+            var = (self._noise_var[c] + xpx + (at * cfg.alpha_noise) ** 2
+                   + (et * cfg.elevator_noise) ** 2)
+            z2 = (row[(c, "y")][0] - xt) ** 2 / var
             # g ← max(0, g + min(z², c²) − 1 − k)
             g = max(0.0, self._cusum[c] + min(z2, cfg.cusum_clip**2) - 1.0 - cfg.cusum_k)
             if g == 0.0:
@@ -1827,11 +1844,12 @@ class DigitalTwin:
         for c in CHANNELS:
             names = self._constants[c].names
             p = len(names)
-            theta, cov, noise_var, ls_sd, condition, info = fit(c, n)
+            theta, cov, noise_var, ls_sd, condition, info, sd = fit(c, n)
             ok = n > 0 and info.variance_ratio <= cfg.informative_ratio
             self._noise_var[c], self._theta[c], self._cov[c] = noise_var, theta, cov
+            self._theta_f[c], self._cov_f[c] = theta.tolist(), cov.tolist()
             values.update(zip(names, theta.tolist(), strict=True))
-            sigmas.update(zip(names, np.sqrt(cov.diagonal()).tolist(), strict=True))
+            sigmas.update(zip(names, sd, strict=True))
             ls_parts.append((names, *ls_sd))
             covs[c] = cov
             informative[c] = ok
@@ -1857,7 +1875,7 @@ class DigitalTwin:
 
     def _fit_clear(self, c: str, n: int):
         """One channel on the window by the pure functions: (θ, P, σ̂², data-only σ of each
-        coefficient, condition, :class:`Information`)."""
+        coefficient, condition, :class:`Information`, posterior σ)."""
         cfg = self.config
         x, y = self._buffer.get(c, "x"), self._buffer.get(c, "y")
         p = x.shape[1]
@@ -1873,7 +1891,8 @@ class DigitalTwin:
         info = information(x, noise_var, self._reference[c].sigma, self._moment[c],
                            noise_xtx, cfg.excitation_snr)
         ls_sd = ls.sigmas if n > p else np.full(p, np.inf)
-        return theta, cov, noise_var, ([float(v) for v in ls_sd],), ls.condition, info
+        return (theta, cov, noise_var, ([float(v) for v in ls_sd],), ls.condition, info,
+                np.sqrt(cov.diagonal()).tolist())
 
     def _fit_fast(self, c: str, n: int):
         """:meth:`_fit_clear` for n > 0 by :func:`_fit_kernel` (the same equations, compiled;
@@ -1888,14 +1907,14 @@ class DigitalTwin:
                 prior.mean, prior.covariance, k.ref_chol, k.wd, k.consts)
         except np.linalg.LinAlgError:
             return self._fit_clear(c, n)
-        noise_var, rss, rank, dof, condition, ratio, min_info, directions = out.tolist()
+        noise_var, rss, rank, dof, condition, ratio, min_info, directions, *sd = out.tolist()
         if rank == k.p and sv.size == k.p and n > k.p:
             # Cov_LS = σ²_LS (XᵀX)⁻¹, formed only if read (TwinEstimate.ls_sigmas)
             ls_sd = (vt, sv, scale, rss / dof)
         else:
             ls_sd = (k.inf_sigmas,)
         info = Information(ratio, min_info, weakest, int(directions))
-        return theta, cov, noise_var, ls_sd, condition, info
+        return theta, cov, noise_var, ls_sd, condition, info, sd
 
     def step(self, t, samples: Samples, cl, cd, cm) -> TwinEstimate:
         """:meth:`add` then :meth:`solve`."""
