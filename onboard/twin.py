@@ -770,18 +770,21 @@ def information(x: np.ndarray, noise_var: float, reference_sigma: np.ndarray,
 
 
 # ----------------------------------------------------------------------------------------------
-# The hot path of DigitalTwin.solve: the functions above as one compiled kernel per channel
-# (tests/test_twin.py checks that both give the same estimates, floats to rtol 1e-9, decisions
-# identical)
+# The hot path of DigitalTwin.solve: the functions above as compiled kernels (tests/test_twin.py
+# checks that both give the same estimates: decisions identical, floats to rounding)
 # ----------------------------------------------------------------------------------------------
 #
 # On 3×3 … 8×8 matrices and a 50-row window, numpy's per-call overhead (1–7 µs a call, ~70
 # calls a channel) costs far more than the arithmetic. The kernels below do the very equations
-# of least_squares, regressor_noise, whitened_update, bayesian_least_squares, information and
-# chained_prior in one numba call each (loops for the small products; LAPACK, through numba,
-# for the SVD of X, the two eigen-analyses and the Cholesky factors). The sums are taken in
-# another order than numpy's BLAS, so the results agree with the clear path to rounding, not
-# bit for bit. A LAPACK failure (non-finite data, a prior that is not positive definite) raises
+# of least_squares, regressor_noise, whitened_update, bayesian_least_squares, information
+# (:func:`_fit_kernel`, one call a channel) and chained_prior (:func:`_chain_kernel`) in
+# numba, written out: loops for the small products, a Cholesky factor, a thin SVD (Householder
+# QR then one-sided Jacobi) and a symmetric eigen-analysis (cyclic Jacobi), each backward
+# stable as LAPACK's. The sums are taken in another order than numpy's BLAS and LAPACK's, so
+# the results agree with the clear path to rounding, not bit for bit: the windows are
+# ill-conditioned (cond of the scaled XᵀX up to 1e15 in flight), and what the data barely
+# inform moves with rounding as the clear path itself does (tests/test_twin.py states the
+# tolerances). A failure (a prior that is not positive definite, non-finite data) raises
 # LinAlgError, and the solve then takes the clear path, which reports it as before.
 
 try:
@@ -1630,11 +1633,12 @@ class DigitalTwin:
     needed (e.g. 50 Hz), or ``twin.step(...)`` for both. The change detector runs in
     :meth:`add` against the latest :meth:`solve`.
 
-    :meth:`solve` computes each channel with :meth:`_fit_fast`, the pure functions
-    (:func:`least_squares`, :func:`bayesian_least_squares`, :func:`information`,
-    :func:`chained_prior`) in the same floating-point operations with what does not change
-    between solves kept (tests/test_twin.py checks them bit for bit against :meth:`_fit_clear`,
-    which calls the functions themselves; ``_fast = False`` selects it).
+    :meth:`solve` computes each channel with :meth:`_fit_fast`, the equations of the pure
+    functions (:func:`least_squares`, :func:`bayesian_least_squares`, :func:`information`,
+    :func:`chained_prior`) compiled by numba (:func:`_fit_kernel`, :func:`_chain_kernel`;
+    tests/test_twin.py checks them against :meth:`_fit_clear`, which calls the functions
+    themselves: the same decisions, the floats to rounding; ``_fast = False`` selects it, and
+    it is the path when numba is not installed). The change detector runs on floats.
 
     Priors: the *reference* is the published prior (it defines the information measure);
     the *anchor* is what the chain forgets towards (the reference, or after a detected change
