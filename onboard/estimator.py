@@ -108,6 +108,7 @@ from typing import NamedTuple
 import numpy as np
 from filterpy.kalman import predict as kf_predict
 from filterpy.kalman import update as kf_update
+from numba import njit
 from scipy.stats import chi2
 
 from hil import atmosphere
@@ -513,15 +514,21 @@ class _Constants:
         #: |gyro − b̂_q − nav q| agreement limit of the pitch lock-out test
         self.agree_limit = math.sqrt(_chi2_threshold(c.rate_consistency_probability, 1)
                                      * (c.gyro_noise**2 + c.nav_rate_noise**2))
-        self.gyro_R, self.nav_pitch_R = c.gyro_noise**2, c.nav_pitch_noise**2
-        self.nav_rate_R, self.nav_position_R = c.nav_rate_noise**2, c.nav_position_noise**2
-        self.pressure_altitude_R = c.pressure_altitude_noise**2
+        # R as (m, m) arrays, the fast update's input
+        self.gyro_R = np.array([[c.gyro_noise**2]])
+        self.nav_pitch_R = np.array([[c.nav_pitch_noise**2]])
+        self.nav_rate_R = np.array([[c.nav_rate_noise**2]])
+        self.nav_position_R = np.array([[c.nav_position_noise**2]])
+        self.pressure_altitude_R = np.array([[c.pressure_altitude_noise**2]])
         self.accel_R = _I3 * c.accel_noise**2
         self.velocity_R = _I2 * c.nav_velocity_noise**2
+        #: the χ² gates by number of finite channels (the fast update's input)
+        self.thresholds = _thresholds(c.gate_probability)
         #: stale timeouts per stream (_Stream order), µs
         self.stale_us = tuple(s * 1e6 for s in (c.imu_stale_s, c.imu_stale_s, c.nav_stale_s,
                                                 c.air_data_stale_s, c.actuator_stale_s))
-        for m in (self.accel_R, self.velocity_R):
+        for m in (self.gyro_R, self.nav_pitch_R, self.nav_rate_R, self.nav_position_R,
+                  self.pressure_altitude_R, self.accel_R, self.velocity_R):
             m.setflags(write=False)
         self._models: dict[float, tuple] = {}
         self._path: dict[tuple[float, float], tuple] = {}
@@ -626,154 +633,185 @@ def gated_update(x, P, z, H, R, probability: float = 0.9999,
 # --------------------------------------------------------------------------- fast update
 #
 # The hot path of :func:`step`. :func:`gated_update` computes y and S for the gate, then
-# filterpy's ``update`` computes them again and inverts S; here each is computed once and the
-# gate's S serves the update. The arithmetic is filterpy's, operation for operation (the same
-# BLAS calls on the same operands wherever the result depends on the order of a sum):
+# filterpy's ``update`` computes them again and inverts S; here the same equations are one
+# compiled kernel (numba, cached on disk) that computes each quantity once:
 #
-#   y = z − Hx,  S = HPHᵀ + R,  ν = yᵀS⁻¹y  (gate),
-#   K = PHᵀS⁻¹,  x' = x + Ky,  P' = (I − KH)P(I − KH)ᵀ + KRKᵀ  (Joseph form),  ½(P' + P'ᵀ).
+#   y = z − Hx,  S = HPHᵀ + R,  ν = yᵀS⁻¹y  (gate: ν ≤ χ²_dof(p)),
+#   K = PHᵀS⁻¹,  x' = x + Ky,  P' = (I − KH)P(I − KH)ᵀ + KRKᵀ  (Joseph form),  ½(P' + P'ᵀ),
 #
-# H is a measurement made of 0/1 entries (every H of this module but the airspeed row), so
-# Hx, HPHᵀ, PHᵀ and KH pick (sums of two) entries of x, P and K: the same numbers as the
-# products with H, without the products. With one measurement S⁻¹ = 1/S (LAPACK's inverse of
-# a 1×1 matrix), and the products by 1×1 or n×1 factors (K = PHᵀ·S⁻¹, Ky, KRKᵀ) are single
-# roundings, i.e. elementwise products. What sums over several terms, (I − KH)P(I − KH)ᵀ and,
-# with several measurements, PHᵀS⁻¹, Ky and (KR)Kᵀ, stays numpy's (BLAS, fused multiply-adds):
-# plain floats would round differently. tests/test_estimator.py checks the fast update against
-# :func:`gated_update` and filterpy's ``update`` (bit for bit) on random states.
+# with the non-finite channels of z dropped (their rows of H, rows and columns of R), as
+# :func:`gated_update` does. The loops sum in their own order where numpy/BLAS uses fused
+# multiply-adds, so the numbers agree with filterpy's to rounding, not bit for bit
+# (tests/test_estimator.py: rtol 1e-12 against :func:`gated_update` on random and recorded
+# inputs, every status). S⁻¹ is Gauss-Jordan with partial pivoting (S is at most 3×3 here).
+# The per-frame cost of the ~70 small numpy calls this replaces (the update, the
+# symmetrisation, the output covariance) was most of the estimator's 170 µs a frame.
+
+#: status codes of the kernels (:class:`UpdateStatus` values)
+_STATUS = (UpdateStatus.MISSING, UpdateStatus.ACCEPTED, UpdateStatus.REJECTED,
+           UpdateStatus.PROBATION)
 
 
-class _Rows:
-    """A measurement matrix H for the fast update: ``H`` (numpy), and how H picks states.
-
-    ``ones``: for one measurement, the columns of its 1 entries (at most two, so that
-    the sums Hx, HPHᵀ, PHᵀ have one rounding whatever their order). ``block``: for several
-    measurements, (lo, hi) when H = [0 I 0] picks the states lo…hi−1. None: a general H
-    (done with the matrix products, as filterpy does).
-    """
-
-    __slots__ = ("H", "ones", "block", "eye")
-
-    def __init__(self, H: np.ndarray):
-        self.H = H = np.atleast_2d(np.asarray(H, dtype=float))
-        self.H.setflags(write=False)
-        m, n = H.shape
-        self.eye = np.eye(n)
-        self.ones = self.block = None
-        binary = bool(np.all((H == 0.0) | (H == 1.0)))
-        if m == 1 and binary and 1 <= np.count_nonzero(H) <= 2:
-            self.ones = tuple(int(i) for i in np.flatnonzero(H[0]))
-        elif binary and m > 1:
-            lo = int(np.argmax(H[0]))
-            if np.array_equal(H, np.eye(n)[lo:lo + m]):
-                self.block = (lo, lo + m)
-
-
-def _fast_gated_update(x, P, z, rows: _Rows, R, probability: float = 0.9999,
-                       probation: bool = False) -> GatedUpdate:
-    """:func:`gated_update` for one scalar z (``rows.ones``) or a block (``rows.block``),
-    with y, S and S⁻¹ computed once. Same results, bit
-    for bit (see above); anything else (non-finite channels, a general H) goes through the
-    general fused form :func:`_fused_gated_update`."""
-    ones = rows.ones
-    if ones is not None:
-        z = float(z)
-        if not math.isfinite(z):
-            return GatedUpdate(x, P, math.nan, UpdateStatus.MISSING)
-        r = float(R)
-        i = ones[0]
-        if len(ones) == 1:
-            # y = z − x_i,  S = P_ii + r
-            y = z - float(x[i])
-            s = float(P[i, i]) + r
-            pht = P[:, i]
-        else:
-            j = ones[1]
-            # y = z − (x_i + x_j),  S = (P_ii + P_ji) + (P_ij + P_jj) + r
-            y = z - (float(x[i]) + float(x[j]))
-            s = (float(P[i, i]) + float(P[j, i])) + (float(P[i, j]) + float(P[j, j])) + r
-            pht = P[:, i] + P[:, j]
-        nis = y * y / s
-        if not nis <= _chi2_threshold(probability, 1):
-            return GatedUpdate(x, P, nis, UpdateStatus.REJECTED)
-        if probation:
-            return GatedUpdate(x, P, nis, UpdateStatus.PROBATION)
-        # K = PHᵀ S⁻¹,  x' = x + K y
-        K = pht * (1.0 / s)
-        x = x + K * y
-        # P' = (I − KH) P (I − KH)ᵀ + K r Kᵀ  (KH and K r Kᵀ: products of one term each)
-        column = K[:, None]
-        I_KH = column * rows.H
-        np.subtract(rows.eye, I_KH, out=I_KH)
-        P = np.dot(np.dot(I_KH, P), I_KH.T)
-        P += (column * r) * K
-        return GatedUpdate(x, _symmetrised(P), nis, UpdateStatus.ACCEPTED)
-    if rows.block is None:
-        return _fused_gated_update(x, P, z, rows.H, R, probability, probation)
-    z = np.asarray(z, dtype=float)
-    if not np.isfinite(z).all():
-        return _fused_gated_update(x, P, z, rows.H, R, probability, probation)
-    lo, hi = rows.block
-    # y = z − x[lo:hi],  S = P[lo:hi, lo:hi] + R,  ν = yᵀ S⁻¹ y
-    y = z - x[lo:hi]
-    S = P[lo:hi, lo:hi] + R
-    # A diagonal S (the specific-force filter's axes are uncoupled: its cross-axis
-    # covariances are exact zeros): LAPACK's S⁻¹y and S⁻¹ are y/d and diag(1/d), and the
-    # products by S⁻¹ single roundings, PHᵀ·(1/d) per column (tested).
-    diagonal = np.count_nonzero(S) == hi - lo
-    if diagonal:
-        d = S.diagonal()
-        nis = float(y @ (y / d))
-    else:
-        nis = float(y @ np.linalg.solve(S, y))
-    if not nis <= _chi2_threshold(probability, hi - lo):
-        return GatedUpdate(x, P, nis, UpdateStatus.REJECTED)
+@njit(cache=True)
+def _gated_update_kernel(x, P, z, H, R, thresholds, probation):  # pragma: no cover (compiled)
+    """(status, ν, x', P') of the gated Joseph update above; x', P' are x, P unless accepted.
+    ``thresholds[m]`` is the gate for m finite channels."""
+    n, m = x.shape[0], z.shape[0]
+    rows = np.empty(m, np.int64)
+    mf = 0
+    for a in range(m):
+        if np.isfinite(z[a]):
+            rows[mf] = a
+            mf += 1
+    if mf == 0:
+        return 0, np.nan, x, P
+    # y = z − Hx,  PHᵀ (n×m),  S = H(PHᵀ) + R
+    y = np.empty(mf)
+    PHt = np.zeros((n, mf))
+    for a in range(mf):
+        ra = rows[a]
+        hx = 0.0
+        for j in range(n):
+            hx += H[ra, j] * x[j]
+        y[a] = z[ra] - hx
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += P[i, j] * H[ra, j]
+            PHt[i, a] = s
+    S = np.empty((mf, mf))
+    for a in range(mf):
+        for b in range(mf):
+            s = R[rows[a], rows[b]]
+            for i in range(n):
+                s += H[rows[a], i] * PHt[i, b]
+            S[a, b] = s
+    # S⁻¹ (Gauss-Jordan, partial pivoting)
+    A = S.copy()
+    Si = np.eye(mf)
+    for col in range(mf):
+        pivot = col
+        for r in range(col + 1, mf):
+            if abs(A[r, col]) > abs(A[pivot, col]):
+                pivot = r
+        if pivot != col:
+            for j in range(mf):
+                A[col, j], A[pivot, j] = A[pivot, j], A[col, j]
+                Si[col, j], Si[pivot, j] = Si[pivot, j], Si[col, j]
+        inv = 1.0 / A[col, col]
+        for j in range(mf):
+            A[col, j] *= inv
+            Si[col, j] *= inv
+        for r in range(mf):
+            if r != col:
+                f = A[r, col]
+                if f != 0.0:
+                    for j in range(mf):
+                        A[r, j] -= f * A[col, j]
+                        Si[r, j] -= f * Si[col, j]
+    # ν = yᵀ S⁻¹ y
+    nis = 0.0
+    for a in range(mf):
+        s = 0.0
+        for b in range(mf):
+            s += Si[a, b] * y[b]
+        nis += y[a] * s
+    if not nis <= thresholds[mf]:
+        return 2, nis, x, P
     if probation:
-        return GatedUpdate(x, P, nis, UpdateStatus.PROBATION)
+        return 3, nis, x, P
     # K = PHᵀ S⁻¹,  x' = x + K y
-    K = P[:, lo:hi] * (1.0 / d) if diagonal else np.dot(P[:, lo:hi], np.linalg.inv(S))
-    x = x + np.dot(K, y)
-    # P' = (I − KH) P (I − KH)ᵀ + K R Kᵀ
-    I_KH = rows.eye.copy()
-    I_KH[:, lo:hi] -= K
-    P = np.dot(np.dot(I_KH, P), I_KH.T)
-    P += np.dot(np.dot(K, R), K.T)
-    return GatedUpdate(x, _symmetrised(P), nis, UpdateStatus.ACCEPTED)
+    K = np.empty((n, mf))
+    xn = np.empty(n)
+    for i in range(n):
+        for b in range(mf):
+            s = 0.0
+            for a in range(mf):
+                s += PHt[i, a] * Si[a, b]
+            K[i, b] = s
+        s = x[i]
+        for b in range(mf):
+            s += K[i, b] * y[b]
+        xn[i] = s
+    # I − KH
+    IKH = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            s = 1.0 if i == j else 0.0
+            for a in range(mf):
+                s -= K[i, a] * H[rows[a], j]
+            IKH[i, j] = s
+    # (I − KH) P
+    T = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for l in range(n):
+                s += IKH[i, l] * P[l, j]
+            T[i, j] = s
+    # KR (n×m)
+    KR = np.empty((n, mf))
+    for i in range(n):
+        for b in range(mf):
+            s = 0.0
+            for a in range(mf):
+                s += K[i, a] * R[rows[a], rows[b]]
+            KR[i, b] = s
+    # P' = T (I − KH)ᵀ + (KR) Kᵀ, symmetrised
+    Pn = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for l in range(n):
+                s += T[i, l] * IKH[j, l]
+            for a in range(mf):
+                s += KR[i, a] * K[j, a]
+            Pn[i, j] = s
+    for i in range(n):
+        for j in range(i + 1, n):
+            v = 0.5 * (Pn[i, j] + Pn[j, i])
+            Pn[i, j] = v
+            Pn[j, i] = v
+    return 1, nis, xn, Pn
 
 
-def _fused_gated_update(x, P, z, H, R, probability: float = 0.9999,
-                        probation: bool = False) -> GatedUpdate:
-    """:func:`gated_update` with filterpy's update written out after the gate, so that y and
-    S are computed once (any H; the same matrix products as filterpy)."""
-    z = np.atleast_1d(np.asarray(z, dtype=float))
-    H = np.atleast_2d(H)
-    R = np.atleast_2d(R)
-    finite = np.isfinite(z)
-    if not finite.any():
-        return GatedUpdate(x, P, math.nan, UpdateStatus.MISSING)
-    if not finite.all():
-        z, H, R = z[finite], H[finite], R[np.ix_(finite, finite)]
-    # y = z − Hx,  S = H P Hᵀ + R,  ν = yᵀ S⁻¹ y
-    y = z - np.dot(H, x)
-    S = np.dot(np.dot(H, P), H.T) + R
-    nis = float(y[0] * y[0] / S[0, 0]) if z.size == 1 else float(y @ np.linalg.solve(S, y))
-    if not nis <= _chi2_threshold(probability, int(z.size)):
-        return GatedUpdate(x, P, nis, UpdateStatus.REJECTED)
-    if probation:
-        return GatedUpdate(x, P, nis, UpdateStatus.PROBATION)
-    # K = P Hᵀ S⁻¹,  x' = x + K y
-    K = np.dot(np.dot(P, H.T), np.linalg.inv(S))
-    x = x + np.dot(K, y)
-    # P' = (I − KH) P (I − KH)ᵀ + K R Kᵀ
-    I_KH = np.eye(x.shape[0]) - np.dot(K, H)
-    P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(np.dot(K, R), K.T)
-    return GatedUpdate(x, 0.5 * (P + P.T), nis, UpdateStatus.ACCEPTED)
+@functools.lru_cache(maxsize=16)
+def _thresholds(probability: float) -> np.ndarray:
+    """[nan, χ²₁(p), χ²₂(p), χ²₃(p)]: the gate by number of finite channels (kernel input)."""
+    t = np.array([math.nan] + [_chi2_threshold(probability, m) for m in (1, 2, 3)])
+    t.setflags(write=False)
+    return t
+
+
+def _vector(z) -> np.ndarray:
+    """A measurement (a float or a sequence of channels) as the kernel's 1-D float array."""
+    if isinstance(z, float):
+        return np.array((z,))
+    if type(z) is np.ndarray and z.ndim == 1 and z.dtype == np.float64:
+        return z
+    return np.atleast_1d(np.asarray(z, dtype=float)).ravel()
+
+
+def _fast_gated_update(x, P, z, H, R, probability: float = 0.9999,
+                       probation: bool = False) -> GatedUpdate:
+    """:func:`gated_update` (same arguments, same equations) in the compiled kernel: z a
+    float or a vector of at most 3 channels, H (m, n), R a float (m = 1) or (m, m)."""
+    z = _vector(z)
+    if not isinstance(R, np.ndarray) or R.ndim != 2:
+        R = np.atleast_2d(np.asarray(R, dtype=float))
+    if H.ndim != 2:
+        H = np.atleast_2d(H)
+    status, nis, xn, Pn = _gated_update_kernel(x, P, z, H, R, _thresholds(probability),
+                                               probation)
+    if status == 1:
+        return GatedUpdate(xn, Pn, nis, UpdateStatus.ACCEPTED)
+    return GatedUpdate(x, P, nis, _STATUS[status])
 
 
 def _fast_predict(x, P, F, Q, u=None, B=None):
     """filterpy's ``predict`` (x' = Fx + Bu, P' = FPFᵀ + Q), then ½(P' + P'ᵀ). filterpy does
     the time update itself (issue 11 keeps the cleaning in filterpy; it costs 2-3 µs a call);
-    the measurement update is the fast form of :func:`gated_update`, bit for bit filterpy's."""
+    the measurement update is the compiled form of :func:`gated_update`."""
     if u is None:
         x, P = kf_predict(x, P, F, Q)
     else:
@@ -781,20 +819,53 @@ def _fast_predict(x, P, F, Q, u=None, B=None):
     return x, _symmetrised(P)
 
 
-def _symmetrised(P: np.ndarray) -> np.ndarray:
-    """½(P + Pᵀ), the same numbers (P_ji + P_ij = P_ij + P_ji): the transposed copy first,
-    as adding a transposed view costs numpy several times more than a copy."""
-    S = P.T.copy()
-    S += P
-    S *= 0.5
+@njit(cache=True)
+def _compiled_predict(x, P, F, Q):  # pragma: no cover (compiled)
+    """filterpy's ``predict`` without an input, x' = Fx, P' = FPFᵀ + Q, then ½(P' + P'ᵀ),
+    compiled (the same equations; sums in loop order, so equal to filterpy's to rounding:
+    tested at rtol 1e-12). For the pitch and specific-force filters, whose models are
+    constant: filterpy's own predict costs ~15 µs a call on the loaded 2-core machine (7
+    numpy calls), this ~1.5 µs. The flight-path filter keeps filterpy's predict."""
+    n = x.shape[0]
+    xn = np.empty(n)
+    FP = np.empty((n, n))
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += F[i, j] * x[j]
+        xn[i] = s
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += F[i, k] * P[k, j]
+            FP[i, j] = s
+    Pn = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += FP[i, k] * F[j, k]
+            Pn[i, j] = s + Q[i, j]
+    for i in range(n):
+        for j in range(i + 1, n):
+            v = 0.5 * (Pn[i, j] + Pn[j, i])
+            Pn[i, j] = v
+            Pn[j, i] = v
+    return xn, Pn
+
+
+@njit(cache=True)
+def _symmetrised(P):  # pragma: no cover (compiled)
+    """½(P + Pᵀ) (a new array; exactly symmetric, P_ij + P_ji = P_ji + P_ij)."""
+    n = P.shape[0]
+    S = np.empty((n, n))
+    for i in range(n):
+        S[i, i] = P[i, i]  # ½(P_ii + P_ii) = P_ii exactly
+        for j in range(i + 1, n):
+            v = 0.5 * (P[i, j] + P[j, i])
+            S[i, j] = v
+            S[j, i] = v
     return S
-
-
-# The measurement matrices of :func:`step` in the fast update's form.
-_ROWS_GYRO, _ROWS_NAV_PITCH, _ROWS_NAV_RATE = _Rows(_H_GYRO), _Rows(_H_NAV_PITCH), \
-    _Rows(_H_NAV_RATE)
-_ROWS_ALTITUDE, _ROWS_VELOCITY, _ROWS_ACCEL = _Rows(_H_ALTITUDE), _Rows(_H_VELOCITY), \
-    _Rows(_H_ACCEL)
 
 
 # --------------------------------------------------------------------------- air data
@@ -899,6 +970,17 @@ def raw_qdot(previous: SensorFrame | None, frame: SensorFrame) -> float:
 
 
 # --------------------------------------------------------------------------- state
+
+
+def _frozen(cls, **values):
+    """``cls(**values)`` for a frozen dataclass given every field: the same object, built by
+    filling its ``__dict__`` at once (the generated ``__init__`` sets each field through
+    ``object.__setattr__``: ~3.8 µs for the 23 fields of :class:`EstimatorState` against
+    ~0.4 µs). Used on the per-frame path only; tests/test_estimator.py checks it equals the
+    constructor."""
+    obj = object.__new__(cls)
+    obj.__dict__.update(values)
+    return obj
 
 
 @dataclass(frozen=True)
@@ -1051,8 +1133,8 @@ def _observe(status: StreamStatus, t_us: int, values: tuple[float, ...] | None,
         return status
     repeats = status.repeats + 1 if _channels_equal(values, status.last_value) else 0
     stuck = config.stuck_repeats > 0 and repeats >= config.stuck_repeats
-    return StreamStatus(last_t_us=t_us, last_value=values, repeats=repeats,
-                        rejected=stuck, stuck=stuck)
+    return _frozen(StreamStatus, last_t_us=t_us, last_value=values, repeats=repeats,
+                   rejected=stuck, stuck=stuck)
 
 
 def _with_rejected(status: StreamStatus, rejected: bool) -> StreamStatus:
@@ -1060,8 +1142,8 @@ def _with_rejected(status: StreamStatus, rejected: bool) -> StreamStatus:
     ``status`` itself when nothing changes: frozen, so it may be shared)."""
     if status.rejected == rejected:
         return status
-    return StreamStatus(status.last_t_us, status.last_value, status.repeats, rejected,
-                        status.stuck)
+    return _frozen(StreamStatus, last_t_us=status.last_t_us, last_value=status.last_value,
+                   repeats=status.repeats, rejected=rejected, stuck=status.stuck)
 
 
 def _fresh(status: StreamStatus, t_us: int) -> bool:
@@ -1093,14 +1175,14 @@ def step(state: EstimatorState, frame: SensorFrame,
         """χ² gate with probation: after a rejection, ``probation_samples`` consecutive
         passes are needed before the group's measurements are used again."""
         passes = streaks[group]
-        update = _fast_gated_update if isinstance(H, _Rows) else _fused_gated_update
-        r = update(x, P, z, H, R, c.gate_probability,
-                   probation=passes + 1 < c.probation_samples)
-        if r.status is UpdateStatus.REJECTED:
+        # _fast_gated_update's kernel, called directly (z a float or a vector, R (m, m))
+        code, nis, x, P = _gated_update_kernel(x, P, _vector(z), H, R, k.thresholds,
+                                               passes + 1 < c.probation_samples)
+        if code == 2:  # REJECTED
             streaks[group] = 0
-        elif r.status is not UpdateStatus.MISSING:
+        elif code:  # ACCEPTED or PROBATION
             streaks[group] = min(passes + 1, c.probation_samples)
-        return r
+        return GatedUpdate(x, P, nis, _STATUS[code])
 
     def refused(r: GatedUpdate) -> bool:
         return r.status in _REFUSED
@@ -1110,7 +1192,7 @@ def step(state: EstimatorState, frame: SensorFrame,
     theta_before = float(px[0])
     if dt > 0.0:
         F_pitch, Q_pitch, F_force, Q_force = k.models(dt)
-        px, pP = _fast_predict(px, pP, F_pitch, Q_pitch)
+        px, pP = _compiled_predict(px, pP, F_pitch, Q_pitch)
     imu = frame.imu
     gyro = None if imu is None else _floats(imu.rate_b)
     streams[_Stream.GYRO] = status = _observe(streams[_Stream.GYRO], t, gyro, c)
@@ -1119,7 +1201,7 @@ def step(state: EstimatorState, frame: SensorFrame,
         streaks[_Group.GYRO] = 0  # refused: on probation once consistent again
         streams[_Stream.GYRO] = _with_rejected(status, True)
     elif gyro_usable:
-        r = gate(_Group.GYRO, px, pP, gyro[1], _ROWS_GYRO, k.gyro_R)
+        r = gate(_Group.GYRO, px, pP, gyro[1], _H_GYRO, k.gyro_R)
         px, pP = r.x, r.P
         streams[_Stream.GYRO] = _with_rejected(status, refused(r))
     gyro_refused = state.gyro_refused
@@ -1135,10 +1217,10 @@ def step(state: EstimatorState, frame: SensorFrame,
     nav_usable = _fresh(nav_status, t) and not nav_status.stuck
     nav_rejected = False
     if nav_usable:
-        r = gate(_Group.NAV_PITCH, px, pP, nav.pitch, _ROWS_NAV_PITCH, k.nav_pitch_R)
+        r = gate(_Group.NAV_PITCH, px, pP, nav.pitch, _H_NAV_PITCH, k.nav_pitch_R)
         px, pP = r.x, r.P
         nav_rejected |= refused(r)
-        r = gate(_Group.NAV_RATE, px, pP, nav.rate_b[1], _ROWS_NAV_RATE, k.nav_rate_R)
+        r = gate(_Group.NAV_RATE, px, pP, nav.rate_b[1], _H_NAV_RATE, k.nav_rate_R)
         px, pP = r.x, r.P
         nav_rejected |= refused(r)
         rate_refused = refused(r)
@@ -1166,7 +1248,7 @@ def step(state: EstimatorState, frame: SensorFrame,
     # ---------------------------------------------------------------- specific force
     fx, fP = state.force_x, state.force_P
     if dt > 0.0:
-        fx, fP = _fast_predict(fx, fP, F_force, Q_force)
+        fx, fP = _compiled_predict(fx, fP, F_force, Q_force)
     accel = None if imu is None else np.asarray(imu.specific_force_b, dtype=float)
     streams[_Stream.ACCEL] = status = _observe(
         streams[_Stream.ACCEL], t, None if accel is None else _floats(accel), c)
@@ -1174,7 +1256,7 @@ def step(state: EstimatorState, frame: SensorFrame,
     reacquired = False
     accel_used_t = state.accel_used_t_us
     if _fresh(status, t) and not status.stuck:
-        r = gate(_Group.ACCEL, fx, fP, accel, _ROWS_ACCEL, k.accel_R)
+        r = gate(_Group.ACCEL, fx, fP, accel, _H_ACCEL, k.accel_R)
         fx, fP = r.x, r.P
         if r.status is UpdateStatus.REJECTED:
             candidates = (*candidates, accel)[-c.accel_reacquire_samples:]
@@ -1208,12 +1290,12 @@ def step(state: EstimatorState, frame: SensorFrame,
         F, B, Q = k.flight_path_model(dt, 0.5 * (theta_before + float(px[0])), psd)
         hx, hP = _fast_predict(hx, hP, F, Q, u=u, B=B)
     if nav_usable:
-        r = gate(_Group.NAV_POSITION, hx, hP, -nav.position_ned[2], _ROWS_ALTITUDE,
+        r = gate(_Group.NAV_POSITION, hx, hP, -nav.position_ned[2], _H_ALTITUDE,
                  k.nav_position_R)
         hx, hP = r.x, r.P
         nav_rejected |= refused(r)
         r = gate(_Group.NAV_VELOCITY, hx, hP,
-                 np.array([-nav.velocity_ned[2], nav.velocity_ned[0]]), _ROWS_VELOCITY,
+                 np.array([-nav.velocity_ned[2], nav.velocity_ned[0]]), _H_VELOCITY,
                  k.velocity_R)
         hx, hP = r.x, r.P
         nav_rejected |= refused(r)
@@ -1225,7 +1307,7 @@ def step(state: EstimatorState, frame: SensorFrame,
         float(air.static_pressure), float(air.pitot_minus_static), float(air.temperature))
     streams[_Stream.AIR] = status = _observe(streams[_Stream.AIR], t, air_values, c)
     if _fresh(status, t) and not status.stuck:
-        r = gate(_Group.PRESSURE_ALTITUDE, hx, hP, air.pressure_altitude, _ROWS_ALTITUDE,
+        r = gate(_Group.PRESSURE_ALTITUDE, hx, hP, air.pressure_altitude, _H_ALTITUDE,
                  k.pressure_altitude_R)
         hx, hP = r.x, r.P
         air_rejected = refused(r)
@@ -1233,7 +1315,7 @@ def step(state: EstimatorState, frame: SensorFrame,
         if H is None:
             hx, hP = _airspeed_first_fix(hx, hP, z, R, c)
         else:
-            r = gate(_Group.AIRSPEED, hx, hP, z, H, R)
+            r = gate(_Group.AIRSPEED, hx, hP, z, H, np.array(((R,),)))
             hx, hP = r.x, r.P
             air_rejected |= refused(r)
         streams[_Stream.AIR] = _with_rejected(status, air_rejected)
@@ -1248,8 +1330,8 @@ def step(state: EstimatorState, frame: SensorFrame,
             act_values, elevator, phi, actuator_t, t, c)
         streams[_Stream.ACTUATOR] = _with_rejected(status, rejected)
 
-    new = EstimatorState(
-        t_us=t, first_t_us=first, pitch_x=px, pitch_P=pP, path_x=hx, path_P=hP,
+    new = _frozen(
+        EstimatorState, t_us=t, first_t_us=first, pitch_x=px, pitch_P=pP, path_x=hx, path_P=hP,
         force_x=fx, force_P=fP, acceleration=acceleration, streams=tuple(streams),
         streaks=tuple(streaks), accel_candidates=candidates, accel_used_t_us=accel_used_t,
         rate_residuals=residuals, gyro_inconsistent=gyro_inconsistent,
@@ -1382,14 +1464,10 @@ def _estimate(state: EstimatorState, c: EstimatorConfig, extra: EstimateFlag = E
     dg_hdot, dg_vn = vn / v2, -hdot / v2  # ∂γ/∂(ḣ, v_N)
     ds = max(speed, 1e-6)
     dv_hdot, dv_vn = hdot / ds, vn / ds  # ∂V/∂(ḣ, v_N)
-    J = _J_CONSTANT.copy()
-    J[1, 5], J[1, 6] = dv_hdot, dv_vn  # E.V
-    J[2, 5], J[2, 6] = -dg_hdot, -dg_vn  # E.ALPHA
-    J[6, 5], J[6, 6] = dg_hdot, dg_vn  # E.GAMMA
-    P = np.zeros((9, 9))
-    P[:4, :4] = state.pitch_P
-    P[4:, 4:] = state.path_P
-    cov = _symmetrised(np.dot(np.dot(J, P), J.T))  # J P Jᵀ (np.dot: J @ P's numbers)
+    # J = _J_CONSTANT with J[V, (ḣ, v_N)] = ∂V/∂(ḣ, v_N), J[γ, ·] = ∂γ/∂(ḣ, v_N) = −J[α, ·];
+    # covariance ½(J P Jᵀ + (J P Jᵀ)ᵀ) with P = pitch_P ⊕ path_P (compiled, as the update)
+    cov = _output_covariance(_J_CONSTANT, state.pitch_P, state.path_P, dv_hdot, dv_vn,
+                             dg_hdot, dg_vn)
 
     t = state.t_us if t_us is None else t_us
     flags = int(extra)  # int bits, one EstimateFlag at the end (IntFlag | costs ~1 µs)
@@ -1415,12 +1493,52 @@ def _estimate(state: EstimatorState, c: EstimatorConfig, extra: EstimateFlag = E
         flags |= _ACCEL_BIAS_BIT
     if not state.initialised:
         flags |= _INITIALISING_BIT
-    bias = np.array([bx, 0.0, bz])
-    return Estimate(
-        t_us=int(t if t is not None else 0), h=h, V=speed, alpha=theta - gamma, theta=theta,
-        q=q, qdot=qdot, gamma=gamma, hdot=hdot, specific_force_b=state.force_x[:3] - bias,
-        elevator=state.elevator, phi=state.phi, covariance=cov, flags=EstimateFlag(flags),
-        gyro_bias=bq, accel_bias_b=bias)
+    bias = np.array((bx, 0.0, bz))
+    flag = _FLAGS.get(flags)
+    if flag is None:
+        flag = _FLAGS[flags] = EstimateFlag(flags)
+    return _frozen(
+        Estimate, t_us=int(t if t is not None else 0), h=h, V=speed, alpha=theta - gamma,
+        theta=theta, q=q, qdot=qdot, gamma=gamma, hdot=hdot,
+        specific_force_b=state.force_x[:3] - bias, elevator=state.elevator, phi=state.phi,
+        covariance=cov, flags=flag, gyro_bias=bq, accel_bias_b=bias)
+
+
+#: EstimateFlag of an int (the IntFlag constructor costs ~0.5 µs; 2²¹ values at most)
+_FLAGS: dict[int, EstimateFlag] = {}
+
+
+@njit(cache=True)
+def _output_covariance(J0, pitch_P, path_P, dv_hdot, dv_vn, dg_hdot, dg_vn):  # pragma: no cover
+    """J P Jᵀ of :func:`_estimate`, symmetrised: J (7×9) = J0 (``_J_CONSTANT``: the h, α, θ,
+    Q, Q̇ entries) with the speed and flight-path entries in the (ḣ, v_N) columns 5, 6;
+    P = pitch_P ⊕ path_P (9×9, the filters independent)."""
+    J = J0.copy()
+    J[1, 5], J[1, 6] = dv_hdot, dv_vn  # E.V
+    J[2, 5], J[2, 6] = -dg_hdot, -dg_vn  # E.ALPHA
+    J[6, 5], J[6, 6] = dg_hdot, dg_vn  # E.GAMMA
+    P = np.zeros((9, 9))
+    P[:4, :4] = pitch_P
+    P[4:, 4:] = path_P
+    JP = np.zeros((7, 9))
+    for i in range(7):
+        for k in range(9):
+            a = J[i, k]
+            if a != 0.0:
+                for j in range(9):
+                    JP[i, j] += a * P[k, j]
+    cov = np.empty((7, 7))
+    for i in range(7):
+        for j in range(i, 7):
+            s = 0.0
+            t = 0.0
+            for k in range(9):
+                s += JP[i, k] * J[j, k]
+                t += JP[j, k] * J[i, k]
+            v = 0.5 * (s + t)
+            cov[i, j] = v
+            cov[j, i] = v
+    return cov
 
 
 #: The constant entries of the output Jacobian of :func:`_estimate` (h, α, θ, Q, Q̇).

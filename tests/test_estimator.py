@@ -433,9 +433,48 @@ def test_gated_update_matches_filterpy_and_rejects_outliers():
     assert gated_update(x, P, 0.3, H, R, probation=True).status is UpdateStatus.PROBATION
 
 
-def _same_update(a, b) -> bool:
-    return (a.status is b.status and np.array_equal(a.x, b.x) and np.array_equal(a.P, b.P)
-            and (a.nis == b.nis or (math.isnan(a.nis) and math.isnan(b.nis))))
+#: The fast (compiled) forms sum in loop order where numpy/BLAS fuses multiply-adds: they
+#: agree with filterpy's numbers to rounding. A sum's rounding error is bounded by the sizes
+#: of its terms, not of its result (the Joseph form cancels: P'_ii of 44 from terms of 600),
+#: so the tolerance is rtol 1e-12 of the elementwise term-size bound (|A||P||A|ᵀ for A P Aᵀ,
+#: the standard bound of a matrix product) plus atol 1e-15.
+RTOL, ATOL = 1e-12, 1e-15
+
+
+def _assert_close(actual, desired, bound):
+    """|actual − desired| ≤ RTOL·bound + ATOL elementwise (bound ≥ |desired|)."""
+    actual, desired = np.asarray(actual), np.asarray(desired)
+    error = np.abs(actual - desired)
+    limit = RTOL * np.maximum(np.asarray(bound), np.abs(desired)) + ATOL
+    assert np.all(error <= limit), f"worst error/limit {np.max(error / limit):.3g}"
+
+
+def _update_bounds(x, P, z, H, R):
+    """Term-size bounds of x' = x + Ky and P' = (I − KH)P(I − KH)ᵀ + KRKᵀ (finite channels)."""
+    z = np.atleast_1d(np.asarray(z, dtype=float))
+    H, R = np.atleast_2d(H), np.atleast_2d(R)
+    finite = np.isfinite(z)
+    z, H, R = z[finite], H[finite], R[np.ix_(finite, finite)]
+    K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+    A = np.eye(x.size) - K @ H
+    y = z - H @ x
+    return (np.abs(x) + np.abs(K) @ np.abs(y),
+            np.abs(A) @ np.abs(P) @ np.abs(A).T + np.abs(K) @ np.abs(R) @ np.abs(K).T)
+
+
+def _assert_update_close(reference, fast, x, P, z, H, R):
+    assert fast.status is reference.status
+    if math.isnan(reference.nis):
+        assert math.isnan(fast.nis)
+    else:
+        assert fast.nis == pytest.approx(reference.nis, rel=1e-9, abs=ATOL)
+    np.testing.assert_array_equal(fast.P, fast.P.T)  # exactly symmetric
+    if reference.status is not UpdateStatus.ACCEPTED:  # nothing changed
+        assert fast.x is reference.x and fast.P is reference.P
+        return
+    x_bound, P_bound = _update_bounds(x, P, z, H, R)
+    _assert_close(fast.x, reference.x, x_bound)
+    _assert_close(fast.P, reference.P, P_bound)
 
 
 def _random_covariance(rng, n):
@@ -447,19 +486,23 @@ def _random_covariance(rng, n):
 @pytest.mark.parametrize("H", [estimator._H_GYRO, estimator._H_NAV_PITCH,
                                estimator._H_NAV_RATE, estimator._H_ALTITUDE,
                                estimator._H_VELOCITY, estimator._H_ACCEL,
-                               np.array([[0.0, 0.3, 0.9, 0.0, 0.0]])])  # airspeed-like row
-def test_fast_update_equals_gated_update_and_filterpy_bit_for_bit(H):
-    """The hot path's update (y, S, S⁻¹ once; sums over 0/1 rows picked) gives exactly the
-    numbers of :func:`gated_update` (filterpy's ``update`` after the gate), accepted,
+                               np.array([[0.0, 0.3, 0.9, 0.0, 0.0]]),  # airspeed-like row
+                               np.array([[0.2, -1.0, 0.5], [0.7, 0.1, 0.0]])])  # general
+def test_fast_update_agrees_with_gated_update_and_filterpy(H):
+    """The hot path's update (the compiled kernel: y, S, S⁻¹ once) gives the numbers of
+    :func:`gated_update` (filterpy's ``update`` after the gate) to rounding, accepted,
     rejected, on probation, missing and with missing channels; and filterpy's own update
     where it is accepted."""
     rng = np.random.default_rng(11)
-    rows = estimator._Rows(H)
     m, n = H.shape
     seen = set()
     for i in range(400):
         P, x = _random_covariance(rng, n), rng.normal(size=n) * 10.0
-        R = np.eye(m) * rng.lognormal(0.0, 2.0) if m > 1 else float(rng.lognormal(0.0, 2.0))
+        if m > 1 and i % 2:
+            a = rng.normal(size=(m, m))
+            R = a @ a.T + np.eye(m) * rng.lognormal(0.0, 2.0)  # correlated channels
+        else:
+            R = np.eye(m) * rng.lognormal(0.0, 2.0) if m > 1 else float(rng.lognormal(0.0, 2.0))
         S = H @ P @ H.T + np.atleast_2d(R)
         z = H @ x + rng.normal(size=m) * np.sqrt(np.diag(S)) * rng.choice([0.5, 2.0, 4.5])
         if m > 1 and i % 7 == 0:
@@ -469,18 +512,20 @@ def test_fast_update_equals_gated_update_and_filterpy_bit_for_bit(H):
         z = z[0] if m == 1 else z
         for probation in (False, True):
             reference = gated_update(x, P, z, H, R, 0.9999, probation)
-            fast = estimator._fast_gated_update(x, P, z, rows, R, 0.9999, probation)
-            assert _same_update(reference, fast)
+            fast = estimator._fast_gated_update(x, P, z, H, R, 0.9999, probation)
+            _assert_update_close(reference, fast, x, P, z, H, R)
             seen.add(fast.status)
             if fast.status is UpdateStatus.ACCEPTED and np.isfinite(z).all():
                 xf, Pf = filterpy_update(x, P, z, np.atleast_2d(R), H)
-                assert np.array_equal(fast.x, xf) and np.array_equal(fast.P, 0.5 * (Pf + Pf.T))
+                x_bound, P_bound = _update_bounds(x, P, z, H, R)
+                _assert_close(fast.x, xf, x_bound)
+                _assert_close(fast.P, 0.5 * (Pf + Pf.T), P_bound)
     assert seen == set(UpdateStatus)
 
 
-def test_fast_update_of_the_uncoupled_specific_force_filter_bit_for_bit():
-    """The specific-force filter's S is diagonal (its axes uncoupled): the shortcut
-    S⁻¹ = diag(1/d) gives filterpy's numbers exactly."""
+def test_fast_update_of_the_uncoupled_specific_force_filter():
+    """The specific-force filter's S is diagonal (its axes uncoupled); its cross-axis zeros
+    stay exact zeros through the compiled update."""
     rng = np.random.default_rng(12)
     for i in range(300):
         P = np.zeros((6, 6))
@@ -492,10 +537,49 @@ def test_fast_update_of_the_uncoupled_specific_force_filter_bit_for_bit():
         if i % 9 == 0:
             z[rng.integers(3)] = np.nan
         for probation in (False, True):
-            assert _same_update(
-                gated_update(x, P, z, estimator._H_ACCEL, R, 0.9999, probation),
-                estimator._fast_gated_update(x, P, z, estimator._ROWS_ACCEL, R, 0.9999,
-                                             probation))
+            fast = estimator._fast_gated_update(x, P, z, estimator._H_ACCEL, R, 0.9999,
+                                                probation)
+            _assert_update_close(
+                gated_update(x, P, z, estimator._H_ACCEL, R, 0.9999, probation), fast,
+                x, P, z, estimator._H_ACCEL, R)
+            np.testing.assert_array_equal(fast.P[P == 0.0], 0.0)
+
+
+def test_fast_update_agrees_with_gated_update_on_the_recorded_flight_inputs(paper_flight):
+    """Every gated update of a replay of the paper flight (its recorded frames; Table 1
+    damage, re-acquisitions, probation), with some channels made NaN or pushed out of the
+    gate: the compiled kernel's result against :func:`gated_update` on the same inputs."""
+    calls = []
+    kernel = estimator._gated_update_kernel
+
+    def recording(x, P, z, H, R, thresholds, probation):
+        calls.append((x, P, z.copy(), H, R, probation))
+        return kernel(x, P, z, H, R, thresholds, probation)
+
+    estimator._gated_update_kernel = recording
+    try:
+        state = initial_state()
+        for frame in paper_flight.frames:
+            state, _ = step(state, frame)
+    finally:
+        estimator._gated_update_kernel = kernel
+    assert len(calls) > 10000
+    rng = np.random.default_rng(15)
+    seen = set()
+    for i, (x, P, z, H, R, _) in enumerate(calls):
+        if i % 5 == 1:
+            z = z + 10.0 * np.sqrt(np.diag(H @ P @ H.T + R))  # far outside the gate
+        elif i % 5 == 2 and z.size > 1:
+            z = z.copy()
+            z[rng.integers(z.size)] = np.nan
+        elif i % 97 == 3:
+            z = np.full_like(z, np.nan)
+        for p in (False, True):  # applied, and on probation
+            reference = gated_update(x, P, z, H, R, 0.9999, p)
+            fast = estimator._fast_gated_update(x, P, z, H, R, 0.9999, p)
+            _assert_update_close(reference, fast, x, P, z, H, R)
+            seen.add(fast.status)
+    assert seen == set(UpdateStatus)
 
 
 def test_fast_predict_and_models_equal_filterpy_and_the_documented_models():
@@ -518,6 +602,61 @@ def test_fast_predict_and_models_equal_filterpy_and_the_documented_models():
             for fast, documented in zip(k.flight_path_model(dt, theta, psd),
                                         flight_path_model(dt, theta, c, psd), strict=True):
                 assert np.array_equal(fast, documented)
+
+
+@pytest.mark.parametrize("n", [4, 6])
+def test_compiled_predict_agrees_with_filterpy(n):
+    """The pitch and specific-force time update (compiled) against filterpy's ``predict``,
+    on random states and on the filters' own models."""
+    rng = np.random.default_rng(16)
+    k = estimator._constants(EstimatorConfig())
+    for i in range(300):
+        P, x = _random_covariance(rng, n), rng.normal(size=n) * 10.0
+        if i % 2:
+            F, Q = rng.normal(size=(n, n)), np.diag(rng.random(n))
+        else:
+            F_pitch, Q_pitch, F_force, Q_force = k.models(float(rng.choice([0.004, 0.008])))
+            F, Q = (F_pitch, Q_pitch) if n == 4 else (F_force, Q_force)
+        xf, Pf = filterpy_predict(x, P, F=F, Q=Q)
+        xs, Ps = estimator._compiled_predict(x, P, F, Q)
+        _assert_close(xs, xf, np.abs(F) @ np.abs(x))
+        _assert_close(Ps, 0.5 * (Pf + Pf.T), np.abs(F) @ np.abs(P) @ np.abs(F).T + np.abs(Q))
+        np.testing.assert_array_equal(Ps, Ps.T)
+
+
+def test_output_covariance_and_symmetrisation_agree_with_numpy():
+    rng = np.random.default_rng(17)
+    J0 = estimator._J_CONSTANT
+    for _ in range(200):
+        pP, hP = _random_covariance(rng, 4), _random_covariance(rng, 5)
+        d = rng.normal(size=4)
+        J = J0.copy()
+        J[1, 5], J[1, 6] = d[0], d[1]
+        J[2, 5], J[2, 6] = -d[2], -d[3]
+        J[6, 5], J[6, 6] = d[2], d[3]
+        P = np.zeros((9, 9))
+        P[:4, :4], P[4:, 4:] = pP, hP
+        C = J @ P @ J.T
+        fast = estimator._output_covariance(J0, pP, hP, *d)
+        _assert_close(fast, 0.5 * (C + C.T), np.abs(J) @ np.abs(P) @ np.abs(J).T)
+        np.testing.assert_array_equal(fast, fast.T)
+        A = rng.normal(size=(6, 6))
+        assert np.array_equal(estimator._symmetrised(A), 0.5 * (A + A.T))
+
+
+def test_frozen_shortcut_builds_the_dataclass_the_constructor_builds():
+    state = initial_state()
+    values = {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
+    fast = estimator._frozen(estimator.EstimatorState, **values)
+    assert type(fast) is estimator.EstimatorState
+    assert dataclasses.asdict(fast).keys() == dataclasses.asdict(state).keys()
+    for name, value in values.items():
+        assert getattr(fast, name) is value
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.t_us = 1
+    s = estimator._frozen(estimator.StreamStatus, last_t_us=3, last_value=(1.0,), repeats=2,
+                          rejected=True, stuck=False)
+    assert s == estimator.StreamStatus(3, (1.0,), 2, True, False)
 
 
 def test_float_pitot_ratio_equals_the_atmosphere_model_bit_for_bit():

@@ -9,10 +9,12 @@ The frames are the :class:`hil.measurements.SensorFrame` objects that the flight
 a ``tools.sim.simulate`` flight (paper scenario, dt-mpsp) received, after the MAVLink codec;
 they are pickled to ``--frames`` (default /tmp/hfv_estimator_frames.pkl) on the first run.
 Each repetition replays the whole flight through a fresh :class:`onboard.estimator.Estimator`
-and times every ``update`` call (CPU time, ``time.process_time_ns``, so that other processes
-on the 2 cores inflate it less than wall time); the figures are the median and
+and times every ``update`` call (CPU time, ``time.thread_time_ns``, so that other processes
+on the 2 cores inflate it less than wall time), after a warm-up pass over the first 500
+frames (imports, caches and the compiled kernels loaded or compiled); the figures are the median and
 99th percentile over all frames of all repetitions, with the load average beside them. With a
-reference, the estimates of both are compared field by field (bit-for-bit).
+reference, the estimates of both are compared field by field (bit-for-bit, and if they
+differ, the largest relative difference).
 """
 
 from __future__ import annotations
@@ -63,7 +65,7 @@ def replay(module, frames) -> tuple[np.ndarray, list]:
     """(per-frame ns, estimates) of one pass over the flight."""
     est = module.Estimator()
     update = est.update
-    clock = time.process_time_ns  # CPU time of this process: less sensitive to load
+    clock = time.thread_time_ns  # CPU time of this thread: less sensitive to load
     times = np.empty(len(frames))
     out = []
     for i, frame in enumerate(frames):
@@ -85,6 +87,19 @@ def same(a, b) -> bool:
     return True
 
 
+def deviation(a, b) -> tuple[float, bool]:
+    """(largest |a − b| / max(|a|, |b|) over the numeric fields, flags equal)."""
+    worst = 0.0
+    for f in dataclasses.fields(a):
+        if f.name in ("flags", "t_us"):
+            continue
+        x = np.asarray(getattr(a, f.name), dtype=float)
+        y = np.asarray(getattr(b, f.name), dtype=float)
+        scale = np.maximum(np.maximum(np.abs(x), np.abs(y)), 1e-300)
+        worst = max(worst, float(np.max(np.abs(x - y) / scale)))
+    return worst, int(a.flags) == int(b.flags) and a.t_us == b.t_us
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", default="/tmp/hfv_estimator_frames.pkl")
@@ -104,6 +119,8 @@ def main() -> None:
         versions = {"reference": load_module(args.reference, "estimator_reference"), **versions}
     times = {name: [] for name in versions}
     outputs = {}
+    for module in versions.values():  # warm-up: imports, caches, compiled kernels
+        replay(module, frames[:500])
     print(f"{len(frames)} frames; load average before {os.getloadavg()}")
     for _ in range(args.repeats):
         for name, module in versions.items():
@@ -116,8 +133,13 @@ def main() -> None:
               f"{t.mean():7.1f} µs mean per frame")
     if args.reference:
         pairs = zip(outputs["reference"], outputs["current"], strict=True)
+        pairs = list(pairs)
         mismatch = sum(not same(a, b) for a, b in pairs)
         print(f"estimates differing from the reference: {mismatch} of {len(frames)}")
+        if mismatch:
+            devs = [deviation(a, b) for a, b in pairs]
+            print(f"  largest relative difference {max(d for d, _ in devs):.2e}; "
+                  f"frames whose flags or time differ: {sum(not ok for _, ok in devs)}")
     print(f"load average after {os.getloadavg()}")
 
 
