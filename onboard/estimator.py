@@ -9,9 +9,11 @@ twin (§3.1 of Zhang et al. 2024: α, h, V, Q̇, the specific force) and of the 
 Filter choice: three decoupled **linear** Kalman filters on kinematic models with
 filterpy's ``predict``/``update`` equations (Joseph-form update), predicted on every frame
 with dt taken from the frame time stamps. :func:`gated_update` is the clear form (the gate,
-then filterpy's ``update``); :func:`step` runs the same operations written out once (the
-gate's y, S and S⁻¹ serve the update; see "fast update" below), bit for bit the same numbers
-(tests/test_estimator.py compares them with filterpy's ``predict`` and ``update``):
+then filterpy's ``update``); :func:`step` runs the same equations in compiled kernels (numba,
+cached on disk; see "fast update" below: the gate's y, S and S⁻¹ serve the update), equal
+to filterpy's numbers to rounding (tests/test_estimator.py compares them with filterpy's
+``predict`` and ``update`` at rtol 1e-12). The flight-path filter's time update is
+filterpy's own ``predict``:
 
 * **pitch filter** x = [θ, Q, Q̇, b_q] (white-jerk triple integrator plus a random-walk gyro
   bias), measured by the gyro q (250 Hz: Q + b_q), the navigation pitch θ and the navigation
@@ -35,8 +37,11 @@ only the accelerometer, which measures the true forces whatever the fault. A UKF
 about ten times as much per frame for no measurable gain on these (almost) linear models.
 
 Decoupling (three small filters instead of one 15-state filter) keeps the cost small: about
-0.2 ms per 4 ms frame (``python tools/bench_estimator.py``; most of it numpy's per-call
-overhead on these 4–6 element arrays, ~70 calls a frame). The one coupling neglected in the
+80 µs median, 95–105 µs mean per 4 ms frame on the loaded 2-core machine
+(``python tools/bench_estimator.py``; 180/235 µs with numpy's products, whose per-call
+overhead on these 4–6 element arrays dominated: ~70 calls a frame). What remains is Python:
+filterpy's predict (~15 µs), the kernel calls (~3 µs each), the bookkeeping and the
+frozen state and estimate objects. The one coupling neglected in the
 covariances is the θ error inside the flight-path input (g·σ_θ ≈ 6e-4 ft/s², 0.2 % of the
 accelerometer noise); the output covariance treats the pitch and flight-path filters as
 independent.
@@ -462,6 +467,14 @@ def ned_acceleration(specific_force_b, theta: float, gravity: float) -> np.ndarr
     return np.array([fx * s - fz * c - gravity, fx * c + fz * s])
 
 
+def _ned_acceleration(specific_force_b: np.ndarray, theta: float,
+                      gravity: float) -> tuple[float, float]:
+    """:func:`ned_acceleration` as two floats (the same operations)."""
+    fx, _, fz = specific_force_b[:3].tolist()
+    s, c = math.sin(theta), math.cos(theta)
+    return fx * s - fz * c - gravity, fx * c + fz * s
+
+
 def flight_path_model(dt: float, theta: float, config: EstimatorConfig,
                       acceleration_psd: float | None = None
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -522,6 +535,10 @@ class _Constants:
         self.pressure_altitude_R = np.array([[c.pressure_altitude_noise**2]])
         self.accel_R = _I3 * c.accel_noise**2
         self.velocity_R = _I2 * c.nav_velocity_noise**2
+        #: actuator plausibility noise allowance √χ²₁(p)·√2·σ (elevator, Φ)
+        gate_sigma = math.sqrt(c.gate(1))
+        self.actuator_noise_gates = (gate_sigma * math.sqrt(2.0) * c.elevator_noise,
+                                     gate_sigma * math.sqrt(2.0) * c.phi_noise)
         #: the χ² gates by number of finite channels (the fast update's input)
         self.thresholds = _thresholds(c.gate_probability)
         #: stale timeouts per stream (_Stream order), µs
@@ -642,10 +659,12 @@ def gated_update(x, P, z, H, R, probability: float = 0.9999,
 # with the non-finite channels of z dropped (their rows of H, rows and columns of R), as
 # :func:`gated_update` does. The loops sum in their own order where numpy/BLAS uses fused
 # multiply-adds, so the numbers agree with filterpy's to rounding, not bit for bit
-# (tests/test_estimator.py: rtol 1e-12 against :func:`gated_update` on random and recorded
-# inputs, every status). S⁻¹ is Gauss-Jordan with partial pivoting (S is at most 3×3 here).
-# The per-frame cost of the ~70 small numpy calls this replaces (the update, the
-# symmetrisation, the output covariance) was most of the estimator's 170 µs a frame.
+# (tests/test_estimator.py: rtol 1e-12 of the sums' term sizes against :func:`gated_update`
+# on random and recorded inputs, every status). S⁻¹ is Gauss-Jordan with partial pivoting
+# (S is at most 3×3 here). The ~70 small numpy calls a frame this replaces (the update, the
+# pitch and specific-force predict, the symmetrisation, the output covariance) were most of
+# the estimator's 180 µs a frame; a kernel call costs ~2 µs of dispatch (7–11 arguments),
+# hence the fused forms (predict + update, two updates in a row) on the per-frame path.
 
 #: status codes of the kernels (:class:`UpdateStatus` values)
 _STATUS = (UpdateStatus.MISSING, UpdateStatus.ACCEPTED, UpdateStatus.REJECTED,
@@ -855,6 +874,26 @@ def _compiled_predict(x, P, F, Q):  # pragma: no cover (compiled)
 
 
 @njit(cache=True)
+def _predict_gated_update_kernel(x, P, F, Q, z, H, R, thresholds,
+                                 probation):  # pragma: no cover (compiled)
+    """:func:`_compiled_predict` then :func:`_gated_update_kernel` in one call (one dispatch
+    and no boxing of the predicted arrays: ~2 µs a frame per filter); x', P' are the
+    predicted ones unless the update is applied."""
+    xp, Pp = _compiled_predict(x, P, F, Q)
+    return _gated_update_kernel(xp, Pp, z, H, R, thresholds, probation)
+
+
+@njit(cache=True)
+def _two_gated_updates_kernel(x, P, z1, H1, R1, probation1, z2, H2, R2, probation2,
+                              thresholds):  # pragma: no cover (compiled)
+    """Two :func:`_gated_update_kernel` in a row (the second on the first's result) in one
+    call: (status1, status2, x', P')."""
+    code1, _, x1, P1 = _gated_update_kernel(x, P, z1, H1, R1, thresholds, probation1)
+    code2, _, x2, P2 = _gated_update_kernel(x1, P1, z2, H2, R2, thresholds, probation2)
+    return code1, code2, x2, P2
+
+
+@njit(cache=True)
 def _symmetrised(P):  # pragma: no cover (compiled)
     """½(P + Pᵀ) (a new array; exactly symmetric, P_ij + P_ji = P_ji + P_ij)."""
     n = P.shape[0]
@@ -890,24 +929,34 @@ def airspeed_from_air_data(air: AirDataSample, atm: AtmosphereParameters,
     if mach_guess is None or not (math.isfinite(mach_guess) and mach_guess > 1.0):
         # hypersonic limit of the Rayleigh formula: p_t/p ≈ 1.839·M² (γ = 1.4)
         mach_guess = max(math.sqrt(ratio / 1.839), 1.0)
-    m = mach_guess
-    for _ in range(iterations):
-        # Newton on r(M) = p_t(M)/p − ratio, central-difference slope
-        dm = 1e-6 * m
-        r0 = _pitot_ratio(m) - ratio
-        slope = (_pitot_ratio(m + dm) - _pitot_ratio(m - dm)) / (2.0 * dm)
-        if not (math.isfinite(slope) and slope > 0.0):
-            return math.nan
-        m_next = m - r0 / slope
-        if m_next <= 1.0 or not math.isfinite(m_next):
-            # subsonic or diverging: fall back to the exact (slow) inverse
-            m = float(atmosphere.mach_from_pitot(p + qc, p))
-            break
-        if abs(m_next - m) < 1e-12 * m:
-            m = m_next
-            break
-        m = m_next
+    m, code = _mach_newton(ratio, float(mach_guess), iterations)
+    if code == 1:
+        return math.nan
+    if code == 2:
+        # subsonic or diverging: fall back to the exact (slow) inverse
+        m = float(atmosphere.mach_from_pitot(p + qc, p))
     return m * math.sqrt(GAMMA_AIR * GAS_CONSTANT_AIR * temperature)
+
+
+@njit(cache=True)
+def _mach_newton(ratio, m, iterations):  # pragma: no cover (compiled)
+    """Newton on r(M) = p_t(M)/p − ratio from M = m with a central-difference slope
+    (:func:`_pitot_ratio`, compiled): (M, 0), or (nan, 1) for a slope that is not finite
+    and positive, or (m, 2) when a step goes subsonic or diverges (the caller then takes
+    the exact inverse). Compiled: ~7 µs a sample in Python on the loaded machine."""
+    for _ in range(iterations):
+        dm = 1e-6 * m
+        r0 = _pitot_ratio_compiled(m) - ratio
+        slope = (_pitot_ratio_compiled(m + dm) - _pitot_ratio_compiled(m - dm)) / (2.0 * dm)
+        if not (np.isfinite(slope) and slope > 0.0):
+            return np.nan, 1
+        m_next = m - r0 / slope
+        if m_next <= 1.0 or not np.isfinite(m_next):
+            return m, 2
+        if abs(m_next - m) < 1e-12 * m:
+            return m_next, 0
+        m = m_next
+    return m, 0
 
 
 def _pitot_ratio(mach_number: float) -> float:
@@ -926,6 +975,10 @@ def _pitot_ratio(mach_number: float) -> float:
         return ((g + 1.0) ** 2 * m2 / (4.0 * g * m2 - 2.0 * (g - 1.0))) ** e * (
             (2.0 * g * m2 - (g - 1.0)) / (g + 1.0))
     return (1.0 + 0.5 * (g - 1.0) * m2) ** e
+
+
+#: :func:`_pitot_ratio` compiled, for :func:`_mach_newton` (tested against the Python form)
+_pitot_ratio_compiled = njit(cache=True)(_pitot_ratio)
 
 
 # --------------------------------------------------------------------------- raw estimates
@@ -979,7 +1032,7 @@ def _frozen(cls, **values):
     ~0.4 µs). Used on the per-frame path only; tests/test_estimator.py checks it equals the
     constructor."""
     obj = object.__new__(cls)
-    obj.__dict__.update(values)
+    object.__setattr__(obj, "__dict__", values)  # the fresh kwargs dict, not copied
     return obj
 
 
@@ -1171,18 +1224,40 @@ def step(state: EstimatorState, frame: SensorFrame,
     streams = list(state.streams)
     streaks = list(state.streaks)
 
-    def gate(group: _Group, x, P, z, H, R) -> GatedUpdate:
+    def gate(group: _Group, x, P, z, H, R, F=None, Q=None) -> GatedUpdate:
         """χ² gate with probation: after a rejection, ``probation_samples`` consecutive
-        passes are needed before the group's measurements are used again."""
+        passes are needed before the group's measurements are used again. With F and Q,
+        (x, P) are predicted first (:func:`_compiled_predict`) in the same kernel call; the
+        result's x, P are then the predicted ones unless the update was applied."""
         passes = streaks[group]
         # _fast_gated_update's kernel, called directly (z a float or a vector, R (m, m))
-        code, nis, x, P = _gated_update_kernel(x, P, _vector(z), H, R, k.thresholds,
-                                               passes + 1 < c.probation_samples)
+        if F is None:
+            code, nis, x, P = _gated_update_kernel(
+                x, P, _vector(z), H, R, k.thresholds,
+                passes + 1 < c.probation_samples)
+        else:
+            code, nis, x, P = _predict_gated_update_kernel(
+                x, P, F, Q, _vector(z), H, R,
+                k.thresholds, passes + 1 < c.probation_samples)
         if code == 2:  # REJECTED
             streaks[group] = 0
         elif code:  # ACCEPTED or PROBATION
             streaks[group] = min(passes + 1, c.probation_samples)
         return GatedUpdate(x, P, nis, _STATUS[code])
+
+    def gate2(group1: _Group, z1, H1, R1, group2: _Group, z2, H2, R2, x, P):
+        """:func:`gate` of group1, then of group2 on its result, in one kernel call:
+        (status1, status2, x, P)."""
+        passes1, passes2 = streaks[group1], streaks[group2]
+        code1, code2, x, P = _two_gated_updates_kernel(
+            x, P, _vector(z1), H1, R1, passes1 + 1 < c.probation_samples,
+            _vector(z2), H2, R2, passes2 + 1 < c.probation_samples, k.thresholds)
+        for group, code, passes in ((group1, code1, passes1), (group2, code2, passes2)):
+            if code == 2:  # REJECTED
+                streaks[group] = 0
+            elif code:  # ACCEPTED or PROBATION
+                streaks[group] = min(passes + 1, c.probation_samples)
+        return _STATUS[code1], _STATUS[code2], x, P
 
     def refused(r: GatedUpdate) -> bool:
         return r.status in _REFUSED
@@ -1190,18 +1265,21 @@ def step(state: EstimatorState, frame: SensorFrame,
     # ---------------------------------------------------------------- pitch filter
     px, pP = state.pitch_x, state.pitch_P
     theta_before = float(px[0])
-    if dt > 0.0:
-        F_pitch, Q_pitch, F_force, Q_force = k.models(dt)
-        px, pP = _compiled_predict(px, pP, F_pitch, Q_pitch)
     imu = frame.imu
     gyro = None if imu is None else _floats(imu.rate_b)
     streams[_Stream.GYRO] = status = _observe(streams[_Stream.GYRO], t, gyro, c)
-    gyro_usable = _fresh(status, t) and not status.stuck
+    gyro_usable = status.last_t_us == t and not status.stuck
+    gyro_gated = gyro_usable and not state.gyro_inconsistent
+    F_pitch = Q_pitch = F_force = Q_force = None  # no time update on the first frame
+    if dt > 0.0:
+        F_pitch, Q_pitch, F_force, Q_force = k.models(dt)
+        if not gyro_gated:  # else predicted inside the gyro's gate
+            px, pP = _compiled_predict(px, pP, F_pitch, Q_pitch)
     if gyro_usable and state.gyro_inconsistent:
         streaks[_Group.GYRO] = 0  # refused: on probation once consistent again
         streams[_Stream.GYRO] = _with_rejected(status, True)
     elif gyro_usable:
-        r = gate(_Group.GYRO, px, pP, gyro[1], _H_GYRO, k.gyro_R)
+        r = gate(_Group.GYRO, px, pP, gyro[1], _H_GYRO, k.gyro_R, F_pitch, Q_pitch)
         px, pP = r.x, r.P
         streams[_Stream.GYRO] = _with_rejected(status, refused(r))
     gyro_refused = state.gyro_refused
@@ -1214,16 +1292,15 @@ def step(state: EstimatorState, frame: SensorFrame,
     nav = frame.nav
     nav_values = None if nav is None else _nav_vector(nav)
     streams[_Stream.NAV] = nav_status = _observe(streams[_Stream.NAV], t, nav_values, c)
-    nav_usable = _fresh(nav_status, t) and not nav_status.stuck
+    nav_usable = nav_status.last_t_us == t and not nav_status.stuck
     nav_rejected = False
     if nav_usable:
-        r = gate(_Group.NAV_PITCH, px, pP, nav.pitch, _H_NAV_PITCH, k.nav_pitch_R)
-        px, pP = r.x, r.P
-        nav_rejected |= refused(r)
-        r = gate(_Group.NAV_RATE, px, pP, nav.rate_b[1], _H_NAV_RATE, k.nav_rate_R)
-        px, pP = r.x, r.P
-        nav_rejected |= refused(r)
-        rate_refused = refused(r)
+        # nav pitch, then nav rate
+        pitch_status, rate_status, px, pP = gate2(
+            _Group.NAV_PITCH, nav.pitch, _H_NAV_PITCH, k.nav_pitch_R,
+            _Group.NAV_RATE, nav.rate_b[1], _H_NAV_RATE, k.nav_rate_R, px, pP)
+        rate_refused = rate_status in _REFUSED
+        nav_rejected = pitch_status in _REFUSED or rate_refused
         # lock-out: both rate sensors refused while they agree with each other
         agree = (gyro_usable and math.isfinite(nav.pitch) and math.isfinite(nav.rate_b[1])
                  and abs(gyro[1] - px[3] - nav.rate_b[1]) <= k.agree_limit)
@@ -1247,16 +1324,17 @@ def step(state: EstimatorState, frame: SensorFrame,
 
     # ---------------------------------------------------------------- specific force
     fx, fP = state.force_x, state.force_P
-    if dt > 0.0:
-        fx, fP = _compiled_predict(fx, fP, F_force, Q_force)
     accel = None if imu is None else np.asarray(imu.specific_force_b, dtype=float)
     streams[_Stream.ACCEL] = status = _observe(
         streams[_Stream.ACCEL], t, None if accel is None else _floats(accel), c)
+    accel_gated = status.last_t_us == t and not status.stuck
+    if dt > 0.0 and not accel_gated:  # else predicted inside the accelerometer's gate
+        fx, fP = _compiled_predict(fx, fP, F_force, Q_force)
     candidates = state.accel_candidates
     reacquired = False
     accel_used_t = state.accel_used_t_us
-    if _fresh(status, t) and not status.stuck:
-        r = gate(_Group.ACCEL, fx, fP, accel, _H_ACCEL, k.accel_R)
+    if accel_gated:
+        r = gate(_Group.ACCEL, fx, fP, accel, _H_ACCEL, k.accel_R, F_force, Q_force)
         fx, fP = r.x, r.P
         if r.status is UpdateStatus.REJECTED:
             candidates = (*candidates, accel)[-c.accel_reacquire_samples:]
@@ -1281,32 +1359,32 @@ def step(state: EstimatorState, frame: SensorFrame,
 
     # ---------------------------------------------------------------- flight path
     hx, hP = state.path_x, state.path_P
-    acceleration = ned_acceleration(fx[:3], float(px[0]), c.gravity)
+    theta = float(px[0])
+    a_h, a_n = _ned_acceleration(fx, theta, c.gravity)
+    acceleration = np.array((a_h, a_n))
     if dt > 0.0:
         # trapezoidal input over the frame, θ at mid-interval for the bias coupling; without
         # a fresh accelerometer sample the input is a held value: coasting process noise
         psd = c.acceleration_psd if accel_age == 0 else c.acceleration_psd_coasting
-        u = 0.5 * (state.acceleration + acceleration)
-        F, B, Q = k.flight_path_model(dt, 0.5 * (theta_before + float(px[0])), psd)
+        u0, u1 = state.acceleration.tolist()
+        u = np.array((0.5 * (u0 + a_h), 0.5 * (u1 + a_n)))  # ½(a(t − dt) + a(t))
+        F, B, Q = k.flight_path_model(dt, 0.5 * (theta_before + theta), psd)
         hx, hP = _fast_predict(hx, hP, F, Q, u=u, B=B)
     if nav_usable:
-        r = gate(_Group.NAV_POSITION, hx, hP, -nav.position_ned[2], _H_ALTITUDE,
-                 k.nav_position_R)
-        hx, hP = r.x, r.P
-        nav_rejected |= refused(r)
-        r = gate(_Group.NAV_VELOCITY, hx, hP,
-                 np.array([-nav.velocity_ned[2], nav.velocity_ned[0]]), _H_VELOCITY,
-                 k.velocity_R)
-        hx, hP = r.x, r.P
-        nav_rejected |= refused(r)
-    if _fresh(nav_status, t):
+        # nav altitude h = −z, then velocity (ḣ, v_N) = (−v_D, v_N)
+        position_status, velocity_status, hx, hP = gate2(
+            _Group.NAV_POSITION, -nav.position_ned[2], _H_ALTITUDE, k.nav_position_R,
+            _Group.NAV_VELOCITY, np.array([-nav.velocity_ned[2], nav.velocity_ned[0]]),
+            _H_VELOCITY, k.velocity_R, hx, hP)
+        nav_rejected |= position_status in _REFUSED or velocity_status in _REFUSED
+    if nav_status.last_t_us == t:
         streams[_Stream.NAV] = _with_rejected(nav_status, nav_rejected or nav_status.stuck)
 
     air = frame.air
     air_values = None if air is None else (
         float(air.static_pressure), float(air.pitot_minus_static), float(air.temperature))
     streams[_Stream.AIR] = status = _observe(streams[_Stream.AIR], t, air_values, c)
-    if _fresh(status, t) and not status.stuck:
+    if status.last_t_us == t and not status.stuck:
         r = gate(_Group.PRESSURE_ALTITUDE, hx, hP, air.pressure_altitude, _H_ALTITUDE,
                  k.pressure_altitude_R)
         hx, hP = r.x, r.P
@@ -1325,7 +1403,7 @@ def step(state: EstimatorState, frame: SensorFrame,
     act = frame.actuators
     act_values = None if act is None else (float(act.elevator), float(act.phi))
     streams[_Stream.ACTUATOR] = status = _observe(streams[_Stream.ACTUATOR], t, act_values, c)
-    if _fresh(status, t) and not status.stuck:
+    if status.last_t_us == t and not status.stuck:
         elevator, phi, actuator_t, rejected = _actuator_update(
             act_values, elevator, phi, actuator_t, t, c)
         streams[_Stream.ACTUATOR] = _with_rejected(status, rejected)
@@ -1338,7 +1416,7 @@ def step(state: EstimatorState, frame: SensorFrame,
         elevator=elevator, phi=phi, actuator_t_us=actuator_t, reacquired=reacquired,
         gyro_refused=gyro_refused, pitch_lost=pitch_lost, pitch_reacquired=pitch_reacquired,
         initialised=state.initialised or _converged(px, pP, hx, hP, fP, c))
-    return new, _estimate(new, c)
+    return new, _estimate(new, c, k=k)
 
 
 def _converged(px, pP, hx, hP, fP, c: EstimatorConfig) -> bool:
@@ -1443,17 +1521,17 @@ def _actuator_update(values, elevator, phi, actuator_t, t, c: EstimatorConfig):
     if actuator_t is None:
         return de, ph, t, False
     elapsed = (t - actuator_t) * 1e-6
-    k = math.sqrt(c.gate(1))  # the gate in σ
-    ok_de = abs(de - elevator) <= c.elevator_rate_limit * elapsed + k * math.sqrt(2.0) \
-        * c.elevator_noise
-    ok_phi = abs(ph - phi) <= c.phi_rate_limit * elapsed + k * math.sqrt(2.0) * c.phi_noise
+    # the gate in σ of the difference of two readings: √χ²₁(p)·√2·σ (per configuration)
+    noise_de, noise_phi = _constants(c).actuator_noise_gates
+    ok_de = abs(de - elevator) <= c.elevator_rate_limit * elapsed + noise_de
+    ok_phi = abs(ph - phi) <= c.phi_rate_limit * elapsed + noise_phi
     if ok_de and ok_phi:
         return de, ph, t, False
     return elevator, phi, actuator_t, True
 
 
 def _estimate(state: EstimatorState, c: EstimatorConfig, extra: EstimateFlag = EstimateFlag.NONE,
-              t_us: int | None = None) -> Estimate:
+              t_us: int | None = None, k: _Constants | None = None) -> Estimate:
     """Assemble the :class:`Estimate` (outputs, their covariance and the flags)."""
     theta, q, qdot, bq = state.pitch_x.tolist()
     h, hdot, vn, bx, bz = state.path_x.tolist()
@@ -1473,7 +1551,7 @@ def _estimate(state: EstimatorState, c: EstimatorConfig, extra: EstimateFlag = E
     flags = int(extra)  # int bits, one EstimateFlag at the end (IntFlag | costs ~1 µs)
     if t is not None:
         first = state.first_t_us if state.first_t_us is not None else t
-        stale_us = _constants(c).stale_us
+        stale_us = (k if k is not None else _constants(c)).stale_us
         for i, status in enumerate(state.streams):
             last = status.last_t_us if status.last_t_us is not None else first
             if t - last > stale_us[i]:
@@ -1493,6 +1571,7 @@ def _estimate(state: EstimatorState, c: EstimatorConfig, extra: EstimateFlag = E
         flags |= _ACCEL_BIAS_BIT
     if not state.initialised:
         flags |= _INITIALISING_BIT
+    f_x, f_y, f_z = state.force_x[:3].tolist()
     bias = np.array((bx, 0.0, bz))
     flag = _FLAGS.get(flags)
     if flag is None:
@@ -1500,7 +1579,8 @@ def _estimate(state: EstimatorState, c: EstimatorConfig, extra: EstimateFlag = E
     return _frozen(
         Estimate, t_us=int(t if t is not None else 0), h=h, V=speed, alpha=theta - gamma,
         theta=theta, q=q, qdot=qdot, gamma=gamma, hdot=hdot,
-        specific_force_b=state.force_x[:3] - bias, elevator=state.elevator, phi=state.phi,
+        specific_force_b=np.array((f_x - bx, f_y - 0.0, f_z - bz)),  # f − b, as numpy's
+        elevator=state.elevator, phi=state.phi,
         covariance=cov, flags=flag, gyro_bias=bq, accel_bias_b=bias)
 
 

@@ -545,40 +545,105 @@ def test_fast_update_of_the_uncoupled_specific_force_filter():
             np.testing.assert_array_equal(fast.P[P == 0.0], 0.0)
 
 
-def test_fast_update_agrees_with_gated_update_on_the_recorded_flight_inputs(paper_flight):
-    """Every gated update of a replay of the paper flight (its recorded frames; Table 1
-    damage, re-acquisitions, probation), with some channels made NaN or pushed out of the
-    gate: the compiled kernel's result against :func:`gated_update` on the same inputs."""
+def _record_kernel_calls(frames):
+    """The inputs of every compiled update call of a replay of ``frames``, as
+    (kind, args): "update" (x, P, z, H, R), "predict+update" (x, P, F, Q, z, H, R) and
+    "two updates" (x, P, z1, H1, R1, z2, H2, R2)."""
     calls = []
-    kernel = estimator._gated_update_kernel
+    one, fused, two = (estimator._gated_update_kernel, estimator._predict_gated_update_kernel,
+                       estimator._two_gated_updates_kernel)
 
-    def recording(x, P, z, H, R, thresholds, probation):
-        calls.append((x, P, z.copy(), H, R, probation))
-        return kernel(x, P, z, H, R, thresholds, probation)
+    def record_one(x, P, z, H, R, thresholds, probation):
+        calls.append(("update", (x, P, z.copy(), H, R)))
+        return one(x, P, z, H, R, thresholds, probation)
 
-    estimator._gated_update_kernel = recording
+    def record_fused(x, P, F, Q, z, H, R, thresholds, probation):
+        calls.append(("predict+update", (x, P, F, Q, z.copy(), H, R)))
+        return fused(x, P, F, Q, z, H, R, thresholds, probation)
+
+    def record_two(x, P, z1, H1, R1, p1, z2, H2, R2, p2, thresholds):
+        calls.append(("two updates", (x, P, z1.copy(), H1, R1, z2.copy(), H2, R2)))
+        return two(x, P, z1, H1, R1, p1, z2, H2, R2, p2, thresholds)
+
+    estimator._gated_update_kernel = record_one
+    estimator._predict_gated_update_kernel = record_fused
+    estimator._two_gated_updates_kernel = record_two
     try:
         state = initial_state()
-        for frame in paper_flight.frames:
+        for frame in frames:
             state, _ = step(state, frame)
     finally:
-        estimator._gated_update_kernel = kernel
-    assert len(calls) > 10000
+        estimator._gated_update_kernel = one
+        estimator._predict_gated_update_kernel = fused
+        estimator._two_gated_updates_kernel = two
+    return calls
+
+
+def test_fast_update_agrees_with_gated_update_on_the_recorded_flight_inputs(paper_flight):
+    """Every compiled update of a replay of the paper flight (its recorded frames; Table 1
+    damage, re-acquisitions), as recorded and with the measurement pushed out of the gate,
+    a channel made NaN, all channels NaN, and on probation: the kernels' results against
+    :func:`gated_update` (filterpy's update) on the same inputs; the fused forms against
+    filterpy's predict then :func:`gated_update`, and two :func:`gated_update` in a row."""
+    calls = _record_kernel_calls(paper_flight.frames)
+    kinds = {kind for kind, _ in calls}
+    assert len(calls) > 10000 and kinds == {"update", "predict+update", "two updates"}
     rng = np.random.default_rng(15)
     seen = set()
-    for i, (x, P, z, H, R, _) in enumerate(calls):
+
+    def vary(i, x, P, z, H, R):
         if i % 5 == 1:
-            z = z + 10.0 * np.sqrt(np.diag(H @ P @ H.T + R))  # far outside the gate
-        elif i % 5 == 2 and z.size > 1:
+            return z + 10.0 * np.sqrt(np.diag(H @ P @ H.T + R))  # far outside the gate
+        if i % 5 == 2 and z.size > 1:
             z = z.copy()
             z[rng.integers(z.size)] = np.nan
         elif i % 97 == 3:
             z = np.full_like(z, np.nan)
+        return z
+
+    for i, (kind, args) in enumerate(calls):
         for p in (False, True):  # applied, and on probation
-            reference = gated_update(x, P, z, H, R, 0.9999, p)
-            fast = estimator._fast_gated_update(x, P, z, H, R, 0.9999, p)
-            _assert_update_close(reference, fast, x, P, z, H, R)
-            seen.add(fast.status)
+            if kind == "update":
+                x, P, z, H, R = args
+                z = vary(i, x, P, z, H, R)
+                reference = gated_update(x, P, z, H, R, 0.9999, p)
+                fast = estimator._fast_gated_update(x, P, z, H, R, 0.9999, p)
+                _assert_update_close(reference, fast, x, P, z, H, R)
+                seen.add(fast.status)
+            elif kind == "predict+update":
+                x0, P0, F, Q, z, H, R = args
+                xf, Pf = filterpy_predict(x0, P0, F=F, Q=Q)
+                x, P = estimator._compiled_predict(x0, P0, F, Q)
+                _assert_close(x, xf, np.abs(F) @ np.abs(x0))
+                _assert_close(P, 0.5 * (Pf + Pf.T),
+                              np.abs(F) @ np.abs(P0) @ np.abs(F).T + np.abs(Q))
+                z = vary(i, x, P, z, H, R)
+                code, nis, xs, Ps = estimator._predict_gated_update_kernel(
+                    x0, P0, F, Q, z, H, R, estimator._thresholds(0.9999), p)
+                reference = gated_update(x, P, z, H, R, 0.9999, p)
+                fast = estimator.GatedUpdate(xs, Ps, nis, estimator._STATUS[code])
+                if code != 1:  # the prediction returned: the same numbers, new arrays
+                    assert np.array_equal(xs, x) and np.array_equal(Ps, P)
+                    fast = fast._replace(x=reference.x, P=reference.P)
+                _assert_update_close(reference, fast, x, P, z, H, R)
+                seen.add(fast.status)
+            else:
+                x, P, z1, H1, R1, z2, H2, R2 = args
+                z1 = vary(i, x, P, z1, H1, R1)
+                first = gated_update(x, P, z1, H1, R1, 0.9999, p)
+                second = gated_update(first.x, first.P, z2, H2, R2, 0.9999, p)
+                code1, code2, xs, Ps = estimator._two_gated_updates_kernel(
+                    x, P, z1, H1, R1, p, z2, H2, R2, p, estimator._thresholds(0.9999))
+                assert (estimator._STATUS[code1], estimator._STATUS[code2]) == (
+                    first.status, second.status)
+                x_bound, P_bound = (np.abs(x), np.abs(P))
+                if first.status is UpdateStatus.ACCEPTED:
+                    x_bound, P_bound = _update_bounds(x, P, z1, H1, R1)
+                if second.status is UpdateStatus.ACCEPTED:
+                    x_bound, P_bound = _update_bounds(first.x, first.P, z2, H2, R2)
+                _assert_close(xs, second.x, x_bound)
+                _assert_close(Ps, second.P, P_bound)
+                seen.update((first.status, second.status))
     assert seen == set(UpdateStatus)
 
 
@@ -665,6 +730,8 @@ def test_float_pitot_ratio_equals_the_atmosphere_model_bit_for_bit():
                             7.0 + rng.normal(0.0, 0.01, 2000), [1.0, 0.0]])
     for m in machs.tolist():
         assert estimator._pitot_ratio(m) == atmosphere.pitot_pressure(m, 1.0)
+        assert estimator._pitot_ratio_compiled(m) == pytest.approx(
+            estimator._pitot_ratio(m), rel=1e-14)
 
 
 def test_stuck_comparison_is_array_equal_with_nan():
