@@ -88,15 +88,16 @@ def same(a, b) -> bool:
 
 
 def deviation(a, b) -> tuple[float, bool]:
-    """(largest |a − b| / max(|a|, |b|) over the numeric fields, flags equal)."""
+    """(largest |a − b| over the numeric fields, each relative to the field's largest
+    magnitude (a covariance to its largest entry), and whether flags and time are equal)."""
     worst = 0.0
     for f in dataclasses.fields(a):
         if f.name in ("flags", "t_us"):
             continue
         x = np.asarray(getattr(a, f.name), dtype=float)
         y = np.asarray(getattr(b, f.name), dtype=float)
-        scale = np.maximum(np.maximum(np.abs(x), np.abs(y)), 1e-300)
-        worst = max(worst, float(np.max(np.abs(x - y) / scale)))
+        scale = max(float(np.max(np.abs(x))), float(np.max(np.abs(y))), 1e-300)
+        worst = max(worst, float(np.max(np.abs(x - y))) / scale)
     return worst, int(a.flags) == int(b.flags) and a.t_us == b.t_us
 
 
@@ -127,10 +128,14 @@ def main() -> None:
             t, out = replay(module, frames)
             times[name].append(t)
             outputs[name] = out
+    # 250 Hz frames (IMU, actuators) and the 50 Hz ones that also carry nav and air data
+    slow = np.array([f.nav is not None or f.air is not None for f in frames] * args.repeats)
     for name, t in times.items():
         t = np.concatenate(t) * 1e-3
         print(f"{name:>9}: {np.median(t):7.1f} µs median, {np.percentile(t, 99):7.1f} µs p99, "
-              f"{t.mean():7.1f} µs mean per frame")
+              f"{t.mean():7.1f} µs mean per frame (250 Hz-only frames {np.median(t[~slow]):.1f}"
+              f" median, {t[~slow].mean():.1f} mean; nav/air frames {np.median(t[slow]):.1f}"
+              f" median, {t[slow].mean():.1f} mean)")
     if args.reference:
         pairs = zip(outputs["reference"], outputs["current"], strict=True)
         pairs = list(pairs)
