@@ -1179,12 +1179,18 @@ def _observe(status: StreamStatus, t_us: int, values: tuple[float, ...] | None,
     """Record a sample's arrival (values None or all NaN: nothing arrived) and check stuck."""
     if values is None:
         return status
-    for v in values:
-        if math.isfinite(v):
-            break
+    total = sum(values)
+    if total - total == 0.0:
+        # every channel finite (the usual case): == per channel is the tuples' ==
+        equal = values == status.last_value
     else:
-        return status
-    repeats = status.repeats + 1 if _channels_equal(values, status.last_value) else 0
+        for v in values:
+            if math.isfinite(v):
+                break
+        else:
+            return status
+        equal = _channels_equal(values, status.last_value)
+    repeats = status.repeats + 1 if equal else 0
     stuck = config.stuck_repeats > 0 and repeats >= config.stuck_repeats
     return _frozen(StreamStatus, last_t_us=t_us, last_value=values, repeats=repeats,
                    rejected=stuck, stuck=stuck)
