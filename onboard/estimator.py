@@ -684,6 +684,8 @@ def _gated_update_kernel(x, P, z, H, R, thresholds, probation):  # pragma: no co
             mf += 1
     if mf == 0:
         return 0, np.nan, x, P
+    if mf >= thresholds.shape[0]:
+        raise ValueError("more measurement channels than gate thresholds")
     # y = z − Hx,  PHᵀ (n×m),  S = H(PHᵀ) + R
     y = np.empty(mf)
     PHt = np.zeros((n, mf))
@@ -796,8 +798,8 @@ def _gated_update_kernel(x, P, z, H, R, thresholds, probation):  # pragma: no co
 
 @functools.lru_cache(maxsize=16)
 def _thresholds(probability: float) -> np.ndarray:
-    """[nan, χ²₁(p), χ²₂(p), χ²₃(p)]: the gate by number of finite channels (kernel input)."""
-    t = np.array([math.nan] + [_chi2_threshold(probability, m) for m in (1, 2, 3)])
+    """[nan, χ²₁(p), …, χ²₆(p)]: the gate by number of finite channels (kernel input)."""
+    t = np.array([math.nan] + [_chi2_threshold(probability, m) for m in range(1, 7)])
     t.setflags(write=False)
     return t
 
@@ -814,7 +816,7 @@ def _vector(z) -> np.ndarray:
 def _fast_gated_update(x, P, z, H, R, probability: float = 0.9999,
                        probation: bool = False) -> GatedUpdate:
     """:func:`gated_update` (same arguments, same equations) in the compiled kernel: z a
-    float or a vector of at most 3 channels, H (m, n), R a float (m = 1) or (m, m)."""
+    float or a vector of at most 6 channels, H (m, n), R a float (m = 1) or (m, m)."""
     z = _vector(z)
     if not isinstance(R, np.ndarray) or R.ndim != 2:
         R = np.atleast_2d(np.asarray(R, dtype=float))

@@ -37,6 +37,7 @@ from onboard.estimator import (
     flight_path_model,
     gated_update,
     initial_state,
+    ned_acceleration,
     raw_alpha,
     raw_altitude,
     raw_gamma,
@@ -663,6 +664,9 @@ def test_fast_predict_and_models_equal_filterpy_and_the_documented_models():
         xs, Ps = estimator._fast_predict(x, P, F, Q, u=u, B=B)
         assert np.array_equal(xs, xf) and np.array_equal(Ps, 0.5 * (Pf + Pf.T))
         dt, theta = rng.choice([0.004, 0.008]), rng.normal() * 0.3
+        f = rng.normal(size=6) * 30.0
+        assert estimator._ned_acceleration(f, theta, c.gravity) == tuple(
+            ned_acceleration(f[:3], theta, c.gravity).tolist())
         for psd in (c.acceleration_psd, c.acceleration_psd_coasting):
             for fast, documented in zip(k.flight_path_model(dt, theta, psd),
                                         flight_path_model(dt, theta, c, psd), strict=True):
