@@ -37,6 +37,7 @@ from onboard.estimator import (
     flight_path_model,
     gated_update,
     initial_state,
+    ned_acceleration,
     raw_alpha,
     raw_altitude,
     raw_gamma,
@@ -433,9 +434,48 @@ def test_gated_update_matches_filterpy_and_rejects_outliers():
     assert gated_update(x, P, 0.3, H, R, probation=True).status is UpdateStatus.PROBATION
 
 
-def _same_update(a, b) -> bool:
-    return (a.status is b.status and np.array_equal(a.x, b.x) and np.array_equal(a.P, b.P)
-            and (a.nis == b.nis or (math.isnan(a.nis) and math.isnan(b.nis))))
+#: The fast (compiled) forms sum in loop order where numpy/BLAS fuses multiply-adds: they
+#: agree with filterpy's numbers to rounding. A sum's rounding error is bounded by the sizes
+#: of its terms, not of its result (the Joseph form cancels: P'_ii of 44 from terms of 600),
+#: so the tolerance is rtol 1e-12 of the elementwise term-size bound (|A||P||A|ᵀ for A P Aᵀ,
+#: the standard bound of a matrix product) plus atol 1e-15.
+RTOL, ATOL = 1e-12, 1e-15
+
+
+def _assert_close(actual, desired, bound):
+    """|actual − desired| ≤ RTOL·bound + ATOL elementwise (bound ≥ |desired|)."""
+    actual, desired = np.asarray(actual), np.asarray(desired)
+    error = np.abs(actual - desired)
+    limit = RTOL * np.maximum(np.asarray(bound), np.abs(desired)) + ATOL
+    assert np.all(error <= limit), f"worst error/limit {np.max(error / limit):.3g}"
+
+
+def _update_bounds(x, P, z, H, R):
+    """Term-size bounds of x' = x + Ky and P' = (I − KH)P(I − KH)ᵀ + KRKᵀ (finite channels)."""
+    z = np.atleast_1d(np.asarray(z, dtype=float))
+    H, R = np.atleast_2d(H), np.atleast_2d(R)
+    finite = np.isfinite(z)
+    z, H, R = z[finite], H[finite], R[np.ix_(finite, finite)]
+    K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+    A = np.eye(x.size) - K @ H
+    y = z - H @ x
+    return (np.abs(x) + np.abs(K) @ np.abs(y),
+            np.abs(A) @ np.abs(P) @ np.abs(A).T + np.abs(K) @ np.abs(R) @ np.abs(K).T)
+
+
+def _assert_update_close(reference, fast, x, P, z, H, R):
+    assert fast.status is reference.status
+    if math.isnan(reference.nis):
+        assert math.isnan(fast.nis)
+    else:
+        assert fast.nis == pytest.approx(reference.nis, rel=1e-9, abs=ATOL)
+    np.testing.assert_array_equal(fast.P, fast.P.T)  # exactly symmetric
+    if reference.status is not UpdateStatus.ACCEPTED:  # nothing changed
+        assert fast.x is reference.x and fast.P is reference.P
+        return
+    x_bound, P_bound = _update_bounds(x, P, z, H, R)
+    _assert_close(fast.x, reference.x, x_bound)
+    _assert_close(fast.P, reference.P, P_bound)
 
 
 def _random_covariance(rng, n):
@@ -447,19 +487,23 @@ def _random_covariance(rng, n):
 @pytest.mark.parametrize("H", [estimator._H_GYRO, estimator._H_NAV_PITCH,
                                estimator._H_NAV_RATE, estimator._H_ALTITUDE,
                                estimator._H_VELOCITY, estimator._H_ACCEL,
-                               np.array([[0.0, 0.3, 0.9, 0.0, 0.0]])])  # airspeed-like row
-def test_fast_update_equals_gated_update_and_filterpy_bit_for_bit(H):
-    """The hot path's update (y, S, S⁻¹ once; sums over 0/1 rows picked) gives exactly the
-    numbers of :func:`gated_update` (filterpy's ``update`` after the gate), accepted,
+                               np.array([[0.0, 0.3, 0.9, 0.0, 0.0]]),  # airspeed-like row
+                               np.array([[0.2, -1.0, 0.5], [0.7, 0.1, 0.0]])])  # general
+def test_fast_update_agrees_with_gated_update_and_filterpy(H):
+    """The hot path's update (the compiled kernel: y, S, S⁻¹ once) gives the numbers of
+    :func:`gated_update` (filterpy's ``update`` after the gate) to rounding, accepted,
     rejected, on probation, missing and with missing channels; and filterpy's own update
     where it is accepted."""
     rng = np.random.default_rng(11)
-    rows = estimator._Rows(H)
     m, n = H.shape
     seen = set()
     for i in range(400):
         P, x = _random_covariance(rng, n), rng.normal(size=n) * 10.0
-        R = np.eye(m) * rng.lognormal(0.0, 2.0) if m > 1 else float(rng.lognormal(0.0, 2.0))
+        if m > 1 and i % 2:
+            a = rng.normal(size=(m, m))
+            R = a @ a.T + np.eye(m) * rng.lognormal(0.0, 2.0)  # correlated channels
+        else:
+            R = np.eye(m) * rng.lognormal(0.0, 2.0) if m > 1 else float(rng.lognormal(0.0, 2.0))
         S = H @ P @ H.T + np.atleast_2d(R)
         z = H @ x + rng.normal(size=m) * np.sqrt(np.diag(S)) * rng.choice([0.5, 2.0, 4.5])
         if m > 1 and i % 7 == 0:
@@ -469,18 +513,20 @@ def test_fast_update_equals_gated_update_and_filterpy_bit_for_bit(H):
         z = z[0] if m == 1 else z
         for probation in (False, True):
             reference = gated_update(x, P, z, H, R, 0.9999, probation)
-            fast = estimator._fast_gated_update(x, P, z, rows, R, 0.9999, probation)
-            assert _same_update(reference, fast)
+            fast = estimator._fast_gated_update(x, P, z, H, R, 0.9999, probation)
+            _assert_update_close(reference, fast, x, P, z, H, R)
             seen.add(fast.status)
             if fast.status is UpdateStatus.ACCEPTED and np.isfinite(z).all():
                 xf, Pf = filterpy_update(x, P, z, np.atleast_2d(R), H)
-                assert np.array_equal(fast.x, xf) and np.array_equal(fast.P, 0.5 * (Pf + Pf.T))
+                x_bound, P_bound = _update_bounds(x, P, z, H, R)
+                _assert_close(fast.x, xf, x_bound)
+                _assert_close(fast.P, 0.5 * (Pf + Pf.T), P_bound)
     assert seen == set(UpdateStatus)
 
 
-def test_fast_update_of_the_uncoupled_specific_force_filter_bit_for_bit():
-    """The specific-force filter's S is diagonal (its axes uncoupled): the shortcut
-    S⁻¹ = diag(1/d) gives filterpy's numbers exactly."""
+def test_fast_update_of_the_uncoupled_specific_force_filter():
+    """The specific-force filter's S is diagonal (its axes uncoupled); its cross-axis zeros
+    stay exact zeros through the compiled update."""
     rng = np.random.default_rng(12)
     for i in range(300):
         P = np.zeros((6, 6))
@@ -492,10 +538,114 @@ def test_fast_update_of_the_uncoupled_specific_force_filter_bit_for_bit():
         if i % 9 == 0:
             z[rng.integers(3)] = np.nan
         for probation in (False, True):
-            assert _same_update(
-                gated_update(x, P, z, estimator._H_ACCEL, R, 0.9999, probation),
-                estimator._fast_gated_update(x, P, z, estimator._ROWS_ACCEL, R, 0.9999,
-                                             probation))
+            fast = estimator._fast_gated_update(x, P, z, estimator._H_ACCEL, R, 0.9999,
+                                                probation)
+            _assert_update_close(
+                gated_update(x, P, z, estimator._H_ACCEL, R, 0.9999, probation), fast,
+                x, P, z, estimator._H_ACCEL, R)
+            np.testing.assert_array_equal(fast.P[P == 0.0], 0.0)
+
+
+def _record_kernel_calls(frames):
+    """The inputs of every compiled update call of a replay of ``frames``, as
+    (kind, args): "update" (x, P, z, H, R), "predict+update" (x, P, F, Q, z, H, R) and
+    "two updates" (x, P, z1, H1, R1, z2, H2, R2)."""
+    calls = []
+    one, fused, two = (estimator._gated_update_kernel, estimator._predict_gated_update_kernel,
+                       estimator._two_gated_updates_kernel)
+
+    def record_one(x, P, z, H, R, thresholds, probation):
+        calls.append(("update", (x, P, z.copy(), H, R)))
+        return one(x, P, z, H, R, thresholds, probation)
+
+    def record_fused(x, P, F, Q, z, H, R, thresholds, probation):
+        calls.append(("predict+update", (x, P, F, Q, z.copy(), H, R)))
+        return fused(x, P, F, Q, z, H, R, thresholds, probation)
+
+    def record_two(x, P, z1, H1, R1, p1, z2, H2, R2, p2, thresholds):
+        calls.append(("two updates", (x, P, z1.copy(), H1, R1, z2.copy(), H2, R2)))
+        return two(x, P, z1, H1, R1, p1, z2, H2, R2, p2, thresholds)
+
+    estimator._gated_update_kernel = record_one
+    estimator._predict_gated_update_kernel = record_fused
+    estimator._two_gated_updates_kernel = record_two
+    try:
+        state = initial_state()
+        for frame in frames:
+            state, _ = step(state, frame)
+    finally:
+        estimator._gated_update_kernel = one
+        estimator._predict_gated_update_kernel = fused
+        estimator._two_gated_updates_kernel = two
+    return calls
+
+
+def test_fast_update_agrees_with_gated_update_on_the_recorded_flight_inputs(paper_flight):
+    """Every compiled update of a replay of the paper flight (its recorded frames; Table 1
+    damage, re-acquisitions), as recorded and with the measurement pushed out of the gate,
+    a channel made NaN, all channels NaN, and on probation: the kernels' results against
+    :func:`gated_update` (filterpy's update) on the same inputs; the fused forms against
+    filterpy's predict then :func:`gated_update`, and two :func:`gated_update` in a row."""
+    calls = _record_kernel_calls(paper_flight.frames)
+    kinds = {kind for kind, _ in calls}
+    assert len(calls) > 10000 and kinds == {"update", "predict+update", "two updates"}
+    rng = np.random.default_rng(15)
+    seen = set()
+
+    def vary(i, x, P, z, H, R):
+        if i % 5 == 1:
+            return z + 10.0 * np.sqrt(np.diag(H @ P @ H.T + R))  # far outside the gate
+        if i % 5 == 2 and z.size > 1:
+            z = z.copy()
+            z[rng.integers(z.size)] = np.nan
+        elif i % 97 == 3:
+            z = np.full_like(z, np.nan)
+        return z
+
+    for i, (kind, args) in enumerate(calls):
+        for p in (False, True):  # applied, and on probation
+            if kind == "update":
+                x, P, z, H, R = args
+                z = vary(i, x, P, z, H, R)
+                reference = gated_update(x, P, z, H, R, 0.9999, p)
+                fast = estimator._fast_gated_update(x, P, z, H, R, 0.9999, p)
+                _assert_update_close(reference, fast, x, P, z, H, R)
+                seen.add(fast.status)
+            elif kind == "predict+update":
+                x0, P0, F, Q, z, H, R = args
+                xf, Pf = filterpy_predict(x0, P0, F=F, Q=Q)
+                x, P = estimator._compiled_predict(x0, P0, F, Q)
+                _assert_close(x, xf, np.abs(F) @ np.abs(x0))
+                _assert_close(P, 0.5 * (Pf + Pf.T),
+                              np.abs(F) @ np.abs(P0) @ np.abs(F).T + np.abs(Q))
+                z = vary(i, x, P, z, H, R)
+                code, nis, xs, Ps = estimator._predict_gated_update_kernel(
+                    x0, P0, F, Q, z, H, R, estimator._thresholds(0.9999), p)
+                reference = gated_update(x, P, z, H, R, 0.9999, p)
+                fast = estimator.GatedUpdate(xs, Ps, nis, estimator._STATUS[code])
+                if code != 1:  # the prediction returned: the same numbers, new arrays
+                    assert np.array_equal(xs, x) and np.array_equal(Ps, P)
+                    fast = fast._replace(x=reference.x, P=reference.P)
+                _assert_update_close(reference, fast, x, P, z, H, R)
+                seen.add(fast.status)
+            else:
+                x, P, z1, H1, R1, z2, H2, R2 = args
+                z1 = vary(i, x, P, z1, H1, R1)
+                first = gated_update(x, P, z1, H1, R1, 0.9999, p)
+                second = gated_update(first.x, first.P, z2, H2, R2, 0.9999, p)
+                code1, code2, xs, Ps = estimator._two_gated_updates_kernel(
+                    x, P, z1, H1, R1, p, z2, H2, R2, p, estimator._thresholds(0.9999))
+                assert (estimator._STATUS[code1], estimator._STATUS[code2]) == (
+                    first.status, second.status)
+                x_bound, P_bound = (np.abs(x), np.abs(P))
+                if first.status is UpdateStatus.ACCEPTED:
+                    x_bound, P_bound = _update_bounds(x, P, z1, H1, R1)
+                if second.status is UpdateStatus.ACCEPTED:
+                    x_bound, P_bound = _update_bounds(first.x, first.P, z2, H2, R2)
+                _assert_close(xs, second.x, x_bound)
+                _assert_close(Ps, second.P, P_bound)
+                seen.update((first.status, second.status))
+    assert seen == set(UpdateStatus)
 
 
 def test_fast_predict_and_models_equal_filterpy_and_the_documented_models():
@@ -514,10 +664,68 @@ def test_fast_predict_and_models_equal_filterpy_and_the_documented_models():
         xs, Ps = estimator._fast_predict(x, P, F, Q, u=u, B=B)
         assert np.array_equal(xs, xf) and np.array_equal(Ps, 0.5 * (Pf + Pf.T))
         dt, theta = rng.choice([0.004, 0.008]), rng.normal() * 0.3
+        f = rng.normal(size=6) * 30.0
+        assert estimator._ned_acceleration(f, theta, c.gravity) == tuple(
+            ned_acceleration(f[:3], theta, c.gravity).tolist())
         for psd in (c.acceleration_psd, c.acceleration_psd_coasting):
             for fast, documented in zip(k.flight_path_model(dt, theta, psd),
                                         flight_path_model(dt, theta, c, psd), strict=True):
                 assert np.array_equal(fast, documented)
+
+
+@pytest.mark.parametrize("n", [4, 6])
+def test_compiled_predict_agrees_with_filterpy(n):
+    """The pitch and specific-force time update (compiled) against filterpy's ``predict``,
+    on random states and on the filters' own models."""
+    rng = np.random.default_rng(16)
+    k = estimator._constants(EstimatorConfig())
+    for i in range(300):
+        P, x = _random_covariance(rng, n), rng.normal(size=n) * 10.0
+        if i % 2:
+            F, Q = rng.normal(size=(n, n)), np.diag(rng.random(n))
+        else:
+            F_pitch, Q_pitch, F_force, Q_force = k.models(float(rng.choice([0.004, 0.008])))
+            F, Q = (F_pitch, Q_pitch) if n == 4 else (F_force, Q_force)
+        xf, Pf = filterpy_predict(x, P, F=F, Q=Q)
+        xs, Ps = estimator._compiled_predict(x, P, F, Q)
+        _assert_close(xs, xf, np.abs(F) @ np.abs(x))
+        _assert_close(Ps, 0.5 * (Pf + Pf.T), np.abs(F) @ np.abs(P) @ np.abs(F).T + np.abs(Q))
+        np.testing.assert_array_equal(Ps, Ps.T)
+
+
+def test_output_covariance_and_symmetrisation_agree_with_numpy():
+    rng = np.random.default_rng(17)
+    J0 = estimator._J_CONSTANT
+    for _ in range(200):
+        pP, hP = _random_covariance(rng, 4), _random_covariance(rng, 5)
+        d = rng.normal(size=4)
+        J = J0.copy()
+        J[1, 5], J[1, 6] = d[0], d[1]
+        J[2, 5], J[2, 6] = -d[2], -d[3]
+        J[6, 5], J[6, 6] = d[2], d[3]
+        P = np.zeros((9, 9))
+        P[:4, :4], P[4:, 4:] = pP, hP
+        C = J @ P @ J.T
+        fast = estimator._output_covariance(J0, pP, hP, *d)
+        _assert_close(fast, 0.5 * (C + C.T), np.abs(J) @ np.abs(P) @ np.abs(J).T)
+        np.testing.assert_array_equal(fast, fast.T)
+        A = rng.normal(size=(6, 6))
+        assert np.array_equal(estimator._symmetrised(A), 0.5 * (A + A.T))
+
+
+def test_frozen_shortcut_builds_the_dataclass_the_constructor_builds():
+    state = initial_state()
+    values = {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
+    fast = estimator._frozen(estimator.EstimatorState, **values)
+    assert type(fast) is estimator.EstimatorState
+    assert dataclasses.asdict(fast).keys() == dataclasses.asdict(state).keys()
+    for name, value in values.items():
+        assert getattr(fast, name) is value
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.t_us = 1
+    s = estimator._frozen(estimator.StreamStatus, last_t_us=3, last_value=(1.0,), repeats=2,
+                          rejected=True, stuck=False)
+    assert s == estimator.StreamStatus(3, (1.0,), 2, True, False)
 
 
 def test_float_pitot_ratio_equals_the_atmosphere_model_bit_for_bit():
@@ -526,6 +734,8 @@ def test_float_pitot_ratio_equals_the_atmosphere_model_bit_for_bit():
                             7.0 + rng.normal(0.0, 0.01, 2000), [1.0, 0.0]])
     for m in machs.tolist():
         assert estimator._pitot_ratio(m) == atmosphere.pitot_pressure(m, 1.0)
+        assert estimator._pitot_ratio_compiled(m) == pytest.approx(
+            estimator._pitot_ratio(m), rel=1e-14)
 
 
 def test_stuck_comparison_is_array_equal_with_nan():
