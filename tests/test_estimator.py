@@ -6,6 +6,8 @@ sensor frames. Figures (run with ``-s`` to print them): see ``test_paper_flight_
 
 import dataclasses
 import math
+import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -829,46 +831,45 @@ def test_covariance_symmetric_psd_and_estimates_finite_on_random_sequences(frame
             assert np.linalg.eigvalsh(P).min() >= -1e-9 * scale
 
 
-def _closed_loop_alpha_error(scenario_path, seconds, estimator_config):
-    """Plant + flight computer (nominal-mpsp, 0.2° multisine) through the MAVLink wire:
-    the largest |α̂ − α| over the flight (rad), and the frames flagged PITCH_REACQUIRED."""
-    from hil import wire
-    from hil.mission import Mission
-    from onboard.flight_computer import Excitation, FlightComputer, FlightComputerConfig
+#: The first 3 s of the small-step analysis flight, seed 39 (``tools.simlog.analysis_flight_toml``,
+#: nominal-mpsp, 0.2° multisine, healthy sensors), as flown at e856f27, before the one-frame
+#: command latency of issue 11: per frame, the plant's datagram (the bytes the flight computer
+#: receives) and the true α. Recorded because that flight locks the pitch filter out; with the
+#: latency no seed in 1–120 does in its first 3 s (measured), so the data are replayed here.
+SEED39_LOCKOUT = Path(__file__).parent / "data" / "seed39_pitch_lockout.pkl"
 
-    scenario = load_scenario(str(scenario_path))
-    config = dataclasses.replace(FlightComputerConfig(), controller="nominal-mpsp",
-                                 excitation=Excitation(0.2), estimator=estimator_config)
-    plant = Plant(scenario, apply_scheduled_faults=False)
-    fc = FlightComputer(Mission.of(scenario), config, vehicle=plant.published)
-    worst, reacquired = 0.0, []
-    while plant.t_us < seconds * 1e6:
-        command = fc.step(wire.decode_sensor_frame(wire.encode_sensor_frame(plant.sense())))
-        est = fc.estimate
+
+def _replay_pitch_lockout(estimator_config):
+    """The recorded frames through an estimator (open loop, through the MAVLink codec): the
+    largest |α̂ − α| after 0.5 s (rad), the frames with the gyro refused by its gate, and the
+    times flagged PITCH_REACQUIRED (s)."""
+    from hil import wire
+    from hil.link import MavCodec
+
+    records = pickle.loads(SEED39_LOCKOUT.read_bytes())
+    estimator, codec = Estimator(estimator_config), MavCodec(wire.ONBOARD)
+    worst, refused, reacquired = 0.0, 0, []
+    for datagram, alpha in records:
+        est = estimator.update(wire.decode_sensor_frame(codec.unpack(datagram)))
         if est.t_us > 0.5e6:  # after the filters' start-up
-            worst = max(worst, abs(est.alpha - plant.state[S.ALPHA]))
+            worst = max(worst, abs(est.alpha - alpha))
+        refused += bool(est.flags & EstimateFlag.GYRO_REJECTED)
         if est.flags & EstimateFlag.PITCH_REACQUIRED:
             reacquired.append(est.t_us * 1e-6)
-        plant.step(command)
-    return worst, reacquired
+    return worst, refused, reacquired
 
 
-def test_pitch_filter_reacquires_after_a_gate_lock_out(tmp_path):
-    """Small-step analysis flight, seed 39 (healthy sensors, no hidden effect): 24 ms after
-    the start the true Q̇ rises faster than the pitch filter predicts, the gyro fails its gate,
-    then the nav pitch and rate do, and without re-acquisition the filter never takes a
-    measurement again: α̂ climbs to 10° while the vehicle pitches down, and nominal-mpsp,
-    flying on it, tumbles the vehicle (measured: largest |α̂ − α| 48.8° in 0.5–3 s). With the
-    rule the gyro and the nav rate agree at the nav samples of 40 and 60 ms, the filter is
-    re-initialised at 60 ms and the flight stays on truth (measured: |α̂ − α| ≤ 0.0016° in
-    0.5–3 s; one re-acquisition)."""
-    from tools.simlog import analysis_flight_toml
-
-    path = tmp_path / "seed39.toml"
-    path.write_text(analysis_flight_toml(39, name="seed39"))
-    worst, reacquired = _closed_loop_alpha_error(path, 3.0, EstimatorConfig())
+def test_pitch_filter_reacquires_after_a_gate_lock_out():
+    """Seed 39's start (recorded, above): 24 ms after the start the true Q̇ rises faster than
+    the pitch filter predicts, the gyro fails its gate, then the nav pitch and rate do. With
+    the re-acquisition rule the gyro and the nav rate agree at the nav samples of 40 and 60 ms,
+    the filter is re-initialised at 60 ms (measured: 10 frames refused, |α̂ − α| ≤ 0.0016° in
+    0.5–3 s). Without it the lock-out lasts until prediction and measurement happen to agree
+    again: 35 frames (140 ms) on these data, flown open loop; in closed loop at e856f27,
+    nominal-mpsp flying on that estimate tumbled the vehicle (largest |α̂ − α| 48.8°)."""
+    worst, refused, reacquired = _replay_pitch_lockout(EstimatorConfig())
     assert math.degrees(worst) < 0.05
-    assert len(reacquired) == 1 and reacquired[0] < 0.1
+    assert len(reacquired) == 1 and reacquired[0] < 0.1 and refused <= 12
     off = dataclasses.replace(EstimatorConfig(), pitch_reacquire_nav_samples=0)
-    worst_off, reacquired_off = _closed_loop_alpha_error(path, 3.0, off)
-    assert math.degrees(worst_off) > 5.0 and reacquired_off == []
+    _, refused_off, reacquired_off = _replay_pitch_lockout(off)
+    assert reacquired_off == [] and refused_off >= 3 * refused
