@@ -301,6 +301,40 @@ def predict_through_committed(x0, vehicle: VehicleParameters, step_s: float, ele
     augmented twin model, as in :class:`StabilisedModel`. Used by the flight computer's delay
     compensation (a model with ``elevator_delay_s``): the command computed now reaches the
     aerodynamics τ later, so it is computed for the state predicted τ ahead."""
+    if _numba is not None:  # the compiled RK4 (open loop: zero gain), same equations
+        kernel = _committed_parameters(vehicle, float(elevator_effectiveness), increment)
+        if kernel is not None:
+            controls = np.column_stack([np.asarray(phis, dtype=float),
+                                        np.asarray(elevators, dtype=float)])
+            states = np.empty((controls.shape[0] + 1, N_RIGID))
+            x = np.ascontiguousarray(np.asarray(x0, dtype=float).ravel()[:N_RIGID])
+            _horizon(x, controls, kernel[0], kernel[1], float(step_s), False, states,
+                     _NO_JACOBIAN, _NO_JACOBIAN)
+            return states[-1].copy()
+    return predict_through_committed_floats(x0, vehicle, step_s, elevators, phis,
+                                            elevator_effectiveness=elevator_effectiveness,
+                                            increment=increment)
+
+
+#: the kernel parameters of the open loop, kept while the same objects come again
+_COMMITTED: list = [None]
+_NO_JACOBIAN = np.zeros((0, N_RIGID, N_RIGID))
+
+
+def _committed_parameters(vehicle, effectiveness: float, increment):
+    last = _COMMITTED[0]
+    if last is not None and last[0] is vehicle and last[1] == effectiveness \
+            and last[2] is increment:
+        return last[3]
+    kernel = kernel_parameters(vehicle, _OPEN_LOOP, effectiveness, increment)
+    _COMMITTED[0] = (vehicle, effectiveness, increment, kernel)
+    return kernel
+
+
+def predict_through_committed_floats(x0, vehicle: VehicleParameters, step_s: float, elevators,
+                                     phis, *, elevator_effectiveness: float = 1.0,
+                                     increment=None) -> np.ndarray:
+    """:func:`predict_through_committed` on Python floats (the clear form)."""
     x = [float(v) for v in np.asarray(x0, dtype=float).ravel()[:N_RIGID]]
     # the rigid equations do not read ψ1, ψ2: the vehicle as given is its rigid model
     rhs = _scalar_rhs(vehicle, _OPEN_LOOP, elevator_effectiveness, increment)
@@ -349,10 +383,21 @@ class StabilisedModel:
         self.step_s = float(step_s)
         self.elevator_effectiveness = float(elevator_effectiveness)
         self.increment = increment
-        self._rhs = _scalar_rhs(vehicle, inner_loop, self.elevator_effectiveness, increment)
+        # the compiled fast form (:meth:`horizon`); None: the numpy and float forms
+        self._kernel = kernel_parameters(vehicle, inner_loop, self.elevator_effectiveness,
+                                         increment) if _numba is not None else None
+
+    @functools.cached_property
+    def _rhs(self) -> Callable[..., tuple]:
+        """f_cl on Python floats (:func:`_scalar_rhs`), built on first use."""
+        return _scalar_rhs(self.vehicle, self.inner_loop, self.elevator_effectiveness,
+                           self.increment)
+
+    @functools.cached_property
+    def _fast_jacobian(self) -> tuple[float, ...] | None:
+        """The constants of :meth:`_rigid_jacobian_blocks`; None with an increment."""
         # ψ1, ψ2 do not enter the rigid rows: the published vehicle's numbers are the rigid's
-        self._fast_jacobian = _rigid_jacobian_constants(vehicle) if increment is None \
-            else None
+        return _rigid_jacobian_constants(self.vehicle) if self.increment is None else None
 
     @functools.cached_property
     def rigid(self) -> VehicleParameters:
@@ -543,6 +588,22 @@ class StabilisedModel:
         states[-1] = (x_h, x_v, x_a, x_t, x_q)
         return Prediction(states, stages)
 
+    def horizon(self, x0, controls, jacobians: bool = True):
+        """The compiled fast form of :meth:`propagate` and :meth:`discrete_jacobians` in one
+        call: (states (N+1, 5), ∂F_k/∂x_k (N, 5, 5), ∂F_k/∂v_k (N, 5, 2)), the Jacobians None
+        without ``jacobians``; None when the prediction goes non-finite. Needs numba and a
+        model the kernels cover (``self._kernel`` not None)."""
+        par, terms = self._kernel
+        controls = np.ascontiguousarray(controls, dtype=float)
+        n_steps = controls.shape[0]
+        states = np.empty((n_steps + 1, N_RIGID))
+        phi = np.empty((n_steps, N_RIGID, N_RIGID))
+        gamma = np.empty((n_steps, N_RIGID, N_OUTER))
+        x0 = np.ascontiguousarray(np.asarray(x0, dtype=float)[:N_RIGID])
+        if not _horizon(x0, controls, par, terms, self.step_s, jacobians, states, phi, gamma):
+            return None
+        return (states, phi, gamma) if jacobians else (states, None, None)
+
     def discrete_jacobians(self, prediction: Prediction,
                            controls) -> tuple[np.ndarray, np.ndarray]:
         """∂F_k/∂x_k (N, 5, 5) and ∂F_k/∂v_k (N, 5, 2) of the RK4 step, chain rule through the
@@ -680,6 +741,44 @@ def _scaled_condition(a: np.ndarray) -> float:
 
 def _active_set(g, residual, preferred, weights_inverse, lower, upper, path, softness,
                 max_bound_passes, condition_limit) -> StaticSolution:
+    """One active-set solve of :func:`static_update` (compiled when numba is there)."""
+    if _numba is None:
+        return _active_set_numpy(g, residual, preferred, weights_inverse, lower, upper, path,
+                                 softness, max_bound_passes, condition_limit)
+    n_z = preferred.size
+    if path is not None:
+        h_rows, h0, h_lo, h_hi = (np.ascontiguousarray(a, dtype=float) for a in path)
+    else:
+        h_rows, h0, h_lo, h_hi = np.zeros((0, n_z)), _EMPTY, _EMPTY, _EMPTY
+    soft = softness is not None
+    status, z, lam, fixed, n_path, condition, cond, notes = _active_set_kernel(
+        np.ascontiguousarray(g, dtype=float), np.ascontiguousarray(residual, dtype=float),
+        np.ascontiguousarray(preferred, dtype=float),
+        np.ascontiguousarray(weights_inverse, dtype=float),
+        np.ascontiguousarray(lower, dtype=float), np.ascontiguousarray(upper, dtype=float),
+        h_rows, h0, h_lo, h_hi,
+        np.ascontiguousarray(softness, dtype=float) if soft else _EMPTY, soft,
+        int(max_bound_passes), float(condition_limit))
+    if status:
+        message = {1: f"A_λ is singular (scaled condition {cond:.3g})", 2: "A_λ is singular",
+                   3: "non-finite control update"}[status]
+        return StaticSolution(False, z, lam, 0, 0, condition, message, feasible=False)
+    messages = []
+    if notes & 1:
+        messages.append("regularised λ")
+    if notes & 2:
+        messages.append(f"bounds still violated after {max_bound_passes} re-solves; clipped")
+    return StaticSolution(True, z, lam, fixed, n_path, condition,
+                          "; ".join(messages) if messages else "ok", feasible=not messages)
+
+
+_EMPTY = np.zeros(0)
+_EMPTY.setflags(write=False)
+
+
+def _active_set_numpy(g, residual, preferred, weights_inverse, lower, upper, path, softness,
+                      max_bound_passes, condition_limit) -> StaticSolution:
+    """The clear form of :func:`_active_set` (numpy)."""
     n_z = preferred.size
     n_out = g.shape[0]
     free = np.ones(n_z, dtype=bool)
@@ -834,6 +933,8 @@ class _Layout(NamedTuple):
     lo_all: np.ndarray  # path bounds and screens tiled over the steps, (N·J,)
     hi_all: np.ndarray
     screen_all: np.ndarray
+    row_step: np.ndarray  # the control points' rows for the compiled backward recursion:
+    row_vec: np.ndarray  # insertion step n_i − 1 (rows,), B⁰ there (rows, n)
 
 
 @functools.lru_cache(maxsize=64)
@@ -855,8 +956,13 @@ def _layout(n_steps: int, m: int, points: tuple, c_rows: tuple, weights: tuple,
     tiled = [np.tile(a, n_steps) for a in (p_lo, p_hi, screen)]
     for a in tiled:
         a.setflags(write=False)
+    row_step = np.array([k - 1 for k in points for _ in range(c.shape[0])],
+                        dtype=np.int64).reshape(-1)
+    row_vec = np.concatenate([c] * len(points)).reshape(-1, n)
+    for a in (row_step, row_vec):
+        a.setflags(write=False)
     return _Layout(winv, lo, hi, outputs, plan, rows, path_l, path_d, c0, p_lo, p_hi, screen,
-                   *tiled)
+                   *tiled, row_step, row_vec)
 
 
 def linear_prediction(phi: np.ndarray, gamma: np.ndarray, states: np.ndarray,
@@ -877,12 +983,25 @@ def _static_step(lay: _Layout, phi, gamma, states, controls, z0, error, near, n_
     n_steps, m = controls.shape
     n_out = error.size
     plan, rows = lay.plan, lay.rows
-    if near.size:
-        extra = tuple((int(i) // n_paths, lay.path_l[int(i) % n_paths][None, :])
-                      for i in near if i >= n_paths)
-        plan, rows = _insertion_plan(n_steps, lay.outputs + extra)
-    # B_k^i for every control point (and path row): the backward recursion
-    sens = _backward(phi, gamma, plan, rows).transpose(1, 0, 2).reshape(rows, n_steps * m)
+    if _numba is not None:
+        # the compiled backward recursion: rows (step of insertion, B⁰ there)
+        row_step, row_vec = lay.row_step, lay.row_vec
+        if near.size:
+            deep = near[near >= n_paths]
+            row_step = np.concatenate([row_step, deep // n_paths - 1])
+            row_vec = np.concatenate([row_vec, lay.path_l[deep % n_paths]])
+        phi = np.ascontiguousarray(phi, dtype=float)
+        gamma = np.ascontiguousarray(gamma, dtype=float)
+        rows = row_step.size
+        sens = np.empty((rows, n_steps * m))
+        _backward_rows(phi, gamma, row_step, row_vec, sens)
+    else:
+        if near.size:
+            extra = tuple((int(i) // n_paths, lay.path_l[int(i) % n_paths][None, :])
+                          for i in near if i >= n_paths)
+            plan, rows = _insertion_plan(n_steps, lay.outputs + extra)
+        # B_k^i for every control point (and path row): the backward recursion
+        sens = _backward(phi, gamma, plan, rows).transpose(1, 0, 2).reshape(rows, n_steps * m)
     g = sens[:n_out]
     # linearised output constraints (eqs. (13), (27)): G v = dY + G v⁰
     residual = error.ravel() + g @ z0
@@ -904,7 +1023,11 @@ def _static_step(lay: _Layout, phi, gamma, states, controls, z0, error, near, n_
     lin_states = None
     if solution.success:
         delta = solution.controls.reshape(n_steps, m) - controls
-        lin_states = linear_prediction(phi, gamma, states, delta)
+        if _numba is not None:
+            lin_states = np.empty(states.shape)
+            _linear_prediction_kernel(phi, gamma, states, delta, lin_states)
+        else:
+            lin_states = linear_prediction(phi, gamma, states, delta)
     return solution, lin_states
 
 
@@ -1028,7 +1151,14 @@ def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
                           np.full((n_steps + 1, c.shape[1]), np.nan), iterations,
                           np.full(targets.shape, np.nan), message)
 
+    # the compiled fast form: propagation and discrete Jacobians in one call
+    fast = getattr(model, "_kernel", None) is not None
+
     def predict(controls):
+        """(states, ∂F/∂x, ∂F/∂v) (the Jacobians None on the numpy path), or None and why."""
+        if fast:
+            out = model.horizon(x0, controls)
+            return (out, "") if out is not None else (None, "prediction is not finite")
         try:
             with np.errstate(all="ignore"):
                 pred = model.propagate(x0, controls)
@@ -1036,7 +1166,7 @@ def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
             return None, f"prediction failed: {exc}"
         if not np.all(np.isfinite(pred.states)):
             return None, "prediction is not finite"
-        return pred, ""
+        return (pred.states, pred, None), ""
 
     controls = guess.copy()
     solution = None
@@ -1047,12 +1177,15 @@ def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
         pred, why = predict(controls)
         if pred is None:
             return failure(why, guess, iterations)
-        states = pred.states
+        states = pred[0]
         error = targets - states[points] @ c.T
         if (iterations and np.all(np.abs(error) <= tol)) or iterations >= max_iterations:
             break
         with np.errstate(all="ignore"):
-            phi, gamma = model.discrete_jacobians(pred, controls)
+            if fast:
+                phi, gamma = pred[1], pred[2]
+            else:
+                phi, gamma = model.discrete_jacobians(pred[1], controls)
             if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(gamma))):
                 return failure("non-finite Jacobians", controls, iterations)
             z0 = controls.ravel()
@@ -1107,6 +1240,531 @@ def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
         relaxed=solution.relaxed if solution is not None else False,
         condition=solution.condition if solution is not None else math.nan,
         linearised=linearised)
+
+
+# --------------------------------------------------------------------------- compiled fast form
+#
+# The same equations as the float propagation (:func:`_scalar_rhs`), the rigid-row Jacobian
+# (:meth:`StabilisedModel._rigid_jacobian_blocks`, plus the increments' partials as
+# hil.dynamics.jacobians adds them), the RK4 chain rule (:meth:`StabilisedModel.
+# discrete_jacobians`), the backward recursion (:func:`_backward`) and the first-order
+# prediction (:func:`linear_prediction`), compiled by numba over the whole horizon: one call
+# per solve instead of some hundred numpy calls on 5-element arrays. Summation orders differ
+# from numpy's matmul, so the results agree to rounding (tests/test_mpsp.py: rtol 1e-10), not
+# bit for bit. Without numba the numpy forms above run.
+
+try:  # numba is a dependency (pyproject.toml); the numpy forms remain if it cannot load
+    import numba as _numba
+except ImportError:  # pragma: no cover
+    _numba = None
+
+#: The term codes of an augmented twin model's increments (onboard.twin.VOCABULARY names the
+#: kernel evaluates); an increment with any other term runs the numpy/float forms.
+_TERM_CODES = {"one": 0, "alpha": 1, "alpha2": 2, "alpha3": 3, "de": 4, "de2": 5, "de3": 6,
+               "alpha_de": 7, "qhat": 8, "mach": 9, "qbar": 10}
+_N_PAR = 51
+
+
+def kernel_parameters(vehicle: VehicleParameters, loop: InnerLoop, effectiveness: float,
+                      increment=None) -> tuple[np.ndarray, np.ndarray] | None:
+    """The numbers of the prediction model as the kernels read them: (par (51,), terms (T, 3)
+    rows [channel, term code, coefficient]); None when ``increment`` has a term the kernels do
+    not know. par: h0, g, 1/hs, 1/m, 1/Iyy, c̄, z_T, the 12 aerodynamic coefficients, β1…β8,
+    ρ_e, ρ_e K (5), ρ_e K·x_K, ½ρ0 S, ρ0, hs, m, Iyy, S, K (5), and the increment's
+    c̄/2, 1/a, ½ρ0/1000, h0, 1/hs, hs (published geometry and atmosphere)."""
+    atm, geo, mp = vehicle.atmosphere, vehicle.geometry, vehicle.mass
+    eff = float(effectiveness)
+    gain = [float(k) for k in loop.gain]
+    par = [float(atm.h0), float(atm.gravity), 1.0 / float(atm.hs), 1.0 / float(mp.mass),
+           1.0 / float(mp.pitch_inertia), float(geo.mean_chord), float(geo.thrust_moment_arm)]
+    par += [float(v) for v in vehicle.aero.as_array().tolist()]
+    par += [float(v) for v in vehicle.thrust.beta]
+    par += [eff] + [eff * k for k in gain]
+    par.append(sum(eff * k * float(r) for k, r in zip(gain, loop.reference, strict=True)))
+    par += [0.5 * float(atm.rho0) * float(geo.reference_area), float(atm.rho0), float(atm.hs),
+            float(mp.mass), float(mp.pitch_inertia), float(geo.reference_area)] + gain
+    terms = np.zeros((0, 3))
+    if increment is None:
+        par += [0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+    else:
+        try:
+            rows = [(float(i), float(_TERM_CODES[t.name]), float(v))
+                    for i, t, v in increment.terms]
+            par += [float(increment.half_chord), 1.0 / float(increment.sound_speed),
+                    float(increment.half_rho0), float(increment.h0), 1.0 / float(increment.hs),
+                    float(increment.hs)]
+        except (AttributeError, KeyError, TypeError, ValueError):
+            return None
+        terms = np.array(rows, dtype=float).reshape(-1, 3)
+    return np.array(par), terms
+
+
+if _numba is not None:
+    _jit = _numba.njit(cache=True, error_model="numpy", nogil=True)
+
+    @_jit
+    def _increment_values(h, v, alpha, q, de, par, terms):
+        """(ΔC_L, ΔC_D, ΔC_M) of the increment's terms (onboard.twin.ModelIncrement.scalar)."""
+        out = np.zeros(3)
+        for r in range(terms.shape[0]):
+            code = int(terms[r, 1])
+            if code == 0:
+                col = 1.0
+            elif code == 1:
+                col = alpha
+            elif code == 2:
+                col = alpha * alpha
+            elif code == 3:
+                col = alpha * alpha * alpha
+            elif code == 4:
+                col = de
+            elif code == 5:
+                col = de * de
+            elif code == 6:
+                col = de * de * de
+            elif code == 7:
+                col = alpha * de
+            elif code == 8:
+                col = q * par[45] / v  # q̂ = Q c̄/(2V)
+            elif code == 9:
+                col = v * par[46]  # Mach = V/a
+            else:
+                col = par[47] * math.exp((par[48] - h) * par[49]) * v * v  # q̄/1000 psf
+            out[int(terms[r, 0])] += terms[r, 2] * col
+        return out
+
+    @_jit
+    def _closed_loop_rhs(x, phi, w, par, terms, out):
+        """f_cl(x, [Φ, w]) into ``out`` (5,): :func:`_scalar_rhs`'s equations and order."""
+        h, v, alpha, theta, q = x[0], x[1], x[2], x[3], x[4]
+        # inner loop: δe = ρ_e (w − K·(x − x_K))
+        de = par[27] * w + par[33] - (par[28] * h + par[29] * v + par[30] * alpha
+                                      + par[31] * theta + par[32] * q)
+        # q̄S = ½ ρ0 e^{−(h−h0)/hs} V² S
+        qs = par[34] * math.exp((par[0] - h) * par[2]) * v * v
+        a2 = alpha * alpha
+        lift = qs * (par[7] * alpha + par[8] * de + par[9])
+        drag = qs * (par[10] * a2 + par[11] * alpha + par[12] * de * de + par[13] * de
+                     + par[14])
+        thrust = ((par[19] * phi + par[20]) * a2 * alpha + (par[21] * phi + par[22]) * a2
+                  + (par[23] * phi + par[24]) * alpha + (par[25] * phi + par[26]))
+        moment = par[6] * thrust + qs * par[5] * (par[15] * a2 + par[16] * alpha + par[17]
+                                                  + par[18] * de)
+        if terms.shape[0]:
+            inc = _increment_values(h, v, alpha, q, de, par, terms)
+            lift += qs * inc[0]
+            drag += qs * inc[1]
+            moment += qs * par[5] * inc[2]
+        gamma = theta - alpha
+        sg = math.sin(gamma)
+        # ḣ = V sin γ;  V̇ = (T cos α − D)/m − g sin γ;  α̇ = −(T sin α + L)/(mV) + Q + g cos γ/V
+        # θ̇ = Q;  Q̇ = M/Iyy
+        out[0] = v * sg
+        out[1] = (thrust * math.cos(alpha) - drag) * par[3] - par[1] * sg
+        out[2] = q - ((thrust * math.sin(alpha) + lift) * par[3] - par[1] * math.cos(gamma)) / v
+        out[3] = q
+        out[4] = moment * par[4]
+
+    @_jit
+    def _closed_loop_jacobian(x, phi, w, par, terms, ab):
+        """[∂f_cl/∂x  ∂f_cl/∂v] (5, 7) into ``ab``: the expressions of
+        :meth:`StabilisedModel._rigid_jacobian_blocks`, with the increments' partials entering
+        as in hil.dynamics.jacobians (q̄S ∂ΔC_L, q̄S ∂ΔC_D, q̄Sc̄ ∂ΔC_M)."""
+        h, vel, alpha, theta, q = x[0], x[1], x[2], x[3], x[4]
+        (cla, clde, cl0, cda2, cda, cdde2, cdde, cd0,
+         cma2, cma, cm0, cmde) = (par[7], par[8], par[9], par[10], par[11], par[12], par[13],
+                                  par[14], par[15], par[16], par[17], par[18])
+        b0, b1, b2, b3, b4, b5, b6, b7 = (par[19], par[20], par[21], par[22], par[23],
+                                          par[24], par[25], par[26])
+        eff, rho0, hs, m, iyy, area = par[27], par[35], par[36], par[37], par[38], par[39]
+        chord, z_t, g, h0 = par[5], par[6], par[1], par[0]
+        de = par[27] * w + par[33] - (par[28] * h + par[29] * vel + par[30] * alpha
+                                      + par[31] * theta + par[32] * q)
+        qbar = 0.5 * (rho0 * math.exp(-(h - h0) / hs)) * vel * vel
+        a2 = alpha * alpha
+        cl = cla * alpha + clde * de + cl0
+        cd = cda2 * a2 + cda * alpha + cdde2 * de * de + cdde * de + cd0
+        cm = cma2 * a2 + cma * alpha + cm0 + cmde * de
+        n_terms = terms.shape[0]
+        # ∂ΔC/∂(h, V, α, θ, Q) (3, 5) and ∂ΔC/∂δe (3,) of the increments (twin.ModelIncrement)
+        dcx = np.zeros((3, 5))
+        dcu = np.zeros(3)
+        if n_terms:
+            inc = _increment_values(h, vel, alpha, q, de, par, terms)
+            cl += inc[0]
+            cd += inc[1]
+            cm += inc[2]
+            for r in range(n_terms):
+                i, code, val = int(terms[r, 0]), int(terms[r, 1]), terms[r, 2]
+                if code == 1:
+                    dcx[i, 2] += val
+                elif code == 2:
+                    dcx[i, 2] += val * 2.0 * alpha
+                elif code == 3:
+                    dcx[i, 2] += val * 3.0 * (alpha * alpha)
+                elif code == 4:
+                    dcu[i] += val
+                elif code == 5:
+                    dcu[i] += val * 2.0 * de
+                elif code == 6:
+                    dcu[i] += val * 3.0 * (de * de)
+                elif code == 7:
+                    dcx[i, 2] += val * de
+                    dcu[i] += val * alpha
+                elif code == 8:  # q̂: ∂/∂Q = c̄/(2V), ∂/∂V = −q̂/V
+                    dcx[i, 4] += val * par[45] / vel
+                    dcx[i, 1] -= val * (q * par[45] / vel) / vel
+                elif code == 9:  # Mach: ∂/∂V = 1/a
+                    dcx[i, 1] += val * par[46]
+                elif code == 10:  # q̄: ∂/∂h = −q̄/hs, ∂/∂V = 2q̄/V
+                    qb = par[47] * math.exp((par[48] - h) * par[49]) * vel * vel
+                    dcx[i, 0] -= val * qb / par[50]
+                    dcx[i, 1] += val * 2.0 * qb / vel
+        a3 = alpha * alpha * alpha
+        thrust = ((b0 * phi + b1) * a3 + (b2 * phi + b3) * a2 + (b4 * phi + b5) * alpha
+                  + (b6 * phi + b7))
+        qs = qbar * area
+        lift = qs * cl
+        gamma = theta - alpha
+        sg, cg = math.sin(gamma), math.cos(gamma)
+        sa, ca = math.sin(alpha), math.cos(alpha)
+        qsc = qs * chord
+        dcd_da = 2.0 * cda2 * alpha + cda
+        dcm_da = 2.0 * cma2 * alpha + cma
+        dcd_dde = 2.0 * cdde2 * de + cdde
+        dt_da = (3.0 * (b0 * phi + b1) * a2 + 2.0 * (b2 * phi + b3) * alpha + (b4 * phi + b5))
+        dt_dphi = b0 * a3 + b2 * a2 + b4 * alpha + b6
+        dqbar_dh = -qbar / hs
+        dqbar_dv = 2.0 * qbar / vel
+        dl_dh, dl_dv = dqbar_dh * area * cl, dqbar_dv * area * cl
+        dd_dh, dd_dv = dqbar_dh * area * cd, dqbar_dv * area * cd
+        dl_da, dl_dde = qs * cla, qs * clde
+        dd_da, dd_dde = qs * dcd_da, qs * dcd_dde
+        cm_area = area * chord * cm
+        dm_dh, dm_dv = dqbar_dh * cm_area, dqbar_dv * cm_area
+        dm_da = z_t * dt_da + qsc * dcm_da
+        dm_dphi = z_t * dt_dphi
+        dm_dde = qsc * cmde
+        mv = m * vel
+        ab[:, :] = 0.0
+        # ḣ = V sin γ
+        ab[0, 1] = sg
+        ab[0, 2] = -vel * cg
+        ab[0, 3] = vel * cg
+        # V̇ = (T cos α − D)/m − g sin γ
+        ab[1, 0] = -dd_dh / m
+        ab[1, 1] = -dd_dv / m
+        ab[1, 2] = (dt_da * ca - thrust * sa - dd_da) / m + g * cg
+        ab[1, 3] = -g * cg
+        # α̇ = −(T sin α + L)/(mV) + Q + g cos γ / V
+        ab[2, 0] = -dl_dh / mv
+        ab[2, 1] = (thrust * sa + lift) / (m * vel * vel) - dl_dv / mv - g * cg / (vel * vel)
+        ab[2, 2] = -(dt_da * sa + thrust * ca + dl_da) / mv + g * sg / vel
+        ab[2, 3] = -g * sg / vel
+        ab[2, 4] = 1.0
+        # θ̇ = Q
+        ab[3, 4] = 1.0
+        # Q̇ = M/Iyy
+        ab[4, 0] = dm_dh
+        ab[4, 1] = dm_dv
+        ab[4, 2] = dm_da
+        b_de1, b_de2, b_de4 = -dd_dde / m, -dl_dde / mv, dm_dde
+        if n_terms:
+            # V̇ row: −q̄S ∂ΔC_D/m;  α̇ row: −q̄S ∂ΔC_L/(mV);  M: + q̄Sc̄ ∂ΔC_M
+            for j in range(5):
+                ab[1, j] -= qs / m * dcx[1, j]
+                ab[2, j] -= qs / mv * dcx[0, j]
+                ab[4, j] += qsc * dcx[2, j]
+            b_de1 -= qs / m * dcu[1]
+            b_de2 -= qs / mv * dcu[0]
+            b_de4 += qsc * dcu[2]
+        for j in range(5):
+            ab[4, j] /= iyy
+        # input columns, then the chain rule through the inner loop:
+        # A_cl = ∂F/∂x − (ρ_e ∂F/∂δe) K, B_cl = [∂F/∂Φ, ρ_e ∂F/∂δe]
+        ab[1, 5] = dt_dphi * ca / m
+        ab[2, 5] = -dt_dphi * sa / mv
+        ab[4, 5] = dm_dphi / iyy
+        ab[1, 6] = eff * b_de1
+        ab[2, 6] = eff * b_de2
+        ab[4, 6] = eff * (b_de4 / iyy)
+        for i in range(5):
+            for j in range(5):
+                ab[i, j] -= ab[i, 6] * par[40 + j]
+
+    @_jit
+    def _horizon(x0, controls, par, terms, step, jac, states, phi_out, gamma_out):
+        """RK4 over the horizon (states (N+1, 5)) and, with ``jac``, the discrete Jacobians
+        ∂F_k/∂x_k (N, 5, 5) and ∂F_k/∂v_k (N, 5, 2) by the chain rule through the stages
+        (module docstring). Returns False when a state goes non-finite (then stops)."""
+        n_steps = controls.shape[0]
+        hh = 0.5 * step
+        h6 = step / 6.0
+        k1, k2, k3, k4 = np.empty(5), np.empty(5), np.empty(5), np.empty(5)
+        s = np.empty((4, 5))
+        ab = np.empty((4, 5, 7))
+        jj = np.empty((4, 5, 7))
+        for i in range(5):
+            states[0, i] = x0[i]
+        for k in range(n_steps):
+            phi, w = controls[k, 0], controls[k, 1]
+            x = states[k]
+            s[0] = x
+            _closed_loop_rhs(x, phi, w, par, terms, k1)
+            for i in range(5):
+                s[1, i] = x[i] + hh * k1[i]
+            _closed_loop_rhs(s[1], phi, w, par, terms, k2)
+            for i in range(5):
+                s[2, i] = x[i] + hh * k2[i]
+            _closed_loop_rhs(s[2], phi, w, par, terms, k3)
+            for i in range(5):
+                s[3, i] = x[i] + step * k3[i]
+            _closed_loop_rhs(s[3], phi, w, par, terms, k4)
+            finite = True
+            for i in range(5):
+                # x_{k+1} = x_k + Δt/6 (k1 + 2k2 + 2k3 + k4)
+                xi = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+                states[k + 1, i] = xi
+                finite = finite and math.isfinite(xi)
+            if not finite:
+                return False
+            if not jac:
+                continue
+            for st in range(4):
+                _closed_loop_jacobian(s[st], phi, w, par, terms, ab[st])
+            # J1 = [A1 B1], J_{i+1} = c_i A_{i+1} J_i + [A_{i+1} B_{i+1}], c = Δt/2, Δt/2, Δt
+            jj[0] = ab[0]
+            for st in range(1, 4):
+                c = step if st == 3 else hh
+                for i in range(5):
+                    for j in range(7):
+                        acc = 0.0
+                        for l in range(5):
+                            acc += ab[st, i, l] * jj[st - 1, l, j]
+                        jj[st, i, j] = ab[st, i, j] + c * acc
+            # [∂F/∂x ∂F/∂v] = [I 0] + Δt/6 (J1 + 2 J2 + 2 J3 + J4)
+            for i in range(5):
+                for j in range(7):
+                    tot = h6 * (jj[0, i, j] + 2.0 * (jj[1, i, j] + jj[2, i, j]) + jj[3, i, j])
+                    if j < 5:
+                        phi_out[k, i, j] = tot + (1.0 if i == j else 0.0)
+                    else:
+                        gamma_out[k, i, j - 5] = tot
+        return True
+
+    @_jit
+    def _backward_rows(phi, gamma, row_step, row_vec, sens):
+        """:func:`_backward` row by row: for row r inserted at step ``row_step[r]``
+        (B⁰ = ``row_vec[r]``), B_k = B⁰_k ∂F_k/∂v_k and B⁰_{k−1} = B⁰_k ∂F_k/∂x_k for k ≤ it;
+        ``sens`` (R, N·m), zero after the insertion step."""
+        n_steps, n, m = gamma.shape
+        lam = np.empty(n)
+        nxt = np.empty(n)
+        sens[:, :] = 0.0
+        for r in range(row_step.shape[0]):
+            for i in range(n):
+                lam[i] = row_vec[r, i]
+            for k in range(row_step[r], -1, -1):
+                for j in range(m):
+                    acc = 0.0
+                    for i in range(n):
+                        acc += lam[i] * gamma[k, i, j]
+                    sens[r, k * m + j] = acc
+                if k:
+                    for j in range(n):
+                        acc = 0.0
+                        for i in range(n):
+                            acc += lam[i] * phi[k, i, j]
+                        nxt[j] = acc
+                    for j in range(n):
+                        lam[j] = nxt[j]
+
+    @_jit
+    def _linear_prediction_kernel(phi, gamma, states, delta, out):
+        """:func:`linear_prediction` into ``out``: x_k + dx_k, dx_{k+1} = Φ_k dx_k + Γ_k dv_k."""
+        n_steps, n, m = gamma.shape
+        dx = np.zeros(n)
+        nxt = np.empty(n)
+        for i in range(n):
+            out[0, i] = states[0, i]
+        for k in range(n_steps):
+            for i in range(n):
+                acc = 0.0
+                for j in range(n):
+                    acc += phi[k, i, j] * dx[j]
+                for j in range(m):
+                    acc += gamma[k, i, j] * delta[k, j]
+                nxt[i] = acc
+            for i in range(n):
+                dx[i] = nxt[i]
+                out[k + 1, i] = states[k + 1, i] + dx[i]
+
+    @_jit
+    def _scaled_condition_kernel(a):
+        """:func:`_scaled_condition` compiled."""
+        n = a.shape[0]
+        diag = np.empty(n)
+        for i in range(n):
+            diag[i] = math.sqrt(abs(a[i, i]))
+            if not diag[i] > 0.0:
+                return math.inf
+        for i in range(n):
+            for j in range(n):
+                if not math.isfinite(a[i, j]):
+                    return math.inf
+        scaled = np.empty((n, n))
+        for i in range(n):
+            for j in range(n):
+                scaled[i, j] = a[i, j] / (diag[i] * diag[j])
+        eig = np.linalg.eigvalsh(scaled)
+        return eig[-1] / eig[0] if eig[0] > 0.0 else math.inf
+
+    @_jit
+    def _solve_kernel(a, b, x):
+        """x = a⁻¹ b by Gaussian elimination with partial pivoting (a, b overwritten);
+        False if a pivot is exactly zero (singular)."""
+        n = a.shape[0]
+        for col in range(n):
+            piv = col
+            for r in range(col + 1, n):
+                if abs(a[r, col]) > abs(a[piv, col]):
+                    piv = r
+            if a[piv, col] == 0.0:
+                return False
+            if piv != col:
+                for j in range(n):
+                    a[col, j], a[piv, j] = a[piv, j], a[col, j]
+                b[col], b[piv] = b[piv], b[col]
+            for r in range(col + 1, n):
+                f = a[r, col] / a[col, col]
+                if f != 0.0:
+                    for j in range(col, n):
+                        a[r, j] -= f * a[col, j]
+                    b[r] -= f * b[col]
+        for r in range(n - 1, -1, -1):
+            acc = b[r]
+            for j in range(r + 1, n):
+                acc -= a[r, j] * x[j]
+            x[r] = acc / a[r, r]
+        return True
+
+    @_jit
+    def _active_set_kernel(g, residual, preferred, weights_inverse, lower, upper, h_rows, h0,
+                           h_lo, h_hi, softness, soft, max_bound_passes, condition_limit):
+        """:func:`_active_set_numpy` compiled (same passes, same decisions). Returns (status
+        0 ok / 1 singular first pass / 2 singular / 3 non-finite update, z, λ, fixed entries,
+        active path rows, condition of the first pass, condition of the failing pass, notes:
+        bit 0 regularised λ, bit 1 bounds still violated)."""
+        n_z = preferred.size
+        n_out = g.shape[0]
+        n_h = h_rows.shape[0]
+        free = np.ones(n_z, dtype=np.bool_)
+        base = preferred.copy()
+        active = np.zeros(n_h, dtype=np.bool_)
+        targets = np.zeros(n_h)
+        condition = math.nan
+        notes = 0
+        z = np.minimum(np.maximum(base, lower), upper)
+        lam = np.zeros(n_out)
+        winv = np.empty(n_z)
+        c = np.empty(n_h)
+        box_out = np.zeros(n_z, dtype=np.bool_)
+        path_out = np.zeros(n_h, dtype=np.bool_)
+        for attempt in range(max_bound_passes + 1):
+            n_act = 0
+            for r in range(n_h):
+                n_act += active[r]
+            n_rows = n_out + n_act
+            rows = np.empty((n_rows, n_z))
+            rhs = np.empty(n_rows)
+            rows[:n_out] = g
+            rhs[:n_out] = residual
+            r2 = n_out
+            for r in range(n_h):
+                if active[r]:
+                    rows[r2] = h_rows[r]
+                    rhs[r2] = targets[r] - h0[r]
+                    r2 += 1
+            for i in range(n_z):
+                winv[i] = weights_inverse[i] if free[i] else 0.0
+            # A_λ = Σ B_k R⁻¹ B_kᵀ (+ Σ of soft outputs),  b_λ = Σ B_k v̄_k
+            a_lam = np.empty((n_rows, n_rows))
+            for i in range(n_rows):
+                for j in range(i, n_rows):
+                    acc = 0.0
+                    for k in range(n_z):
+                        acc += rows[i, k] * winv[k] * rows[j, k]
+                    a_lam[i, j] = acc
+                    a_lam[j, i] = acc
+            if soft:
+                for i in range(n_out):
+                    a_lam[i, i] += softness[i]
+            cond = _scaled_condition_kernel(a_lam)
+            if attempt == 0:
+                condition = cond
+                if not cond <= condition_limit:
+                    return 1, z, lam, 0, 0, condition, cond, notes
+            if cond > condition_limit:
+                # a ridge of 1e-9 of the mean diagonal keeps λ finite (a least-squares λ)
+                mean = 0.0
+                for i in range(n_rows):
+                    mean += abs(a_lam[i, i])
+                ridge = 1e-9 * (mean / n_rows) + 1e-300
+                for i in range(n_rows):
+                    a_lam[i, i] += ridge
+                notes |= 1
+            for i in range(n_rows):  # λ = A_λ⁻¹ (dY − b_λ)
+                acc = 0.0
+                for k in range(n_z):
+                    acc += rows[i, k] * base[k]
+                rhs[i] -= acc
+            mult = np.empty(n_rows)
+            if not _solve_kernel(a_lam, rhs, mult):
+                return 2, z, lam, 0, 0, condition, cond, notes
+            z_new = np.empty(n_z)
+            finite = True
+            for k in range(n_z):  # v_k = v̄_k + R⁻¹ B_kᵀ λ
+                acc = 0.0
+                for i in range(n_rows):
+                    acc += rows[i, k] * mult[i]
+                z_new[k] = base[k] + winv[k] * acc
+                finite = finite and math.isfinite(z_new[k])
+            if not finite:
+                return 3, z, lam, 0, 0, condition, cond, notes
+            lam = mult[:n_out].copy()
+            any_out = False
+            for k in range(n_z):
+                z[k] = min(max(z_new[k], lower[k]), upper[k])
+                box_out[k] = (z_new[k] < lower[k]) or (z_new[k] > upper[k])
+                any_out = any_out or box_out[k]
+            for r in range(n_h):
+                acc = 0.0
+                for k in range(n_z):
+                    acc += h_rows[r, k] * z_new[k]
+                c[r] = acc + h0[r]
+                path_out[r] = ((c[r] < h_lo[r] - 1e-9) or (c[r] > h_hi[r] + 1e-9)) \
+                    and not active[r]
+                any_out = any_out or path_out[r]
+            if not any_out:
+                break
+            if attempt == max_bound_passes:
+                notes |= 2
+                break
+            for k in range(n_z):
+                if box_out[k]:
+                    base[k] = z[k]
+                    free[k] = False
+            for r in range(n_h):
+                if path_out[r]:
+                    targets[r] = min(max(c[r], h_lo[r]), h_hi[r])
+                    active[r] = True
+        n_fixed = 0
+        for k in range(n_z):
+            n_fixed += not free[k]
+        n_path = 0
+        for r in range(n_h):
+            n_path += active[r]
+        return 0, z, lam, n_fixed, n_path, condition, math.nan, notes
 
 
 # --------------------------------------------------------------------------- references

@@ -478,6 +478,124 @@ def test_core_modules_import_no_io():
                               "hil.sensors", "hil.actuators"}, (path, modules)
 
 
+# --------------------------------------------------------------------------- compiled fast form
+
+needs_numba = pytest.mark.skipif(mpsp._numba is None, reason="numba is not installed")
+
+
+def _increments():
+    """No increment, the pitch damping hfv analyze finds (docs/models/pitch_damping.toml), and
+    every term code the kernels know, at once."""
+    from onboard.twin import ModelIncrement, Term
+
+    every = [(0, "alpha3", 0.3), (1, "de2", 0.02), (2, "alpha_de", -0.01), (0, "mach", 1e-3),
+             (2, "qbar", 1e-4), (1, "one", 1e-3), (2, "de3", 0.01), (0, "alpha2", 0.05),
+             (1, "alpha", 1e-3), (2, "de", 1e-3), (2, "qhat", -900.0)]
+    return [None, ModelIncrement([(2, Term("qhat"), -957.0)], VEHICLE),
+            ModelIncrement([(i, Term(name), v) for i, name, v in every], VEHICLE)]
+
+
+def _assert_close(fast, clear, rtol=1e-10):
+    """Agreement to ``rtol`` of the array's scale (entries near zero are cancellations)."""
+    clear = np.asarray(clear)
+    np.testing.assert_allclose(fast, clear, rtol=rtol, atol=rtol * np.max(np.abs(clear)))
+
+
+@needs_numba
+@pytest.mark.parametrize("increment", _increments(), ids=["rigid", "pitch-damping", "every-term"])
+@pytest.mark.parametrize("vehicle, effectiveness", [(VEHICLE, 1.0), (DAMAGED, 0.6)])
+def test_compiled_horizon_agrees_with_the_clear_forms(vehicle, effectiveness, increment):
+    """StabilisedModel.horizon (one compiled call: RK4, Jacobians, chain rule) against the
+    float propagation and the numpy discrete Jacobians (hil.dynamics.jacobians with the
+    increment's partials), rtol 1e-10, with and without an augmented twin model."""
+    rng = np.random.default_rng(5)
+    _, vs = _random_rigid_states(rng, 30)
+    x0 = TRIM.state[:5] + np.array([40.0, -6.0, math.radians(0.5), 0.0, math.radians(1.0)])
+    loop = mpsp.design_inner_loop(VEHICLE, H0, V0, elevator_effectiveness=effectiveness)
+    model = mpsp.StabilisedModel(vehicle, loop, elevator_effectiveness=effectiveness,
+                                 increment=increment)
+    assert model._kernel is not None
+    controls = np.column_stack([TRIM.inputs[0] + 0.1 * (vs[:, 0] - 0.6),
+                                TRIM.inputs[1] + 0.05 * (vs[:, 1] - 0.2)])
+    states, phi, gamma = model.horizon(x0, controls)
+    pred = model.propagate(x0, controls)
+    clear_phi, clear_gamma = model.discrete_jacobians(pred, controls)
+    _assert_close(states, pred.states)
+    _assert_close(phi, clear_phi)
+    _assert_close(gamma, clear_gamma)
+    # through the numpy propagation (hil.dynamics.derivative with the increment) as well
+    _assert_close(states, model.propagate_numpy(x0, controls).states)
+
+
+@needs_numba
+def test_compiled_sensitivities_and_linear_prediction_agree_with_numpy():
+    rng = np.random.default_rng(8)
+    phi = np.eye(5) + 0.05 * rng.standard_normal((30, 5, 5))
+    gamma = 0.1 * rng.standard_normal((30, 5, 2))
+    rows = [(20, mpsp.OUTPUT_MATRIX), (30, mpsp.OUTPUT_MATRIX), (7, rng.standard_normal((1, 5)))]
+    clear = mpsp.sensitivities(phi, gamma, rows).reshape(5, 60)
+    steps = np.array([19, 19, 29, 29, 6])
+    vecs = np.concatenate([mpsp.OUTPUT_MATRIX, mpsp.OUTPUT_MATRIX, rows[2][1]])
+    fast = np.empty((5, 60))
+    mpsp._backward_rows(phi, gamma, steps, vecs, fast)
+    _assert_close(fast, clear, 1e-12)
+    states = rng.standard_normal((31, 5))
+    delta = rng.standard_normal((30, 2))
+    out = np.empty((31, 5))
+    mpsp._linear_prediction_kernel(phi, gamma, states, delta, out)
+    _assert_close(out, mpsp.linear_prediction(phi, gamma, states, delta), 1e-12)
+
+
+def _solve_sequence(increment, committed):
+    """Commands of a dt-mpsp controller along the commanded step (bounds, path rows,
+    relaxation), at a state moving along its plans, with the delay compensation."""
+    mission = Mission.of(load_scenario("paper"))
+    controller = make_controller("dt-mpsp", VEHICLE, altitude_ft=H0, speed_fps=V0)
+    controller.update_model(DAMAGED if increment is not None else VEHICLE, increment)
+    x = TRIM.state[:5].copy()
+    out = []
+    for i in range(40):
+        phi, elevator, info = controller.command(x, 0.02 * i, mission, committed=committed)
+        result = info["result"]
+        out.append((phi, elevator, result.controls, result.predicted_states,
+                    (result.success, result.relaxed, result.path_active,
+                     result.fixed_at_bounds, result.iterations)))
+        x = result.predicted_states[1] * 0.2 + x * 0.8
+    return out
+
+
+@needs_numba
+@pytest.mark.parametrize("increment", _increments()[:2], ids=["rigid", "pitch-damping"])
+def test_compiled_solves_agree_with_the_numpy_forms(monkeypatch, increment):
+    """Mpsp.solve with the kernels against the same solves on the numpy and float forms
+    (numba switched off): same active sets and flags, plans to 1e-9 (rounding, amplified by
+    the static solve), through the commanded step and with the delay compensation."""
+    committed = controllers.Committed(step_s=0.004, elevators=(float(TRIM.inputs[1]),) * 8,
+                                      phis=(float(TRIM.inputs[0]),) * 8)
+    fast = _solve_sequence(increment, committed)
+    monkeypatch.setattr(mpsp, "_numba", None)
+    clear = _solve_sequence(increment, committed)
+    active = 0
+    for (phi_f, de_f, c_f, x_f, flags_f), (phi_c, de_c, c_c, x_c, flags_c) in zip(
+            fast, clear, strict=True):
+        assert flags_f == flags_c
+        _assert_close(c_f, c_c, 1e-9)
+        _assert_close(x_f, x_c, 1e-9)
+        assert phi_f == pytest.approx(phi_c, rel=1e-9, abs=1e-12)
+        assert de_f == pytest.approx(de_c, rel=1e-9, abs=1e-12)
+        active += flags_f[2] + flags_f[3] + flags_f[1]
+    assert active > 0  # the bounds took part
+    x0 = TRIM.state[:5] + np.array([30.0, -5.0, math.radians(0.4), 0.0, math.radians(2.0)])
+    elevators = np.radians(np.linspace(-3.0, 12.0, 8))
+    monkeypatch.undo()
+    fast_ahead = mpsp.predict_through_committed(x0, DAMAGED, 0.004, elevators, [0.2] * 8,
+                                                elevator_effectiveness=0.6,
+                                                increment=increment)
+    _assert_close(fast_ahead, mpsp.predict_through_committed_floats(
+        x0, DAMAGED, 0.004, elevators, [0.2] * 8, elevator_effectiveness=0.6,
+        increment=increment), 1e-12)
+
+
 # --------------------------------------------------------------------------- closed loop
 
 CONTROL_FRAMES = 5  # 5 × 4 ms plant frames = the 20 ms control period
