@@ -308,8 +308,9 @@ def predict_through_committed(x0, vehicle: VehicleParameters, step_s: float, ele
                                         np.asarray(elevators, dtype=float)])
             states = np.empty((controls.shape[0] + 1, N_RIGID))
             x = np.ascontiguousarray(np.asarray(x0, dtype=float).ravel()[:N_RIGID])
-            _horizon(x, controls, kernel[0], kernel[1], float(step_s), False, states,
-                     _NO_JACOBIAN, _NO_JACOBIAN)
+            if _horizon(x, controls, kernel[0], kernel[1], float(step_s), False, states,
+                        _NO_JACOBIAN, _NO_JACOBIAN):
+                return np.full(N_RIGID, np.nan)  # diverged (the float form raises)
             return states[-1].copy()
     return predict_through_committed_floats(x0, vehicle, step_s, elevators, phis,
                                             elevator_effectiveness=elevator_effectiveness,
@@ -591,8 +592,8 @@ class StabilisedModel:
     def horizon(self, x0, controls, jacobians: bool = True):
         """The compiled fast form of :meth:`propagate` and :meth:`discrete_jacobians` in one
         call: (states (N+1, 5), ∂F_k/∂x_k (N, 5, 5), ∂F_k/∂v_k (N, 5, 2)), the Jacobians None
-        without ``jacobians``; None when the prediction goes non-finite. Needs numba and a
-        model the kernels cover (``self._kernel`` not None)."""
+        without ``jacobians``; None when the prediction goes non-finite (Jacobians that do
+        are NaN). Needs numba and a model the kernels cover (``self._kernel`` not None)."""
         par, terms = self._kernel
         controls = np.ascontiguousarray(controls, dtype=float)
         n_steps = controls.shape[0]
@@ -600,8 +601,11 @@ class StabilisedModel:
         phi = np.empty((n_steps, N_RIGID, N_RIGID))
         gamma = np.empty((n_steps, N_RIGID, N_OUTER))
         x0 = np.ascontiguousarray(np.asarray(x0, dtype=float)[:N_RIGID])
-        if not _horizon(x0, controls, par, terms, self.step_s, jacobians, states, phi, gamma):
+        status = _horizon(x0, controls, par, terms, self.step_s, jacobians, states, phi, gamma)
+        if status == 1:
             return None
+        if status == 2:
+            phi[:] = np.nan
         return (states, phi, gamma) if jacobians else (states, None, None)
 
     def discrete_jacobians(self, prediction: Prediction,
@@ -759,6 +763,13 @@ def _active_set(g, residual, preferred, weights_inverse, lower, upper, path, sof
         h_rows, h0, h_lo, h_hi,
         np.ascontiguousarray(softness, dtype=float) if soft else _EMPTY, soft,
         int(max_bound_passes), float(condition_limit))
+    return _static_solution(status, z, lam, fixed, n_path, condition, cond, notes,
+                            max_bound_passes)
+
+
+def _static_solution(status, z, lam, fixed, n_path, condition, cond, notes,
+                     max_bound_passes) -> StaticSolution:
+    """The :class:`StaticSolution` of :func:`_active_set_kernel`'s codes."""
     if status:
         message = {1: f"A_λ is singular (scaled condition {cond:.3g})", 2: "A_λ is singular",
                    3: "non-finite control update"}[status]
@@ -1006,7 +1017,13 @@ def _static_step(lay: _Layout, phi, gamma, states, controls, z0, error, near, n_
     # linearised output constraints (eqs. (13), (27)): G v = dY + G v⁰
     residual = error.ravel() + g @ z0
     path_rows = None
-    if near.size:
+    if near.size and _numba is not None:
+        j_idx = near % n_paths
+        h_rows, h0 = _path_rows_kernel(near, n_paths, lay.path_l, lay.path_d, lay.path_c0,
+                                       states, np.ascontiguousarray(controls), sens, n_out,
+                                       np.ascontiguousarray(z0))
+        path_rows = (h_rows, h0, lay.path_lo[j_idx], lay.path_hi[j_idx])
+    elif near.size:
         # c ≈ H v + h0 about the plan: H = D_j at v_k, plus L_j ∂x_k/∂v (k ≥ 1)
         k_idx, j_idx = np.divmod(near, n_paths)
         h_rows = np.zeros((near.size, n_steps * m))
@@ -1139,6 +1156,75 @@ def _preferred_vector(preferred, n_steps: int, m: int) -> np.ndarray:
     return np.tile(pref, n_steps) if pref.shape == (m,) else pref.reshape(n_steps * m)
 
 
+def _numpy_update(posed: _Posed, model, prediction, states, controls, error, pref):
+    """One MPSP update after the propagation, the clear form: discrete Jacobians, screening
+    of the path rows, :func:`_static_step`, and the re-screen of the steps the update pushes
+    over a bound. Returns (solution, first-order states of the new plan), (None, None) for
+    non-finite Jacobians."""
+    lay, _, _, _, sigma2, relax2, n_paths, max_bound_passes, condition_limit = posed
+    n_steps, m = controls.shape
+    with np.errstate(all="ignore"):
+        phi, gamma = model.discrete_jacobians(prediction, controls)
+        if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(gamma))):
+            return None, None
+        z0 = controls.ravel()
+        near = np.zeros(0, dtype=int)
+        if n_paths:
+            # path values of the current plan, c_kj = L_j x_k + D_j v_k + c0_j, rows (k, j).
+            # Screening: only steps near a bound enter the problem; a step the update
+            # pushes over a bound is added and the problem solved again (below)
+            c_now = (states[:-1] @ lay.path_l.T + controls @ lay.path_d.T
+                     + lay.path_c0).ravel()
+            near = np.flatnonzero((c_now - lay.lo_all < lay.screen_all)
+                                  | (lay.hi_all - c_now < lay.screen_all))
+        lin_states = None
+        for _screen_pass in range(3):
+            solution, lin_states = _static_step(
+                lay, phi, gamma, states, controls, z0, error, near, n_paths, pref,
+                sigma2, relax2, max_bound_passes, condition_limit)
+            if not (solution.success and n_paths):
+                break
+            # linearised path values of the new plan at every step
+            new_controls = solution.controls.reshape(n_steps, m)
+            c_lin = (lin_states[:-1] @ lay.path_l.T + new_controls @ lay.path_d.T
+                     + lay.path_c0).ravel()
+            over = (c_lin < lay.lo_all - 1e-6) | (c_lin > lay.hi_all + 1e-6)
+            over[near] = False
+            if not over.any():
+                break
+            near = np.union1d(near, np.flatnonzero(over))
+    return solution, lin_states
+
+
+def _compiled_update(posed: _Posed, phi, gamma, states, controls, error, pref):
+    """:func:`_numpy_update` in one compiled call (:func:`_update_kernel`), same decisions;
+    the Jacobians come from :meth:`StabilisedModel.horizon`."""
+    lay, _, _, _, sigma2, relax2, n_paths, max_bound_passes, condition_limit = posed
+    (status, z, lam, fixed, n_active, condition, cond, notes, relaxed, soft_notes,
+     lin) = _update_kernel(
+        phi, gamma, states, np.ascontiguousarray(controls, dtype=float),
+        np.ascontiguousarray(error, dtype=float).reshape(-1), lay.row_step, lay.row_vec,
+        lay.path_l, lay.path_d, lay.path_c0, lay.path_lo, lay.path_hi, lay.lo_all,
+        lay.hi_all, lay.screen_all, np.ascontiguousarray(pref, dtype=float), lay.winv,
+        lay.lower, lay.upper, sigma2 if sigma2 is not None else _EMPTY, sigma2 is not None,
+        relax2 if relax2 is not None else _EMPTY, relax2 is not None, int(max_bound_passes),
+        float(condition_limit))
+    if status:
+        return _static_solution(status, z, lam, fixed, n_active, condition, cond, notes,
+                                max_bound_passes), None
+    if relaxed:
+        soft = _static_solution(0, z, lam, fixed, n_active, condition, cond, soft_notes,
+                                max_bound_passes)
+        solution = dataclasses.replace(soft, relaxed=True,
+                                       message=("output constraints relaxed (bounds)"
+                                                + ("" if soft.message == "ok" else
+                                                   f"; {soft.message}")))
+    else:
+        solution = _static_solution(0, z, lam, fixed, n_active, condition, cond, notes,
+                                    max_bound_passes)
+    return solution, lin
+
+
 def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
              targets: np.ndarray, pref: np.ndarray, max_iterations: int,
              verify: bool) -> MpspResult:
@@ -1181,39 +1267,16 @@ def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
         error = targets - states[points] @ c.T
         if (iterations and np.all(np.abs(error) <= tol)) or iterations >= max_iterations:
             break
-        with np.errstate(all="ignore"):
-            if fast:
-                phi, gamma = pred[1], pred[2]
-            else:
-                phi, gamma = model.discrete_jacobians(pred[1], controls)
-            if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(gamma))):
+        if fast:  # the kernel checked the Jacobians (NaN if not finite)
+            if math.isnan(pred[1][0, 0, 0]):
                 return failure("non-finite Jacobians", controls, iterations)
-            z0 = controls.ravel()
-            near = np.zeros(0, dtype=int)
-            if n_paths:
-                # path values of the current plan, c_kj = L_j x_k + D_j v_k + c0_j, rows (k, j).
-                # Screening: only steps near a bound enter the problem; a step the update
-                # pushes over a bound is added and the problem solved again (below)
-                c_now = (states[:-1] @ lay.path_l.T + controls @ lay.path_d.T
-                         + lay.path_c0).ravel()
-                near = np.flatnonzero((c_now - lay.lo_all < lay.screen_all)
-                                      | (lay.hi_all - c_now < lay.screen_all))
-            lin_states = None
-            for _screen_pass in range(3):
-                solution, lin_states = _static_step(
-                    lay, phi, gamma, states, controls, z0, error, near, n_paths, pref,
-                    sigma2, relax2, max_bound_passes, condition_limit)
-                if not (solution.success and n_paths):
-                    break
-                # linearised path values of the new plan at every step
-                new_controls = solution.controls.reshape(n_steps, m)
-                c_lin = (lin_states[:-1] @ lay.path_l.T + new_controls @ lay.path_d.T
-                         + lay.path_c0).ravel()
-                over = (c_lin < lay.lo_all - 1e-6) | (c_lin > lay.hi_all + 1e-6)
-                over[near] = False
-                if not over.any():
-                    break
-                near = np.union1d(near, np.flatnonzero(over))
+            solution, lin_states = _compiled_update(posed, pred[1], pred[2], states, controls,
+                                                    error, pref)
+        else:
+            solution, lin_states = _numpy_update(posed, model, pred[1], states, controls,
+                                                 error, pref)
+            if solution is None:
+                return failure("non-finite Jacobians", controls, iterations)
         if not solution.success:
             return failure(solution.message, controls, iterations)
         new_controls = solution.controls.reshape(n_steps, m)
@@ -1366,7 +1429,7 @@ if _numba is not None:
         out[4] = moment * par[4]
 
     @_jit
-    def _closed_loop_jacobian(x, phi, w, par, terms, ab):
+    def _closed_loop_jacobian(x, phi, w, par, terms, ab, dcx, dcu):
         """[∂f_cl/∂x  ∂f_cl/∂v] (5, 7) into ``ab``: the expressions of
         :meth:`StabilisedModel._rigid_jacobian_blocks`, with the increments' partials entering
         as in hil.dynamics.jacobians (q̄S ∂ΔC_L, q̄S ∂ΔC_D, q̄Sc̄ ∂ΔC_M)."""
@@ -1386,10 +1449,11 @@ if _numba is not None:
         cd = cda2 * a2 + cda * alpha + cdde2 * de * de + cdde * de + cd0
         cm = cma2 * a2 + cma * alpha + cm0 + cmde * de
         n_terms = terms.shape[0]
-        # ∂ΔC/∂(h, V, α, θ, Q) (3, 5) and ∂ΔC/∂δe (3,) of the increments (twin.ModelIncrement)
-        dcx = np.zeros((3, 5))
-        dcu = np.zeros(3)
+        # ∂ΔC/∂(h, V, α, θ, Q) (3, 5) and ∂ΔC/∂δe (3,) of the increments (twin.ModelIncrement),
+        # into the scratch arrays ``dcx``, ``dcu``
         if n_terms:
+            dcx[:, :] = 0.0
+            dcu[:] = 0.0
             inc = _increment_values(h, vel, alpha, q, de, par, terms)
             cl += inc[0]
             cd += inc[1]
@@ -1496,7 +1560,8 @@ if _numba is not None:
     def _horizon(x0, controls, par, terms, step, jac, states, phi_out, gamma_out):
         """RK4 over the horizon (states (N+1, 5)) and, with ``jac``, the discrete Jacobians
         ∂F_k/∂x_k (N, 5, 5) and ∂F_k/∂v_k (N, 5, 2) by the chain rule through the stages
-        (module docstring). Returns False when a state goes non-finite (then stops)."""
+        (module docstring). Returns 0, or 1 when a state goes non-finite (then stops), or 2
+        when a Jacobian does."""
         n_steps = controls.shape[0]
         hh = 0.5 * step
         h6 = step / 6.0
@@ -1504,6 +1569,8 @@ if _numba is not None:
         s = np.empty((4, 5))
         ab = np.empty((4, 5, 7))
         jj = np.empty((4, 5, 7))
+        dcx = np.empty((3, 5))
+        dcu = np.empty(3)
         for i in range(5):
             states[0, i] = x0[i]
         for k in range(n_steps):
@@ -1527,11 +1594,11 @@ if _numba is not None:
                 states[k + 1, i] = xi
                 finite = finite and math.isfinite(xi)
             if not finite:
-                return False
+                return 1
             if not jac:
                 continue
             for st in range(4):
-                _closed_loop_jacobian(s[st], phi, w, par, terms, ab[st])
+                _closed_loop_jacobian(s[st], phi, w, par, terms, ab[st], dcx, dcu)
             # J1 = [A1 B1], J_{i+1} = c_i A_{i+1} J_i + [A_{i+1} B_{i+1}], c = Δt/2, Δt/2, Δt
             jj[0] = ab[0]
             for st in range(1, 4):
@@ -1546,11 +1613,14 @@ if _numba is not None:
             for i in range(5):
                 for j in range(7):
                     tot = h6 * (jj[0, i, j] + 2.0 * (jj[1, i, j] + jj[2, i, j]) + jj[3, i, j])
+                    finite = finite and math.isfinite(tot)
                     if j < 5:
                         phi_out[k, i, j] = tot + (1.0 if i == j else 0.0)
                     else:
                         gamma_out[k, i, j - 5] = tot
-        return True
+            if not finite:
+                return 2
+        return 0
 
     @_jit
     def _backward_rows(phi, gamma, row_step, row_vec, sens):
@@ -1765,6 +1835,150 @@ if _numba is not None:
         for r in range(n_h):
             n_path += active[r]
         return 0, z, lam, n_fixed, n_path, condition, math.nan, notes
+
+    @_jit
+    def _path_values_kernel(states, controls, path_l, path_d, path_c0):
+        """c_kj = L_j x_k + D_j v_k + c0_j, flattened over (k, j): (N·J,)."""
+        n_steps, m = controls.shape
+        n_paths, n = path_l.shape
+        out = np.empty(n_steps * n_paths)
+        for k in range(n_steps):
+            for j in range(n_paths):
+                acc = 0.0
+                for i in range(n):
+                    acc += path_l[j, i] * states[k, i]
+                for i in range(m):
+                    acc += path_d[j, i] * controls[k, i]
+                out[k * n_paths + j] = acc + path_c0[j]
+        return out
+
+    @_jit
+    def _path_rows_kernel(near, n_paths, path_l, path_d, path_c0, states, controls, sens,
+                          n_out, z0):
+        """The linearised path rows of :func:`_static_step` for the screened steps ``near``:
+        H (K, N·m) = D_j at v_k plus L_j ∂x_k/∂v (k ≥ 1, the rows of ``sens`` after the
+        outputs), and h0 = c(plan) − H v⁰."""
+        n_near = near.size
+        m = controls.shape[1]
+        n_z = sens.shape[1]
+        h_rows = np.zeros((n_near, n_z))
+        h0 = np.empty(n_near)
+        deep = n_out
+        for r in range(n_near):
+            k, j = near[r] // n_paths, near[r] % n_paths
+            for i in range(m):
+                h_rows[r, k * m + i] = path_d[j, i]
+            if near[r] >= n_paths:
+                for i in range(n_z):
+                    h_rows[r, i] += sens[deep, i]
+                deep += 1
+            acc = 0.0
+            for i in range(states.shape[1]):
+                acc += states[k, i] * path_l[j, i]
+            acc2 = 0.0
+            for i in range(m):
+                acc2 += controls[k, i] * path_d[j, i]
+            hz = 0.0
+            for i in range(n_z):
+                hz += h_rows[r, i] * z0[i]
+            h0[r] = (acc + acc2 + path_c0[j]) - hz
+        return h_rows, h0
+
+    @_jit
+    def _update_kernel(phi, gamma, states, controls, error, row_step0, row_vec0, path_l,
+                       path_d, path_c0, path_lo, path_hi, lo_all, hi_all, screen_all, pref,
+                       winv, lower, upper, sigma2, soft, relax2, relax, max_bound_passes,
+                       condition_limit):
+        """One MPSP update after the propagation, compiled: the screening of the path rows,
+        :func:`_static_step` (backward recursion, linearised constraints, path rows,
+        :func:`static_update` with its relaxation, first-order prediction) and the re-screen
+        of the steps the update pushes over a bound, as :func:`_iterate` does them. Returns
+        (status as :func:`_active_set_kernel`'s, z, λ, fixed, active path rows, condition of
+        the hard problem, condition of a failing pass, notes, relaxed, soft notes,
+        first-order states of the new plan)."""
+        n_steps, m = controls.shape
+        n_z = n_steps * m
+        n_paths, n = path_l.shape
+        n_out = error.size
+        z0 = controls.copy().reshape(n_z)
+        near_mask = np.zeros(n_steps * n_paths, dtype=np.bool_)
+        if n_paths:
+            # path values of the current plan; only steps near a bound enter the problem
+            c_now = _path_values_kernel(states, controls, path_l, path_d, path_c0)
+            for i in range(c_now.size):
+                near_mask[i] = (c_now[i] - lo_all[i] < screen_all[i]) \
+                    or (hi_all[i] - c_now[i] < screen_all[i])
+        lin = np.empty(states.shape)
+        status, z, lam, fixed, n_active = 0, z0.copy(), np.zeros(n_out), 0, 0
+        condition, cond_fail, notes, relaxed, soft_notes = math.nan, math.nan, 0, False, 0
+        for _screen_pass in range(3):
+            near = np.nonzero(near_mask)[0]
+            n_deep = 0
+            for i in near:
+                n_deep += i >= n_paths
+            n_rows = row_step0.size + n_deep
+            row_step = np.empty(n_rows, dtype=np.int64)
+            row_vec = np.empty((n_rows, n))
+            row_step[:row_step0.size] = row_step0
+            row_vec[:row_step0.size] = row_vec0
+            r = row_step0.size
+            for i in near:
+                if i >= n_paths:
+                    row_step[r] = i // n_paths - 1
+                    row_vec[r] = path_l[i % n_paths]
+                    r += 1
+            # B_k^i for every control point (and path row): the backward recursion
+            sens = np.empty((n_rows, n_z))
+            _backward_rows(phi, gamma, row_step, row_vec, sens)
+            g = sens[:n_out].copy()
+            # linearised output constraints (eqs. (13), (27)): G v = dY + G v⁰
+            residual = error.copy()
+            for i in range(n_out):
+                acc = 0.0
+                for k in range(n_z):
+                    acc += g[i, k] * z0[k]
+                residual[i] += acc
+            h_rows, h0 = _path_rows_kernel(near, max(n_paths, 1), path_l, path_d, path_c0,
+                                           states, controls, sens, n_out, z0)
+            h_lo = np.empty(near.size)
+            h_hi = np.empty(near.size)
+            for r in range(near.size):
+                h_lo[r] = path_lo[near[r] % n_paths]
+                h_hi[r] = path_hi[near[r] % n_paths]
+            status, z, lam, fixed, n_active, condition, cond_fail, notes = _active_set_kernel(
+                g, residual, pref, winv, lower, upper, h_rows, h0, h_lo, h_hi, sigma2, soft,
+                max_bound_passes, condition_limit)
+            relaxed, soft_notes = False, 0
+            if status == 0 and notes != 0 and relax:
+                # the bounds make the output constraints unattainable: soften them
+                s2 = relax2.copy()
+                if soft:
+                    for i in range(s2.size):
+                        s2[i] = max(sigma2[i], relax2[i])
+                st2, z2, lam2, fixed2, act2, _, _, notes2 = _active_set_kernel(
+                    g, residual, pref, winv, lower, upper, h_rows, h0, h_lo, h_hi, s2, True,
+                    max_bound_passes, condition_limit)
+                if st2 == 0:
+                    z, lam, fixed, n_active, soft_notes, relaxed = z2, lam2, fixed2, act2, \
+                        notes2, True
+            if status != 0:
+                break
+            delta = (z - z0).reshape(n_steps, m)
+            _linear_prediction_kernel(phi, gamma, states, delta, lin)
+            if not n_paths:
+                break
+            # linearised path values of the new plan at every step
+            c_lin = _path_values_kernel(lin, z.reshape(n_steps, m), path_l, path_d, path_c0)
+            over = False
+            for i in range(c_lin.size):
+                if not near_mask[i] and (c_lin[i] < lo_all[i] - 1e-6
+                                         or c_lin[i] > hi_all[i] + 1e-6):
+                    near_mask[i] = True
+                    over = True
+            if not over:
+                break
+        return (status, z, lam, fixed, n_active, condition, cond_fail, notes, relaxed,
+                soft_notes, lin)
 
 
 # --------------------------------------------------------------------------- references
