@@ -48,6 +48,26 @@ because numpy's per-call overhead on 5-element arrays is what made the step-by-s
 DESIGN §2 cost 28 ms. :meth:`StabilisedModel.propagate_numpy` is the same propagation through
 :func:`hil.dynamics.derivative`, for cross-checks.
 
+Compiled fast form
+------------------
+What a solve runs by default (numba, ``cache=True``): :meth:`StabilisedModel.horizon`, ONE
+compiled call for the RK4 propagation, the continuous closed-loop Jacobians at every stage
+(the rigid rows, plus the partials of an augmented twin model's :class:`onboard.twin.
+ModelIncrement` terms) and the chain rule above; then ONE compiled call for the rest of the
+update (:func:`_compiled_update`: screening of the path rows, backward recursion, static
+update with its active set and relaxation, first-order prediction, re-screen), and the delay
+compensation (:func:`predict_through_committed`) compiled too. The formulas above stay the
+reference: the float propagation, :meth:`StabilisedModel.discrete_jacobians`,
+:func:`sensitivities`, :func:`static_update` and :func:`_numpy_update` run when numba is
+absent or the increment has a term the kernels do not know, and tests/test_mpsp.py checks
+that both agree (rtol 1e-10 on the horizon, 1e-9 on the plans of whole solves, the same
+active sets and flags). Summation orders differ (loops instead of numpy's matmul), so the
+plans differ in the last bits (2.6e-12 relative at most on the replayed paper flight; the
+flown commands, after the command path, came out bit-identical there). Cost: a replayed
+paper-flight update 1.1–1.4 → 0.28 ms median, p99 2.4 → 0.41 ms (tools/bench_mpsp.py
+--replay); the kernels compile once (about 15–20 s on the project machine) and are loaded
+from numba's cache afterwards (about 0.2 s in the first solve of a process).
+
 MPSP (0-based indices: x_0 given, controls v_0 … v_{N−1}, states x_1 … x_N)
 -------------------------------------------------------------------------
 Outputs Y = C x = (h, V). Control points n_1 < … < n_M ≤ N (default 20, 30: 2 and 3 s ahead),

@@ -32,6 +32,15 @@ intervals; tables give the median, p90, p99 and max.
    tracking at 1.0000), iterations, infeasible instances, the load average before and after.
    ``--compare-with CHECKOUT`` times another checkout's MPSP beside this one (before/after)
    and compares the plans bit for bit.
+5. replay (``--replay``): the same recorded instances, MPSP only (no CasADi needed), each
+   ``--instance-repeats`` times; with ``--compare-with`` the other checkout's MPSP alternately
+   beside it, and how far the plans differ (bit-identical count, largest relative difference,
+   solves whose flags differ); and the start-up in a fresh interpreter (import, first solve).
+
+Sections 4 and 5 time with ``time.process_time`` (CPU time of this process: a loaded machine
+inflates it less than wall-clock time, and it counts every thread of IPOPT's, which
+``thread_time`` would not); sections 1-3 with ``time.perf_counter``. The first solve compiles
+MPSP's kernels (numba) unless they are cached.
 
 The control period is 20 ms; DESIGN §2 reports 2.4 ms for a batched numpy MPSP update and
 13 ms median / 37 ms worst for CasADi + IPOPT.
@@ -40,6 +49,7 @@ The control period is 20 ms; DESIGN §2 reports 2.4 ms for a batched numpy MPSP 
     python tools/bench_mpsp.py --json     # one JSON object on stdout
     python tools/bench_mpsp.py --ipopt    # section 4 (about 5 minutes)
     python tools/bench_mpsp.py --ipopt --compare-with /tmp/ref   # and an older MPSP beside
+    python tools/bench_mpsp.py --replay --compare-with /tmp/ref  # MPSP only, about 2 minutes
 """
 
 from __future__ import annotations
@@ -280,19 +290,23 @@ def record_instances(controller: str = "dt-mpsp", scenario_name: str = "paper") 
     return recorded, summary
 
 
+#: the clock of sections 4 and 5 (CPU seconds of this process)
+CPU_CLOCK = time.process_time
+
+
 def replay_mpsp(solver: mpsp.Mpsp, inst: Instance, new_model: bool = True):
     """``solver.solve`` on a recorded instance, from the warm start it had in flight; returns
-    (result, seconds). ``new_model``: the model was new in flight (the solver's kept
+    (result, CPU seconds). ``new_model``: the model was new in flight (the solver's kept
     prediction model is dropped, as it was then)."""
     solver._plan = None if inst.plan is None else inst.plan.copy()
     solver._plan_t = inst.plan_t
     if new_model:
         solver._model = None
-    t0 = time.perf_counter()
+    t0 = CPU_CLOCK()
     result = solver.solve(inst.x0, inst.t, inst.reference, inst.vehicle,
                           elevator_effectiveness=inst.effectiveness, inner_loop=inst.loop,
                           increment=inst.increment)
-    return result, time.perf_counter() - t0
+    return result, CPU_CLOCK() - t0
 
 
 #: Order of the model parameters of the CasADi problem (see :func:`model_parameters`).
@@ -454,9 +468,9 @@ class IpoptProblem:
         else:
             solver = self.relaxed
             lbg, ubg = np.concatenate([zero, lo]), np.concatenate([zero, hi])
-        t0 = time.perf_counter()
+        t0 = CPU_CLOCK()
         out = solver(x0=start, p=p, lbx=self.lbx, ubx=self.ubx, lbg=lbg, ubg=ubg)
-        seconds = time.perf_counter() - t0
+        seconds = CPU_CLOCK() - t0
         stats = solver.stats()
         n_v = self.lbx.size - self.n_shooting
         return {"controls": np.array(out["x"]).ravel()[:n_v].reshape(-1, 2),
@@ -590,6 +604,115 @@ def bench_ipopt(controller: str = "dt-mpsp", every: int = 1, max_iter: int = 300
             "skipped_augmented": skipped, "casadi_model_check_rel": check,
             "flight": {k: summary[k] for k in ("before_fault", "after_fault", "final_state")},
             "summary": _ipopt_summary(rows), "rows": rows}
+
+
+def _new_model(instances: list, index: int) -> bool:
+    """Whether the model of instance ``index`` was new in flight (not the one before's)."""
+    inst = instances[index]
+    before = instances[index - 1] if index else None
+    return before is None or not (before.vehicle is inst.vehicle and before.loop is inst.loop
+                                  and before.effectiveness == inst.effectiveness)
+
+
+def bench_replay(controller: str = "dt-mpsp", repeats: int = 3, other: str | None = None) -> dict:
+    """Section 5: ``Mpsp.solve`` on every recorded instance of the paper flight, ``repeats``
+    times (alternately with ``other``'s MPSP when given), CPU time per solve."""
+    t0 = time.perf_counter()
+    solver = make_controller(controller).mpsp
+    instances, _ = record_instances(controller)
+    recorded_s = time.perf_counter() - t0
+    other_solver = None
+    if other is not None:
+        mod = load_other_mpsp(other)
+        other_solver = mod.Mpsp(solver.inner_loop, solver.trim_inputs,
+                                mod.MpspConfig(**dataclasses.asdict(solver.config)))
+    mine, theirs = [], []
+    identical, worst, flags = 0, 0.0, 0
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        for rep in range(repeats):
+            for index, inst in enumerate(instances):
+                new_model = _new_model(instances, index)
+                if other_solver is not None and rep % 2:
+                    other_result, other_s = replay_mpsp(other_solver, inst, new_model)
+                    theirs.append(other_s)
+                result, seconds = replay_mpsp(solver, inst, new_model)
+                mine.append(seconds)
+                if other_solver is not None and not rep % 2:
+                    other_result, other_s = replay_mpsp(other_solver, inst, new_model)
+                    theirs.append(other_s)
+                if other_solver is not None and rep == 0:
+                    a, b = result.controls, other_result.controls
+                    identical += bool(np.array_equal(a, b))
+                    worst = max(worst, float(np.max(np.abs(a - b)
+                                                    / np.maximum(np.abs(b), 1e-12))))
+                    flags += (result.success, result.relaxed, result.path_active,
+                              result.fixed_at_bounds) != (other_result.success,
+                                                          other_result.relaxed,
+                                                          other_result.path_active,
+                                                          other_result.fixed_at_bounds)
+    finally:
+        if enabled:
+            gc.enable()
+    out = {"controller": controller, "instances": len(instances), "repeats": repeats,
+           "record_flight_s": recorded_s, "mpsp": stats_ms(mine)}
+    if other_solver is not None:
+        out.update({"other": stats_ms(theirs), "identical_to_other": identical,
+                    "max_relative_difference": worst, "flags_differ": flags})
+    return out
+
+
+def bench_startup() -> dict:
+    """Import of onboard.mpsp in a fresh interpreter and its first solve, wall-clock seconds:
+    with the kernels' numba cache as it is (``cached``: loads them, or compiles and writes
+    them the first time) and with an empty cache directory (``compile``: what the first run
+    after an install or an edit of onboard/mpsp.py pays)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as empty:
+        cold = _startup({"NUMBA_CACHE_DIR": empty})
+    return {"compile": cold, "cached": _startup({})}
+
+
+def _startup(extra_env: dict) -> dict:
+    import subprocess
+
+    code = ("import time; t0 = time.perf_counter(); from onboard import mpsp; "
+            "from hil import trim; from hil.parameters import nominal; "
+            "t1 = time.perf_counter(); v = nominal(); p = trim.trim(85000.0, 7702.08, v); "
+            "loop = mpsp.design_inner_loop(v); s = mpsp.Mpsp(loop, p.inputs); "
+            "t2 = time.perf_counter(); s.solve(p.state, 0.0, [85000.0, 7702.08], v); "
+            "t3 = time.perf_counter(); s.solve(p.state, 0.02, [85000.0, 7702.08], v); "
+            "t4 = time.perf_counter(); print(t1 - t0, t3 - t2, t4 - t3)")
+    env = dict(os.environ, PYTHONPATH=str(ROOT), **extra_env)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=env, cwd=ROOT, check=True)
+    imported, first, second = (float(v) for v in done.stdout.split())
+    return {"import_s": imported, "first_solve_s": first, "second_solve_s": second}
+
+
+def _print_replay(result: dict) -> None:
+    m = result["machine"]
+    r = result["replay"]
+    print(f"MPSP replay of the recorded paper flight  ({m['cpu']}, {m['cpu_count']} CPUs, load "
+          f"before {m['load_average']}, after {result['load_after']})")
+    for name, st in result["startup"].items():
+        label = {"compile": "empty numba cache (compiles)",
+                 "cached": "numba cache as it is"}[name]
+        print(f"   start-up, {label:30s}: import {st['import_s']:.2f} s, first solve "
+              f"{st['first_solve_s']:.2f} s, second {st['second_solve_s'] * 1e3:.2f} ms")
+    print(f"   {r['controller']}: {r['instances']} instances x {r['repeats']}, CPU ms per solve")
+    rows = [("this checkout", r["mpsp"])]
+    if "other" in r:
+        rows.append((result["compare_with"], r["other"]))
+    for name, s in rows:
+        print(f"   {name:28s} median {s['median_ms']:6.3f}  p90 {s['p90_ms']:6.3f}  "
+              f"p99 {s['p99_ms']:6.3f}  max {s['max_ms']:7.3f}  (n={s['n']})")
+    if "other" in r:
+        print(f"   plans bit-identical {r['identical_to_other']} of {r['instances']}, largest "
+              f"relative difference {r['max_relative_difference']:.2e}, solves whose flags "
+              f"(success, relaxed, active path rows, fixed entries) differ: {r['flags_differ']}")
 
 
 def _ipopt_summary(rows: list[dict]) -> dict:
@@ -743,10 +866,24 @@ def main(argv: list[str] | None = None) -> int:
                         help="section 4: IPOPT's formulation (shooting)")
     parser.add_argument("--instance-repeats", type=int, default=3,
                         help="section 4: solves of each instance by each solver (median kept)")
+    parser.add_argument("--replay", action="store_true",
+                        help="only section 5: MPSP alone on the recorded instances of the paper "
+                             "flight (CPU time; with --compare-with, another checkout beside)")
     parser.add_argument("--compare-with", metavar="CHECKOUT",
                         help="section 4: also time the MPSP of this checkout (e.g. a git "
                              "worktree of an older commit) on the same instances")
     args = parser.parse_args(argv)
+    if args.replay:
+        result = {"machine": machine(), "startup": bench_startup(),
+                  "replay": bench_replay(args.controller, max(1, args.instance_repeats),
+                                         other=args.compare_with)}
+        result["load_after"] = [round(x, 2) for x in os.getloadavg()]
+        result["compare_with"] = args.compare_with
+        if args.json:
+            print(json.dumps(result, indent=2))
+        else:
+            _print_replay(result)
+        return 0
     if args.ipopt:
         result = {"machine": machine(),
                   "ipopt": bench_ipopt(args.controller, max(1, args.every),
