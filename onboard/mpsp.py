@@ -1285,7 +1285,7 @@ def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
             return failure(why, guess, iterations)
         states = pred[0]
         error = targets - states[points] @ c.T
-        if (iterations and np.all(np.abs(error) <= tol)) or iterations >= max_iterations:
+        if (iterations and (np.abs(error) <= tol).all()) or iterations >= max_iterations:
             break
         if fast:  # the kernel checked the Jacobians (NaN if not finite)
             if math.isnan(pred[1][0, 0, 0]):
@@ -1308,7 +1308,7 @@ def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
             linearised = True
             break
         controls = new_controls
-    converged = bool(np.all(np.abs(error) <= tol))
+    converged = bool((np.abs(error) <= tol).all())
     message = "converged" if converged else f"{iterations} iteration(s), not converged"
     if linearised:
         message += " (linearised prediction)"
@@ -2112,6 +2112,7 @@ class Mpsp:
         # the posed problem (structure, settings) per inner loop, and the last model
         self._posed: dict[InnerLoop, _Posed | None] = {}
         self._model: tuple | None = None
+        self._pref_kept: tuple | None = None
 
     def reset(self) -> None:
         self._plan = None
@@ -2147,6 +2148,19 @@ class Mpsp:
         model = StabilisedModel(vehicle, loop, self.config.step_s, effectiveness, increment)
         self._model = (vehicle, loop, effectiveness, increment, model)
         return model
+
+    def _preferred(self, preferred) -> np.ndarray:
+        """v̄ over the horizon (:func:`_preferred_vector`); the last one kept while the same
+        constant v̄ (trim or zero, by value) comes again."""
+        if self.config.preferred == "guess":
+            return _preferred_vector(preferred, self.config.steps, N_OUTER)
+        key = None if preferred is None else tuple(preferred.tolist())
+        last = self._pref_kept
+        if last is None or last[0] != key:
+            # (not mutated by the solve; left writable: one signature for the kernels)
+            last = self._pref_kept = (key, _preferred_vector(preferred, self.config.steps,
+                                                             N_OUTER))
+        return last[1]
 
     def has_plan(self, t: float) -> bool:
         """Whether a solve at ``t`` can warm-start from the last plan."""
@@ -2205,11 +2219,11 @@ class Mpsp:
                 tuple(self._lower.tolist()), tuple(self._upper.tolist()), paths,
                 cfg.tolerance, softness, cfg.relaxation, cfg.max_bound_passes,
                 cfg.condition_limit) if len(weights) == N_OUTER and min(weights) > 0.0 else None
-        if posed is not None and math.isfinite(float(np.sum(x0) + np.sum(targets)
-                                                     + np.sum(guess))):
+        if posed is not None and math.isfinite(float(x0.sum() + targets.sum()
+                                                     + guess.sum())):
             # the checks of solve_mpsp hold (a NaN or inf anywhere makes the sum non-finite)
             result = _iterate(model, posed, x0, guess, targets,
-                              _preferred_vector(preferred, cfg.steps, N_OUTER), iterations,
+                              self._preferred(preferred), iterations,
                               cfg.verify)
         else:
             result = solve_mpsp(model, x0, guess, targets, self._points, cfg.control_weights,
