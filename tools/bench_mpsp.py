@@ -3,7 +3,8 @@
 It measures and prints; it asserts nothing. Times are ``time.perf_counter`` wall-clock
 intervals; tables give the median, p90, p99 and max.
 
-1. parts: the pieces of one update on a 30-step horizon, µs per call: the float RK4
+1. parts: the pieces of one update on a 30-step horizon, µs per call: the compiled fast
+   forms (the horizon in one call; the rest of the update in one call), the float RK4
    propagation, the same propagation through ``hil.dynamics.derivative`` step by step (what
    DESIGN §2 measured at 28 ms for a whole update), the continuous Jacobians of all 30 × 4
    RK4 stages in ONE batched ``hil.dynamics.jacobians`` call, the discrete Jacobians (chain
@@ -130,6 +131,11 @@ def bench_parts(repeats: int) -> dict:
     phi, gamma = model.discrete_jacobians(pred, controls)
     solver = mpsp.Mpsp(loop, point.inputs)
     paths = solver.path_constraints(loop)
+    cfg = solver.config
+    posed = mpsp._pose(cfg.steps, 2, np.asarray(cfg.control_points), mpsp.OUTPUT_MATRIX,
+                       cfg.control_weights, (0.0, -cfg.feedforward_limit),
+                       (cfg.phi_bounds[1], cfg.feedforward_limit), paths, cfg.tolerance, None,
+                       cfg.relaxation, cfg.max_bound_passes, cfg.condition_limit)
     outputs = [(k, mpsp.OUTPUT_MATRIX) for k in mpsp.DEFAULT_CONTROL_POINTS]
     outputs += [(k, np.array([p.state_row for p in paths])) for k in range(1, 30)]
     sens = mpsp.sensitivities(phi, gamma, outputs).reshape(-1, 60)
@@ -152,6 +158,11 @@ def bench_parts(repeats: int) -> dict:
         "static update (A_lambda, lambda, eq. 32, bounds)":
             lambda: mpsp.static_update(g, residual, np.tile(point.inputs, 30), winv,
                                        lower, upper),
+        "horizon: RK4 + Jacobians + chain rule, one compiled call (fast form)":
+            lambda: model.horizon(x0, controls),
+        "the update after the propagation, one compiled call (fast form)":
+            lambda: mpsp._compiled_update(posed, phi, gamma, pred.states, controls,
+                                          np.zeros((2, 2)), np.tile(point.inputs, 30)),
         "delay compensation: 32 ms ahead (8 RK4 steps of 4 ms)":
             lambda: mpsp.predict_through_committed(x0, vehicle, 0.004,
                                                    [point.inputs[1]] * 8, [point.inputs[0]] * 8),
@@ -159,6 +170,8 @@ def bench_parts(repeats: int) -> dict:
     out = {}
     for name, fn in rows.items():
         n = max(20, repeats // 20) if "hil.dynamics.derivative" in name else repeats
+        if "compiled" in name and model._kernel is None:
+            continue  # numba absent
         out[name] = per_call_us(fn, n)
     return out
 
