@@ -80,6 +80,8 @@ class Controller:
         # at the design trim x = x_K, so the feed-forward that holds it is δe_trim
         self.trim_inputs = result.inputs.copy()
         self.mpsp = Mpsp(self.inner_loop, self.trim_inputs, config)
+        # the compiled kernels loaded here, not in the first command (a few tenths of a s)
+        self.mpsp.prepare(result.state, self.published)
         self.model_updates = 0
         #: coefficient increments of an augmented twin model (dt-mpsp only), or None
         self.increment = None

@@ -2088,6 +2088,10 @@ class MpspConfig:
         return self.step_s * self.steps
 
 
+#: whether :meth:`Mpsp.prepare` has loaded the kernels in this process
+_PREPARED = [False]
+
+
 class Mpsp:
     """Receding-horizon MPSP with a warm start. ``solve`` is the only entry point per period.
 
@@ -2116,6 +2120,21 @@ class Mpsp:
 
     def reset(self) -> None:
         self._plan = None
+
+    def prepare(self, x0, vehicle: VehicleParameters) -> None:
+        """Load the compiled kernels now (from numba's cache; compiled the first time), once
+        per process: one solve from ``x0`` towards ``x0``'s (h, V) on a scratch solver of the
+        same settings (this one's plan is untouched) and one step of the delay compensation.
+        The first real solve then costs what the others do (loading takes a few tenths of a
+        second: in a 50 Hz loop, a missed frame or ten)."""
+        if _numba is None or _PREPARED[0]:
+            return
+        _PREPARED[0] = True
+        x0 = np.asarray(x0, dtype=float).ravel()[:N_RIGID]
+        scratch = Mpsp(self.inner_loop, self.trim_inputs, self.config)
+        scratch.solve(x0, 0.0, x0[[S.H, S.V]], vehicle)
+        predict_through_committed(x0, vehicle, 0.004, [float(self.trim_inputs[1])],
+                                  [float(self.trim_inputs[0])])
 
     def path_constraints(self, loop: InnerLoop) -> tuple[PathConstraint, ...]:
         """The elevator of the inner loop within ±30° and α within the planning envelope."""
