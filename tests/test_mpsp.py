@@ -596,6 +596,20 @@ def test_compiled_solves_agree_with_the_numpy_forms(monkeypatch, increment):
         increment=increment), 1e-12)
 
 
+def test_prepare_loads_the_kernels_and_leaves_the_solver_as_it_was(monkeypatch):
+    """Mpsp.prepare (Controller.__init__ calls it) solves on a scratch solver: no plan kept,
+    and the solves after it are the solves without it."""
+    monkeypatch.setattr(mpsp, "_PREPARED", [False])
+    prepared, plain = _solver(), _solver()
+    prepared.prepare(TRIM.state, VEHICLE)
+    assert prepared._plan is None and mpsp._PREPARED[0] == (mpsp._numba is not None)
+    reference = np.array([H0 + 200.0, V0])
+    for t in (0.0, 0.02):
+        a = prepared.solve(TRIM.state, t, reference, VEHICLE)
+        b = plain.solve(TRIM.state, t, reference, VEHICLE)
+        np.testing.assert_array_equal(a.controls, b.controls)
+
+
 # --------------------------------------------------------------------------- closed loop
 
 CONTROL_FRAMES = 5  # 5 × 4 ms plant frames = the 20 ms control period
