@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP_RUN := $(VENV)/.installed-run
 STAMP_TEST := $(VENV)/.installed-test
 
-.PHONY: run test lint bench clean
+.PHONY: run test warm lint bench clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -19,10 +19,15 @@ $(STAMP_TEST): pyproject.toml | $(PY)
 	$(PY) -m pip install -e '.[test]'
 	touch $@ $(STAMP_RUN)
 
-run: $(STAMP_RUN)
+# A 0.2 s flight compiles numba's kernels (estimator, twin, MPSP) into its on-disk cache once,
+# before several processes would each compile them at the same time.
+warm: $(STAMP_RUN)
+	$(VENV)/bin/hfv sim --duration 0.2 --json > /dev/null
+
+run: $(STAMP_RUN) warm
 	$(VENV)/bin/hfv run --compare
 
-test: $(STAMP_TEST)
+test: $(STAMP_TEST) warm
 	$(PY) -m pytest -n auto --dist loadfile
 
 lint: $(STAMP_TEST)

@@ -249,11 +249,12 @@ def test_bad_scenario_is_refused_with_the_field_named(tmp_path):
 
 
 def test_realtime_mode_paces_by_the_wall_clock(tmp_path):
-    """At speed 2, 1 s of flight cannot take less than 0.5 s of wall time; the plant reports
-    how far behind the wall clock it fell (a figure, not an assertion on speed)."""
+    """At speed 2, 1 s of flight cannot take less than 0.498 s of wall time (its last frame,
+    at 0.996 s, is sent no earlier than 0.498 s after frame 0); the plant reports how far behind
+    the wall clock it fell (a figure, not an assertion on speed)."""
     summary = PlantRun(tmp_path, "--duration", "1.0", "--realtime", "--speed", "2").finish()
     assert summary["frames"] == 250
-    assert summary["wall_time_s"] >= 0.5
+    assert summary["wall_time_s"] >= 249 * 0.004 / 2
     assert summary["counters"]["freewheel_frames"] == 0
     assert summary["counters"]["answers"] + summary["counters"]["missing"] == 250
     assert summary["counters"]["worst_lag_s"] >= 0.0
