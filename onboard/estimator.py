@@ -1647,10 +1647,45 @@ _INITIALISING_BIT = int(EstimateFlag.INITIALISING)
 # --------------------------------------------------------------------------- class wrapper
 
 
+_kernels_loaded = False
+
+
+def _load_kernels() -> None:
+    """Call each compiled kernel once on small arrays of the kinds :func:`step` passes
+    (writeable or read-only, as the signatures numba records in a flight): numba loads each
+    kernel's code from its on-disk cache at its first call (~7 kernels, ~45 ms measured in the
+    first two frames of a flight), so it is done here, once a process, when an estimator is
+    built, rather than in the frames of a flight (in realtime it made the first frames' answers
+    late)."""
+    global _kernels_loaded
+    if _kernels_loaded:
+        return
+    _kernels_loaded = True
+
+    def ro(a):
+        a = np.array(a, dtype=float)
+        a.setflags(write=False)
+        return a
+
+    x, P, z, H = np.zeros(2), np.eye(2), np.zeros(1), np.array([[1.0, 0.0]])
+    thresholds = ro([0.0, 9.0, 12.0])
+    for R in (ro([[1.0]]), np.array([[1.0]])):
+        _gated_update_kernel(x, P, z, H, R, thresholds, False)
+    _predict_gated_update_kernel(x, P, ro(np.eye(2)), ro(np.eye(2)), z, H, ro([[1.0]]),
+                                 thresholds, False)
+    _compiled_predict(x, P, ro(np.eye(2)), ro(np.eye(2)))
+    _two_gated_updates_kernel(x, P, z, H, ro([[1.0]]), False, z, H, ro([[1.0]]), False,
+                              thresholds)
+    _symmetrised(np.eye(2))
+    _mach_newton(20.0, 5.0, 2)
+    _output_covariance(_J_CONSTANT, np.eye(4), np.eye(5), 0.0, 0.0, 0.0, 0.0)
+
+
 class Estimator:
     """Stateful wrapper of :func:`step`: ``estimate = estimator.update(frame)``."""
 
     def __init__(self, config: EstimatorConfig | None = None):
+        _load_kernels()
         self.config = config if config is not None else EstimatorConfig()
         self.state = initial_state(self.config)
         self.estimate: Estimate | None = None
