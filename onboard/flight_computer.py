@@ -83,7 +83,8 @@ UNTRUSTED = (EstimateFlag.INITIALISING | EstimateFlag.STREAM_STALE_GYRO
 TWIN_ALIGN_FRAMES = 3
 #: Frames averaged into one twin sample (250 Hz → 50 Hz).
 TWIN_AVERAGE_FRAMES = 5
-#: Twin settings for the closed loop (measured, see the issue-3 note): the change detector is
+#: Twin settings for the closed loop (measured at e856f27, before the one-frame command latency,
+#: see the issue-3 note; re-measured in README.md since): the change detector is
 #: held off for the first 3 s (the climb transient, elevator at its limit, gives large
 #: model-independent errors) and after each alarm, and alarms at a CUSUM of 200. Memory
 #: λ = 0.7 across the 1 s windows (TwinConfig's default is 0.5): the chain is cut at an alarm,
