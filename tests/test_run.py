@@ -217,7 +217,8 @@ def test_realtime_keeps_pace_with_the_wall_clock_and_reports_its_lag(tmp_path):
     assert set(realtime["answer_latency_ms"]) == set(realtime["frame_work_ms"]) == {
         "p50", "p99", "max"}
     assert "answer wait" in stdout
-    # paced by the wall clock: never ahead of it (how far behind depends on the machine)
+    # paced by the wall clock: never ahead of it (how far behind depends on the machine): the
+    # last frame, at duration − 4 ms, is sent no earlier than that over the speed
     assert plant["sim_time_s"] == pytest.approx(duration)
-    assert plant["wall_time_s"] >= duration / speed
+    assert plant["wall_time_s"] >= (duration - 0.004) / speed
     assert json.loads((out / "dt-mpsp.summary.json").read_text())["realtime"] == realtime
