@@ -1207,11 +1207,6 @@ def _with_rejected(status: StreamStatus, rejected: bool) -> StreamStatus:
                    repeats=status.repeats, rejected=rejected, stuck=status.stuck)
 
 
-def _fresh(status: StreamStatus, t_us: int) -> bool:
-    """The stream delivered a finite sample on this frame."""
-    return status.last_t_us == t_us
-
-
 def step(state: EstimatorState, frame: SensorFrame,
          config: EstimatorConfig | None = None) -> tuple[EstimatorState, Estimate]:
     """Fuse one sensor frame: predict every filter to ``frame.t_us``, gate and apply each

@@ -1959,11 +1959,6 @@ class DigitalTwin:
             return chained_prior(previous, anchor, memory)
         return Prior(mean, covariance)
 
-    def _reason(self, c: str, n: int, p: int, info: Information, ok: bool) -> str:
-        """Why channel c is (not) informative, in words."""
-        return _reason_text(tuple(t.name for t in self.structure.terms(c)),
-                            self.config.informative_ratio, n, p, info, ok)
-
 
 def _reason_text(names: Sequence[str], rho_max: float, n: int, p: int, info: Information,
                  ok: bool) -> str:
