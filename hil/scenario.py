@@ -12,10 +12,12 @@ a ``_deg`` (angle) or ``_deg_s`` (angular rate) suffix::
     name = "paper"                  # [file stem]
     description = "..."             # [""]
     seed = 1                        # required, integer >= 0: the whole flight's noise
-    duration_s = 30.0               # required, > 0
-    lockstep_timeout_s = 0.5        # [0.5] plant waits this long for an actuator answer
+    duration_s = 30.0               # required, in (0, 86 400] (MAX_DURATION_S: one day)
+    lockstep_timeout_s = 0.5        # [0.5] plant waits this long for an actuator answer,
+                                    # in (0, 60] s
 
-    [initial]                       # the plant starts trimmed at this point
+    [initial]                       # the plant starts trimmed at this point, which must
+                                    # be a trim the [actuators] can hold (below)
     altitude_ft = 85000.0           # [85 000]
     speed_fps = 7702.08             # [7702.08]
     trimmed = true                  # [true]; false is rejected (no other start exists)
@@ -37,7 +39,7 @@ a ``_deg`` (angle) or ``_deg_s`` (angular rate) suffix::
 
     [sensors]                       # hil.sensors.SensorConfig
     noise = true                    # [true]; false: ideal sensors (exact truth)
-    max_delay_s = 2.0               # [2.0] longest DELAYED fault
+    max_delay_s = 2.0               # [2.0] longest DELAYED fault, in [0, 60] s
     [sensors.imu]                   # rate_hz, accel_noise, accel_bias (3), accel_bias_sigma
                                     # (ft/s²), gyro_noise_deg_s, gyro_bias_deg_s (3),
                                     # gyro_bias_sigma_deg_s
@@ -52,21 +54,22 @@ a ``_deg`` (angle) or ``_deg_s`` (angular rate) suffix::
     elevator_rate_limit_deg_s = 100.0
     elevator_limit_deg = 30.0
     phi_time_constant_s = 0.1
-    phi_min = 0.0
-    phi_max = 1.2
+    phi_min = 0.0                   # phi_min >= 0 and phi_max <= 1.2, |elevator_limit|
+    phi_max = 1.2                   # <= 30°: what the wire carries (docs/protocol.md §5)
 
     [hidden_effects]                # hil.effects.HiddenEffects, all [0]
     CM_q = 0.0                      # C_M += CM_q·Q·c̄/(2V)
     CL_alpha3 = 0.0                 # C_L += CL_alpha3·α³ (α in rad: a coefficient, 1/rad³)
     CM_eta1 = 0.0
     CM_eta2 = 0.0
-    elevator_delay_s = 0.0
+    elevator_delay_s = 0.0          # in [0, 1] s
 
     [[faults]]                      # any number
     time_s = 10.0                   # required, in [0, duration_s)
     unit = "airframe"               # required, see FAULT_UNITS
     type = "damage"                 # required, see FAULT_TYPES and VALID_FAULTS
-    instance = 0                    # [0], integer >= 0 (MAV_CMD_INJECT_FAILURE param3)
+    instance = 0                    # [0], integer in [0, 255] (MAV_CMD_INJECT_FAILURE
+                                    # param3; the plant implements 0 = all)
     severity = 0.6                  # meaning per type (below); required where it matters
     clear_time_s = 12.0             # [none]: an "ok" is scheduled then; in (time_s, duration]
 
@@ -82,6 +85,12 @@ Fault vocabulary (the plant's, :mod:`hil.faults`):
 * ``ok`` clears the unit (any unit that has a fault).
 * ``engine`` is a known unit with no implemented fault yet: naming it is an error.
 
+Every number in a file must be finite and within ±1e12 (MAX_MAGNITUDE: beyond it a value
+overflows the float32 fields of the wire). The start must be flyable: the trim at
+``[initial]`` (published model plus the file's hidden effects) must exist and need a throttle
+Φ in [phi_min, phi_max] and an elevator within ±elevator_limit_deg; otherwise the error gives
+the altitudes that trim at the file's speed and the speeds that trim at its altitude.
+
 Any problem in a file raises :class:`ScenarioError` naming the file and the field.
 """
 
@@ -93,8 +102,11 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
+from hil import trim
 from hil.actuators import ActuatorParameters
-from hil.effects import HiddenEffects
+from hil.effects import HiddenEffects, increments
 from hil.mission import (  # noqa: F401  (re-exported: the scenario's public API)
     Commands,
     InitialCondition,
@@ -104,6 +116,7 @@ from hil.mission import (  # noqa: F401  (re-exported: the scenario's public API
     reference_commands,
     step_response,
 )
+from hil.parameters import nominal
 from hil.sensors import (
     ActuatorSensorConfig,
     AirDataConfig,
@@ -133,6 +146,28 @@ __all__ = [
     "reference_commands",
     "step_response",
 ]
+
+#: Longest flight a scenario (or a ``--duration``) may ask for, s: one simulated day. Beyond
+#: it the plant's µs clock and the logs are still exact, but nothing has been tried there.
+MAX_DURATION_S = 86_400.0
+#: Longest lockstep wait for one answer a scenario may give, s.
+MAX_LOCKSTEP_TIMEOUT_S = 60.0
+#: Longest sensor delay buffer ([sensors] max_delay_s), s (250 Hz: 15 000 frames).
+MAX_SENSOR_DELAY_S = 60.0
+#: Longest hidden elevator delay ([hidden_effects] elevator_delay_s), s.
+MAX_ELEVATOR_DELAY_S = 1.0
+#: Largest magnitude of any number in a file (float32 fields of the wire overflow at 3.4e38,
+#: and products of two values must stay inside).
+MAX_MAGNITUDE = 1e12
+#: Largest MAV_CMD_INJECT_FAILURE instance (param3 is an 8-bit instance on the wire).
+MAX_FAULT_INSTANCE = 255
+#: What the wire carries (hil.wire: PHI_FULL_SCALE, ELEVATOR_FULL_SCALE): throttle Φ in
+#: [0, 1.2], elevator in ±30°. The [actuators] limits must stay inside.
+WIRE_PHI_RANGE = (0.0, 1.2)
+WIRE_ELEVATOR_LIMIT_DEG = 30.0
+#: Where a refused start's message looks for trims: altitudes (ft) and speeds (ft/s).
+ENVELOPE_ALTITUDES_FT = (0.0, 200_000.0, 5_000.0)
+ENVELOPE_SPEEDS_FPS = (1_000.0, 20_000.0, 500.0)
 
 #: Where the packaged scenario files are.
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
@@ -219,7 +254,7 @@ class _Reader:
         return key in self.data
 
     def number(self, key: str, default: float | None = None, *, positive: bool = False,
-               non_negative: bool = False) -> float:
+               non_negative: bool = False, maximum: float | None = None) -> float:
         if key not in self.data:
             if default is None:
                 self.fail(f"missing required key {self._name(key)}")
@@ -231,6 +266,10 @@ class _Reader:
         value = float(value)
         if not math.isfinite(value):
             self.fail(f"{self._name(key)} must be finite, got {value}")
+        if maximum is not None and value > maximum:
+            self.fail(f"{self._name(key)} must be <= {maximum:g}, got {value:g}")
+        if abs(value) > MAX_MAGNITUDE:
+            self.fail(f"{self._name(key)} must be within ±{MAX_MAGNITUDE:g}, got {value:g}")
         if positive and not value > 0.0:
             self.fail(f"{self._name(key)} must be > 0, got {value}")
         if non_negative and value < 0.0:
@@ -275,6 +314,8 @@ class _Reader:
             self.fail(f"{self._name(key)} must be an array of 3 numbers, got {value!r}")
         if not all(math.isfinite(v) for v in value):
             self.fail(f"{self._name(key)} must be finite, got {value!r}")
+        if any(abs(v) > MAX_MAGNITUDE for v in value):
+            self.fail(f"{self._name(key)} must be within ±{MAX_MAGNITUDE:g}, got {value!r}")
         return (float(value[0]), float(value[1]), float(value[2]))
 
     def table(self, key: str, allowed: tuple[str, ...]) -> _Reader:
@@ -377,6 +418,8 @@ def _altitude_steps(com: _Reader, duration_s: float) -> tuple[tuple[float, float
         t, dh = float(pair[0]), float(pair[1])
         if not (math.isfinite(t) and math.isfinite(dh)):
             com.fail(f"{where} must be finite, got {pair!r}")
+        if abs(dh) > MAX_MAGNITUDE:
+            com.fail(f"{where} step_ft must be within ±{MAX_MAGNITUDE:g}, got {dh}")
         if not 0.0 <= t < duration_s:
             com.fail(f"{where} time_s = {t} is outside the flight [0, {duration_s})")
         out.append((t, dh))
@@ -399,7 +442,8 @@ def _sensors(top: _Reader) -> SensorConfig:
         navigation=_build(nav, NavigationConfig, **_overrides(nav, _NAV_KEYS)),
         actuators=_build(act, ActuatorSensorConfig, **_overrides(act, _ACTUATOR_SENSOR_KEYS)),
         enabled=r.boolean("noise", True),
-        max_delay_s=r.number("max_delay_s", defaults.max_delay_s, non_negative=True),
+        max_delay_s=r.number("max_delay_s", defaults.max_delay_s, non_negative=True,
+                             maximum=MAX_SENSOR_DELAY_S),
     )
 
 
@@ -440,9 +484,62 @@ def _fault(r: _Reader, duration_s: float, sensors: SensorConfig) -> ScheduledFau
         if not time_s < clear <= duration_s:
             r.fail(f"{r.where} clear_time_s = {clear} must be in (time_s = {time_s}, "
                    f"duration_s = {duration_s}]")
-    return ScheduledFault(time_s=time_s, unit=unit, type=kind,
-                          instance=r.integer("instance", 0), severity=severity,
-                          clear_time_s=clear)
+    instance = r.integer("instance", 0)
+    if instance > MAX_FAULT_INSTANCE:
+        r.fail(f"{r.where} instance must be <= {MAX_FAULT_INSTANCE} (MAV_CMD_INJECT_FAILURE "
+               f"param3), got {instance}")
+    return ScheduledFault(time_s=time_s, unit=unit, type=kind, instance=instance,
+                          severity=severity, clear_time_s=clear)
+
+
+def _check_wire_limits(act: _Reader, actuators: ActuatorParameters) -> None:
+    """The [actuators] limits inside what the wire carries (an actuator position outside
+    them could not be sent to the flight computer)."""
+    if actuators.phi_min < WIRE_PHI_RANGE[0]:
+        act.fail(f"[actuators] phi_min must be >= {WIRE_PHI_RANGE[0]:g}, got "
+                 f"{actuators.phi_min:g}")
+    if actuators.phi_max > WIRE_PHI_RANGE[1]:
+        act.fail(f"[actuators] phi_max must be <= {WIRE_PHI_RANGE[1]:g} (the wire's full "
+                 f"scale), got {actuators.phi_max:g}")
+    limit_deg = math.degrees(actuators.elevator_limit)
+    if limit_deg > WIRE_ELEVATOR_LIMIT_DEG + 1e-9:
+        act.fail(f"[actuators] elevator_limit_deg must be <= {WIRE_ELEVATOR_LIMIT_DEG:g} (the "
+                 f"wire's full scale), got {limit_deg:g}")
+
+
+def _check_trimmable(ini: _Reader, initial: InitialCondition, actuators: ActuatorParameters,
+                     hidden: HiddenEffects) -> None:
+    """Refuse a start the plant cannot hold: no trim at [initial], or one that needs Φ or δe
+    beyond the [actuators] limits. The message gives where this vehicle does trim."""
+    vehicle = nominal()
+    extra = increments(hidden, vehicle.geometry)
+    limits = (actuators.phi_min, actuators.phi_max, actuators.elevator_limit)
+
+    def problem(altitude_ft: float, speed_fps: float) -> str | None:
+        with np.errstate(all="ignore"):
+            result = trim.trim(altitude_ft, speed_fps, vehicle, increments=extra)
+        return trim.limits_problem(result, *limits)
+
+    why = problem(initial.altitude_ft, initial.speed_fps)
+    if why is None:
+        return
+    h, v = initial.altitude_ft, initial.speed_fps
+    altitudes = trim.flyable_interval(lambda x: problem(x, v) is None, *ENVELOPE_ALTITUDES_FT,
+                                      resolution=100.0)
+    speeds = trim.flyable_interval(lambda x: problem(h, x) is None, *ENVELOPE_SPEEDS_FPS,
+                                   resolution=10.0)
+    lo_h, hi_h, _ = ENVELOPE_ALTITUDES_FT
+    lo_v, hi_v, _ = ENVELOPE_SPEEDS_FPS
+    at_speed = (f"at {v:g} ft/s the trims within the actuator limits span altitude_ft "
+                f"{altitudes[0]:.0f} to {altitudes[1]:.0f}" if altitudes else
+                f"at {v:g} ft/s no altitude in [{lo_h:g}, {hi_h:g}] ft trims within the "
+                "actuator limits")
+    at_altitude = (f"at {h:g} ft they span speed_fps {speeds[0]:.0f} to {speeds[1]:.0f}"
+                   if speeds else
+                   f"at {h:g} ft no speed in [{lo_v:g}, {hi_v:g}] ft/s does")
+    ini.fail(f"[initial] altitude_ft = {h:g}, speed_fps = {v:g} cannot be flown: {why} "
+             f"(actuator limits Φ in [{limits[0]:g}, {limits[1]:g}], elevator "
+             f"±{math.degrees(limits[2]):g}°); {at_speed}; {at_altitude}")
 
 
 _TOP_KEYS = ("name", "description", "seed", "duration_s", "lockstep_timeout_s", "initial",
@@ -452,7 +549,7 @@ _TOP_KEYS = ("name", "description", "seed", "duration_s", "lockstep_timeout_s", 
 def parse_scenario(data: Mapping, source: str = "<mapping>", name: str | None = None) -> Scenario:
     """Build a :class:`Scenario` from parsed TOML; raises ScenarioError naming the field."""
     top = _Reader(source, "[top level]", data, _TOP_KEYS)
-    duration_s = top.number("duration_s", positive=True)
+    duration_s = top.number("duration_s", positive=True, maximum=MAX_DURATION_S)
 
     ini = top.table("initial", ("altitude_ft", "speed_fps", "trimmed"))
     d_ini = InitialCondition()
@@ -486,10 +583,15 @@ def parse_scenario(data: Mapping, source: str = "<mapping>", name: str | None = 
 
     act = top.table("actuators", tuple(_ACTUATOR_KEYS))
     actuators = _build(act, ActuatorParameters, **_overrides(act, _ACTUATOR_KEYS))
+    _check_wire_limits(act, actuators)
 
     hid = top.table("hidden_effects", HiddenEffects.names())
     hidden = _build(hid, HiddenEffects, **{k: hid.number(k) for k in HiddenEffects.names()
                                            if hid.has(k)})
+    if hidden.elevator_delay_s > MAX_ELEVATOR_DELAY_S:
+        hid.fail(f"[hidden_effects] elevator_delay_s must be <= {MAX_ELEVATOR_DELAY_S:g}, got "
+                 f"{hidden.elevator_delay_s:g}")
+    _check_trimmable(ini, initial, actuators, hidden)
 
     raw_faults = data.get("faults", [])
     if not isinstance(raw_faults, list):
@@ -512,7 +614,8 @@ def parse_scenario(data: Mapping, source: str = "<mapping>", name: str | None = 
         actuators=actuators,
         faults=faults,
         hidden_effects=hidden,
-        lockstep_timeout_s=top.number("lockstep_timeout_s", 0.5, positive=True),
+        lockstep_timeout_s=top.number("lockstep_timeout_s", 0.5, positive=True,
+                                      maximum=MAX_LOCKSTEP_TIMEOUT_S),
     )
 
 

@@ -86,3 +86,49 @@ def trim(altitude: float, speed: float, vehicle: VehicleParameters,
     ok = bool(ier == 1 and res < tolerance * max(1.0, speed))
     thrust = float(propulsion.thrust(x[S.ALPHA], u[U.PHI], vehicle.thrust))
     return TrimResult(ok, x, u, thrust, res, str(msg))
+
+
+# --------------------------------------------------------------------------- flyable trims
+
+
+def limits_problem(result: TrimResult, phi_min: float, phi_max: float,
+                   elevator_limit: float) -> str | None:
+    """Why the trim ``result`` cannot be flown with these actuator limits (Φ in
+    [phi_min, phi_max], |δe| <= elevator_limit rad), or None when it can: a trim outside
+    them is an equilibrium the actuators cannot hold, and the flight diverges from frame 0."""
+    if not result.success:
+        return f"no trim: {' '.join(result.message.split())}"
+    phi, elevator = float(result.inputs[U.PHI]), float(result.inputs[U.ELEVATOR])
+    if not phi_min <= phi <= phi_max:
+        return f"the trim needs throttle Φ = {phi:.3g}, outside [{phi_min:g}, {phi_max:g}]"
+    if not abs(elevator) <= elevator_limit:
+        return (f"the trim needs elevator δe = {math.degrees(elevator):.3g}°, outside "
+                f"±{math.degrees(elevator_limit):g}°")
+    return None
+
+
+def flyable_interval(flyable, low: float, high: float, step: float,
+                     resolution: float) -> tuple[float, float] | None:
+    """The first run of ``flyable(x)`` True on the grid low, low + step, ... high, its ends
+    refined by bisection to ``resolution``; None when no grid point is flyable. (The trim
+    envelope of this model is one interval in altitude and one in speed; a grid finer than
+    ``step`` would be needed to see a narrower one.)"""
+    n = int(math.floor((high - low) / step)) + 1
+    grid = [low + i * step for i in range(n)]
+    ok = [bool(flyable(x)) for x in grid]
+    if not any(ok):
+        return None
+    first = ok.index(True)
+    last = first
+    while last + 1 < n and ok[last + 1]:
+        last += 1
+
+    def edge(good: float, bad: float) -> float:
+        while abs(bad - good) > resolution:
+            mid = 0.5 * (good + bad)
+            good, bad = (mid, bad) if flyable(mid) else (good, mid)
+        return good
+
+    lo = grid[first] if first == 0 else edge(grid[first], grid[first - 1])
+    hi = grid[last] if last == n - 1 else edge(grid[last], grid[last + 1])
+    return lo, hi
