@@ -18,7 +18,7 @@ CORE = [
     "hil/aerodynamics.py", "hil/propulsion.py", "hil/dynamics.py", "hil/integrator.py",
     "hil/trim.py", "hil/actuators.py", "hil/sensors.py", "hil/faults.py", "hil/effects.py",
     "hil/plant.py", "hil/scenario.py", "hil/measurements.py", "hil/mission.py",
-    "hil/evaluation.py",
+    "hil/evaluation.py", "hil/arguments.py",
 ]
 EDGE_ONLY = {"pymavlink", "socket", "time", "selectors"}
 PLANT_TRUTH = {"hil.effects", "hil.faults", "hil.sensors", "hil.actuators", "hil.plant",

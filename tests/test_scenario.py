@@ -284,6 +284,90 @@ def test_invalid_toml(tmp_path):
     fails(tmp_path, "seed = = 1\n", "not valid TOML")
 
 
+# Bad files that loaded before and then diverged, crashed or never ended in flight (issue 12
+# point 5): each is refused at load, naming the field.
+ACCEPTED_BEFORE = {
+    # the trim needs Φ = 8.76 > 1.2: the flight diverged with exit 0
+    "altitude below the envelope": (MINIMAL + "[initial]\naltitude_ft = -1000.0\n",
+                                    ["[initial] altitude_ft = -1000", "Φ = 8.76",
+                                     "altitude_ft 41", "to 111"]),
+    # no trim at all: a PlantError traceback after `hfv run` made its folder
+    "altitude far above": (MINIMAL + "[initial]\naltitude_ft = 1e9\n",
+                           ["[initial] altitude_ft = 1e+09", "no trim"]),
+    "speed far above": (MINIMAL + "[initial]\nspeed_fps = 1e9\n",
+                        ["[initial]", "speed_fps = 1e+09", "Φ ="]),
+    "elevator limit below the trim": (MINIMAL + "[actuators]\nelevator_limit_deg = 5.0\n",
+                                      ["[initial]", "δe = 12.5°", "±5°"]),
+    "throttle limit below the trim": (MINIMAL + "[actuators]\nphi_max = 0.2\n",
+                                      ["[initial]", "Φ = 0.268", "[0, 0.2]"]),
+    # a flight that never ends
+    "duration 1e300": ("seed = 1\nduration_s = 1e300\n", ["duration_s must be <= 86400"]),
+    "lockstep timeout 1e300": (MINIMAL + "lockstep_timeout_s = 1e300\n",
+                               ["lockstep_timeout_s must be <= 60"]),
+    # OverflowError / MemoryError building the plant
+    "sensor delay buffer 1e300 s": (MINIMAL + "[sensors]\nmax_delay_s = 1e300\n",
+                                    ["[sensors] max_delay_s must be <= 60"]),
+    "elevator delay 1e9 s": (MINIMAL + "[hidden_effects]\nelevator_delay_s = 1e9\n",
+                             ["[hidden_effects] elevator_delay_s must be <= 1"]),
+    # float32 overflow in the sensor encoder or the fault command
+    "accelerometer noise 1e300": (MINIMAL + "[sensors.imu]\naccel_noise = 1e300\n",
+                                  ["[sensors.imu] accel_noise must be within ±1e+12"]),
+    "accelerometer bias 1e300": (MINIMAL + "[sensors.imu]\naccel_bias = [1e300, 0, 0]\n",
+                                 ["[sensors.imu] accel_bias must be within ±1e+12"]),
+    "bias fault 1e300": (fault_file(unit="accel", type="wrong", extra="severity = 1e300"),
+                         ["[[faults]] #1 severity must be within ±1e+12"]),
+    "altitude step 1e300": (MINIMAL + "[commands]\naltitude_steps = [[3.0, 1e300]]\n",
+                            ["[commands] altitude_steps[0] step_ft must be within"]),
+    "fault instance beyond param3": (fault_file(extra="severity = 0.6\ninstance = 256"),
+                                     ["[[faults]] #1 instance must be <= 255"]),
+    # actuator positions the wire cannot carry
+    "throttle limit beyond the wire": (MINIMAL + "[actuators]\nphi_max = 100.0\n",
+                                       ["[actuators] phi_max must be <= 1.2"]),
+    "negative throttle limit": (MINIMAL + "[actuators]\nphi_min = -5.0\n",
+                                ["[actuators] phi_min must be >= 0"]),
+    "elevator limit beyond the wire": (MINIMAL + "[actuators]\nelevator_limit_deg = 90.0\n",
+                                       ["[actuators] elevator_limit_deg must be <= 30"]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(ACCEPTED_BEFORE))
+def test_bad_file_accepted_before_is_refused_naming_the_field(tmp_path, case):
+    text, fragments = ACCEPTED_BEFORE[case]
+    fails(tmp_path, text, *fragments)
+
+
+def test_refused_start_gives_the_trimmable_envelope(tmp_path):
+    """The message names where this vehicle trims: at 7702.08 ft/s, altitudes between the
+    throttle limit (Φ = 1.2) and the elevator limit (30°); both ends are trims within the
+    limits and 1 000 ft beyond each is not."""
+    import re
+
+    from hil import trim
+    from hil.parameters import nominal
+
+    message = fails(tmp_path, MINIMAL + "[initial]\naltitude_ft = -1000.0\n", "span")
+    low, high = map(float, re.search(r"altitude_ft (\d+) to (\d+)", message).groups())
+    vehicle = nominal()
+    limits = (0.0, 1.2, math.radians(30.0))
+
+    def flyable(h):
+        return trim.limits_problem(trim.trim(h, 7702.08, vehicle), *limits) is None
+
+    assert 30_000 < low < 60_000 < 85_000 < 100_000 < high < 150_000
+    assert flyable(low) and flyable(high)
+    assert not flyable(low - 1000.0) and not flyable(high + 1000.0)
+
+
+def test_bounds_are_inclusive_and_the_wire_limits_match_the_wire(tmp_path):
+    wire = pytest.importorskip("hil.wire")
+    s = load_scenario(write(tmp_path, "seed = 1\nduration_s = 86400.0\nlockstep_timeout_s = 60\n"
+                            "[actuators]\nphi_max = 1.2\nelevator_limit_deg = 30.0\n"))
+    assert (s.duration_s, s.lockstep_timeout_s) == (86_400.0, 60.0)
+    assert scenario_mod.WIRE_PHI_RANGE == (0.0, wire.PHI_FULL_SCALE)
+    assert math.radians(scenario_mod.WIRE_ELEVATOR_LIMIT_DEG) == pytest.approx(
+        wire.ELEVATOR_FULL_SCALE)
+
+
 # ------------------------------------------------------------------ reference model
 
 
