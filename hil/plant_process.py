@@ -28,11 +28,12 @@ import time
 from dataclasses import asdict, dataclass, field
 
 from hil import wire
+from hil.arguments import finite_number, writable_file
 from hil.evaluation import TrackingStatistics, percentiles_ms
 from hil.faults import UnsupportedFault
 from hil.link import MavEndpoint, load_key, parse_address
 from hil.plant import Plant, PlantError
-from hil.scenario import ScenarioError, load_scenario
+from hil.scenario import MAX_DURATION_S, MAX_LOCKSTEP_TIMEOUT_S, ScenarioError, load_scenario
 
 
 @dataclass
@@ -70,14 +71,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-scenario-faults", action="store_true",
                    help="do not apply the scenario's scheduled faults (the ground injects them)")
     p.add_argument("--realtime", action="store_true", help="pace by the wall clock")
-    p.add_argument("--speed", type=float, default=1.0, help="realtime speed factor")
-    p.add_argument("--lockstep-timeout", type=float, default=None,
+    p.add_argument("--speed", type=finite_number("--speed", positive=True), default=1.0,
+                   help="realtime speed factor")
+    p.add_argument("--lockstep-timeout", type=finite_number(
+                       "--lockstep-timeout", positive=True, maximum=MAX_LOCKSTEP_TIMEOUT_S),
+                   default=None,
                    help="lockstep: seconds to wait for each answer (default: the scenario's "
                         "lockstep_timeout_s)")
-    p.add_argument("--connect-timeout", type=float, default=60.0,
+    p.add_argument("--connect-timeout", type=finite_number("--connect-timeout",
+                                                           non_negative=True), default=60.0,
                    help="seconds to wait to hear the flight computer before freewheeling")
-    p.add_argument("--duration", type=float, default=None, help="override scenario duration, s")
-    p.add_argument("--summary", default=None, help="write a JSON summary here at exit")
+    p.add_argument("--duration", type=finite_number("--duration", positive=True,
+                                                    maximum=MAX_DURATION_S),
+                   default=None, help="override scenario duration, s (at most one day)")
+    p.add_argument("--summary", type=writable_file("--summary"), default=None,
+                   help="write a JSON summary here at exit")
     p.add_argument("--quiet", action="store_true")
     return p
 

@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 from hil import wire
+from hil.arguments import finite_number, positive_integer, writable_file
 from hil.link import MavEndpoint, parse_address
 from hil.mission import Mission
 from hil.parameters import AeroCoefficients, nominal
@@ -47,15 +48,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--oracle", default=None,
                    help="oracle-mpsp only: JSON {fault_time_s, aero: [12 coefficients]}, the "
                         "true post-fault model handed over by the evaluator")
-    p.add_argument("--loe-fault-time", type=float, default=None,
+    p.add_argument("--loe-fault-time", type=finite_number("--loe-fault-time", non_negative=True),
+                   default=None,
                    help="loe-ftc only: when the fault is declared, s")
     p.add_argument("--twin-model", default=None, help="twin model structure file")
-    p.add_argument("--excitation-deg", type=float, default=None)
-    p.add_argument("--idle-timeout", type=float, default=5.0,
+    p.add_argument("--excitation-deg", type=finite_number("--excitation-deg", non_negative=True),
+                   default=None)
+    p.add_argument("--idle-timeout", type=finite_number("--idle-timeout", positive=True),
+                   default=5.0,
                    help="exit when no frame arrived for this long after the first, s")
-    p.add_argument("--telemetry-every", type=int, default=1,
+    p.add_argument("--telemetry-every", type=positive_integer("--telemetry-every"), default=1,
                    help="send the onboard telemetry every N control updates")
-    p.add_argument("--summary", default=None,
+    p.add_argument("--summary", type=writable_file("--summary"), default=None,
                    help="write the summary (counters, answer latency, frame work) here at exit")
     p.add_argument("--quiet", action="store_true")
     return p

@@ -34,6 +34,7 @@ import numpy as np
 
 from ground.telemetry_log import TlogError, iter_messages
 from hil import atmosphere, wire
+from hil.arguments import check_new_folder, finite_number, writable_file
 from hil.parameters import nominal
 from onboard.estimator import Estimator
 
@@ -392,9 +393,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "default: the published structure)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, help="folder for figures and analysis.json")
-    p.add_argument("--write-model", default=None,
+    p.add_argument("--write-model", type=writable_file("--write-model"), default=None,
                    help="write the augmented model structure (for --twin-model)")
-    p.add_argument("--threshold", type=float, default=effects.F_THRESHOLD,
+    p.add_argument("--threshold", type=finite_number("--threshold", positive=True),
+                   default=effects.F_THRESHOLD,
                    help=f"partial-F threshold (default {effects.F_THRESHOLD:g})")
     p.add_argument("--window", default=None, metavar="START:END",
                    help=f"analyse only this part of the log, s of log time (default "
@@ -406,6 +408,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if args.out:
+            check_new_folder("--out", args.out)
         structure = ModelStructure.load(args.model) if args.model else None
         window = parse_window(args.window) if args.window is not None else None
         report, results, data, augmented = analyze(args.log, structure, args.threshold, window)

@@ -33,9 +33,10 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from hil.arguments import ArgumentError, check_new_folder, finite_number
 from hil.link import create_key_file
 from hil.mission import Mission
-from hil.scenario import ScenarioError, load_scenario
+from hil.scenario import MAX_DURATION_S, ScenarioError, load_scenario
 from onboard.controllers import CONTROLLER_NAMES
 from tools.demo import free_udp_port
 from tools.logdata import read_run, summarise
@@ -414,6 +415,17 @@ def comparison_table(summaries: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def _check_flight_computer_options(excitation_deg: float | None, twin_model: str | None) -> None:
+    """The flight computer's options as it will read them (ValueError/OSError naming them)."""
+    from onboard.flight_computer import FlightComputerConfig, configure
+
+    try:
+        configure(FlightComputerConfig(), excitation_deg, twin_model)
+    except (ValueError, OSError) as exc:
+        raise ArgumentError(f"--twin-model {twin_model}: {exc}" if twin_model and
+                            "--excitation-deg" not in str(exc) else str(exc)) from None
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="hfv run", description="the experiment end to end: plant, "
                                 "flight computer and ground station as three processes")
@@ -422,15 +434,17 @@ def main(argv: list[str] | None = None) -> int:
     group.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES)
     group.add_argument("--compare", action="store_true", help="fly all four controllers")
     p.add_argument("--out", default=None, help="run folder (default: a new one under runs/)")
-    p.add_argument("--excitation-deg", type=float, default=None)
+    p.add_argument("--excitation-deg", type=finite_number("--excitation-deg", non_negative=True),
+                   default=None)
     p.add_argument("--twin-model", default=None)
     p.add_argument("--realtime", action="store_true",
                    help="the plant paces the flight by the wall clock (no lockstep); the worst "
                         "lag behind it and the missing answers are reported")
-    p.add_argument("--speed", type=float, default=1.0,
+    p.add_argument("--speed", type=finite_number("--speed", positive=True), default=1.0,
                    help="with --realtime: speed factor, 2 flies twice as fast as real time")
-    p.add_argument("--duration", type=float, default=None,
-                   help="simulated seconds to fly (default: the scenario's)")
+    p.add_argument("--duration", type=finite_number("--duration", positive=True,
+                                                    maximum=MAX_DURATION_S), default=None,
+                   help="simulated seconds to fly (default: the scenario's; at most one day)")
     args = p.parse_args(argv)
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         p.error(f"--duration must be a positive number, got {args.duration}")
@@ -438,13 +452,15 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--speed must be a positive number, got {args.speed}")
     if args.speed != 1.0 and not args.realtime:
         p.error("--speed needs --realtime (lockstep runs as fast as it can)")
-    try:
-        load_scenario(args.scenario)
-    except ScenarioError as exc:
-        print(f"hfv run: {exc}", file=sys.stderr)
-        return 2
     out = Path(args.out) if args.out else Path("runs") / datetime.now().strftime(
         "%Y%m%d-%H%M%S")
+    try:  # everything checked before the run folder exists or a child starts
+        load_scenario(args.scenario)
+        _check_flight_computer_options(args.excitation_deg, args.twin_model)
+        check_new_folder("--out", out)
+    except (ScenarioError, ArgumentError, ValueError, OSError) as exc:
+        print(f"hfv run: {exc}", file=sys.stderr)
+        return 2
     out.mkdir(parents=True, exist_ok=True)
     controllers = CONTROLLER_NAMES if args.compare else (args.controller,)
     summaries = {}

@@ -19,11 +19,12 @@ import time
 import numpy as np
 
 from hil import wire
+from hil.arguments import finite_number
 from hil.evaluation import TrackingStatistics, coefficient_nrmse, percentiles_ms
 from hil.link import MavCodec
 from hil.mission import Mission
 from hil.plant import Plant
-from hil.scenario import Scenario, ScenarioError, load_scenario
+from hil.scenario import MAX_DURATION_S, Scenario, ScenarioError, load_scenario
 from hil.state import S
 from onboard.controllers import CONTROLLER_NAMES, make_controller
 from onboard.estimator import raw_alpha
@@ -181,11 +182,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hfv sim", description=__doc__.splitlines()[0])
     p.add_argument("scenario", nargs="?", default="paper", help="scenario name or TOML path")
     p.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES)
-    p.add_argument("--excitation-deg", type=float, default=None,
+    p.add_argument("--excitation-deg", type=finite_number("--excitation-deg", non_negative=True),
+                   default=None,
                    help="elevator multisine amplitude per component, degrees (default: the "
                         "flight computer's)")
     p.add_argument("--twin-model", default=None, help="twin model structure file (TOML/JSON)")
-    p.add_argument("--duration", type=float, default=None, help="override duration, s")
+    p.add_argument("--duration", type=finite_number("--duration", positive=True,
+                                                    maximum=MAX_DURATION_S),
+                   default=None, help="override duration, s (at most one day)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     return p
 
