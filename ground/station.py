@@ -52,7 +52,7 @@ from ground.schedule import CommandExchange, InjectionScheduler, injections_from
 from ground.status import StationStatus
 from ground.telemetry_log import TelemetryLog, TlogError, wall_clock_us
 from hil import wire
-from hil.arguments import finite_number
+from hil.arguments import finite_number, writable_file
 from hil.link import MavEndpoint, create_key_file, load_key, parse_address
 
 EXIT_OK = 0
@@ -105,8 +105,11 @@ def build_parser() -> argparse.ArgumentParser:
         "listen", help="log both links to a tlog, show status, inject a scenario's faults",
         description="Join the plant's command link and the flight computer's telemetry link; "
         "log every packet to a tlog.")
-    p.add_argument("--out", required=True, metavar="FILE.tlog",
-                   help="tlog to write (appended to when it exists)")
+    p.add_argument("--out", required=True, metavar="FILE.tlog", type=writable_file("--out"),
+                   help="tlog to write (appended to when it exists; an existing file that is "
+                   "not a tlog is refused, unless --force)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing --out that is not a tlog")
     p.add_argument("--key-file", default=None, metavar="K",
                    help="command-link signing key (without it the command link is unsigned)")
     p.add_argument("--plant", type=parse_address, default=_PLANT_DEFAULT, metavar="HOST:PORT",
@@ -136,7 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="S", help="give a scheduled command up after S s without answer")
     p.add_argument("--resend", type=finite_number("--resend", positive=True), default=1.0,
                    metavar="S", help="repeat an unanswered command every S s (default 1)")
-    p.add_argument("--summary", default=None, metavar="PATH",
+    p.add_argument("--summary", type=writable_file("--summary"), default=None, metavar="PATH",
                    help="write a JSON summary here at exit")
     p.add_argument("--quiet", action="store_true", help="no log lines on stderr")
     p.set_defaults(func=listen)
@@ -170,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="S", help="give up after S s without an answer (default 5)")
     p.add_argument("--resend", type=finite_number("--resend", positive=True), default=1.0,
                    metavar="S", help="repeat the command every S s until answered")
-    p.add_argument("--log", default=None, metavar="FILE.tlog",
+    p.add_argument("--log", type=writable_file("--log"), default=None, metavar="FILE.tlog",
                    help="append every packet sent and read to this tlog")
     p.set_defaults(func=inject)
 
@@ -193,12 +196,19 @@ def _load_key(path: str | None) -> bytes | None:
         raise StartError(f"cannot use key file: {exc}") from None
 
 
-def _open_tlog(path: str | None, flush_interval_s: float | None = None) -> TelemetryLog | None:
+def _open_tlog(path: str | None, flush_interval_s: float | None = None,
+               replace: bool | None = None) -> TelemetryLog | None:
+    """The tlog at ``path``; ``replace`` (listen's --force; None: no such option) empties an
+    existing file that is not a tlog."""
     if path is None:
         return None
     try:
-        return TelemetryLog(path, flush_interval_s=flush_interval_s)
-    except (OSError, TlogError) as exc:
+        return TelemetryLog(path, flush_interval_s=flush_interval_s, replace_non_tlog=bool(replace))
+    except TlogError as exc:
+        hint = " (--force replaces it)" if replace is False else ""
+        raise StartError(f"cannot open the tlog: {exc}: not a tlog, left untouched{hint}"
+                         ) from None
+    except OSError as exc:
         raise StartError(f"cannot open the tlog: {exc}") from None
 
 
@@ -314,7 +324,7 @@ class GroundStation:
                                             timeout_s=args.ack_timeout)
         self.status = StationStatus(mission)
         self.stop = False
-        self.tlog = _open_tlog(args.out, flush_interval_s=TLOG_FLUSH_S)
+        self.tlog = _open_tlog(args.out, flush_interval_s=TLOG_FLUSH_S, replace=args.force)
         self.command = self.telemetry = None
         try:
             # the plant's address is fixed: nobody else may redirect our commands

@@ -204,13 +204,17 @@ class TelemetryLog:
 
     ``TelemetryLog(path)`` opens (creating the file, or appending to an existing tlog after
     its last complete record); use it as a context manager or call :meth:`close`.
-    An existing file that is not a tlog raises :class:`TlogError` and is left untouched.
+    An existing file that is not a tlog raises :class:`TlogError` and is left untouched,
+    unless ``replace_non_tlog``: then it is emptied first. A non-empty file without one
+    complete record is not a tlog (what a writer killed in its very first record leaves is
+    lost with it: a few bytes).
     Every record reaches the OS as soon as it is written, unless ``flush_interval_s`` is
     given: then records wait in memory at most that long (wall clock; see the module's
     note on durability).
     """
 
-    def __init__(self, path: str | os.PathLike, flush_interval_s: float | None = None):
+    def __init__(self, path: str | os.PathLike, flush_interval_s: float | None = None,
+                 replace_non_tlog: bool = False):
         if flush_interval_s is not None and not flush_interval_s >= 0:
             raise ValueError(f"flush_interval_s must be >= 0, got {flush_interval_s}")
         self.path = Path(path)
@@ -220,6 +224,7 @@ class TelemetryLog:
         self._pending = bytearray()  # whole records not yet handed to the OS
         self._flushed_s = time.monotonic()
         self._fh = None
+        self._replace_non_tlog = replace_non_tlog
         self.open()
 
     def open(self) -> None:
@@ -232,7 +237,15 @@ class TelemetryLog:
             fh.seek(0)
             existing = fh.read()
             if existing:
-                scan = scan_tlog_bytes(existing, source=str(self.path))
+                try:
+                    scan = scan_tlog_bytes(existing, source=str(self.path))
+                    if not scan.records:
+                        raise TlogError(f"{self.path}: {len(existing)} bytes without one "
+                                        "complete record")
+                except TlogError:
+                    if not self._replace_non_tlog:
+                        raise
+                    scan = TlogScan([], 0, "cut")
                 if scan.tail == "cut":
                     fh.truncate(scan.valid_bytes)
             fh.seek(0, os.SEEK_END)
