@@ -24,14 +24,15 @@ def test_damage_scenario_moves_the_fault_and_cuts_the_flight(tmp_path):
 @pytest.mark.loopback
 @pytest.mark.slow
 def test_flight_through_the_proxy_is_hfv_runs_flight(tmp_path):
-    """A clean proxy carries every HIL datagram both ways and changes nothing: the flight
-    completes with every frame answered; a lossy one drops what it says it drops."""
+    """A clean proxy carries every HIL datagram both ways and changes nothing: the flight is
+    hfv run's without the proxy, bit for bit; a lossy one drops what it says it drops."""
     scenario = damage_scenario("paper", 1.0, 0.5, tmp_path)
     rows = []
-    for setting in ((0.0, 0.0, 0.0), (0.1, 0.0, 0.0)):
-        rows.append(fly(scenario, "nominal-mpsp", tmp_path / f"loss{setting[0]}", setting,
+    for setting in (None, (0.0, 0.0, 0.0), (0.1, 0.0, 0.0)):
+        rows.append(fly(scenario, "nominal-mpsp", tmp_path / f"setting{setting}", setting,
                         "lockstep", seed=3, only="down", max_hold_s=0.02, timeout_s=300.0))
-    clean, lossy = rows
+    direct, clean, lossy = rows
+    assert direct["completed"] and direct["proxy"] == {}
     assert run.Child.__name__ == "Child"  # the hook is undone
     assert clean["completed"] and clean["frames_sent"] == 250
     assert clean["missing"] == clean["freewheel_frames"] == 0
@@ -42,4 +43,6 @@ def test_flight_through_the_proxy_is_hfv_runs_flight(tmp_path):
     assert lossy["proxy"]["up"]["dropped"] == 0 < lossy["proxy"]["down"]["dropped"]
     assert 0 < lossy["missing"] <= lossy["proxy"]["down"]["dropped"]
     compare_to_clean(rows)
+    assert clean["same_as_clean"] is True and clean["final_state"] == direct["final_state"]
     assert lossy["vs_clean"] is not None and "| 0.1 / 0 / 0 | lockstep |" in table(rows)
+    assert "| no proxy | lockstep | yes |" in table(rows)

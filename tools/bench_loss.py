@@ -24,6 +24,9 @@ started, and rewrites the flight computer's ``--plant`` to the proxy's address. 
 (arguments, the order and the supervision of the processes, timeouts, cleanup) is ``hfv
 run``'s own, so this benchmark follows ``hfv run`` as it changes.
 
+Each mode is also flown without the proxy (``hfv run`` itself; ``--no-direct`` skips it): the
+proxy's own cost, and the reference the lockstep flights are compared with bit for bit.
+
 Printed per flight: the setting and mode; completed? (``fly_one`` returned and the plant flew
 the whole duration; else the reason); the simulated time flown; the altitude RMS after the
 fault from the plant's own truth-side figure (``tracking`` in its ``--summary``; the same
@@ -161,11 +164,13 @@ def _read_json(path: Path) -> dict | None:
         return None
 
 
-def fly(scenario: Path, controller: str, out: Path, setting: tuple[float, float, float],
-        mode: str, *, seed: int, only: str | None, max_hold_s: float,
-        timeout_s: float) -> dict:
-    loss, dup, reorder = setting
-    impaired = Impairments(loss=loss, duplicate=dup, reorder=reorder)
+def fly(scenario: Path, controller: str, out: Path,
+        setting: tuple[float, float, float] | None, mode: str, *, seed: int,
+        only: str | None, max_hold_s: float, timeout_s: float) -> dict:
+    """One flight; ``setting`` (loss, dup, reorder), or None: no proxy at all (``hfv run``
+    itself, the baseline of the proxy's own cost)."""
+    loss, dup, reorder = setting or (None, None, None)
+    impaired = Impairments(*(setting or (0.0, 0.0, 0.0)))
     clean = Impairments()
     forward = clean if only == "down" else impaired  # up: flight computer -> plant
     backward = clean if only == "up" else impaired
@@ -177,7 +182,8 @@ def fly(scenario: Path, controller: str, out: Path, setting: tuple[float, float,
     out.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
     error = None
-    with proxied_hil_link(make_proxy) as state:
+    hook = proxied_hil_link(make_proxy) if setting is not None else contextlib.nullcontext({})
+    with hook as state:
         try:
             run.fly_one(str(scenario), controller, out, realtime=mode == "realtime",
                         timeout_s=timeout_s, quiet=True)
@@ -222,13 +228,18 @@ def _f(value, fmt: str = ".2f", missing: str = "-") -> str:
 
 def compare_to_clean(rows: list[dict]) -> None:
     """Add ``vs_clean``: the altitude RMS after the fault over the clean flight's of the same
-    mode; and ``same_as_clean``: the final state bit for bit the clean lockstep flight's (the
-    flight ``hfv sim`` flies), when those flights are in ``rows``."""
-    def clean(mode):
-        return next((r for r in rows if r["mode"] == mode
-                     and (r["loss"], r["dup"], r["reorder"]) == (0.0, 0.0, 0.0)), None)
+    mode (through the proxy set to 0 / 0 / 0, else without it); and ``same_as_clean``: the
+    final state bit for bit the lockstep flight's without the proxy (else through the clean
+    proxy), the flight ``hfv sim`` flies, when those flights are in ``rows``."""
+    def clean(mode, setting=(0.0, 0.0, 0.0)):
+        wanted = (None, None, None) if setting is None else setting
+        found = next((r for r in rows if r["mode"] == mode
+                      and (r["loss"], r["dup"], r["reorder"]) == wanted), None)
+        if found is None and setting is not None:
+            return clean(mode, None)
+        return found
 
-    reference = clean("lockstep")
+    reference = clean("lockstep", None) or clean("lockstep")  # hfv run itself, when flown
     for row in rows:
         row["vs_clean"] = row["same_as_clean"] = None
         same_mode = clean(row["mode"])
@@ -252,9 +263,11 @@ def table(rows: list[dict]) -> str:
         drops = (f"{(proxy.get('down') or {}).get('dropped', '-')} / "
                  f"{(proxy.get('up') or {}).get('dropped', '-')}")
         done = "yes" if r["completed"] else f"NO ({r['reason']})"
+        label = ("no proxy" if r["loss"] is None
+                 else f"{r['loss']:g} / {r['dup']:g} / {r['reorder']:g}")
         same = "-" if r["same_as_clean"] is None else ("yes" if r["same_as_clean"] else "no")
         lines.append(
-            f"| {r['loss']:g} / {r['dup']:g} / {r['reorder']:g} | {r['mode']} | {done} | "
+            f"| {label} | {r['mode']} | {done} | "
             f"{_f(r['sim_time_s'], '.3f')} | {_f(r['altitude_rms_after_m'])} | "
             f"{_f(r['vs_clean'])} | {same} | {_f(r['missing'], 'd')} / {_f(r['late'], 'd')} / "
             f"{_f(r['freewheel_frames'], 'd')} | "
@@ -297,6 +310,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="repeatable; default 0,0,0 0.05,0,0 0.2,0.02,0.02")
     p.add_argument("--mode", choices=MODES, action="append", default=None,
                    help="repeatable; default both")
+    p.add_argument("--no-direct", action="store_true",
+                   help="skip the flights without the proxy (hfv run itself, per mode)")
     p.add_argument("--only", choices=("up", "down"), default=None,
                    help="impair one direction only (up: flight computer -> plant)")
     p.add_argument("--seed", type=int, default=1, help="the proxy's seed")
@@ -309,6 +324,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="skip the short hfv sim that compiles the numba kernels first")
     args = p.parse_args(argv)
     settings = args.setting or list(DEFAULT_SETTINGS)
+    if not args.no_direct:
+        settings = [None, *settings]
     modes = args.mode or list(MODES)
     folder = args.out or Path(tempfile.mkdtemp(prefix="bench_loss_"))
     folder.mkdir(parents=True, exist_ok=True)
@@ -321,7 +338,8 @@ def main(argv: list[str] | None = None) -> int:
         load_start = load_average()
         for mode in modes:
             for setting in settings:
-                name = f"{mode}-loss{setting[0]:g}-dup{setting[1]:g}-reorder{setting[2]:g}"
+                name = (f"{mode}-direct" if setting is None else
+                        f"{mode}-loss{setting[0]:g}-dup{setting[1]:g}-reorder{setting[2]:g}")
                 if not args.json:
                     print(f"bench_loss: {name} ...", file=sys.stderr, flush=True)
                 rows.append(fly(scenario, args.controller, folder / name, setting, mode,
