@@ -32,12 +32,14 @@ the whole duration; else the reason); the simulated time flown; the altitude RMS
 fault from the plant's own truth-side figure (``tracking`` in its ``--summary``; the same
 samples as ``hfv sim``) and its ratio to the clean flight of the same mode; whether the final
 state is bit-identical to the clean lockstep flight's (the flight of ``hfv sim``; lockstep's
-goal at any loss); the plant's counters of frames without an answer (``missing``), late
-answers and frames flown before any answer (``freewheel``: the plant did not hear the flight
-computer), retransmissions when the plant reports them (any counter whose name holds
-``retrans``; none today), the flight computer's bad frames; the proxy's drops per direction
-(down: plant -> flight computer); the plant loop's wall time and the whole flight's (start-up
-and idle timeouts included); the load average (1 min) after it.
+goal at any loss); when the plant applied the damage (a command that arrives after its
+activation time is applied late: then the flight differs whatever the link); the plant's
+counters of frames without an answer (``missing``), late answers and frames flown before any
+answer (``freewheel``: the plant did not hear the flight computer); retransmissions when the
+plant reports them (any counter whose name holds ``retrans``; none today); the flight
+computer's bad frames and MPSP failures; the proxy's drops per direction (down: plant ->
+flight computer); the plant loop's wall time and the whole flight's (start-up and idle
+timeouts included); the load average (1 min) after it.
 
     python tools/bench_loss.py                         # the default table (about 5 min today)
     python tools/bench_loss.py --setting 0.2,0.02,0.02 --mode lockstep
@@ -212,6 +214,10 @@ def fly(scenario: Path, controller: str, out: Path,
         "retransmitted": sum(v for k, v in counters.items() if "retrans" in k) if any(
             "retrans" in k for k in counters) else None,
         "onboard_frames": onboard.get("frames"), "onboard_bad_frames": onboard.get("bad_frames"),
+        "mpsp_failures": onboard.get("mpsp_failures"),
+        # when the plant applied each fault (the ground sends it 2 s of simulation ahead; on
+        # a loaded machine it can arrive after its time, and then it is applied late)
+        "faults_applied_s": [f["t_s"] for f in plant.get("faults_applied", [])],
         "proxy": proxy,
         "plant_loop_wall_s": plant.get("wall_time_s"),
         "wall_s": wall_s,
@@ -254,10 +260,11 @@ def compare_to_clean(rows: list[dict]) -> None:
 
 def table(rows: list[dict]) -> str:
     lines = ["| loss / dup / reorder | mode | completed | sim s flown | h RMS after fault (m) | "
-             "× clean | = clean lockstep (bit for bit) | "
+             "× clean | = clean lockstep (bit for bit) | damage applied at (s) | "
              "frames without answer / late / freewheel | retransmitted | "
-             "bad frames (onboard) | proxy drops down / up | wall s (loop / total) | load 1 min |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "bad frames / MPSP failures (onboard) | proxy drops down / up | "
+             "wall s (loop / total) | load 1 min |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         proxy = r["proxy"] or {}
         drops = (f"{(proxy.get('down') or {}).get('dropped', '-')} / "
@@ -265,13 +272,17 @@ def table(rows: list[dict]) -> str:
         done = "yes" if r["completed"] else f"NO ({r['reason']})"
         label = ("no proxy" if r["loss"] is None
                  else f"{r['loss']:g} / {r['dup']:g} / {r['reorder']:g}")
+        label += f" #{r['repeat']}" if r.get("repeat", 1) > 1 else ""
         same = "-" if r["same_as_clean"] is None else ("yes" if r["same_as_clean"] else "no")
         lines.append(
             f"| {label} | {r['mode']} | {done} | "
             f"{_f(r['sim_time_s'], '.3f')} | {_f(r['altitude_rms_after_m'])} | "
-            f"{_f(r['vs_clean'])} | {same} | {_f(r['missing'], 'd')} / {_f(r['late'], 'd')} / "
+            f"{_f(r['vs_clean'])} | {same} | "
+            f"{', '.join(f'{t:g}' for t in r['faults_applied_s']) or '-'} | "
+            f"{_f(r['missing'], 'd')} / {_f(r['late'], 'd')} / "
             f"{_f(r['freewheel_frames'], 'd')} | "
-            f"{_f(r['retransmitted'], 'd', 'n/a')} | {_f(r['onboard_bad_frames'], 'd')} | "
+            f"{_f(r['retransmitted'], 'd', 'n/a')} | {_f(r['onboard_bad_frames'], 'd')} / "
+            f"{_f(r['mpsp_failures'], 'd')} | "
             f"{drops} | {_f(r['plant_loop_wall_s'], '.1f')} / {r['wall_s']:.1f} | "
             f"{_f((r['load_average'] or [None])[0])} |")
     return "\n".join(lines)
@@ -310,6 +321,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="repeatable; default 0,0,0 0.05,0,0 0.2,0.02,0.02")
     p.add_argument("--mode", choices=MODES, action="append", default=None,
                    help="repeatable; default both")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="fly each setting and mode this many times, with the same proxy seed "
+                        "(realtime varies with the machine's load)")
     p.add_argument("--no-direct", action="store_true",
                    help="skip the flights without the proxy (hfv run itself, per mode)")
     p.add_argument("--only", choices=("up", "down"), default=None,
@@ -323,6 +337,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-warm-up", action="store_true",
                    help="skip the short hfv sim that compiles the numba kernels first")
     args = p.parse_args(argv)
+    if args.repeat < 1:
+        p.error(f"--repeat must be >= 1, got {args.repeat}")
     settings = args.setting or list(DEFAULT_SETTINGS)
     if not args.no_direct:
         settings = [None, *settings]
@@ -337,14 +353,16 @@ def main(argv: list[str] | None = None) -> int:
             warm_up(args.controller)
         load_start = load_average()
         for mode in modes:
-            for setting in settings:
+            for setting, repeat in ((s, k) for s in settings for k in range(args.repeat)):
                 name = (f"{mode}-direct" if setting is None else
                         f"{mode}-loss{setting[0]:g}-dup{setting[1]:g}-reorder{setting[2]:g}")
+                name += f"-{repeat + 1}" if args.repeat > 1 else ""
                 if not args.json:
                     print(f"bench_loss: {name} ...", file=sys.stderr, flush=True)
                 rows.append(fly(scenario, args.controller, folder / name, setting, mode,
                                 seed=args.seed, only=args.only,
                                 max_hold_s=args.max_hold_ms / 1e3, timeout_s=args.timeout))
+                rows[-1]["repeat"] = repeat + 1
                 if not args.json:
                     r = rows[-1]
                     print(f"  completed {r['completed']} ({r['reason'] or 'ok'}), "
@@ -375,6 +393,12 @@ def main(argv: list[str] | None = None) -> int:
               f"{'' if args.only is None else ' but only ' + args.only} impaired; load "
               f"average {load_start} -> {header['load_average_end']}\n")
         print(table(rows))
+        late = [r for r in rows if r["completed"] and fault is not None
+                and any(abs(t - fault) > 1e-6 for t in r["faults_applied_s"])]
+        if late:
+            print(f"\nnote: in {len(late)} flight(s) the damage was applied after {fault:g} s: "
+                  "the ground station's command (sent 2 s of simulation ahead) arrived late, so "
+                  "those flights are not comparable bit for bit")
     return 0
 
 
