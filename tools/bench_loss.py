@@ -305,7 +305,10 @@ def parse_setting(text: str) -> tuple[float, float, float]:
         values = ()
     if len(values) != 3:
         raise argparse.ArgumentTypeError(f"expected LOSS,DUP,REORDER, got {text!r}")
-    Impairments(*values)  # probabilities in [0, 1], or a clear error
+    try:
+        Impairments(*values)  # probabilities in [0, 1]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: {exc}") from None
     return values
 
 
@@ -339,6 +342,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.repeat < 1:
         p.error(f"--repeat must be >= 1, got {args.repeat}")
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        p.error(f"--duration must be a positive number, got {args.duration}")
+    if not math.isfinite(args.fault_time):
+        p.error(f"--fault-time must be a number, got {args.fault_time}")
     settings = args.setting or list(DEFAULT_SETTINGS)
     if not args.no_direct:
         settings = [None, *settings]
@@ -349,6 +356,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         fault = None if args.fault_time < 0 else args.fault_time
         scenario = damage_scenario(args.scenario, args.duration, fault, folder)
+        faults = ", ".join(f"{f.unit} {f.type} at {f.time_s:g} s"
+                           for f in load_scenario(scenario).faults) or "no fault"
         if not args.no_warm_up:
             warm_up(args.controller)
         load_start = load_average()
@@ -387,8 +396,7 @@ def main(argv: list[str] | None = None) -> int:
             r.pop("final_state")
         print(json.dumps({**header, "flights": rows}, indent=2))
     else:
-        print(f"{args.scenario} cut to {args.duration:g} s, airframe damage at "
-              f"{fault if fault is not None else 'the scenario time'} s, {args.controller}, "
+        print(f"{args.scenario} cut to {args.duration:g} s, {faults}, {args.controller}, "
               f"proxy seed {args.seed}, both directions"
               f"{'' if args.only is None else ' but only ' + args.only} impaired; load "
               f"average {load_start} -> {header['load_average_end']}\n")
