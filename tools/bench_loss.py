@@ -25,7 +25,10 @@ started, and rewrites the flight computer's ``--plant`` to the proxy's address. 
 run``'s own, so this benchmark follows ``hfv run`` as it changes.
 
 Each mode is also flown without the proxy (``hfv run`` itself; ``--no-direct`` skips it): the
-proxy's own cost, and the reference the lockstep flights are compared with bit for bit.
+proxy's own cost, and the reference the lockstep flights are compared with bit for bit. The
+proxy is one more hop to schedule (a thread of this process): on a machine loaded well beyond
+its cores, realtime flights through it miss more answers than without it even at 0 % loss, so
+compare realtime rows only with the clean proxied row of the same run and load.
 
 Printed per flight: the setting and mode; completed? (``fly_one`` returned and the plant flew
 the whole duration; else the reason); the simulated time flown; the altitude RMS after the
@@ -277,7 +280,7 @@ def table(rows: list[dict]) -> str:
         lines.append(
             f"| {label} | {r['mode']} | {done} | "
             f"{_f(r['sim_time_s'], '.3f')} | {_f(r['altitude_rms_after_m'])} | "
-            f"{_f(r['vs_clean'])} | {same} | "
+            f"{_f(r['vs_clean'], '.3g')} | {same} | "
             f"{', '.join(f'{t:g}' for t in r['faults_applied_s']) or '-'} | "
             f"{_f(r['missing'], 'd')} / {_f(r['late'], 'd')} / "
             f"{_f(r['freewheel_frames'], 'd')} | "
