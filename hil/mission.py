@@ -19,11 +19,21 @@ import numpy as np
 
 @dataclass(frozen=True)
 class InitialCondition:
-    """Start point: trimmed, level flight at this altitude (ft) and speed (ft/s)."""
+    """Start point: trimmed, level flight at this altitude (ft) and speed (ft/s).
+
+    ``latitude_deg``, ``longitude_deg`` (WGS-84, degrees) and ``heading_deg`` (true heading
+    of the flight path, degrees from north) place the longitudinal flight on a map for a
+    ground station only (onboard/gcs.py: GLOBAL_POSITION_INT); the dynamics never use
+    them. Default: Edwards Air Force Base, California (34.9054 N, 117.8839 W), heading
+    north; our choice, a test range with no meaning for the model.
+    """
 
     altitude_ft: float = 85_000.0
     speed_fps: float = 7702.08
     trimmed: bool = True
+    latitude_deg: float = 34.9054
+    longitude_deg: float = -117.8839
+    heading_deg: float = 0.0
 
 
 @dataclass(frozen=True)

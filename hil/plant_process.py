@@ -118,6 +118,8 @@ class PlantProcess:
         self.stop = False
         self.lockstep_started = False
         self._last_status_us = -10**9
+        self._text_id = 0  # STATUSTEXT id of the last chunked text (1..65535)
+        self._unhandled: set[int] = set()  # command ids answered UNSUPPORTED (explained once)
         self._truth_every = max(1, round(1e6 / wire.TRUTH_RATE_HZ / self.plant.frame_period_us))
 
     # ---------------------------------------------------------------- command link
@@ -133,8 +135,11 @@ class PlantProcess:
 
     def _handle_command(self, msg, address) -> None:
         if msg.command != wire.MAV_CMD_INJECT_FAILURE:
+            # acked every time, explained once per command id (a GCS may repeat it each second)
+            explain = msg.command not in self._unhandled
+            self._unhandled.add(msg.command)
             self._reply(msg, wire.MAV_RESULT_UNSUPPORTED, f"command {msg.command} not handled",
-                        address)
+                        address, explain)
             return
         if not self.args.enable_injection:
             self._reply(msg, wire.MAV_RESULT_DENIED, "fault injection is not enabled", address)
@@ -165,13 +170,14 @@ class PlantProcess:
                 and activation_us < self.plant.t_us else "")
         self._reply(msg, wire.MAV_RESULT_ACCEPTED, wire.fault_name(fault) + late, address)
 
-    def _reply(self, msg, result: int, text: str, address) -> None:
+    def _reply(self, msg, result: int, text: str, address, explain: bool = True) -> None:
         name = {wire.MAV_RESULT_ACCEPTED: "commands_accepted", wire.MAV_RESULT_DENIED:
                 "commands_denied"}.get(result, "commands_unsupported")
         setattr(self.counters, name, getattr(self.counters, name) + 1)
         ack = wire.encode_command_ack(msg.command, result, msg.get_srcSystem(),
                                       msg.get_srcComponent())
-        texts = wire.encode_statustext(text[:50])
+        self._text_id = self._text_id % 0xFFFF + 1
+        texts = wire.encode_statustext(text, text_id=self._text_id) if explain else []
         if address is None:
             self.cmd.send_many([ack, *texts])
         else:

@@ -19,6 +19,9 @@ a ``_deg`` (angle) or ``_deg_s`` (angular rate) suffix::
     altitude_ft = 85000.0           # [85 000]
     speed_fps = 7702.08             # [7702.08]
     trimmed = true                  # [true]; false is rejected (no other start exists)
+    latitude_deg = 34.9054          # [34.9054] start on a ground station's map (WGS-84);
+    longitude_deg = -117.8839       # [-117.8839] the dynamics never use these three
+    heading_deg = 0.0               # [0] true heading of the flight path, [0, 360)
 
     [commands]                      # steps filtered by ω²/(s² + 2ζωs + ω²)
     altitude_step_ft = 1000.0       # [1000]
@@ -454,13 +457,21 @@ def parse_scenario(data: Mapping, source: str = "<mapping>", name: str | None = 
     top = _Reader(source, "[top level]", data, _TOP_KEYS)
     duration_s = top.number("duration_s", positive=True)
 
-    ini = top.table("initial", ("altitude_ft", "speed_fps", "trimmed"))
+    ini = top.table("initial", ("altitude_ft", "speed_fps", "trimmed", "latitude_deg",
+                                "longitude_deg", "heading_deg"))
     d_ini = InitialCondition()
     initial = InitialCondition(
         altitude_ft=ini.number("altitude_ft", d_ini.altitude_ft),
         speed_fps=ini.number("speed_fps", d_ini.speed_fps, positive=True),
         trimmed=ini.boolean("trimmed", True),
+        latitude_deg=ini.number("latitude_deg", d_ini.latitude_deg),
+        longitude_deg=ini.number("longitude_deg", d_ini.longitude_deg),
+        heading_deg=ini.number("heading_deg", d_ini.heading_deg),
     )
+    if not (-90.0 <= initial.latitude_deg <= 90.0 and -180.0 <= initial.longitude_deg <= 180.0
+            and 0.0 <= initial.heading_deg < 360.0):
+        ini.fail("[initial] latitude_deg must be in [-90, 90], longitude_deg in [-180, 180] "
+                 "and heading_deg in [0, 360)")
     if not initial.trimmed:
         ini.fail("[initial] trimmed = false is not supported: the plant starts from a trim")
 

@@ -29,6 +29,7 @@ from hil.mission import Mission
 from hil.parameters import AeroCoefficients, nominal
 from onboard.controllers import CONTROLLER_NAMES, make_controller
 from onboard.flight_computer import FlightComputer, FlightComputerConfig, configure
+from onboard.gcs import GcsService
 
 FRAME_TYPES = ("HIL_SENSOR", "ODOMETRY", "ACTUATOR_OUTPUT_STATUS")
 
@@ -123,6 +124,7 @@ class OnboardProcess:
         self.counts = {"frames": 0, "answers": 0, "bad_frames": 0, "telemetry": 0}
         self.timing = FrameTiming()
         self._updates_sent = 0
+        self.gcs = GcsService(self.computer, args)  # the vehicle a GCS talks to (onboard/gcs.py)
 
     def _answer(self, pending: list, received: float) -> None:
         """One frame, in this order: (1) the answer to the plant, the command computed from
@@ -146,7 +148,7 @@ class OnboardProcess:
             frame = None  # answered with the command in force all the same: a logged hold
             self.counts["bad_frames"] += 1
             parts += [self.telemetry.codec.pack(m)
-                      for m in wire.encode_statustext(f"bad frame held: {exc}"[:50])]
+                      for m in self.gcs.statustext(f"bad frame held: {exc}")]
         if frame is not None:
             self.computer.update(frame)
         done = time.perf_counter()
@@ -170,10 +172,8 @@ class OnboardProcess:
         while not self.stop:
             now = time.monotonic()
             if now >= heartbeat_due:
-                hb = wire.encode_heartbeat(wire.ONBOARD)
-                self.hil.send(hb)
-                self.telemetry.send(hb)
-                heartbeat_due = now + 1.0
+                self.hil.send(wire.encode_heartbeat(wire.ONBOARD))
+                heartbeat_due = now + 1.0  # (the telemetry link's comes from self.gcs.due)
             if last_frame is not None and now - last_frame > self.args.idle_timeout:
                 break
             # what is already waiting arrived during the last frame's work (or before): it
@@ -194,6 +194,10 @@ class OnboardProcess:
                     pending = []
                     received = time.perf_counter()  # the next frame of the batch waited
                     queued = True  # for this one's work
+            # the ground station's requests and the GCS streams, never blocking
+            for msg in self.telemetry.poll(0.0):
+                self.telemetry.send_many(self.gcs.handle(msg))
+            self.telemetry.send_many(self.gcs.due(time.monotonic()))
 
     def summary(self) -> dict:
         c = self.computer.counters
@@ -202,7 +206,8 @@ class OnboardProcess:
         return {**self.counts, "control_updates": c.control_updates, "holds": c.holds,
                 "mpsp_failures": c.mpsp_failures, "mpsp_solve_ms": percentiles_ms(c.solve_times_s),
                 **self.timing.summary(),
-                "hil_link": dataclasses.asdict(self.hil.counters)}
+                "hil_link": dataclasses.asdict(self.hil.counters),
+                "gcs": dataclasses.asdict(self.gcs.counters)}
 
     def close(self) -> None:
         self.hil.close()

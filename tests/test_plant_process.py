@@ -272,3 +272,54 @@ def test_bad_speed_is_refused(tmp_path):
                           "--hil-bind", "127.0.0.1:0", "--cmd-bind", "127.0.0.1:0"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "--speed" in out.stderr
+
+
+def test_unhandled_commands_are_acked_each_time_explained_once_and_long_text_is_chunked(
+        tmp_path):
+    """A GCS repeating a command the plant does not handle gets its UNSUPPORTED every time and
+    one STATUSTEXT, not one per request; a reason over 50 bytes arrives whole, in chunks."""
+    key_file = tmp_path / "command.key"
+    key = create_key_file(key_file)
+    run = PlantRun(tmp_path, "--duration", "8", "--key-file", str(key_file),
+                   "--enable-injection", "--no-scenario-faults", delay_s=(0.001, 0.001))
+    mavlink = wire.mavlink
+    request = mavlink.MAVLink_command_long_message(
+        1, 25, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
+    invalid = mavlink.MAVLink_command_long_message(  # unit 7.5: not an integer
+        1, 25, wire.MAV_CMD_INJECT_FAILURE, 0, 7.5, 0, 0, 0, 0, 0, 0)
+    acks, texts = [], []
+    try:
+        with _ground(run, key) as ground:
+            deadline = time.monotonic() + 60  # hang guard: resend until the plant listens
+            while time.monotonic() < deadline and not acks:
+                ground.send(request)
+                for msg in ground.poll(0.5):
+                    if msg.get_type() == "COMMAND_ACK":
+                        acks.append(msg.result)
+                    elif msg.get_type() == "STATUSTEXT":
+                        texts.append(msg)
+            for _ in range(2):
+                ground.send(request)
+            ground.send(invalid)
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and wire.MAV_RESULT_DENIED not in acks:
+                for msg in ground.poll(0.2):
+                    if msg.get_type() == "COMMAND_ACK":
+                        acks.append(msg.result)
+                    elif msg.get_type() == "STATUSTEXT":
+                        texts.append(msg)
+            for msg in ground.poll(0.5):  # the last chunks, if not in the ACK's datagram
+                if msg.get_type() == "STATUSTEXT":
+                    texts.append(msg)
+    finally:
+        run.proc.terminate()
+        run.finish()
+    assert acks[:-1] == [wire.MAV_RESULT_UNSUPPORTED] * (len(acks) - 1)
+    assert len(acks) >= 4 and acks[-1] == wire.MAV_RESULT_DENIED
+    unhandled = [m for m in texts if "not handled" in m.text]
+    assert len(unhandled) == 1
+    chunks = [m for m in texts if m.id != 0]
+    assert len(chunks) >= 2 and {m.id for m in chunks} == {chunks[0].id}
+    assert [m.chunk_seq for m in chunks] == list(range(len(chunks)))
+    whole = "".join(m.text for m in chunks)
+    assert whole.startswith("invalid parameters:") and len(whole) > 50
