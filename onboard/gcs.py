@@ -308,7 +308,8 @@ class GcsService:
     def sys_status(self):
         """Sensors present/enabled: gyro, accelerometer, static and pitot pressure, the
         navigation unit (GPS bit), attitude/altitude control, motor outputs; a sensor is
-        unhealthy while its stream is stale or its last sample was rejected. load = 0
+        unhealthy while its stream is stale or its last sample was rejected; GEOFENCE is
+        healthy (not present: never breached). load = 0
         (not measured), no battery (voltage UINT16_MAX, current −1, remaining −1)."""
         s = mavlink
         bits = {
@@ -330,6 +331,9 @@ class GcsService:
         est = self.computer.estimate
         flags = int(est.flags) if est is not None else -1  # nothing healthy before a frame
         health = sum(bit for bit, bad in bits.items() if not flags & int(bad))
+        # no geofence, so never breached: a GCS reads a clear GEOFENCE health bit as a breach
+        # (MAVProxy says "fence breach") even when the fence is not present
+        health |= mavlink.MAV_SYS_STATUS_GEOFENCE
         return mavlink.MAVLink_sys_status_message(present, present, health, 0, 0xFFFF, -1, -1,
                                                   0, 0, 0, 0, 0, 0)
 

@@ -127,7 +127,8 @@ def test_streams_carry_the_estimate_in_si_units(vehicle):
     assert pos.vz == round(-100 * ft_to_m(est.hdot))  # cm/s, down
     assert pos.hdg == 0
     sys_status = out["SYS_STATUS"]
-    assert sys_status.onboard_control_sensors_health == sys_status.onboard_control_sensors_present
+    assert sys_status.onboard_control_sensors_health == (
+        sys_status.onboard_control_sensors_present | mavlink.MAV_SYS_STATUS_GEOFENCE)
 
 
 def test_sys_status_marks_a_stale_sensor_unhealthy(vehicle):
