@@ -22,7 +22,9 @@ signals and the terminal live here. Three actions:
     ACCEPTED / DENIED / UNSUPPORTED / timed out. Exit 0 only when accepted.
 
 ``keygen FILE``
-    Writes a new 32-byte signing key, readable by its owner only (mode 0600).
+    Writes a new 32-byte signing key, readable by its owner only (mode 0600): random, or
+    with ``--passphrase`` (prompt) / ``--passphrase-file`` SHA-256 of a passphrase, the key
+    MAVProxy's ``signing setup PASSPHRASE`` and QGroundControl use.
 
 Exit codes: 0 done (inject: ACCEPTED); 1 inject answered DENIED, UNSUPPORTED or otherwise
 not accepted, or its answer could not be authenticated; 2 bad arguments or cannot start
@@ -53,7 +55,14 @@ from ground.status import StationStatus
 from ground.telemetry_log import TelemetryLog, TlogError, wall_clock_us
 from hil import wire
 from hil.arguments import finite_number
-from hil.link import MavEndpoint, create_key_file, load_key, parse_address
+from hil.link import (
+    MavEndpoint,
+    create_key_file,
+    load_key,
+    load_passphrase,
+    parse_address,
+    passphrase_key,
+)
 
 EXIT_OK = 0
 EXIT_NOT_ACCEPTED = 1
@@ -160,7 +169,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="param4, SI unit of the fault (see below)")
     p.add_argument("--instance", type=_instance, default=wire.FAULT_INSTANCE, metavar="N",
                    help="param3 (default 0 = all; the plant supports only 0)")
-    p.add_argument("--key-file", default=None, metavar="K", help="command-link signing key")
+    keys = p.add_mutually_exclusive_group()
+    keys.add_argument("--key-file", default=None, metavar="K", help="command-link signing key")
+    _passphrase_options(keys, "sign with the key of a passphrase")
     p.add_argument("--plant", type=parse_address, default=_PLANT_DEFAULT, metavar="HOST:PORT",
                    help="the plant's command link (default %(default)s)")
     p.add_argument("--bind", type=parse_address, default=f"{wire.DEFAULT_HOST}:0",
@@ -177,8 +188,38 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("keygen", help="create a signing key file (mode 0600)")
     p.add_argument("file", metavar="FILE")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
+    _passphrase_options(p.add_mutually_exclusive_group(),
+                        "the key of a passphrase instead of a random one")
     p.set_defaults(func=keygen)
     return parser
+
+
+def _passphrase_options(group, purpose: str) -> None:
+    """--passphrase (asked at a prompt, never on the command line) and --passphrase-file.
+    The key is SHA-256 of the passphrase, as MAVProxy's ``signing setup PASSPHRASE`` and
+    QGroundControl derive it (hil.link.passphrase_key, docs/protocol.md §9)."""
+    group.add_argument("--passphrase", action="store_true",
+                       help=f"{purpose}, asked at a prompt (SHA-256 of it, as MAVProxy and "
+                            "QGroundControl derive the key)")
+    group.add_argument("--passphrase-file", default=None, metavar="P",
+                       help=f"{purpose}, read from the first line of P (mode 0600)")
+
+
+def _passphrase_key(args: argparse.Namespace, confirm: bool = False) -> bytes | None:
+    """The key of ``--passphrase`` (prompt) or ``--passphrase-file``; None without them."""
+    try:
+        if getattr(args, "passphrase_file", None):
+            return passphrase_key(load_passphrase(args.passphrase_file))
+        if getattr(args, "passphrase", False):
+            import getpass
+
+            phrase = getpass.getpass("signing passphrase: ")
+            if confirm and getpass.getpass("again: ") != phrase:
+                raise ValueError("the two passphrases differ")
+            return passphrase_key(phrase)
+    except (OSError, ValueError, EOFError) as exc:
+        raise StartError(f"cannot use the passphrase: {exc}") from None
+    return None
 
 
 # --------------------------------------------------------------------------- shared edges
@@ -512,7 +553,7 @@ def inject(args: argparse.Namespace) -> int:
     tlog = endpoint = None
     stop = _Stop()
     try:
-        key = _load_key(args.key_file)
+        key = _load_key(args.key_file) or _passphrase_key(args)
         tlog = _open_tlog(args.log)
         endpoint = _endpoint(args.bind, "command-link", remote=args.plant, key=key,
                              link_id=wire.COMMAND_LINK_ID)
@@ -569,15 +610,21 @@ def inject(args: argparse.Namespace) -> int:
 def keygen(args: argparse.Namespace) -> int:
     path = Path(args.file)
     try:
-        create_key_file(path, overwrite=args.force)
+        key = _passphrase_key(args, confirm=True)
+        create_key_file(path, key, overwrite=args.force)
+    except StartError as exc:
+        print(f"hfv ground keygen: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     except FileExistsError:
         print(f"hfv ground keygen: {path} exists; use --force to replace it", file=sys.stderr)
         return EXIT_USAGE
     except OSError as exc:
         print(f"hfv ground keygen: cannot write {path}: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    print(f"wrote a new 32-byte signing key to {path} (mode 0600); give the same file to "
-          "the plant (--key-file) and to the ground station")
+    made = "the key of the passphrase" if key is not None else "a new 32-byte signing key"
+    print(f"wrote {made} to {path} (mode 0600); give the same file to the plant "
+          "(--key-file) and to the ground station"
+          + ("; MAVProxy: signing key PASSPHRASE" if key is not None else ""))
     return EXIT_OK
 
 

@@ -851,3 +851,30 @@ def load_key(path: str | os.PathLike) -> bytes:
             f"signing key file {path} holds {len(key)} bytes; a key has {SIGNING_KEY_LEN}"
         )
     return key
+
+
+def passphrase_key(passphrase: str) -> bytes:
+    """The 32-byte signing key of a passphrase: SHA-256 of its bytes, as MAVProxy derives it
+    (``signing setup|key PASSPHRASE``: ``MAVProxy/modules/mavproxy_signing.py``
+    ``passphrase_to_key``, SHA-256 of the ASCII passphrase, checked in MAVProxy 1.8.75) and
+    QGroundControl (SHA-256 of its UTF-8 bytes). An ASCII passphrase gives the same key in
+    all three; MAVProxy cannot take a non-ASCII one. Raises ValueError on an empty one."""
+    if not passphrase:
+        raise ValueError("the passphrase is empty")
+    return hashlib.sha256(passphrase.encode("utf-8")).digest()
+
+
+def load_passphrase(path: str | os.PathLike) -> str:
+    """A passphrase file's first line, without its line end (spaces inside are kept). Like a
+    key file it must be accessible by its owner only (PermissionError otherwise); an empty
+    passphrase is refused (ValueError)."""
+    mode = stat.S_IMODE(os.stat(path).st_mode)
+    if mode & 0o077:
+        raise PermissionError(
+            f"passphrase file {path} has mode {mode:#o}; it must be accessible by its owner "
+            "only (chmod 600)"
+        )
+    lines = Path(path).read_text(encoding="utf-8").splitlines()
+    if not lines or not lines[0]:
+        raise ValueError(f"passphrase file {path} holds no passphrase on its first line")
+    return lines[0]

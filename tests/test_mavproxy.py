@@ -31,12 +31,15 @@ HANG_GUARD_S = 90.0
 
 
 class MavProxy:
-    """mavproxy.py --master udpin:127.0.0.1:PORT, commands on stdin, lines from stdout."""
+    """mavproxy.py --master MASTER (default udpin:127.0.0.1:PORT: it listens), commands on
+    stdin, lines from stdout."""
 
-    def __init__(self, port: int, cwd: Path, *extra: str):
-        env = {**os.environ, "HOME": str(cwd)}  # its state files stay in the test's folder
+    def __init__(self, port: int, cwd: Path, master: str = "udpin"):
+        # its state files stay in the test's folder; MAVLINK20: MAVProxy signs only a
+        # MAVLink 2 link, and the plant says nothing before a flight computer is heard
+        env = {**os.environ, "HOME": str(cwd), "MAVLINK20": "1"}
         self.proc = subprocess.Popen(
-            [MAVPROXY, "--master", f"udpin:127.0.0.1:{port}", "--no-state", *extra],
+            [MAVPROXY, "--master", f"{master}:127.0.0.1:{port}", "--no-state"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
             text=True, cwd=cwd, env=env, bufsize=1)
         self.lines: list[str] = []
@@ -71,6 +74,18 @@ class MavProxy:
             if regex.search(line):
                 return line
         pytest.fail(f"MAVProxy never printed /{pattern}/:\n" + "\n".join(self.lines[-80:]))
+
+    def collect(self, duration_s: float) -> None:
+        """Collect what MAVProxy prints for ``duration_s`` (a pause, never an assert)."""
+        end = time.monotonic() + duration_s
+        while (left := end - time.monotonic()) > 0:
+            try:
+                line = self._queue.get(timeout=min(left, 0.5))
+            except queue.Empty:
+                continue
+            if line is None:
+                return
+            self.lines.append(line)
 
     def close(self) -> None:
         try:
@@ -183,3 +198,65 @@ def test_mavproxy_sees_the_vehicle_its_streams_parameters_and_ftp_answers(tmp_pa
     # (MAVProxy repeats a PARAM_SET until the value it reads back agrees, or gives up)
     assert gcs["param_requests"] >= 2 and gcs["param_sets"] >= 2 and gcs["param_refused"] >= 1
     assert gcs["ftp_requests"] >= 3 and gcs["commands"] >= 2
+
+
+def _count(lines: list[str], pattern: str) -> int:
+    regex = re.compile(pattern)
+    return sum(1 for line in lines if regex.search(line))
+
+
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy is not installed (pip install .[test])")
+def test_mavproxy_signs_with_a_passphrase_the_plant_keyed_with_it_accepts(tmp_path):
+    """issue 13 §3: ``hfv ground keygen --passphrase-file`` gives the plant the key MAVProxy's
+    ``signing setup PASSPHRASE`` derives (SHA-256); a fault command MAVProxy signs with it is
+    ACCEPTED and applied; signed with another passphrase it is DENIED and counted."""
+    phrase_file, key_file = tmp_path / "passphrase", tmp_path / "command.key"
+    phrase_file.write_text("correct-horse-battery-staple\n")
+    phrase_file.chmod(0o600)
+    subprocess.run([sys.executable, "-m", "ground", "keygen", str(key_file),
+                    "--passphrase-file", str(phrase_file)], check=True, timeout=60,
+                   capture_output=True)
+    cmd_port = free_udp_port()
+    summary_path = tmp_path / "plant.json"
+    # no flight computer: while it waits for one, the plant serves its command link
+    plant = subprocess.Popen(
+        [sys.executable, "-m", "hil", "--quiet", "--key-file", str(key_file),
+         "--enable-injection", "--no-scenario-faults", "--connect-timeout", "300",
+         "--hil-bind", "127.0.0.1:0", "--cmd-bind", f"127.0.0.1:{cmd_port}",
+         "--summary", str(summary_path)], stderr=subprocess.DEVNULL)
+    mavproxy = MavProxy(cmd_port, tmp_path, master="udpout")  # it sends to the plant
+    try:
+        mavproxy.send("signing setup correct-horse-battery-staple")
+        damage = "long INJECT_FAILURE 102 4 0 0.6"  # SYSTEM_SERVO/WRONG: airframe damage 0.6
+        deadline = time.monotonic() + HANG_GUARD_S  # hang guard: the plant may still start
+        while time.monotonic() < deadline and not _count(mavproxy.lines,
+                                                         r"INJECT_FAILURE: ACCEPTED"):
+            mavproxy.send(damage)  # (until the plant, maybe still starting, answers)
+            mavproxy.collect(2.0)
+        mavproxy.wait_for(r"INJECT_FAILURE: ACCEPTED")
+        mavproxy.send("signing key a-wrong-passphrase")
+        mark = len(mavproxy.lines)
+        for _ in range(3):
+            mavproxy.send(damage)
+        # (MAVProxy shows the plant's answer although its signature is not made with its
+        # key: MAVProxy's allow_unsigned setting is on by default)
+        mavproxy.wait_for(r"INJECT_FAILURE: DENIED", since=mark)
+        mavproxy.wait_for(r"untrusted sender \(bad_signature\)", since=mark)
+        mavproxy.send("signing key correct-horse-battery-staple")
+        mark = len(mavproxy.lines)
+        mavproxy.send("long INJECT_FAILURE 102 0 0 0")  # SYSTEM_SERVO/OK: clear it again
+        mavproxy.wait_for(r"INJECT_FAILURE: ACCEPTED", since=mark)
+        # and our own ground station, keyed by the same passphrase file
+        inject = subprocess.run(
+            [sys.executable, "-m", "ground", "inject", "elevator", "loe", "--severity", "0.6",
+             "--plant", f"127.0.0.1:{cmd_port}", "--passphrase-file", str(phrase_file),
+             "--timeout", "30"], capture_output=True, text=True, timeout=120)
+        assert inject.returncode == 0 and "ACCEPTED" in inject.stdout, inject
+    finally:
+        mavproxy.close()
+        _stop(plant)
+    summary = json.loads(summary_path.read_text())
+    assert summary["counters"]["commands_accepted"] >= 2
+    assert summary["counters"]["commands_denied"] >= 3  # the wrong passphrase, each time
+    assert summary["command_link"]["bad_signature"] >= 3
+    assert {"airframe", "elevator"} <= {f["unit"] for f in summary["faults_applied"]}
