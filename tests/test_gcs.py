@@ -349,3 +349,21 @@ def test_statustext_longer_than_50_bytes_is_chunked_with_one_id_per_text(vehicle
     assert [m.chunk_seq for m in first] == [0, 1]
     assert "".join(m.text for m in _round_trip(first)) == text
     assert len(second) == 1
+
+
+# ----------------------------------------------------------------------------- start point
+
+
+def test_the_start_point_comes_from_the_scenario_with_a_default():
+    from hil.scenario import ScenarioError, parse_scenario
+
+    default = Mission.of(parse_scenario({"seed": 1, "duration_s": 5})).initial
+    assert (default.latitude_deg, default.longitude_deg, default.heading_deg) == (
+        34.9054, -117.8839, 0.0)
+    given = parse_scenario({"seed": 1, "duration_s": 5, "initial": {
+        "latitude_deg": -31.2, "longitude_deg": 136.8, "heading_deg": 270.0}})
+    mission = Mission.from_dict(Mission.of(given).to_dict())  # as the flight computer gets it
+    assert (mission.initial.latitude_deg, mission.initial.longitude_deg,
+            mission.initial.heading_deg) == (-31.2, 136.8, 270.0)
+    with pytest.raises(ScenarioError, match="latitude_deg"):
+        parse_scenario({"seed": 1, "duration_s": 5, "initial": {"latitude_deg": 91.0}})
