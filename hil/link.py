@@ -71,6 +71,41 @@ _RECEIVE_BUFFER_BYTES = 1 << 20
 MAX_REFUSED_KEPT = 64
 
 
+class SequenceRegistry:
+    """The MAVLink sequence number of each source (system id, component id) of a process.
+
+    MAVLink numbers the packets of each component on one 8-bit counter, whatever link they
+    leave on, and a receiver counts loss per (system, component) source (pymavlink's
+    ``mavutil`` and ``mavloss.py`` do). Every :class:`MavCodec` of a process therefore takes
+    its numbers here (:data:`SEQUENCES`), one counter per (system, component): the plant's
+    frames (component 25) and its truth stream (component 26) count separately, and its HIL
+    and command endpoints share the counter of component 25 (docs/protocol.md §2,
+    "Sequence numbers"). A test gives a codec its own registry to start from 0.
+    """
+
+    def __init__(self) -> None:
+        self._next: dict[tuple[int, int], int] = {}
+
+    def peek(self, system_id: int, component_id: int) -> int:
+        """The number the next packet of (system, component) will carry."""
+        return self._next.get((system_id, component_id), 0)
+
+    def take(self, system_id: int, component_id: int) -> int:
+        """The number of the packet being packed now; advances the counter (mod 256)."""
+        key = (system_id, component_id)
+        seq = self._next.get(key, 0)
+        self._next[key] = (seq + 1) % 256
+        return seq
+
+    def set_next(self, system_id: int, component_id: int, seq: int) -> None:
+        """Set the next number (after pymavlink's own ``send`` advanced its counter)."""
+        self._next[(system_id, component_id)] = int(seq) % 256
+
+
+#: The process's sequence counters, shared by every codec that is not given its own.
+SEQUENCES = SequenceRegistry()
+
+
 def _checked_key(key: bytes) -> bytes:
     key = bytes(key)
     if len(key) != SIGNING_KEY_LEN:
@@ -139,8 +174,11 @@ class MavCodec:
     """
 
     def __init__(self, identity: wire.Identity, key: bytes | None = None, link_id: int = 0,
-                 reference: bool = False):
+                 reference: bool = False, sequences: SequenceRegistry | None = None):
         self._identity = identity
+        #: where packed packets take their sequence numbers: per (system, component), shared
+        #: by the process's codecs (:data:`SEQUENCES`) unless a registry is given
+        self._sequences = SEQUENCES if sequences is None else sequences
         self._reference = bool(reference) or _mcrf4xx is None  # no fastcrc: pymavlink
         self._mav = wire.new_mavlink(identity)
         self._mav.file = _Outbox()
@@ -178,8 +216,8 @@ class MavCodec:
         return self._key is not None
 
     def pack(self, msg: mavlink.MAVLink_message, component_id: int | None = None) -> bytes:
-        """Pack ``msg`` (next sequence number, our system id, ``component_id`` or ours; signed
-        when keyed). After this, ``msg.get_msgbuf()`` holds the same bytes (for the tlog).
+        """Pack ``msg`` (the next sequence number of the (system, component) it is sent as,
+        :class:`SequenceRegistry`; our system id, ``component_id`` or ours; signed when keyed). After this, ``msg.get_msgbuf()`` holds the same bytes (for the tlog).
 
         Raises :class:`hil.wire.WireError` if a field does not fit its type.
         """
@@ -208,7 +246,7 @@ class MavCodec:
         stripped = payload.rstrip(b"\x00") or payload[:1]
         incompat_flags = _IFLAG_SIGNED if signing.sign_outgoing else 0
         msg_id = msg._header.msgId
-        seq = mav.seq
+        seq = self._sequences.take(mav.srcSystem, component_id)
         length = len(stripped)
         body = _HEADER_V2.pack(mavlink.PROTOCOL_MARKER_V2, length, incompat_flags, 0, seq,
                                mav.srcSystem, component_id, msg_id & 0xFFFF, msg_id >> 16)
@@ -234,16 +272,20 @@ class MavCodec:
 
     def _pack_with_pymavlink(self, msg: mavlink.MAVLink_message,
                              component_id: int | None) -> bytes:
-        """The reference path: pymavlink's ``MAVLink.send``."""
-        saved_component = self._mav.srcComponent
-        if component_id is not None:
-            self._mav.srcComponent = component_id
+        """The reference path: pymavlink's ``MAVLink.send`` (its counter set from, and given
+        back to, the registry's counter of the component sent as)."""
+        mav = self._mav
+        saved_component = mav.srcComponent
+        source = (mav.srcSystem, saved_component if component_id is None else component_id)
+        mav.srcComponent = source[1]
+        mav.seq = self._sequences.peek(*source)
         try:
-            self._mav.send(msg)  # packs, signs, writes to the outbox, advances seq
+            mav.send(msg)  # packs, signs, writes to the outbox, advances seq
         except Exception as error:  # struct.error, OverflowError, ...: a field does not fit
             raise wire.WireError(f"cannot pack {msg.get_type()}: {error}") from error
         finally:
-            self._mav.srcComponent = saved_component
+            mav.srcComponent = saved_component
+        self._sequences.set_next(*source, mav.seq)
         return self._mav.file.take()
 
     def unpack(self, datagram: bytes) -> list[mavlink.MAVLink_message]:

@@ -109,13 +109,52 @@ def test_pack_refuses_a_field_that_does_not_fit():
         link.MavCodec(wire.PLANT).pack(bad)
 
 
-def test_pack_sequence_and_component_override():
-    codec = link.MavCodec(wire.PLANT)
+@pytest.mark.parametrize("reference", [False, True], ids=["fast", "reference"])
+def test_pack_numbers_each_component_on_its_own_counter(reference):
+    """Issue 13 §1: one sequence per (system, component), whatever codec packs it. On main
+    (3234389) the plant's components 25 and 26 shared one counter per endpoint."""
+    codec = link.MavCodec(wire.PLANT, reference=reference, sequences=link.SequenceRegistry())
     first = codec.pack(wire.encode_heartbeat(wire.PLANT))
-    second = codec.pack(wire.encode_named_int("n", 1), component_id=wire.PLANT_TRUTH.component_id)
-    assert (first[4], second[4]) == (0, 1)  # seq
-    assert (first[5], first[6]) == (1, 25) and (second[5], second[6]) == (1, 26)
+    truth = codec.pack(wire.encode_named_int("n", 1), component_id=wire.PLANT_TRUTH.component_id)
+    second = codec.pack(wire.encode_heartbeat(wire.PLANT))
+    assert (first[4], truth[4], second[4]) == (0, 0, 1)  # seq: 25 → 0, 1; 26 → 0
+    assert (first[5], first[6]) == (1, 25) and (truth[5], truth[6]) == (1, 26)
     assert codec.mav.srcComponent == 25
+
+
+@pytest.mark.parametrize("reference", [False, True], ids=["fast", "reference"])
+def test_codecs_of_one_process_share_the_counter_of_a_component(reference):
+    """The plant's HIL and command endpoints both send as (1, 25): one counter, so the
+    ground, which sees both streams, sees no gap; other components count on their own."""
+    registry = link.SequenceRegistry()
+    hil = link.MavCodec(wire.PLANT, reference=reference, sequences=registry)
+    command = link.MavCodec(wire.PLANT, key=KEY, link_id=2, reference=reference,
+                            sequences=registry)
+    onboard = link.MavCodec(wire.ONBOARD, reference=reference, sequences=registry)
+    seqs = [hil.pack(wire.encode_heartbeat(wire.PLANT))[4],
+            command.pack(wire.encode_heartbeat(wire.PLANT))[4],
+            command.pack(wire.encode_named_int("t", 0),
+                         component_id=wire.PLANT_TRUTH.component_id)[4],
+            onboard.pack(wire.encode_heartbeat(wire.ONBOARD))[4],
+            hil.pack(wire.encode_heartbeat(wire.PLANT))[4]]
+    assert seqs == [0, 1, 0, 0, 2]
+    for _ in range(300):  # wraps at 256
+        hil.pack(wire.encode_heartbeat(wire.PLANT))
+    assert registry.peek(1, 25) == (3 + 300) % 256
+
+
+def test_a_packet_that_cannot_be_packed_takes_no_sequence_number():
+    registry = link.SequenceRegistry()
+    codec = link.MavCodec(wire.PLANT, sequences=registry)
+    with pytest.raises(wire.WireError):
+        codec.pack(mavlink.MAVLink_named_value_int_message(0, b"x", 2**40))
+    assert codec.pack(wire.encode_heartbeat(wire.PLANT))[4] == 0
+
+
+def test_codecs_share_the_process_registry_by_default():
+    a, b = link.MavCodec(wire.GROUND), link.MavCodec(wire.GROUND)
+    first = a.pack(wire.encode_heartbeat(wire.GROUND))[4]
+    assert b.pack(wire.encode_heartbeat(wire.GROUND))[4] == (first + 1) % 256
 
 
 # ---------------------------------------------------------------------------------------------
@@ -168,8 +207,10 @@ def random_arguments(msg_class, rng: random.Random, zero_tail: float = 0.3) -> l
 def _codec_pair(identity=wire.PLANT, key=None, link_id=0):
     """A fast and a reference codec in the same state (signing clock pinned, far ahead of
     the wall clock, so both sign with the same timestamps)."""
-    pair = (link.MavCodec(identity, key=key, link_id=link_id),
-            link.MavCodec(identity, key=key, link_id=link_id, reference=True))
+    pair = (link.MavCodec(identity, key=key, link_id=link_id,
+                          sequences=link.SequenceRegistry()),
+            link.MavCodec(identity, key=key, link_id=link_id, reference=True,
+                          sequences=link.SequenceRegistry()))
     ahead = link.signing_timestamp_now() + 10**12
     for codec in pair:
         codec.mav.signing.timestamp = ahead
@@ -399,7 +440,8 @@ def test_messages_delivered_and_peer_learned():
             got = poll_for(fc, 3)
             assert [m.get_type() for m in got] == ["NAMED_VALUE_INT", "NAMED_VALUE_INT",
                                                   "HEARTBEAT"]
-            assert [m.get_seq() for m in got] == [0, 1, 2]
+            first = got[0].get_seq()  # the process's counter of (1, 25): consecutive
+            assert [m.get_seq() for m in got] == [first, (first + 1) % 256, (first + 2) % 256]
             assert fc.counters.datagrams == 1 and fc.counters.received == 3
             assert got[0].get_msgbuf() == frame_messages[0].get_msgbuf()  # raw bytes for tlog
         assert onboard.poll(0.0) == []

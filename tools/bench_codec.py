@@ -43,7 +43,7 @@ if str(ROOT) not in sys.path:
 import numpy as np  # noqa: E402
 
 from hil import wire  # noqa: E402
-from hil.link import MavCodec  # noqa: E402
+from hil.link import MavCodec, SequenceRegistry  # noqa: E402
 from hil.plant import Plant  # noqa: E402
 from hil.scenario import ScenarioError, load_scenario  # noqa: E402
 from tools.responder import TrimHoldController  # noqa: E402
@@ -71,8 +71,9 @@ class CodecPath:
     """One codec path: the plant's and the flight computer's codec and the wire functions."""
 
     def __init__(self, reference: bool):
-        self.plant = MavCodec(wire.PLANT, reference=reference)
-        self.onboard = MavCodec(wire.ONBOARD, reference=reference)
+        sequences = SequenceRegistry()  # its own counters: both paths start at 0
+        self.plant = MavCodec(wire.PLANT, reference=reference, sequences=sequences)
+        self.onboard = MavCodec(wire.ONBOARD, reference=reference, sequences=sequences)
         self.schema = wire.REFERENCE if reference else wire
 
     def frame(self, frame, command, out: np.ndarray) -> tuple[bytes, bytes]:
