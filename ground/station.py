@@ -8,13 +8,15 @@ signals and the terminal live here. Three actions:
     Joins the plant's command link (a HEARTBEAT to the plant's command port every second,
     signed with ``--key-file`` when given, so the plant learns where to send its truth
     stream, counters and answers) and binds the telemetry port (default 14550) for the
-    flight computer. Every packet read or sent on either link goes to the tlog ``--out``:
-    accepted ones, and those our signing check refused (they are what arrived, but their
-    content is never used). ``--status`` shows a live status; ``--scenario`` injects the
-    scenario's faults over the signed link at their simulation times (see
-    :mod:`ground.schedule` for the timing and its precision). Stops on SIGINT/SIGTERM,
-    after ``--duration`` wall-clock seconds, or after ``--idle-timeout`` seconds without a
-    packet from the plant once it was heard.
+    flight computer. Every packet sent and every packet accepted on either link goes to the
+    tlog ``--out``; what is refused (by our signing check on the command link, by the
+    telemetry port's rule of :mod:`ground.telemetry_link`, or from a source that does not
+    send on that link) goes to the forensic tlog ``NAME.refused.tlog`` beside it, never to
+    the main one, and is counted by reason (docs/protocol.md §11). ``--status`` shows a
+    live status; ``--scenario`` injects the scenario's faults over the signed link at
+    their simulation times (see :mod:`ground.schedule` for the timing and its precision).
+    Stops on SIGINT/SIGTERM, after ``--duration`` wall-clock seconds, or after
+    ``--idle-timeout`` seconds without a packet from the plant once it was heard.
 
 ``inject UNIT TYPE``
     Sends one MAV_CMD_INJECT_FAILURE (signed with ``--key-file``) and repeats it, with
@@ -50,7 +52,16 @@ from pathlib import Path
 from ground.fault_commands import FaultArgumentError, fault_command, fault_label, fault_table_text
 from ground.schedule import CommandExchange, InjectionScheduler, injections_from_scenario
 from ground.status import StationStatus
-from ground.telemetry_log import TelemetryLog, TlogError, wall_clock_us
+from ground.telemetry_link import TelemetryLink
+from ground.telemetry_log import (
+    PLANT_SOURCE,
+    TRUTH_SOURCE,
+    TelemetryLog,
+    TlogError,
+    forensic_path,
+    source_of,
+    wall_clock_us,
+)
 from hil import wire
 from hil.arguments import finite_number
 from hil.link import MavEndpoint, create_key_file, load_key, parse_address
@@ -171,7 +182,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resend", type=finite_number("--resend", positive=True), default=1.0,
                    metavar="S", help="repeat the command every S s until answered")
     p.add_argument("--log", default=None, metavar="FILE.tlog",
-                   help="append every packet sent and read to this tlog")
+                   help="append every packet sent and accepted to this tlog (refused ones "
+                   "to FILE.refused.tlog)")
     p.set_defaults(func=inject)
 
     p = sub.add_parser("keygen", help="create a signing key file (mode 0600)")
@@ -200,6 +212,70 @@ def _open_tlog(path: str | None, flush_interval_s: float | None = None) -> Telem
         return TelemetryLog(path, flush_interval_s=flush_interval_s)
     except (OSError, TlogError) as exc:
         raise StartError(f"cannot open the tlog: {exc}") from None
+
+
+#: The forensic tlog keeps at most this many refused packets (the rest are only counted), so
+#: a flood of forged datagrams cannot fill the disk.
+FORENSIC_MAX_RECORDS = 100_000
+#: Sender addresses counted one by one in the summary; the rest are counted together.
+FORENSIC_MAX_ADDRESSES = 16
+
+
+class ForensicLog:
+    """What a station refused: the packets in ``NAME.refused.tlog`` (created on the first
+    one), counted by reason and by sender address. Never read as flight data."""
+
+    def __init__(self, main_path: str | Path | None):
+        self.path = None if main_path is None else forensic_path(main_path)
+        self.by_reason: dict[str, int] = {}
+        self.by_address: dict[str, int] = {}
+        self._log: TelemetryLog | None = None
+        self.records = 0
+        self.write_error: str | None = None  # the forensic tlog could not be written
+
+    def write(self, link: str, reason: str, msg, address, stamp: int) -> None:
+        key = f"{link}/{reason}"
+        self.by_reason[key] = self.by_reason.get(key, 0) + 1
+        if address is not None:
+            where = f"{address[0]}:{address[1]}"
+            if where not in self.by_address and len(self.by_address) >= FORENSIC_MAX_ADDRESSES:
+                where = "other"
+            self.by_address[where] = self.by_address.get(where, 0) + 1
+        if self.path is None or self.records >= FORENSIC_MAX_RECORDS:
+            return
+        try:
+            if self._log is None:
+                self._log = TelemetryLog(self.path, flush_interval_s=TLOG_FLUSH_S)
+            self._log.write(msg, stamp)
+            self.records += 1
+        except (OSError, TlogError) as exc:  # counted all the same; the flight goes on
+            self.write_error = str(exc)
+            self.records = FORENSIC_MAX_RECORDS
+
+    def flush_if_due(self) -> None:
+        if self._log is not None:
+            self._log.flush_if_due()
+
+    def as_dict(self) -> dict:
+        return {"tlog": str(self.path) if self._log is not None else None,
+                "records": self.records, "by_reason": dict(self.by_reason),
+                "by_address": dict(self.by_address), "write_error": self.write_error}
+
+    def close(self) -> None:
+        if self._log is not None:
+            self._log.close()
+
+
+def command_refusal(msg) -> str | None:
+    """Why a packet accepted by the command link's signing check is still refused: only the
+    plant (1, 25) and its truth component (1, 26, DEBUG_FLOAT_ARRAY "truth") send there."""
+    source = source_of(msg)
+    if source == PLANT_SOURCE:
+        return None
+    if (source == TRUTH_SOURCE and msg.get_type() == "DEBUG_FLOAT_ARRAY"
+            and msg.name == wire.TRUTH_NAME):
+        return None
+    return "unexpected_source"
 
 
 def _endpoint(bind, what: str, **kwargs) -> MavEndpoint:
@@ -315,14 +391,20 @@ class GroundStation:
         self.status = StationStatus(mission)
         self.stop = False
         self.tlog = _open_tlog(args.out, flush_interval_s=TLOG_FLUSH_S)
+        self.forensic = ForensicLog(args.out)
         self.command = self.telemetry = None
         try:
             # the plant's address is fixed: nobody else may redirect our commands
             self.command = _endpoint(args.cmd_bind, "command-link", remote=args.plant, key=key,
                                      link_id=wire.COMMAND_LINK_ID)
-            # the flight computer is learned from its HEARTBEAT (a restarted one is followed)
-            self.telemetry = _endpoint(args.telemetry_bind, "telemetry", remote=None,
-                                       link_id=wire.TELEMETRY_LINK_ID, peer_message="HEARTBEAT")
+            # the flight computer is learned from its HEARTBEAT; datagrams from elsewhere are
+            # refused (ground/telemetry_link.py)
+            try:
+                self.telemetry = TelemetryLink(args.telemetry_bind, wire.TELEMETRY_LINK_ID)
+            except OSError as exc:
+                host, port = args.telemetry_bind
+                raise StartError(f"cannot bind the telemetry socket to {host}:{port}: "
+                                 f"{exc}") from None
         except BaseException:
             self.close()
             raise
@@ -361,9 +443,21 @@ class GroundStation:
 
     # ---------------------------------------------------------------- receiving
     def _read(self, link: str, timeout_s: float) -> None:
-        endpoint = self.command if link == "command" else self.telemetry
-        messages = endpoint.poll(timeout_s)
-        refused = endpoint.take_refused()
+        """Read one link: accepted packets to the tlog and the status, refused ones to the
+        forensic tlog (docs/protocol.md §11)."""
+        if link == "command":
+            received = self.command.poll(timeout_s)
+            refused = self.command.take_refused()
+            messages = []
+            for msg in received:
+                reason = command_refusal(msg)
+                if reason is None:
+                    messages.append(msg)
+                else:  # accepted by signing, but from a source that does not send here
+                    self.command.counters.received -= 1
+                    refused.append((reason, msg, None))
+        else:
+            messages, refused = self.telemetry.poll(timeout_s, time.monotonic())
         if not messages and not refused:
             return
         stamp, now_s = wall_clock_us(), time.monotonic()
@@ -372,10 +466,10 @@ class GroundStation:
             self.status.on_received(link, msg, now_s)
             if link == "command":
                 self._on_plant_message(msg, now_s)
-        for reason, msg, _address in refused:
-            self.tlog.write(msg, stamp)
+        for reason, msg, address in refused:
+            self.forensic.write(link, reason, msg, address, stamp)
             self.status.on_received(link, msg, now_s, accepted=False)
-            if link == "command" and _is_fault_ack(msg):
+            if link == "command" and _is_fault_ack(msg) and source_of(msg) == PLANT_SOURCE:
                 self._on_ack(msg, now_s, False, reason)
 
     def _on_plant_message(self, msg, now_s: float) -> None:
@@ -432,6 +526,7 @@ class GroundStation:
             self._read("command", POLL_S)
             self._read("telemetry", 0.0)
             self.tlog.flush_if_due()
+            self.forensic.flush_if_due()
             if self.display.due(now_s):
                 counters = self.link_counters()
                 self.display.show(now_s, self.status.render_block(
@@ -451,7 +546,11 @@ class GroundStation:
             "links": {name: {**status.links[name].as_dict(),
                              "endpoint": asdict(counters)}
                       for name, counters in self.link_counters().items()},
-            "sequence_duplicates": status.sequences.duplicates,
+            "sources": status.sequences.as_dict(),
+            "lost": status.sequences.lost_total,
+            "sequence_duplicates": status.sequences.duplicates_total,
+            "refused": {**self.forensic.as_dict(),
+                        "telemetry_rule": dict(self.telemetry.refused_counts)},
             "plant_counters": dict(status.plant_counters),
             "plant_text": status.plant_text,
             "aero_factor": status.aero_factor,
@@ -468,6 +567,7 @@ class GroundStation:
                 endpoint.close()
         if self.tlog is not None:
             self.tlog.close()
+        self.forensic.close()
 
 
 def listen(args: argparse.Namespace) -> int:
@@ -510,6 +610,7 @@ def inject(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     label = fault_label(command)
     tlog = endpoint = None
+    forensic = ForensicLog(args.log)
     stop = _Stop()
     try:
         key = _load_key(args.key_file)
@@ -533,8 +634,10 @@ def inject(args: argparse.Namespace) -> int:
             received += [(m, False, reason) for reason, m, _ in endpoint.take_refused()]
             stamp = wall_clock_us()
             for m, accepted, reason in received:
-                if tlog is not None:
+                if tlog is not None and accepted:
                     tlog.write(m, stamp)
+                elif tlog is not None:  # refused: the forensic tlog, never the main one
+                    forensic.write("command", reason, m, None, stamp)
                 if _is_fault_ack(m) and not exchange.done:
                     exchange.answer(int(m.result), time.monotonic(), accepted, reason)
                     linger_until = time.monotonic() + 0.3
@@ -549,6 +652,7 @@ def inject(args: argparse.Namespace) -> int:
             endpoint.close()
         if tlog is not None:
             tlog.close()
+        forensic.close()
     outcome = exchange.outcome_text()
     if exchange.result is None and stop.requested:
         outcome = "interrupted"

@@ -9,21 +9,28 @@ time, from the caller) and renders a compact status block or one line:
   altitude and speed when a mission (scenario) is known;
 * the faults in force as the plant's answers acknowledged them, and the airframe factor
   the truth shows;
-* link health per link: packets received, sent, lost (gaps in the MAVLink sequence
-  numbers), and rejected (the endpoint's :class:`hil.link.LinkCounters`: damaged or foreign
-  packets and, on a signed link, packets refused by signing);
+* link health per link: packets received, sent, refused (by signing, or by the telemetry
+  port's rule, ground/telemetry_link.py), and rejected (the endpoint's
+  :class:`hil.link.LinkCounters`: damaged or foreign packets);
+* loss per source (system id, component id) from the MAVLink sequence numbers of the
+  accepted packets (:class:`SequenceTracker`, docs/protocol.md §2);
 * the plant's own counters (its NAMED_VALUE_INT, docs/protocol.md §8) and its last text.
 
-Sequence gaps: each sender's endpoint numbers its packets 0…255 on one counter per link
-(the plant's components 25 and 26 share one), so gaps are counted per (link, system id),
-modulo 256. A gap is a lost packet or one the sender addressed elsewhere (the plant's
-answers to other senders, or its stream while another ground process held the link).
+Sequence numbers: every source numbers its packets on its own counter, shared by all the
+links it sends on, and packets forwarded by the flight computer keep their source's number.
+A source's packets may therefore reach the station by two paths (the plant's (1, 25): its
+command link directly, its HIL-link packets through the flight computer) and arrive out of
+order: the tracker takes a number up to :data:`REORDER_WINDOW` behind the newest as late
+(reordered) or, if it had arrived, a duplicate. A number missing once the newest is
+``REORDER_WINDOW`` ahead, or still missing at the end, is lost: a packet lost on the way, or
+one the sender addressed elsewhere (the plant's answers to another sender, or its stream
+while another ground process held the link). Refused packets never move the count.
 """
 
 from __future__ import annotations
 
 import math
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,39 +44,108 @@ from hil.parameters import nominal
 LINKS = ("command", "telemetry")
 
 
-class SequenceTracker:
-    """Lost packets inferred from MAVLink sequence numbers, per stream key."""
+#: How far (in sequence numbers) behind a source's newest packet a late packet is still
+#: taken as reordered; 8-bit numbers leave 256 − this for gaps (a run of more lost packets
+#: in a row is undercounted by a multiple of 256).
+REORDER_WINDOW = 64
 
-    def __init__(self) -> None:
-        self._last: dict[object, int] = {}
+
+class _SourceSequence:
+    """The sequence numbers of one source, unwrapped (0, 1, …, 255, 256, …)."""
+
+    __slots__ = ("first", "newest", "missing", "order", "received", "lost", "reordered",
+                 "duplicates")
+
+    def __init__(self, seq: int) -> None:
+        self.first = seq  # the oldest number known of this source
+        self.newest = seq
+        self.missing: set[int] = set()
+        self.order: deque[int] = deque()  # the missing numbers, oldest first
+        self.received = 1
+        self.lost = 0  # missing for good (REORDER_WINDOW behind the newest)
+        self.reordered = 0
         self.duplicates = 0
 
-    def observe(self, key: object, seq: int) -> int:
-        """Record packet ``seq`` of stream ``key``; returns how many packets were skipped."""
-        last = self._last.get(key)
-        self._last[key] = seq
-        if last is None:
-            return 0
-        if seq == last:
+    def observe(self, seq: int) -> None:
+        self.received += 1
+        ahead = (seq - self.newest - 1) % 256
+        if ahead < 256 - REORDER_WINDOW:  # the next number, or a gap before it
+            unwrapped = self.newest + 1 + ahead
+            for number in range(self.newest + 1, unwrapped):
+                self.missing.add(number)
+                self.order.append(number)
+            self.newest = unwrapped
+            horizon = unwrapped - REORDER_WINDOW
+            while self.order and self.order[0] <= horizon:
+                number = self.order.popleft()
+                if number in self.missing:
+                    self.missing.discard(number)
+                    self.lost += 1
+            return
+        unwrapped = self.newest + 1 + ahead - 256  # behind the newest
+        if unwrapped in self.missing:
+            self.missing.discard(unwrapped)
+            self.reordered += 1
+        elif unwrapped < self.first:  # sent before the first one heard, overtaken by it
+            for number in range(self.first - 1, unwrapped, -1):
+                self.missing.add(number)
+                self.order.appendleft(number)
+            self.first = unwrapped
+            self.reordered += 1
+        else:
             self.duplicates += 1
-            return 0
-        return (seq - last - 1) % 256
+
+    def as_dict(self) -> dict:
+        return {"received": self.received, "lost": self.lost + len(self.missing),
+                "reordered": self.reordered, "duplicates": self.duplicates}
+
+
+class SequenceTracker:
+    """Lost, reordered and duplicated packets per source (system id, component id)."""
+
+    def __init__(self) -> None:
+        self._sources: dict[tuple[int, int], _SourceSequence] = {}
+
+    def observe(self, source: tuple[int, int], seq: int) -> None:
+        """Record packet ``seq`` (0…255) of ``source``."""
+        state = self._sources.get(source)
+        if state is None:
+            self._sources[source] = _SourceSequence(int(seq))
+        else:
+            state.observe(int(seq))
+
+    def lost(self, source: tuple[int, int]) -> int:
+        """Packets of ``source`` missing so far (those still inside the reorder window
+        included: at the end of a flight, every gap is a loss)."""
+        state = self._sources.get(source)
+        return 0 if state is None else state.lost + len(state.missing)
+
+    @property
+    def lost_total(self) -> int:
+        return sum(self.lost(source) for source in self._sources)
+
+    @property
+    def duplicates_total(self) -> int:
+        return sum(state.duplicates for state in self._sources.values())
+
+    def as_dict(self) -> dict:
+        """``{"SYS/COMP": {received, lost, reordered, duplicates}}``, sources in order."""
+        return {f"{s}/{c}": self._sources[(s, c)].as_dict() for s, c in sorted(self._sources)}
 
 
 @dataclass
 class LinkStatistics:
     """Counts of one link as the station saw it."""
 
-    received: int = 0  # accepted by the endpoint
-    refused: int = 0  # refused by signing, logged and counted, never used as input
+    received: int = 0  # accepted
+    refused: int = 0  # refused (signing, telemetry rule, source): forensic tlog, never input
     sent: int = 0
-    lost: int = 0  # sequence gaps
-    last_received_s: float | None = None
-    by_type: Counter = field(default_factory=Counter)
+    last_received_s: float | None = None  # an accepted packet
+    by_type: Counter = field(default_factory=Counter)  # accepted packets
 
     def as_dict(self) -> dict:
         return {"received": self.received, "refused": self.refused, "sent": self.sent,
-                "lost": self.lost, "by_type": dict(self.by_type)}
+                "by_type": dict(self.by_type)}
 
 
 @dataclass
@@ -110,19 +186,18 @@ class StationStatus:
         self.links[link].sent += 1
 
     def on_received(self, link: str, msg, now_s: float, accepted: bool = True) -> None:
-        """One message read on ``link``. ``accepted`` False: refused by signing (counted and
-        its sequence number followed, its content not used)."""
+        """One message read on ``link``. ``accepted`` False: refused (only counted: neither
+        its content nor its sequence number is used, and it does not count as hearing the
+        sender)."""
         stats = self.links[link]
+        if not accepted:
+            stats.refused += 1
+            return
         kind = msg.get_type()
         stats.by_type[kind] += 1
         stats.last_received_s = now_s
-        if accepted:
-            stats.received += 1
-        else:
-            stats.refused += 1
-        stats.lost += self.sequences.observe((link, msg.get_srcSystem()), msg.get_seq())
-        if not accepted:
-            return
+        stats.received += 1
+        self.sequences.observe((msg.get_srcSystem(), msg.get_srcComponent()), msg.get_seq())
         if link == "command":
             self._on_plant(msg, kind, now_s)
         else:
@@ -200,7 +275,7 @@ class StationStatus:
         text = f"{name} rx {s.received}"
         if s.refused:
             text += f" (refused {s.refused})"
-        text += f" tx {s.sent} lost {s.lost}"
+        text += f" tx {s.sent}"
         if counters is not None:
             text += f" rejected {counters.dropped}"
             if counters.signing_rejected:
@@ -242,6 +317,9 @@ class StationStatus:
         lines.append(line)
         lines.append("links    " + " | ".join(self._link_text(n, link_counters.get(n))
                                               for n in LINKS))
+        sources = self.sequences.as_dict()
+        if sources:
+            lines.append("lost     " + " ".join(f"{k} {v['lost']}" for k, v in sources.items()))
         if self.plant_counters:
             lines.append("plant    " + " ".join(f"{k} {v}" for k, v in self.plant_counters.items()))
         if self.plant_text:
@@ -266,7 +344,8 @@ class StationStatus:
         for name in LINKS:
             s, c = self.links[name], link_counters.get(name)
             rejected = 0 if c is None else c.dropped + c.signing_rejected
-            parts.append(f"{name[:3]} rx={s.received} lost={s.lost} rej={rejected}")
+            parts.append(f"{name[:3]} rx={s.received} rej={rejected} ref={s.refused}")
+        parts.append(f"lost={self.sequences.lost_total}")
         if self.plant_counters:
             keys = ("cmd_ok", "cmd_deny", "sig_rej", "ls_miss")
             parts.append(" ".join(f"{k}={self.plant_counters[k]}" for k in keys

@@ -192,6 +192,89 @@ def iter_messages(path: str | os.PathLike, types: set[str] | None = None
             yield timestamp_us, msg
 
 
+# --------------------------------------------------------------------------- who sends what
+
+#: The sources, (system id, component id), of docs/protocol.md §2.
+PLANT_SOURCE = (wire.PLANT.system_id, wire.PLANT.component_id)
+TRUTH_SOURCE = (wire.PLANT_TRUTH.system_id, wire.PLANT_TRUTH.component_id)
+ONBOARD_SOURCE = (wire.ONBOARD.system_id, wire.ONBOARD.component_id)
+GROUND_SOURCE = (wire.GROUND.system_id, wire.GROUND.component_id)
+
+#: The plant's packets on the HIL link (§3, §4, §8): what the flight computer forwards to
+#: the ground under the plant's ids, and all the ground takes from (1, 25) on telemetry.
+PLANT_HIL_TYPES = frozenset({"ODOMETRY", "ACTUATOR_OUTPUT_STATUS", "HIL_SENSOR", "HEARTBEAT",
+                             "NAMED_VALUE_INT"})
+
+#: Which source sends each message a reader of this project uses (docs/protocol.md §11):
+#: a record of one of these types from any other source is refused by the readers.
+READ_SOURCES = {
+    "truth": TRUTH_SOURCE,  # DEBUG_FLOAT_ARRAY "truth", command link only
+    "onboard": ONBOARD_SOURCE,  # DEBUG_FLOAT_ARRAY "onboard"
+    "HIL_SENSOR": PLANT_SOURCE,
+    "ODOMETRY": PLANT_SOURCE,
+    "ACTUATOR_OUTPUT_STATUS": PLANT_SOURCE,
+    "HIL_ACTUATOR_CONTROLS": ONBOARD_SOURCE,
+    "COMMAND_ACK": PLANT_SOURCE,
+    "NAMED_VALUE_FLOAT": ONBOARD_SOURCE,
+}
+
+#: The latest simulation time a reader takes (µs, about 11.6 days): a ``time_usec`` beyond it
+#: is out of range (a flight lasts minutes; a uint64 stamp can say 584 000 years).
+MAX_SIM_TIME_US = 10**12
+
+
+def source_of(msg) -> tuple[int, int]:
+    """(system id, component id) in the header of ``msg``."""
+    return msg.get_srcSystem(), msg.get_srcComponent()
+
+
+def read_kind(msg) -> str:
+    """The key of :data:`READ_SOURCES` for ``msg`` (its type, or the name of a
+    DEBUG_FLOAT_ARRAY)."""
+    kind = msg.get_type()
+    if kind == "DEBUG_FLOAT_ARRAY":
+        name = msg.name
+        return name if isinstance(name, str) else name.decode("ascii", "replace")
+    return kind
+
+
+def signing_link_id(msg) -> int | None:
+    """The link id of a signed packet's signature block; None for an unsigned packet."""
+    raw = msg.get_msgbuf()
+    if raw is None or len(raw) < 3 or not raw[2] & _IFLAG_SIGNED:
+        return None
+    return raw[-_SIGNATURE_BLOCK_LEN]
+
+
+def refusal_of(msg, check_source: bool = True) -> str | None:
+    """Why a reader must not use ``msg``, or None when it comes from its expected source.
+
+    ``"unexpected_source"``: a type of :data:`READ_SOURCES` from another source, or a signed
+    truth record whose signature is not of the command link; ``"out_of_range"``: a
+    ``time_usec`` beyond :data:`MAX_SIM_TIME_US`. (The value checks of each message are the
+    readers'; see ``tools/logdata.py``.) ``check_source`` False: the caller has checked the
+    source itself (``hfv analyze`` reads another tool's log from that tool's ids)."""
+    expected = READ_SOURCES.get(read_kind(msg)) if check_source else None
+    if expected is not None and source_of(msg) != expected:
+        return "unexpected_source"
+    if read_kind(msg) == wire.TRUTH_NAME:
+        link_id = signing_link_id(msg)
+        if link_id is not None and link_id != wire.COMMAND_LINK_ID:
+            return "unexpected_source"
+    t_us = getattr(msg, "time_usec", 0)
+    if not 0 <= t_us <= MAX_SIM_TIME_US:
+        return "out_of_range"
+    return None
+
+
+def forensic_path(path: str | os.PathLike) -> Path:
+    """Where a writer of ``path`` keeps the packets it refused: ``NAME.refused.tlog`` beside
+    ``NAME.tlog`` (docs/protocol.md §11). Never read by this project's readers."""
+    path = Path(path)
+    stem = path.name[: -len(".tlog")] if path.name.endswith(".tlog") else path.name
+    return path.with_name(f"{stem}.refused.tlog")
+
+
 # --------------------------------------------------------------------------- writing
 
 

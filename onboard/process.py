@@ -171,8 +171,12 @@ class OnboardProcess:
             now = time.monotonic()
             if now >= heartbeat_due:
                 hb = wire.encode_heartbeat(wire.ONBOARD)
-                self.hil.send(hb)
-                self.telemetry.send(hb)
+                # one packet (one sequence number of (1, 1)) on both links, so the ground
+                # sees every number of this source (docs/protocol.md §2)
+                if self.hil.send(hb):
+                    self.telemetry.send_raw(hb.get_msgbuf())
+                else:
+                    self.telemetry.send(hb)
                 heartbeat_due = now + 1.0
             if last_frame is not None and now - last_frame > self.args.idle_timeout:
                 break

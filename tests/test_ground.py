@@ -38,6 +38,7 @@ from ground.schedule import (
     injections_from_scenario,
 )
 from ground.status import SequenceTracker, StationStatus
+from ground.telemetry_link import TelemetryLink
 from ground.telemetry_log import (
     TelemetryLog,
     TlogError,
@@ -47,7 +48,7 @@ from ground.telemetry_log import (
     scan_tlog,
 )
 from hil import wire
-from hil.link import MavCodec, MavEndpoint, create_key_file, load_key
+from hil.link import MavCodec, MavEndpoint, SequenceRegistry, create_key_file, load_key
 from hil.measurements import TruthSample
 from hil.parameters import nominal
 from hil.scenario import load_scenario, parse_scenario
@@ -459,11 +460,32 @@ def test_scheduler_releases_on_simulation_time_and_brackets_the_applying_frame()
 # ---------------------------------------------------------------------------------------------
 
 
-def test_sequence_gaps_count_lost_packets_across_the_wrap():
+def test_sequence_gaps_count_lost_packets_per_source_across_the_wrap():
     tracker = SequenceTracker()
-    assert [tracker.observe("a", s) for s in (250, 251, 253, 255, 1, 2)] == [0, 0, 1, 1, 1, 0]
-    assert tracker.observe("b", 7) == 0  # streams are separate
-    assert tracker.observe("a", 2) == 0 and tracker.duplicates == 1
+    for seq in (250, 251, 253, 255, 1, 2):
+        tracker.observe((1, 25), seq)
+    assert tracker.lost((1, 25)) == 3  # 252, 254, 0
+    tracker.observe((1, 26), 7)  # sources are separate
+    assert tracker.lost((1, 26)) == 0
+    tracker.observe((1, 25), 2)
+    assert tracker.as_dict()["1/25"] == {"received": 7, "lost": 3, "reordered": 0,
+                                         "duplicates": 1}
+
+
+def test_sequence_tracker_takes_late_packets_as_reordered_not_lost():
+    """Issue 13 §1: a source whose packets reach the ground by two paths (the plant's (1, 25)
+    directly and forwarded by the flight computer) arrives out of order: no loss."""
+    tracker = SequenceTracker()
+    order = [0, 1, 2, 13, 14, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 15]
+    for lap in range(3):  # across the wrap
+        for seq in order:
+            tracker.observe((1, 25), (seq + 16 * lap + 250) % 256)
+    assert tracker.as_dict()["1/25"] == {"received": 48, "lost": 0, "reordered": 30,
+                                         "duplicates": 0}
+    for seq in range(100):  # a gap is a loss once the newest is REORDER_WINDOW past it
+        if seq % 10:
+            tracker.observe((1, 1), seq)
+    assert tracker.lost((1, 1)) == 9 and tracker.lost_total == 9  # 10, 20, …, 90
 
 
 def test_acknowledged_faults_follow_the_plant_rules():
@@ -481,7 +503,7 @@ def test_acknowledged_faults_follow_the_plant_rules():
 
 def test_status_shows_truth_against_the_commands_and_the_links():
     status = StationStatus(load_scenario("paper"))
-    codec = MavCodec(wire.PLANT)
+    codec = MavCodec(wire.PLANT, sequences=SequenceRegistry())
     messages = [wire.encode_truth(_truth(12_000_000, 0.6, h_ft=85_400.0)),
                 wire.encode_named_int("cmd_ok", 1, 12_000), wire.encode_named_int("sig_rej", 2),
                 *wire.encode_statustext("SYSTEM_SERVO/WRONG#0 0.6")]
@@ -500,12 +522,13 @@ def test_status_shows_truth_against_the_commands_and_the_links():
     assert "airframe damage 0.6" in block and "cmd_ok 1" in block
     assert "SYSTEM_SERVO/WRONG#0 0.6" in block
     line = status.render_line(51.0)
-    assert line.startswith("t=12.000s h=85400.0ft(") and "com rx=4 lost=0" in line
+    assert line.startswith("t=12.000s h=85400.0ft(") and "com rx=4 " in line
+    assert "lost=0" in line
     codec.pack(wire.encode_heartbeat(wire.PLANT))  # one packet the station never saw
     late = wire.encode_heartbeat(wire.PLANT)
     codec.pack(late)
     status.on_received("command", late, now_s=52.0)
-    assert status.links["command"].lost == 1
+    assert status.sequences.lost((1, 25)) == 1
 
 
 def test_status_uses_the_flight_computers_odometry_when_it_sends_one():
@@ -741,19 +764,21 @@ def test_inject_accepted_with_the_key_denied_without_and_all_in_the_tlogs(tmp_pa
         summary = plant.finish()
     assert [f["unit"] for f in summary["faults_applied"]] == ["airframe"]
     assert summary["counters"]["commands_denied"] == 2
-    # inject --log: every command sent and every answer, signed ones included
+    # inject --log: every command sent and every answer it accepted, signed ones included;
+    # the answer the wrong key could not authenticate is in the forensic tlog beside it
     acks = [m for _, m in _records(inject_log, "COMMAND_ACK")]
-    assert [a.result for a in acks] == [wire.MAV_RESULT_DENIED, wire.MAV_RESULT_DENIED,
-                                        wire.MAV_RESULT_ACCEPTED]
+    assert [a.result for a in acks] == [wire.MAV_RESULT_DENIED, wire.MAV_RESULT_ACCEPTED]
     assert all(a.get_msgbuf()[2] & wire.mavlink.MAVLINK_IFLAG_SIGNED for a in acks)
+    refused = [m for _, m in _records(tmp_path / "inject.refused.tlog", "COMMAND_ACK")]
+    assert [a.result for a in refused] == [wire.MAV_RESULT_DENIED]
     commands = [m for _, m in _records(inject_log, "COMMAND_LONG")]
     assert [bool(c.get_msgbuf()[2] & 1) for c in commands] == [False, True, True]
     dump = subprocess.run([sys.executable, str(_mavlogdump()), "--types", "COMMAND_ACK",
                            str(inject_log)], capture_output=True, text=True, timeout=60)
     assert dump.returncode == 0, dump.stderr
     lines = [line for line in dump.stdout.splitlines() if "COMMAND_ACK" in line]
-    assert ["result : 2" in x for x in lines] == [True, True, False]
-    assert "result : 0" in lines[2]
+    assert ["result : 2" in x for x in lines] == [True, False]
+    assert "result : 0" in lines[1]
     # listen's tlog holds both directions: the plant's stream and our signed HEARTBEATs
     records = _records(listen_log)
     ours = [m for _, m in records if m.get_srcSystem() == wire.GROUND.system_id]
@@ -903,7 +928,7 @@ def test_listen_logs_the_telemetry_link_both_ways(tmp_path):
     telemetry = summary["links"]["telemetry"]
     assert telemetry["received"] == len(from_onboard) and telemetry["sent"] >= 1
     assert ours == ["HEARTBEAT"] * (telemetry["sent"] + summary["links"]["command"]["sent"])
-    assert telemetry["by_type"]["ODOMETRY"] >= 1 and telemetry["lost"] == 0
+    assert telemetry["by_type"]["ODOMETRY"] >= 1 and summary["sources"]["1/1"]["lost"] == 0
 
 
 def test_scheduler_sends_ahead_with_the_activation_time():
@@ -916,3 +941,87 @@ def test_scheduler_sends_ahead_with_the_activation_time():
     scheduler.on_truth(8_000_000)  # 2 s of simulation time ahead
     [msg] = scheduler.messages_due(0.1)
     assert msg.param5 == pytest.approx(10.0)
+
+
+def test_sequence_tracker_takes_packets_overtaken_by_the_first_one_heard_as_reordered():
+    tracker = SequenceTracker()
+    for seq in (13, 14, 0, 1, 2, 15):  # the command link's status came before the frame
+        tracker.observe((1, 25), seq)
+    assert tracker.as_dict()["1/25"] == {"received": 6, "lost": 10, "reordered": 3,
+                                         "duplicates": 0}  # 3…12 never came
+
+
+# ---------------------------------------------------------------------------------------------
+# what the ground accepts on its unsigned telemetry port (issue 12 §2)
+# ---------------------------------------------------------------------------------------------
+
+
+def _drain(link: TelemetryLink, now_s: float, want: int) -> tuple[list, list]:
+    accepted, refused = [], []
+    deadline = time.monotonic() + 10
+    while len(accepted) + len(refused) < want and time.monotonic() < deadline:
+        a, r = link.poll(0.05, now_s)
+        accepted += a
+        refused += r
+    return accepted, refused
+
+
+@pytest.mark.loopback
+def test_telemetry_port_accepts_only_the_flight_computers_address_and_sources():
+    """On main (3234389) the ground took any datagram on its telemetry port into its tlog:
+    a foreign sender's forged (1, 26) truth went into the log that the reports read."""
+    link = TelemetryLink(("127.0.0.1", 0), peer_silence_s=2.0)
+    to_ground = ("127.0.0.1", link.port)
+    onboard = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    foreign = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    registry = SequenceRegistry()
+    fc = MavCodec(wire.ONBOARD, sequences=registry)
+    plant = MavCodec(wire.PLANT, sequences=registry)
+    try:
+        onboard.bind(("127.0.0.1", 0))
+        foreign.bind(("127.0.0.1", 0))
+        # before any flight computer: refused, even with the plant's ids
+        foreign.sendto(plant.pack(wire.encode_named_int("x", 1)), to_ground)
+        accepted, refused = _drain(link, 0.0, 1)
+        assert accepted == [] and [r[0] for r in refused] == ["no_peer"]
+        # the flight computer's HEARTBEAT makes its address the peer
+        onboard.sendto(fc.pack(wire.encode_heartbeat(wire.ONBOARD)), to_ground)
+        accepted, refused = _drain(link, 1.0, 1)
+        assert [m.get_type() for m in accepted] == ["HEARTBEAT"] and refused == []
+        assert link.remote == onboard.getsockname()
+        # a foreign address: refused whatever it claims, a HEARTBEAT of (1, 1) included
+        forged = [fc.pack(wire.encode_heartbeat(wire.ONBOARD)),
+                  MavCodec(wire.PLANT_TRUTH, sequences=registry).pack(
+                      wire.encode_truth(_truth(1_000_000, 0.1, h_ft=0.0))),
+                  plant.pack(wire.encode_named_int("rx_bad", 7))]
+        foreign.sendto(b"".join(forged), to_ground)
+        accepted, refused = _drain(link, 1.5, 3)
+        assert accepted == [] and [r[0] for r in refused] == ["foreign_address"] * 3
+        assert refused[0][2] == foreign.getsockname()
+        # from the flight computer: its own ids and the plant's forwarded HIL packets only
+        truth = MavCodec(wire.PLANT_TRUTH, sequences=registry).pack(
+            wire.encode_truth(_truth(1_000_000)))
+        ack = plant.pack(wire.encode_command_ack(wire.MAV_CMD_INJECT_FAILURE,
+                                                 wire.MAV_RESULT_ACCEPTED, 255, 190))
+        onboard.sendto(b"".join([plant.pack(wire.encode_named_int("rx_bad", 0)), truth, ack,
+                                 fc.pack(wire.encode_named_float("mpsp_ms", 1.0, 0))]),
+                       to_ground)
+        accepted, refused = _drain(link, 1.6, 4)
+        assert [(m.get_type(), m.get_srcComponent()) for m in accepted] == [
+            ("NAMED_VALUE_INT", 25), ("NAMED_VALUE_FLOAT", 1)]
+        assert [(r[0], r[1].get_type()) for r in refused] == [
+            ("unexpected_source", "DEBUG_FLOAT_ARRAY"), ("unexpected_source", "COMMAND_ACK")]
+        assert link.refused_counts == {"no_peer": 1, "foreign_address": 3,
+                                       "unexpected_source": 2}
+        assert link.counters.received == 3  # HEARTBEAT, NAMED_VALUE_INT, NAMED_VALUE_FLOAT
+        # a restarted flight computer (new address) is followed once the old one is silent
+        foreign.sendto(fc.pack(wire.encode_heartbeat(wire.ONBOARD)), to_ground)
+        accepted, refused = _drain(link, 1.6 + 2.0, 1)
+        assert [m.get_type() for m in accepted] == ["HEARTBEAT"]
+        assert link.remote == foreign.getsockname() and link.counters.peer_changes == 1
+        assert link.send(wire.encode_heartbeat(wire.GROUND))
+        assert foreign.recvfrom(1000)[0][5:7] == bytes([255, 190])
+    finally:
+        onboard.close()
+        foreign.close()
+        link.close()

@@ -27,12 +27,19 @@ import argparse
 import json
 import math
 import sys
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
 
-from ground.telemetry_log import TlogError, iter_messages
+from ground.telemetry_log import (
+    ONBOARD_SOURCE,
+    PLANT_SOURCE,
+    TlogError,
+    iter_messages,
+    refusal_of,
+    source_of,
+)
 from hil import atmosphere, wire
 from hil.parameters import nominal
 from onboard.estimator import Estimator
@@ -76,27 +83,60 @@ class AnalysisInputError(ValueError):
 # ------------------------------------------------------------------------------ reading
 
 
+def measured_sources(messages) -> tuple[tuple[int, int], tuple[int, int]]:
+    """(source of the measured data, source of the commands) to read in a log.
+
+    A log of this project: the plant (1, 25) and the flight computer (1, 1), whatever else
+    it holds. A log of another tool, which has no HIL_SENSOR from (1, 25): the source that
+    sent the most HIL_SENSOR, and the one that sent the most HIL_ACTUATOR_CONTROLS."""
+    sensors, controls = Counter(), Counter()
+    for msg in messages:
+        kind = msg.get_type()
+        if kind == "HIL_SENSOR":
+            sensors[source_of(msg)] += 1
+        elif kind == "HIL_ACTUATOR_CONTROLS":
+            controls[source_of(msg)] += 1
+    if sensors[PLANT_SOURCE] or not sensors:
+        return PLANT_SOURCE, ONBOARD_SOURCE
+    measured = sensors.most_common(1)[0][0]
+    commands = controls.most_common(1)[0][0] if controls else ONBOARD_SOURCE
+    return measured, commands
+
+
 def read_frames(path):
     """The measured sensor frames of a tlog, in time order (duplicates, e.g. a packet logged
     in both directions, are kept once), and the number of frames that failed to decode.
 
-    Raises :class:`AnalysisInputError` naming the missing messages or fields.
+    Each kind is read from one source only (:func:`measured_sources`): in a log of this
+    project (docs/protocol.md §11, "Readers") the measured data from the plant (1, 25) and the
+    commands from the flight computer (1, 1). Records from any other source, and records
+    stamped beyond ``MAX_SIM_TIME_US``, are counted in ``counts["refused"]`` by reason,
+    never used. Raises :class:`AnalysisInputError` naming the missing messages or fields.
     """
     by_time: dict[int, dict[str, object]] = defaultdict(dict)
     counts = dict.fromkeys(MEASURED_TYPES, 0)
+    refused: dict[str, int] = {}
     bits_seen = 0
     try:
-        for _, msg in iter_messages(path, set(MEASURED_TYPES)):
-            kind = msg.get_type()
-            t = int(msg.time_usec)
-            if kind in by_time[t]:
-                continue
-            by_time[t][kind] = msg
-            counts[kind] += 1
-            if kind == "HIL_SENSOR":
-                bits_seen |= int(msg.fields_updated)
+        records = list(iter_messages(path, set(MEASURED_TYPES)))
     except (OSError, TlogError) as exc:
         raise AnalysisInputError(f"{path}: cannot read the log: {exc}") from exc
+    measured, commands = measured_sources(msg for _, msg in records)
+    for _, msg in records:
+        kind = msg.get_type()
+        expected = commands if kind == "HIL_ACTUATOR_CONTROLS" else measured
+        reason = ("unexpected_source" if source_of(msg) != expected
+                  else refusal_of(msg, check_source=False))
+        if reason is not None:
+            refused[reason] = refused.get(reason, 0) + 1
+            continue
+        t = int(msg.time_usec)
+        if kind in by_time[t]:
+            continue
+        by_time[t][kind] = msg
+        counts[kind] += 1
+        if kind == "HIL_SENSOR":
+            bits_seen |= int(msg.fields_updated)
     missing = [k for k in ("HIL_SENSOR", "ODOMETRY", "ACTUATOR_OUTPUT_STATUS") if not counts[k]]
     if counts["HIL_SENSOR"]:
         lacking = [f"HIL_SENSOR.{n}" for n, b in NEEDED_SENSOR_BITS.items() if not bits_seen & b]
@@ -105,6 +145,7 @@ def read_frames(path):
         raise AnalysisInputError(
             f"{path}: the log lacks measured data the analysis needs: {', '.join(missing)} "
             f"(docs/protocol.md §4; found {', '.join(f'{k} ×{v}' for k, v in counts.items())})")
+    counts["refused"] = refused
     frames, bad = [], 0
     for t in sorted(by_time):
         group = by_time[t]
@@ -112,7 +153,7 @@ def read_frames(path):
             continue
         try:
             frames.append(wire.decode_sensor_frame(group.values()))
-        except wire.WireError:
+        except (wire.WireError, ValueError, OverflowError):  # counted, never raised
             bad += 1
     return frames, bad, counts
 
@@ -247,6 +288,7 @@ def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_T
         raise AnalysisInputError(f"the declared model needs signal(s) {sorted(unsupported)} "
                                  "that the analysis cannot rebuild from measured data")
     frames, bad, counts = read_frames(path)
+    refused = counts.pop("refused")
     biases = sensor_bias.BiasTracker()
     data = prepare(frames, biases=biases, skip_s=start_s, end_s=end_s,
                    elevator_delay_frames=round(structure.elevator_delay_s / effects.FRAME_S))
@@ -256,7 +298,7 @@ def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_T
     screening = effects.first_screening(declared, data, train)
     report = {"log": str(path), "samples": int(len(data["t"])), "frames": len(frames),
               "window_s": [start_s, end_s if math.isfinite(end_s) else None],
-              "bad_frames": bad, "messages": counts,
+              "bad_frames": bad, "messages": counts, "log_records_refused": refused,
               "declared_model": structure.to_dict(), "channels": {}, "sensors": {}}
     for c, res in results.items():
         aero = [a for a in res.added if effects.BY_NAME[a.effect].kind != "bias"]

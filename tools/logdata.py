@@ -3,16 +3,25 @@
 Everything ``hfv run`` reports and plots is computed from the log (issue 4: "figures come
 from the log, not from memory of the run"). Internal units in the arrays (ft, ft/s, rad),
 converted from the wire by :mod:`hil.wire` decoders.
+
+Only records from their expected source are used (docs/protocol.md §11, "Readers"; the
+table is :data:`ground.telemetry_log.READ_SOURCES`): truth from the plant's truth component
+(1, 26), signed on the command link when the log's truth is signed at all; the flight
+computer's telemetry and commands from (1, 1); acks from the plant (1, 25). A record from
+another source, with a time or a value out of range (NaN, infinite, beyond
+:data:`VALUE_LIMIT`) or that the wire decoder refuses is counted in
+:attr:`RunData.refused` by reason, never raised and never used.
 """
 
 from __future__ import annotations
 
 import math
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ground.telemetry_log import iter_messages
+from ground.telemetry_log import iter_messages, refusal_of, signing_link_id
 from hil import wire
 from hil.evaluation import TrackingStatistics, coefficient_nrmse, percentiles_ms
 from hil.parameters import AeroCoefficients
@@ -35,18 +44,69 @@ class RunData:
     raw_alpha_t: np.ndarray  # from forwarded ODOMETRY: θ − γ
     raw_alpha: np.ndarray
     acks: list = field(default_factory=list)  # (wall µs, command, result)
+    #: records of the kinds read here that were not used, by reason (module docstring)
+    refused: dict = field(default_factory=dict)
+
+
+#: The largest magnitude a reader takes in a truth or onboard value, in wire units (m, m/s,
+#: rad, dimensionless coefficients, bit masks < 2²⁴): far outside any flight, small enough
+#: that squares and sums stay finite.
+VALUE_LIMIT = 1e9
+#: Indices of the "onboard" array that may be NaN (docs/protocol.md §7: the solve time when
+#: not measured); every other value must be finite.
+ONBOARD_MAY_BE_NAN = frozenset({40})
+_ONBOARD_VALUES = 44  # indices 0…43 carry values, the rest are 0
+
+
+def _values_out_of_range(values, may_be_nan=frozenset()) -> bool:
+    for i, v in enumerate(values):
+        if math.isnan(v):
+            if i not in may_be_nan:
+                return True
+        elif not abs(v) <= VALUE_LIMIT:
+            return True
+    return False
+
+
+def _truth_out_of_range(msg) -> bool:
+    data = msg.data
+    n_extra = data[wire.TRUTH_N_EXTRA]
+    if not (0 <= n_extra <= wire.TRUTH_MAX_EXTRA):
+        return True
+    return _values_out_of_range(data[: wire.TRUTH_EXTRA_START + int(n_extra)])
+
+
+def _onboard_out_of_range(msg) -> bool:
+    return _values_out_of_range(msg.data[:_ONBOARD_VALUES], ONBOARD_MAY_BE_NAN)
 
 
 def read_run(path) -> RunData:
-    """Parse a tlog written by ``hfv ground listen``; raises ValueError if it lacks truth."""
+    """Parse a tlog written by ``hfv ground listen``; raises ValueError if it has no usable
+    truth. Records not from their expected source, out of range or undecodable are counted
+    in ``refused`` (module docstring)."""
     truth, onboard, commands, raw, acks = [], [], {}, {}, []
+    refused: Counter = Counter()
+    signed_truth = unsigned_truth = 0
     for stamp, msg in iter_messages(path, {"DEBUG_FLOAT_ARRAY", "HIL_ACTUATOR_CONTROLS",
                                            "ODOMETRY", "COMMAND_ACK"}):
         kind = msg.get_type()
+        reason = refusal_of(msg)
+        if reason is not None:
+            refused[reason] += 1
+            continue
         try:
             if kind == "DEBUG_FLOAT_ARRAY" and msg.name == wire.TRUTH_NAME:
-                truth.append(wire.decode_truth(msg))
+                if _truth_out_of_range(msg):
+                    refused["out_of_range"] += 1
+                    continue
+                signed = signing_link_id(msg) is not None
+                signed_truth += signed
+                unsigned_truth += not signed
+                truth.append((signed, wire.decode_truth(msg)))
             elif kind == "DEBUG_FLOAT_ARRAY" and msg.name == wire.ONBOARD_NAME:
+                if _onboard_out_of_range(msg):
+                    refused["out_of_range"] += 1
+                    continue
                 onboard.append(wire.decode_onboard(msg))
             elif kind == "HIL_ACTUATOR_CONTROLS":
                 c = wire.decode_actuator_command(msg)
@@ -57,13 +117,21 @@ def read_run(path) -> RunData:
                 raw[nav.t_us] = nav.pitch - math.atan2(-v_d, v_n)
             elif kind == "COMMAND_ACK":
                 acks.append((stamp, int(msg.command), int(msg.result)))
-        except wire.WireError:
-            continue
+        except (wire.WireError, ValueError, OverflowError, TypeError):
+            refused["undecodable"] += 1
+    if signed_truth and unsigned_truth:
+        # the plant signs its truth on a keyed command link: unsigned ones are not its
+        refused["unsigned_truth_in_signed_log"] += unsigned_truth
+        truth = [(s, t) for s, t in truth if s]
     if not truth:
-        raise ValueError(f"{path}: no truth stream (DEBUG_FLOAT_ARRAY 'truth') in the log")
-    # a sample may be logged twice (both directions of a link); keep one per time
-    truth = list({t.t_us: t for t in truth}.values())
-    onboard = list({t.t_us: t for t in onboard}.values())
+        raise ValueError(f"{path}: no truth stream (DEBUG_FLOAT_ARRAY 'truth' from the plant) "
+                         f"in the log" + (f"; refused records: {dict(refused)}" if refused
+                                          else ""))
+    # a sample may be logged twice (both directions of a link); keep one per time, in order
+    truth = [t for _, t in sorted({t.t_us: (t.t_us, t) for _, t in truth}.values(),
+                                  key=lambda pair: pair[0])]
+    onboard = [t for _, t in sorted({t.t_us: (t.t_us, t) for t in onboard}.values(),
+                                    key=lambda pair: pair[0])]
     ct = sorted(commands)
     rt = sorted(raw)
     return RunData(
@@ -78,7 +146,7 @@ def read_run(path) -> RunData:
         onboard_status=np.array([t.status for t in onboard]),
         command_t=np.array(ct) * 1e-6, commands=np.array([commands[t] for t in ct]).reshape(-1, 2),
         raw_alpha_t=np.array(rt) * 1e-6, raw_alpha=np.array([raw[t] for t in rt]),
-        acks=acks)
+        acks=acks, refused=dict(sorted(refused.items())))
 
 
 def summarise(run: RunData, mission, fault_time_s: float | None, nrmse_delay_s: float = 1.5
@@ -129,6 +197,7 @@ def summarise(run: RunData, mission, fault_time_s: float | None, nrmse_delay_s: 
         "truth_samples": int(run.truth_t.size),
         "onboard_samples": int(run.onboard_t.size),
         "fault_acks": [{"command": c, "result": r} for _, c, r in run.acks],
+        "log_records_refused": dict(run.refused),
     }
 
 
