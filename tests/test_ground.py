@@ -1025,3 +1025,235 @@ def test_telemetry_port_accepts_only_the_flight_computers_address_and_sources():
         onboard.close()
         foreign.close()
         link.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# a real `hfv run` flight: loss per source, and forging both ways (issue 12 §2, §4; 13 §1)
+# ---------------------------------------------------------------------------------------------
+
+SHORT_FLIGHT = """
+name = "short"
+seed = 3
+duration_s = 5.0
+[[faults]]
+time_s = 3.5
+unit = "airframe"
+type = "damage"
+severity = 0.6
+"""
+FORGED_ALTITUDE_M = -1e5
+OTHER_KEY = bytes(range(100, 132))
+
+
+def _fly(tmp_path: Path, name: str, during=None) -> Path:
+    """One `hfv run` flight of SHORT_FLIGHT (tools.run.fly_one) in ``tmp_path/name``;
+    ``during(ports, out)`` runs in a thread while it flies, with the ports fly_one chose
+    (hil, plant command, ground telemetry, ground command)."""
+    from tools import run as run_module
+
+    out = tmp_path / name
+    out.mkdir()
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(SHORT_FLIGHT)
+    ports: list[int] = []
+    real_free_port = run_module.free_udp_port
+
+    def recording() -> int:
+        ports.append(real_free_port())
+        return ports[-1]
+
+    thread = None
+    if during is not None:
+        thread = threading.Thread(target=lambda: during(ports, out), daemon=True)
+    original = run_module.free_udp_port
+    run_module.free_udp_port = recording
+    try:
+        if thread is not None:
+            thread.start()
+        tlog = run_module.fly_one(str(scenario), "dt-mpsp", out, quiet=True)
+    finally:
+        run_module.free_udp_port = original
+        if thread is not None:
+            thread.join(timeout=60)
+    return tlog
+
+
+@pytest.fixture(scope="module")
+def clean_flight(tmp_path_factory) -> Path:
+    return _fly(tmp_path_factory.mktemp("clean_flight"), "clean")
+
+
+def _mavloss(tlog: Path, source: tuple[int, int]) -> tuple[int, int]:
+    """(packets, lost) of one source, as pymavlink's own mavloss.py counts them."""
+    script = Path(sys.executable).parent / "mavloss.py"
+    out = subprocess.run([sys.executable, str(script), "--sysid", str(source[0]), "--compid",
+                          str(source[1]), str(tlog)], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    total = [line for line in out.stdout.splitlines() if line.startswith("Total")][-1]
+    packets, lost = (int(x) for x in
+                     __import__("re").findall(r"(\d+) packets, (\d+) lost", total)[0])
+    return packets, lost
+
+
+@pytest.mark.loopback
+@pytest.mark.slow
+def test_a_clean_flight_counts_no_loss_per_source(clean_flight):
+    """On main (3234389) the ground reported ~839 000 packets lost and mavloss.py 93 % on a
+    clean flight: components shared counters and every endpoint numbered from 0."""
+    ground = json.loads((clean_flight.parent / "dt-mpsp.ground.json").read_text())
+    sources = ground["sources"]
+    assert sources["1/1"]["lost"] == 0 and sources["1/1"]["received"] > 1000
+    assert sources["1/26"]["lost"] == 0 and sources["1/26"]["received"] == 250  # 50 Hz, 5 s
+    assert ground["sequence_duplicates"] == 0
+    for source in ((1, 1), (1, 26), (255, 190)):
+        packets, lost = _mavloss(clean_flight, source)
+        assert packets > 0 and lost == 0, source
+    # The plant's (1, 25) reaches the ground by two paths (its command link, and its HIL
+    # link forwarded by the flight computer): the ground's reorder window takes the late
+    # ones, but mavloss.py reads in file order, and the HIL-link HEARTBEAT + counters are
+    # not forwarded by this tree's flight computer (docs/protocol.md §2).
+    plant_lost = sources["1/25"]["lost"]
+    packets, mavloss_lost = _mavloss(clean_flight, (1, 25))
+    if plant_lost or mavloss_lost:
+        pytest.xfail(f"(1, 25): ground counts {plant_lost} lost, mavloss.py {mavloss_lost} of "
+                     f"{packets}: the plant's HIL-link status is not forwarded, and its two "
+                     "paths to the ground reorder it")
+
+
+def _forger(ports: list[int], out: Path) -> None:
+    """Forge both ways while the flight flies: wrong-key truth on the ground's command port,
+    unsigned datagrams with the flight computer's and the plant's ids on its telemetry port
+    from a foreign address. Starts once the flight computer's telemetry is in the tlog (a
+    sender that beats the flight computer to the telemetry port is taken for it: the
+    documented limit of an unsigned link)."""
+    deadline = time.monotonic() + 120
+    while len(ports) < 4 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    tel, gcmd = ports[2], ports[3]
+    tlog = out / "dt-mpsp.tlog"
+
+    def onboard_heard():
+        try:
+            return any(m.get_srcComponent() == 1 for _, m in read_tlog(tlog))
+        except (OSError, ValueError):
+            return False
+
+    while not onboard_heard() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    registry = SequenceRegistry()
+    wrong_key = MavCodec(wire.PLANT_TRUTH, key=OTHER_KEY, link_id=wire.COMMAND_LINK_ID,
+                         sequences=registry)
+    truth, onboard = MavCodec(wire.PLANT_TRUTH, sequences=registry), MavCodec(
+        wire.ONBOARD, sequences=registry)
+    plant = MavCodec(wire.PLANT, sequences=registry)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        for k in range(50):
+            t_us = 3_500_000 + 20_000 * k
+            fake = _truth(t_us, 0.1, h_ft=FORGED_ALTITUDE_M / 0.3048)
+            sock.sendto(wrong_key.pack(wire.encode_truth(fake)), ("127.0.0.1", gcmd))
+            sock.sendto(b"".join([
+                onboard.pack(wire.encode_heartbeat(wire.ONBOARD)),
+                truth.pack(wire.encode_truth(fake)),
+                plant.pack(wire.encode_named_int("cmd_ok", 99)),
+                onboard.pack(wire.encode_named_float("CL_a", 1e30, t_us // 1000))]),
+                ("127.0.0.1", tel))
+            time.sleep(0.02)
+
+
+def _figures(summary: dict) -> str:
+    """A summary from the log without what depends on the wall clock, as text."""
+    return json.dumps({k: v for k, v in summary.items() if k != "mpsp_solve_ms"},
+                      sort_keys=True)
+
+
+@pytest.mark.loopback
+@pytest.mark.slow
+def test_forging_both_ways_leaves_the_summary_unchanged(clean_flight, tmp_path):
+    """On main (3234389): 50 wrong-key truth packets, refused and counted, still went into
+    the tlog and moved the reported after-fault altitude RMS from 0.63 m to 189 m."""
+    from tools.run import report_log
+
+    forged_tlog = _fly(tmp_path, "forged", during=_forger)
+    scenario = str(tmp_path / "short.toml")
+    clean, forged = (report_log(t, scenario, None) for t in (clean_flight, forged_tlog))
+    assert _figures(forged) == _figures(clean)
+    assert forged["log_records_refused"] == {}  # the ground kept the forgeries out
+    ground = json.loads((forged_tlog.parent / "dt-mpsp.ground.json").read_text())
+    refused = ground["refused"]
+    assert refused["by_reason"]["command/bad_signature"] >= 1
+    assert refused["by_reason"]["telemetry/foreign_address"] == 4 * 50
+    assert ground["links"]["command"]["endpoint"]["bad_signature"] == 50
+    # the main tlog holds none of it; the forensic tlog beside it holds the forgeries
+    assert all(wire.decode_truth(m).state[0] > 80_000 for _, m in read_tlog(forged_tlog)
+               if m.get_type() == "DEBUG_FLOAT_ARRAY" and m.name == wire.TRUTH_NAME)
+    assert not any(m.get_type() == "NAMED_VALUE_INT" and m.value == 99
+                   for _, m in read_tlog(forged_tlog))
+    kept = read_tlog(refused["tlog"])
+    assert Path(refused["tlog"]) == forged_tlog.with_name("dt-mpsp.refused.tlog")
+    assert len(kept) == refused["records"] >= 200
+    assert ground["sources"]["1/1"]["lost"] == 0 and ground["sources"]["1/26"]["lost"] == 0
+    # stock mavlogdump reads both
+    for path in (forged_tlog, Path(refused["tlog"])):
+        dump = subprocess.run([sys.executable, str(_mavlogdump()), "--types", "HEARTBEAT",
+                               str(path)], capture_output=True, text=True, timeout=300)
+        assert dump.returncode == 0 and "HEARTBEAT" in dump.stdout, dump.stderr
+
+
+def _shim(listen: socket.socket, to: tuple[str, int], drop: set[int], count: int) -> None:
+    """Forward ``count`` datagrams from ``listen`` to ``to``, dropping those whose index
+    (0-based) is in ``drop``."""
+    listen.settimeout(30)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as out:
+        for index in range(count):
+            datagram, _ = listen.recvfrom(65_535)
+            if index not in drop:
+                out.sendto(datagram, to)
+
+
+@pytest.mark.loopback
+def test_datagrams_dropped_on_the_way_are_counted_lost_per_source(tmp_path):
+    """A shim between a flight computer stand-in and the ground drops 7 of 200 datagrams,
+    each holding one forwarded plant packet (1, 25) and two of the computer's own (1, 1):
+    the ground counts exactly 7 and 14 lost, and so does pymavlink's mavloss.py on its tlog.
+    On main (3234389) the two sources shared one count per system."""
+    telemetry_port = free_udp_port()
+    log, summary_path = tmp_path / "dropped.tlog", tmp_path / "dropped.json"
+    listener = subprocess.Popen(
+        [*_hfv(), "ground", "listen", "--out", str(log), "--plant", "127.0.0.1:9",
+         "--telemetry-bind", f"127.0.0.1:{telemetry_port}", "--summary", str(summary_path)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    count, drop = 201, {3, 4, 50, 51, 52, 120, 199}  # datagram 0: the HEARTBEAT
+    shim_socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    shim_socket.bind(("127.0.0.1", 0))
+    shim = threading.Thread(target=_shim, args=(shim_socket, ("127.0.0.1", telemetry_port),
+                                                drop, count), daemon=True)
+    shim.start()
+    registry = SequenceRegistry()
+    plant, onboard = MavCodec(wire.PLANT, sequences=registry), MavCodec(wire.ONBOARD,
+                                                                         sequences=registry)
+    try:
+        _wait_for(lambda: _records(log, "HEARTBEAT"), what="the ground to start")
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sender:
+            sender.sendto(onboard.pack(wire.encode_heartbeat(wire.ONBOARD)),
+                          shim_socket.getsockname())
+            time.sleep(0.2)  # the ground learns the flight computer before its frames
+            for k in range(1, count):
+                sender.sendto(b"".join([
+                    plant.pack(wire.encode_named_int("rx_bad", 0, k)),
+                    onboard.pack(wire.encode_named_float("mpsp_ms", 0.5, k)),
+                    onboard.pack(wire.encode_named_float("fc_status", 0.0, k))]),
+                    shim_socket.getsockname())
+                time.sleep(0.002)
+        shim.join(timeout=60)
+        _wait_for(lambda: len(_records(log, "NAMED_VALUE_FLOAT")) >= 2 * (count - 1 - len(drop)),
+                  what="every datagram the shim passed in the tlog")
+    finally:
+        _stop(listener)
+        shim_socket.close()
+    sources = json.loads(summary_path.read_text())["sources"]
+    assert sources["1/25"] == {"received": count - 1 - len(drop), "lost": len(drop),
+                               "reordered": 0, "duplicates": 0}
+    assert sources["1/1"]["lost"] == 2 * len(drop)
+    assert _mavloss(log, (1, 25))[1] == len(drop)
+    assert _mavloss(log, (1, 1))[1] == 2 * len(drop)

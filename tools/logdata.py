@@ -52,9 +52,10 @@ class RunData:
 #: rad, dimensionless coefficients, bit masks < 2²⁴): far outside any flight, small enough
 #: that squares and sums stay finite.
 VALUE_LIMIT = 1e9
-#: Indices of the "onboard" array that may be NaN (docs/protocol.md §7: the solve time when
-#: not measured); every other value must be finite.
-ONBOARD_MAY_BE_NAN = frozenset({40})
+#: Indices of the "onboard" array that may be NaN (docs/protocol.md §7, §11): the twin's
+#: posterior 1σ before its first solve (26…37) and the solve time when not measured (40);
+#: every other value must be finite.
+ONBOARD_MAY_BE_NAN = frozenset({*range(26, 38), 40})
 _ONBOARD_VALUES = 44  # indices 0…43 carry values, the rest are 0
 
 
