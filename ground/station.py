@@ -56,6 +56,7 @@ from ground.telemetry_link import TelemetryLink
 from ground.telemetry_log import (
     PLANT_SOURCE,
     TRUTH_SOURCE,
+    SourceOrder,
     TelemetryLog,
     TlogError,
     forensic_path,
@@ -392,6 +393,8 @@ class GroundStation:
         self.stop = False
         self.tlog = _open_tlog(args.out, flush_interval_s=TLOG_FLUSH_S)
         self.forensic = ForensicLog(args.out)
+        # received packets go to the tlog in each source's sequence order (SourceOrder)
+        self.ordered = SourceOrder(self.tlog)
         self.command = self.telemetry = None
         try:
             # the plant's address is fixed: nobody else may redirect our commands
@@ -462,7 +465,7 @@ class GroundStation:
             return
         stamp, now_s = wall_clock_us(), time.monotonic()
         for msg in messages:
-            self.tlog.write(msg, stamp)
+            self.ordered.write(msg, stamp, now_s)
             self.status.on_received(link, msg, now_s)
             if link == "command":
                 self._on_plant_message(msg, now_s)
@@ -525,6 +528,7 @@ class GroundStation:
                 self._send("command", msg)
             self._read("command", POLL_S)
             self._read("telemetry", 0.0)
+            self.ordered.release_due(now_s)
             self.tlog.flush_if_due()
             self.forensic.flush_if_due()
             if self.display.due(now_s):
@@ -566,6 +570,7 @@ class GroundStation:
             if endpoint is not None:
                 endpoint.close()
         if self.tlog is not None:
+            self.ordered.release_all()
             self.tlog.close()
         self.forensic.close()
 
