@@ -1159,7 +1159,7 @@ def _forger(ports: list[int], out: Path) -> None:
     plant = MavCodec(wire.PLANT, sequences=registry)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         for k in range(50):
-            t_us = 3_500_000 + 20_000 * k
+            t_us = 3_510_000 + 20_000 * k  # between the real samples: they cannot mask it
             fake = _truth(t_us, 0.1, h_ft=FORGED_ALTITUDE_M / 0.3048)
             sock.sendto(wrong_key.pack(wire.encode_truth(fake)), ("127.0.0.1", gcmd))
             sock.sendto(b"".join([
@@ -1181,7 +1181,8 @@ def _figures(summary: dict) -> str:
 @pytest.mark.slow
 def test_forging_both_ways_leaves_the_summary_unchanged(clean_flight, tmp_path):
     """On main (3234389): 50 wrong-key truth packets, refused and counted, still went into
-    the tlog and moved the reported after-fault altitude RMS from 0.63 m to 189 m."""
+    the tlog and moved the reported after-fault altitude RMS from 0.63 m to 189 m (this
+    test's forgeries, run against main's code: 1.76 m → 79 670 m)."""
     from tools.run import report_log
 
     forged_tlog = _fly(tmp_path, "forged", during=_forger)
