@@ -223,6 +223,40 @@ READ_SOURCES = {
 MAX_SIM_TIME_US = 10**12
 
 
+#: The largest magnitude a reader takes in a float field of a record, in wire units (m, m/s,
+#: hPa, rad, dimensionless coefficients, bit masks < 2²⁴): far outside any flight, small
+#: enough that squares and sums stay finite.
+VALUE_LIMIT = 1e9
+#: Float fields that may be NaN (docs/protocol.md §4, §7): ODOMETRY's unknown covariances;
+#: in the "onboard" array the twin's 1σ before its first solve (26…37) and the solve time
+#: when not measured (40). Any other NaN, an infinity or a value beyond VALUE_LIMIT is out
+#: of range (a diverged plant's truth included: the readers count it and go on).
+MAY_BE_NAN = {
+    ("ODOMETRY", "pose_covariance"): None,  # None: every element
+    ("ODOMETRY", "velocity_covariance"): None,
+    ("onboard", "data"): frozenset({*range(26, 38), 40}),
+}
+
+
+def values_out_of_range(msg) -> bool:
+    """True when a float field of ``msg`` is NaN (where :data:`MAY_BE_NAN` does not allow
+    it), infinite or beyond :data:`VALUE_LIMIT`."""
+    kind = read_kind(msg)
+    for name in msg.get_fieldnames():
+        value = getattr(msg, name, None)
+        values = value if isinstance(value, list) else (value,)
+        allowed = MAY_BE_NAN.get((kind, name), frozenset())
+        for i, v in enumerate(values):
+            if not isinstance(v, float):
+                continue
+            if v != v:  # NaN
+                if allowed is not None and i not in allowed:
+                    return True
+            elif not -VALUE_LIMIT <= v <= VALUE_LIMIT:
+                return True
+    return False
+
+
 def source_of(msg) -> tuple[int, int]:
     """(system id, component id) in the header of ``msg``."""
     return msg.get_srcSystem(), msg.get_srcComponent()
@@ -251,8 +285,8 @@ def refusal_of(msg, check_source: bool = True) -> str | None:
 
     ``"unexpected_source"``: a type of :data:`READ_SOURCES` from another source, or a signed
     truth record whose signature is not of the command link; ``"out_of_range"``: a
-    ``time_usec`` beyond :data:`MAX_SIM_TIME_US`. (The value checks of each message are the
-    readers'; see ``tools/logdata.py``.) ``check_source`` False: the caller has checked the
+    ``time_usec`` beyond :data:`MAX_SIM_TIME_US`, or a float field out of range
+    (:func:`values_out_of_range`). ``check_source`` False: the caller has checked the
     source itself (``hfv analyze`` reads another tool's log from that tool's ids)."""
     expected = READ_SOURCES.get(read_kind(msg)) if check_source else None
     if expected is not None and source_of(msg) != expected:
@@ -262,7 +296,7 @@ def refusal_of(msg, check_source: bool = True) -> str | None:
         if link_id is not None and link_id != wire.COMMAND_LINK_ID:
             return "unexpected_source"
     t_us = getattr(msg, "time_usec", 0)
-    if not 0 <= t_us <= MAX_SIM_TIME_US:
+    if not 0 <= t_us <= MAX_SIM_TIME_US or values_out_of_range(msg):
         return "out_of_range"
     return None
 

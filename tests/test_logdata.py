@@ -161,18 +161,25 @@ def test_a_log_with_only_forged_truth_is_refused_with_a_message(tmp_path):
 
 
 def test_analyze_reads_measured_data_only_from_the_plant(clean_log, tmp_path):
-    """Measured frames from another source (here: a forged HIL_SENSOR from (1, 1) at a time
-    of the flight, and one stamped beyond any flight) are counted, not analysed."""
+    """Measured frames from another source (a HIL_SENSOR from (1, 1)), stamped beyond any
+    flight, or with a huge or NaN value (between the real frames, where they would make
+    frames of their own) are counted, not analysed."""
     frames, bad, counts = analyze.read_frames(clean_log)
     assert counts["refused"] == {} and bad == 0
     real = next(m for _, m in analyze.iter_messages(clean_log, {"HIL_SENSOR"}))
     fake = wire.mavlink.MAVLink_hil_sensor_message(
-        real.time_usec + 4_000, 1e30, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0)
+        real.time_usec + 2_000, 1e30, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0)
     late = wire.mavlink.MAVLink_hil_sensor_message(
         MAX_SIM_TIME_US + 1, 0, 0, -9.8, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0)
+    huge = wire.mavlink.MAVLink_hil_sensor_message(
+        real.time_usec + 6_000, 3e38, 0, -9.8, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0)
+    nan = wire.mavlink.MAVLink_hil_sensor_message(
+        real.time_usec + 10_000, math.nan, 0, -9.8, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0)
+    plant = _codec(wire.PLANT)
     forged = _forge(clean_log, tmp_path / "measured.tlog",
-                    [_codec(wire.ONBOARD).pack(fake), _codec(wire.PLANT).pack(late)])
+                    [_codec(wire.ONBOARD).pack(fake), plant.pack(late), plant.pack(huge),
+                     plant.pack(nan)])
     forged_frames, forged_bad, forged_counts = analyze.read_frames(forged)
-    assert forged_counts["refused"] == {"unexpected_source": 1, "out_of_range": 1}
+    assert forged_counts["refused"] == {"unexpected_source": 1, "out_of_range": 3}
     assert forged_bad == 0 and len(forged_frames) == len(frames)
     assert [f.t_us for f in forged_frames] == [f.t_us for f in frames]

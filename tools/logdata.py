@@ -9,7 +9,7 @@ table is :data:`ground.telemetry_log.READ_SOURCES`): truth from the plant's trut
 (1, 26), signed on the command link when the log's truth is signed at all; the flight
 computer's telemetry and commands from (1, 1); acks from the plant (1, 25). A record from
 another source, with a time or a value out of range (NaN, infinite, beyond
-:data:`VALUE_LIMIT`) or that the wire decoder refuses is counted in
+:data:`ground.telemetry_log.VALUE_LIMIT`) or that the wire decoder refuses is counted in
 :attr:`RunData.refused` by reason, never raised and never used.
 """
 
@@ -48,39 +48,6 @@ class RunData:
     refused: dict = field(default_factory=dict)
 
 
-#: The largest magnitude a reader takes in a truth or onboard value, in wire units (m, m/s,
-#: rad, dimensionless coefficients, bit masks < 2²⁴): far outside any flight, small enough
-#: that squares and sums stay finite.
-VALUE_LIMIT = 1e9
-#: Indices of the "onboard" array that may be NaN (docs/protocol.md §7, §11): the twin's
-#: posterior 1σ before its first solve (26…37) and the solve time when not measured (40);
-#: every other value must be finite.
-ONBOARD_MAY_BE_NAN = frozenset({*range(26, 38), 40})
-_ONBOARD_VALUES = 44  # indices 0…43 carry values, the rest are 0
-
-
-def _values_out_of_range(values, may_be_nan=frozenset()) -> bool:
-    for i, v in enumerate(values):
-        if math.isnan(v):
-            if i not in may_be_nan:
-                return True
-        elif not abs(v) <= VALUE_LIMIT:
-            return True
-    return False
-
-
-def _truth_out_of_range(msg) -> bool:
-    data = msg.data
-    n_extra = data[wire.TRUTH_N_EXTRA]
-    if not (0 <= n_extra <= wire.TRUTH_MAX_EXTRA):
-        return True
-    return _values_out_of_range(data[: wire.TRUTH_EXTRA_START + int(n_extra)])
-
-
-def _onboard_out_of_range(msg) -> bool:
-    return _values_out_of_range(msg.data[:_ONBOARD_VALUES], ONBOARD_MAY_BE_NAN)
-
-
 def read_run(path) -> RunData:
     """Parse a tlog written by ``hfv ground listen``; raises ValueError if it has no usable
     truth. Records not from their expected source, out of range or undecodable are counted
@@ -97,17 +64,11 @@ def read_run(path) -> RunData:
             continue
         try:
             if kind == "DEBUG_FLOAT_ARRAY" and msg.name == wire.TRUTH_NAME:
-                if _truth_out_of_range(msg):
-                    refused["out_of_range"] += 1
-                    continue
                 signed = signing_link_id(msg) is not None
                 signed_truth += signed
                 unsigned_truth += not signed
                 truth.append((signed, wire.decode_truth(msg)))
             elif kind == "DEBUG_FLOAT_ARRAY" and msg.name == wire.ONBOARD_NAME:
-                if _onboard_out_of_range(msg):
-                    refused["out_of_range"] += 1
-                    continue
                 onboard.append(wire.decode_onboard(msg))
             elif kind == "HIL_ACTUATOR_CONTROLS":
                 c = wire.decode_actuator_command(msg)
