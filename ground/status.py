@@ -221,6 +221,9 @@ class StationStatus:
 
     def _on_onboard(self, msg, kind: str, now_s: float) -> None:
         view = self.onboard
+        own = msg.get_srcComponent() == wire.ONBOARD.component_id
+        if kind != "ODOMETRY" and not own:
+            return  # the plant's forwarded HIL-link HEARTBEAT and counters are not the computer's
         if kind == "HEARTBEAT":
             view.heartbeat_s = now_s
         elif kind == "ODOMETRY":

@@ -1325,3 +1325,16 @@ def test_source_order_logs_each_sources_packets_in_sequence_order():
     for msg in later[1:]:  # 30 never comes
         order.write(msg, 4000, now_s=2.0)
     assert [seq for _, seq in log.records] == list(range(31, 110))
+
+
+def test_status_keeps_the_plants_forwarded_counters_out_of_the_computers_values():
+    status = StationStatus()
+    registry = SequenceRegistry()
+    forwarded = wire.encode_named_int("rx_bad", 3)
+    MavCodec(wire.PLANT, sequences=registry).pack(forwarded)
+    own = wire.encode_named_float("mpsp_ms", 0.4, 0)
+    MavCodec(wire.ONBOARD, sequences=registry).pack(own)
+    for msg in (forwarded, own):
+        status.on_received("telemetry", msg, now_s=1.0)
+    assert status.onboard.values == {"mpsp_ms": pytest.approx(0.4)}
+    assert status.sequences.as_dict().keys() == {"1/1", "1/25"}
