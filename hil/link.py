@@ -217,7 +217,8 @@ class MavCodec:
 
     def pack(self, msg: mavlink.MAVLink_message, component_id: int | None = None) -> bytes:
         """Pack ``msg`` (the next sequence number of the (system, component) it is sent as,
-        :class:`SequenceRegistry`; our system id, ``component_id`` or ours; signed when keyed). After this, ``msg.get_msgbuf()`` holds the same bytes (for the tlog).
+        :class:`SequenceRegistry`; our system id, ``component_id`` or ours; signed when
+        keyed). After this, ``msg.get_msgbuf()`` holds the same bytes (for the tlog).
 
         Raises :class:`hil.wire.WireError` if a field does not fit its type.
         """
