@@ -192,6 +192,238 @@ def iter_messages(path: str | os.PathLike, types: set[str] | None = None
             yield timestamp_us, msg
 
 
+# --------------------------------------------------------------------------- who sends what
+
+#: The sources, (system id, component id), of docs/protocol.md §2.
+PLANT_SOURCE = (wire.PLANT.system_id, wire.PLANT.component_id)
+TRUTH_SOURCE = (wire.PLANT_TRUTH.system_id, wire.PLANT_TRUTH.component_id)
+ONBOARD_SOURCE = (wire.ONBOARD.system_id, wire.ONBOARD.component_id)
+GROUND_SOURCE = (wire.GROUND.system_id, wire.GROUND.component_id)
+
+#: The plant's packets on the HIL link (§3, §4, §8): what the flight computer forwards to
+#: the ground under the plant's ids, and all the ground takes from (1, 25) on telemetry.
+PLANT_HIL_TYPES = frozenset({"ODOMETRY", "ACTUATOR_OUTPUT_STATUS", "HIL_SENSOR", "HEARTBEAT",
+                             "NAMED_VALUE_INT"})
+
+#: Which source sends each message a reader of this project uses (docs/protocol.md §11):
+#: a record of one of these types from any other source is refused by the readers.
+READ_SOURCES = {
+    "truth": TRUTH_SOURCE,  # DEBUG_FLOAT_ARRAY "truth", command link only
+    "onboard": ONBOARD_SOURCE,  # DEBUG_FLOAT_ARRAY "onboard"
+    "HIL_SENSOR": PLANT_SOURCE,
+    "ODOMETRY": PLANT_SOURCE,
+    "ACTUATOR_OUTPUT_STATUS": PLANT_SOURCE,
+    "HIL_ACTUATOR_CONTROLS": ONBOARD_SOURCE,
+    "COMMAND_ACK": PLANT_SOURCE,
+    "NAMED_VALUE_FLOAT": ONBOARD_SOURCE,
+}
+
+#: The latest simulation time a reader takes (µs, about 11.6 days): a ``time_usec`` beyond it
+#: is out of range (a flight lasts minutes; a uint64 stamp can say 584 000 years).
+MAX_SIM_TIME_US = 10**12
+
+
+#: The largest magnitude a reader takes in a float field of a record, in wire units (m, m/s,
+#: hPa, rad, dimensionless coefficients, bit masks < 2²⁴): far outside any flight, small
+#: enough that squares and sums stay finite.
+VALUE_LIMIT = 1e9
+#: Float fields that may be NaN (docs/protocol.md §4, §7): ODOMETRY's unknown covariances;
+#: in the "onboard" array the twin's 1σ before its first solve (26…37) and the solve time
+#: when not measured (40). Any other NaN, an infinity or a value beyond VALUE_LIMIT is out
+#: of range (a diverged plant's truth included: the readers count it and go on).
+MAY_BE_NAN = {
+    ("ODOMETRY", "pose_covariance"): None,  # None: every element
+    ("ODOMETRY", "velocity_covariance"): None,
+    ("onboard", "data"): frozenset({*range(26, 38), 40}),
+}
+
+
+def values_out_of_range(msg) -> bool:
+    """True when a float field of ``msg`` is NaN (where :data:`MAY_BE_NAN` does not allow
+    it), infinite or beyond :data:`VALUE_LIMIT`."""
+    kind = read_kind(msg)
+    for name in msg.get_fieldnames():
+        value = getattr(msg, name, None)
+        values = value if isinstance(value, list) else (value,)
+        allowed = MAY_BE_NAN.get((kind, name), frozenset())
+        for i, v in enumerate(values):
+            if not isinstance(v, float):
+                continue
+            if v != v:  # NaN
+                if allowed is not None and i not in allowed:
+                    return True
+            elif not -VALUE_LIMIT <= v <= VALUE_LIMIT:
+                return True
+    return False
+
+
+def source_of(msg) -> tuple[int, int]:
+    """(system id, component id) in the header of ``msg``."""
+    return msg.get_srcSystem(), msg.get_srcComponent()
+
+
+def read_kind(msg) -> str:
+    """The key of :data:`READ_SOURCES` for ``msg`` (its type, or the name of a
+    DEBUG_FLOAT_ARRAY)."""
+    kind = msg.get_type()
+    if kind == "DEBUG_FLOAT_ARRAY":
+        name = msg.name
+        return name if isinstance(name, str) else name.decode("ascii", "replace")
+    return kind
+
+
+def signing_link_id(msg) -> int | None:
+    """The link id of a signed packet's signature block; None for an unsigned packet."""
+    raw = msg.get_msgbuf()
+    if raw is None or len(raw) < 3 or not raw[2] & _IFLAG_SIGNED:
+        return None
+    return raw[-_SIGNATURE_BLOCK_LEN]
+
+
+def refusal_of(msg, check_source: bool = True) -> str | None:
+    """Why a reader must not use ``msg``, or None when it comes from its expected source.
+
+    ``"unexpected_source"``: a type of :data:`READ_SOURCES` from another source, or a signed
+    truth record whose signature is not of the command link; ``"out_of_range"``: a
+    ``time_usec`` beyond :data:`MAX_SIM_TIME_US`, or a float field out of range
+    (:func:`values_out_of_range`). ``check_source`` False: the caller has checked the
+    source itself (``hfv analyze`` reads another tool's log from that tool's ids)."""
+    expected = READ_SOURCES.get(read_kind(msg)) if check_source else None
+    if expected is not None and source_of(msg) != expected:
+        return "unexpected_source"
+    if read_kind(msg) == wire.TRUTH_NAME:
+        link_id = signing_link_id(msg)
+        if link_id is not None and link_id != wire.COMMAND_LINK_ID:
+            return "unexpected_source"
+    t_us = getattr(msg, "time_usec", 0)
+    if not 0 <= t_us <= MAX_SIM_TIME_US or values_out_of_range(msg):
+        return "out_of_range"
+    return None
+
+
+def forensic_path(path: str | os.PathLike) -> Path:
+    """Where a writer of ``path`` keeps the packets it refused: ``NAME.refused.tlog`` beside
+    ``NAME.tlog`` (docs/protocol.md §11). Never read by this project's readers."""
+    path = Path(path)
+    stem = path.name[: -len(".tlog")] if path.name.endswith(".tlog") else path.name
+    return path.with_name(f"{stem}.refused.tlog")
+
+
+# --------------------------------------------------------------------------- source order
+
+#: How long (wall clock, s) a received packet that arrived ahead of a gap in its source's
+#: sequence numbers waits for the gap to fill before it is logged all the same.
+REORDER_HOLD_S = 0.2
+#: A packet this many numbers or more ahead of the next one expected gives the gap up at
+#: once (it will not fill: the source sent many packets since), so packets wait for a gap
+#: neither longer than :data:`REORDER_HOLD_S` nor beyond this many numbers.
+REORDER_HOLD_NUMBERS = 64
+#: A packet this many numbers or more behind the next one expected is logged at once (a
+#: late packet whose gap was given up, or a duplicate).
+_BEHIND_LIMIT = 128
+
+
+class SourceOrder:
+    """Writes received packets to a log in each source's sequence order.
+
+    A source (system, component) numbers its packets on one counter, but they may reach the
+    ground by two paths (the plant's (1, 25): its command link, and its HIL link forwarded by
+    the flight computer; docs/protocol.md §2), so they arrive out of order. A tlog reader
+    that counts loss in file order (pymavlink's ``mavloss.py``, ``mavutil``) would count every
+    such reordering as ~255 lost packets. A packet that arrives ahead of a gap waits here
+    until the gap fills, or for :data:`REORDER_HOLD_S`; then it is written with its own
+    reception timestamp (so a file's timestamps are not always increasing: each record still
+    says when it was received). No clock inside: the caller passes ``now_s``.
+    """
+
+    def __init__(self, log, hold_s: float = REORDER_HOLD_S):
+        self.log = log
+        self.hold_s = float(hold_s)
+        self._next: dict[tuple[int, int], int] = {}
+        #: per source: {seq: [(timestamp µs, message, held since s), …]}
+        self._held: dict[tuple[int, int], dict[int, list]] = {}
+        self._started: dict[tuple[int, int], float] = {}  # when a new source was first heard
+        self.held_total = 0  # packets that had to wait (diagnostics)
+
+    def write(self, msg, timestamp_us: int, now_s: float) -> None:
+        source = source_of(msg)
+        seq = msg.get_seq()
+        if source not in self._next:  # a new source: its first packets may come reordered
+            self._next[source] = None
+            self._started[source] = now_s
+        expected = self._next[source]
+        if expected is None:
+            held = self._held.setdefault(source, {})
+            held.setdefault(seq, []).append((timestamp_us, msg, now_s))
+            self.held_total += 1
+            if len(held) >= REORDER_HOLD_NUMBERS:
+                self._start(source)
+            return
+        if (seq - expected) % 256 == 0:
+            self.log.write(msg, timestamp_us)
+            self._next[source] = (seq + 1) % 256
+            self._drain(source)
+            return
+        ahead = (seq - expected) % 256
+        if ahead >= _BEHIND_LIMIT:  # behind: late or duplicate
+            self.log.write(msg, timestamp_us)
+            return
+        if ahead >= REORDER_HOLD_NUMBERS:  # the gap will not fill
+            if self._held.get(source):
+                self._skip_gap(source)
+            else:
+                self._next[source] = seq
+            self.write(msg, timestamp_us, now_s)
+            return
+        self._held.setdefault(source, {}).setdefault(seq, []).append((timestamp_us, msg, now_s))
+        self.held_total += 1
+
+    def _drain(self, source) -> None:
+        held = self._held.get(source)
+        while held:
+            expected = self._next[source]
+            waiting = held.pop(expected, None)
+            if waiting is None:
+                return
+            for stamp, msg, _ in waiting:
+                self.log.write(msg, stamp)
+            self._next[source] = (expected + 1) % 256
+
+    def _start(self, source) -> None:
+        """A new source's first number: the one after the widest circular gap between the
+        numbers heard so far (13…22, 0…2 → 0)."""
+        numbers = sorted(self._held[source])
+        gaps = [((numbers[(i + 1) % len(numbers)] - n) % 256, numbers[(i + 1) % len(numbers)])
+                for i, n in enumerate(numbers)]
+        self._next[source] = max(gaps)[1] if len(numbers) > 1 else numbers[0]
+        self._started.pop(source, None)
+        self._drain(source)
+
+    def release_due(self, now_s: float) -> None:
+        """Give up the gaps that held a packet for :data:`REORDER_HOLD_S`: log what waits."""
+        for source in [s for s, t in self._started.items() if now_s - t >= self.hold_s]:
+            self._start(source)
+        for source, held in self._held.items():
+            if held and self._next[source] is not None and any(
+                    now_s - entries[0][2] >= self.hold_s for entries in held.values()):
+                self._skip_gap(source)
+
+    def _skip_gap(self, source) -> None:
+        held = self._held[source]
+        expected = self._next[source]
+        first = min(held, key=lambda seq: (seq - expected) % 256)
+        self._next[source] = first
+        self._drain(source)
+
+    def release_all(self) -> None:
+        """Log everything that waits (at exit)."""
+        for source in list(self._started):
+            self._start(source)
+        for source, held in self._held.items():
+            while held:
+                self._skip_gap(source)
+
+
 # --------------------------------------------------------------------------- writing
 
 

@@ -172,12 +172,10 @@ class OnboardProcess:
     def run(self) -> None:
         pending: list = []
         last_frame = None
-        heartbeat_due = 0.0
         while not self.stop:
             now = time.monotonic()
-            if now >= heartbeat_due:
-                self.hil.send(wire.encode_heartbeat(wire.ONBOARD))
-                heartbeat_due = now + 1.0  # (the telemetry link's comes from self.gcs.due)
+            # the HEARTBEAT first of all (the plant waits to hear it before frame 0)
+            self._send_streams(self.gcs.due(now))
             if last_frame is not None and now - last_frame > self.args.idle_timeout:
                 break
             # what is already waiting arrived during the last frame's work (or before): it
@@ -201,7 +199,19 @@ class OnboardProcess:
             # the ground station's requests and the GCS streams, never blocking
             for msg in self.telemetry.poll(0.0):
                 self.telemetry.send_many(self.gcs.handle(msg))
-            self.telemetry.send_many(self.gcs.due(time.monotonic()))
+
+    def _send_streams(self, messages: list) -> None:
+        """The ground-station streams due (:meth:`GcsService.due`), one datagram. Its
+        HEARTBEAT is also the HIL link's (the plant learns and keeps its peer from it): one
+        packet, one sequence number of (1, 1), on both links, so the ground sees every number
+        of this source (docs/protocol.md §2)."""
+        if not messages:
+            return
+        packets = [self.telemetry.codec.pack(m) for m in messages]
+        self.telemetry.send_raw(b"".join(packets))
+        for msg, packet in zip(messages, packets):
+            if msg.get_type() == "HEARTBEAT":
+                self.hil.send_raw(packet)
 
     def summary(self) -> dict:
         c = self.computer.counters

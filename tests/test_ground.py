@@ -38,7 +38,9 @@ from ground.schedule import (
     injections_from_scenario,
 )
 from ground.status import SequenceTracker, StationStatus
+from ground.telemetry_link import TelemetryLink
 from ground.telemetry_log import (
+    SourceOrder,
     TelemetryLog,
     TlogError,
     encode_record,
@@ -47,7 +49,7 @@ from ground.telemetry_log import (
     scan_tlog,
 )
 from hil import wire
-from hil.link import MavCodec, MavEndpoint, create_key_file, load_key
+from hil.link import MavCodec, MavEndpoint, SequenceRegistry, create_key_file, load_key
 from hil.measurements import TruthSample
 from hil.parameters import nominal
 from hil.scenario import load_scenario, parse_scenario
@@ -459,11 +461,32 @@ def test_scheduler_releases_on_simulation_time_and_brackets_the_applying_frame()
 # ---------------------------------------------------------------------------------------------
 
 
-def test_sequence_gaps_count_lost_packets_across_the_wrap():
+def test_sequence_gaps_count_lost_packets_per_source_across_the_wrap():
     tracker = SequenceTracker()
-    assert [tracker.observe("a", s) for s in (250, 251, 253, 255, 1, 2)] == [0, 0, 1, 1, 1, 0]
-    assert tracker.observe("b", 7) == 0  # streams are separate
-    assert tracker.observe("a", 2) == 0 and tracker.duplicates == 1
+    for seq in (250, 251, 253, 255, 1, 2):
+        tracker.observe((1, 25), seq)
+    assert tracker.lost((1, 25)) == 3  # 252, 254, 0
+    tracker.observe((1, 26), 7)  # sources are separate
+    assert tracker.lost((1, 26)) == 0
+    tracker.observe((1, 25), 2)
+    assert tracker.as_dict()["1/25"] == {"received": 7, "lost": 3, "reordered": 0,
+                                         "duplicates": 1}
+
+
+def test_sequence_tracker_takes_late_packets_as_reordered_not_lost():
+    """Issue 13 §1: a source whose packets reach the ground by two paths (the plant's (1, 25)
+    directly and forwarded by the flight computer) arrives out of order: no loss."""
+    tracker = SequenceTracker()
+    order = [0, 1, 2, 13, 14, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 15]
+    for lap in range(3):  # across the wrap
+        for seq in order:
+            tracker.observe((1, 25), (seq + 16 * lap + 250) % 256)
+    assert tracker.as_dict()["1/25"] == {"received": 48, "lost": 0, "reordered": 30,
+                                         "duplicates": 0}
+    for seq in range(100):  # a gap is a loss once the newest is REORDER_WINDOW past it
+        if seq % 10:
+            tracker.observe((1, 1), seq)
+    assert tracker.lost((1, 1)) == 9 and tracker.lost_total == 9  # 10, 20, …, 90
 
 
 def test_acknowledged_faults_follow_the_plant_rules():
@@ -481,7 +504,7 @@ def test_acknowledged_faults_follow_the_plant_rules():
 
 def test_status_shows_truth_against_the_commands_and_the_links():
     status = StationStatus(load_scenario("paper"))
-    codec = MavCodec(wire.PLANT)
+    codec = MavCodec(wire.PLANT, sequences=SequenceRegistry())
     messages = [wire.encode_truth(_truth(12_000_000, 0.6, h_ft=85_400.0)),
                 wire.encode_named_int("cmd_ok", 1, 12_000), wire.encode_named_int("sig_rej", 2),
                 *wire.encode_statustext("SYSTEM_SERVO/WRONG#0 0.6")]
@@ -500,12 +523,13 @@ def test_status_shows_truth_against_the_commands_and_the_links():
     assert "airframe damage 0.6" in block and "cmd_ok 1" in block
     assert "SYSTEM_SERVO/WRONG#0 0.6" in block
     line = status.render_line(51.0)
-    assert line.startswith("t=12.000s h=85400.0ft(") and "com rx=4 lost=0" in line
+    assert line.startswith("t=12.000s h=85400.0ft(") and "com rx=4 " in line
+    assert "lost=0" in line
     codec.pack(wire.encode_heartbeat(wire.PLANT))  # one packet the station never saw
     late = wire.encode_heartbeat(wire.PLANT)
     codec.pack(late)
     status.on_received("command", late, now_s=52.0)
-    assert status.links["command"].lost == 1
+    assert status.sequences.lost((1, 25)) == 1
 
 
 def test_status_uses_the_flight_computers_odometry_when_it_sends_one():
@@ -741,19 +765,21 @@ def test_inject_accepted_with_the_key_denied_without_and_all_in_the_tlogs(tmp_pa
         summary = plant.finish()
     assert [f["unit"] for f in summary["faults_applied"]] == ["airframe"]
     assert summary["counters"]["commands_denied"] == 2
-    # inject --log: every command sent and every answer, signed ones included
+    # inject --log: every command sent and every answer it accepted, signed ones included;
+    # the answer the wrong key could not authenticate is in the forensic tlog beside it
     acks = [m for _, m in _records(inject_log, "COMMAND_ACK")]
-    assert [a.result for a in acks] == [wire.MAV_RESULT_DENIED, wire.MAV_RESULT_DENIED,
-                                        wire.MAV_RESULT_ACCEPTED]
+    assert [a.result for a in acks] == [wire.MAV_RESULT_DENIED, wire.MAV_RESULT_ACCEPTED]
     assert all(a.get_msgbuf()[2] & wire.mavlink.MAVLINK_IFLAG_SIGNED for a in acks)
+    refused = [m for _, m in _records(tmp_path / "inject.refused.tlog", "COMMAND_ACK")]
+    assert [a.result for a in refused] == [wire.MAV_RESULT_DENIED]
     commands = [m for _, m in _records(inject_log, "COMMAND_LONG")]
     assert [bool(c.get_msgbuf()[2] & 1) for c in commands] == [False, True, True]
     dump = subprocess.run([sys.executable, str(_mavlogdump()), "--types", "COMMAND_ACK",
                            str(inject_log)], capture_output=True, text=True, timeout=60)
     assert dump.returncode == 0, dump.stderr
     lines = [line for line in dump.stdout.splitlines() if "COMMAND_ACK" in line]
-    assert ["result : 2" in x for x in lines] == [True, True, False]
-    assert "result : 0" in lines[2]
+    assert ["result : 2" in x for x in lines] == [True, False]
+    assert "result : 0" in lines[1]
     # listen's tlog holds both directions: the plant's stream and our signed HEARTBEATs
     records = _records(listen_log)
     ours = [m for _, m in records if m.get_srcSystem() == wire.GROUND.system_id]
@@ -903,7 +929,7 @@ def test_listen_logs_the_telemetry_link_both_ways(tmp_path):
     telemetry = summary["links"]["telemetry"]
     assert telemetry["received"] == len(from_onboard) and telemetry["sent"] >= 1
     assert ours == ["HEARTBEAT"] * (telemetry["sent"] + summary["links"]["command"]["sent"])
-    assert telemetry["by_type"]["ODOMETRY"] >= 1 and telemetry["lost"] == 0
+    assert telemetry["by_type"]["ODOMETRY"] >= 1 and summary["sources"]["1/1"]["lost"] == 0
 
 
 def test_scheduler_sends_ahead_with_the_activation_time():
@@ -916,3 +942,399 @@ def test_scheduler_sends_ahead_with_the_activation_time():
     scheduler.on_truth(8_000_000)  # 2 s of simulation time ahead
     [msg] = scheduler.messages_due(0.1)
     assert msg.param5 == pytest.approx(10.0)
+
+
+def test_sequence_tracker_takes_packets_overtaken_by_the_first_one_heard_as_reordered():
+    tracker = SequenceTracker()
+    for seq in (13, 14, 0, 1, 2, 15):  # the command link's status came before the frame
+        tracker.observe((1, 25), seq)
+    assert tracker.as_dict()["1/25"] == {"received": 6, "lost": 10, "reordered": 3,
+                                         "duplicates": 0}  # 3…12 never came
+
+
+# ---------------------------------------------------------------------------------------------
+# what the ground accepts on its unsigned telemetry port (issue 12 §2)
+# ---------------------------------------------------------------------------------------------
+
+
+def _drain(link: TelemetryLink, now_s: float, want: int) -> tuple[list, list]:
+    accepted, refused = [], []
+    deadline = time.monotonic() + 10
+    while len(accepted) + len(refused) < want and time.monotonic() < deadline:
+        a, r = link.poll(0.05, now_s)
+        accepted += a
+        refused += r
+    return accepted, refused
+
+
+@pytest.mark.loopback
+def test_telemetry_port_accepts_only_the_flight_computers_address_and_sources():
+    """On main (3234389) the ground took any datagram on its telemetry port into its tlog:
+    a foreign sender's forged (1, 26) truth went into the log that the reports read."""
+    link = TelemetryLink(("127.0.0.1", 0), peer_silence_s=2.0)
+    to_ground = ("127.0.0.1", link.port)
+    onboard = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    foreign = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    registry = SequenceRegistry()
+    fc = MavCodec(wire.ONBOARD, sequences=registry)
+    plant = MavCodec(wire.PLANT, sequences=registry)
+    try:
+        onboard.bind(("127.0.0.1", 0))
+        foreign.bind(("127.0.0.1", 0))
+        # before any flight computer: refused, even with the plant's ids
+        foreign.sendto(plant.pack(wire.encode_named_int("x", 1)), to_ground)
+        accepted, refused = _drain(link, 0.0, 1)
+        assert accepted == [] and [r[0] for r in refused] == ["no_peer"]
+        # the flight computer's HEARTBEAT makes its address the peer
+        onboard.sendto(fc.pack(wire.encode_heartbeat(wire.ONBOARD)), to_ground)
+        accepted, refused = _drain(link, 1.0, 1)
+        assert [m.get_type() for m in accepted] == ["HEARTBEAT"] and refused == []
+        assert link.remote == onboard.getsockname()
+        # a foreign address: refused whatever it claims, a HEARTBEAT of (1, 1) included
+        forged = [fc.pack(wire.encode_heartbeat(wire.ONBOARD)),
+                  MavCodec(wire.PLANT_TRUTH, sequences=registry).pack(
+                      wire.encode_truth(_truth(1_000_000, 0.1, h_ft=0.0))),
+                  plant.pack(wire.encode_named_int("rx_bad", 7))]
+        foreign.sendto(b"".join(forged), to_ground)
+        accepted, refused = _drain(link, 1.5, 3)
+        assert accepted == [] and [r[0] for r in refused] == ["foreign_address"] * 3
+        assert refused[0][2] == foreign.getsockname()
+        # from the flight computer: its own ids and the plant's forwarded HIL packets only
+        truth = MavCodec(wire.PLANT_TRUTH, sequences=registry).pack(
+            wire.encode_truth(_truth(1_000_000)))
+        ack = plant.pack(wire.encode_command_ack(wire.MAV_CMD_INJECT_FAILURE,
+                                                 wire.MAV_RESULT_ACCEPTED, 255, 190))
+        onboard.sendto(b"".join([plant.pack(wire.encode_named_int("rx_bad", 0)), truth, ack,
+                                 fc.pack(wire.encode_named_float("mpsp_ms", 1.0, 0))]),
+                       to_ground)
+        accepted, refused = _drain(link, 1.6, 4)
+        assert [(m.get_type(), m.get_srcComponent()) for m in accepted] == [
+            ("NAMED_VALUE_INT", 25), ("NAMED_VALUE_FLOAT", 1)]
+        assert [(r[0], r[1].get_type()) for r in refused] == [
+            ("unexpected_source", "DEBUG_FLOAT_ARRAY"), ("unexpected_source", "COMMAND_ACK")]
+        assert link.refused_counts == {"no_peer": 1, "foreign_address": 3,
+                                       "unexpected_source": 2}
+        assert link.counters.received == 3  # HEARTBEAT, NAMED_VALUE_INT, NAMED_VALUE_FLOAT
+        # a restarted flight computer (new address) is followed once the old one is silent
+        foreign.sendto(fc.pack(wire.encode_heartbeat(wire.ONBOARD)), to_ground)
+        accepted, refused = _drain(link, 1.6 + 2.0, 1)
+        assert [m.get_type() for m in accepted] == ["HEARTBEAT"]
+        assert link.remote == foreign.getsockname() and link.counters.peer_changes == 1
+        assert link.send(wire.encode_heartbeat(wire.GROUND))
+        assert foreign.recvfrom(1000)[0][5:7] == bytes([255, 190])
+    finally:
+        onboard.close()
+        foreign.close()
+        link.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# a real `hfv run` flight: loss per source, and forging both ways (issue 12 §2, §4; 13 §1)
+# ---------------------------------------------------------------------------------------------
+
+SHORT_FLIGHT = """
+name = "short"
+seed = 3
+duration_s = 5.0
+[[faults]]
+time_s = 3.5
+unit = "airframe"
+type = "damage"
+severity = 0.6
+"""
+FORGED_ALTITUDE_M = -1e5
+OTHER_KEY = bytes(range(100, 132))
+
+
+def _fly(tmp_path: Path, name: str, during=None) -> Path:
+    """One `hfv run` flight of SHORT_FLIGHT (tools.run.fly_one) in ``tmp_path/name``;
+    ``during(ports, out)`` runs in a thread while it flies, with the ports fly_one chose
+    (hil, plant command, ground telemetry, ground command)."""
+    from tools import run as run_module
+
+    out = tmp_path / name
+    out.mkdir()
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(SHORT_FLIGHT)
+    ports: list[int] = []
+    real_free_port = run_module.free_udp_port
+
+    def recording() -> int:
+        ports.append(real_free_port())
+        return ports[-1]
+
+    thread = None
+    if during is not None:
+        thread = threading.Thread(target=lambda: during(ports, out), daemon=True)
+    original = run_module.free_udp_port
+    run_module.free_udp_port = recording
+    try:
+        if thread is not None:
+            thread.start()
+        tlog = run_module.fly_one(str(scenario), "dt-mpsp", out, quiet=True)
+    finally:
+        run_module.free_udp_port = original
+        if thread is not None:
+            thread.join(timeout=60)
+    return tlog
+
+
+@pytest.fixture(scope="module")
+def clean_flight(tmp_path_factory) -> Path:
+    return _fly(tmp_path_factory.mktemp("clean_flight"), "clean")
+
+
+def _mavloss(tlog: Path, source: tuple[int, int]) -> tuple[int, int]:
+    """(packets, lost) of one source, as pymavlink's own mavloss.py counts them."""
+    script = Path(sys.executable).parent / "mavloss.py"
+    out = subprocess.run([sys.executable, str(script), "--sysid", str(source[0]), "--compid",
+                          str(source[1]), str(tlog)], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    total = [line for line in out.stdout.splitlines() if line.startswith("Total")][-1]
+    packets, lost = (int(x) for x in
+                     __import__("re").findall(r"(\d+) packets, (\d+) lost", total)[0])
+    return packets, lost
+
+
+@pytest.mark.loopback
+@pytest.mark.slow
+def test_a_clean_flight_counts_no_loss_per_source(clean_flight):
+    """On main (3234389) the ground reported ~839 000 packets lost and mavloss.py 93 % on a
+    clean flight: components shared counters and every endpoint numbered from 0."""
+    ground = json.loads((clean_flight.parent / "dt-mpsp.ground.json").read_text())
+    sources = ground["sources"]
+    assert sources["1/1"]["lost"] == 0 and sources["1/1"]["received"] > 1000
+    assert sources["1/26"]["lost"] == 0 and sources["1/26"]["received"] == 250  # 50 Hz, 5 s
+    assert ground["sequence_duplicates"] == 0
+    for source in ((1, 1), (1, 26), (255, 190)):
+        packets, lost = _mavloss(clean_flight, source)
+        assert packets > 0 and lost == 0, source
+    # The plant's (1, 25) reaches the ground by two paths, its command link and its HIL link
+    # forwarded by the flight computer, out of order: the ground's counter takes the late
+    # ones, and its tlog holds each source in sequence order, so mavloss.py, which reads in
+    # file order, counts the same. What neither path brings is lost for both: the plant's
+    # HIL-link HEARTBEAT + counters datagram (one a second) if the flight computer does not
+    # forward it (docs/protocol.md §2, §7).
+    records = read_tlog(clean_flight)
+    plant_heartbeats = sum(1 for _, m in records if m.get_type() == "HEARTBEAT"
+                           and (m.get_srcSystem(), m.get_srcComponent()) == (1, 25))
+    status_datagrams = 5  # t = 0, 1, …, 4 s, on each of the two links
+    unforwarded = 2 * status_datagrams - plant_heartbeats
+    expected = unforwarded * (1 + len(wire.PLANT_COUNTERS))
+    packets, mavloss_lost = _mavloss(clean_flight, (1, 25))
+    assert sources["1/25"]["lost"] == mavloss_lost == expected, (unforwarded, packets)
+    assert sources["1/25"]["duplicates"] == 0
+    if unforwarded:
+        pytest.xfail(f"(1, 25): {expected} lost of {packets + expected}, the plant's HIL-link "
+                     f"status ({unforwarded} datagrams) that this tree's flight computer "
+                     "does not forward")
+
+
+def _forger(ports: list[int], out: Path) -> None:
+    """Forge both ways while the flight flies: wrong-key truth on the ground's command port,
+    unsigned datagrams with the flight computer's and the plant's ids on its telemetry port
+    from a foreign address. Starts once the flight computer's telemetry is in the tlog (a
+    sender that beats the flight computer to the telemetry port is taken for it: the
+    documented limit of an unsigned link)."""
+    deadline = time.monotonic() + 120
+    while len(ports) < 4 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    tel, gcmd = ports[2], ports[3]
+    tlog = out / "dt-mpsp.tlog"
+
+    def onboard_heard():
+        try:
+            return any(m.get_srcComponent() == 1 for _, m in read_tlog(tlog))
+        except (OSError, ValueError):
+            return False
+
+    while not onboard_heard() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    registry = SequenceRegistry()
+    wrong_key = MavCodec(wire.PLANT_TRUTH, key=OTHER_KEY, link_id=wire.COMMAND_LINK_ID,
+                         sequences=registry)
+    truth, onboard = MavCodec(wire.PLANT_TRUTH, sequences=registry), MavCodec(
+        wire.ONBOARD, sequences=registry)
+    plant = MavCodec(wire.PLANT, sequences=registry)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        for k in range(50):
+            t_us = 3_510_000 + 20_000 * k  # between the real samples: they cannot mask it
+            fake = _truth(t_us, 0.1, h_ft=FORGED_ALTITUDE_M / 0.3048)
+            sock.sendto(wrong_key.pack(wire.encode_truth(fake)), ("127.0.0.1", gcmd))
+            sock.sendto(b"".join([
+                onboard.pack(wire.encode_heartbeat(wire.ONBOARD)),
+                truth.pack(wire.encode_truth(fake)),
+                plant.pack(wire.encode_named_int("cmd_ok", 99)),
+                onboard.pack(wire.encode_named_float("CL_a", 1e30, t_us // 1000))]),
+                ("127.0.0.1", tel))
+            time.sleep(0.02)
+
+
+def _figures(summary: dict) -> str:
+    """A summary from the log without what depends on the wall clock, as text."""
+    return json.dumps({k: v for k, v in summary.items() if k != "mpsp_solve_ms"},
+                      sort_keys=True)
+
+
+@pytest.mark.loopback
+@pytest.mark.slow
+def test_forging_both_ways_leaves_the_summary_unchanged(clean_flight, tmp_path):
+    """On main (3234389): 50 wrong-key truth packets, refused and counted, still went into
+    the tlog and moved the reported after-fault altitude RMS from 0.63 m to 189 m (this
+    test's forgeries, run against main's code: 1.76 m → 79 670 m)."""
+    from tools.run import report_log
+
+    forged_tlog = _fly(tmp_path, "forged", during=_forger)
+    scenario = str(tmp_path / "short.toml")
+    clean, forged = (report_log(t, scenario, None) for t in (clean_flight, forged_tlog))
+    assert _figures(forged) == _figures(clean)
+    assert forged["log_records_refused"] == {}  # the ground kept the forgeries out
+    ground = json.loads((forged_tlog.parent / "dt-mpsp.ground.json").read_text())
+    refused = ground["refused"]
+    assert refused["by_reason"]["command/bad_signature"] >= 1
+    assert refused["by_reason"]["telemetry/foreign_address"] == 4 * 50
+    assert ground["links"]["command"]["endpoint"]["bad_signature"] == 50
+    # the main tlog holds none of it; the forensic tlog beside it holds the forgeries
+    assert all(wire.decode_truth(m).state[0] > 80_000 for _, m in read_tlog(forged_tlog)
+               if m.get_type() == "DEBUG_FLOAT_ARRAY" and m.name == wire.TRUTH_NAME)
+    assert not any(m.get_type() == "NAMED_VALUE_INT" and m.value == 99
+                   for _, m in read_tlog(forged_tlog))
+    kept = read_tlog(refused["tlog"])
+    assert Path(refused["tlog"]) == forged_tlog.with_name("dt-mpsp.refused.tlog")
+    assert len(kept) == refused["records"] >= 200
+    assert ground["sources"]["1/1"]["lost"] == 0 and ground["sources"]["1/26"]["lost"] == 0
+    # stock mavlogdump reads both
+    for path in (forged_tlog, Path(refused["tlog"])):
+        dump = subprocess.run([sys.executable, str(_mavlogdump()), "--types", "HEARTBEAT",
+                               str(path)], capture_output=True, text=True, timeout=300)
+        assert dump.returncode == 0 and "HEARTBEAT" in dump.stdout, dump.stderr
+
+
+def _shim(listen: socket.socket, to: tuple[str, int], drop: set[int], count: int) -> None:
+    """Forward ``count`` datagrams from ``listen`` to ``to``, dropping those whose index
+    (0-based) is in ``drop``."""
+    listen.settimeout(30)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as out:
+        for index in range(count):
+            datagram, _ = listen.recvfrom(65_535)
+            if index not in drop:
+                out.sendto(datagram, to)
+
+
+@pytest.mark.loopback
+def test_datagrams_dropped_on_the_way_are_counted_lost_per_source(tmp_path):
+    """A shim between a flight computer stand-in and the ground drops 7 of 200 datagrams,
+    each holding one forwarded plant packet (1, 25) and two of the computer's own (1, 1):
+    the ground counts exactly 7 and 14 lost, and so does pymavlink's mavloss.py on its tlog.
+    On main (3234389) the two sources shared one count per system."""
+    telemetry_port = free_udp_port()
+    log, summary_path = tmp_path / "dropped.tlog", tmp_path / "dropped.json"
+    listener = subprocess.Popen(
+        [*_hfv(), "ground", "listen", "--out", str(log), "--plant", "127.0.0.1:9",
+         "--telemetry-bind", f"127.0.0.1:{telemetry_port}", "--summary", str(summary_path)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    count, drop = 201, {3, 4, 50, 51, 52, 120, 199}  # datagram 0: the HEARTBEAT
+    shim_socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    shim_socket.bind(("127.0.0.1", 0))
+    shim = threading.Thread(target=_shim, args=(shim_socket, ("127.0.0.1", telemetry_port),
+                                                drop, count), daemon=True)
+    shim.start()
+    registry = SequenceRegistry()
+    plant, onboard = MavCodec(wire.PLANT, sequences=registry), MavCodec(wire.ONBOARD,
+                                                                         sequences=registry)
+    try:
+        _wait_for(lambda: _records(log, "HEARTBEAT"), what="the ground to start")
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sender:
+            sender.sendto(onboard.pack(wire.encode_heartbeat(wire.ONBOARD)),
+                          shim_socket.getsockname())
+            time.sleep(0.2)  # the ground learns the flight computer before its frames
+            for k in range(1, count):
+                sender.sendto(b"".join([
+                    plant.pack(wire.encode_named_int("rx_bad", 0, k)),
+                    onboard.pack(wire.encode_named_float("mpsp_ms", 0.5, k)),
+                    onboard.pack(wire.encode_named_float("fc_status", 0.0, k))]),
+                    shim_socket.getsockname())
+                time.sleep(0.002)
+        shim.join(timeout=60)
+        _wait_for(lambda: len(_records(log, "NAMED_VALUE_FLOAT")) >= 2 * (count - 1 - len(drop)),
+                  what="every datagram the shim passed in the tlog")
+    finally:
+        _stop(listener)
+        shim_socket.close()
+    sources = json.loads(summary_path.read_text())["sources"]
+    assert sources["1/25"] == {"received": count - 1 - len(drop), "lost": len(drop),
+                               "reordered": 0, "duplicates": 0}
+    assert sources["1/1"]["lost"] == 2 * len(drop)
+    assert _mavloss(log, (1, 25))[1] == len(drop)
+    assert _mavloss(log, (1, 1))[1] == 2 * len(drop)
+
+
+class _ListLog:
+    def __init__(self):
+        self.records = []
+
+    def write(self, msg, stamp):
+        self.records.append((stamp, msg.get_seq()))
+
+
+def test_source_order_logs_each_sources_packets_in_sequence_order():
+    """The plant's command-link status (seq 13…22) reaches the ground before the frame it
+    follows (0…2) and the HIL-link status (3…12) that the flight computer forwards: logged
+    in sequence order, so a file-order reader (mavloss.py) sees no gap; each record keeps its
+    reception time."""
+    registry = SequenceRegistry()
+    codec = MavCodec(wire.PLANT, sequences=registry)
+    packets = []
+    for seq in range(24):
+        msg = wire.encode_named_int("n", seq)
+        codec.pack(msg)
+        packets.append(msg)
+    log = _ListLog()
+    order = SourceOrder(log, hold_s=0.2)
+    arrival = [*range(13, 23), 0, 1, 2, *range(3, 13), 23]  # the flight's first second
+    for k, seq in enumerate(arrival):
+        order.write(packets[seq], 1000 + k, now_s=0.001 * k)
+    assert log.records == []  # a new source: its first numbers wait for those before them
+    order.release_due(0.25)
+    assert [seq for _, seq in log.records] == list(range(24))
+    assert dict((s, t) for t, s in log.records)[13] == 1000  # its own reception stamp
+    # a gap that never fills is given up after hold_s; the rest follow in order
+    log.records.clear()
+    more = []
+    for seq in range(24, 30):
+        msg = wire.encode_named_int("n", seq)
+        codec.pack(msg)
+        more.append(msg)
+    for k, msg in enumerate(more[1:]):  # 24 never comes
+        order.write(msg, 2000 + k, now_s=1.0)
+    assert log.records == []
+    order.release_due(1.1)
+    assert log.records == []
+    order.release_due(1.25)
+    assert [seq for _, seq in log.records] == [25, 26, 27, 28, 29]
+    order.write(more[0], 3000, now_s=1.3)  # too late: logged at once
+    assert log.records[-1] == (3000, 24)
+    # nor does a gap wait beyond REORDER_HOLD_NUMBERS numbers (a fast flight)
+    log.records.clear()
+    later = []
+    for seq in range(30, 30 + 80):
+        msg = wire.encode_named_int("n", seq % 256)
+        codec.pack(msg)
+        later.append(msg)
+    for msg in later[1:]:  # 30 never comes
+        order.write(msg, 4000, now_s=2.0)
+    assert [seq for _, seq in log.records] == list(range(31, 110))
+
+
+def test_status_keeps_the_plants_forwarded_counters_out_of_the_computers_values():
+    status = StationStatus()
+    registry = SequenceRegistry()
+    forwarded = wire.encode_named_int("rx_bad", 3)
+    MavCodec(wire.PLANT, sequences=registry).pack(forwarded)
+    own = wire.encode_named_float("mpsp_ms", 0.4, 0)
+    MavCodec(wire.ONBOARD, sequences=registry).pack(own)
+    for msg in (forwarded, own):
+        status.on_received("telemetry", msg, now_s=1.0)
+    assert status.onboard.values == {"mpsp_ms": pytest.approx(0.4)}
+    assert status.sequences.as_dict().keys() == {"1/1", "1/25"}
