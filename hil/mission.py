@@ -156,6 +156,28 @@ def step_response(omega: float, zeta: float, tau):
     return s, sd, sdd
 
 
+def step_value(omega: float, zeta: float, tau):
+    """s of :func:`step_response` alone (the same operations, so the same bits: tested),
+    without the rates: what the MPSP's targets need at every solve (h_ref, V_ref)."""
+    if not (omega > 0.0 and zeta > 0.0):
+        raise ValueError(f"reference model needs ω > 0 and ζ > 0, got ω={omega}, ζ={zeta}")
+    tau = np.asarray(tau, dtype=float)
+    t = np.maximum(tau, 0.0)
+    if abs(zeta - 1.0) < 1e-6:
+        s = 1.0 - np.exp(-omega * t) * (1.0 + omega * t)
+    elif zeta < 1.0:
+        root = math.sqrt(1.0 - zeta * zeta)
+        wd = omega * root
+        e = np.exp(-zeta * omega * t)
+        s = 1.0 - e * (np.cos(wd * t) + zeta / root * np.sin(wd * t))
+    else:
+        root = math.sqrt(zeta * zeta - 1.0)
+        r1, r2 = -omega * (zeta - root), -omega * (zeta + root)
+        s = 1.0 + (r2 * np.exp(r1 * t) - r1 * np.exp(r2 * t)) / (r1 - r2)
+    s = np.where(tau < 0.0, 0.0, s)
+    return float(s) if tau.ndim == 0 else s
+
+
 @dataclass(frozen=True)
 class ReferenceCommands:
     """Reference at one time: altitude (ft) and its rates, speed (ft/s) and its rates."""
@@ -199,3 +221,19 @@ def reference_commands(scenario, t) -> ReferenceCommands:
         speed_rate_fps2=dv * svd,
         speed_accel_fps3=dv * svdd,
     )
+
+
+def reference_altitude_speed(scenario, t):
+    """(h_ref ft, V_ref ft/s) at ``t`` (s; float or array): the ``altitude_ft`` and
+    ``speed_fps`` of :func:`reference_commands` (the same operations, so the same bits:
+    tested), without the rates and the object (:func:`step_value`)."""
+    c = scenario.commands
+    t = np.asarray(t, dtype=float)
+    tau = t - c.step_time_s
+    altitude, speed = c.altitude_reference, c.speed_reference
+    h = c.altitude_step_ft * step_value(altitude.omega_rad_s, altitude.zeta, tau)
+    for t_i, dh_i in c.altitude_steps:
+        h = h + dh_i * step_value(altitude.omega_rad_s, altitude.zeta, t - t_i)
+    sv = step_value(speed.omega_rad_s, speed.zeta, tau)
+    return (scenario.initial.altitude_ft + h,
+            scenario.initial.speed_fps + c.speed_step_fps * sv)

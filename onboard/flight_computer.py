@@ -203,7 +203,12 @@ class FlightComputer:
         self._last_info: dict = {}
         self._last_solve_ms = math.nan
         self.estimate: Estimate | None = None
-        self.telemetry: OnboardTelemetry | None = None
+        #: what the last control update's telemetry is built from (:attr:`telemetry`), and
+        #: the telemetry once built
+        self._telemetry_inputs: tuple | None = None
+        self._telemetry: OnboardTelemetry | None = None
+        #: (twin estimate, its model): :meth:`twin_model` of the last twin estimate
+        self._twin_model: tuple | None = None
 
     # ------------------------------------------------------------------ elevator delay
     def _delayed_elevator(self, t_us: int) -> float | None:
@@ -336,8 +341,13 @@ class FlightComputer:
         estimate = self.twin.estimate
         if estimate is None:
             return None
-        return (self.published.with_aero(estimate.base_aero),
-                ModelIncrement.of(estimate, self.published))
+        last = self._twin_model
+        if last is not None and last[0] is estimate:  # (an estimate is frozen)
+            return last[1]
+        model = (self.published.with_aero(estimate.base_aero),
+                 ModelIncrement.of(estimate, self.published))
+        self._twin_model = (estimate, model)
+        return model
 
     # ------------------------------------------------------------------ one frame
     def answer(self, t_us: int) -> ActuatorCommand:
@@ -416,14 +426,28 @@ class FlightComputer:
             self.command = (float(phi), float(elevator))
             self._last_info = {k: v for k, v in info.items() if k != "result"}
         self._status = status
-        self.telemetry = self._make_telemetry(est, twin)
+        # the telemetry is built when it is read (:attr:`telemetry`): the shell of ``hfv run``
+        # sends one every ``telemetry_every`` updates, ``hfv sim`` only reads it to record
+        self._telemetry_inputs = (est, twin, self._last_solve_ms,
+                                  int(self._last_info.get("iterations", 0)), status)
+        self._telemetry = None
+
+    @property
+    def telemetry(self) -> OnboardTelemetry | None:
+        """The onboard telemetry of the last control update (None before the first): the
+        estimate, the twin's coefficients and what the controller did. Built on first read
+        from what that update left (the same object as if built then)."""
+        if self._telemetry is None and self._telemetry_inputs is not None:
+            self._telemetry = self._make_telemetry(*self._telemetry_inputs)
+        return self._telemetry
 
     def _after_change(self, t: float) -> bool:
         """True from ``TWIN_AFTER_CHANGE_S`` after the twin's last detected change on."""
         changes = self.twin.changes
         return bool(changes) and t - changes[-1].t_detected >= TWIN_AFTER_CHANGE_S
 
-    def _make_telemetry(self, est: Estimate, twin) -> OnboardTelemetry:
+    def _make_telemetry(self, est: Estimate, twin, solve_ms: float, iterations: int,
+                        status: int) -> OnboardTelemetry:
         if twin is not None:
             names = AeroCoefficients.names()
             values = np.array([twin.values.get(n, math.nan) for n in names])
@@ -440,8 +464,8 @@ class FlightComputer:
                                                                     E.THETA, E.Q, E.QDOT,
                                                                     E.GAMMA]],
             estimate_flags=int(est.flags), twin=values, twin_sigma=sig,
-            informative=informative, change_detected=change, solve_ms=self._last_solve_ms,
-            iterations=int(self._last_info.get("iterations", 0)), status=self._status)
+            informative=informative, change_detected=change, solve_ms=solve_ms,
+            iterations=iterations, status=status)
 
 
 def configure(config: FlightComputerConfig, excitation_deg: float | None = None,

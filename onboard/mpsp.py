@@ -2015,9 +2015,11 @@ def reference_outputs(reference: Reference, times) -> np.ndarray:
     """The reference [h_ref (ft), V_ref (ft/s)] at ``times`` (s), shape (len(times), 2)."""
     times = np.asarray(times, dtype=float)
     if hasattr(reference, "commands") and hasattr(reference, "initial"):
-        value = mission.reference_commands(reference, times)
-    else:
-        value = reference(times) if callable(reference) else reference
+        # (h_ref, V_ref) of mission.reference_commands, without the rates (the same bits)
+        out = np.empty(times.shape + (2,))
+        out[..., 0], out[..., 1] = mission.reference_altitude_speed(reference, times)
+        return out
+    value = reference(times) if callable(reference) else reference
     if hasattr(value, "altitude_ft") and hasattr(value, "speed_fps"):
         out = np.empty(times.shape + (2,))
         out[..., 0] = value.altitude_ft

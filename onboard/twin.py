@@ -67,6 +67,7 @@ Units: α, δe in rad; coefficients dimensionless (per rad^n); extra signals as 
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import tomllib
@@ -1342,6 +1343,27 @@ FLYABLE_SIGNALS = ("qhat", "mach", "qbar")
 QBAR_UNIT_PSF = 1000.0
 
 
+@functools.lru_cache(maxsize=32)
+def _increment_plan(structure: ModelStructure) -> tuple[tuple[int, Term, str], ...]:
+    """(channel index, term, coefficient name) of the terms of ``structure`` beyond the
+    published ones, in channel and structure order (:meth:`ModelIncrement.of`; cached per
+    structure, which is frozen: the flight computer asks at every control update). Raises
+    ValueError for a term that needs a signal the rigid state lacks."""
+    published = ModelStructure.published()
+    plan = []
+    for i, c in enumerate(CHANNELS):
+        base = {t.name for t in published.terms(c)}
+        for t in structure.terms(c):
+            if t.name in base:
+                continue
+            missing = set(t.spec.signals) - set(FLYABLE_SIGNALS)
+            if missing:
+                raise ValueError(f"term {t.name!r} needs {sorted(missing)}, which the "
+                                 f"prediction model cannot compute")
+            plan.append((i, t, t.coefficient_name(c)))
+    return tuple(plan)
+
+
 class ModelIncrement:
     """The terms of an augmented structure beyond the published ones, with the twin's
     coefficients, as coefficient increments of the rigid dynamics:
@@ -1366,19 +1388,11 @@ class ModelIncrement:
     def of(cls, estimate: TwinEstimate, vehicle) -> ModelIncrement | None:
         """The increment of ``estimate``'s structure beyond the published terms; None when it
         has none. Raises ValueError for a term that needs a signal the rigid state lacks."""
-        published = ModelStructure.published()
-        terms = []
-        for i, c in enumerate(CHANNELS):
-            base = {t.name for t in published.terms(c)}
-            for t in estimate.structure.terms(c):
-                if t.name in base:
-                    continue
-                missing = set(t.spec.signals) - set(FLYABLE_SIGNALS)
-                if missing:
-                    raise ValueError(f"term {t.name!r} needs {sorted(missing)}, which the "
-                                     f"prediction model cannot compute")
-                terms.append((i, t, float(estimate.values[t.coefficient_name(c)])))
-        return cls(terms, vehicle) if terms else None
+        plan = _increment_plan(estimate.structure)
+        if not plan:
+            return None
+        values = estimate.values
+        return cls([(i, t, float(values[name])) for i, t, name in plan], vehicle)
 
     def _samples(self, x, u):
         from hil.state import S, U

@@ -774,3 +774,30 @@ def test_a_command_with_committed_inputs_is_the_command_for_the_predicted_state(
     assert abs(de_a - de_c) > 1e-3
     with pytest.raises(ValueError, match="step_s must be > 0"):
         controllers.Committed(step_s=0.0, elevators=(), phis=())
+
+
+@pytest.mark.parametrize("zeta", [0.9, 1.0, 1.4])
+def test_reference_outputs_of_a_mission_are_its_reference_commands_bit_for_bit(zeta):
+    """The MPSP's targets of a mission (h_ref, V_ref by hil.mission.reference_altitude_speed,
+    without the rates) are reference_commands' altitude and speed, bit for bit, for each kind
+    of reference model, with extra altitude steps, before and after the step."""
+    from hil.mission import Commands, ReferenceModel, reference_altitude_speed, step_value
+    from hil.mission import step_response
+
+    commands = Commands(step_time_s=1.0, altitude_reference=ReferenceModel(0.2, zeta),
+                        speed_reference=ReferenceModel(0.3, zeta),
+                        altitude_steps=((3.0, 150.0), (5.0, -300.0)))
+    mission = Mission("m", 30.0, commands=commands)
+    times = np.linspace(-0.5, 29.0, 397)
+    full = reference_commands(mission, times)
+    out = mpsp.reference_outputs(mission, times)
+    assert out.shape == (397, 2)
+    assert np.array_equal(out[:, 0], full.altitude_ft)
+    assert np.array_equal(out[:, 1], full.speed_fps)
+    h, v = reference_altitude_speed(mission, 7.3)
+    assert (h, v) == (reference_commands(mission, 7.3).altitude_ft,
+                      reference_commands(mission, 7.3).speed_fps)
+    assert np.array_equal(step_value(0.2, zeta, times), step_response(0.2, zeta, times)[0])
+    assert step_value(0.2, zeta, -1.0) == 0.0
+    with pytest.raises(ValueError, match="ω > 0"):
+        step_value(0.0, zeta, times)

@@ -158,3 +158,28 @@ def test_the_onboard_summary_reports_answer_latency_and_frame_work(tmp_path):
         assert 0.0 <= written[key]["p50"] <= written[key]["max"]
     assert written["queued_frames"] >= 0
     assert set(summary["answer_wait_ms"]) == {"p50", "p99", "max"}
+
+
+def test_telemetry_describes_the_last_control_update_when_read_later():
+    """The telemetry is built when read (not at every control update), from what the last
+    control update left: read frames later, it still carries that update's time, estimate
+    and status, and it is the same object on every read until the next control update."""
+    from hil.plant import Plant
+
+    scenario = dataclasses.replace(load_scenario("paper"), duration_s=0.2)
+    plant = Plant(scenario, apply_scheduled_faults=False)
+    computer = FlightComputer(Mission.of(scenario), vehicle=plant.published)
+    assert computer.telemetry is None
+    control_estimate = None
+    while not plant.finished:
+        frame = wire.decode_sensor_frame(wire.encode_sensor_frame(plant.sense()))
+        updates = computer.counters.control_updates
+        plant.step(computer.step(frame))
+        if computer.counters.control_updates != updates:
+            control_estimate = computer.estimate
+    assert computer._telemetry is None  # not built by the updates
+    telemetry = computer.telemetry
+    assert telemetry is computer.telemetry
+    assert telemetry.t_us == control_estimate.t_us != computer.estimate.t_us
+    assert telemetry.estimate[0] == control_estimate.h
+    assert telemetry.status == computer._status

@@ -61,6 +61,23 @@ def test_increment_values_are_the_extra_terms_and_none_for_the_published_structu
     assert ModelIncrement.of(_estimate(ModelStructure.published(), {}), VEHICLE) is None
 
 
+def test_increment_takes_each_estimates_values_for_one_structure():
+    """ModelIncrement.of plans the extra terms once per structure (cached) and takes the
+    coefficients from each estimate; a term the rigid state cannot fly is refused each time."""
+    first = ModelIncrement.of(_estimate(), VEHICLE)
+    second = ModelIncrement.of(_estimate(extra={**EXTRA, "CM_qhat": -500.0}), VEHICLE)
+    assert [(i, t.name, v) for i, t, v in first.terms] == [
+        (0, "alpha3", 40.0), (0, "qbar", 2e-3), (1, "mach", 1e-3), (2, "qhat", -1000.0),
+        (2, "alpha_de", 0.5)]
+    assert [v for _, _, v in second.terms] == [40.0, 2e-3, 1e-3, -500.0, 0.5]
+    unflyable = ModelStructure.from_dict({"CL": ["alpha", "de", "one"],
+                                          "CD": ["alpha2", "alpha", "de2", "de", "one"],
+                                          "CM": ["alpha2", "alpha", "de", "one", "eta1"]})
+    for _ in range(2):
+        with pytest.raises(ValueError, match="prediction model cannot compute"):
+            ModelIncrement.of(_estimate(unflyable, {"CM_eta1": 1.0}), VEHICLE)
+
+
 def test_jacobians_with_the_increment_match_finite_differences():
     inc = ModelIncrement.of(_estimate(), VEHICLE)
     xs, us = _states()
