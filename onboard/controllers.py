@@ -118,20 +118,22 @@ class Controller:
             raise ValueError(f"{self.name}: the state must have 5 or 9 values, got {x.size}")
         x = x[:mpsp.N_RIGID]
         ahead = 0.0
-        if committed is not None and committed.duration_s > 0.0 and np.all(np.isfinite(x)):
+        finite = all(map(math.isfinite, x.tolist()))  # (np.all(np.isfinite(x)), 5 floats)
+        if committed is not None and committed.duration_s > 0.0 and finite:
             vehicle, effectiveness, _, _ = self.prediction(t)
             x = mpsp.predict_through_committed(
                 x, vehicle, committed.step_s, committed.elevators, committed.phis,
                 elevator_effectiveness=effectiveness, increment=self.increment)
             ahead = committed.duration_s
             t = t + ahead
+            finite = all(map(math.isfinite, x.tolist()))
         vehicle, effectiveness, loop, label = self.prediction(t)
         result = self.mpsp.solve(x, t, reference, vehicle,
                                  elevator_effectiveness=effectiveness, inner_loop=loop,
                                  increment=self.increment)
         phi_plan, w = (float(v) for v in result.controls[0])
         fallback = None
-        if np.all(np.isfinite(x)) and math.isfinite(phi_plan) and math.isfinite(w):
+        if finite and math.isfinite(phi_plan) and math.isfinite(w):
             lo, hi = self.mpsp.config.phi_bounds
             phi = min(max(phi_plan, lo), hi)
             elevator = float(loop.elevator(x, w))
@@ -275,8 +277,9 @@ def _check_vehicle(vehicle) -> VehicleParameters:
 
 def _info(name: str, label: str, effectiveness: float, result: MpspResult, w: float,
           fallback: str | None, updates: int) -> dict[str, Any]:
-    error = result.output_error
-    finite = error.size and np.all(np.isfinite(error))
+    # (np.max(np.abs(error[:, k])) of the (M, 2) error in Python floats: the same maximum)
+    rows = result.output_error.tolist()
+    finite = bool(rows) and all(math.isfinite(v) for row in rows for v in row)
     return {
         "controller": name,
         "model": label,
@@ -289,8 +292,8 @@ def _info(name: str, label: str, effectiveness: float, result: MpspResult, w: fl
         "fallback": fallback,
         "feedforward": w,
         "phi_plan": float(result.controls[0, 0]),
-        "altitude_error_ft": float(np.max(np.abs(error[:, 0]))) if finite else math.nan,
-        "speed_error_fps": float(np.max(np.abs(error[:, 1]))) if finite else math.nan,
+        "altitude_error_ft": max(abs(row[0]) for row in rows) if finite else math.nan,
+        "speed_error_fps": max(abs(row[1]) for row in rows) if finite else math.nan,
         "fixed_at_bounds": int(result.fixed_at_bounds),
         "path_active": int(result.path_active),
         "model_updates": updates,

@@ -424,7 +424,7 @@ class FlightComputer:
             limit = math.radians(30.0)
             elevator = min(max(elevator + excitation, -limit), limit)
             self.command = (float(phi), float(elevator))
-            self._last_info = {k: v for k, v in info.items() if k != "result"}
+            self._last_info = info
         self._status = status
         # the telemetry is built when it is read (:attr:`telemetry`): the shell of ``hfv run``
         # sends one every ``telemetry_every`` updates, ``hfv sim`` only reads it to record

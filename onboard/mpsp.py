@@ -2001,6 +2001,68 @@ if _numba is not None:
                 soft_notes, lin)
 
 
+# --------------------------------------------------------------------------- warm start
+
+
+def _interp_columns_numpy(at: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    """Each column of ``fp`` (n, m) linearly interpolated from ``xp`` (n,, increasing) at
+    ``at``, held at the ends: ``np.interp`` per column (the clear form)."""
+    return np.column_stack([np.interp(at, xp, fp[:, j]) for j in range(fp.shape[1])])
+
+
+def _interp_columns_loops(at, xp, fp):  # pragma: no cover (compiled below)
+    """:func:`_interp_columns_numpy` by numpy's own algorithm (numpy/_core/src/multiarray/
+    compiled_base.c, ``arr_interp``): j with xp[j] <= x < xp[j+1]; the left/right value
+    outside; y[j] at a knot and at the last one; else slope·(x − xp[j]) + y[j] with
+    slope = (y[j+1] − y[j])/(xp[j+1] − xp[j]), from the other end if that is NaN. The same
+    IEEE operations, so the same bits (tested); compiled, it replaces two np.interp and a
+    column_stack (~10 µs) at every MPSP solve."""
+    n, m = fp.shape
+    out = np.empty((at.shape[0], m))
+    for i in range(at.shape[0]):
+        x = at[i]
+        if np.isnan(x):
+            for c in range(m):
+                out[i, c] = x
+            continue
+        if x > xp[n - 1]:
+            j = n
+        elif x < xp[0]:
+            j = -1
+        else:
+            lo, hi = 0, n - 1  # xp[lo] <= x, and x < xp[hi] unless x == xp[n − 1]
+            if x >= xp[hi]:
+                lo = hi
+            else:
+                while hi - lo > 1:
+                    mid = (lo + hi) // 2
+                    if x >= xp[mid]:
+                        lo = mid
+                    else:
+                        hi = mid
+            j = lo
+        for c in range(m):
+            if j == -1:
+                out[i, c] = fp[0, c]
+            elif j >= n - 1:
+                out[i, c] = fp[n - 1, c]
+            elif xp[j] == x:
+                out[i, c] = fp[j, c]
+            else:
+                slope = (fp[j + 1, c] - fp[j, c]) / (xp[j + 1] - xp[j])
+                v = slope * (x - xp[j]) + fp[j, c]
+                if np.isnan(v):
+                    v = slope * (x - xp[j + 1]) + fp[j + 1, c]
+                    if np.isnan(v) and fp[j, c] == fp[j + 1, c]:
+                        v = fp[j, c]
+                out[i, c] = v
+    return out
+
+
+_interp_columns = (_numba.njit(cache=True)(_interp_columns_loops) if _numba is not None
+                   else _interp_columns_numpy)
+
+
 # --------------------------------------------------------------------------- references
 
 
@@ -2135,6 +2197,7 @@ class Mpsp:
         x0 = np.asarray(x0, dtype=float).ravel()[:N_RIGID]
         scratch = Mpsp(self.inner_loop, self.trim_inputs, self.config)
         scratch.solve(x0, 0.0, x0[[S.H, S.V]], vehicle)
+        scratch.warm_start(scratch.config.step_s)  # the warm start's kernel
         predict_through_committed(x0, vehicle, 0.004, [float(self.trim_inputs[1])],
                                   [float(self.trim_inputs[0])])
 
@@ -2197,8 +2260,7 @@ class Mpsp:
             # sample the last plan at the centres of the new steps (a shift of exactly one
             # step is the classical shift; the last value is held)
             at = self._centres + (t - self._plan_t) / cfg.step_s
-            return np.column_stack([np.interp(at, self._centres, self._plan[:, j])
-                                    for j in range(N_OUTER)])
+            return _interp_columns(at, self._centres, np.ascontiguousarray(self._plan))
         return np.tile(self.trim_inputs, (cfg.steps, 1))
 
     def solve(self, x0, t: float, reference: Reference, vehicle: VehicleParameters, *,

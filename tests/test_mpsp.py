@@ -801,3 +801,23 @@ def test_reference_outputs_of_a_mission_are_its_reference_commands_bit_for_bit(z
     assert step_value(0.2, zeta, -1.0) == 0.0
     with pytest.raises(ValueError, match="ω > 0"):
         step_value(0.0, zeta, times)
+
+
+def test_warm_start_interpolation_is_numpys_bit_for_bit():
+    """The compiled warm-start interpolation (numpy's arr_interp algorithm) gives np.interp's
+    numbers bit for bit: shifts of whole and fractional steps, off either end, at the knots,
+    with NaN and infinite plan values and NaN times."""
+    rng = np.random.default_rng(5)
+    xp = np.arange(40) + 0.5
+    for k in range(400):
+        fp = rng.normal(size=(40, 2)) * (1e-3, 1e3)
+        if k % 7 == 0:
+            fp[rng.integers(40)] = np.nan
+        if k % 11 == 0:
+            fp[rng.integers(40), 1] = np.inf
+        shift = (rng.uniform(-2.0, 42.0), 1.0, 1.0 + 2**-52, 1.0 - 2**-53, 0.0, 39.0)[k % 6]
+        at = np.concatenate([xp + shift, [np.nan, xp[0], xp[-1], -1e9, 1e9]])
+        fast = mpsp._interp_columns(at, xp, fp)
+        clear = mpsp._interp_columns_numpy(at, xp, fp)
+        assert np.array_equal(fast, clear, equal_nan=True)
+        assert np.array_equal(np.signbit(fast), np.signbit(clear))
