@@ -235,6 +235,12 @@ class _Group(IntEnum):
     ACCEL = 7
 
 
+#: The stream and group indices as plain ints for the per-frame path (:func:`step`): an
+#: IntEnum member costs ~0.1 µs a lookup and again as a list index, some 25 times a frame.
+_GYRO_STREAM, _ACCEL_STREAM, _NAV_STREAM, _AIR_STREAM, _ACTUATOR_STREAM = map(int, _Stream)
+(_GYRO_GROUP, _NAV_PITCH_GROUP, _NAV_RATE_GROUP, _NAV_POSITION_GROUP, _NAV_VELOCITY_GROUP,
+ _PRESSURE_ALTITUDE_GROUP, _AIRSPEED_GROUP, _ACCEL_GROUP) = map(int, _Group)
+
 _REJECTED = (EstimateFlag.GYRO_REJECTED, EstimateFlag.ACCEL_REJECTED, EstimateFlag.NAV_REJECTED,
              EstimateFlag.AIR_DATA_REJECTED, EstimateFlag.ACTUATOR_REJECTED)
 _STUCK = (EstimateFlag.GYRO_STUCK, EstimateFlag.ACCEL_STUCK, EstimateFlag.NAV_STUCK,
@@ -615,6 +621,8 @@ class UpdateStatus(IntEnum):
 
 
 _REFUSED = (UpdateStatus.REJECTED, UpdateStatus.PROBATION)  # not applied
+_MISSING, _ACCEPTED, _REJECTED_STATUS = (UpdateStatus.MISSING, UpdateStatus.ACCEPTED,
+                                         UpdateStatus.REJECTED)  # (module lookups: step)
 
 
 class GatedUpdate(NamedTuple):
@@ -1298,7 +1306,7 @@ def step(state: EstimatorState, frame: SensorFrame,
     theta_before = float(px[0])
     imu = frame.imu
     gyro = None if imu is None else _floats(imu.rate_b)
-    streams[_Stream.GYRO] = status = _observe(streams[_Stream.GYRO], t, gyro, c)
+    streams[_GYRO_STREAM] = status = _observe(streams[_GYRO_STREAM], t, gyro, c)
     gyro_usable = status.last_t_us == t and not status.stuck
     gyro_gated = gyro_usable and not state.gyro_inconsistent
     F_pitch = Q_pitch = F_force = Q_force = None  # no time update on the first frame
@@ -1307,29 +1315,29 @@ def step(state: EstimatorState, frame: SensorFrame,
         if not gyro_gated:  # else predicted inside the gyro's gate
             px, pP = _compiled_predict(px, pP, F_pitch, Q_pitch)
     if gyro_usable and state.gyro_inconsistent:
-        streaks[_Group.GYRO] = 0  # refused: on probation once consistent again
-        streams[_Stream.GYRO] = _with_rejected(status, True)
+        streaks[_GYRO_GROUP] = 0  # refused: on probation once consistent again
+        streams[_GYRO_STREAM] = _with_rejected(status, True)
     elif gyro_usable:
-        r = gate(_Group.GYRO, px, pP, gyro[1], _H_GYRO, k.gyro_R, F_pitch, Q_pitch)
+        r = gate(_GYRO_GROUP, px, pP, gyro[1], _H_GYRO, k.gyro_R, F_pitch, Q_pitch)
         px, pP = r.x, r.P
-        streams[_Stream.GYRO] = _with_rejected(status, refused(r))
+        streams[_GYRO_STREAM] = _with_rejected(status, refused(r))
     gyro_refused = state.gyro_refused
     if gyro_usable:
-        gyro_refused = (gyro_refused + 1 if streams[_Stream.GYRO].rejected
+        gyro_refused = (gyro_refused + 1 if streams[_GYRO_STREAM].rejected
                         and not state.gyro_inconsistent else 0)
     pitch_lost, pitch_reacquired = state.pitch_lost, False
 
     residuals, gyro_inconsistent = state.rate_residuals, state.gyro_inconsistent
     nav = frame.nav
     nav_values = None if nav is None else _nav_vector(nav)
-    streams[_Stream.NAV] = nav_status = _observe(streams[_Stream.NAV], t, nav_values, c)
+    streams[_NAV_STREAM] = nav_status = _observe(streams[_NAV_STREAM], t, nav_values, c)
     nav_usable = nav_status.last_t_us == t and not nav_status.stuck
     nav_rejected = False
     if nav_usable:
         # nav pitch, then nav rate
         pitch_status, rate_status, px, pP = gate2(
-            _Group.NAV_PITCH, nav.pitch, _H_NAV_PITCH, k.nav_pitch_R,
-            _Group.NAV_RATE, nav.rate_b[1], _H_NAV_RATE, k.nav_rate_R, px, pP)
+            _NAV_PITCH_GROUP, nav.pitch, _H_NAV_PITCH, k.nav_pitch_R,
+            _NAV_RATE_GROUP, nav.rate_b[1], _H_NAV_RATE, k.nav_rate_R, px, pP)
         rate_refused = rate_status in _REFUSED
         nav_rejected = pitch_status in _REFUSED or rate_refused
         # lock-out: both rate sensors refused while they agree with each other
@@ -1338,7 +1346,7 @@ def step(state: EstimatorState, frame: SensorFrame,
         pitch_lost = pitch_lost + 1 if (rate_refused and gyro_refused > 0 and agree) else 0
         if c.pitch_reacquire_nav_samples and pitch_lost >= c.pitch_reacquire_nav_samples:
             px, pP = _reacquire_pitch(px, pP, nav, c)
-            for g in (_Group.GYRO, _Group.NAV_PITCH, _Group.NAV_RATE):
+            for g in (_GYRO_GROUP, _NAV_PITCH_GROUP, _NAV_RATE_GROUP):
                 streaks[g] = c.probation_samples
             pitch_lost, gyro_refused, pitch_reacquired = 0, 0, True
         # gyro q − b̂_q − nav q: zero mean unless the gyro carries a bias step. Taken on the
@@ -1356,8 +1364,8 @@ def step(state: EstimatorState, frame: SensorFrame,
     # ---------------------------------------------------------------- specific force
     fx, fP = state.force_x, state.force_P
     accel = None if imu is None else np.asarray(imu.specific_force_b, dtype=float)
-    streams[_Stream.ACCEL] = status = _observe(
-        streams[_Stream.ACCEL], t, None if accel is None else _floats(accel), c)
+    streams[_ACCEL_STREAM] = status = _observe(
+        streams[_ACCEL_STREAM], t, None if accel is None else _floats(accel), c)
     accel_gated = status.last_t_us == t and not status.stuck
     if dt > 0.0 and not accel_gated:  # else predicted inside the accelerometer's gate
         fx, fP = _compiled_predict(fx, fP, F_force, Q_force)
@@ -1365,21 +1373,21 @@ def step(state: EstimatorState, frame: SensorFrame,
     reacquired = False
     accel_used_t = state.accel_used_t_us
     if accel_gated:
-        r = gate(_Group.ACCEL, fx, fP, accel, _H_ACCEL, k.accel_R, F_force, Q_force)
+        r = gate(_ACCEL_GROUP, fx, fP, accel, _H_ACCEL, k.accel_R, F_force, Q_force)
         fx, fP = r.x, r.P
-        if r.status is UpdateStatus.REJECTED:
+        if r.status is _REJECTED_STATUS:
             candidates = (*candidates, accel)[-c.accel_reacquire_samples:]
             if len(candidates) == c.accel_reacquire_samples and _consistent(candidates, c):
                 fx, fP = _reacquire(candidates, fx, fP, c)
                 candidates, reacquired = (), True
-                streaks[_Group.ACCEL] = c.probation_samples
+                streaks[_ACCEL_GROUP] = c.probation_samples
         else:
             candidates = ()
-        used = reacquired or r.status is UpdateStatus.ACCEPTED
+        used = reacquired or r.status is _ACCEPTED
         if used:
             accel_used_t = t
-        streams[_Stream.ACCEL] = _with_rejected(status, not used
-                                                and r.status is not UpdateStatus.MISSING)
+        streams[_ACCEL_STREAM] = _with_rejected(status, not used
+                                                and r.status is not _MISSING)
     elif status.stuck:
         candidates = ()
     accel_age = t - (accel_used_t if accel_used_t is not None else first)
@@ -1407,19 +1415,19 @@ def step(state: EstimatorState, frame: SensorFrame,
     if nav_usable:
         # nav altitude h = −z, then velocity (ḣ, v_N) = (−v_D, v_N)
         position_status, velocity_status, hx, hP = gate2(
-            _Group.NAV_POSITION, -nav.position_ned[2], _H_ALTITUDE, k.nav_position_R,
-            _Group.NAV_VELOCITY, np.array([-nav.velocity_ned[2], nav.velocity_ned[0]]),
+            _NAV_POSITION_GROUP, -nav.position_ned[2], _H_ALTITUDE, k.nav_position_R,
+            _NAV_VELOCITY_GROUP, np.array([-nav.velocity_ned[2], nav.velocity_ned[0]]),
             _H_VELOCITY, k.velocity_R, hx, hP)
         nav_rejected |= position_status in _REFUSED or velocity_status in _REFUSED
     if nav_status.last_t_us == t:
-        streams[_Stream.NAV] = _with_rejected(nav_status, nav_rejected or nav_status.stuck)
+        streams[_NAV_STREAM] = _with_rejected(nav_status, nav_rejected or nav_status.stuck)
 
     air = frame.air
     air_values = None if air is None else (
         float(air.static_pressure), float(air.pitot_minus_static), float(air.temperature))
-    streams[_Stream.AIR] = status = _observe(streams[_Stream.AIR], t, air_values, c)
+    streams[_AIR_STREAM] = status = _observe(streams[_AIR_STREAM], t, air_values, c)
     if status.last_t_us == t and not status.stuck:
-        r = gate(_Group.PRESSURE_ALTITUDE, hx, hP, air.pressure_altitude, _H_ALTITUDE,
+        r = gate(_PRESSURE_ALTITUDE_GROUP, hx, hP, air.pressure_altitude, _H_ALTITUDE,
                  k.pressure_altitude_R)
         hx, hP = r.x, r.P
         air_rejected = refused(r)
@@ -1427,20 +1435,20 @@ def step(state: EstimatorState, frame: SensorFrame,
         if H is None:
             hx, hP = _airspeed_first_fix(hx, hP, z, R, c)
         else:
-            r = gate(_Group.AIRSPEED, hx, hP, z, H, np.array(((R,),)))
+            r = gate(_AIRSPEED_GROUP, hx, hP, z, H, np.array(((R,),)))
             hx, hP = r.x, r.P
             air_rejected |= refused(r)
-        streams[_Stream.AIR] = _with_rejected(status, air_rejected)
+        streams[_AIR_STREAM] = _with_rejected(status, air_rejected)
 
     # ---------------------------------------------------------------- actuators
     elevator, phi, actuator_t = state.elevator, state.phi, state.actuator_t_us
     act = frame.actuators
     act_values = None if act is None else (float(act.elevator), float(act.phi))
-    streams[_Stream.ACTUATOR] = status = _observe(streams[_Stream.ACTUATOR], t, act_values, c)
+    streams[_ACTUATOR_STREAM] = status = _observe(streams[_ACTUATOR_STREAM], t, act_values, c)
     if status.last_t_us == t and not status.stuck:
         elevator, phi, actuator_t, rejected = _actuator_update(
             act_values, elevator, phi, actuator_t, t, c)
-        streams[_Stream.ACTUATOR] = _with_rejected(status, rejected)
+        streams[_ACTUATOR_STREAM] = _with_rejected(status, rejected)
 
     new = _frozen(
         EstimatorState, t_us=t, first_t_us=first, pitch_x=px, pitch_P=pP, path_x=hx, path_P=hP,

@@ -781,8 +781,13 @@ def test_reference_outputs_of_a_mission_are_its_reference_commands_bit_for_bit(z
     """The MPSP's targets of a mission (h_ref, V_ref by hil.mission.reference_altitude_speed,
     without the rates) are reference_commands' altitude and speed, bit for bit, for each kind
     of reference model, with extra altitude steps, before and after the step."""
-    from hil.mission import Commands, ReferenceModel, reference_altitude_speed, step_value
-    from hil.mission import step_response
+    from hil.mission import (
+        Commands,
+        ReferenceModel,
+        reference_altitude_speed,
+        step_response,
+        step_value,
+    )
 
     commands = Commands(step_time_s=1.0, altitude_reference=ReferenceModel(0.2, zeta),
                         speed_reference=ReferenceModel(0.3, zeta),
