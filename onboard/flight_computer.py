@@ -51,7 +51,7 @@ from hil.measurements import ActuatorCommand, OnboardTelemetry, SensorFrame
 from hil.mission import Mission
 from hil.parameters import AeroCoefficients, VehicleParameters, nominal
 from onboard.controllers import Committed, Controller, make_controller
-from onboard.estimator import E, Estimate, EstimateFlag, Estimator, EstimatorConfig
+from onboard.estimator import E, Estimate, EstimateFlag, Estimator, EstimatorConfig, _frozen
 from onboard.reconstruction import (
     QDOT_HALF_WINDOW,
     QDOT_ORDER,
@@ -77,6 +77,7 @@ STATUS_EXCITING = 16  # the excitation multisine is on
 #: Estimator flags that make the estimate unfit to fly on.
 UNTRUSTED = (EstimateFlag.INITIALISING | EstimateFlag.STREAM_STALE_GYRO
              | EstimateFlag.STREAM_STALE_NAV)
+_UNTRUSTED_BITS = int(UNTRUSTED)  # (an IntFlag & costs ~1 µs: the per-frame test on ints)
 
 #: Frames by which tools/analyze.py delays α, δe, C_L, C_D to line up with the Kalman
 #: filter's Q̇ (until it moves to the centred Q̇ the flight computer now uses).
@@ -291,15 +292,15 @@ class FlightComputer:
         * block averages of ``TWIN_AVERAGE_FRAMES`` frames (250 Hz → 50 Hz) go to the twin.
         """
         # (in plain floats: the same IEEE operations as the arrays, so the same bits; tested)
-        force = est.specific_force_b
+        force = None
         if frame.imu is not None:
-            imu = frame.imu.specific_force_b
-            fx, fy, fz = float(imu[0]), float(imu[1]), float(imu[2])
+            fx, fy, fz = np.asarray(frame.imu.specific_force_b, dtype=float).tolist()
             if math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz):
-                bias = est.accel_bias_b
-                force = (fx - float(bias[0]), fz - float(bias[2]))
-        if len(force) == 3:
-            force = (float(force[0]), float(force[2]))
+                bias_x, _, bias_z = est.accel_bias_b.tolist()
+                force = (fx - bias_x, fz - bias_z)
+        if force is None:
+            fx, _, fz = est.specific_force_b.tolist()
+            force = (fx, fz)
         centred = self._centre.push(est.t_us, est.q, (est, force))
         if centred is None:
             return
@@ -355,7 +356,8 @@ class FlightComputer:
         the updates of the frames before it (the trim command before the first update).
         Send it first, then call :meth:`update` with the frame."""
         phi, elevator = self.command
-        return ActuatorCommand(t_us=t_us, phi=phi, elevator=elevator, lockstep=True)
+        # ActuatorCommand(t_us=t_us, phi=phi, elevator=elevator, lockstep=True), built at once
+        return _frozen(ActuatorCommand, t_us=t_us, phi=phi, elevator=elevator, lockstep=True)
 
     def step(self, frame: SensorFrame) -> ActuatorCommand:
         """:meth:`answer` to ``frame``, then :meth:`update` with it; returns the answer (the
@@ -376,7 +378,7 @@ class FlightComputer:
             # time, and adds nothing here)
             self._times.append(est.t_us)
             self._positions.append((est.elevator, est.phi))
-        trusted = not (est.flags & UNTRUSTED)
+        trusted = not (int(est.flags) & _UNTRUSTED_BITS)
         if trusted:
             self._feed_twin(est, frame)
         else:

@@ -102,13 +102,20 @@ class CentredPitchAcceleration:
     def __init__(self, half_window: int = QDOT_HALF_WINDOW, order: int = QDOT_ORDER) -> None:
         centred_qdot_weights(1.0, half_window, order)  # validates
         self.half_window, self.order = half_window, order
-        self._frames: collections.deque = collections.deque(maxlen=2 * half_window + 1)
+        n = 2 * half_window + 1
+        self._frames: collections.deque = collections.deque(maxlen=n)
         self._spacing_us: int | None = None
         self._weights: np.ndarray | None = None
+        #: the window's pitch rates, each written at slot i and i + n so that the last n in
+        #: time order are always the contiguous view [i + 1, i + 1 + n) (no array to build
+        #: per frame); ``_count``: frames pushed since the last reset
+        self._rates = np.zeros(2 * n)
+        self._count = 0
 
     def reset(self) -> None:
         self._frames.clear()
         self._spacing_us = None
+        self._count = 0
 
     def push(self, t_us: int, q: float, payload=None, smooth=None):
         """Returns (centre payload, Q̇ at the centre, ``smooth`` at the centre) or None;
@@ -126,9 +133,14 @@ class CentredPitchAcceleration:
                 self._smoothing = signal.savgol_coeffs(2 * self.half_window + 1, self.order,
                                                        use="dot")
         self._frames.append((t_us, q, payload, smooth))
-        if len(self._frames) < self._frames.maxlen:
+        n = self._frames.maxlen
+        slot = self._count % n
+        self._rates[slot] = self._rates[slot + n] = q
+        self._count += 1
+        if len(self._frames) < n:
             return None
-        qdot = float(self._weights @ np.array([f[1] for f in self._frames]))
+        # Q̇ = w · (q of the window, oldest first): the same 1-D dot as on a fresh array
+        qdot = float(self._weights @ self._rates[slot + 1:slot + 1 + n])
         smoothed = None
         if smooth is not None:
             smoothed = self._smoothing @ np.array([f[3] for f in self._frames])

@@ -184,6 +184,35 @@ def test_centred_qdot_restarts_on_a_gap_and_refuses_bad_settings():
         centred_qdot_weights(0.0, 3, 2)
 
 
+def test_streaming_qdot_is_the_weights_dot_the_window_bit_for_bit():
+    """Q̇ of the streaming form (its window kept in a doubled ring buffer) is w · (the
+    window's rates, oldest first) on a freshly built array, bit for bit, across resets by
+    gaps and spacing changes and far past the ring's length."""
+    from onboard.reconstruction import CentredPitchAcceleration, centred_qdot_weights
+
+    rng = np.random.default_rng(4)
+    c = CentredPitchAcceleration(5, 2)
+    t, window, spacing, checked = 0, [], None, 0
+    for k in range(3000):
+        t += 8000 if k % 700 == 699 else (4000 if k < 1500 else 4004)
+        q = float(rng.normal(0.0, 0.01) * 10.0 ** rng.integers(-3, 3))
+        r = c.push(t, q, k)
+        if window:  # the class's rule: a gap or a spacing change restarts the window
+            step = t - window[-1][0]
+            if step <= 0 or (spacing is not None and abs(step - spacing) > 1):
+                window, spacing = [], None
+            elif spacing is None:
+                spacing = step
+        window = (window + [(t, q)])[-11:]
+        assert (r is None) == (len(window) < 11)
+        if r is not None:
+            w = centred_qdot_weights(spacing * 1e-6, 5, 2)
+            assert r[1] == float(w @ np.array([v for _, v in window]))
+            assert r[0] == k - 5
+            checked += 1
+    assert checked > 2900
+
+
 def test_batch_centred_qdot_equals_the_streaming_form_and_skips_gaps():
     from onboard.reconstruction import CentredPitchAcceleration, centred_qdot
 
