@@ -477,7 +477,8 @@ def ned_acceleration(specific_force_b, theta: float, gravity: float) -> np.ndarr
 def _ned_acceleration(specific_force_b: np.ndarray, theta: float,
                       gravity: float) -> tuple[float, float]:
     """:func:`ned_acceleration` as two floats (the same operations)."""
-    fx, _, fz = specific_force_b[:3].tolist()
+    f = specific_force_b.tolist()  # (one list, not a slice and a list)
+    fx, fz = f[0], f[2]
     s, c = math.sin(theta), math.cos(theta)
     return fx * s - fz * c - gravity, fx * c + fz * s
 
@@ -1447,7 +1448,7 @@ def step(state: EstimatorState, frame: SensorFrame,
     streams[_ACTUATOR_STREAM] = status = _observe(streams[_ACTUATOR_STREAM], t, act_values, c)
     if status.last_t_us == t and not status.stuck:
         elevator, phi, actuator_t, rejected = _actuator_update(
-            act_values, elevator, phi, actuator_t, t, c)
+            act_values, elevator, phi, actuator_t, t, c, k)
         streams[_ACTUATOR_STREAM] = _with_rejected(status, rejected)
 
     new = _frozen(
@@ -1553,7 +1554,8 @@ def _airspeed_first_fix(hx, hP, v_air: float, R: float, c: EstimatorConfig):
     return hx, hP
 
 
-def _actuator_update(values, elevator, phi, actuator_t, t, c: EstimatorConfig):
+def _actuator_update(values, elevator, phi, actuator_t, t, c: EstimatorConfig,
+                     k: _Constants | None = None):
     """Accept actuator positions that moved no faster than the servo can (plus noise)."""
     de, ph = float(values[0]), float(values[1])
     if not (math.isfinite(de) and math.isfinite(ph)):
@@ -1564,7 +1566,7 @@ def _actuator_update(values, elevator, phi, actuator_t, t, c: EstimatorConfig):
         return de, ph, t, False
     elapsed = (t - actuator_t) * 1e-6
     # the gate in σ of the difference of two readings: √χ²₁(p)·√2·σ (per configuration)
-    noise_de, noise_phi = _constants(c).actuator_noise_gates
+    noise_de, noise_phi = (k if k is not None else _constants(c)).actuator_noise_gates
     ok_de = abs(de - elevator) <= c.elevator_rate_limit * elapsed + noise_de
     ok_phi = abs(ph - phi) <= c.phi_rate_limit * elapsed + noise_phi
     if ok_de and ok_phi:
@@ -1613,7 +1615,7 @@ def _estimate(state: EstimatorState, c: EstimatorConfig, extra: EstimateFlag = E
         flags |= _ACCEL_BIAS_BIT
     if not state.initialised:
         flags |= _INITIALISING_BIT
-    f_x, f_y, f_z = state.force_x[:3].tolist()
+    f_x, f_y, f_z = state.force_x.tolist()[:3]
     bias = np.array((bx, 0.0, bz))
     flag = _FLAGS.get(flags)
     if flag is None:
