@@ -2181,6 +2181,8 @@ class Mpsp:
         self._posed: dict[InnerLoop, _Posed | None] = {}
         self._model: tuple | None = None
         self._pref_kept: tuple | None = None
+        #: (inner loop, its path constraints, its posed problem) of the last solve
+        self._loop_kept: tuple | None = None
 
     def reset(self) -> None:
         self._plan = None
@@ -2283,7 +2285,13 @@ class Mpsp:
                               np.full((n_pts, 2), np.nan), f"bad reference: {exc}")
         loop = inner_loop if inner_loop is not None else self.inner_loop
         model = self._prediction_model(vehicle, loop, elevator_effectiveness, increment)
-        paths = self._paths.get(loop)
+        last = self._loop_kept
+        if last is not None and last[0] is loop:
+            # (the same loop object as the last solve: its paths and posed problem, without
+            # hashing the frozen InnerLoop's fields twice a solve)
+            paths, posed = last[1], last[2]
+        else:
+            paths, posed = self._paths.get(loop), self._posed.get(loop, False)
         if paths is None:  # depends on the loop and the settings only, not on the model
             paths = self._paths[loop] = self.path_constraints(loop)
         if cfg.preferred == "trim":
@@ -2294,7 +2302,6 @@ class Mpsp:
             preferred = None
         iterations = cfg.cold_start_iterations if cold else cfg.max_iterations
         softness = cfg.constraint_softness if any(cfg.constraint_softness) else None
-        posed = self._posed.get(loop, False)
         if posed is False:  # what solve_mpsp derives from the settings, once per loop
             weights = tuple(float(w) for w in cfg.control_weights)
             posed = self._posed[loop] = _pose(
@@ -2302,6 +2309,7 @@ class Mpsp:
                 tuple(self._lower.tolist()), tuple(self._upper.tolist()), paths,
                 cfg.tolerance, softness, cfg.relaxation, cfg.max_bound_passes,
                 cfg.condition_limit) if len(weights) == N_OUTER and min(weights) > 0.0 else None
+        self._loop_kept = (loop, paths, posed)
         if posed is not None and math.isfinite(float(x0.sum() + targets.sum()
                                                      + guess.sum())):
             # the checks of solve_mpsp hold (a NaN or inf anywhere makes the sum non-finite)
