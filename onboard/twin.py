@@ -1549,19 +1549,15 @@ class _Buffer:
             block[self.end:self.end + n] = rows[key]
         self.end += n
 
-    def stage(self, t: float, rows: Mapping[tuple[str, str], Sequence[float]]
-              ) -> dict[tuple[str, str], np.ndarray]:
+    def stage(self, t: float, rows: Mapping[tuple[str, str], Sequence[float]]) -> None:
         """Write one row (``rows[(channel, kind)]`` of its width) after the last, not yet in
-        the window (:meth:`commit` takes it in); returns views of it, shape (width,)."""
+        the window (:meth:`commit` takes it in)."""
         if self.end + 1 > self.t.size:
             self._compact(1)
         e = self.end
         self.t[e] = t
-        views = {}
         for key, block in self.blocks.items():
             block[e] = rows[key]
-            views[key] = block[e]
-        return views
 
     def commit(self) -> None:
         """Take the row written by :meth:`stage` into the window."""
