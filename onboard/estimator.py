@@ -13,7 +13,8 @@ then filterpy's ``update``); :func:`step` runs the same equations in compiled ke
 cached on disk; see "fast update" below: the gate's y, S and S⁻¹ serve the update), equal
 to filterpy's numbers to rounding (tests/test_estimator.py compares them with filterpy's
 ``predict`` and ``update`` at rtol 1e-12). The flight-path filter's time update is
-filterpy's own ``predict``:
+filterpy's ``predict`` by the same products (``np.dot`` in a compiled kernel,
+:func:`_path_predict_kernel`: filterpy's bits, tested; :func:`_fast_predict` calls filterpy):
 
 * **pitch filter** x = [θ, Q, Q̇, b_q] (white-jerk triple integrator plus a random-walk gyro
   bias), measured by the gyro q (250 Hz: Q + b_q), the navigation pitch θ and the navigation
@@ -233,6 +234,12 @@ class _Group(IntEnum):
     AIRSPEED = 6
     ACCEL = 7
 
+
+#: The stream and group indices as plain ints for the per-frame path (:func:`step`): an
+#: IntEnum member costs ~0.1 µs a lookup and again as a list index, some 25 times a frame.
+_GYRO_STREAM, _ACCEL_STREAM, _NAV_STREAM, _AIR_STREAM, _ACTUATOR_STREAM = map(int, _Stream)
+(_GYRO_GROUP, _NAV_PITCH_GROUP, _NAV_RATE_GROUP, _NAV_POSITION_GROUP, _NAV_VELOCITY_GROUP,
+ _PRESSURE_ALTITUDE_GROUP, _AIRSPEED_GROUP, _ACCEL_GROUP) = map(int, _Group)
 
 _REJECTED = (EstimateFlag.GYRO_REJECTED, EstimateFlag.ACCEL_REJECTED, EstimateFlag.NAV_REJECTED,
              EstimateFlag.AIR_DATA_REJECTED, EstimateFlag.ACTUATOR_REJECTED)
@@ -470,7 +477,8 @@ def ned_acceleration(specific_force_b, theta: float, gravity: float) -> np.ndarr
 def _ned_acceleration(specific_force_b: np.ndarray, theta: float,
                       gravity: float) -> tuple[float, float]:
     """:func:`ned_acceleration` as two floats (the same operations)."""
-    fx, _, fz = specific_force_b[:3].tolist()
+    f = specific_force_b.tolist()  # (one list, not a slice and a list)
+    fx, fz = f[0], f[2]
     s, c = math.sin(theta), math.cos(theta)
     return fx * s - fz * c - gravity, fx * c + fz * s
 
@@ -559,9 +567,9 @@ class _Constants:
             m = self._models[dt] = _constant_models(dt, self.config)
         return m
 
-    def flight_path_model(self, dt: float, theta: float, psd: float):
-        """:func:`flight_path_model` (the same numbers): B, Q and the θ-free entries of F
-        cached per (dt, PSD), the θ entries set on a copy."""
+    def flight_path_constants(self, dt: float, psd: float):
+        """(F at θ = 0, B, Q, ½dt²) of :func:`flight_path_model` for (dt, PSD), cached
+        (read-only arrays): F's θ entries are the only ones that change between frames."""
         key = (dt, psd)
         cached = self._path.get(key)
         if cached is None:
@@ -571,7 +579,12 @@ class _Constants:
             for m in (F, B, Q):
                 m.setflags(write=False)
             cached = self._path[key] = (F, B, Q, 0.5 * dt * dt)
-        F0, B, Q, half = cached
+        return cached
+
+    def flight_path_model(self, dt: float, theta: float, psd: float):
+        """:func:`flight_path_model` (the same numbers): B, Q and the θ-free entries of F
+        cached per (dt, PSD), the θ entries set on a copy."""
+        F0, B, Q, half = self.flight_path_constants(dt, psd)
         s, c = math.sin(theta), math.cos(theta)
         F = F0.copy()
         F[0, 3], F[0, 4] = -half * s, half * c
@@ -609,6 +622,8 @@ class UpdateStatus(IntEnum):
 
 
 _REFUSED = (UpdateStatus.REJECTED, UpdateStatus.PROBATION)  # not applied
+_MISSING, _ACCEPTED, _REJECTED_STATUS = (UpdateStatus.MISSING, UpdateStatus.ACCEPTED,
+                                         UpdateStatus.REJECTED)  # (module lookups: step)
 
 
 class GatedUpdate(NamedTuple):
@@ -830,9 +845,9 @@ def _fast_gated_update(x, P, z, H, R, probability: float = 0.9999,
 
 
 def _fast_predict(x, P, F, Q, u=None, B=None):
-    """filterpy's ``predict`` (x' = Fx + Bu, P' = FPFᵀ + Q), then ½(P' + P'ᵀ). filterpy does
-    the time update itself (issue 11 keeps the cleaning in filterpy; it costs 2-3 µs a call);
-    the measurement update is the compiled form of :func:`gated_update`."""
+    """filterpy's ``predict`` (x' = Fx + Bu, P' = FPFᵀ + Q), then ½(P' + P'ᵀ): the clear form
+    of the flight-path time update, which :func:`step` makes by :func:`_path_predict_kernel`
+    (the same products, the same bits: tested)."""
     if u is None:
         x, P = kf_predict(x, P, F, Q)
     else:
@@ -841,12 +856,34 @@ def _fast_predict(x, P, F, Q, u=None, B=None):
 
 
 @njit(cache=True)
+def _path_predict_kernel(x, P, F0, B, Q, half, dt, sin_theta, cos_theta, u0, u1, a_h,
+                         a_n):  # pragma: no cover (compiled)
+    """The flight-path filter's time update of :func:`step` in one call: F of
+    :meth:`_Constants.flight_path_model` (F0, its θ-free entries, with the bias couplings of
+    sin θ, cos θ), the trapezoidal input u = ½(a(t − dt) + a(t)), then filterpy's ``predict``
+    x' = Fx + Bu, P' = (FP)Fᵀ + Q by the same products (``np.dot``: numba calls the BLAS
+    numpy's ``dot`` calls, so the bits are filterpy's: tested), and ½(P' + P'ᵀ)
+    (:func:`_symmetrised`). ~2.5 µs against ~13 µs for the model, filterpy and the
+    symmetrisation as three Python-level calls."""
+    F = F0.copy()
+    F[0, 3], F[0, 4] = -half * sin_theta, half * cos_theta
+    F[1, 3], F[1, 4] = -dt * sin_theta, dt * cos_theta
+    F[2, 3], F[2, 4] = -dt * cos_theta, -dt * sin_theta
+    u = np.empty(2)
+    u[0], u[1] = 0.5 * (u0 + a_h), 0.5 * (u1 + a_n)
+    # filterpy.kalman.predict: x = dot(F, x) + dot(B, u); P = (α²)·dot(dot(F, P), F.T) + Q, α = 1
+    xn = np.dot(F, x) + np.dot(B, u)
+    Pn = np.dot(np.dot(F, P), F.T) + Q
+    return xn, _symmetrised(Pn)
+
+
+@njit(cache=True)
 def _compiled_predict(x, P, F, Q):  # pragma: no cover (compiled)
     """filterpy's ``predict`` without an input, x' = Fx, P' = FPFᵀ + Q, then ½(P' + P'ᵀ),
     compiled (the same equations; sums in loop order, so equal to filterpy's to rounding:
     tested at rtol 1e-12). For the pitch and specific-force filters, whose models are
     constant: filterpy's own predict costs ~15 µs a call on the loaded 2-core machine (7
-    numpy calls), this ~1.5 µs. The flight-path filter keeps filterpy's predict."""
+    numpy calls), this ~1.5 µs. The flight-path filter's is :func:`_path_predict_kernel`."""
     n = x.shape[0]
     xn = np.empty(n)
     FP = np.empty((n, n))
@@ -1270,7 +1307,7 @@ def step(state: EstimatorState, frame: SensorFrame,
     theta_before = float(px[0])
     imu = frame.imu
     gyro = None if imu is None else _floats(imu.rate_b)
-    streams[_Stream.GYRO] = status = _observe(streams[_Stream.GYRO], t, gyro, c)
+    streams[_GYRO_STREAM] = status = _observe(streams[_GYRO_STREAM], t, gyro, c)
     gyro_usable = status.last_t_us == t and not status.stuck
     gyro_gated = gyro_usable and not state.gyro_inconsistent
     F_pitch = Q_pitch = F_force = Q_force = None  # no time update on the first frame
@@ -1279,29 +1316,29 @@ def step(state: EstimatorState, frame: SensorFrame,
         if not gyro_gated:  # else predicted inside the gyro's gate
             px, pP = _compiled_predict(px, pP, F_pitch, Q_pitch)
     if gyro_usable and state.gyro_inconsistent:
-        streaks[_Group.GYRO] = 0  # refused: on probation once consistent again
-        streams[_Stream.GYRO] = _with_rejected(status, True)
+        streaks[_GYRO_GROUP] = 0  # refused: on probation once consistent again
+        streams[_GYRO_STREAM] = _with_rejected(status, True)
     elif gyro_usable:
-        r = gate(_Group.GYRO, px, pP, gyro[1], _H_GYRO, k.gyro_R, F_pitch, Q_pitch)
+        r = gate(_GYRO_GROUP, px, pP, gyro[1], _H_GYRO, k.gyro_R, F_pitch, Q_pitch)
         px, pP = r.x, r.P
-        streams[_Stream.GYRO] = _with_rejected(status, refused(r))
+        streams[_GYRO_STREAM] = _with_rejected(status, refused(r))
     gyro_refused = state.gyro_refused
     if gyro_usable:
-        gyro_refused = (gyro_refused + 1 if streams[_Stream.GYRO].rejected
+        gyro_refused = (gyro_refused + 1 if streams[_GYRO_STREAM].rejected
                         and not state.gyro_inconsistent else 0)
     pitch_lost, pitch_reacquired = state.pitch_lost, False
 
     residuals, gyro_inconsistent = state.rate_residuals, state.gyro_inconsistent
     nav = frame.nav
     nav_values = None if nav is None else _nav_vector(nav)
-    streams[_Stream.NAV] = nav_status = _observe(streams[_Stream.NAV], t, nav_values, c)
+    streams[_NAV_STREAM] = nav_status = _observe(streams[_NAV_STREAM], t, nav_values, c)
     nav_usable = nav_status.last_t_us == t and not nav_status.stuck
     nav_rejected = False
     if nav_usable:
         # nav pitch, then nav rate
         pitch_status, rate_status, px, pP = gate2(
-            _Group.NAV_PITCH, nav.pitch, _H_NAV_PITCH, k.nav_pitch_R,
-            _Group.NAV_RATE, nav.rate_b[1], _H_NAV_RATE, k.nav_rate_R, px, pP)
+            _NAV_PITCH_GROUP, nav.pitch, _H_NAV_PITCH, k.nav_pitch_R,
+            _NAV_RATE_GROUP, nav.rate_b[1], _H_NAV_RATE, k.nav_rate_R, px, pP)
         rate_refused = rate_status in _REFUSED
         nav_rejected = pitch_status in _REFUSED or rate_refused
         # lock-out: both rate sensors refused while they agree with each other
@@ -1310,7 +1347,7 @@ def step(state: EstimatorState, frame: SensorFrame,
         pitch_lost = pitch_lost + 1 if (rate_refused and gyro_refused > 0 and agree) else 0
         if c.pitch_reacquire_nav_samples and pitch_lost >= c.pitch_reacquire_nav_samples:
             px, pP = _reacquire_pitch(px, pP, nav, c)
-            for g in (_Group.GYRO, _Group.NAV_PITCH, _Group.NAV_RATE):
+            for g in (_GYRO_GROUP, _NAV_PITCH_GROUP, _NAV_RATE_GROUP):
                 streaks[g] = c.probation_samples
             pitch_lost, gyro_refused, pitch_reacquired = 0, 0, True
         # gyro q − b̂_q − nav q: zero mean unless the gyro carries a bias step. Taken on the
@@ -1328,8 +1365,8 @@ def step(state: EstimatorState, frame: SensorFrame,
     # ---------------------------------------------------------------- specific force
     fx, fP = state.force_x, state.force_P
     accel = None if imu is None else np.asarray(imu.specific_force_b, dtype=float)
-    streams[_Stream.ACCEL] = status = _observe(
-        streams[_Stream.ACCEL], t, None if accel is None else _floats(accel), c)
+    streams[_ACCEL_STREAM] = status = _observe(
+        streams[_ACCEL_STREAM], t, None if accel is None else _floats(accel), c)
     accel_gated = status.last_t_us == t and not status.stuck
     if dt > 0.0 and not accel_gated:  # else predicted inside the accelerometer's gate
         fx, fP = _compiled_predict(fx, fP, F_force, Q_force)
@@ -1337,21 +1374,21 @@ def step(state: EstimatorState, frame: SensorFrame,
     reacquired = False
     accel_used_t = state.accel_used_t_us
     if accel_gated:
-        r = gate(_Group.ACCEL, fx, fP, accel, _H_ACCEL, k.accel_R, F_force, Q_force)
+        r = gate(_ACCEL_GROUP, fx, fP, accel, _H_ACCEL, k.accel_R, F_force, Q_force)
         fx, fP = r.x, r.P
-        if r.status is UpdateStatus.REJECTED:
+        if r.status is _REJECTED_STATUS:
             candidates = (*candidates, accel)[-c.accel_reacquire_samples:]
             if len(candidates) == c.accel_reacquire_samples and _consistent(candidates, c):
                 fx, fP = _reacquire(candidates, fx, fP, c)
                 candidates, reacquired = (), True
-                streaks[_Group.ACCEL] = c.probation_samples
+                streaks[_ACCEL_GROUP] = c.probation_samples
         else:
             candidates = ()
-        used = reacquired or r.status is UpdateStatus.ACCEPTED
+        used = reacquired or r.status is _ACCEPTED
         if used:
             accel_used_t = t
-        streams[_Stream.ACCEL] = _with_rejected(status, not used
-                                                and r.status is not UpdateStatus.MISSING)
+        streams[_ACCEL_STREAM] = _with_rejected(status, not used
+                                                and r.status is not _MISSING)
     elif status.stuck:
         candidates = ()
     accel_age = t - (accel_used_t if accel_used_t is not None else first)
@@ -1369,26 +1406,29 @@ def step(state: EstimatorState, frame: SensorFrame,
         # trapezoidal input over the frame, θ at mid-interval for the bias coupling; without
         # a fresh accelerometer sample the input is a held value: coasting process noise
         psd = c.acceleration_psd if accel_age == 0 else c.acceleration_psd_coasting
+        # u = ½(a(t − dt) + a(t)); F, B, Q of flight_path_model(dt, θ_mid, psd); filterpy's
+        # predict (_fast_predict) by the same products, in one compiled call
         u0, u1 = state.acceleration.tolist()
-        u = np.array((0.5 * (u0 + a_h), 0.5 * (u1 + a_n)))  # ½(a(t − dt) + a(t))
-        F, B, Q = k.flight_path_model(dt, 0.5 * (theta_before + theta), psd)
-        hx, hP = _fast_predict(hx, hP, F, Q, u=u, B=B)
+        F0, B, Q, half = k.flight_path_constants(dt, psd)
+        theta_mid = 0.5 * (theta_before + theta)
+        hx, hP = _path_predict_kernel(hx, hP, F0, B, Q, half, dt, math.sin(theta_mid),
+                                      math.cos(theta_mid), u0, u1, a_h, a_n)
     if nav_usable:
         # nav altitude h = −z, then velocity (ḣ, v_N) = (−v_D, v_N)
         position_status, velocity_status, hx, hP = gate2(
-            _Group.NAV_POSITION, -nav.position_ned[2], _H_ALTITUDE, k.nav_position_R,
-            _Group.NAV_VELOCITY, np.array([-nav.velocity_ned[2], nav.velocity_ned[0]]),
+            _NAV_POSITION_GROUP, -nav.position_ned[2], _H_ALTITUDE, k.nav_position_R,
+            _NAV_VELOCITY_GROUP, np.array([-nav.velocity_ned[2], nav.velocity_ned[0]]),
             _H_VELOCITY, k.velocity_R, hx, hP)
         nav_rejected |= position_status in _REFUSED or velocity_status in _REFUSED
     if nav_status.last_t_us == t:
-        streams[_Stream.NAV] = _with_rejected(nav_status, nav_rejected or nav_status.stuck)
+        streams[_NAV_STREAM] = _with_rejected(nav_status, nav_rejected or nav_status.stuck)
 
     air = frame.air
     air_values = None if air is None else (
         float(air.static_pressure), float(air.pitot_minus_static), float(air.temperature))
-    streams[_Stream.AIR] = status = _observe(streams[_Stream.AIR], t, air_values, c)
+    streams[_AIR_STREAM] = status = _observe(streams[_AIR_STREAM], t, air_values, c)
     if status.last_t_us == t and not status.stuck:
-        r = gate(_Group.PRESSURE_ALTITUDE, hx, hP, air.pressure_altitude, _H_ALTITUDE,
+        r = gate(_PRESSURE_ALTITUDE_GROUP, hx, hP, air.pressure_altitude, _H_ALTITUDE,
                  k.pressure_altitude_R)
         hx, hP = r.x, r.P
         air_rejected = refused(r)
@@ -1396,20 +1436,20 @@ def step(state: EstimatorState, frame: SensorFrame,
         if H is None:
             hx, hP = _airspeed_first_fix(hx, hP, z, R, c)
         else:
-            r = gate(_Group.AIRSPEED, hx, hP, z, H, np.array(((R,),)))
+            r = gate(_AIRSPEED_GROUP, hx, hP, z, H, np.array(((R,),)))
             hx, hP = r.x, r.P
             air_rejected |= refused(r)
-        streams[_Stream.AIR] = _with_rejected(status, air_rejected)
+        streams[_AIR_STREAM] = _with_rejected(status, air_rejected)
 
     # ---------------------------------------------------------------- actuators
     elevator, phi, actuator_t = state.elevator, state.phi, state.actuator_t_us
     act = frame.actuators
     act_values = None if act is None else (float(act.elevator), float(act.phi))
-    streams[_Stream.ACTUATOR] = status = _observe(streams[_Stream.ACTUATOR], t, act_values, c)
+    streams[_ACTUATOR_STREAM] = status = _observe(streams[_ACTUATOR_STREAM], t, act_values, c)
     if status.last_t_us == t and not status.stuck:
         elevator, phi, actuator_t, rejected = _actuator_update(
-            act_values, elevator, phi, actuator_t, t, c)
-        streams[_Stream.ACTUATOR] = _with_rejected(status, rejected)
+            act_values, elevator, phi, actuator_t, t, c, k)
+        streams[_ACTUATOR_STREAM] = _with_rejected(status, rejected)
 
     new = _frozen(
         EstimatorState, t_us=t, first_t_us=first, pitch_x=px, pitch_P=pP, path_x=hx, path_P=hP,
@@ -1514,7 +1554,8 @@ def _airspeed_first_fix(hx, hP, v_air: float, R: float, c: EstimatorConfig):
     return hx, hP
 
 
-def _actuator_update(values, elevator, phi, actuator_t, t, c: EstimatorConfig):
+def _actuator_update(values, elevator, phi, actuator_t, t, c: EstimatorConfig,
+                     k: _Constants | None = None):
     """Accept actuator positions that moved no faster than the servo can (plus noise)."""
     de, ph = float(values[0]), float(values[1])
     if not (math.isfinite(de) and math.isfinite(ph)):
@@ -1525,7 +1566,7 @@ def _actuator_update(values, elevator, phi, actuator_t, t, c: EstimatorConfig):
         return de, ph, t, False
     elapsed = (t - actuator_t) * 1e-6
     # the gate in σ of the difference of two readings: √χ²₁(p)·√2·σ (per configuration)
-    noise_de, noise_phi = _constants(c).actuator_noise_gates
+    noise_de, noise_phi = (k if k is not None else _constants(c)).actuator_noise_gates
     ok_de = abs(de - elevator) <= c.elevator_rate_limit * elapsed + noise_de
     ok_phi = abs(ph - phi) <= c.phi_rate_limit * elapsed + noise_phi
     if ok_de and ok_phi:
@@ -1574,7 +1615,7 @@ def _estimate(state: EstimatorState, c: EstimatorConfig, extra: EstimateFlag = E
         flags |= _ACCEL_BIAS_BIT
     if not state.initialised:
         flags |= _INITIALISING_BIT
-    f_x, f_y, f_z = state.force_x[:3].tolist()
+    f_x, f_y, f_z = state.force_x.tolist()[:3]
     bias = np.array((bx, 0.0, bz))
     flag = _FLAGS.get(flags)
     if flag is None:
@@ -1672,6 +1713,8 @@ def _load_kernels() -> None:
     _two_gated_updates_kernel(x, P, z, H, ro([[1.0]]), False, z, H, ro([[1.0]]), False,
                               thresholds)
     _symmetrised(np.eye(2))
+    _path_predict_kernel(np.zeros(5), np.eye(5), ro(np.eye(5)), ro(np.zeros((5, 2))),
+                         ro(np.eye(5)), 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
     _mach_newton(20.0, 5.0, 2)
     _output_covariance(_J_CONSTANT, np.eye(4), np.eye(5), 0.0, 0.0, 0.0, 0.0)
 

@@ -51,7 +51,7 @@ from hil.measurements import ActuatorCommand, OnboardTelemetry, SensorFrame
 from hil.mission import Mission
 from hil.parameters import AeroCoefficients, VehicleParameters, nominal
 from onboard.controllers import Committed, Controller, make_controller
-from onboard.estimator import E, Estimate, EstimateFlag, Estimator, EstimatorConfig
+from onboard.estimator import E, Estimate, EstimateFlag, Estimator, EstimatorConfig, _frozen
 from onboard.reconstruction import (
     QDOT_HALF_WINDOW,
     QDOT_ORDER,
@@ -77,6 +77,7 @@ STATUS_EXCITING = 16  # the excitation multisine is on
 #: Estimator flags that make the estimate unfit to fly on.
 UNTRUSTED = (EstimateFlag.INITIALISING | EstimateFlag.STREAM_STALE_GYRO
              | EstimateFlag.STREAM_STALE_NAV)
+_UNTRUSTED_BITS = int(UNTRUSTED)  # (an IntFlag & costs ~1 µs: the per-frame test on ints)
 
 #: Frames by which tools/analyze.py delays α, δe, C_L, C_D to line up with the Kalman
 #: filter's Q̇ (until it moves to the centred Q̇ the flight computer now uses).
@@ -203,7 +204,12 @@ class FlightComputer:
         self._last_info: dict = {}
         self._last_solve_ms = math.nan
         self.estimate: Estimate | None = None
-        self.telemetry: OnboardTelemetry | None = None
+        #: what the last control update's telemetry is built from (:attr:`telemetry`), and
+        #: the telemetry once built
+        self._telemetry_inputs: tuple | None = None
+        self._telemetry: OnboardTelemetry | None = None
+        #: (twin estimate, its model): :meth:`twin_model` of the last twin estimate
+        self._twin_model: tuple | None = None
 
     # ------------------------------------------------------------------ elevator delay
     def _delayed_elevator(self, t_us: int) -> float | None:
@@ -286,15 +292,15 @@ class FlightComputer:
         * block averages of ``TWIN_AVERAGE_FRAMES`` frames (250 Hz → 50 Hz) go to the twin.
         """
         # (in plain floats: the same IEEE operations as the arrays, so the same bits; tested)
-        force = est.specific_force_b
+        force = None
         if frame.imu is not None:
-            imu = frame.imu.specific_force_b
-            fx, fy, fz = float(imu[0]), float(imu[1]), float(imu[2])
+            fx, fy, fz = np.asarray(frame.imu.specific_force_b, dtype=float).tolist()
             if math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz):
-                bias = est.accel_bias_b
-                force = (fx - float(bias[0]), fz - float(bias[2]))
-        if len(force) == 3:
-            force = (float(force[0]), float(force[2]))
+                bias_x, _, bias_z = est.accel_bias_b.tolist()
+                force = (fx - bias_x, fz - bias_z)
+        if force is None:
+            fx, _, fz = est.specific_force_b.tolist()
+            force = (fx, fz)
         centred = self._centre.push(est.t_us, est.q, (est, force))
         if centred is None:
             return
@@ -336,8 +342,13 @@ class FlightComputer:
         estimate = self.twin.estimate
         if estimate is None:
             return None
-        return (self.published.with_aero(estimate.base_aero),
-                ModelIncrement.of(estimate, self.published))
+        last = self._twin_model
+        if last is not None and last[0] is estimate:  # (an estimate is frozen)
+            return last[1]
+        model = (self.published.with_aero(estimate.base_aero),
+                 ModelIncrement.of(estimate, self.published))
+        self._twin_model = (estimate, model)
+        return model
 
     # ------------------------------------------------------------------ one frame
     def answer(self, t_us: int) -> ActuatorCommand:
@@ -345,7 +356,8 @@ class FlightComputer:
         the updates of the frames before it (the trim command before the first update).
         Send it first, then call :meth:`update` with the frame."""
         phi, elevator = self.command
-        return ActuatorCommand(t_us=t_us, phi=phi, elevator=elevator, lockstep=True)
+        # ActuatorCommand(t_us=t_us, phi=phi, elevator=elevator, lockstep=True), built at once
+        return _frozen(ActuatorCommand, t_us=t_us, phi=phi, elevator=elevator, lockstep=True)
 
     def step(self, frame: SensorFrame) -> ActuatorCommand:
         """:meth:`answer` to ``frame``, then :meth:`update` with it; returns the answer (the
@@ -366,7 +378,7 @@ class FlightComputer:
             # time, and adds nothing here)
             self._times.append(est.t_us)
             self._positions.append((est.elevator, est.phi))
-        trusted = not (est.flags & UNTRUSTED)
+        trusted = not (int(est.flags) & _UNTRUSTED_BITS)
         if trusted:
             self._feed_twin(est, frame)
         else:
@@ -414,16 +426,30 @@ class FlightComputer:
             limit = math.radians(30.0)
             elevator = min(max(elevator + excitation, -limit), limit)
             self.command = (float(phi), float(elevator))
-            self._last_info = {k: v for k, v in info.items() if k != "result"}
+            self._last_info = info
         self._status = status
-        self.telemetry = self._make_telemetry(est, twin)
+        # the telemetry is built when it is read (:attr:`telemetry`): the shell of ``hfv run``
+        # sends one every ``telemetry_every`` updates, ``hfv sim`` only reads it to record
+        self._telemetry_inputs = (est, twin, self._last_solve_ms,
+                                  int(self._last_info.get("iterations", 0)), status)
+        self._telemetry = None
+
+    @property
+    def telemetry(self) -> OnboardTelemetry | None:
+        """The onboard telemetry of the last control update (None before the first): the
+        estimate, the twin's coefficients and what the controller did. Built on first read
+        from what that update left (the same object as if built then)."""
+        if self._telemetry is None and self._telemetry_inputs is not None:
+            self._telemetry = self._make_telemetry(*self._telemetry_inputs)
+        return self._telemetry
 
     def _after_change(self, t: float) -> bool:
         """True from ``TWIN_AFTER_CHANGE_S`` after the twin's last detected change on."""
         changes = self.twin.changes
         return bool(changes) and t - changes[-1].t_detected >= TWIN_AFTER_CHANGE_S
 
-    def _make_telemetry(self, est: Estimate, twin) -> OnboardTelemetry:
+    def _make_telemetry(self, est: Estimate, twin, solve_ms: float, iterations: int,
+                        status: int) -> OnboardTelemetry:
         if twin is not None:
             names = AeroCoefficients.names()
             values = np.array([twin.values.get(n, math.nan) for n in names])
@@ -440,8 +466,8 @@ class FlightComputer:
                                                                     E.THETA, E.Q, E.QDOT,
                                                                     E.GAMMA]],
             estimate_flags=int(est.flags), twin=values, twin_sigma=sig,
-            informative=informative, change_detected=change, solve_ms=self._last_solve_ms,
-            iterations=int(self._last_info.get("iterations", 0)), status=self._status)
+            informative=informative, change_detected=change, solve_ms=solve_ms,
+            iterations=iterations, status=status)
 
 
 def configure(config: FlightComputerConfig, excitation_deg: float | None = None,

@@ -2001,6 +2001,68 @@ if _numba is not None:
                 soft_notes, lin)
 
 
+# --------------------------------------------------------------------------- warm start
+
+
+def _interp_columns_numpy(at: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    """Each column of ``fp`` (n, m) linearly interpolated from ``xp`` (n,, increasing) at
+    ``at``, held at the ends: ``np.interp`` per column (the clear form)."""
+    return np.column_stack([np.interp(at, xp, fp[:, j]) for j in range(fp.shape[1])])
+
+
+def _interp_columns_loops(at, xp, fp):  # pragma: no cover (compiled below)
+    """:func:`_interp_columns_numpy` by numpy's own algorithm (numpy/_core/src/multiarray/
+    compiled_base.c, ``arr_interp``): j with xp[j] <= x < xp[j+1]; the left/right value
+    outside; y[j] at a knot and at the last one; else slope·(x − xp[j]) + y[j] with
+    slope = (y[j+1] − y[j])/(xp[j+1] − xp[j]), from the other end if that is NaN. The same
+    IEEE operations, so the same bits (tested); compiled, it replaces two np.interp and a
+    column_stack (~10 µs) at every MPSP solve."""
+    n, m = fp.shape
+    out = np.empty((at.shape[0], m))
+    for i in range(at.shape[0]):
+        x = at[i]
+        if np.isnan(x):
+            for c in range(m):
+                out[i, c] = x
+            continue
+        if x > xp[n - 1]:
+            j = n
+        elif x < xp[0]:
+            j = -1
+        else:
+            lo, hi = 0, n - 1  # xp[lo] <= x, and x < xp[hi] unless x == xp[n − 1]
+            if x >= xp[hi]:
+                lo = hi
+            else:
+                while hi - lo > 1:
+                    mid = (lo + hi) // 2
+                    if x >= xp[mid]:
+                        lo = mid
+                    else:
+                        hi = mid
+            j = lo
+        for c in range(m):
+            if j == -1:
+                out[i, c] = fp[0, c]
+            elif j >= n - 1:
+                out[i, c] = fp[n - 1, c]
+            elif xp[j] == x:
+                out[i, c] = fp[j, c]
+            else:
+                slope = (fp[j + 1, c] - fp[j, c]) / (xp[j + 1] - xp[j])
+                v = slope * (x - xp[j]) + fp[j, c]
+                if np.isnan(v):
+                    v = slope * (x - xp[j + 1]) + fp[j + 1, c]
+                    if np.isnan(v) and fp[j, c] == fp[j + 1, c]:
+                        v = fp[j, c]
+                out[i, c] = v
+    return out
+
+
+_interp_columns = (_numba.njit(cache=True)(_interp_columns_loops) if _numba is not None
+                   else _interp_columns_numpy)
+
+
 # --------------------------------------------------------------------------- references
 
 
@@ -2015,9 +2077,11 @@ def reference_outputs(reference: Reference, times) -> np.ndarray:
     """The reference [h_ref (ft), V_ref (ft/s)] at ``times`` (s), shape (len(times), 2)."""
     times = np.asarray(times, dtype=float)
     if hasattr(reference, "commands") and hasattr(reference, "initial"):
-        value = mission.reference_commands(reference, times)
-    else:
-        value = reference(times) if callable(reference) else reference
+        # (h_ref, V_ref) of mission.reference_commands, without the rates (the same bits)
+        out = np.empty(times.shape + (2,))
+        out[..., 0], out[..., 1] = mission.reference_altitude_speed(reference, times)
+        return out
+    value = reference(times) if callable(reference) else reference
     if hasattr(value, "altitude_ft") and hasattr(value, "speed_fps"):
         out = np.empty(times.shape + (2,))
         out[..., 0] = value.altitude_ft
@@ -2117,6 +2181,8 @@ class Mpsp:
         self._posed: dict[InnerLoop, _Posed | None] = {}
         self._model: tuple | None = None
         self._pref_kept: tuple | None = None
+        #: (inner loop, its path constraints, its posed problem) of the last solve
+        self._loop_kept: tuple | None = None
 
     def reset(self) -> None:
         self._plan = None
@@ -2133,6 +2199,7 @@ class Mpsp:
         x0 = np.asarray(x0, dtype=float).ravel()[:N_RIGID]
         scratch = Mpsp(self.inner_loop, self.trim_inputs, self.config)
         scratch.solve(x0, 0.0, x0[[S.H, S.V]], vehicle)
+        scratch.warm_start(scratch.config.step_s)  # the warm start's kernel
         predict_through_committed(x0, vehicle, 0.004, [float(self.trim_inputs[1])],
                                   [float(self.trim_inputs[0])])
 
@@ -2195,8 +2262,7 @@ class Mpsp:
             # sample the last plan at the centres of the new steps (a shift of exactly one
             # step is the classical shift; the last value is held)
             at = self._centres + (t - self._plan_t) / cfg.step_s
-            return np.column_stack([np.interp(at, self._centres, self._plan[:, j])
-                                    for j in range(N_OUTER)])
+            return _interp_columns(at, self._centres, np.ascontiguousarray(self._plan))
         return np.tile(self.trim_inputs, (cfg.steps, 1))
 
     def solve(self, x0, t: float, reference: Reference, vehicle: VehicleParameters, *,
@@ -2219,7 +2285,13 @@ class Mpsp:
                               np.full((n_pts, 2), np.nan), f"bad reference: {exc}")
         loop = inner_loop if inner_loop is not None else self.inner_loop
         model = self._prediction_model(vehicle, loop, elevator_effectiveness, increment)
-        paths = self._paths.get(loop)
+        last = self._loop_kept
+        if last is not None and last[0] is loop:
+            # (the same loop object as the last solve: its paths and posed problem, without
+            # hashing the frozen InnerLoop's fields twice a solve)
+            paths, posed = last[1], last[2]
+        else:
+            paths, posed = self._paths.get(loop), self._posed.get(loop, False)
         if paths is None:  # depends on the loop and the settings only, not on the model
             paths = self._paths[loop] = self.path_constraints(loop)
         if cfg.preferred == "trim":
@@ -2230,7 +2302,6 @@ class Mpsp:
             preferred = None
         iterations = cfg.cold_start_iterations if cold else cfg.max_iterations
         softness = cfg.constraint_softness if any(cfg.constraint_softness) else None
-        posed = self._posed.get(loop, False)
         if posed is False:  # what solve_mpsp derives from the settings, once per loop
             weights = tuple(float(w) for w in cfg.control_weights)
             posed = self._posed[loop] = _pose(
@@ -2238,6 +2309,7 @@ class Mpsp:
                 tuple(self._lower.tolist()), tuple(self._upper.tolist()), paths,
                 cfg.tolerance, softness, cfg.relaxation, cfg.max_bound_passes,
                 cfg.condition_limit) if len(weights) == N_OUTER and min(weights) > 0.0 else None
+        self._loop_kept = (loop, paths, posed)
         if posed is not None and math.isfinite(float(x0.sum() + targets.sum()
                                                      + guess.sum())):
             # the checks of solve_mpsp hold (a NaN or inf anywhere makes the sum non-finite)
