@@ -13,8 +13,7 @@ then filterpy's ``update``); :func:`step` runs the same equations in compiled ke
 cached on disk; see "fast update" below: the gate's y, S and S⁻¹ serve the update), equal
 to filterpy's numbers to rounding (tests/test_estimator.py compares them with filterpy's
 ``predict`` and ``update`` at rtol 1e-12). The flight-path filter's time update is
-filterpy's ``predict`` by the same products (``np.dot`` in a compiled kernel,
-:func:`_path_predict_kernel`: filterpy's bits, tested; :func:`_fast_predict` calls filterpy):
+filterpy's own ``predict``:
 
 * **pitch filter** x = [θ, Q, Q̇, b_q] (white-jerk triple integrator plus a random-walk gyro
   bias), measured by the gyro q (250 Hz: Q + b_q), the navigation pitch θ and the navigation
@@ -567,9 +566,9 @@ class _Constants:
             m = self._models[dt] = _constant_models(dt, self.config)
         return m
 
-    def flight_path_constants(self, dt: float, psd: float):
-        """(F at θ = 0, B, Q, ½dt²) of :func:`flight_path_model` for (dt, PSD), cached
-        (read-only arrays): F's θ entries are the only ones that change between frames."""
+    def flight_path_model(self, dt: float, theta: float, psd: float):
+        """:func:`flight_path_model` (the same numbers): B, Q and the θ-free entries of F
+        cached per (dt, PSD), the θ entries set on a copy."""
         key = (dt, psd)
         cached = self._path.get(key)
         if cached is None:
@@ -579,12 +578,7 @@ class _Constants:
             for m in (F, B, Q):
                 m.setflags(write=False)
             cached = self._path[key] = (F, B, Q, 0.5 * dt * dt)
-        return cached
-
-    def flight_path_model(self, dt: float, theta: float, psd: float):
-        """:func:`flight_path_model` (the same numbers): B, Q and the θ-free entries of F
-        cached per (dt, PSD), the θ entries set on a copy."""
-        F0, B, Q, half = self.flight_path_constants(dt, psd)
+        F0, B, Q, half = cached
         s, c = math.sin(theta), math.cos(theta)
         F = F0.copy()
         F[0, 3], F[0, 4] = -half * s, half * c
@@ -845,9 +839,9 @@ def _fast_gated_update(x, P, z, H, R, probability: float = 0.9999,
 
 
 def _fast_predict(x, P, F, Q, u=None, B=None):
-    """filterpy's ``predict`` (x' = Fx + Bu, P' = FPFᵀ + Q), then ½(P' + P'ᵀ): the clear form
-    of the flight-path time update, which :func:`step` makes by :func:`_path_predict_kernel`
-    (the same products, the same bits: tested)."""
+    """filterpy's ``predict`` (x' = Fx + Bu, P' = FPFᵀ + Q), then ½(P' + P'ᵀ). filterpy does
+    the time update itself (issue 11 keeps the cleaning in filterpy; it costs 2-3 µs a call);
+    the measurement update is the compiled form of :func:`gated_update`."""
     if u is None:
         x, P = kf_predict(x, P, F, Q)
     else:
@@ -856,34 +850,12 @@ def _fast_predict(x, P, F, Q, u=None, B=None):
 
 
 @njit(cache=True)
-def _path_predict_kernel(x, P, F0, B, Q, half, dt, sin_theta, cos_theta, u0, u1, a_h,
-                         a_n):  # pragma: no cover (compiled)
-    """The flight-path filter's time update of :func:`step` in one call: F of
-    :meth:`_Constants.flight_path_model` (F0, its θ-free entries, with the bias couplings of
-    sin θ, cos θ), the trapezoidal input u = ½(a(t − dt) + a(t)), then filterpy's ``predict``
-    x' = Fx + Bu, P' = (FP)Fᵀ + Q by the same products (``np.dot``: numba calls the BLAS
-    numpy's ``dot`` calls, so the bits are filterpy's: tested), and ½(P' + P'ᵀ)
-    (:func:`_symmetrised`). ~2.5 µs against ~13 µs for the model, filterpy and the
-    symmetrisation as three Python-level calls."""
-    F = F0.copy()
-    F[0, 3], F[0, 4] = -half * sin_theta, half * cos_theta
-    F[1, 3], F[1, 4] = -dt * sin_theta, dt * cos_theta
-    F[2, 3], F[2, 4] = -dt * cos_theta, -dt * sin_theta
-    u = np.empty(2)
-    u[0], u[1] = 0.5 * (u0 + a_h), 0.5 * (u1 + a_n)
-    # filterpy.kalman.predict: x = dot(F, x) + dot(B, u); P = (α²)·dot(dot(F, P), F.T) + Q, α = 1
-    xn = np.dot(F, x) + np.dot(B, u)
-    Pn = np.dot(np.dot(F, P), F.T) + Q
-    return xn, _symmetrised(Pn)
-
-
-@njit(cache=True)
 def _compiled_predict(x, P, F, Q):  # pragma: no cover (compiled)
     """filterpy's ``predict`` without an input, x' = Fx, P' = FPFᵀ + Q, then ½(P' + P'ᵀ),
     compiled (the same equations; sums in loop order, so equal to filterpy's to rounding:
     tested at rtol 1e-12). For the pitch and specific-force filters, whose models are
     constant: filterpy's own predict costs ~15 µs a call on the loaded 2-core machine (7
-    numpy calls), this ~1.5 µs. The flight-path filter's is :func:`_path_predict_kernel`."""
+    numpy calls), this ~1.5 µs. The flight-path filter keeps filterpy's predict."""
     n = x.shape[0]
     xn = np.empty(n)
     FP = np.empty((n, n))
@@ -1406,13 +1378,10 @@ def step(state: EstimatorState, frame: SensorFrame,
         # trapezoidal input over the frame, θ at mid-interval for the bias coupling; without
         # a fresh accelerometer sample the input is a held value: coasting process noise
         psd = c.acceleration_psd if accel_age == 0 else c.acceleration_psd_coasting
-        # u = ½(a(t − dt) + a(t)); F, B, Q of flight_path_model(dt, θ_mid, psd); filterpy's
-        # predict (_fast_predict) by the same products, in one compiled call
         u0, u1 = state.acceleration.tolist()
-        F0, B, Q, half = k.flight_path_constants(dt, psd)
-        theta_mid = 0.5 * (theta_before + theta)
-        hx, hP = _path_predict_kernel(hx, hP, F0, B, Q, half, dt, math.sin(theta_mid),
-                                      math.cos(theta_mid), u0, u1, a_h, a_n)
+        u = np.array((0.5 * (u0 + a_h), 0.5 * (u1 + a_n)))  # ½(a(t − dt) + a(t))
+        F, B, Q = k.flight_path_model(dt, 0.5 * (theta_before + theta), psd)
+        hx, hP = _fast_predict(hx, hP, F, Q, u=u, B=B)
     if nav_usable:
         # nav altitude h = −z, then velocity (ḣ, v_N) = (−v_D, v_N)
         position_status, velocity_status, hx, hP = gate2(
@@ -1713,8 +1682,6 @@ def _load_kernels() -> None:
     _two_gated_updates_kernel(x, P, z, H, ro([[1.0]]), False, z, H, ro([[1.0]]), False,
                               thresholds)
     _symmetrised(np.eye(2))
-    _path_predict_kernel(np.zeros(5), np.eye(5), ro(np.eye(5)), ro(np.zeros((5, 2))),
-                         ro(np.eye(5)), 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
     _mach_newton(20.0, 5.0, 2)
     _output_covariance(_J_CONSTANT, np.eye(4), np.eye(5), 0.0, 0.0, 0.0, 0.0)
 

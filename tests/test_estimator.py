@@ -675,30 +675,6 @@ def test_fast_predict_and_models_equal_filterpy_and_the_documented_models():
                 assert np.array_equal(fast, documented)
 
 
-def test_flight_path_predict_kernel_is_filterpys_predict_bit_for_bit():
-    """The flight-path time update of step() in one compiled call (model, trapezoidal input,
-    filterpy's products, symmetrisation) gives the bits of filterpy's ``predict`` on the
-    documented model, ½(P' + P'ᵀ), on random states and covariances of every scale."""
-    rng = np.random.default_rng(23)
-    c = EstimatorConfig()
-    k = estimator._constants(c)
-    for i in range(500):
-        dt = float(rng.choice([0.004, 0.008, 0.0040001]))
-        psd = (c.acceleration_psd, c.acceleration_psd_coasting)[i % 2]
-        theta = float(rng.normal() * 0.3)
-        x = rng.normal(size=5) * (8e4, 100.0, 7700.0, 0.1, 0.1)
-        P = _random_covariance(rng, 5) * float(rng.choice([1e-6, 1.0, 1e4]))
-        u0, u1, a_h, a_n = (rng.normal(size=4) * 30.0).tolist()
-        F, B, Q = flight_path_model(dt, theta, c, psd)
-        u = np.array((0.5 * (u0 + a_h), 0.5 * (u1 + a_n)))
-        xf, Pf = filterpy_predict(x, P, F=F, Q=Q, u=u, B=B)
-        F0, B0, Q0, half = k.flight_path_constants(dt, psd)
-        xs, Ps = estimator._path_predict_kernel(x, P, F0, B0, Q0, half, dt, math.sin(theta),
-                                                math.cos(theta), u0, u1, a_h, a_n)
-        assert np.array_equal(xs, xf)
-        assert np.array_equal(Ps, 0.5 * (Pf + Pf.T))
-
-
 @pytest.mark.parametrize("n", [4, 6])
 def test_compiled_predict_agrees_with_filterpy(n):
     """The pitch and specific-force time update (compiled) against filterpy's ``predict``,
