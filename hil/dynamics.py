@@ -441,3 +441,82 @@ def specific_force_scalar(x, phi: float, de: float, k: ScalarModel) -> tuple:
     alpha, m = x[2], k[4]  # k.mass
     sin_a, cos_a = math.sin(alpha), math.cos(alpha)
     return ((thrust + lift * sin_a - drag * cos_a) / m, 0.0, -(lift * cos_a + drag * sin_a) / m)
+
+
+# --------------------------------------------------------------------------- compiled form
+#
+# The same scalar equations once more, compiled by numba (``cache=True``: compiled once per
+# machine, loaded from the on-disk cache in later processes). :func:`derivative_scalar` is the
+# reference; :func:`derivative_compiled` writes the same IEEE operations in the same order,
+# so it gives the same floats, bit for bit (tests/test_dynamics.py). Two traps of numba are
+# avoided by construction: ``alpha ** 3.0`` (a float exponent calls libm's ``pow``, as
+# CPython's ``alpha**3`` does; numba's integer power multiplies instead and differs in the
+# last bit on about a quarter of inputs), and no ``fastmath`` (no re-association, no fused
+# multiply-add). ``math.exp``/``sin``/``cos`` call the same libm as CPython's ``math``.
+
+from numba import njit  # noqa: E402  (a dependency; onboard/estimator.py uses it the same way)
+
+#: The :class:`ScalarModel` fields in order, for :func:`scalar_model_array`.
+SCALAR_MODEL_FIELDS = ScalarModel._fields
+
+
+def scalar_model_array(model: ScalarModel) -> np.ndarray:
+    """``model`` as a float64 array in :class:`ScalarModel` field order (``increments`` as
+    1.0 / 0.0), the form :func:`derivative_compiled` reads. Read-only."""
+    k = np.array([float(v) for v in model])
+    k.flags.writeable = False
+    return k
+
+
+@njit(cache=True)
+def derivative_compiled(x, phi, de, k, out):
+    """:func:`derivative_scalar` compiled: ẋ of state ``x`` (a float64 array of at least 9
+    elements in S order) at inputs Φ, δe (as the aerodynamics sees them) into ``out[0:9]``;
+    ``k`` is :func:`scalar_model_array`. Same operations in the same order as the reference."""
+    rho0, h0, hs, g, m, iyy, area, mean_chord, z_t = k[0], k[1], k[2], k[3], k[4], k[5], \
+        k[6], k[7], k[8]
+    cl_alpha, cl_de, cl_0, cd_alpha2, cd_alpha, cd_de2, cd_de, cd_0 = k[9], k[10], k[11], \
+        k[12], k[13], k[14], k[15], k[16]
+    cm_alpha2, cm_alpha, cm_0, cm_de = k[17], k[18], k[19], k[20]
+    b1, b2, b3, b4, b5, b6, b7, b8 = k[21], k[22], k[23], k[24], k[25], k[26], k[27], k[28]
+    psi1, psi2, damping1, stiffness1, damping2, stiffness2 = k[29], k[30], k[31], k[32], \
+        k[33], k[34]
+    n1_alpha2, n1_alpha, n1_0, n2_alpha2, n2_alpha, n2_de, n2_0 = k[35], k[36], k[37], \
+        k[38], k[39], k[40], k[41]
+    c, one_minus_c2 = k[42], k[43]
+    h, v, alpha, theta, q = x[0], x[1], x[2], x[3], x[4]
+    # --- loads, eqs. (2)-(3), as loads_scalar
+    qbar = 0.5 * (rho0 * math.exp(-(h - h0) / hs)) * (v * v)
+    a2 = alpha * alpha
+    a3 = alpha ** 3.0  # libm pow, as CPython's alpha**3 (not numba's integer power)
+    cl = cl_alpha * alpha + cl_de * de + cl_0
+    cd = cd_alpha2 * a2 + cd_alpha * alpha + cd_de2 * (de * de) + cd_de * de + cd_0
+    cm = cm_alpha2 * a2 + cm_alpha * alpha + cm_0 + cm_de * de
+    if k[44] != 0.0:  # increments
+        cl = cl + k[45] * a3
+        cd = cd + 0.0 * alpha
+        cm = cm + (k[46] * q * k[47] / v + k[48] * x[5] + k[49] * x[7])
+    qs = qbar * area
+    lift, drag = qs * cl, qs * cd
+    thrust = ((b1 * phi + b2) * a3 + (b3 * phi + b4) * a2
+              + (b5 * phi + b6) * alpha + (b7 * phi + b8))
+    moment = z_t * thrust + qs * mean_chord * cm
+    # --- equations of motion, eq. (1)
+    gamma = theta - alpha
+    sin_a, cos_a = math.sin(alpha), math.cos(alpha)
+    sin_g = math.sin(gamma)
+    n1 = n1_alpha2 * a2 + n1_alpha * alpha + n1_0
+    n2 = n2_alpha2 * a2 + n2_alpha * alpha + n2_de * de + n2_0
+    r1 = damping1 * x[6] - stiffness1 * x[5] + n1 - psi1 * moment / iyy
+    r2 = damping2 * x[8] - stiffness2 * x[7] + n2 - psi2 * moment / iyy
+    eta1_dd = (r1 - c * r2) / one_minus_c2
+    eta2_dd = (r2 - c * r1) / one_minus_c2
+    out[0] = v * sin_g
+    out[1] = (thrust * cos_a - drag) / m - g * sin_g
+    out[2] = -(thrust * sin_a + lift) / (m * v) + q + g * math.cos(gamma) / v
+    out[3] = q
+    out[4] = (moment + psi1 * eta1_dd + psi2 * eta2_dd) / iyy
+    out[5] = x[6]
+    out[6] = eta1_dd
+    out[7] = x[8]
+    out[8] = eta2_dd

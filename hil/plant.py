@@ -30,11 +30,11 @@ Two forms of the same frame (``Plant(..., fast=...)``):
 
 from __future__ import annotations
 
-import collections
 import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from hil import actuators, dynamics, effects, trim
 from hil.faults import FaultState, UnsupportedFault
@@ -52,6 +52,7 @@ DEFAULT_SUBSTEPS = 2
 
 _PHI, _DE, _NORTH = N_STATES, N_STATES + 1, N_STATES + 2
 _V, _ALPHA, _THETA = int(S.V), int(S.ALPHA), int(S.THETA)  # plain ints: fast indices
+_N_AUGMENTED = N_STATES + 3  # x (9), Φ, δe, north position
 
 
 class PlantError(RuntimeError):
@@ -70,9 +71,10 @@ class Plant:
     def __init__(self, scenario: Scenario, vehicle: VehicleParameters | None = None,
                  frame_period_us: int = DEFAULT_FRAME_PERIOD_US,
                  substeps: int = DEFAULT_SUBSTEPS, apply_scheduled_faults: bool = True,
-                 fast: bool = True):
+                 fast: bool = True, compiled: bool = True):
         """``fast`` selects the float form of the frame (default) or the clear numpy form;
-        both fly the same (see the module docstring)."""
+        ``compiled`` (with ``fast``) integrates the frame in the numba kernel rather than in
+        Python floats. All three fly the same (see the module docstring)."""
         if frame_period_us <= 0 or substeps <= 0:
             raise PlantError("frame period and sub-steps must be positive")
         self.scenario = scenario
@@ -84,6 +86,9 @@ class Plant:
         self.dt = frame_period_us * 1e-6 / substeps
         self.faults = FaultState()
         self.fast = fast
+        self.compiled = bool(fast and compiled)
+        if self.compiled:
+            _load_kernels()
         self._increments = effects.increments(self.effects, self.published.geometry)
         self._increment_coefficients = effects.increment_coefficients(self.effects)
         self._in_force_key: tuple | None = None  # (published, aero factor) of the cache below
@@ -100,8 +105,7 @@ class Plant:
         self.frame_index = 0
         self.counters = PlantCounters()
         delay_steps = int(round(self.effects.elevator_delay_s / self.dt))
-        self._elevator_history = collections.deque([result.inputs[U.ELEVATOR]] * (delay_steps + 1),
-                                                   maxlen=delay_steps + 1)
+        self._elevator_history = _DelayLine(float(result.inputs[U.ELEVATOR]), delay_steps + 1)
         self.rng = np.random.default_rng(scenario.seed)
         self.sensors = SensorModels(scenario.sensors, self.published.atmosphere, self.rng)
         self._pending = sorted(self._schedule(scenario), key=lambda e: e[0]) \
@@ -129,6 +133,7 @@ class Plant:
                    else self.published.with_aero(self.published.aero.scaled(factor)))
         self._vehicle = vehicle
         self._model = dynamics.scalar_model(vehicle, self._increment_coefficients)
+        self._model_array = dynamics.scalar_model_array(self._model)
         self._aero = vehicle.aero.as_array()
         self._aero.flags.writeable = False  # shared by every TruthSample until the next fault
         self._in_force_key = (self.published, factor)
@@ -146,7 +151,7 @@ class Plant:
     def _aero_elevator(self, servo_position: float) -> float:
         """δe as the aerodynamics sees it: delayed (hidden effect) and scaled (LOE fault)."""
         if len(self._elevator_history) > 1:
-            servo_position = self._elevator_history[0]
+            servo_position = self._elevator_history.oldest
         return self.faults.elevator_effectiveness * servo_position
 
     def _rhs(self, limited_command: np.ndarray, vehicle: VehicleParameters):
@@ -272,20 +277,27 @@ class Plant:
         phi_cmd, de_cmd = self.command.tolist()
         phi_c, de_c, _ = actuators.limited_commands_scalar(phi_cmd, de_cmd, params)
         self._update_in_force()
-        model = self._model
         effectiveness = self.faults.elevator_effectiveness
         stuck = self.faults.elevator_stuck
         tau_phi, tau_e = params.phi_time_constant_s, params.elevator_time_constant_s
         rate_max = params.elevator_rate_limit
-        low = -rate_max
         history = self._elevator_history
+        if self.compiled:
+            self._y, history.head = _frame_compiled(
+                self._y, self._model_array, float(phi_c), float(de_c), float(effectiveness),
+                bool(stuck), float(tau_phi), float(tau_e), float(rate_max), float(self.dt),
+                int(self.substeps), history.values, int(history.head))
+            return
+        model = self._model
+        low = -rate_max
         delayed = len(history) > 1
         derivative = dynamics.derivative_scalar
         cos = math.cos
+        de_line = history.oldest  # the delayed δe of this sub-step (changes at each append)
 
         def f(y):
             # δe as the aerodynamics sees it: delayed (hidden effect), scaled (LOE fault)
-            de_aero = effectiveness * (history[0] if delayed else y[_DE])
+            de_aero = effectiveness * (de_line if delayed else y[_DE])
             xdot = derivative(y, y[_PHI], de_aero, model)
             # dΦ/dt = (Φ_c' − Φ)/τ_Φ;  dδe/dt = clip((δe_c' − δe)/τ_e, ±rate_max), 0 if stuck
             dphi = (phi_c - y[_PHI]) / tau_phi
@@ -310,11 +322,37 @@ class Plant:
             k4 = f(_axpy(y, dt, k3))
             y = _rk4_sum(y, sixth, k1, k2, k3, k4)
             history.append(y[_DE])
+            de_line = history.oldest
         self._y = np.array(y)
 
     @property
     def finished(self) -> bool:
         return self.t_us >= round(self.scenario.duration_s * 1e6)
+
+
+class _DelayLine:
+    """The servo's elevator positions on the integration grid, oldest first: a full ring
+    buffer of ``length`` values (what a ``deque(maxlen=length)`` held before; the compiled
+    frame advances it in place). ``oldest`` is what the aerodynamics sees under the hidden
+    elevator delay of ``length − 1`` sub-steps."""
+
+    __slots__ = ("values", "head")
+
+    def __init__(self, value: float, length: int) -> None:
+        self.values = np.full(length, float(value))
+        self.head = 0  # index of the oldest value
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+    @property
+    def oldest(self) -> float:
+        return float(self.values[self.head])
+
+    def append(self, value: float) -> None:
+        """Drop the oldest value, add ``value`` as the newest."""
+        self.values[self.head] = value
+        self.head = (self.head + 1) % len(self.values)
 
 
 # The RK4 stage arithmetic of the fast form on the 12 floats of the augmented state, written
@@ -349,3 +387,83 @@ def _rk4_sum(y, sixth, k1, k2, k3, k4):
             y9 + sixth * (a9 + 2.0 * b9 + 2.0 * c9 + d9),
             y10 + sixth * (a10 + 2.0 * b10 + 2.0 * c10 + d10),
             y11 + sixth * (a11 + 2.0 * b11 + 2.0 * c11 + d11))
+
+
+# The compiled form of one frame (numba, cached on disk): :meth:`Plant._step_fast`'s RK4 over
+# the 12 floats of the augmented state, with :func:`hil.dynamics.derivative_compiled`, the
+# actuator rates and the downrange rate, the same operations in the same order (so the same
+# floats: tests/test_plant.py flies it beside the float and the clear forms). The elevator
+# delay line is a ring buffer (``delay``, oldest at ``head``) that the kernel advances as the
+# float form appends to its deque.
+
+
+@njit(cache=True)
+def _augmented_rate(y, de_line, delayed, k, phi_c, de_c, effectiveness, stuck, tau_phi,
+                    tau_e, rate_max, out):
+    """ẏ of the augmented state into ``out`` (the float form's ``f``)."""
+    # δe as the aerodynamics sees it: delayed (hidden effect), scaled (LOE fault)
+    de_aero = effectiveness * (de_line if delayed else y[_DE])
+    dynamics.derivative_compiled(y, y[_PHI], de_aero, k, out)
+    # dΦ/dt = (Φ_c' − Φ)/τ_Φ;  dδe/dt = clip((δe_c' − δe)/τ_e, ±rate_max), 0 if stuck
+    out[_PHI] = (phi_c - y[_PHI]) / tau_phi
+    if stuck:
+        dde = 0.0
+    else:
+        dde = (de_c - y[_DE]) / tau_e
+        low = -rate_max
+        dde = low if low > dde else dde  # NaN passes through, as in the float form
+        dde = rate_max if rate_max < dde else dde
+    out[_DE] = dde
+    # downrange: ẋ_N = V cos γ
+    out[_NORTH] = y[_V] * math.cos(y[_THETA] - y[_ALPHA])
+
+
+@njit(cache=True)
+def _frame_compiled(y, k, phi_c, de_c, effectiveness, stuck, tau_phi, tau_e, rate_max, dt,
+                    substeps, delay, head):
+    """``substeps`` classical RK4 steps of ``dt`` from ``y`` (not modified); returns (the new
+    augmented state, the delay line's new head). ``delay`` is advanced in place."""
+    n = y.shape[0]
+    half, sixth = 0.5 * dt, dt / 6.0
+    delayed = delay.shape[0] > 1
+    k1, k2, k3, k4 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    stage = np.empty(n)
+    y = y.copy()
+    for _ in range(substeps):
+        de_line = delay[head]
+        _augmented_rate(y, de_line, delayed, k, phi_c, de_c, effectiveness, stuck, tau_phi,
+                        tau_e, rate_max, k1)
+        for i in range(n):
+            stage[i] = y[i] + half * k1[i]
+        _augmented_rate(stage, de_line, delayed, k, phi_c, de_c, effectiveness, stuck,
+                        tau_phi, tau_e, rate_max, k2)
+        for i in range(n):
+            stage[i] = y[i] + half * k2[i]
+        _augmented_rate(stage, de_line, delayed, k, phi_c, de_c, effectiveness, stuck,
+                        tau_phi, tau_e, rate_max, k3)
+        for i in range(n):
+            stage[i] = y[i] + dt * k3[i]
+        _augmented_rate(stage, de_line, delayed, k, phi_c, de_c, effectiveness, stuck,
+                        tau_phi, tau_e, rate_max, k4)
+        for i in range(n):
+            y[i] = y[i] + sixth * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        delay[head] = y[_DE]  # the deque's append: the oldest value drops out
+        head = (head + 1) % delay.shape[0]
+    return y, head
+
+
+_kernels_loaded = False
+
+
+def _load_kernels() -> None:
+    """Load the compiled frame (from numba's on-disk cache; compiled the first time on a
+    machine, a few seconds) once a process, when the first compiled plant is built, rather
+    than in its first frame (as onboard/estimator.py does for its kernels)."""
+    global _kernels_loaded
+    if _kernels_loaded:
+        return
+    _kernels_loaded = True
+    k = dynamics.scalar_model_array(dynamics.scalar_model(nominal()))
+    y = np.zeros(_N_AUGMENTED)
+    y[_V] = 1.0
+    _frame_compiled(y, k, 0.0, 0.0, 1.0, False, 1.0, 1.0, 1.0, 1e-3, 1, np.zeros(1), 0)

@@ -223,3 +223,34 @@ def test_scalar_model_reads_the_vehicle():
     assert model.coupling == pytest.approx(100.0 * 80.0 / 5.0e5)
     damaged = dynamics.scalar_model(VEHICLE.with_aero(VEHICLE.aero.scaled(0.6)))
     assert damaged.cm_de == 0.6 * VEHICLE.aero.CM_de
+
+
+@pytest.mark.parametrize("case", ["published", "table1_damage", "hidden_effects"])
+def test_compiled_derivative_equals_the_scalar_form_bit_for_bit(case):
+    """The numba kernel the plant integrates with gives the scalar form's floats exactly
+    (same operations in the same order; libm pow for α³, no fastmath), on random states and
+    on the edges a flight can meet (α = 0, negative α, tiny and huge values)."""
+    vehicle = VEHICLE.with_aero(VEHICLE.aero.scaled(0.6)) if case == "table1_damage" \
+        else VEHICLE
+    coefficients = _HIDDEN if case == "hidden_effects" else None
+    model = dynamics.scalar_model(vehicle, coefficients)
+    k = dynamics.scalar_model_array(model)
+    x, u = _random_states(np.random.default_rng(5), 20_000)
+    x[:50, S.ALPHA] = 0.0
+    x[50:100, S.ALPHA] = -np.abs(x[50:100, S.ALPHA])
+    x[100:150, S.ALPHA] = 1e-160  # α³ underflows
+    out = np.empty(9)
+    for i in range(len(x)):
+        xi, phi, de = x[i].tolist(), float(u[i, 0]), float(u[i, 1])
+        dynamics.derivative_compiled(x[i], phi, de, k, out)
+        assert tuple(out.tolist()) == dynamics.derivative_scalar(xi, phi, de, model), i
+
+
+def test_scalar_model_array_follows_the_field_order_the_kernel_reads():
+    """derivative_compiled reads the model by index: the layout is pinned here."""
+    model = dynamics.scalar_model(VEHICLE, _HIDDEN)
+    k = dynamics.scalar_model_array(model)
+    assert dynamics.SCALAR_MODEL_FIELDS[44] == "increments" and k[44] == 1.0
+    assert [dynamics.SCALAR_MODEL_FIELDS[i] for i in (0, 4, 21, 29, 42, 45, 49)] == [
+        "rho0", "mass", "beta1", "psi1", "coupling", "cl_alpha3", "cm_eta2"]
+    assert k.tolist() == [float(v) for v in model] and not k.flags.writeable

@@ -160,10 +160,11 @@ def _frames_equal(a, b):
 
 
 def _fly_both(scenario, frames, schedule=(), seed=0):
-    """Fly the clear form and the fast form of the plant with the same commands (trim plus
-    a random walk, elevator to its rate limit now and then) and assert every sensor frame,
-    every truth sample and the state are equal, bit for bit."""
-    plants = [Plant(scenario, fast=False), Plant(scenario, fast=True)]
+    """Fly the clear form, the float form and the compiled form of the plant with the same
+    commands (trim plus a random walk, elevator to its rate limit now and then) and assert
+    every sensor frame, every truth sample and the state are equal, bit for bit."""
+    plants = [Plant(scenario, fast=False), Plant(scenario, fast=True, compiled=False),
+              Plant(scenario, fast=True)]
     for plant in plants:
         for t_us, unit, type_, severity in schedule:
             plant.schedule(t_us, unit, type_, severity)
@@ -172,11 +173,13 @@ def _fly_both(scenario, frames, schedule=(), seed=0):
     phi, de = phi0, de0
     for k in range(frames):
         sensed = [p.sense() for p in plants]
-        _frames_equal(*sensed)
+        _frames_equal(sensed[0], sensed[1])
+        _frames_equal(sensed[0], sensed[2])
         truths = [p.truth() for p in plants]
         for field in dataclasses.fields(truths[0]):
-            np.testing.assert_array_equal(getattr(truths[0], field.name),
-                                          getattr(truths[1], field.name))
+            for other in truths[1:]:
+                np.testing.assert_array_equal(getattr(truths[0], field.name),
+                                              getattr(other, field.name))
         phi = min(max(phi + 0.01 * rng.standard_normal(), 0.0), 1.3)
         de = de0 + math.radians(2.0) * math.sin(0.02 * k) + math.radians(0.5) * \
             rng.standard_normal()
@@ -184,7 +187,8 @@ def _fly_both(scenario, frames, schedule=(), seed=0):
         for p in plants:
             p.step(command)
         np.testing.assert_array_equal(plants[0]._y, plants[1]._y)
-    assert plants[0].fault_log == plants[1].fault_log
+        np.testing.assert_array_equal(plants[0]._y, plants[2]._y)
+    assert plants[0].fault_log == plants[1].fault_log == plants[2].fault_log
     return plants
 
 
