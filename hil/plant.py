@@ -143,6 +143,12 @@ class Plant:
         """True vehicle state (9,), a copy."""
         return self._y[:N_STATES].copy()
 
+    def true_value(self, index: int) -> float:
+        """One element of the true state (``index`` of :class:`hil.state.S`), a float: what
+        an evaluation reading one value every frame needs, without building a
+        :class:`TruthSample`."""
+        return float(self._y[index])
+
     @property
     def actuator_positions(self) -> np.ndarray:
         """(Φ, δe) at the actuators, a copy."""

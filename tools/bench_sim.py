@@ -50,6 +50,8 @@ PARTS = (
     ("onboard.controllers", "Controller", "command", "MPSP (controller command)"),
     ("hil.link", "MavCodec", "pack", "MAVLink pack"),
     ("hil.link", "MavCodec", "unpack", "MAVLink unpack"),
+    ("hil.sim_wire", "SimWire", "sensor_frame", "sim wire: sensor frame"),
+    ("hil.sim_wire", "SimWire", "actuator_command", "sim wire: command"),
 )
 
 
@@ -65,7 +67,10 @@ def _worker(root: str, scenario_name: str, controller: str, profile: bool) -> di
     calls: dict[str, int] = {}
     if profile:
         for module, cls, method, name in PARTS:
-            klass = getattr(importlib.import_module(module), cls, None)
+            try:
+                klass = getattr(importlib.import_module(module), cls, None)
+            except ImportError:  # a module this revision does not have
+                klass = None
             fn = getattr(klass, method, None) if klass is not None else None
             if fn is None:
                 continue

@@ -2,9 +2,11 @@
 
 The same plant (:class:`hil.plant.Plant`), the same flight-computer core
 (:class:`onboard.flight_computer.FlightComputer`) and the same scenario as the three-process
-run, without sockets, as fast as the machine allows. The measured values pass through the
-same MAVLink codec as over UDP (:class:`hil.link.MavCodec` on both sides), so both paths see
-the same numbers. Evaluation against truth happens here, outside the flight computer.
+run, without sockets, as fast as the machine allows. The measured values and the answers
+reach the other side as the MAVLink codec over UDP delivers them (:class:`hil.sim_wire.SimWire`:
+the wire's unit conversions and float32 fields, bit for bit what ``MavCodec`` pack + unpack
+give, without building the bytes), so both paths see the same numbers. Evaluation against
+truth happens here, outside the flight computer.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from hil.link import MavCodec
 from hil.mission import Mission
 from hil.plant import Plant
 from hil.scenario import Scenario, ScenarioError, load_scenario
+from hil.sim_wire import SimWire
 from hil.state import S
 from onboard.controllers import CONTROLLER_NAMES, make_controller
 from onboard.estimator import raw_alpha
@@ -72,8 +75,11 @@ def schedule_faults_over_the_wire(plant: Plant, scenario: Scenario) -> None:
 
 
 def simulate(scenario: Scenario, controller: str = "dt-mpsp",
-             config: FlightComputerConfig | None = None, record: bool = False) -> dict:
-    """Fly ``scenario``; return the summary dict (and the time histories if ``record``)."""
+             config: FlightComputerConfig | None = None, record: bool = False,
+             link: SimWire | None = None) -> dict:
+    """Fly ``scenario``; return the summary dict (and the time histories if ``record``).
+
+    ``link`` carries the frames and the answers (default: a new :class:`SimWire`)."""
     config = config if config is not None else FlightComputerConfig()
     config = dataclasses.replace(config, controller=controller)
     plant = Plant(scenario, apply_scheduled_faults=False)
@@ -82,7 +88,7 @@ def simulate(scenario: Scenario, controller: str = "dt-mpsp",
                               controller=build_controller(controller, scenario,
                                                           plant.published),
                               vehicle=plant.published, clock=time.perf_counter)
-    plant_codec, fc_codec = MavCodec(wire.PLANT), MavCodec(wire.ONBOARD)
+    link = SimWire() if link is None else link
     tracking = TrackingStatistics(scenario)
     damage = first_damage(scenario)
     nrmse_time_us = round((damage[0] + NRMSE_DELAY_S) * 1e6) if damage else None
@@ -90,38 +96,43 @@ def simulate(scenario: Scenario, controller: str = "dt-mpsp",
     nrmse_after = nrmse_before = None
     alpha_err, raw_alpha_err = [], []
     history: dict[str, list] = {k: [] for k in ("t", "truth", "command", "twin", "aero")}
+    alpha_index = int(S.ALPHA)
+    comparisons = {t for t in (nrmse_time_us, before_time_us) if t is not None}
     wall0 = time.perf_counter()
     while not plant.finished:
-        datagram = b"".join(plant_codec.pack(m) for m in wire.encode_sensor_frame(plant.sense()))
-        frame = wire.decode_sensor_frame(fc_codec.unpack(datagram))
+        frame = link.sensor_frame(plant.sense())
+        t_us = frame.t_us  # = plant.t_us
         # the flight computer process's order: the answer (the command computed from the
         # frames before this one) first, then the frame's work (docs/protocol.md §5)
-        command = computer.answer(frame.t_us)
-        answer = fc_codec.pack(wire.encode_actuator_command(command))
+        command = computer.answer(t_us)
+        answer = link.actuator_command(command)  # as the plant decodes it
         computer.update(frame)
-        truth = plant.truth()
         est = computer.estimate
-        if est is not None and plant.t_us >= 1_000_000:  # after the filter's start-up
-            alpha_err.append(est.alpha - truth.state[S.ALPHA])
+        if est is not None and t_us >= 1_000_000:  # after the filter's start-up
+            alpha = plant.true_value(alpha_index)  # truth: α, rad
+            alpha_err.append(est.alpha - alpha)
             if frame.nav is not None:
-                raw_alpha_err.append(raw_alpha(frame) - truth.state[S.ALPHA])
+                raw_alpha_err.append(raw_alpha(frame) - alpha)
         if plant.frame_index % 5 == 0:
-            tracking.add_state(plant.t_us, truth.state)
             if record:
-                history["t"].append(plant.t_us * 1e-6)
+                truth = plant.truth()
+                tracking.add_state(t_us, truth.state)
+                history["t"].append(t_us * 1e-6)
                 history["truth"].append(truth.state.tolist())
-                history["command"].append([command.phi, command.elevator])  # as flown
+                history["command"].append([command.phi, command.elevator])
                 tw = computer.telemetry
                 history["twin"].append(tw.twin.tolist() if tw is not None else None)
                 history["aero"].append(truth.aero.tolist())
-        twin_est = computer.twin.estimate
-        if twin_est is not None and plant.t_us in (nrmse_time_us, before_time_us):
-            nrmse = coefficient_nrmse(twin_est, plant.vehicle.aero, envelope_signals(computer))
-            if plant.t_us == nrmse_time_us:
+            else:
+                tracking.add_state(t_us, plant.state)
+        if t_us in comparisons and computer.twin.estimate is not None:
+            nrmse = coefficient_nrmse(computer.twin.estimate, plant.vehicle.aero,
+                                      envelope_signals(computer))
+            if t_us == nrmse_time_us:
                 nrmse_after = nrmse
             else:
                 nrmse_before = nrmse
-        plant.step(wire.decode_actuator_command(plant_codec.unpack(answer)[0]))
+        plant.step(answer)
     wall = time.perf_counter() - wall0
     summary = tracking.summary()
     c = computer.counters

@@ -1,0 +1,226 @@
+"""The HIL link of the in-process flight (``hfv sim``), without building MAVLink bytes.
+
+Over UDP a sensor frame goes plant → flight computer as ``wire.encode_sensor_frame`` →
+``MavCodec.pack`` → datagram → ``MavCodec.unpack`` → ``wire.decode_sensor_frame``, and the
+answer comes back as ``wire.encode_actuator_command`` → pack → unpack →
+``wire.decode_actuator_command``. What that round trip does to the numbers is: the internal →
+SI conversions of :mod:`hil.wire`, every float field rounded to float32 (the messages' C
+``float`` fields, packed and unpacked by ``struct``), the SI → internal conversions, the
+integer fields carried exactly, and the ``fields_updated`` bits of HIL_SENSOR (a value not
+measured goes as 0 and comes back NaN). :class:`SimWire` does exactly that on the domain
+objects: the same conversion functions of :mod:`hil.units`, the float32 rounding by the same
+``struct`` code (one ``pack``/``unpack`` of all of a frame's floats, ``<f`` as pymavlink's
+payload structs), the same checks in the same order, so it hands the flight computer the
+same :class:`~hil.measurements.SensorFrame` (and the plant the same
+:class:`~hil.measurements.ActuatorCommand`) as the codec, bit for bit
+(tests/test_sim_wire.py compares both on whole flights, faults and dropouts included).
+
+Anything outside the common case (a non-finite or float32-overflowing value where a
+measurement is announced, a time stamp that is not a uint64 int, a command outside its
+channel's range, a non-float64 or non-(3,) vector) is not handled here: it goes through the
+real codec path (:meth:`SimWire.sensor_frame_by_codec`), which then does exactly what
+``hfv run`` does with it (its value, or its :class:`hil.wire.WireError`).
+
+``hfv sim`` uses it because the codec round trip cost about 200 µs of a 4 ms frame (pack,
+unpack, message objects), this about 10 µs (tools/bench_sim.py).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+
+from hil import wire
+from hil.link import MavCodec
+from hil.measurements import (
+    ActuatorCommand,
+    ActuatorSample,
+    AirDataSample,
+    ImuSample,
+    NavSample,
+    SensorFrame,
+)
+from hil.units import (
+    celsius_to_rankine,
+    ft_to_m,
+    hpa_to_psf,
+    m_to_ft,
+    psf_to_hpa,
+    rankine_to_celsius,
+)
+
+_NAN = math.nan
+_FLOAT32_MAX = wire.FLOAT32_MAX
+_UINT64_LIMIT = 2**64
+_ELEVATOR_FULL_SCALE = wire.ELEVATOR_FULL_SCALE
+_PHI_FULL_SCALE = wire.PHI_FULL_SCALE
+_SLACK = wire._CHANNEL_SLACK  # the encoder's tolerance beyond a channel limit
+_pitch_quaternion = wire.pitch_quaternion
+_quaternion_pitch = wire.quaternion_pitch
+
+#: float32 round trips of n values, as ``struct`` packs a MAVLink ``float`` field ("<f").
+_F32 = {n: struct.Struct(f"<{n}f") for n in range(1, 32)}
+
+
+def float32(values: list[float]) -> tuple[float, ...]:
+    """Each value rounded to float32 and back, as a MAVLink float field carries it (the same
+    ``struct`` conversion pymavlink's payload structs use; raises ``OverflowError`` beyond the
+    float32 range, where the codec raises its WireError)."""
+    s = _F32[len(values)]
+    return s.unpack(s.pack(*values))
+
+
+def _plain3(values) -> list[float] | None:
+    """A float64 (3,) array as three floats, None for anything else (the wire's
+    ``_plain_vector3``)."""
+    if type(values) is np.ndarray and values.shape == (3,) and values.dtype == np.float64:
+        return values.tolist()
+    return None
+
+
+def _is_time_us(t_us) -> bool:
+    return type(t_us) is int and 0 <= t_us < _UINT64_LIMIT
+
+
+class SimWire:
+    """Plant → flight computer and back, as the two :class:`~hil.link.MavCodec` ends would
+    deliver it. Keeps a codec pair for what it does not handle itself (see the module
+    docstring); ``codec_frames`` counts the frames and commands that went that way."""
+
+    def __init__(self) -> None:
+        self._plant_codec = MavCodec(wire.PLANT)
+        self._onboard_codec = MavCodec(wire.ONBOARD)
+        self.codec_frames = 0
+
+    # ------------------------------------------------------------------ by the codec
+    def sensor_frame_by_codec(self, frame: SensorFrame) -> SensorFrame:
+        """The frame as the flight computer decodes it after the real codec round trip."""
+        self.codec_frames += 1
+        pack = self._plant_codec.pack
+        datagram = b"".join(pack(m) for m in wire.encode_sensor_frame(frame))
+        return wire.decode_sensor_frame(self._onboard_codec.unpack(datagram))
+
+    def actuator_command_by_codec(self, command: ActuatorCommand) -> ActuatorCommand:
+        """The command as the plant decodes it after the real codec round trip."""
+        self.codec_frames += 1
+        answer = self._onboard_codec.pack(wire.encode_actuator_command(command))
+        return wire.decode_actuator_command(self._plant_codec.unpack(answer)[0])
+
+    # ------------------------------------------------------------------ direct
+    def sensor_frame(self, frame: SensorFrame) -> SensorFrame:
+        """The frame as the flight computer decodes it: ``sensor_frame_by_codec``'s result,
+        computed without the messages (or by the codec outside the common case)."""
+        result = self._sensor_frame(frame)
+        return self.sensor_frame_by_codec(frame) if result is None else result
+
+    def actuator_command(self, command: ActuatorCommand) -> ActuatorCommand:
+        """The command as the plant decodes it (``actuator_command_by_codec``'s result)."""
+        # wire.encode_actuator_command: normalised channels, checked, clipped onto the limit
+        t_us = command.t_us
+        elevator_norm = float(command.elevator) / _ELEVATOR_FULL_SCALE
+        phi_norm = float(command.phi) / _PHI_FULL_SCALE
+        if not (_is_time_us(t_us)
+                and -1.0 - _SLACK <= elevator_norm <= 1.0 + _SLACK
+                and -_SLACK <= phi_norm <= 1.0 + _SLACK):
+            return self.actuator_command_by_codec(command)
+        elevator, phi = float32([min(max(elevator_norm, -1.0), 1.0),
+                                 min(max(phi_norm, 0.0), 1.0)])
+        # wire.decode_actuator_command (channels 2..15 are 0: its checks pass)
+        return ActuatorCommand(t_us=t_us, phi=phi * _PHI_FULL_SCALE,
+                               elevator=elevator * _ELEVATOR_FULL_SCALE,
+                               lockstep=bool(command.lockstep))  # the LOCKSTEP flag bit
+
+    def _sensor_frame(self, frame: SensorFrame) -> SensorFrame | None:
+        """The direct form; None where the codec must decide."""
+        t_us, imu, air, nav, act = frame.t_us, frame.imu, frame.air, frame.nav, frame.actuators
+        if not (_is_time_us(t_us) and (nav is None or nav.t_us == t_us)
+                and (act is None or act.t_us == t_us)
+                and (imu is None or imu.t_us == t_us) and (air is None or air.t_us == t_us)):
+            return None
+        # --- what the encoders put in the float fields (SI), in one list:
+        # HIL_SENSOR x/y/zacc, x/y/zgyro, abs/diff pressure, pressure altitude, temperature
+        values = [_NAN] * 10
+        if imu is not None:
+            force, rate = _plain3(imu.specific_force_b), _plain3(imu.rate_b)
+            if force is None or rate is None:
+                return None
+            values[0:3] = [ft_to_m(v) for v in force]
+            values[3:6] = rate
+        if air is not None:
+            values[6] = psf_to_hpa(float(air.static_pressure))
+            values[7] = psf_to_hpa(float(air.pitot_minus_static))
+            values[8] = ft_to_m(float(air.pressure_altitude))
+            values[9] = rankine_to_celsius(float(air.temperature))
+        measured = []
+        for index, value in enumerate(values):
+            if value == value:  # measured: its fields_updated bit is set
+                if not -_FLOAT32_MAX <= value <= _FLOAT32_MAX:
+                    return None
+                measured.append(True)
+            else:  # sent as 0, decoded as NaN
+                values[index] = 0.0
+                measured.append(False)
+        n_sensor = 10
+        if nav is not None:
+            # ODOMETRY x, y, z m; vx, vy, vz m/s; roll/pitch/yawspeed rad/s; q (w, x, y, z)
+            position, velocity = _plain3(nav.position_ned), _plain3(nav.velocity_ned)
+            rates = _plain3(nav.rate_b)
+            if position is None or velocity is None or rates is None:
+                return None
+            nav_values = [ft_to_m(v) for v in position] + [ft_to_m(v) for v in velocity] \
+                + rates
+            pitch = float(nav.pitch)
+            for value in (*nav_values, pitch):
+                if not -_FLOAT32_MAX <= value <= _FLOAT32_MAX:
+                    return None
+            values += nav_values
+            values += _pitch_quaternion(pitch)
+        n_nav = len(values)
+        if act is not None:
+            # ACTUATOR_OUTPUT_STATUS actuator[0..3] (saturation: an exact float32 integer)
+            saturation = act.saturation
+            if type(saturation) is not int or not 0 <= saturation < 2**24:
+                return None
+            act_values = [float(act.elevator), float(act.phi), float(act.elevator_command),
+                          float(act.phi_command)]
+            for value in act_values:
+                if not -_FLOAT32_MAX <= value <= _FLOAT32_MAX:
+                    return None
+            values += act_values
+        # --- the float32 fields as received
+        received = float32(values)
+        # --- the decoders
+        decoded = []
+        for value, bit in zip(received[:n_sensor], measured):  # noqa: B905
+            if bit:
+                if value - value != 0.0:  # (cannot happen below FLOAT32_MAX: the codec's check)
+                    return None
+                decoded.append(value)
+            else:
+                decoded.append(_NAN)
+        imu_out = air_out = nav_out = act_out = None
+        if any(measured[0:6]):
+            imu_out = ImuSample(t_us=t_us,
+                                specific_force_b=np.array([m_to_ft(v) for v in decoded[0:3]]),
+                                rate_b=np.array(decoded[3:6]))
+        if any(measured[6:10]):
+            air_out = AirDataSample(t_us=t_us, static_pressure=hpa_to_psf(decoded[6]),
+                                    pitot_minus_static=hpa_to_psf(decoded[7]),
+                                    pressure_altitude=m_to_ft(decoded[8]),
+                                    temperature=celsius_to_rankine(decoded[9]))
+        if nav is not None:
+            v = received[n_sensor:n_nav]
+            nav_out = NavSample(t_us=t_us,
+                                position_ned=np.array([m_to_ft(v[0]), m_to_ft(v[1]),
+                                                       m_to_ft(v[2])]),
+                                velocity_ned=np.array([m_to_ft(v[3]), m_to_ft(v[4]),
+                                                       m_to_ft(v[5])]),
+                                pitch=_quaternion_pitch(v[9:13]),
+                                rate_b=np.array(v[6:9]))
+        if act is not None:
+            v = received[n_nav:]
+            act_out = ActuatorSample(t_us=t_us, elevator=v[0], phi=v[1], elevator_command=v[2],
+                                     phi_command=v[3], saturation=act.saturation)
+        return SensorFrame(t_us=t_us, imu=imu_out, air=air_out, nav=nav_out, actuators=act_out)
