@@ -101,9 +101,11 @@ class Plant:
         self.initial_trim = result
         self._y = np.concatenate([result.state, result.inputs, [0.0]])
         self.command = result.inputs.copy()  # held until the flight computer answers
+        self._limited = self._limit(self.command)
         self.t_us = 0
         self.frame_index = 0
-        self.counters = PlantCounters()
+        self._frames = self._held_commands = 0
+        self._frame_constants_key: FaultState | None = None  # the faults of the array below
         delay_steps = int(round(self.effects.elevator_delay_s / self.dt))
         self._elevator_history = _DelayLine(float(result.inputs[U.ELEVATOR]), delay_steps + 1)
         self.rng = np.random.default_rng(scenario.seed)
@@ -112,6 +114,15 @@ class Plant:
             if apply_scheduled_faults else []
         self.fault_log: list[tuple[int, str, str, float]] = []
         self._apply_due_faults()
+
+    @property
+    def counters(self) -> PlantCounters:
+        return PlantCounters(frames=self._frames, held_commands=self._held_commands)
+
+    def _limit(self, command: np.ndarray) -> tuple[float, float, int]:
+        """(Φ_c', δe_c', saturation bits) of ``command`` after the position limits."""
+        phi_cmd, de_cmd = command.tolist()
+        return actuators.limited_commands_scalar(phi_cmd, de_cmd, self.actuator_params)
 
     # ------------------------------------------------------------------ truth model
     @property
@@ -227,12 +238,11 @@ class Plant:
 
     def step(self, command: ActuatorCommand | None) -> None:
         """Apply ``command`` (None holds the last one) and integrate one frame."""
-        counters = self.counters
         if command is None:
-            counters = PlantCounters(frames=counters.frames,
-                                     held_commands=counters.held_commands + 1)
+            self._held_commands += 1
         else:
             self.command = np.array([command.phi, command.elevator], dtype=float)
+            self._limited = self._limit(self.command)
         if self.fast:
             self._step_fast()
         else:
@@ -245,8 +255,7 @@ class Plant:
                 self._elevator_history.append(self._y[_DE])
         self.t_us += self.frame_period_us
         self.frame_index += 1
-        self.counters = PlantCounters(frames=counters.frames + 1,
-                                      held_commands=counters.held_commands)
+        self._frames += 1
         self._apply_due_faults()
 
     def truth(self) -> TruthSample:
@@ -264,8 +273,7 @@ class Plant:
     def _sense_fast(self) -> SensorFrame:
         """:meth:`sense` over floats (same values as the clear form)."""
         params = self.actuator_params
-        phi_cmd, de_cmd = self.command.tolist()
-        phi_c, de_c, bits = actuators.limited_commands_scalar(phi_cmd, de_cmd, params)
+        phi_c, de_c, bits = self._limited
         y = self._y.tolist()
         phi, de = y[_PHI], y[_DE]
         # rate saturation: |(δe_c' − δe)/τ_e| > rate_max (actuators.rate_saturated)
@@ -279,21 +287,21 @@ class Plant:
     def _step_fast(self) -> None:
         """Integrate one frame: :func:`hil.integrator.rk4_step` of :meth:`_rhs`, over a
         tuple of 12 floats (same operations in the same order as the clear form)."""
-        params = self.actuator_params
-        phi_cmd, de_cmd = self.command.tolist()
-        phi_c, de_c, _ = actuators.limited_commands_scalar(phi_cmd, de_cmd, params)
+        phi_c, de_c, _ = self._limited
         self._update_in_force()
+        history = self._elevator_history
+        if self.compiled:
+            if self._frame_constants_key is not self.faults:
+                self._frame_constants = self._constants_of_the_frame()
+            self._y, history.head = _frame_compiled(
+                self._y, self._model_array, self._frame_constants, phi_c, de_c,
+                self.substeps, history.values, history.head)
+            return
+        params = self.actuator_params
         effectiveness = self.faults.elevator_effectiveness
         stuck = self.faults.elevator_stuck
         tau_phi, tau_e = params.phi_time_constant_s, params.elevator_time_constant_s
         rate_max = params.elevator_rate_limit
-        history = self._elevator_history
-        if self.compiled:
-            self._y, history.head = _frame_compiled(
-                self._y, self._model_array, float(phi_c), float(de_c), float(effectiveness),
-                bool(stuck), float(tau_phi), float(tau_e), float(rate_max), float(self.dt),
-                int(self.substeps), history.values, int(history.head))
-            return
         model = self._model
         low = -rate_max
         delayed = len(history) > 1
@@ -330,6 +338,17 @@ class Plant:
             history.append(y[_DE])
             de_line = history.oldest
         self._y = np.array(y)
+
+    def _constants_of_the_frame(self) -> np.ndarray:
+        """[δe effectiveness, stuck (1/0), τ_Φ s, τ_e s, δe rate limit rad/s, step s]: what
+        the compiled frame reads besides the model, rebuilt when the faults change."""
+        params, faults = self.actuator_params, self.faults
+        self._frame_constants_key = faults
+        constants = np.array([faults.elevator_effectiveness, float(bool(faults.elevator_stuck)),
+                              params.phi_time_constant_s, params.elevator_time_constant_s,
+                              params.elevator_rate_limit, self.dt], dtype=float)
+        constants.flags.writeable = False
+        return constants
 
     @property
     def finished(self) -> bool:
@@ -425,10 +444,14 @@ def _augmented_rate(y, de_line, delayed, k, phi_c, de_c, effectiveness, stuck, t
 
 
 @njit(cache=True)
-def _frame_compiled(y, k, phi_c, de_c, effectiveness, stuck, tau_phi, tau_e, rate_max, dt,
-                    substeps, delay, head):
-    """``substeps`` classical RK4 steps of ``dt`` from ``y`` (not modified); returns (the new
-    augmented state, the delay line's new head). ``delay`` is advanced in place."""
+def _frame_compiled(y, k, constants, phi_c, de_c, substeps, delay, head):
+    """``substeps`` classical RK4 steps from ``y`` (not modified); returns (the new
+    augmented state, the delay line's new head). ``delay`` is advanced in place; ``k`` is the
+    model array (:func:`hil.dynamics.scalar_model_array`), ``constants`` those of
+    :meth:`Plant._constants_of_the_frame`."""
+    effectiveness, stuck, tau_phi, tau_e = constants[0], constants[1] != 0.0, constants[2], \
+        constants[3]
+    rate_max, dt = constants[4], constants[5]
     n = y.shape[0]
     half, sixth = 0.5 * dt, dt / 6.0
     delayed = delay.shape[0] > 1
@@ -472,4 +495,6 @@ def _load_kernels() -> None:
     k = dynamics.scalar_model_array(dynamics.scalar_model(nominal()))
     y = np.zeros(_N_AUGMENTED)
     y[_V] = 1.0
-    _frame_compiled(y, k, 0.0, 0.0, 1.0, False, 1.0, 1.0, 1.0, 1e-3, 1, np.zeros(1), 0)
+    constants = np.array([1.0, 0.0, 1.0, 1.0, 1.0, 1e-3])
+    constants.flags.writeable = False
+    _frame_compiled(y, k, constants, 0.0, 0.0, 1, np.zeros(1), 0)
