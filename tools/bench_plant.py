@@ -8,10 +8,11 @@ median and the 90th/99th percentiles (and the mean where a throughput follows fr
    batched over a 30-step horizon (x of shape (30, 9)); µs per call and per state; and
    ``hil.dynamics.derivative_scalar`` (the plant's float form) on one state.
 2. forms: the plant frame in its clear form (``Plant(fast=False)``: numpy arrays, the
-   reference) and its fast form (the default: Python floats), side by side in one run: two
+   reference), its float form (``Plant(compiled=False)``: Python floats) and its compiled
+   form (the default: the RK4 frame in a numba kernel), side by side in one run: three
    plants fly the same commands, and every frame times ``sense()``, ``step(cmd)`` and
-   ``truth()`` of both, alternately, so a change of load hits both alike; the two final
-   states are compared (they must be equal, bit for bit).
+   ``truth()`` of each, in turn, so a change of load hits all alike; the final states are
+   compared (they must be equal, bit for bit).
 3. frame, in-process: ``Plant.sense()`` + ``Plant.step(cmd)`` (one 4 ms frame = 2 RK4
    sub-steps) flying the scenario closed-loop with the minimal responder's controller (its
    cost is not counted); then the wire encode of each recorded frame
@@ -174,7 +175,10 @@ def bench_model(scenario, samples: int) -> dict:
     us = u + 1e-3 * rng.standard_normal((HORIZON, u.size))
     model = dynamics.scalar_model(vehicle)
     xl, phi, de = x.tolist(), float(u[0]), float(u[1])
+    k, out = dynamics.scalar_model_array(model), np.empty(x.size)
+    dynamics.derivative_compiled(x, phi, de, k, out)  # loaded before it is timed
     cases = [
+        ("derivative_compiled", 1, lambda: dynamics.derivative_compiled(x, phi, de, k, out)),
         ("derivative_scalar", 1, lambda: dynamics.derivative_scalar(xl, phi, de, model)),
         ("derivative", 1, lambda: dynamics.derivative(0.0, x, u, vehicle)),
         ("derivative", HORIZON, lambda: dynamics.derivative(0.0, xs, us, vehicle)),
@@ -197,7 +201,9 @@ def bench_forms(scenario, duration_s: float | None) -> dict:
     """Clear and fast plant frames side by side (see the module docstring, section 2)."""
     if duration_s is not None:
         scenario = dataclasses.replace(scenario, duration_s=duration_s)
-    plants = {"clear": Plant(scenario, fast=False), "fast": Plant(scenario, fast=True)}
+    plants = {"clear": Plant(scenario, fast=False),
+              "float": Plant(scenario, fast=True, compiled=False),
+              "fast": Plant(scenario, fast=True)}
     controller = TrimHoldController(scenario)
     times = {form: {"sense": [], "step": [], "truth": []} for form in plants}
     clock = time.perf_counter
@@ -219,13 +225,17 @@ def bench_forms(scenario, duration_s: float | None) -> dict:
             times[form]["step"].append(clock() - t0)
     out: dict = {"scenario": scenario.name, "sim_time_s": fast.t_us * 1e-6,
                  "frames": fast.frame_index,
-                 "final_states_equal": bool(np.array_equal(plants["clear"]._y, fast._y))}
+                 "final_states_equal": bool(np.array_equal(plants["clear"]._y, fast._y)
+                                            and np.array_equal(plants["float"]._y, fast._y))}
     for form, parts in times.items():
         per = {part: np.asarray(v) * 1e6 for part, v in parts.items()}
         total = per["sense"] + per["step"] + per["truth"]
         out[form] = {**{part: stats(v) for part, v in per.items()}, "frame": stats(total)}
     out["speed_up_median"] = {part: out["clear"][part]["median_us"] / out["fast"][part][
         "median_us"] for part in ("sense", "step", "truth", "frame")}
+    out["speed_up_median_vs_float"] = {
+        part: out["float"][part]["median_us"] / out["fast"][part]["median_us"]
+        for part in ("sense", "step", "truth", "frame")}
     try:
         out["load_average"] = [round(x, 2) for x in os.getloadavg()]
     except OSError:
@@ -234,16 +244,18 @@ def bench_forms(scenario, duration_s: float | None) -> dict:
 
 
 def print_forms(fo: dict) -> None:
-    print(_head(f"2. plant frame, clear form vs fast form, side by side: scenario "
+    print(_head(f"2. plant frame, clear vs float vs compiled form, side by side: scenario "
                 f"'{fo['scenario']}', {fo['sim_time_s']:g} s = {fo['frames']} frames; load "
                 f"average after {fo['load_average']}"))
     for part, label in (("sense", "sense()"), ("step", "step(cmd)"), ("truth", "truth()"),
                         ("frame", "sense + step + truth")):
         print(_row(f"{label:<22} clear (numpy)", fo["clear"][part]))
-        print(_row(f"{'':<22} fast (floats)", fo["fast"][part]))
+        print(_row(f"{'':<22} float (Python)", fo["float"][part]))
+        print(_row(f"{'':<22} compiled (numba)", fo["fast"][part]))
     speed = ", ".join(f"{k} ×{v:.1f}" for k, v in fo["speed_up_median"].items())
-    print(f"  speed-up of the medians: {speed}; final states equal: "
-          f"{fo['final_states_equal']}")
+    vs_float = ", ".join(f"{k} ×{v:.1f}" for k, v in fo["speed_up_median_vs_float"].items())
+    print(f"  speed-up of the medians, compiled against clear: {speed}; against float: "
+          f"{vs_float}; final states equal: {fo['final_states_equal']}")
 
 
 # --------------------------------------------------------------------------- 3. frames
