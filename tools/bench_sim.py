@@ -11,7 +11,8 @@ It flies a scenario (default ``paper``, 30 s) with one controller (default ``dt-
    extra instrumented flight: each named part's method is wrapped by a ``perf_counter``
    timer (the wrapper costs about 0.3 µs a call, so these sum to a little more than the
    loop). The parts do not nest: "twin feed" is the flight computer's reconstruction and
-   ``DigitalTwin.add``, "twin solve" the 50 Hz solve, "MPSP" the controller's command.
+   ``DigitalTwin.add``, "twin solve" the 50 Hz solve, "MPSP" the controller's command;
+   "rest of the loop" is the instrumented flight's loop time per frame less the parts.
 
 ``--ref REV`` measures the same thing on another revision in the same run (a temporary
 ``git worktree`` of REV, imported in a child process), alternating the two flight by flight
@@ -93,6 +94,11 @@ def _worker(root: str, scenario_name: str, controller: str, profile: bool) -> di
            "mpsp_solve_ms": result["mpsp_solve_ms"], "load": os.getloadavg()[0]}
     if profile:
         out["parts_us_per_frame"] = {n: totals[n] / frames * 1e6 for n in totals}
+        # what the loop spends outside the timed parts (tools/sim.py itself, the flight
+        # computer's own code, the timers' ~0.3 µs a call): the instrumented loop time less
+        # the parts
+        out["parts_us_per_frame"]["rest of the loop"] = (
+            result["wall_time_s"] / frames * 1e6 - sum(out["parts_us_per_frame"].values()))
         out["calls"] = calls
     return out
 
