@@ -14,18 +14,23 @@ Integration: RK4 at ``frame_period / substeps`` (default 4 ms / 2 = 2 ms, argued
 :mod:`hil.integrator`) on the augmented state y = [x (9), Φ, δe (actuator positions),
 north position]. The elevator delay (hidden effect) is realised on that grid.
 
-Two forms of the same frame (``Plant(..., fast=...)``):
+Three forms of the same frame (``Plant(..., fast=..., compiled=...)``):
 
 * the clear form (``fast=False``): :func:`hil.integrator.rk4_step` over numpy arrays with
   :func:`hil.dynamics.derivative`, :func:`hil.actuators.actuator_rates` and the sensors fed a
   :class:`hil.sensors.SensorTruth`: the reference;
-* the fast form (default): the same RK4 over a list of 12 Python floats with
+* the float form (``compiled=False``): the same RK4 over a tuple of 12 Python floats with
   :func:`hil.dynamics.derivative_scalar` (the vehicle's constants and the hidden effects'
   coefficients taken once per fault change, :class:`hil.dynamics.ScalarModel`), and the
-  sensors fed floats (:meth:`hil.sensors.SensorModels.sample_values`). Same IEEE operations
-  in the same order, so the flight is bit-for-bit the clear form's
-  (tests/test_plant.py flies both side by side, with faults and hidden effects); a 4 ms
-  frame costs tens of µs instead of about a millisecond (tools/bench_plant.py).
+  sensors fed floats (:meth:`hil.sensors.SensorModels.sample_values`);
+* the compiled form (default): the float form's RK4 frame in one numba kernel
+  (:func:`_frame_compiled` with :func:`hil.dynamics.derivative_compiled`, cached on disk),
+  the sensors as in the float form.
+
+Same IEEE operations in the same order, so the three fly bit for bit the same flight
+(tests/test_plant.py flies them side by side, with faults and hidden effects). A 4 ms frame's
+integration (``step``) costs 550 µs in the clear form, 50 µs in the float form and 15 µs
+compiled (medians at load average 5.8 on 2 cores, tools/bench_plant.py --forms-only).
 """
 
 from __future__ import annotations
