@@ -70,8 +70,10 @@ def test_hfv_sim_cli_prints_the_summary_keys():
                           "--json"], capture_output=True, text=True, timeout=300, check=True)
     summary = json.loads(out.stdout)
     for key in ("before_fault", "after_fault", "twin_nrmse_after_fault", "mpsp_solve_ms",
-                "estimator_alpha_error_rms_deg", "raw_alpha_error_rms_deg"):
+                "estimator_alpha_error_rms_deg", "raw_alpha_error_rms_deg", "wall_time_s",
+                "cpu_time_s"):
         assert key in summary
+    assert summary["cpu_time_s"] >= 0.0  # the loop's CPU time (tools/bench_sim.py)
     bad = subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--controller", "pid"],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "dt-mpsp" in bad.stderr

@@ -6,7 +6,10 @@ It flies a scenario (default ``paper``, 30 s) with one controller (default ``dt-
 
 1. the loop's wall time (``wall_time_s`` of the summary: from the first frame to the last,
    start-up excluded) and the real-time factor = simulated time / loop time, median over the
-   repeats;
+   repeats; beside it the process's CPU time over the whole ``simulate`` call (start-up
+   included, measured here so that every revision is measured alike: on a loaded machine it
+   moves far less than the wall time) and, where the tree reports it, the loop's own CPU
+   time (``cpu_time_s`` of the summary);
 2. where a frame's CPU goes, µs per 4 ms frame (total over the flight / frames), from one
    extra instrumented flight: each named part's method is wrapped by a ``perf_counter``
    timer (the wrapper costs about 0.3 µs a call, so these sum to a little more than the
@@ -87,9 +90,13 @@ def _worker(root: str, scenario_name: str, controller: str, profile: bool) -> di
 
             setattr(klass, method, timed)
     scenario = load_scenario(scenario_name)
+    cpu0 = time.process_time()
     result = simulate(scenario, controller)
+    call_cpu = time.process_time() - cpu0
     frames = round(result["sim_time_s"] / 0.004)
-    out = {"wall_time_s": result["wall_time_s"], "sim_time_s": result["sim_time_s"],
+    out = {"wall_time_s": result["wall_time_s"], "cpu_time_s": result.get("cpu_time_s"),
+           "call_cpu_time_s": call_cpu,
+           "sim_time_s": result["sim_time_s"],
            "frames": frames, "after_fault": result.get("after_fault"),
            "mpsp_solve_ms": result["mpsp_solve_ms"], "load": os.getloadavg()[0]}
     if profile:
@@ -146,7 +153,11 @@ def _revision(rev: str):
 def _summary(runs: list[dict]) -> dict:
     walls = [r["wall_time_s"] for r in runs]
     wall = statistics.median(walls)
+    cpus = [r["cpu_time_s"] for r in runs if r.get("cpu_time_s") is not None]
     return {"wall_time_s_median": wall, "wall_time_s_all": walls,
+            "cpu_time_s_median": statistics.median(cpus) if cpus else None,
+            "cpu_time_s_all": cpus,
+            "call_cpu_time_s_median": statistics.median(r["call_cpu_time_s"] for r in runs),
             "real_time_factor": runs[0]["sim_time_s"] / wall,
             "load_during": [round(r["load"], 2) for r in runs],
             "mpsp_solve_ms": runs[-1]["mpsp_solve_ms"],
@@ -193,12 +204,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"hfv sim {args.scenario} --controller {args.controller}: {args.repeats} flights "
           f"per tree; {os.cpu_count()} CPUs; load average {load_start[0]:.2f} at start, "
           f"{load_end[0]:.2f} at end")
-    print(f"{'tree':<22} {'loop time (s)':>14} {'real-time factor':>17} {'MPSP p50/p99 (ms)':>19}"
-          f" {'h RMS after (m)':>16}")
+    print(f"{'tree':<22} {'loop time (s)':>14} {'real-time factor':>17} {'loop CPU (s)':>13}"
+          f" {'call CPU (s)':>13} {'MPSP p50/p99 (ms)':>19} {'h RMS after (m)':>16}")
     for name, s in result["trees"].items():
         m = s["mpsp_solve_ms"]
+        cpu = s["cpu_time_s_median"]
+        cpu_text = f"{cpu:>13.2f}" if cpu is not None else f"{'n/a':>13}"
         print(f"{name:<22} {s['wall_time_s_median']:>14.2f} {s['real_time_factor']:>16.1f}x"
-              f" {m['p50']:>9.3f}/{m['p99']:<9.3f} {s['altitude_rms_after_m']:>16.4f}")
+              f" {cpu_text} {s['call_cpu_time_s_median']:>13.2f} {m['p50']:>9.3f}/{m['p99']:<9.3f}"
+              f" {s['altitude_rms_after_m']:>16.4f}")
     if args.ref:
         print(f"speed-up against {args.ref}: {result['speedup_vs_ref']:.1f}x")
     if parts:

@@ -98,7 +98,7 @@ def simulate(scenario: Scenario, controller: str = "dt-mpsp",
     history: dict[str, list] = {k: [] for k in ("t", "truth", "command", "twin", "aero")}
     alpha_index = int(S.ALPHA)
     comparisons = {t for t in (nrmse_time_us, before_time_us) if t is not None}
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     while not plant.finished:
         frame = link.sensor_frame(plant.sense())
         t_us = frame.t_us  # = plant.t_us
@@ -134,6 +134,7 @@ def simulate(scenario: Scenario, controller: str = "dt-mpsp",
                 nrmse_before = nrmse
         plant.step(answer)
     wall = time.perf_counter() - wall0
+    cpu = time.process_time() - cpu0  # this process's CPU in the loop (less load-dependent)
     summary = tracking.summary()
     c = computer.counters
     out = {
@@ -154,6 +155,7 @@ def simulate(scenario: Scenario, controller: str = "dt-mpsp",
                           "channel": e.channel} for e in computer.twin.changes],
         "sim_time_s": plant.t_us * 1e-6,
         "wall_time_s": wall,
+        "cpu_time_s": cpu,
         "final_state": plant.truth().state.tolist(),
     }
     if record:
