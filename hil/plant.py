@@ -14,27 +14,32 @@ Integration: RK4 at ``frame_period / substeps`` (default 4 ms / 2 = 2 ms, argued
 :mod:`hil.integrator`) on the augmented state y = [x (9), Φ, δe (actuator positions),
 north position]. The elevator delay (hidden effect) is realised on that grid.
 
-Two forms of the same frame (``Plant(..., fast=...)``):
+Three forms of the same frame (``Plant(..., fast=..., compiled=...)``):
 
 * the clear form (``fast=False``): :func:`hil.integrator.rk4_step` over numpy arrays with
   :func:`hil.dynamics.derivative`, :func:`hil.actuators.actuator_rates` and the sensors fed a
   :class:`hil.sensors.SensorTruth`: the reference;
-* the fast form (default): the same RK4 over a list of 12 Python floats with
+* the float form (``compiled=False``): the same RK4 over a tuple of 12 Python floats with
   :func:`hil.dynamics.derivative_scalar` (the vehicle's constants and the hidden effects'
   coefficients taken once per fault change, :class:`hil.dynamics.ScalarModel`), and the
-  sensors fed floats (:meth:`hil.sensors.SensorModels.sample_values`). Same IEEE operations
-  in the same order, so the flight is bit-for-bit the clear form's
-  (tests/test_plant.py flies both side by side, with faults and hidden effects); a 4 ms
-  frame costs tens of µs instead of about a millisecond (tools/bench_plant.py).
+  sensors fed floats (:meth:`hil.sensors.SensorModels.sample_values`);
+* the compiled form (default): the float form's RK4 frame in one numba kernel
+  (:func:`_frame_compiled` with :func:`hil.dynamics.derivative_compiled`, cached on disk),
+  the sensors as in the float form.
+
+Same IEEE operations in the same order, so the three fly bit for bit the same flight
+(tests/test_plant.py flies them side by side, with faults and hidden effects). A 4 ms frame's
+integration (``step``) costs 550 µs in the clear form, 50 µs in the float form and 15 µs
+compiled (medians at load average 5.8 on 2 cores, tools/bench_plant.py --forms-only).
 """
 
 from __future__ import annotations
 
-import collections
 import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from hil import actuators, dynamics, effects, trim
 from hil.faults import FaultState, UnsupportedFault
@@ -52,6 +57,7 @@ DEFAULT_SUBSTEPS = 2
 
 _PHI, _DE, _NORTH = N_STATES, N_STATES + 1, N_STATES + 2
 _V, _ALPHA, _THETA = int(S.V), int(S.ALPHA), int(S.THETA)  # plain ints: fast indices
+_N_AUGMENTED = N_STATES + 3  # x (9), Φ, δe, north position
 
 
 class PlantError(RuntimeError):
@@ -70,9 +76,10 @@ class Plant:
     def __init__(self, scenario: Scenario, vehicle: VehicleParameters | None = None,
                  frame_period_us: int = DEFAULT_FRAME_PERIOD_US,
                  substeps: int = DEFAULT_SUBSTEPS, apply_scheduled_faults: bool = True,
-                 fast: bool = True):
+                 fast: bool = True, compiled: bool = True):
         """``fast`` selects the float form of the frame (default) or the clear numpy form;
-        both fly the same (see the module docstring)."""
+        ``compiled`` (with ``fast``) integrates the frame in the numba kernel rather than in
+        Python floats. All three fly the same (see the module docstring)."""
         if frame_period_us <= 0 or substeps <= 0:
             raise PlantError("frame period and sub-steps must be positive")
         self.scenario = scenario
@@ -84,6 +91,9 @@ class Plant:
         self.dt = frame_period_us * 1e-6 / substeps
         self.faults = FaultState()
         self.fast = fast
+        self.compiled = bool(fast and compiled)
+        if self.compiled:
+            _load_kernels()
         self._increments = effects.increments(self.effects, self.published.geometry)
         self._increment_coefficients = effects.increment_coefficients(self.effects)
         self._in_force_key: tuple | None = None  # (published, aero factor) of the cache below
@@ -96,18 +106,28 @@ class Plant:
         self.initial_trim = result
         self._y = np.concatenate([result.state, result.inputs, [0.0]])
         self.command = result.inputs.copy()  # held until the flight computer answers
+        self._limited = self._limit(self.command)
         self.t_us = 0
         self.frame_index = 0
-        self.counters = PlantCounters()
+        self._frames = self._held_commands = 0
+        self._frame_constants_key: FaultState | None = None  # the faults of the array below
         delay_steps = int(round(self.effects.elevator_delay_s / self.dt))
-        self._elevator_history = collections.deque([result.inputs[U.ELEVATOR]] * (delay_steps + 1),
-                                                   maxlen=delay_steps + 1)
+        self._elevator_history = _DelayLine(float(result.inputs[U.ELEVATOR]), delay_steps + 1)
         self.rng = np.random.default_rng(scenario.seed)
         self.sensors = SensorModels(scenario.sensors, self.published.atmosphere, self.rng)
         self._pending = sorted(self._schedule(scenario), key=lambda e: e[0]) \
             if apply_scheduled_faults else []
         self.fault_log: list[tuple[int, str, str, float]] = []
         self._apply_due_faults()
+
+    @property
+    def counters(self) -> PlantCounters:
+        return PlantCounters(frames=self._frames, held_commands=self._held_commands)
+
+    def _limit(self, command: np.ndarray) -> tuple[float, float, int]:
+        """(Φ_c', δe_c', saturation bits) of ``command`` after the position limits."""
+        phi_cmd, de_cmd = command.tolist()
+        return actuators.limited_commands_scalar(phi_cmd, de_cmd, self.actuator_params)
 
     # ------------------------------------------------------------------ truth model
     @property
@@ -129,6 +149,7 @@ class Plant:
                    else self.published.with_aero(self.published.aero.scaled(factor)))
         self._vehicle = vehicle
         self._model = dynamics.scalar_model(vehicle, self._increment_coefficients)
+        self._model_array = dynamics.scalar_model_array(self._model)
         self._aero = vehicle.aero.as_array()
         self._aero.flags.writeable = False  # shared by every TruthSample until the next fault
         self._in_force_key = (self.published, factor)
@@ -138,6 +159,12 @@ class Plant:
         """True vehicle state (9,), a copy."""
         return self._y[:N_STATES].copy()
 
+    def true_value(self, index: int) -> float:
+        """One element of the true state (``index`` of :class:`hil.state.S`), a float: what
+        an evaluation reading one value every frame needs, without building a
+        :class:`TruthSample`."""
+        return float(self._y[index])
+
     @property
     def actuator_positions(self) -> np.ndarray:
         """(Φ, δe) at the actuators, a copy."""
@@ -146,7 +173,7 @@ class Plant:
     def _aero_elevator(self, servo_position: float) -> float:
         """δe as the aerodynamics sees it: delayed (hidden effect) and scaled (LOE fault)."""
         if len(self._elevator_history) > 1:
-            servo_position = self._elevator_history[0]
+            servo_position = self._elevator_history.oldest
         return self.faults.elevator_effectiveness * servo_position
 
     def _rhs(self, limited_command: np.ndarray, vehicle: VehicleParameters):
@@ -216,12 +243,11 @@ class Plant:
 
     def step(self, command: ActuatorCommand | None) -> None:
         """Apply ``command`` (None holds the last one) and integrate one frame."""
-        counters = self.counters
         if command is None:
-            counters = PlantCounters(frames=counters.frames,
-                                     held_commands=counters.held_commands + 1)
+            self._held_commands += 1
         else:
             self.command = np.array([command.phi, command.elevator], dtype=float)
+            self._limited = self._limit(self.command)
         if self.fast:
             self._step_fast()
         else:
@@ -234,8 +260,7 @@ class Plant:
                 self._elevator_history.append(self._y[_DE])
         self.t_us += self.frame_period_us
         self.frame_index += 1
-        self.counters = PlantCounters(frames=counters.frames + 1,
-                                      held_commands=counters.held_commands)
+        self._frames += 1
         self._apply_due_faults()
 
     def truth(self) -> TruthSample:
@@ -253,8 +278,7 @@ class Plant:
     def _sense_fast(self) -> SensorFrame:
         """:meth:`sense` over floats (same values as the clear form)."""
         params = self.actuator_params
-        phi_cmd, de_cmd = self.command.tolist()
-        phi_c, de_c, bits = actuators.limited_commands_scalar(phi_cmd, de_cmd, params)
+        phi_c, de_c, bits = self._limited
         y = self._y.tolist()
         phi, de = y[_PHI], y[_DE]
         # rate saturation: |(δe_c' − δe)/τ_e| > rate_max (actuators.rate_saturated)
@@ -268,24 +292,31 @@ class Plant:
     def _step_fast(self) -> None:
         """Integrate one frame: :func:`hil.integrator.rk4_step` of :meth:`_rhs`, over a
         tuple of 12 floats (same operations in the same order as the clear form)."""
-        params = self.actuator_params
-        phi_cmd, de_cmd = self.command.tolist()
-        phi_c, de_c, _ = actuators.limited_commands_scalar(phi_cmd, de_cmd, params)
+        phi_c, de_c, _ = self._limited
         self._update_in_force()
-        model = self._model
+        history = self._elevator_history
+        if self.compiled:
+            if self._frame_constants_key is not self.faults:
+                self._frame_constants = self._constants_of_the_frame()
+            self._y, history.head = _frame_compiled(
+                self._y, self._model_array, self._frame_constants, phi_c, de_c,
+                self.substeps, history.values, history.head)
+            return
+        params = self.actuator_params
         effectiveness = self.faults.elevator_effectiveness
         stuck = self.faults.elevator_stuck
         tau_phi, tau_e = params.phi_time_constant_s, params.elevator_time_constant_s
         rate_max = params.elevator_rate_limit
+        model = self._model
         low = -rate_max
-        history = self._elevator_history
         delayed = len(history) > 1
         derivative = dynamics.derivative_scalar
         cos = math.cos
+        de_line = history.oldest  # the delayed δe of this sub-step (changes at each append)
 
         def f(y):
             # δe as the aerodynamics sees it: delayed (hidden effect), scaled (LOE fault)
-            de_aero = effectiveness * (history[0] if delayed else y[_DE])
+            de_aero = effectiveness * (de_line if delayed else y[_DE])
             xdot = derivative(y, y[_PHI], de_aero, model)
             # dΦ/dt = (Φ_c' − Φ)/τ_Φ;  dδe/dt = clip((δe_c' − δe)/τ_e, ±rate_max), 0 if stuck
             dphi = (phi_c - y[_PHI]) / tau_phi
@@ -310,11 +341,48 @@ class Plant:
             k4 = f(_axpy(y, dt, k3))
             y = _rk4_sum(y, sixth, k1, k2, k3, k4)
             history.append(y[_DE])
+            de_line = history.oldest
         self._y = np.array(y)
+
+    def _constants_of_the_frame(self) -> np.ndarray:
+        """[δe effectiveness, stuck (1/0), τ_Φ s, τ_e s, δe rate limit rad/s, step s]: what
+        the compiled frame reads besides the model, rebuilt when the faults change."""
+        params, faults = self.actuator_params, self.faults
+        self._frame_constants_key = faults
+        constants = np.array([faults.elevator_effectiveness, float(bool(faults.elevator_stuck)),
+                              params.phi_time_constant_s, params.elevator_time_constant_s,
+                              params.elevator_rate_limit, self.dt], dtype=float)
+        constants.flags.writeable = False
+        return constants
 
     @property
     def finished(self) -> bool:
         return self.t_us >= round(self.scenario.duration_s * 1e6)
+
+
+class _DelayLine:
+    """The servo's elevator positions on the integration grid, oldest first: a full ring
+    buffer of ``length`` values (what a ``deque(maxlen=length)`` held before; the compiled
+    frame advances it in place). ``oldest`` is what the aerodynamics sees under the hidden
+    elevator delay of ``length − 1`` sub-steps."""
+
+    __slots__ = ("values", "head")
+
+    def __init__(self, value: float, length: int) -> None:
+        self.values = np.full(length, float(value))
+        self.head = 0  # index of the oldest value
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+    @property
+    def oldest(self) -> float:
+        return float(self.values[self.head])
+
+    def append(self, value: float) -> None:
+        """Drop the oldest value, add ``value`` as the newest."""
+        self.values[self.head] = value
+        self.head = (self.head + 1) % len(self.values)
 
 
 # The RK4 stage arithmetic of the fast form on the 12 floats of the augmented state, written
@@ -349,3 +417,89 @@ def _rk4_sum(y, sixth, k1, k2, k3, k4):
             y9 + sixth * (a9 + 2.0 * b9 + 2.0 * c9 + d9),
             y10 + sixth * (a10 + 2.0 * b10 + 2.0 * c10 + d10),
             y11 + sixth * (a11 + 2.0 * b11 + 2.0 * c11 + d11))
+
+
+# The compiled form of one frame (numba, cached on disk): :meth:`Plant._step_fast`'s RK4 over
+# the 12 floats of the augmented state, with :func:`hil.dynamics.derivative_compiled`, the
+# actuator rates and the downrange rate, the same operations in the same order (so the same
+# floats: tests/test_plant.py flies it beside the float and the clear forms). The elevator
+# delay line is a ring buffer (``delay``, oldest at ``head``) that the kernel advances as the
+# float form appends to its deque.
+
+
+@njit(cache=True)
+def _augmented_rate(y, de_line, delayed, k, phi_c, de_c, effectiveness, stuck, tau_phi,
+                    tau_e, rate_max, out):
+    """ẏ of the augmented state into ``out`` (the float form's ``f``)."""
+    # δe as the aerodynamics sees it: delayed (hidden effect), scaled (LOE fault)
+    de_aero = effectiveness * (de_line if delayed else y[_DE])
+    dynamics.derivative_compiled(y, y[_PHI], de_aero, k, out)
+    # dΦ/dt = (Φ_c' − Φ)/τ_Φ;  dδe/dt = clip((δe_c' − δe)/τ_e, ±rate_max), 0 if stuck
+    out[_PHI] = (phi_c - y[_PHI]) / tau_phi
+    if stuck:
+        dde = 0.0
+    else:
+        dde = (de_c - y[_DE]) / tau_e
+        low = -rate_max
+        dde = low if low > dde else dde  # NaN passes through, as in the float form
+        dde = rate_max if rate_max < dde else dde
+    out[_DE] = dde
+    # downrange: ẋ_N = V cos γ
+    out[_NORTH] = y[_V] * math.cos(y[_THETA] - y[_ALPHA])
+
+
+@njit(cache=True)
+def _frame_compiled(y, k, constants, phi_c, de_c, substeps, delay, head):
+    """``substeps`` classical RK4 steps from ``y`` (not modified); returns (the new
+    augmented state, the delay line's new head). ``delay`` is advanced in place; ``k`` is the
+    model array (:func:`hil.dynamics.scalar_model_array`), ``constants`` those of
+    :meth:`Plant._constants_of_the_frame`."""
+    effectiveness, stuck, tau_phi, tau_e = constants[0], constants[1] != 0.0, constants[2], \
+        constants[3]
+    rate_max, dt = constants[4], constants[5]
+    n = y.shape[0]
+    half, sixth = 0.5 * dt, dt / 6.0
+    delayed = delay.shape[0] > 1
+    k1, k2, k3, k4 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    stage = np.empty(n)
+    y = y.copy()
+    for _ in range(substeps):
+        de_line = delay[head]
+        _augmented_rate(y, de_line, delayed, k, phi_c, de_c, effectiveness, stuck, tau_phi,
+                        tau_e, rate_max, k1)
+        for i in range(n):
+            stage[i] = y[i] + half * k1[i]
+        _augmented_rate(stage, de_line, delayed, k, phi_c, de_c, effectiveness, stuck,
+                        tau_phi, tau_e, rate_max, k2)
+        for i in range(n):
+            stage[i] = y[i] + half * k2[i]
+        _augmented_rate(stage, de_line, delayed, k, phi_c, de_c, effectiveness, stuck,
+                        tau_phi, tau_e, rate_max, k3)
+        for i in range(n):
+            stage[i] = y[i] + dt * k3[i]
+        _augmented_rate(stage, de_line, delayed, k, phi_c, de_c, effectiveness, stuck,
+                        tau_phi, tau_e, rate_max, k4)
+        for i in range(n):
+            y[i] = y[i] + sixth * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        delay[head] = y[_DE]  # the deque's append: the oldest value drops out
+        head = (head + 1) % delay.shape[0]
+    return y, head
+
+
+_kernels_loaded = False
+
+
+def _load_kernels() -> None:
+    """Load the compiled frame (from numba's on-disk cache; compiled the first time on a
+    machine, a few seconds) once a process, when the first compiled plant is built, rather
+    than in its first frame (as onboard/estimator.py does for its kernels)."""
+    global _kernels_loaded
+    if _kernels_loaded:
+        return
+    _kernels_loaded = True
+    k = dynamics.scalar_model_array(dynamics.scalar_model(nominal()))
+    y = np.zeros(_N_AUGMENTED)
+    y[_V] = 1.0
+    constants = np.array([1.0, 0.0, 1.0, 1.0, 1.0, 1e-3])
+    constants.flags.writeable = False
+    _frame_compiled(y, k, constants, 0.0, 0.0, 1, np.zeros(1), 0)
