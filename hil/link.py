@@ -17,7 +17,8 @@ the next datagram); every packet that is not accepted is dropped and counted in
 4. on a signed link: signature present — else ``unsigned_rejected``; signature valid for our
    key — else ``bad_signature``; timestamp newer than the last accepted one of the same
    (link id, system, component) stream, and for a new stream not more than 60 s older than
-   our own timestamp — else ``replayed``;
+   our own timestamp — else ``replayed``; not more than 60 s (:data:`FUTURE_TOLERANCE_S`)
+   ahead of our wall clock — else ``future_timestamp``;
 5. payload decodes — else ``malformed``.
 
 How pymavlink 2.4.50 signing behaves (read in ``dialects/v20/common.py``), and why step 4 is
@@ -69,6 +70,9 @@ _RECEIVE_BUFFER_BYTES = 1 << 20
 #: Refused packets kept between two :meth:`MavCodec.take_refused` calls (the rest are only
 #: counted), so a flood of forged packets cannot grow memory.
 MAX_REFUSED_KEPT = 64
+#: A correctly signed packet whose timestamp is further ahead of our wall clock than this is
+#: refused (``future_timestamp``), s. Two hosts' clocks may differ by this much.
+FUTURE_TOLERANCE_S = 60
 
 
 def _checked_key(key: bytes) -> bytes:
@@ -101,6 +105,8 @@ class LinkCounters:
     unsent_no_peer: int = 0  # messages not sent because no remote address is known yet
     send_errors: int = 0  # messages not sent because of a socket error
     peer_changes: int = 0  # times a learned remote address changed
+    foreign: int = 0  # accepted packets from an address other than the peer (ignored)
+    future_timestamp: int = 0  # correctly signed, timestamp too far ahead of our clock
 
     @property
     def dropped(self) -> int:
@@ -110,7 +116,7 @@ class LinkCounters:
     @property
     def signing_rejected(self) -> int:
         """Packets rejected by signing (the plant's ``sig_rej``)."""
-        return self.unsigned_rejected + self.bad_signature + self.replayed
+        return self.unsigned_rejected + self.bad_signature + self.replayed + self.future_timestamp
 
     def snapshot(self) -> LinkCounters:
         """A copy, for logs and for differences between two moments."""
@@ -312,7 +318,7 @@ class MavCodec:
             counters.bad_crc += 1
             return None
         if self._key is not None:
-            if self._signature_refused(packet, incompat_flags):
+            if self._signature_refused(packet, incompat_flags) or self._too_far_ahead(packet):
                 return None
             return self._decode_with_pymavlink(packet)  # replay check: pymavlink's streams
         if incompat_flags & _IFLAG_SIGNED:
@@ -338,6 +344,24 @@ class MavCodec:
             self._keep_refused("bad_signature", packet)
             return True
         return False
+
+    def _too_far_ahead(self, packet: bytes) -> bool:
+        """On a signed link, for a packet whose signature we verified: True (counted, kept)
+        when its timestamp is more than :data:`FUTURE_TOLERANCE_S` ahead of our clock (the
+        wall clock, or our own signing timestamp if that is ahead).
+        pymavlink would accept it, record it as its stream's newest timestamp and then refuse
+        the sender's real packets as replayed until the clock caught up (and raise our own
+        sending timestamp); the MAVLink signing guidance lets a receiver refuse such a
+        timestamp."""
+        timestamp = int.from_bytes(packet[-12:-6], "little")
+        # our clock: the wall clock, or our signing timestamp when it is ahead (it moves
+        # only with the wall clock and with packets accepted here)
+        ours = max(signing_timestamp_now(), self._mav.signing.timestamp)
+        if timestamp <= ours + FUTURE_TOLERANCE_S * 100_000:
+            return False
+        self.counters.future_timestamp += 1
+        self._keep_refused("future_timestamp", packet)
+        return True
 
     def _decode_with_pymavlink(self, packet: bytes) -> mavlink.MAVLink_message | None:
         """pymavlink's ``decode`` of a framed packet whose CRC (and signature) we checked."""
@@ -371,7 +395,8 @@ class MavCodec:
         if crc.crc != packet[crc_end] | packet[crc_end + 1] << 8:
             counters.bad_crc += 1
             return None
-        if self._key is not None and self._signature_refused(packet, incompat_flags):
+        if self._key is not None and (self._signature_refused(packet, incompat_flags)
+                                      or self._too_far_ahead(packet)):
             return None
         return self._decode_with_pymavlink(packet)
 
@@ -584,6 +609,13 @@ class MavEndpoint:
     ``"HEARTBEAT"``) only a datagram holding such a message teaches the peer. Until a peer is
     known, :meth:`send` drops and counts (``unsent_no_peer``).
 
+    ``peer_only`` (the HIL link): once a peer is known (given or learned), datagrams from any
+    other address are ignored: their accepted packets are counted in ``foreign`` and not
+    returned. ``rejoin_after_s`` (with ``follow_peer=False``): a ``peer_message`` datagram
+    from a new address replaces the peer when the peer has sent nothing accepted for at
+    least that long (a restarted flight computer rejoins; a stray sender cannot take a live
+    link over). :attr:`peer_silent_s` says how long the peer has been silent.
+
     ``key`` (32 bytes, see :func:`load_key`) makes the link signed (outgoing signed with
     ``link_id``; incoming must be signed, fresh and made with the same key).
     """
@@ -598,9 +630,16 @@ class MavEndpoint:
         learn_remote: bool | None = None,
         follow_peer: bool = True,
         peer_message: str | None = None,
+        peer_only: bool = False,
+        rejoin_after_s: float | None = None,
     ):
         self._codec = MavCodec(identity, key=key, link_id=link_id)
+        if remote is not None and peer_only:
+            remote = _numeric_address(remote)  # compared with recvfrom's addresses
         self._remote: Address | None = tuple(remote) if remote is not None else None
+        self._peer_only = peer_only
+        self._rejoin_after_s = rejoin_after_s
+        self._peer_heard_at: float | None = None  # time.monotonic() of the peer's last packet
         self._remote_fixed = not (remote is None if learn_remote is None else learn_remote)
         self._follow_peer = follow_peer
         self._peer_message = peer_message
@@ -620,6 +659,9 @@ class MavEndpoint:
             raise
         self._closed = False
         self._refused: list[tuple[str, mavlink.MAVLink_message, Address]] = []
+        #: The bytes of the last datagram :meth:`send_many` packed (the plant retransmits a
+        #: lockstep frame with them, unchanged, through :meth:`send_raw`).
+        self.last_datagram: bytes | None = None
 
     # -- properties ---------------------------------------------------------------------------
 
@@ -641,6 +683,13 @@ class MavEndpoint:
     @property
     def counters(self) -> LinkCounters:
         return self._codec.counters
+
+    @property
+    def peer_silent_s(self) -> float | None:
+        """Wall-clock seconds since the peer's last accepted packet; None if never heard."""
+        if self._peer_heard_at is None:
+            return None
+        return time.monotonic() - self._peer_heard_at
 
     @property
     def codec(self) -> MavCodec:
@@ -678,6 +727,7 @@ class MavEndpoint:
             self.counters.unsent_no_peer += len(messages)
             return False
         datagram = b"".join(self._codec.pack(msg, component_id) for msg in messages)
+        self.last_datagram = datagram
         try:
             self._sock.sendto(datagram, self._remote)
         except OSError:
@@ -717,11 +767,32 @@ class MavEndpoint:
             for reason, msg in self._codec.take_refused():
                 if len(self._refused) < MAX_REFUSED_KEPT:
                     self._refused.append((reason, msg, address[:2]))
-            if accepted and (self._peer_message is None
-                             or any(m.get_type() == self._peer_message for m in accepted)):
-                self._learn(address[:2])
+            if not accepted:
+                continue
+            address = address[:2]
+            teaches = self._peer_message is None or any(
+                m.get_type() == self._peer_message for m in accepted)
+            if self._peer_only and self._remote is not None and address != self._remote \
+                    and not (teaches and self._may_switch()):
+                self.counters.foreign += len(accepted)
+                self.counters.received -= len(accepted)  # each packet in one counter
+                continue
+            if teaches:
+                self._learn(address)
+            if address == self._remote:
+                self._peer_heard_at = time.monotonic()
             messages.extend(accepted)
         return messages
+
+    def _may_switch(self) -> bool:
+        """May a ``peer_message`` from a new address replace the peer now?"""
+        if self._remote_fixed:
+            return False
+        if not self._peer_heard or self._follow_peer:
+            return True
+        silent = self.peer_silent_s
+        return (self._rejoin_after_s is not None
+                and (silent is None or silent >= self._rejoin_after_s))
 
     def take_refused(self) -> list[tuple[str, mavlink.MAVLink_message, Address]]:
         """Packets refused by signing since the last call: (reason, message decoded without
@@ -760,7 +831,7 @@ class MavEndpoint:
         if self._remote_fixed or self._remote == address:
             self._peer_heard = True
             return
-        if self._peer_heard and not self._follow_peer:
+        if self._peer_heard and not self._follow_peer and not self._may_switch():
             return
         self._peer_heard = True
         if self._remote is not None:
@@ -784,6 +855,16 @@ class MavEndpoint:
 
     def __exit__(self, *exc_info) -> None:
         self.close()
+
+
+def _numeric_address(address: Address) -> Address:
+    """(host, port) with the host as the IPv4 address ``recvfrom`` reports
+    (``localhost`` → ``127.0.0.1``); unchanged when it cannot be resolved."""
+    host, port = address
+    try:
+        return (socket.gethostbyname(host), int(port))
+    except OSError:
+        return (host, int(port))
 
 
 def parse_address(text: str) -> Address:

@@ -524,3 +524,93 @@ def test_key_file_with_wrong_content_is_refused(tmp_path):
     path.write_text("not hex at all\n")
     with pytest.raises(ValueError, match="hexadecimal"):
         link.load_key(path)
+
+
+# --------------------------------------------------------------------------- issue 12
+
+
+def test_a_signed_packet_far_in_the_future_is_refused_and_does_not_lock_the_sender_out():
+    """A correctly signed command stamped a day ahead used to be accepted and then to lock the
+    real sender out as "replayed" until the clock caught up. Refused beyond
+    FUTURE_TOLERANCE_S (counted in future_timestamp), the real sender goes on."""
+    receiver = link.MavCodec(wire.PLANT, key=KEY, link_id=wire.COMMAND_LINK_ID)
+    forger = link.MavCodec(wire.GROUND, key=KEY, link_id=wire.COMMAND_LINK_ID)
+    real = link.MavCodec(wire.GROUND, key=KEY, link_id=wire.COMMAND_LINK_ID)
+    command = lambda: wire.encode_fault_command(wire.airframe_damage(0.6))  # noqa: E731
+    forger.mav.signing.timestamp = link.signing_timestamp_now() + 86_400 * 100_000  # +1 day
+    assert receiver.unpack(forger.pack(command())) == []
+    assert receiver.counters.future_timestamp == 1
+    assert receiver.counters.signing_rejected == 1
+    assert [reason for reason, _ in receiver.take_refused()] == ["future_timestamp"]
+    for _ in range(3):
+        assert [m.get_type() for m in receiver.unpack(real.pack(command()))] == ["COMMAND_LONG"]
+    assert receiver.counters.replayed == 0
+    # within the tolerance (a clock 30 s ahead) is accepted, as the signing guidance allows
+    near = link.MavCodec(wire.GROUND, key=KEY, link_id=wire.COMMAND_LINK_ID)
+    near.mav.signing.timestamp = link.signing_timestamp_now() + 30 * 100_000
+    assert len(receiver.unpack(near.pack(command()))) == 1
+
+
+def _send_from(sock: socket.socket, codec: link.MavCodec, msg, port: int) -> None:
+    sock.sendto(codec.pack(msg), ("127.0.0.1", port))
+
+
+def _poll_types(endpoint: link.MavEndpoint, timeout_s: float = 2.0) -> list[str]:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        got = endpoint.poll(0.05)
+        if got:
+            return [m.get_type() for m in got]
+    return []
+
+
+def test_peer_only_endpoint_counts_and_ignores_foreign_datagrams():
+    peer, stranger = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    try:
+        for s in (peer, stranger):
+            s.bind(("127.0.0.1", 0))
+        codec = link.MavCodec(wire.PLANT)
+        with link.MavEndpoint(wire.ONBOARD, remote=("localhost", peer.getsockname()[1]),
+                              peer_only=True) as endpoint:
+            _send_from(stranger, codec, wire.encode_heartbeat(wire.PLANT), endpoint.port)
+            assert _poll_types(endpoint, 0.5) == []
+            _send_from(peer, codec, wire.encode_heartbeat(wire.PLANT), endpoint.port)
+            assert _poll_types(endpoint) == ["HEARTBEAT"]  # "localhost" is 127.0.0.1
+            assert endpoint.counters.foreign == 1 and endpoint.counters.received == 1
+            assert endpoint.remote == peer.getsockname()
+    finally:
+        peer.close()
+        stranger.close()
+
+
+def test_a_learned_peer_is_replaced_only_after_it_fell_silent():
+    """The plant's HIL link: the first HEARTBEAT sender is the peer; another sender's
+    HEARTBEAT is foreign while the peer is alive, and takes the link over once the peer has
+    been silent for rejoin_after_s (a restarted flight computer)."""
+    first, second = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    try:
+        for s in (first, second):
+            s.bind(("127.0.0.1", 0))
+        codec = link.MavCodec(wire.ONBOARD)
+        hb = lambda: wire.encode_heartbeat(wire.ONBOARD)  # noqa: E731
+        with link.MavEndpoint(wire.PLANT, learn_remote=True, follow_peer=False,
+                              peer_message="HEARTBEAT", peer_only=True,
+                              rejoin_after_s=0.3) as endpoint:
+            _send_from(first, codec, hb(), endpoint.port)
+            assert _poll_types(endpoint) == ["HEARTBEAT"]
+            assert endpoint.remote == first.getsockname()
+            _send_from(second, codec, hb(), endpoint.port)
+            assert _poll_types(endpoint, 0.1) == []
+            assert endpoint.counters.foreign == 1 and endpoint.remote == first.getsockname()
+            time.sleep(0.35)  # the peer is silent
+            assert endpoint.peer_silent_s >= 0.3
+            _send_from(second, codec, hb(), endpoint.port)
+            assert _poll_types(endpoint) == ["HEARTBEAT"]
+            assert endpoint.remote == second.getsockname()
+            assert endpoint.counters.peer_changes == 1
+            _send_from(first, codec, hb(), endpoint.port)  # the old peer is foreign now
+            assert _poll_types(endpoint, 0.1) == []
+            assert endpoint.counters.foreign == 2
+    finally:
+        first.close()
+        second.close()
