@@ -39,6 +39,7 @@ lost packets on its command link.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import signal
@@ -328,6 +329,8 @@ class GroundStation:
             raise
         self._last_heartbeat_s = -math.inf
         self._last_answered = None  # the injection whose STATUSTEXT is still to come
+        self.plant_ended_s: float | None = None  # when the plant's end notice came
+        self.plant_lost = False  # the plant fell silent without it
         self.started_s = time.monotonic()
         if schedule and not self.command.signed:
             display.log("[ground] warning: --scenario without --key-file: the plant denies "
@@ -385,6 +388,8 @@ class GroundStation:
                 self._report_applied(injection)
         elif _is_fault_ack(msg):
             self._on_ack(msg, now_s, True, None)
+        elif kind == "HEARTBEAT" and msg.system_status == wire.mavlink.MAV_STATE_POWEROFF:
+            self.plant_ended_s = self.plant_ended_s or now_s  # the flight is over
         elif kind == "STATUSTEXT" and self._last_answered is not None:
             self._last_answered.text = msg.text
             self._last_answered = None
@@ -423,8 +428,11 @@ class GroundStation:
             if args.duration is not None and now_s - self.started_s >= args.duration:
                 break
             heard = self.status.links["command"].last_received_s
+            if self.plant_ended_s is not None and now_s - self.plant_ended_s >= 0.5:
+                break  # the plant's end notice, and the flight computer's last datagrams
             if (args.idle_timeout is not None and heard is not None
                     and now_s - heard >= args.idle_timeout):
+                self.plant_lost = True  # silent without its end notice (protocol §6)
                 break
             self._heartbeats(now_s)
             for msg in self.scheduler.messages_due(now_s):
@@ -488,6 +496,9 @@ def listen(args: argparse.Namespace) -> int:
         station.run(stop)
     finally:
         stop.restore()
+        for signum in (signal.SIGINT, signal.SIGTERM):  # stopping anyway: not -N (hfv run)
+            with contextlib.suppress(ValueError):  # not the main thread (tests)
+                signal.signal(signum, signal.SIG_IGN)
         station.close()
         display.finish()
     summary = station.summary()
@@ -496,6 +507,10 @@ def listen(args: argparse.Namespace) -> int:
     display.log("[ground] " + station.status.render_line(time.monotonic(),
                                                            station.link_counters())
                 + f" | tlog {args.out}: {summary['records']} records")
+    if station.plant_lost:
+        print(f"hfv ground listen: the plant is lost: nothing heard for {args.idle_timeout:g} s "
+              "and no end-of-flight notice", file=sys.stderr)
+        return EXIT_TIMEOUT
     return EXIT_OK
 
 

@@ -8,13 +8,20 @@ sockets close in ``finally``.
 Lockstep (default), as PX4 does it: the plant sends the sensor frame at simulation time t;
 the flight computer answers with exactly one HIL_ACTUATOR_CONTROLS stamped t; then the
 plant steps. Before frame 0 the plant waits (up to ``--connect-timeout``) to hear the flight
-computer; once heard, every frame waits at most ``--lockstep-timeout`` seconds for its
-answer, and late (stamped with an earlier frame) and missing answers are counted. If no
-flight computer was heard, the plant freewheels (paced by the wall clock, holding the trim
-command) until the first answer, then locksteps. ``--realtime`` paces frames by the wall
-clock (× ``--speed``): each frame waits for its own answer only until the next frame is
-due; without it (a missing answer) the plant flies the newest late answer received, or holds
-the last command.
+computer; once heard, every frame waits for its answer as long as it takes: the same frame
+(the same bytes) is retransmitted every ``--retransmit-after`` seconds without an answer
+(loss changes the wall time, not the flight), and a watchdog (``--watchdog``, 10 s without an
+answer) ends the flight with its reason and exit code 3. The HIL link has one peer: the
+sender of the first HEARTBEAT; datagrams from anywhere else are counted (``foreign``) and
+ignored; a new HEARTBEAT sender replaces the peer only after the peer has been silent for
+:data:`PEER_LOST_S` (a restarted flight computer rejoins). A peer silent that long is
+reported at once (stderr and STATUSTEXT). If no flight computer was heard, the plant
+freewheels (paced by the wall clock, holding the trim command) until the first answer, then
+locksteps. ``--realtime`` paces frames by the wall clock (× ``--speed``): each frame waits
+for its own answer only until the next frame is due; without it (a missing answer) the plant
+flies the newest late answer received, or holds the last command. At its end the plant tells
+its peers the flight is over (HEARTBEAT with system_status MAV_STATE_POWEROFF and a
+STATUSTEXT, docs/protocol.md §6).
 """
 
 from __future__ import annotations
@@ -48,8 +55,21 @@ class LoopCounters:
     commands_accepted: int = 0
     commands_denied: int = 0
     commands_unsupported: int = 0
+    retransmitted: int = 0  # lockstep frames sent again for want of an answer
+    encode_errors: int = 0  # messages the plant could not encode (dropped)
+    peer_lost: int = 0  # times the flight computer fell silent for PEER_LOST_S
+    peer_rejoined: int = 0  # times a (restarted) flight computer took the link over
     worst_lag_s: float = 0.0  # realtime mode: how far behind the wall clock the loop fell
     notes: list[str] = field(default_factory=list)
+
+
+#: The flight computer is reported lost after this long without a packet from it, and only
+#: then may a new HEARTBEAT sender take the HIL link over (wall clock, s).
+PEER_LOST_S = 1.0
+#: Exit code of a flight ended early by the plant itself (the watchdog, an unencodable frame).
+EXIT_FLIGHT_ABORTED = 3
+#: How many times the end-of-flight notice is sent (a lossy link may drop one).
+END_NOTICE_REPEATS = 5
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -71,9 +91,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="do not apply the scenario's scheduled faults (the ground injects them)")
     p.add_argument("--realtime", action="store_true", help="pace by the wall clock")
     p.add_argument("--speed", type=float, default=1.0, help="realtime speed factor")
-    p.add_argument("--lockstep-timeout", type=float, default=None,
-                   help="lockstep: seconds to wait for each answer (default: the scenario's "
-                        "lockstep_timeout_s)")
+    p.add_argument("--retransmit-after", type=float, default=0.03,
+                   help="lockstep: send the frame again after this many seconds without its "
+                        "answer")
+    p.add_argument("--watchdog", "--lockstep-timeout", dest="watchdog", type=float,
+                   default=10.0,
+                   help="lockstep: end the flight (exit 3) after this many seconds without an "
+                        "answer to a frame (--lockstep-timeout: its former name)")
     p.add_argument("--connect-timeout", type=float, default=60.0,
                    help="seconds to wait to hear the flight computer before freewheeling")
     p.add_argument("--duration", type=float, default=None, help="override scenario duration, s")
@@ -93,19 +117,23 @@ class PlantProcess:
             scenario = dataclasses.replace(scenario, duration_s=args.duration)
         self.args = args
         self.plant = Plant(scenario, apply_scheduled_faults=not args.no_scenario_faults)
-        if args.lockstep_timeout is None:
-            args.lockstep_timeout = scenario.lockstep_timeout_s
         if not (math.isfinite(args.speed) and args.speed > 0):
             raise ValueError(f"--speed must be a positive number, got {args.speed}")
-        if not (math.isfinite(args.lockstep_timeout) and args.lockstep_timeout > 0):
-            raise ValueError(f"--lockstep-timeout must be positive, got {args.lockstep_timeout}")
+        if not (math.isfinite(args.watchdog) and args.watchdog > 0):
+            raise ValueError(f"--watchdog must be a positive number of s, got {args.watchdog}")
+        if not (math.isfinite(args.retransmit_after) and args.retransmit_after > 0):
+            raise ValueError("--retransmit-after must be a positive number of s, got "
+                             f"{args.retransmit_after}")
         if args.enable_injection and not args.key_file:
             raise ValueError("--enable-injection needs --key-file: the command link is signed")
         key = load_key(args.key_file) if args.key_file else None
-        # The HIL link is unsigned: its peer is the sender of the first HEARTBEAT, for good.
+        # The HIL link is unsigned: its peer is the sender of the first HEARTBEAT, replaced by
+        # a new HEARTBEAT sender only once it has been silent for PEER_LOST_S; everything
+        # from other addresses is counted as foreign and ignored.
         self.hil = MavEndpoint(wire.PLANT, bind=args.hil_bind, remote=args.onboard,
                                learn_remote=True, follow_peer=False, peer_message="HEARTBEAT",
-                               link_id=wire.HIL_LINK_ID)
+                               link_id=wire.HIL_LINK_ID, peer_only=True,
+                               rejoin_after_s=PEER_LOST_S)
         self.cmd = MavEndpoint(wire.PLANT, bind=args.cmd_bind, remote=args.ground, key=key,
                                learn_remote=True, link_id=wire.COMMAND_LINK_ID)
         self.counters = LoopCounters()
@@ -116,7 +144,10 @@ class PlantProcess:
         self._lags_s: list[float] = []  # paced frames: how late each went out, s
         self._waits_s: list[float] = []  # answered frames: frame sent → answer taken, s
         self.stop = False
+        self.failure: str | None = None  # why the plant ended the flight early
         self.lockstep_started = False
+        self._peer_is_lost = False
+        self._peer_changes_seen = 0
         self._last_status_us = -10**9
         self._truth_every = max(1, round(1e6 / wire.TRUTH_RATE_HZ / self.plant.frame_period_us))
 
@@ -188,10 +219,53 @@ class PlantProcess:
         self._last_status_us = self.plant.t_us
         boot_ms = self.plant.t_us // 1000  # simulation time, as docs/protocol.md says
         messages = [wire.encode_heartbeat(wire.PLANT)]
-        messages += [wire.encode_named_int(name, value, boot_ms)
+        # counters beyond int32 are sent saturated (they cannot be, in any real flight)
+        messages += [wire.encode_named_int(name, min(value, 2**31 - 1), boot_ms)
                      for name, value in self.status_values().items()]
         self.hil.send_many(messages)
         self.cmd.send_many(messages)
+
+    def _event(self, text: str) -> None:
+        """An event of the HIL link: on stderr (even with --quiet) and as a STATUSTEXT to
+        the ground, at once."""
+        self._note(text, always=True)
+        self.cmd.send_many(wire.encode_statustext(text[:50]))
+
+    def _watch_peer(self) -> None:
+        """Report at once a flight computer that fell silent, came back, or was replaced."""
+        changes = self.hil.counters.peer_changes
+        if changes != self._peer_changes_seen:
+            self._peer_changes_seen = changes
+            self._peer_is_lost = False
+            self.counters.peer_rejoined += 1
+            host, port = self.hil.remote
+            self._event(f"flight computer rejoined from {host}:{port} at t="
+                        f"{self.plant.t_us / 1e6:.3f}s")
+            return
+        silent = self.hil.peer_silent_s
+        if silent is None:
+            return
+        if not self._peer_is_lost and silent >= PEER_LOST_S:
+            self._peer_is_lost = True
+            self.counters.peer_lost += 1
+            how = ("freewheeling on the last command" if self.args.realtime
+                   else "holding, retransmitting the frame")
+            self._event(f"flight computer lost at t={self.plant.t_us / 1e6:.3f}s "
+                        f"(silent {silent:.1f}s): {how}")
+        elif self._peer_is_lost and silent < PEER_LOST_S:
+            self._peer_is_lost = False
+            self._event(f"flight computer heard again at t={self.plant.t_us / 1e6:.3f}s")
+
+    def _send_end_notice(self) -> None:
+        """Tell the flight computer and the ground that the flight is over (docs/protocol.md
+        §6): HEARTBEAT with system_status MAV_STATE_POWEROFF and a STATUSTEXT, a few times."""
+        reason = self.failure or ("stopped" if self.stop else "complete")
+        text = f"flight over at t={self.plant.t_us / 1e6:.3f}s: {reason}"
+        over = wire.encode_heartbeat(wire.PLANT, system_status=wire.mavlink.MAV_STATE_POWEROFF)
+        messages = [over, *wire.encode_statustext(text[:50])]
+        for _ in range(END_NOTICE_REPEATS):
+            self.hil.send_many(messages)
+            self.cmd.send_many(messages)
 
     def status_values(self) -> dict[str, int]:
         """The plant's counters under their wire names (wire.PLANT_COUNTERS)."""
@@ -230,11 +304,11 @@ class PlantProcess:
             return None
         return command
 
-    def _note(self, text: str) -> None:
+    def _note(self, text: str, always: bool = False) -> None:
         if len(self.counters.notes) < 20:
             self.counters.notes.append(text)
-        if not self.args.quiet:
-            print(f"[plant] {text}", file=sys.stderr)
+        if always or not self.args.quiet:
+            print(f"[plant] {text}", file=sys.stderr, flush=True)
 
     def _wait_answer(self, frame_t_us: int, deadline: float):
         """The answer to the frame at ``frame_t_us``, or None by ``deadline``. Messages read
@@ -275,9 +349,45 @@ class PlantProcess:
             self._note(f"no flight computer heard in {self.args.connect_timeout:g} s: "
                        "freewheeling until the first answer")
 
+    def _lockstep_answer(self, frame_t_us: int, datagram: bytes | None, sent: float):
+        """Lockstep: the answer to the frame at ``frame_t_us``, waited for as long as it
+        takes. Without an answer for ``--retransmit-after`` the same frame (``datagram``, the
+        same bytes) is sent again; after ``--watchdog`` s without one, the flight ends
+        (:attr:`failure`, None returned). None too on SIGINT/SIGTERM."""
+        args = self.args
+        watchdog_at = sent + args.watchdog
+        resend_at = sent + args.retransmit_after
+        while not self.stop:
+            command = self._wait_answer(frame_t_us, min(resend_at, watchdog_at))
+            if command is not None:
+                return command
+            self._watch_peer()
+            self._service_command_link()
+            now = time.monotonic()
+            if now >= watchdog_at:
+                self.failure = (f"watchdog: no answer to the frame at t={frame_t_us / 1e6:.3f}s "
+                                f"for {args.watchdog:g}s")
+                return None
+            if now >= resend_at:
+                if datagram is not None and self.hil.send_raw(datagram):
+                    self.counters.retransmitted += 1
+                resend_at = now + args.retransmit_after
+        return None
+
+    def _encoded(self, encode, *values):
+        """``encode(*values)``, or None (counted, noted) when a value is outside its wire
+        range: the message is dropped, the loop goes on."""
+        try:
+            return encode(*values)
+        except wire.WireError as exc:
+            self.counters.encode_errors += 1
+            self._note(f"t={self.plant.t_us / 1e6:.3f}s: message dropped: {exc}")
+            return None
+
     def run(self) -> int:
         args, plant = self.args, self.plant
         self._wait_for_flight_computer()
+        self._peer_changes_seen = self.hil.counters.peer_changes
         wall0 = time.monotonic()
         sim0_us = plant.t_us
         period_s = plant.frame_period_us * 1e-6
@@ -297,12 +407,19 @@ class PlantProcess:
                 lag = time.monotonic() - sent_due
                 self._lags_s.append(lag)
                 self.counters.worst_lag_s = max(self.counters.worst_lag_s, lag)
-            self.hil.send_many(wire.encode_sensor_frame(frame))
+            messages = self._encoded(wire.encode_sensor_frame, frame)
+            if messages is None:
+                self.failure = f"the frame at t={frame.t_us / 1e6:.3f}s cannot be encoded"
+                break
+            self.hil.last_datagram = None
+            self.hil.send_many(messages)
+            datagram = self.hil.last_datagram
             sent = time.monotonic()
             self.counters.frames_sent += 1
             if plant.frame_index % self._truth_every == 0:
-                self.cmd.send(wire.encode_truth(plant.truth()),
-                              component_id=wire.PLANT_TRUTH.component_id)
+                truth = self._encoded(wire.encode_truth, plant.truth())
+                if truth is not None:
+                    self.cmd.send(truth, component_id=wire.PLANT_TRUTH.component_id)
                 # the tracking error at the truth stream's rate (50 Hz), as hfv sim takes it
                 self.tracking.add_state(plant.t_us, plant.state)
             self._service_command_link()
@@ -322,16 +439,21 @@ class PlantProcess:
                         command, self._latest_late = self._latest_late, None
                 else:
                     self.counters.freewheel_frames += 1
+                self._watch_peer()
             else:
-                command = self._wait_answer(frame.t_us, time.monotonic() + args.lockstep_timeout)
+                command = self._lockstep_answer(frame.t_us, datagram, sent)
                 if command is None:
-                    self.counters.missing += 1
-                else:
-                    self.counters.answers += 1
-                    self._waits_s.append(time.monotonic() - sent)
+                    break  # the watchdog, or a signal: the frame is not stepped
+                self.counters.answers += 1
+                self._waits_s.append(time.monotonic() - sent)
+                if self._peer_is_lost or self.hil.counters.peer_changes != self._peer_changes_seen:
+                    self._watch_peer()
             plant.step(command)
         self.wall_s = time.monotonic() - wall0
-        return 0
+        if self.failure is not None:
+            self._note(f"flight ended early: {self.failure}", always=True)
+        self._send_end_notice()
+        return 0 if self.failure is None else EXIT_FLIGHT_ABORTED
 
     def summary(self) -> dict:
         plant = self.plant
@@ -348,6 +470,7 @@ class PlantProcess:
             "answer_wait_ms": percentiles_ms(self._waits_s),
             "lag_ms": percentiles_ms(self._lags_s),
             "notes": self.counters.notes,
+            "failure": self.failure,  # why the plant ended the flight early; None: it did not
             "hil_link": asdict(self.hil.counters),
             "command_link": asdict(self.cmd.counters),
             "faults_applied": [
@@ -361,6 +484,15 @@ class PlantProcess:
     def close(self) -> None:
         self.hil.close()
         self.cmd.close()
+
+
+def _ignore_stop_signals() -> None:
+    """Once the loop has ended the process is stopping anyway: a SIGINT/SIGTERM now (``hfv
+    run`` stopping its children after a Ctrl-C that reached them too) must not kill it with
+    -N during its last writes or the interpreter's shutdown, where Python restores the
+    default handlers (a handler set to SIG_IGN is kept)."""
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, signal.SIG_IGN)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -382,9 +514,10 @@ def main(argv: list[str] | None = None) -> int:
                   f"{args.cmd_bind[0]}:{process.cmd.port}, scenario {process.plant.scenario.name}"
                   f", {f'realtime x{args.speed:g}' if args.realtime else 'lockstep'}",
                   file=sys.stderr)
-        process.run()
+        code = process.run()
     finally:
         process.close()
+        _ignore_stop_signals()
     summary = process.summary()
     if args.summary:
         with open(args.summary, "w") as fh:
@@ -393,4 +526,4 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps({k: summary[k] for k in ("sim_time_s", "wall_time_s",
                                                   "real_time_factor", "counters")}),
               file=sys.stderr)
-    return 0
+    return code

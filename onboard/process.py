@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import signal
 import sys
 import time
@@ -106,6 +107,25 @@ class FrameTiming:
                 "frame_work_ms": percentiles_ms(self.work_s), "queued_frames": self.queued}
 
 
+#: A frame is accepted when its time is the expected next step: more than the last accepted
+#: frame's time and at most this many frame periods after it (the frames between were lost);
+#: the same time is a retransmission (answered again, not processed again); anything else
+#: (earlier, further ahead, 2^64 - 1 µs) is counted in ``bad_time`` and ignored.
+MAX_FRAME_GAP = 250  # 1 s of 4 ms frames
+#: ... unless that many frames in a row, each one period after the one before, all arrive
+#: out of that bound from the plant: its clock jumped (a realtime link down for more than
+#: MAX_FRAME_GAP frames), and the flight computer resynchronises on it (``resyncs``). Forward
+#: only: the clock never goes back.
+RESYNC_FRAMES = 25
+#: Until the first frame arrives, HEARTBEAT goes to the plant this often (s; then 1 Hz), so a
+#: restarted flight computer is heard as soon as the plant lets it rejoin.
+FAST_HEARTBEAT_S = 0.1
+#: Exit code when the plant fell silent without its end-of-flight notice (docs/protocol.md §6).
+EXIT_PLANT_LOST = 3
+#: STATUSTEXT notes sent to the ground for ignored frames, at most (the rest are counted).
+MAX_NOTES = 10
+
+
 class OnboardProcess:
     def __init__(self, args: argparse.Namespace):
         mission = (Mission.from_dict(json.loads(Path(args.mission).read_text()))
@@ -113,16 +133,64 @@ class OnboardProcess:
         config = FlightComputerConfig(controller=args.controller)
         config = configure(config, args.excitation_deg, args.twin_model)
         self.args = args
+        self.mission = mission
         self.computer = FlightComputer(mission, config, controller=_controller(args, mission),
                                        clock=time.perf_counter)
+        self.period_us = config.frame_period_us
+        self.duration_us = round(mission.duration_s * 1e6)
+        # the HIL link's peer is the plant it was started with: datagrams from anywhere
+        # else are counted (hil_link.foreign) and ignored
         self.hil = MavEndpoint(wire.ONBOARD, bind=args.bind, remote=args.plant,
-                               link_id=wire.HIL_LINK_ID)
+                               link_id=wire.HIL_LINK_ID, peer_only=True)
         self.telemetry = MavEndpoint(wire.ONBOARD, bind=(args.bind[0], 0), remote=args.ground,
                                      link_id=wire.TELEMETRY_LINK_ID)
         self.stop = False
-        self.counts = {"frames": 0, "answers": 0, "bad_frames": 0, "telemetry": 0}
+        self.counts = {"frames": 0, "answers": 0, "bad_frames": 0, "telemetry": 0,
+                       "retransmissions": 0, "bad_time": 0, "lost_frames": 0, "resyncs": 0,
+                       "stray": 0, "telemetry_dropped": 0}
         self.timing = FrameTiming()
         self._updates_sent = 0
+        self._last_t_us: int | None = None  # the last frame processed
+        self._last_answer: bytes | None = None  # its answer, as sent
+        self._resync_t_us: int | None = None  # the last out-of-bound frame, and how many
+        self._resync_run = 0  # in a row were each one period after the one before
+        self._forward: list[bytes] = []  # the plant's other packets, for the ground
+        self._notes = 0
+        self._last_command = None  # the last command answered (an ActuatorCommand)
+        self.plant_ended: str | None = None  # the plant's end-of-flight notice
+        self.exit_reason: str | None = None
+
+    def _note(self, text: str) -> None:
+        """A STATUSTEXT to the ground (with the next datagram), at most MAX_NOTES."""
+        if self._notes >= MAX_NOTES:
+            return
+        self._notes += 1
+        self._forward += [self.telemetry.codec.pack(m) for m in wire.encode_statustext(text[:50])]
+
+    def _frame_time_ok(self, t_us: int) -> bool:
+        """Is ``t_us`` the expected next step (docs/protocol.md §5)? Counts when not."""
+        last = self._last_t_us
+        if last is None:
+            if 0 <= t_us <= self.duration_us:
+                return True
+        elif last < t_us <= last + MAX_FRAME_GAP * self.period_us:
+            self.counts["lost_frames"] += (t_us - last) // self.period_us - 1
+            self._resync_run = 0
+            return True
+        elif t_us > last:
+            # out of bound ahead: a resynchronisation only after RESYNC_FRAMES in a row
+            run = self._resync_t_us is not None and t_us == self._resync_t_us + self.period_us
+            self._resync_run = self._resync_run + 1 if run else 1
+            self._resync_t_us = t_us
+            if self._resync_run >= RESYNC_FRAMES and t_us <= self.duration_us:
+                self.counts["resyncs"] += 1
+                self._resync_run = 0
+                self._note(f"frame clock resynchronised at {t_us} us")
+                return True
+        self.counts["bad_time"] += 1
+        expected = "any in the mission" if last is None else f"after {last}"
+        self._note(f"frame at {t_us} us ignored: {expected}")
+        return False
 
     def _answer(self, pending: list, received: float) -> None:
         """One frame, in this order: (1) the answer to the plant, the command computed from
@@ -130,18 +198,39 @@ class OnboardProcess:
         twin or MPSP work can delay it; (2) the frame's work (:meth:`FlightComputer.update`),
         the 50 Hz twin solve and MPSP included; (3) one datagram to the ground: the frame's
         packets forwarded byte for byte, the answer, and the telemetry of this update.
-        ``received``: ``time.perf_counter()`` when the poll returned the frame."""
+        ``received``: ``time.perf_counter()`` when the poll returned the frame.
+
+        A frame whose time is the last one's is a retransmission: it is answered again with
+        the same bytes and not processed again; a frame whose time is not the expected next
+        step is counted and ignored (no answer, no effect on the clock)."""
         sensor = pending[-1]
+        t_us = int(sensor.time_usec)
+        if t_us == self._last_t_us:
+            self.counts["retransmissions"] += 1
+            self.hil.send_raw(self._last_answer)
+            return
+        if not self._frame_time_ok(t_us):
+            return
+        self._last_t_us = t_us
+        # the frame's own messages: stamped with its time, one of each kind, the latest;
+        # anything else that came before it (a stray ODOMETRY) is forwarded, not fused
+        own: dict[str, object] = {}
+        for m in pending[:-1]:
+            if m.time_usec == t_us:
+                own[m.get_type()] = m
+        self.counts["stray"] += len(pending) - 1 - len(own)
         self.counts["frames"] += 1
-        msg = wire.encode_actuator_command(self.computer.answer(int(sensor.time_usec)))
+        msg = self._encode_answer(self.computer.answer(t_us))
         self.hil.send(msg)
+        self._last_answer = self.hil.last_datagram
         answered = time.perf_counter()
         self.counts["answers"] += 1
         # forwarded unchanged (a datagram may hold several packets, docs/protocol.md §1)
-        parts = [m.get_msgbuf() for m in pending]
+        parts, self._forward = self._forward, []
+        parts += [m.get_msgbuf() for m in pending]
         parts.append(msg.get_msgbuf())
         try:
-            frame = wire.decode_sensor_frame(pending)
+            frame = wire.decode_sensor_frame([*own.values(), sensor])
         except wire.WireError as exc:
             frame = None  # answered with the command in force all the same: a logged hold
             self.counts["bad_frames"] += 1
@@ -155,36 +244,84 @@ class OnboardProcess:
         if self.computer.telemetry is not None and updates != self._updates_sent \
                 and updates % self.args.telemetry_every == 0:
             self._updates_sent = updates
-            t = self.computer.telemetry
-            parts.append(self.telemetry.codec.pack(wire.encode_onboard(t)))
-            if updates % 10 == 0:
-                parts += [self.telemetry.codec.pack(m)
-                          for m in wire.encode_onboard_named_values(t)]
-            self.counts["telemetry"] += 1
+            parts += self._telemetry_packets(self.computer.telemetry, updates % 10 == 0)
         self.telemetry.send_raw(b"".join(parts))
 
-    def run(self) -> None:
+    def _encode_answer(self, command):
+        """HIL_ACTUATOR_CONTROLS of ``command``; a command outside the channels' ranges is
+        clamped into them (NaN: the last command answered, else 0), counted in
+        ``answers_clamped`` and said in a STATUSTEXT: the frame is answered all the same."""
+        try:
+            msg = wire.encode_actuator_command(command)
+        except wire.WireError as exc:
+            self.counts["answers_clamped"] = self.counts.get("answers_clamped", 0) + 1
+            self._note(f"answer clamped: {exc}")
+            last = self._last_command
+            phi = command.phi if math.isfinite(command.phi) else (last.phi if last else 0.0)
+            de = (command.elevator if math.isfinite(command.elevator)
+                  else (last.elevator if last else 0.0))
+            command = dataclasses.replace(
+                command, phi=min(max(phi, 0.0), wire.PHI_FULL_SCALE),
+                elevator=min(max(de, -wire.ELEVATOR_FULL_SCALE), wire.ELEVATOR_FULL_SCALE))
+            msg = wire.encode_actuator_command(command)
+        self._last_command = command
+        return msg
+
+    def _telemetry_packets(self, t, named: bool) -> list[bytes]:
+        """The packed telemetry of one update; a value outside its wire range drops the
+        message (counted in ``telemetry_dropped``, said in a STATUSTEXT), never raises."""
+        try:
+            messages = [wire.encode_onboard(t)]
+            if named:
+                messages += wire.encode_onboard_named_values(t)
+            packets = [self.telemetry.codec.pack(m) for m in messages]
+        except wire.WireError as exc:
+            self.counts["telemetry_dropped"] += 1
+            return [self.telemetry.codec.pack(m)
+                    for m in wire.encode_statustext(f"telemetry dropped: {exc}"[:50])]
+        self.counts["telemetry"] += 1
+        return packets
+
+    def _from_plant(self, msg) -> None:
+        """A packet of the plant that is not part of a frame: forwarded to the ground byte
+        for byte; the plant's end-of-flight HEARTBEAT (MAV_STATE_POWEROFF) ends the run."""
+        self._forward.append(msg.get_msgbuf())
+        kind = msg.get_type()
+        if kind == "HEARTBEAT" and msg.system_status == wire.mavlink.MAV_STATE_POWEROFF:
+            self.plant_ended = "the plant ended the flight"
+        elif kind == "STATUSTEXT" and self.plant_ended is None:
+            text = msg.text.decode("ascii", "replace") if isinstance(msg.text, bytes) \
+                else str(msg.text)
+            if text.startswith("flight over"):
+                self.plant_ended = text
+
+    def run(self) -> int:
+        """The loop, until the plant's end notice (0), SIGINT/SIGTERM (0), or no frame for
+        ``--idle-timeout`` after the first (the plant lost: :data:`EXIT_PLANT_LOST`)."""
         pending: list = []
         last_frame = None
         heartbeat_due = 0.0
-        while not self.stop:
+        while not self.stop and self.plant_ended is None:
             now = time.monotonic()
             if now >= heartbeat_due:
                 hb = wire.encode_heartbeat(wire.ONBOARD)
                 self.hil.send(hb)
                 self.telemetry.send(hb)
-                heartbeat_due = now + 1.0
+                heartbeat_due = now + (1.0 if last_frame is not None else FAST_HEARTBEAT_S)
             if last_frame is not None and now - last_frame > self.args.idle_timeout:
-                break
+                self.exit_reason = (f"the plant is lost: no frame for "
+                                    f"{self.args.idle_timeout:g} s and no end-of-flight notice")
+                return EXIT_PLANT_LOST
             # what is already waiting arrived during the last frame's work (or before): it
             # queued behind it; otherwise wait for the next datagram
             messages = self.hil.poll(0.0)
             queued = bool(messages) and last_frame is not None
             if not messages:
-                messages = self.hil.poll(0.2)
+                messages = self.hil.poll(0.2 if last_frame is not None else FAST_HEARTBEAT_S)
             received = time.perf_counter()
             for msg in messages:
                 if msg.get_type() not in FRAME_TYPES:
+                    self._from_plant(msg)
                     continue
                 pending.append(msg)
                 if msg.get_type() == "HIL_SENSOR":
@@ -194,6 +331,14 @@ class OnboardProcess:
                     pending = []
                     received = time.perf_counter()  # the next frame of the batch waited
                     queued = True  # for this one's work
+            if len(pending) > 8:  # frame parts with no HIL_SENSOR after them: strays
+                self.counts["stray"] += len(pending)
+                self._forward += [m.get_msgbuf() for m in pending]
+                pending = []
+            if self._forward:
+                self.telemetry.send_raw(b"".join(self._forward))
+                self._forward = []
+        return 0
 
     def summary(self) -> dict:
         c = self.computer.counters
@@ -201,12 +346,22 @@ class OnboardProcess:
 
         return {**self.counts, "control_updates": c.control_updates, "holds": c.holds,
                 "mpsp_failures": c.mpsp_failures, "mpsp_solve_ms": percentiles_ms(c.solve_times_s),
-                **self.timing.summary(),
+                **self.timing.summary(), "plant_ended": self.plant_ended,
+                "exit_reason": self.exit_reason,
                 "hil_link": dataclasses.asdict(self.hil.counters)}
 
     def close(self) -> None:
         self.hil.close()
         self.telemetry.close()
+
+
+def _ignore_stop_signals() -> None:
+    """Once the loop has ended the process is stopping anyway: a SIGINT/SIGTERM now (``hfv
+    run`` stopping its children after a Ctrl-C that reached them too) must not kill it with
+    -N during its last writes or the interpreter's shutdown, where Python restores the
+    default handlers (a handler set to SIG_IGN is kept)."""
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, signal.SIG_IGN)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -223,12 +378,15 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
     try:
-        process.run()
+        code = process.run()
     finally:
         process.close()
+        _ignore_stop_signals()
     summary = process.summary()
     if args.summary:
         Path(args.summary).write_text(json.dumps(summary, indent=2))
+    if process.exit_reason is not None:
+        print(f"hfv onboard: {process.exit_reason}", file=sys.stderr, flush=True)
     if not args.quiet:
         print(json.dumps(summary), file=sys.stderr)
-    return 0
+    return code

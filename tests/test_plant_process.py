@@ -119,8 +119,29 @@ def test_lockstep_gives_the_same_flight_at_any_speed(tmp_path):
     np.testing.assert_array_equal(np.array(fast["final_state"]), _in_process_flight(1.2))
 
 
-def test_missing_answers_are_counted_and_the_plant_goes_on(tmp_path):
-    run = PlantRun(tmp_path, "--duration", "0.2", "--lockstep-timeout", "0.01", answer=False)
+def test_lockstep_without_answers_retransmits_then_the_watchdog_ends_the_flight(tmp_path):
+    """Lockstep never steps a frame without its answer: the frame is sent again (the same
+    bytes) every --retransmit-after, and the watchdog ends the flight with its reason and
+    exit 3 (it used to freewheel: a missing answer per --lockstep-timeout)."""
+    run = PlantRun(tmp_path, "--duration", "0.2", "--watchdog", "0.5",
+                   "--retransmit-after", "0.02", answer=False)
+    try:
+        _, err = run.proc.communicate(timeout=120)
+    finally:
+        run._stop.set()
+        run.thread.join(timeout=10)
+        run.endpoint.close()
+    assert run.proc.returncode == 3, err
+    assert "watchdog: no answer to the frame at t=0.000s" in err
+    summary = json.loads(run.summary_path.read_text())
+    assert summary["frames"] == 0 and summary["counters"]["missing"] == 0
+    assert summary["counters"]["retransmitted"] >= 5
+    assert summary["failure"].startswith("watchdog")
+    assert run.counts["frames"] >= 6  # the responder saw the frame and its retransmissions
+
+
+def test_realtime_without_answers_counts_them_missing_and_goes_on(tmp_path):
+    run = PlantRun(tmp_path, "--duration", "0.2", "--realtime", answer=False)
     summary = run.finish()
     assert summary["frames"] == 50
     assert summary["counters"]["missing"] == 50
@@ -143,13 +164,16 @@ def test_garbage_and_bad_controls_are_survived_and_counted(tmp_path):
         for datagram in (bytes(rng.integers(0, 256, 40, dtype=np.uint8)), b"\xfd\x09",
                          bytes(packet)):
             raw.sendto(datagram, ("127.0.0.1", run.hil_port))
-        attacker.send(bad_controls)
+        attacker.send(bad_controls)  # from a foreign address: ignored, counted
+        # the same from the flight computer's own address: refused by the decoder
+        run.endpoint._sock.sendto(good.pack(bad_controls), ("127.0.0.1", run.hil_port))
         summary = run.finish()
     assert summary["frames"] == 500 and summary["counters"]["missing"] == 0
     assert summary["counters"]["answers"] == 500
     assert summary["hil_link"]["malformed"] >= 2
     assert summary["hil_link"]["bad_crc"] >= 1
-    assert summary["counters"]["rejected"] >= 1  # the NaN control
+    assert summary["hil_link"]["foreign"] == 1  # the attacker's NaN control
+    assert summary["counters"]["rejected"] >= 1  # the peer's NaN control
 
 
 def _ground(run: PlantRun, key: bytes | None) -> MavEndpoint:

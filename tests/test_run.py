@@ -94,13 +94,14 @@ def _alive(pid: int) -> bool:
     return state not in ("Z", "X")
 
 
-def _start_run(tmp_path: Path, text: str, *extra: str) -> tuple[subprocess.Popen, Path]:
+def _start_run(tmp_path: Path, text: str, *extra: str,
+               new_session: bool = False) -> tuple[subprocess.Popen, Path]:
     path = tmp_path / "scenario.toml"
     path.write_text(text)
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "run", str(path), "--out",
                              str(out), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                            text=True, start_new_session=new_session)
     return proc, out
 
 
@@ -177,6 +178,28 @@ def test_sigint_mid_flight_stops_all_three_and_exits_130(tmp_path):
         "plant": 0, "onboard": 0, "ground": 0}
     # the plant stopped early and still wrote its summary
     assert json.loads((out / "dt-mpsp.plant.json").read_text())["sim_time_s"] < 60.0
+
+
+@pytest.mark.loopback
+def test_ctrl_c_on_the_terminal_records_every_child_as_stopped_cleanly(tmp_path):
+    """Ctrl-C in a terminal sends SIGINT to the whole process group: each child stops on
+    its own while hfv run sends SIGTERM to those still running. A child that had already
+    left its loop (interpreter shutdown, when Python restores the default handlers) used to
+    die of that SIGTERM and be recorded as -15 in pids.json."""
+    proc, out = _start_run(tmp_path, LONG, new_session=True)
+    try:
+        pids = _wait_mid_flight(proc, out)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, stderr
+    _assert_all_gone(pids)
+    final = json.loads((out / "pids.json").read_text())["processes"]
+    assert {name: p["exit_code"] for name, p in final.items()} == {
+        "plant": 0, "onboard": 0, "ground": 0}, stderr
 
 
 @pytest.mark.loopback
