@@ -9,7 +9,7 @@ Lockstep (default), as PX4 does it: the plant sends the sensor frame at simulati
 the flight computer answers with exactly one HIL_ACTUATOR_CONTROLS stamped t; then the
 plant steps. Before frame 0 the plant waits (up to ``--connect-timeout``) to hear the flight
 computer; once heard, every frame waits for its answer as long as it takes: the same frame
-(the same bytes) is retransmitted every ``--retransmit-after`` seconds without an answer
+(the same bytes) is retransmitted every ``--retransmit-after`` seconds (0.05) without an answer
 (loss changes the wall time, not the flight), and a watchdog (``--watchdog``, 10 s without an
 answer) ends the flight with its reason and exit code 3. The HIL link has one peer: the
 sender of the first HEARTBEAT; datagrams from anywhere else are counted (``foreign``) and
@@ -27,6 +27,7 @@ STATUSTEXT, docs/protocol.md §6).
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import math
 import signal
@@ -56,6 +57,7 @@ class LoopCounters:
     commands_denied: int = 0
     commands_unsupported: int = 0
     retransmitted: int = 0  # lockstep frames sent again for want of an answer
+    duplicate_answers: int = 0  # further answers to a frame that was sent again (ignored)
     encode_errors: int = 0  # messages the plant could not encode (dropped)
     peer_lost: int = 0  # times the flight computer fell silent for PEER_LOST_S
     peer_rejoined: int = 0  # times a (restarted) flight computer took the link over
@@ -91,7 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="do not apply the scenario's scheduled faults (the ground injects them)")
     p.add_argument("--realtime", action="store_true", help="pace by the wall clock")
     p.add_argument("--speed", type=float, default=1.0, help="realtime speed factor")
-    p.add_argument("--retransmit-after", type=float, default=0.03,
+    p.add_argument("--retransmit-after", type=float, default=0.05,
                    help="lockstep: send the frame again after this many seconds without its "
                         "answer")
     p.add_argument("--watchdog", "--lockstep-timeout", dest="watchdog", type=float,
@@ -148,6 +150,8 @@ class PlantProcess:
         self.lockstep_started = False
         self._peer_is_lost = False
         self._peer_changes_seen = 0
+        #: the times of the last frames sent again: a second answer to one is a duplicate
+        self._retransmitted_t_us: collections.deque[int] = collections.deque(maxlen=8)
         self._last_status_us = -10**9
         self._truth_every = max(1, round(1e6 / wire.TRUTH_RATE_HZ / self.plant.frame_period_us))
 
@@ -293,6 +297,9 @@ class PlantProcess:
             self.counters.rejected += 1
             self._note(f"rejected HIL_ACTUATOR_CONTROLS: {exc}")
             return None
+        if command.t_us < frame_t_us and command.t_us in self._retransmitted_t_us:
+            self.counters.duplicate_answers += 1  # the answer to a frame sent again
+            return None
         if command.t_us < frame_t_us:
             self.counters.late += 1
             if self._latest_late is None or command.t_us > self._latest_late.t_us:
@@ -371,6 +378,7 @@ class PlantProcess:
             if now >= resend_at:
                 if datagram is not None and self.hil.send_raw(datagram):
                     self.counters.retransmitted += 1
+                    self._retransmitted_t_us.append(frame_t_us)
                 resend_at = now + args.retransmit_after
         return None
 

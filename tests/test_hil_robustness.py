@@ -339,7 +339,8 @@ class _Lines:
 
 
 def test_a_killed_flight_computer_is_reported_and_a_restarted_one_rejoins(tmp_path):
-    proc, hil_port, cmd_port, summary_path = _plant(tmp_path, 20.0)
+    # the plant holds until the watchdog: leave a loaded machine time to start a new process
+    proc, hil_port, cmd_port, summary_path = _plant(tmp_path, 20.0, "--watchdog", "120")
     ground = MavEndpoint(wire.GROUND, bind=("127.0.0.1", 0))
     plant_lines = _Lines(proc.stderr)
     seen: list = []

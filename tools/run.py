@@ -57,7 +57,8 @@ class Interrupted(Exception):
 #: Wall-clock seconds a process gets to stop on SIGTERM before it is killed.
 STOP_GRACE_S = 5.0
 #: Wall-clock seconds the flight computer and the ground station get to stop on their own
-#: idle timeouts (2 s and 3 s) once the plant has finished.
+#: once the plant has finished (at once on its end notice; else on their idle timeouts, 2 s
+#: and 3 s, exit 3: docs/protocol.md §6).
 END_GRACE_S = 30.0
 #: The children, under their names in ``pids.json`` and their names in messages.
 LABELS = {"ground": "ground station", "plant": "plant", "onboard": "flight computer"}
@@ -270,7 +271,9 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
                 raise Interrupted(caught[0])
             for name in ("ground", "onboard"):
                 child = children.get(name)
-                if child is not None and child.poll() is not None and plant_running():
+                # exit 0 is their end on the plant's end-of-flight notice, which may come
+                # before the plant process itself has exited (docs/protocol.md §6)
+                if child is not None and child.poll() not in (None, 0) and plant_running():
                     raise RunError(f"the {child.label} died (exit {child.returncode}) "
                                    "mid-flight")
             if monitor is not None:
@@ -305,7 +308,7 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
             check()
             if children["plant"].returncode != 0:
                 raise RunError(f"the plant exited with {children['plant'].returncode}")
-            # the flight computer and the ground station end on their idle timeouts
+            # the flight computer and the ground station end on the plant's end notice
             for name in ("onboard", "ground"):
                 child = children.get(name)
                 if child is None:
