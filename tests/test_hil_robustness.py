@@ -165,6 +165,12 @@ def test_forged_late_and_stray_frames_neither_crash_nor_freeze_the_flight_comput
                 again = plant.answer_to(frame.t_us)
                 assert again.get_msgbuf() == answer.get_msgbuf()
                 retransmitted = frame.t_us
+        final_state = plant.plant.truth().state.tolist()
+        # (e) a bad frame from the plant itself, at the next step: answered (a hold), said
+        bad = wire.mavlink.MAVLink_hil_sensor_message(
+            plant.plant.t_us, float("nan"), 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 0)
+        plant.hil.send(bad)
+        plant.answer_to(plant.plant.t_us)
         plant.end()
         _, err = onboard.communicate(timeout=HANG_GUARD_S)
         assert onboard.returncode == 0, err
@@ -178,22 +184,24 @@ def test_forged_late_and_stray_frames_neither_crash_nor_freeze_the_flight_comput
                 endpoint.close()
     assert retransmitted is not None
     summary = json.loads((tmp_path / "onboard.json").read_text())
-    assert summary["frames"] == summary["answers"] == 300
-    assert summary["bad_frames"] == 0
+    assert summary["frames"] == summary["answers"] == 301
+    assert summary["bad_frames"] == 1  # (e), held
     assert summary["control_updates"] == 60  # every 5th frame: the clock was never moved
     assert summary["bad_time"] == 1 and summary["retransmissions"] == 1
     assert summary["stray"] == 25
     assert summary["hil_link"]["foreign"] == 26
     # the flight is the one hfv sim flies
-    assert plant.plant.truth().state.tolist() == simulate(_scenario(duration_s),
-                                                          "dt-mpsp")["final_state"]
+    assert final_state == simulate(_scenario(duration_s), "dt-mpsp")["final_state"]
+    texts = [m.text for m in seen if m.get_type() == "STATUSTEXT"]
+    assert any("bad frame held" in t for t in texts), texts
+    assert any("ignored" in t for t in texts), texts  # (b), said to the ground
     # the ground got the plant's whole stream, byte for byte: HEARTBEAT and counters too
     forwarded = [bytes(m.get_msgbuf()) for m in seen if m.get_srcComponent()
                  == wire.PLANT.component_id and m.get_srcSystem() == wire.PLANT.system_id]
     for packet in sent_status:
         assert bytes(packet) in forwarded
     sensors = [m for m in seen if m.get_type() == "HIL_SENSOR"]
-    assert len(sensors) == 300  # the retransmission is not forwarded twice
+    assert len(sensors) == 301  # the retransmission is not forwarded twice
 
 
 def test_the_flight_computer_exits_non_zero_when_its_plant_falls_silent(tmp_path):

@@ -60,12 +60,14 @@ def test_lockstep_over_udp_flies_the_same_trajectory_as_hfv_sim(tmp_path):
     assert summary["final_state"] == in_process["final_state"]
 
 
-def test_telemetry_reaches_the_ground_and_bad_frames_are_held(tmp_path):
+def test_telemetry_reaches_the_ground_and_a_foreign_bad_frame_is_ignored(tmp_path):
+    """A frame from another address than its plant's is never answered nor fused (counted
+    in foreign; a bad frame from the plant itself is held: test_hil_robustness.py)."""
     ground_port = free_udp_port()
     with MavEndpoint(wire.GROUND, bind=("127.0.0.1", ground_port)) as ground:
         plant, onboard, path, onboard_port = _run_pair(tmp_path, 2.0, ground_port=ground_port)
         seen: dict[str, int] = {}
-        # a frame with a NaN in a field marked fresh: the flight computer must hold, not crash
+        # a frame with a NaN in a field marked fresh, from a foreign address
         bad = wire.mavlink.MAVLink_hil_sensor_message(
             4_000, float("nan"), 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 0)
         with MavEndpoint(wire.PLANT, bind=("127.0.0.1", 0),
@@ -83,7 +85,7 @@ def test_telemetry_reaches_the_ground_and_bad_frames_are_held(tmp_path):
     assert seen.get("NAMED_VALUE_FLOAT", 0) >= 14  # the twin's coefficients for stock GCSs
     assert seen.get("HIL_SENSOR", 0) >= 400  # forwarded measured data
     assert seen.get("HIL_ACTUATOR_CONTROLS", 0) >= 400  # and the commands
-    assert onboard_summary["bad_frames"] >= 1
+    assert onboard_summary["bad_frames"] == 0 and onboard_summary["hil_link"]["foreign"] >= 1
     assert summary["counters"]["missing"] == 0
 
 
