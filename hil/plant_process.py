@@ -9,7 +9,7 @@ Lockstep (default), as PX4 does it: the plant sends the sensor frame at simulati
 the flight computer answers with exactly one HIL_ACTUATOR_CONTROLS stamped t; then the
 plant steps. Before frame 0 the plant waits (up to ``--connect-timeout``) to hear the flight
 computer; once heard, every frame waits for its answer as long as it takes: the same frame
-(the same bytes) is retransmitted every ``--retransmit-after`` seconds (0.05) without an answer
+(the same bytes) is retransmitted every ``--retransmit-after`` seconds (0.025) without an answer
 (loss changes the wall time, not the flight), and a watchdog (``--watchdog``, 10 s without an
 answer) ends the flight with its reason and exit code 3. The HIL link has one peer: the
 sender of the first HEARTBEAT; datagrams from anywhere else are counted (``foreign``) and
@@ -93,7 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="do not apply the scenario's scheduled faults (the ground injects them)")
     p.add_argument("--realtime", action="store_true", help="pace by the wall clock")
     p.add_argument("--speed", type=float, default=1.0, help="realtime speed factor")
-    p.add_argument("--retransmit-after", type=float, default=0.05,
+    p.add_argument("--retransmit-after", type=float, default=0.025,
                    help="lockstep: send the frame again after this many seconds without its "
                         "answer")
     p.add_argument("--watchdog", "--lockstep-timeout", dest="watchdog", type=float,
