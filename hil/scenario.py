@@ -13,8 +13,8 @@ a ``_deg`` (angle) or ``_deg_s`` (angular rate) suffix::
     description = "..."             # [""]
     seed = 1                        # required, integer >= 0: the whole flight's noise
     duration_s = 30.0               # required, in (0, 86 400] (MAX_DURATION_S: one day)
-    lockstep_timeout_s = 0.5        # [0.5] plant waits this long for an actuator answer,
-                                    # in (0, 60] s
+    lockstep_timeout_s = 0.5        # [0.5] in (0, 60] s; accepted for old files, unused:
+                                    # lockstep now waits for every answer (hfv plant --watchdog)
 
     [initial]                       # the plant starts trimmed at this point, which must
                                     # be a trim the [actuators] can hold (below)
@@ -226,7 +226,7 @@ class Scenario:
     actuators: ActuatorParameters = field(default_factory=ActuatorParameters)
     faults: tuple[ScheduledFault, ...] = ()
     hidden_effects: HiddenEffects = field(default_factory=HiddenEffects)
-    lockstep_timeout_s: float = 0.5
+    lockstep_timeout_s: float = 0.5  # unused since lockstep waits for every answer (protocol §6)
     description: str = ""
 
 
