@@ -203,7 +203,7 @@ GROUND_SOURCE = (wire.GROUND.system_id, wire.GROUND.component_id)
 #: The plant's packets on the HIL link (§3, §4, §8): what the flight computer forwards to
 #: the ground under the plant's ids, and all the ground takes from (1, 25) on telemetry.
 PLANT_HIL_TYPES = frozenset({"ODOMETRY", "ACTUATOR_OUTPUT_STATUS", "HIL_SENSOR", "HEARTBEAT",
-                             "NAMED_VALUE_INT"})
+                             "NAMED_VALUE_INT", "STATUSTEXT"})
 
 #: Which source sends each message a reader of this project uses (docs/protocol.md §11):
 #: a record of one of these types from any other source is refused by the readers.

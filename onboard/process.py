@@ -33,6 +33,8 @@ from onboard.controllers import CONTROLLER_NAMES, make_controller
 from onboard.flight_computer import FlightComputer, FlightComputerConfig, configure
 from onboard.gcs import GcsService
 
+#: After the plant's end notice: how long the rest of its burst is read and forwarded, s.
+END_LINGER_S = 0.1
 FRAME_TYPES = ("HIL_SENSOR", "ODOMETRY", "ACTUATOR_OUTPUT_STATUS")
 
 
@@ -351,7 +353,23 @@ class OnboardProcess:
             # the ground station's requests, never blocking
             for msg in self.telemetry.poll(0.0):
                 self.telemetry.send_many(self.gcs.handle(msg))
+        if self.plant_ended is not None:
+            self._forward_end_notices()
         return 0
+
+    def _forward_end_notices(self, linger_s: float = END_LINGER_S) -> None:
+        """The plant sends its end notice several times in a burst (docs/protocol.md §6);
+        the first ends the loop. What is left of the burst is read for ``linger_s`` and
+        forwarded, so the ground's log holds every packet of the plant's HIL stream (its
+        per-source loss count stays 0 on a clean flight)."""
+        deadline = time.monotonic() + linger_s
+        while (remaining := deadline - time.monotonic()) > 0.0:
+            for msg in self.hil.poll(remaining):
+                if msg.get_type() not in FRAME_TYPES:
+                    self._forward.append(msg.get_msgbuf())
+        if self._forward:
+            self.telemetry.send_raw(b"".join(self._forward))
+            self._forward = []
 
     def _send_streams(self, messages: list) -> None:
         """The ground-station streams due (:meth:`GcsService.due`) but the HEARTBEAT (sent

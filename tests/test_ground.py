@@ -1111,24 +1111,13 @@ def test_a_clean_flight_counts_no_loss_per_source(clean_flight):
         packets, lost = _mavloss(clean_flight, source)
         assert packets > 0 and lost == 0, source
     # The plant's (1, 25) reaches the ground by two paths, its command link and its HIL link
-    # forwarded by the flight computer, out of order: the ground's counter takes the late
-    # ones, and its tlog holds each source in sequence order, so mavloss.py, which reads in
-    # file order, counts the same. What neither path brings is lost for both: the plant's
-    # HIL-link HEARTBEAT + counters datagram (one a second) if the flight computer does not
-    # forward it (docs/protocol.md §2, §7).
-    records = read_tlog(clean_flight)
-    plant_heartbeats = sum(1 for _, m in records if m.get_type() == "HEARTBEAT"
-                           and (m.get_srcSystem(), m.get_srcComponent()) == (1, 25))
-    status_datagrams = 5  # t = 0, 1, …, 4 s, on each of the two links
-    unforwarded = 2 * status_datagrams - plant_heartbeats
-    expected = unforwarded * (1 + len(wire.PLANT_COUNTERS))
+    # forwarded by the flight computer (every packet of it, docs/protocol.md §5), out of
+    # order: the ground's counter takes the late ones, and its tlog holds each source in
+    # sequence order, so mavloss.py, which reads in file order, counts the same: none lost.
     packets, mavloss_lost = _mavloss(clean_flight, (1, 25))
-    assert sources["1/25"]["lost"] == mavloss_lost == expected, (unforwarded, packets)
+    assert packets > 1000
+    assert sources["1/25"]["lost"] == mavloss_lost == 0
     assert sources["1/25"]["duplicates"] == 0
-    if unforwarded:
-        pytest.xfail(f"(1, 25): {expected} lost of {packets + expected}, the plant's HIL-link "
-                     f"status ({unforwarded} datagrams) that this tree's flight computer "
-                     "does not forward")
 
 
 def _forger(ports: list[int], out: Path) -> None:
