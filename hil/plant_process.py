@@ -100,7 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lockstep: send the frame again after this many seconds without its "
                         "answer")
     p.add_argument("--watchdog", "--lockstep-timeout", dest="watchdog",
-                   type=finite_number("--watchdog", positive=True), default=10.0,
+                   type=finite_number("--watchdog", positive=True, maximum=MAX_DURATION_S),
+                   default=10.0,
                    help="lockstep: end the flight (exit 3) after this many seconds without an "
                         "answer to a frame (--lockstep-timeout: its former name)")
     p.add_argument("--connect-timeout", type=finite_number("--connect-timeout",

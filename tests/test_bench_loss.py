@@ -39,10 +39,14 @@ def test_flight_through_the_proxy_is_hfv_runs_flight(tmp_path):
     down, up = clean["proxy"]["down"], clean["proxy"]["up"]
     assert down["received"] == down["forwarded"] >= 250  # frames (+ heartbeats, counters)
     assert up["received"] == up["forwarded"] >= 250  # answers (+ heartbeats)
-    # only the plant -> flight computer direction impaired: each frame dropped is unanswered
+    # only the plant -> flight computer direction impaired: lockstep sends each dropped frame
+    # again (docs/protocol.md §6), so no frame goes unanswered and the flight is the clean one
     assert lossy["proxy"]["up"]["dropped"] == 0 < lossy["proxy"]["down"]["dropped"]
-    assert 0 < lossy["missing"] <= lossy["proxy"]["down"]["dropped"]
+    assert lossy["missing"] == 0
+    # every dropped frame was sent again (a dropped 1 Hz status datagram is not: at most 2)
+    assert lossy["retransmitted"] >= lossy["proxy"]["down"]["dropped"] - 2
     compare_to_clean(rows)
     assert clean["same_as_clean"] is True and clean["final_state"] == direct["final_state"]
+    assert lossy["same_as_clean"] is True and lossy["final_state"] == direct["final_state"]
     assert lossy["vs_clean"] is not None and "| 0.1 / 0 / 0 | lockstep |" in table(rows)
     assert "| no proxy | lockstep | yes |" in table(rows)

@@ -102,7 +102,7 @@ PLANT = {
     "duration 1e300": (["--duration", "1e300"], ["--duration", "86400"]),
     "connect timeout -1": (["--connect-timeout", "-1"], ["--connect-timeout", ">= 0"]),
     "connect timeout nan": (["--connect-timeout", "nan"], ["--connect-timeout", "finite"]),
-    "lockstep timeout 1e300": (["--lockstep-timeout", "1e300"], ["--lockstep-timeout"]),
+    "watchdog 1e300": (["--watchdog", "1e300"], ["--watchdog"]),
     "summary in a missing folder": (["--summary", "{tmp}/no/summary.json"],
                                     ["--summary", "does not exist"]),
     "summary is a folder": (["--summary", "{tmp}/folder"], ["--summary", "is a folder"]),

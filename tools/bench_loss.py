@@ -39,7 +39,7 @@ goal at any loss); when the plant applied the damage (a command that arrives aft
 activation time is applied late: then the flight differs whatever the link); the plant's
 counters of frames without an answer (``missing``), late answers and frames flown before any
 answer (``freewheel``: the plant did not hear the flight computer); retransmissions when the
-plant reports them (any counter whose name holds ``retrans``; none today); the flight
+plant reports them (any counter whose name holds ``retrans``: the lockstep resends); the flight
 computer's bad frames and MPSP failures; the proxy's drops per direction (down: plant ->
 flight computer); the plant loop's wall time and the whole flight's (start-up and idle
 timeouts included); the load average (1 min) after it.
