@@ -190,7 +190,7 @@ def load_average() -> list[float] | None:
 
 
 def bench(scenario: str, controller: str, duration_s: float, poll_s: float,
-          realtime: bool = False) -> dict:
+          realtime: bool = False, ground_niceness: int | None = None) -> dict:
     load_before = load_average()
     with tempfile.TemporaryDirectory(prefix="bench_run_") as tmp:
         folder = Path(tmp)
@@ -201,7 +201,7 @@ def bench(scenario: str, controller: str, duration_s: float, poll_s: float,
         offset = time.time() - time.monotonic()
         fly_one(str(path), controller, folder, processes=processes, monitor=sampler,
                 poll_s=poll_s, quiet=True, timeout_s=120.0 + 50.0 * duration_s,
-                realtime=realtime, speed=1.0)
+                realtime=realtime, speed=1.0, ground_niceness=ground_niceness)
         summary_file = folder / f"{controller}.plant.json"
         plant = json.loads(summary_file.read_text())
         written = summary_file.stat().st_mtime_ns * 1e-9 - offset
@@ -360,6 +360,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated seconds of the flight (default 10)")
     p.add_argument("--realtime-duration", type=float, default=60.0,
                    help="simulated seconds of the realtime x1 flight (default 60; 0: skip)")
+    p.add_argument("--ground-niceness", type=int, default=None,
+                   help="how much nicer the ground station runs (default: hfv run's, "
+                        "tools.run.REALTIME_GROUND_NICENESS in realtime, 0 in lockstep)")
     p.add_argument("--poll", type=float, default=0.05,
                    help="seconds between /proc samples of the children (default 0.05)")
     return p
@@ -386,7 +389,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"[bench] flying {args.realtime_duration:g} s of '{args.scenario}' with "
                       f"{args.controller}, realtime x1 ...", file=sys.stderr, flush=True)
             realtime = bench(args.scenario, args.controller, args.realtime_duration, args.poll,
-                             realtime=True)
+                             realtime=True, ground_niceness=args.ground_niceness)
     except (ScenarioError, RunError, OSError) as exc:
         raise SystemExit(f"bench_run: {exc}") from None
     report = {"machine": machine(),

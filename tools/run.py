@@ -59,25 +59,36 @@ STOP_GRACE_S = 5.0
 #: Wall-clock seconds the flight computer and the ground station get to stop on their own
 #: idle timeouts (2 s and 3 s) once the plant has finished.
 END_GRACE_S = 30.0
+#: Realtime: the ground station runs this much nicer (``os.nice``) than the plant and the
+#: flight computer. Only those two are on the 4 ms answer path; the ground station logs and
+#: shows, and on a 2-core machine with three processes a ground station's burst (the tlog
+#: write every 0.2 s, the status line) could otherwise take the core the flight computer
+#: needs for an answer. Not in lockstep: there the ground must keep up with a loop running
+#: many times faster than real time, or its socket buffer overflows.
+REALTIME_GROUND_NICENESS = 10
 #: The children, under their names in ``pids.json`` and their names in messages.
 LABELS = {"ground": "ground station", "plant": "plant", "onboard": "flight computer"}
 
 
-def _die_with_parent():
+def _die_with_parent(niceness: int = 0):
     """A ``preexec_fn`` that makes the child receive SIGTERM when ``hfv run`` dies, even by
     SIGKILL (Linux ``PR_SET_PDEATHSIG``); None elsewhere. Every child stops cleanly on
-    SIGTERM, so not even a killed ``hfv run`` leaves a process behind."""
+    SIGTERM, so not even a killed ``hfv run`` leaves a process behind. ``niceness`` > 0
+    lowers the child's scheduling priority by that much (``os.nice``; lowering needs no
+    privilege)."""
     if not sys.platform.startswith("linux"):
-        return None
+        return (lambda: os.nice(niceness)) if niceness > 0 else None
     try:
         prctl = ctypes.CDLL(None, use_errno=True).prctl
     except (OSError, AttributeError):
-        return None
+        return (lambda: os.nice(niceness)) if niceness > 0 else None
     parent = os.getpid()
     pr_set_pdeathsig = 1
 
     def set_pdeathsig() -> None:
         prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
+        if niceness > 0:
+            os.nice(niceness)
         if os.getppid() != parent:  # the parent died before prctl: act as it would have
             os.kill(os.getpid(), signal.SIGTERM)
 
@@ -88,10 +99,10 @@ class Child:
     """One child process. It is reaped with ``os.wait4``, which also gives its resource usage
     (CPU user and system time of all its threads, peak RSS) at exit."""
 
-    def __init__(self, name: str, argv: list[str]):
+    def __init__(self, name: str, argv: list[str], niceness: int = 0):
         self.name, self.label = name, LABELS.get(name, name)
         self.started = time.monotonic()
-        self.proc = subprocess.Popen(argv, preexec_fn=_die_with_parent())
+        self.proc = subprocess.Popen(argv, preexec_fn=_die_with_parent(niceness))
         self.pid = self.proc.pid
         self.ended: float | None = None
         self.rusage = None
@@ -188,7 +199,7 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
             twin_model: str | None = None, timeout_s: float = 1800.0, *,
             realtime: bool = False, speed: float = 1.0, duration_s: float | None = None,
             processes: dict | None = None, monitor=None, poll_s: float = 0.2,
-            quiet: bool = False) -> Path:
+            quiet: bool = False, ground_niceness: int | None = None) -> Path:
     """Fly one controller as three processes; return the tlog path.
 
     The child pids are in ``out/pids.json`` from the moment each starts (with, at the end,
@@ -200,7 +211,9 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
     ``processes``, when given, is filled with each child's pid, exit code, start and end
     (``time.monotonic()``; in ``pids.json``: s after launch) and CPU times (``os.wait4``);
     ``monitor(pids)``, when given, is called every turn of the watch loop (every ``poll_s``
-    s) with ``{name: pid}`` of the running children."""
+    s) with ``{name: pid}`` of the running children. ``ground_niceness``: how much lower the
+    ground station's scheduling priority is (default :data:`REALTIME_GROUND_NICENESS` in
+    realtime, 0 in lockstep)."""
     if not (math.isfinite(speed) and speed > 0):
         raise RunError(f"--speed must be a positive number, got {speed}")
     scenario = load_scenario(scenario_ref)
@@ -280,8 +293,11 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
             return "plant" in children and children["plant"].poll() is None
 
         try:
-            for name, argv in (("ground", ground), ("plant", plant)):
-                children[name] = Child(name, argv)
+            if ground_niceness is None:
+                ground_niceness = REALTIME_GROUND_NICENESS if realtime else 0
+            for name, argv, niceness in (("ground", ground, ground_niceness),
+                                         ("plant", plant, 0)):
+                children[name] = Child(name, argv, niceness)
                 record()
             deadline = time.monotonic() + 0.5
             while time.monotonic() < deadline:
