@@ -18,5 +18,5 @@ def test_a_nicer_child_runs_at_lower_priority():
     mine = os.nice(0)
     assert _child_niceness(0) == mine
     # lowering the priority needs no privilege; the kernel caps niceness at 19
+    assert _child_niceness(5) == min(19, mine + 5)
     assert _child_niceness(REALTIME_GROUND_NICENESS) == min(19, mine + REALTIME_GROUND_NICENESS)
-    assert REALTIME_GROUND_NICENESS > 0

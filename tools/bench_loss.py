@@ -137,7 +137,7 @@ def proxied_hil_link(make_proxy):
     state: dict = {}
 
     class ProxiedChild(original):
-        def __init__(self, name: str, argv: list[str]):
+        def __init__(self, name: str, argv: list[str], *args, **kwargs):
             argv = list(argv)
             if name == "plant":
                 state["proxy"] = make_proxy(parse_address(argv[_option(argv, "--hil-bind")],
@@ -148,7 +148,7 @@ def proxied_hil_link(make_proxy):
                                        "plant; no proxy to point it at")
                 host, port = state["proxy"].address
                 argv[_option(argv, "--plant")] = f"{host}:{port}"
-            super().__init__(name, argv)
+            super().__init__(name, argv, *args, **kwargs)
 
     run.Child = ProxiedChild
     try:

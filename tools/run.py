@@ -61,13 +61,12 @@ STOP_GRACE_S = 5.0
 #: once the plant has finished (at once on its end notice; else on their idle timeouts, 2 s
 #: and 3 s, exit 3: docs/protocol.md §6).
 END_GRACE_S = 30.0
-#: Realtime: the ground station runs this much nicer (``os.nice``) than the plant and the
-#: flight computer. Only those two are on the 4 ms answer path; the ground station logs and
-#: shows, and on a 2-core machine with three processes a ground station's burst (the tlog
-#: write every 0.2 s, the status line) could otherwise take the core the flight computer
-#: needs for an answer. Not in lockstep: there the ground must keep up with a loop running
-#: many times faster than real time, or its socket buffer overflows.
-REALTIME_GROUND_NICENESS = 10
+#: Realtime: how much nicer (``os.nice``) the ground station runs than the plant and the
+#: flight computer, the two on the 4 ms answer path. 0: the same. A niceness of 10 was tried
+#: (tools/bench_run.py --ground-niceness N measures it): under a load of 6 on two cores the
+#: ground station then got so little CPU that it did not stop within 30 s of the flight's end,
+#: and it must keep up with 1000 packets a second or its socket buffer overflows.
+REALTIME_GROUND_NICENESS = 0
 #: The children, under their names in ``pids.json`` and their names in messages.
 LABELS = {"ground": "ground station", "plant": "plant", "onboard": "flight computer"}
 
