@@ -233,6 +233,15 @@ class InjectionScheduler:
         self._awaiting_truth = [i for i in self._awaiting_truth if i not in closed]
         return closed
 
+    def release_all(self, t_us: int = 0) -> None:
+        """Release every command not yet released now, at simulation time ``t_us`` (``hfv
+        run``: the whole schedule before frame 0, with the plant's ``--await-commands``, so
+        that the flight does not depend on when a datagram arrives; each command names its
+        activation time, docs/protocol.md §6)."""
+        while self._next < len(self.schedule):
+            self._pending.append((self.schedule[self._next], t_us))
+            self._next += 1
+
     def messages_due(self, now_s: float) -> list:
         """The COMMAND_LONG messages to send now (0 or 1)."""
         if self.current is not None and self.current.exchange.expired(now_s):

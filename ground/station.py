@@ -161,6 +161,11 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="S", help="give a scheduled command up after S s without answer")
     p.add_argument("--resend", type=finite_number("--resend", positive=True), default=1.0,
                    metavar="S", help="repeat an unanswered command every S s (default 1)")
+    p.add_argument("--release-at-start", action="store_true",
+                   help="send the whole fault schedule at start, before the first frame, "
+                        "instead of 2 s of simulation time before each fault (with the plant's "
+                        "--await-commands, as hfv run does: the flight then cannot depend on "
+                        "when a command arrives)")
     p.add_argument("--summary", type=writable_file("--summary"), default=None, metavar="PATH",
                    help="write a JSON summary here at exit")
     p.add_argument("--quiet", action="store_true", help="no log lines on stderr")
@@ -441,6 +446,9 @@ class GroundStation:
             raise StartError(f"scenario {args.scenario}: {exc}") from None
         self.scheduler = InjectionScheduler(schedule, resend_s=args.resend,
                                             timeout_s=args.ack_timeout)
+        # --release-at-start: the whole schedule once the plant is first heard (before frame
+        # 0: the plant sends HEARTBEAT on the command link while it waits, protocol §6)
+        self._release_at_start = bool(args.release_at_start)
         self.status = StationStatus(mission)
         self.stop = False
         self.tlog = _open_tlog(args.out, flush_interval_s=TLOG_FLUSH_S, replace=args.force)
@@ -531,6 +539,9 @@ class GroundStation:
 
     def _on_plant_message(self, msg, now_s: float) -> None:
         kind = msg.get_type()
+        if self._release_at_start:
+            self._release_at_start = False
+            self.scheduler.release_all()
         if kind == "DEBUG_FLOAT_ARRAY" and msg.name == wire.TRUTH_NAME:
             for injection in self.scheduler.on_truth(int(msg.time_usec)):
                 self._report_applied(injection)

@@ -46,15 +46,16 @@ def finite_number(name: str, positive: bool = False, non_negative: bool = False,
     return parse
 
 
-def positive_integer(name: str, maximum: int | None = None):
-    """An argparse ``type=`` for an integer option ``name`` >= 1 (and <= ``maximum``)."""
+def positive_integer(name: str, maximum: int | None = None, minimum: int = 1):
+    """An argparse ``type=`` for an integer option ``name`` >= ``minimum`` (1) and <=
+    ``maximum``."""
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name}: {text!r} is not an integer") from None
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"{name}: must be >= 1, got {text!r}")
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{name}: must be >= {minimum}, got {text!r}")
         if maximum is not None and value > maximum:
             raise argparse.ArgumentTypeError(f"{name}: must be <= {maximum}, got {text!r}")
         return value

@@ -36,7 +36,7 @@ import time
 from dataclasses import asdict, dataclass, field
 
 from hil import wire
-from hil.arguments import finite_number, writable_file
+from hil.arguments import finite_number, positive_integer, writable_file
 from hil.evaluation import TrackingStatistics, percentiles_ms
 from hil.faults import UnsupportedFault
 from hil.link import MavEndpoint, load_key, parse_address
@@ -104,6 +104,11 @@ def build_parser() -> argparse.ArgumentParser:
                    default=10.0,
                    help="lockstep: end the flight (exit 3) after this many seconds without an "
                         "answer to a frame (--lockstep-timeout: its former name)")
+    p.add_argument("--await-commands", type=positive_integer("--await-commands", minimum=0),
+                   default=0, metavar="N",
+                   help="before frame 0, also wait (within --connect-timeout) until N commands "
+                        "have been answered on the command link: hfv run sends its whole fault "
+                        "schedule at start, so the flight does not depend on when it arrives")
     p.add_argument("--connect-timeout", type=finite_number("--connect-timeout",
                                                            non_negative=True), default=60.0,
                    help="seconds to wait to hear the flight computer before freewheeling")
@@ -155,6 +160,7 @@ class PlantProcess:
         self._waits_s: list[float] = []  # answered frames: frame sent → answer taken, s
         self.stop = False
         self.failure: str | None = None  # why the plant ended the flight early
+        self._trusted_commands = 0
         self.lockstep_started = False
         self._peer_is_lost = False
         self._peer_changes_seen = 0
@@ -169,6 +175,7 @@ class PlantProcess:
     def _service_command_link(self) -> None:
         for msg in self.cmd.poll(0.0):
             if msg.get_type() == "COMMAND_LONG":
+                self._trusted_commands += 1  # passed signing: counts for --await-commands
                 self._handle_command(msg, None)
         # Commands refused by signing (unsigned, wrong key, replayed) are never applied: the
         # sender is not trusted. They are answered DENIED, so the sender's log shows it.
@@ -360,15 +367,34 @@ class PlantProcess:
         the wall clock, holding the trim command) until the first answer."""
         deadline = time.monotonic() + self.args.connect_timeout
         heard = False
-        while not heard and not self.stop and time.monotonic() < deadline:
+        heartbeat_due = 0.0
+        while (not heard or not self._commands_in()) and not self.stop \
+                and time.monotonic() < deadline:
+            if time.monotonic() >= heartbeat_due:  # the ground station learns we are up
+                heartbeat_due = time.monotonic() + 1.0
+                self.cmd.send(wire.encode_heartbeat(wire.PLANT))
             for msg in self.hil.poll(0.05):
                 heard = heard or msg.get_type() == "HEARTBEAT"
                 self._accept(msg, -1)  # an answer before frame 0 is counted, never used
             self._service_command_link()
         self.lockstep_started = heard and not self.args.realtime
-        if not heard and not self.stop:
+        if not self._commands_in() and not self.stop:
+            self.failure = (f"{self._commands_answered()} of the {self.args.await_commands} "
+                            f"commands awaited arrived within {self.args.connect_timeout:g} s")
+        elif not heard and not self.stop:
             self._note(f"no flight computer heard in {self.args.connect_timeout:g} s: "
                        "freewheeling until the first answer")
+
+    def _commands_answered(self) -> int:
+        """Commands from a trusted sender (signing passed) answered so far: a refused
+        sender's cannot count towards ``--await-commands``."""
+        return self._trusted_commands
+
+    def _commands_in(self) -> bool:
+        """``--await-commands N``: have N commands been answered (accepted or not) before
+        frame 0? Then the flight cannot depend on when a command arrives (docs/protocol.md
+        §6): ``hfv run`` has the ground station send its whole fault schedule at start."""
+        return self._commands_answered() >= self.args.await_commands
 
     def _lockstep_answer(self, frame_t_us: int, datagram: bytes | None, sent: float):
         """Lockstep: the answer to the frame at ``frame_t_us``, waited for as long as it
@@ -409,6 +435,10 @@ class PlantProcess:
     def run(self) -> int:
         args, plant = self.args, self.plant
         self._wait_for_flight_computer()
+        if self.failure is not None:  # --await-commands not met: no frame flown
+            self._note(f"flight not started: {self.failure}", always=True)
+            self._send_end_notice()
+            return EXIT_FLIGHT_ABORTED
         self._peer_changes_seen = self.hil.counters.peer_changes
         wall0 = time.monotonic()
         sim0_us = plant.t_us

@@ -33,6 +33,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from ground.schedule import injections_from_scenario
 from hil.arguments import ArgumentError, check_new_folder, finite_number
 from hil.link import create_key_file
 from hil.mission import Mission
@@ -235,11 +236,15 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
               "--plant", f"127.0.0.1:{cmd}", "--cmd-bind", f"127.0.0.1:{gcmd}",
               "--telemetry-bind", f"127.0.0.1:{tel}", "--scenario", scenario_ref,
               "--idle-timeout", "3", "--summary", str(out / f"{controller}.ground.json"),
+              "--release-at-start",
               "--quiet"]
     plant = [py, "-m", "hil", "--scenario", scenario_ref, "--quiet",
              "--hil-bind", f"127.0.0.1:{hil}", "--cmd-bind", f"127.0.0.1:{cmd}",
              "--ground", f"127.0.0.1:{gcmd}", "--enable-injection", "--key-file", str(key),
-             "--no-scenario-faults", "--summary", str(out / f"{controller}.plant.json")]
+             "--no-scenario-faults", "--summary", str(out / f"{controller}.plant.json"),
+             # the ground sends the whole fault schedule at start and the plant flies frame 0
+             # only once it has it: the flight cannot depend on when a command arrives
+             "--await-commands", str(len(injections_from_scenario(load_scenario(scenario_ref))))]
     if realtime:
         plant += ["--realtime", "--speed", repr(float(speed))]
     if duration_s is not None:
