@@ -37,7 +37,7 @@ from dataclasses import asdict, dataclass, field
 
 from hil import wire
 from hil.arguments import finite_number, writable_file
-from hil.evaluation import TrackingStatistics, percentiles_ms
+from hil.evaluation import DurationStatistics, TrackingStatistics, percentiles_ms
 from hil.faults import UnsupportedFault
 from hil.link import MavEndpoint, load_key, parse_address
 from hil.plant import Plant, PlantError
@@ -151,8 +151,9 @@ class PlantProcess:
         self.wall_s = 0.0
         self._inbox: list = []
         self._latest_late = None  # realtime: the newest late answer not yet flown
-        self._lags_s: list[float] = []  # paced frames: how late each went out, s
-        self._waits_s: list[float] = []  # answered frames: frame sent → answer taken, s
+        # fixed memory (running statistics, not per-frame lists: issue 12 §5)
+        self._lags_s = DurationStatistics()  # paced frames: how late each went out, s
+        self._waits_s = DurationStatistics()  # answered frames: frame sent → answer taken, s
         self.stop = False
         self.failure: str | None = None  # why the plant ended the flight early
         self.lockstep_started = False
@@ -427,7 +428,7 @@ class PlantProcess:
                 if remaining > 0.0:
                     time.sleep(remaining)
                 lag = time.monotonic() - sent_due
-                self._lags_s.append(lag)
+                self._lags_s.add(lag)
                 self.counters.worst_lag_s = max(self.counters.worst_lag_s, lag)
             messages = self._encoded(wire.encode_sensor_frame, frame)
             if messages is None:
@@ -450,7 +451,7 @@ class PlantProcess:
                 command = self._wait_answer(frame.t_us, sent_due + period_s / speed)
                 if command is not None:
                     self.counters.answers += 1
-                    self._waits_s.append(time.monotonic() - sent)
+                    self._waits_s.add(time.monotonic() - sent)
                     if not args.realtime:
                         self.lockstep_started = True
                 elif self.lockstep_started or args.realtime:
@@ -467,7 +468,7 @@ class PlantProcess:
                 if command is None:
                     break  # the watchdog, or a signal: the frame is not stepped
                 self.counters.answers += 1
-                self._waits_s.append(time.monotonic() - sent)
+                self._waits_s.add(time.monotonic() - sent)
                 if self._peer_is_lost or self.hil.counters.peer_changes != self._peer_changes_seen:
                     self._watch_peer()
             plant.step(command)

@@ -47,6 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hil import atmosphere
+from hil.evaluation import DurationStatistics
 from hil.measurements import ActuatorCommand, OnboardTelemetry, SensorFrame
 from hil.mission import Mission
 from hil.parameters import AeroCoefficients, VehicleParameters, nominal
@@ -164,7 +165,8 @@ class FlightComputerCounters:
     holds: int = 0
     mpsp_failures: int = 0
     twin_samples: int = 0
-    solve_times_s: list[float] = field(default_factory=list)
+    #: the controller's solve times, s (fixed memory: running statistics, issue 12 §5)
+    solve_times_s: DurationStatistics = field(default_factory=DurationStatistics)
 
 
 class FlightComputer:
@@ -415,7 +417,7 @@ class FlightComputer:
                 phi, elevator, info = self.controller.command(est.rigid_state, t, self.mission)
             if started is not None:
                 elapsed = self.clock() - started
-                self.counters.solve_times_s.append(elapsed)
+                self.counters.solve_times_s.add(elapsed)
                 self._last_solve_ms = elapsed * 1e3
             if not info.get("success", True) or info.get("fallback"):
                 self.counters.mpsp_failures += 1

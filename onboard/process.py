@@ -99,13 +99,16 @@ class FrameTiming:
     """
 
     def __init__(self):
-        self.answer_s: list[float] = []
-        self.work_s: list[float] = []
+        from hil.evaluation import DurationStatistics
+
+        # fixed memory (running statistics, not per-frame lists: issue 12 §5)
+        self.answer_s = DurationStatistics()
+        self.work_s = DurationStatistics()
         self.queued = 0
 
     def add(self, received: float, answered: float, done: float) -> None:
-        self.answer_s.append(answered - received)
-        self.work_s.append(done - answered)
+        self.answer_s.add(answered - received)
+        self.work_s.add(done - answered)
 
     def summary(self) -> dict:
         from hil.evaluation import percentiles_ms
