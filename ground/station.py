@@ -57,9 +57,8 @@ from ground.schedule import CommandExchange, InjectionScheduler, injections_from
 from ground.status import StationStatus
 from ground.telemetry_link import TelemetryLink
 from ground.telemetry_log import (
-    PLANT_SOURCE,
+    COMMAND_SOURCE,
     TRUTH_SOURCE,
-    SourceOrder,
     TelemetryLog,
     TlogError,
     forensic_path,
@@ -321,9 +320,11 @@ class ForensicLog:
 
 def command_refusal(msg) -> str | None:
     """Why a packet accepted by the command link's signing check is still refused: only the
-    plant (1, 25) and its truth component (1, 26, DEBUG_FLOAT_ARRAY "truth") send there."""
+    plant's command-link side (1, 27) and its truth component (1, 26, DEBUG_FLOAT_ARRAY
+    "truth") send there (the plant's HIL side (1, 25) reaches the ground forwarded, on the
+    telemetry link only)."""
     source = source_of(msg)
-    if source == PLANT_SOURCE:
+    if source == COMMAND_SOURCE:
         return None
     if (source == TRUTH_SOURCE and msg.get_type() == "DEBUG_FLOAT_ARRAY"
             and msg.name == wire.TRUTH_NAME):
@@ -445,8 +446,6 @@ class GroundStation:
         self.stop = False
         self.tlog = _open_tlog(args.out, flush_interval_s=TLOG_FLUSH_S, replace=args.force)
         self.forensic = ForensicLog(args.out)
-        # received packets go to the tlog in each source's sequence order (SourceOrder)
-        self.ordered = SourceOrder(self.tlog)
         self.command = self.telemetry = None
         try:
             # the plant's address is fixed: nobody else may redirect our commands
@@ -519,14 +518,14 @@ class GroundStation:
             return
         stamp, now_s = wall_clock_us(), time.monotonic()
         for msg in messages:
-            self.ordered.write(msg, stamp, now_s)
+            self.tlog.write(msg, stamp)  # in arrival order: each source comes by one path
             self.status.on_received(link, msg, now_s)
             if link == "command":
                 self._on_plant_message(msg, now_s)
         for reason, msg, address in refused:
             self.forensic.write(link, reason, msg, address, stamp)
             self.status.on_received(link, msg, now_s, accepted=False)
-            if link == "command" and _is_fault_ack(msg) and source_of(msg) == PLANT_SOURCE:
+            if link == "command" and _is_fault_ack(msg) and source_of(msg) == COMMAND_SOURCE:
                 self._on_ack(msg, now_s, False, reason)
 
     def _on_plant_message(self, msg, now_s: float) -> None:
@@ -587,7 +586,6 @@ class GroundStation:
                 self._send("command", msg)
             self._read("command", POLL_S)
             self._read("telemetry", 0.0)
-            self.ordered.release_due(now_s)
             self.tlog.flush_if_due()
             self.forensic.flush_if_due()
             if self.display.due(now_s):
@@ -629,7 +627,6 @@ class GroundStation:
             if endpoint is not None:
                 endpoint.close()
         if self.tlog is not None:
-            self.ordered.release_all()
             self.tlog.close()
         self.forensic.close()
 

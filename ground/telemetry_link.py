@@ -13,8 +13,8 @@ datagrams to the ground's telemetry port with any ids. The ground accepts (docs/
 * from that address, packets of the flight computer's own ids (1, 1), and the plant's HIL
   packets it forwards under the plant's ids (1, 25), of the types the plant sends on the HIL
   link (:data:`ground.telemetry_log.PLANT_HIL_TYPES`). Any other source (the truth
-  component (1, 26), which only the signed command link carries, the ground's own ids, a
-  third system) is refused (``unexpected_source``).
+  component (1, 26) and the plant's command-link side (1, 27), which only the signed command
+  link carries, the ground's own ids, a third system) is refused (``unexpected_source``).
 
 Refused packets are counted by reason and handed back with their sender's address; the
 station writes them to its forensic tlog, never to its main tlog. Damaged packets are

@@ -195,13 +195,14 @@ def iter_messages(path: str | os.PathLike, types: set[str] | None = None
 # --------------------------------------------------------------------------- who sends what
 
 #: The sources, (system id, component id), of docs/protocol.md §2.
-PLANT_SOURCE = (wire.PLANT.system_id, wire.PLANT.component_id)
+PLANT_SOURCE = (wire.PLANT.system_id, wire.PLANT.component_id)  # HIL side, forwarded
+COMMAND_SOURCE = (wire.PLANT_COMMAND.system_id, wire.PLANT_COMMAND.component_id)
 TRUTH_SOURCE = (wire.PLANT_TRUTH.system_id, wire.PLANT_TRUTH.component_id)
 ONBOARD_SOURCE = (wire.ONBOARD.system_id, wire.ONBOARD.component_id)
 GROUND_SOURCE = (wire.GROUND.system_id, wire.GROUND.component_id)
 
 #: The plant's packets on the HIL link (§3, §4, §8): what the flight computer forwards to
-#: the ground under the plant's ids, and all the ground takes from (1, 25) on telemetry.
+#: the ground under the plant's HIL ids, and all the ground takes from (1, 25) on telemetry.
 PLANT_HIL_TYPES = frozenset({"ODOMETRY", "ACTUATOR_OUTPUT_STATUS", "HIL_SENSOR", "HEARTBEAT",
                              "NAMED_VALUE_INT", "STATUSTEXT"})
 
@@ -214,7 +215,7 @@ READ_SOURCES = {
     "ODOMETRY": PLANT_SOURCE,
     "ACTUATOR_OUTPUT_STATUS": PLANT_SOURCE,
     "HIL_ACTUATOR_CONTROLS": ONBOARD_SOURCE,
-    "COMMAND_ACK": PLANT_SOURCE,
+    "COMMAND_ACK": COMMAND_SOURCE,  # the plant's command-link side (1, 27)
     "NAMED_VALUE_FLOAT": ONBOARD_SOURCE,
 }
 
@@ -307,121 +308,6 @@ def forensic_path(path: str | os.PathLike) -> Path:
     path = Path(path)
     stem = path.name[: -len(".tlog")] if path.name.endswith(".tlog") else path.name
     return path.with_name(f"{stem}.refused.tlog")
-
-
-# --------------------------------------------------------------------------- source order
-
-#: How long (wall clock, s) a received packet that arrived ahead of a gap in its source's
-#: sequence numbers waits for the gap to fill before it is logged all the same.
-REORDER_HOLD_S = 0.2
-#: A packet this many numbers or more ahead of the next one expected gives the gap up at
-#: once (it will not fill: the source sent many packets since), so packets wait for a gap
-#: neither longer than :data:`REORDER_HOLD_S` nor beyond this many numbers.
-REORDER_HOLD_NUMBERS = 64
-#: A packet this many numbers or more behind the next one expected is logged at once (a
-#: late packet whose gap was given up, or a duplicate).
-_BEHIND_LIMIT = 128
-
-
-class SourceOrder:
-    """Writes received packets to a log in each source's sequence order.
-
-    A source (system, component) numbers its packets on one counter, but they may reach the
-    ground by two paths (the plant's (1, 25): its command link, and its HIL link forwarded by
-    the flight computer; docs/protocol.md §2), so they arrive out of order. A tlog reader
-    that counts loss in file order (pymavlink's ``mavloss.py``, ``mavutil``) would count every
-    such reordering as ~255 lost packets. A packet that arrives ahead of a gap waits here
-    until the gap fills, or for :data:`REORDER_HOLD_S`; then it is written with its own
-    reception timestamp (so a file's timestamps are not always increasing: each record still
-    says when it was received). No clock inside: the caller passes ``now_s``.
-    """
-
-    def __init__(self, log, hold_s: float = REORDER_HOLD_S):
-        self.log = log
-        self.hold_s = float(hold_s)
-        self._next: dict[tuple[int, int], int] = {}
-        #: per source: {seq: [(timestamp µs, message, held since s), …]}
-        self._held: dict[tuple[int, int], dict[int, list]] = {}
-        self._started: dict[tuple[int, int], float] = {}  # when a new source was first heard
-        self.held_total = 0  # packets that had to wait (diagnostics)
-
-    def write(self, msg, timestamp_us: int, now_s: float) -> None:
-        source = source_of(msg)
-        seq = msg.get_seq()
-        if source not in self._next:  # a new source: its first packets may come reordered
-            self._next[source] = None
-            self._started[source] = now_s
-        expected = self._next[source]
-        if expected is None:
-            held = self._held.setdefault(source, {})
-            held.setdefault(seq, []).append((timestamp_us, msg, now_s))
-            self.held_total += 1
-            if len(held) >= REORDER_HOLD_NUMBERS:
-                self._start(source)
-            return
-        if (seq - expected) % 256 == 0:
-            self.log.write(msg, timestamp_us)
-            self._next[source] = (seq + 1) % 256
-            self._drain(source)
-            return
-        ahead = (seq - expected) % 256
-        if ahead >= _BEHIND_LIMIT:  # behind: late or duplicate
-            self.log.write(msg, timestamp_us)
-            return
-        if ahead >= REORDER_HOLD_NUMBERS:  # the gap will not fill
-            if self._held.get(source):
-                self._skip_gap(source)
-            else:
-                self._next[source] = seq
-            self.write(msg, timestamp_us, now_s)
-            return
-        self._held.setdefault(source, {}).setdefault(seq, []).append((timestamp_us, msg, now_s))
-        self.held_total += 1
-
-    def _drain(self, source) -> None:
-        held = self._held.get(source)
-        while held:
-            expected = self._next[source]
-            waiting = held.pop(expected, None)
-            if waiting is None:
-                return
-            for stamp, msg, _ in waiting:
-                self.log.write(msg, stamp)
-            self._next[source] = (expected + 1) % 256
-
-    def _start(self, source) -> None:
-        """A new source's first number: the one after the widest circular gap between the
-        numbers heard so far (13…22, 0…2 → 0)."""
-        numbers = sorted(self._held[source])
-        gaps = [((numbers[(i + 1) % len(numbers)] - n) % 256, numbers[(i + 1) % len(numbers)])
-                for i, n in enumerate(numbers)]
-        self._next[source] = max(gaps)[1] if len(numbers) > 1 else numbers[0]
-        self._started.pop(source, None)
-        self._drain(source)
-
-    def release_due(self, now_s: float) -> None:
-        """Give up the gaps that held a packet for :data:`REORDER_HOLD_S`: log what waits."""
-        for source in [s for s, t in self._started.items() if now_s - t >= self.hold_s]:
-            self._start(source)
-        for source, held in self._held.items():
-            if held and self._next[source] is not None and any(
-                    now_s - entries[0][2] >= self.hold_s for entries in held.values()):
-                self._skip_gap(source)
-
-    def _skip_gap(self, source) -> None:
-        held = self._held[source]
-        expected = self._next[source]
-        first = min(held, key=lambda seq: (seq - expected) % 256)
-        self._next[source] = first
-        self._drain(source)
-
-    def release_all(self) -> None:
-        """Log everything that waits (at exit)."""
-        for source in list(self._started):
-            self._start(source)
-        for source, held in self._held.items():
-            while held:
-                self._skip_gap(source)
 
 
 # --------------------------------------------------------------------------- writing

@@ -144,7 +144,9 @@ class PlantProcess:
                                learn_remote=True, follow_peer=False, peer_message="HEARTBEAT",
                                link_id=wire.HIL_LINK_ID, peer_only=True,
                                rejoin_after_s=PEER_LOST_S)
-        self.cmd = MavEndpoint(wire.PLANT, bind=args.cmd_bind, remote=args.ground, key=key,
+        # the command link's packets are (1, 27), its own component: each (system, component)
+        # reaches the ground by one path (docs/protocol.md §2)
+        self.cmd = MavEndpoint(wire.PLANT_COMMAND, bind=args.cmd_bind, remote=args.ground, key=key,
                                learn_remote=True, link_id=wire.COMMAND_LINK_ID)
         self.counters = LoopCounters()
         self.tracking = TrackingStatistics(scenario)

@@ -111,9 +111,16 @@ class Identity:
     autopilot: int  # MAV_AUTOPILOT of the HEARTBEAT
 
 
-#: The plant (simulator side of the HIL link; also sends ACKs and counters on the command link).
+#: The plant's HIL-link side (frames, HEARTBEAT, counters and notices on the HIL link; the
+#: flight computer forwards all of it to the ground under these ids).
 PLANT = Identity(
     1, mavlink.MAV_COMP_ID_USER1, mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID
+)
+#: The plant's command-link side (HEARTBEAT, counters, COMMAND_ACK, STATUSTEXT on the command
+#: link): a component of its own, so that every (system, component) reaches the ground by one
+#: path only and a live observer of either link sees its numbers without gaps (issue 13 §1).
+PLANT_COMMAND = Identity(
+    1, mavlink.MAV_COMP_ID_USER3, mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID
 )
 #: The plant's truth stream (DEBUG_FLOAT_ARRAY "truth"), a separate component of system 1.
 PLANT_TRUTH = Identity(
@@ -1224,8 +1231,8 @@ def _check_severity_si(spec: FaultSpec, value_si: float) -> None:
 
 def encode_fault_command(
     command: FaultCommand,
-    target_system: int = PLANT.system_id,
-    target_component: int = PLANT.component_id,
+    target_system: int = PLANT_COMMAND.system_id,
+    target_component: int = PLANT_COMMAND.component_id,
 ) -> mavlink.MAVLink_command_long_message:
     """FaultCommand → COMMAND_LONG(MAV_CMD_INJECT_FAILURE).
 

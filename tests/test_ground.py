@@ -40,7 +40,6 @@ from ground.schedule import (
 from ground.status import SequenceTracker, StationStatus
 from ground.telemetry_link import TelemetryLink
 from ground.telemetry_log import (
-    SourceOrder,
     TelemetryLog,
     TlogError,
     encode_record,
@@ -1110,14 +1109,18 @@ def test_a_clean_flight_counts_no_loss_per_source(clean_flight):
     for source in ((1, 1), (1, 26), (255, 190)):
         packets, lost = _mavloss(clean_flight, source)
         assert packets > 0 and lost == 0, source
-    # The plant's (1, 25) reaches the ground by two paths, its command link and its HIL link
-    # forwarded by the flight computer (every packet of it, docs/protocol.md §5), out of
-    # order: the ground's counter takes the late ones, and its tlog holds each source in
-    # sequence order, so mavloss.py, which reads in file order, counts the same: none lost.
+    # The plant's HIL side (1, 25) reaches the ground forwarded by the flight computer (every
+    # packet of it, docs/protocol.md §5), its command-link side (1, 27) on the command link:
+    # one path each (issue 13 §1), so the tlog, written in arrival order, holds each source in
+    # sequence order and mavloss.py, which reads in file order, counts none lost.
     packets, mavloss_lost = _mavloss(clean_flight, (1, 25))
     assert packets > 1000
     assert sources["1/25"]["lost"] == mavloss_lost == 0
-    assert sources["1/25"]["duplicates"] == 0
+    assert sources["1/25"]["duplicates"] == sources["1/25"]["reordered"] == 0
+    packets, mavloss_lost = _mavloss(clean_flight, (1, 27))
+    assert packets >= 5 * 10  # 1 Hz HEARTBEAT + 9 counters, 5 s
+    assert sources["1/27"]["lost"] == mavloss_lost == 0
+    assert sources["1/27"]["duplicates"] == sources["1/27"]["reordered"] == 0
 
 
 def _forger(ports: list[int], out: Path) -> None:
@@ -1257,63 +1260,6 @@ def test_datagrams_dropped_on_the_way_are_counted_lost_per_source(tmp_path):
     assert sources["1/1"]["lost"] == 2 * len(drop)
     assert _mavloss(log, (1, 25))[1] == len(drop)
     assert _mavloss(log, (1, 1))[1] == 2 * len(drop)
-
-
-class _ListLog:
-    def __init__(self):
-        self.records = []
-
-    def write(self, msg, stamp):
-        self.records.append((stamp, msg.get_seq()))
-
-
-def test_source_order_logs_each_sources_packets_in_sequence_order():
-    """The plant's command-link status (seq 13…22) reaches the ground before the frame it
-    follows (0…2) and the HIL-link status (3…12) that the flight computer forwards: logged
-    in sequence order, so a file-order reader (mavloss.py) sees no gap; each record keeps its
-    reception time."""
-    registry = SequenceRegistry()
-    codec = MavCodec(wire.PLANT, sequences=registry)
-    packets = []
-    for seq in range(24):
-        msg = wire.encode_named_int("n", seq)
-        codec.pack(msg)
-        packets.append(msg)
-    log = _ListLog()
-    order = SourceOrder(log, hold_s=0.2)
-    arrival = [*range(13, 23), 0, 1, 2, *range(3, 13), 23]  # the flight's first second
-    for k, seq in enumerate(arrival):
-        order.write(packets[seq], 1000 + k, now_s=0.001 * k)
-    assert log.records == []  # a new source: its first numbers wait for those before them
-    order.release_due(0.25)
-    assert [seq for _, seq in log.records] == list(range(24))
-    assert dict((s, t) for t, s in log.records)[13] == 1000  # its own reception stamp
-    # a gap that never fills is given up after hold_s; the rest follow in order
-    log.records.clear()
-    more = []
-    for seq in range(24, 30):
-        msg = wire.encode_named_int("n", seq)
-        codec.pack(msg)
-        more.append(msg)
-    for k, msg in enumerate(more[1:]):  # 24 never comes
-        order.write(msg, 2000 + k, now_s=1.0)
-    assert log.records == []
-    order.release_due(1.1)
-    assert log.records == []
-    order.release_due(1.25)
-    assert [seq for _, seq in log.records] == [25, 26, 27, 28, 29]
-    order.write(more[0], 3000, now_s=1.3)  # too late: logged at once
-    assert log.records[-1] == (3000, 24)
-    # nor does a gap wait beyond REORDER_HOLD_NUMBERS numbers (a fast flight)
-    log.records.clear()
-    later = []
-    for seq in range(30, 30 + 80):
-        msg = wire.encode_named_int("n", seq % 256)
-        codec.pack(msg)
-        later.append(msg)
-    for msg in later[1:]:  # 30 never comes
-        order.write(msg, 4000, now_s=2.0)
-    assert [seq for _, seq in log.records] == list(range(31, 110))
 
 
 def test_status_keeps_the_plants_forwarded_counters_out_of_the_computers_values():

@@ -171,6 +171,7 @@ def test_pinned_field_types():
 
 def test_identities_and_ports():
     assert (wire.PLANT.system_id, wire.PLANT.component_id) == (1, 25)
+    assert (wire.PLANT_COMMAND.system_id, wire.PLANT_COMMAND.component_id) == (1, 27)
     assert (wire.PLANT_TRUTH.system_id, wire.PLANT_TRUTH.component_id) == (1, 26)
     assert (wire.ONBOARD.system_id, wire.ONBOARD.component_id) == (1, 1)
     assert (wire.GROUND.system_id, wire.GROUND.component_id) == (255, 190)
@@ -530,7 +531,7 @@ def test_fault_command_round_trip_for_every_table_entry(key_and_severity):
     spec = wire.FAULT_TABLE[(unit, instance, kind)]
     command = wire.FaultCommand(unit, kind, instance, spec.severity_to_internal(severity_si))
     msg = through_bytes(wire.encode_fault_command(command), sender=wire.GROUND)
-    assert msg.command == 420 and msg.target_system == 1 and msg.target_component == 25
+    assert msg.command == 420 and msg.target_system == 1 and msg.target_component == 27
     assert (msg.param1, msg.param2, msg.param3) == (unit, kind, instance)
     assert msg.param4 == pytest.approx(severity_si, rel=RTOL, abs=1e-30)
     assert (msg.param5, msg.param6, msg.param7) == (0.0, 0.0, 0.0)

@@ -7,8 +7,8 @@ converted from the wire by :mod:`hil.wire` decoders.
 Only records from their expected source are used (docs/protocol.md §11, "Readers"; the
 table is :data:`ground.telemetry_log.READ_SOURCES`): truth from the plant's truth component
 (1, 26), signed on the command link when the log's truth is signed at all; the flight
-computer's telemetry and commands from (1, 1); acks from the plant (1, 25). A record from
-another source, with a time or a value out of range (NaN, infinite, beyond
+computer's telemetry and commands from (1, 1); acks from the plant's command-link side
+(1, 27). A record from another source, with a time or a value out of range (NaN, infinite, beyond
 :data:`ground.telemetry_log.VALUE_LIMIT`) or that the wire decoder refuses is counted in
 :attr:`RunData.refused` by reason, never raised and never used.
 """
