@@ -675,8 +675,11 @@ class MavEndpoint:
         peer_message: str | None = None,
         peer_only: bool = False,
         rejoin_after_s: float | None = None,
+        sequences: SequenceRegistry | None = None,
     ):
-        self._codec = MavCodec(identity, key=key, link_id=link_id)
+        # sequences: the process's registry (SEQUENCES) unless the link numbers on its own
+        # (a GCS link of the flight computer, onboard/process.py)
+        self._codec = MavCodec(identity, key=key, link_id=link_id, sequences=sequences)
         if remote is not None and peer_only:
             remote = _numeric_address(remote)  # compared with recvfrom's addresses
         self._remote: Address | None = tuple(remote) if remote is not None else None

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from hil import wire
 from hil.arguments import finite_number, positive_integer, writable_file
-from hil.link import MavEndpoint, parse_address
+from hil.link import MavEndpoint, SequenceRegistry, parse_address
 from hil.mission import Mission
 from hil.parameters import AeroCoefficients, nominal
 from onboard.controllers import CONTROLLER_NAMES, make_controller
@@ -38,6 +38,62 @@ END_LINGER_S = 0.1
 FRAME_TYPES = ("HIL_SENSOR", "ODOMETRY", "ACTUATOR_OUTPUT_STATUS")
 
 
+def gcs_address(text: str):
+    """``udp:HOST:PORT`` (MAVProxy's spelling; ``udpout:`` too) or ``HOST:PORT`` → (host, port)
+    of a GCS that listens there (``mavproxy.py --master udpin:HOST:PORT``)."""
+    for prefix in ("udpout:", "udp:"):
+        if str(text).startswith(prefix):
+            text = str(text)[len(prefix):]
+            break
+    address = parse_address(text)
+    if address[1] == 0:
+        raise argparse.ArgumentTypeError(f"--gcs needs the GCS's port, got {text!r}")
+    return address
+
+
+#: NAMED_VALUE_FLOAT of the twin to a --gcs link: at most this often (wall clock, Hz).
+GCS_NAMED_RATE_HZ = 4.0
+
+
+class GcsLink:
+    """One ground station attached with ``--gcs`` (docs/protocol.md §7): a socket of its own
+    that sends to it and hears its requests. The flight computer's (1, 1) packets on it count
+    on this link's own counter (as an autopilot numbers each MAVLink channel), since it gets a
+    subset of the telemetry link: HEARTBEAT, the ground-station streams, the twin's
+    NAMED_VALUE_FLOAT at :data:`GCS_NAMED_RATE_HZ`, STATUSTEXT and the answers to its
+    requests; with ``everything`` also the plant's forwarded HIL stream (byte for byte, its
+    every packet: no gap in (1, 25)), the answers and the onboard telemetry."""
+
+    def __init__(self, address, bind_host: str, everything: bool):
+        self.address = address
+        self.everything = everything
+        self.endpoint = MavEndpoint(wire.ONBOARD, bind=(bind_host, 0), remote=address,
+                                    link_id=wire.TELEMETRY_LINK_ID, sequences=SequenceRegistry())
+        self._parts: list[bytes] = []
+        self.named_due = 0.0
+
+    def own(self, messages) -> None:
+        """Messages of the flight computer, packed on this link's counter (with the next
+        :meth:`flush`)."""
+        for m in messages:
+            try:
+                self._parts.append(self.endpoint.codec.pack(m))
+            except wire.WireError:
+                pass  # the telemetry link counted and said it (telemetry_dropped)
+
+    def forwarded(self, raw: list[bytes]) -> None:
+        if self.everything:
+            self._parts += raw
+
+    def flush(self) -> None:
+        if self._parts:
+            self.endpoint.send_raw(b"".join(self._parts))
+            self._parts = []
+
+    def close(self) -> None:
+        self.endpoint.close()
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hfv onboard", description="HFV flight computer over UDP")
     p.add_argument("--plant", type=parse_address, default=(wire.DEFAULT_HOST, wire.HIL_PORT),
@@ -46,6 +102,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="local address of the HIL link")
     p.add_argument("--ground", type=parse_address, default=(wire.DEFAULT_HOST, wire.TELEMETRY_PORT),
                    help="the ground station's telemetry port")
+    p.add_argument("--gcs", type=gcs_address, action="append", default=[], metavar="udp:HOST:PORT",
+                   help="also send the ground-station streams to this GCS (MAVProxy, QGC) and "
+                        "answer its requests; repeatable (docs/protocol.md §7)")
+    p.add_argument("--gcs-all", action="store_true",
+                   help="send the --gcs links everything the telemetry link carries, the 250 Hz "
+                        "forwarded sensor stream included")
     p.add_argument("--mission", default=None,
                    help="mission JSON (hil.mission.Mission); default: the paper's commands")
     p.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES)
@@ -151,6 +213,7 @@ class OnboardProcess:
                                link_id=wire.HIL_LINK_ID, peer_only=True)
         self.telemetry = MavEndpoint(wire.ONBOARD, bind=(args.bind[0], 0), remote=args.ground,
                                      link_id=wire.TELEMETRY_LINK_ID)
+        self.gcs_links = [GcsLink(a, args.bind[0], args.gcs_all) for a in args.gcs]
         self.stop = False
         self.counts = {"frames": 0, "answers": 0, "bad_frames": 0, "telemetry": 0,
                        "retransmissions": 0, "bad_time": 0, "lost_frames": 0, "resyncs": 0,
@@ -174,6 +237,8 @@ class OnboardProcess:
             return
         self._notes += 1
         self._forward += [self.telemetry.codec.pack(m) for m in wire.encode_statustext(text[:50])]
+        for g in self.gcs_links:
+            g.own(wire.encode_statustext(text[:50]))
 
     def _frame_time_ok(self, t_us: int) -> bool:
         """Is ``t_us`` the expected next step (docs/protocol.md §5)? Counts when not."""
@@ -237,6 +302,10 @@ class OnboardProcess:
         parts, self._forward = self._forward, []
         parts += [m.get_msgbuf() for m in pending]
         parts.append(msg.get_msgbuf())
+        for g in self.gcs_links:
+            if g.everything:
+                g.forwarded([m.get_msgbuf() for m in pending])
+                g.own([self._encode_answer(self._last_command)])
         try:
             frame = wire.decode_sensor_frame([*own.values(), sensor])
         except wire.WireError as exc:
@@ -244,6 +313,8 @@ class OnboardProcess:
             self.counts["bad_frames"] += 1
             parts += [self.telemetry.codec.pack(m)
                       for m in self.gcs.statustext(f"bad frame held: {exc}")]
+            for g in self.gcs_links:
+                g.own(self.gcs.statustext(f"bad frame held: {exc}"))
         if frame is not None:
             self.computer.update(frame)
         done = time.perf_counter()
@@ -253,7 +324,14 @@ class OnboardProcess:
                 and updates % self.args.telemetry_every == 0:
             self._updates_sent = updates
             parts += self._telemetry_packets(self.computer.telemetry, updates % 10 == 0)
+            for g in self.gcs_links:
+                if g.everything:  # what the telemetry link got, on this link's counter
+                    g.own([wire.encode_onboard(self.computer.telemetry)])
+                    if updates % 10 == 0:
+                        g.own(wire.encode_onboard_named_values(self.computer.telemetry))
         self.telemetry.send_raw(b"".join(parts))
+        for g in self.gcs_links:
+            g.flush()
 
     def _encode_answer(self, command):
         """HIL_ACTUATOR_CONTROLS of ``command``; a command outside the channels' ranges is
@@ -294,6 +372,8 @@ class OnboardProcess:
         """A packet of the plant that is not part of a frame: forwarded to the ground byte
         for byte; the plant's end-of-flight HEARTBEAT (MAV_STATE_POWEROFF) ends the run."""
         self._forward.append(msg.get_msgbuf())
+        for g in self.gcs_links:
+            g.forwarded([msg.get_msgbuf()])
         kind = msg.get_type()
         if kind == "HEARTBEAT" and msg.system_status == wire.mavlink.MAV_STATE_POWEROFF:
             self.plant_ended = "the plant ended the flight"
@@ -318,6 +398,8 @@ class OnboardProcess:
                 packet = self.telemetry.codec.pack(self.gcs.heartbeat())
                 self.hil.send_raw(packet)
                 self.telemetry.send_raw(packet)
+                for g in self.gcs_links:
+                    g.own([self.gcs.heartbeat()])
                 heartbeat_due = now + (1.0 if last_frame is not None else FAST_HEARTBEAT_S)
             self._send_streams(self.gcs.due(now))
             if last_frame is not None and now - last_frame > self.args.idle_timeout:
@@ -346,6 +428,8 @@ class OnboardProcess:
             if len(pending) > 8:  # frame parts with no HIL_SENSOR after them: strays
                 self.counts["stray"] += len(pending)
                 self._forward += [m.get_msgbuf() for m in pending]
+                for g in self.gcs_links:
+                    g.forwarded([m.get_msgbuf() for m in pending])
                 pending = []
             if self._forward:
                 self.telemetry.send_raw(b"".join(self._forward))
@@ -353,6 +437,7 @@ class OnboardProcess:
             # the ground station's requests, never blocking
             for msg in self.telemetry.poll(0.0):
                 self.telemetry.send_many(self.gcs.handle(msg))
+            self._serve_gcs_links(now)
         if self.plant_ended is not None:
             self._forward_end_notices()
         return 0
@@ -367,9 +452,28 @@ class OnboardProcess:
             for msg in self.hil.poll(remaining):
                 if msg.get_type() not in FRAME_TYPES:
                     self._forward.append(msg.get_msgbuf())
+                    for g in self.gcs_links:
+                        g.forwarded([msg.get_msgbuf()])
         if self._forward:
             self.telemetry.send_raw(b"".join(self._forward))
             self._forward = []
+        for g in self.gcs_links:
+            g.flush()
+
+    def _serve_gcs_links(self, now: float) -> None:
+        """Each --gcs link: the twin's NAMED_VALUE_FLOAT when due, the answers to what it
+        sent, then one datagram of what waits."""
+        for g in self.gcs_links:
+            t = self.computer.telemetry
+            if t is not None and now >= g.named_due and not g.everything:
+                g.named_due = now + 1.0 / GCS_NAMED_RATE_HZ
+                try:
+                    g.own(wire.encode_onboard_named_values(t))
+                except wire.WireError:
+                    pass  # counted on the telemetry link (telemetry_dropped)
+            for msg in g.endpoint.poll(0.0):
+                g.own(self.gcs.handle(msg))
+            g.flush()
 
     def _send_streams(self, messages: list) -> None:
         """The ground-station streams due (:meth:`GcsService.due`) but the HEARTBEAT (sent
@@ -377,6 +481,8 @@ class OnboardProcess:
         messages = [m for m in messages if m.get_type() != "HEARTBEAT"]
         if messages:
             self.telemetry.send_raw(b"".join(self.telemetry.codec.pack(m) for m in messages))
+            for g in self.gcs_links:
+                g.own(messages)
 
     def summary(self) -> dict:
         c = self.computer.counters
@@ -392,6 +498,8 @@ class OnboardProcess:
     def close(self) -> None:
         self.hil.close()
         self.telemetry.close()
+        for g in self.gcs_links:
+            g.close()
 
 
 def _ignore_stop_signals() -> None:

@@ -1123,6 +1123,54 @@ def test_a_clean_flight_counts_no_loss_per_source(clean_flight):
     assert sources["1/27"]["duplicates"] == sources["1/27"]["reordered"] == 0
 
 
+def _documented_mavgraph_command() -> list[str]:
+    """The mavgraph.py command of docs/protocol.md §7, as argv (MPLBACKEND=Agg dropped)."""
+    import shlex
+
+    text = (Path(__file__).parent.parent / "docs" / "protocol.md").read_text()
+    lines = [line for line in text.splitlines() if "mavgraph.py --condition" in line]
+    assert len(lines) == 1, lines
+    argv = shlex.split(lines[0])
+    assert argv[0] == "MPLBACKEND=Agg" and argv[1] == "mavgraph.py"
+    return argv[1:]
+
+
+def _red_pixels(png: Path) -> int:
+    """Pixels of mavgraph's first line colour (red) in ``png``: 0 for a plot without data."""
+    import matplotlib.image
+
+    image = matplotlib.image.imread(png)
+    return int(((image[..., 0] > 0.8) & (image[..., 1] < 0.3) & (image[..., 2] < 0.3)).sum())
+
+
+@pytest.mark.loopback
+@pytest.mark.slow
+def test_the_documented_mavgraph_command_plots_a_coefficient_of_a_real_tlog(clean_flight,
+                                                                            tmp_path):
+    """issue 13 §4: docs/protocol.md §7's mavgraph example plots the twin's CL_a from a run's
+    tlog (on main 56f8888 it said ``NAMED_VALUE_FLOAT[CL_a].value``, which matches nothing in
+    a tlog: an empty plot). The line is there: red pixels, and as many as the condition
+    selects points; the same command with a name that matches nothing draws none."""
+    argv = _documented_mavgraph_command()
+    script = Path(sys.executable).parent / argv[0]
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+
+    def plot(args: list[str], out: Path) -> int:
+        args = [str(out) if a == "cl_a.png" else str(clean_flight) if a == "flight.tlog"
+                else a for a in args]
+        done = subprocess.run([sys.executable, str(script), *args], capture_output=True,
+                              text=True, timeout=300, env=env, cwd=tmp_path)
+        assert done.returncode == 0, done.stderr
+        return _red_pixels(out)
+
+    assert plot(argv[1:], tmp_path / "cl_a.png") > 1000
+    nothing = [a.replace('"CL_a"', '"no_such"') for a in argv[1:]]
+    assert plot(nothing, tmp_path / "none.png") == 0
+    points = sum(1 for _, m in iter_messages(clean_flight, {"NAMED_VALUE_FLOAT"})
+                 if m.name == "CL_a")
+    assert points > 10  # 5 Hz over the 5 s flight
+
+
 def _forger(ports: list[int], out: Path) -> None:
     """Forge both ways while the flight flies: wrong-key truth on the ground's command port,
     unsigned datagrams with the flight computer's and the plant's ids on its telemetry port

@@ -260,3 +260,62 @@ def test_mavproxy_signs_with_a_passphrase_the_plant_keyed_with_it_accepts(tmp_pa
     assert summary["counters"]["commands_denied"] >= 3  # the wrong passphrase, each time
     assert summary["command_link"]["bad_signature"] >= 3
     assert {"airframe", "elevator"} <= {f["unit"] for f in summary["faults_applied"]}
+
+
+def _link_loss(mavproxy: MavProxy) -> tuple[int, int]:
+    """(packets, lost) of MAVProxy's ``link`` command: "link 1 OK (N packets, …, L lost, …)"."""
+    mark = len(mavproxy.lines)
+    mavproxy.send("link")
+    line = mavproxy.wait_for(r"link \d+ .*packets.* lost", since=mark)
+    packets, lost = re.search(r"\((\d+) packets.*?(\d+) lost", line).groups()
+    return int(packets), int(lost)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy is not installed (pip install .[test])")
+@pytest.mark.parametrize("everything, speed", [(False, 1.0), (True, 0.25)],
+                         ids=["gcs", "gcs-all"])
+def test_mavproxy_attached_with_hfv_run_gcs_sees_the_vehicle_and_counts_no_loss(
+        tmp_path, everything, speed):
+    """issue 13 §4 (and §1): ``hfv run --gcs udp:HOST:PORT`` serves a stock MAVProxy that
+    listens there: it detects the vehicle, its mode and ATTITUDE, and its ``link`` counts no
+    packet lost: the flight computer's (1, 1) numbers its packets on that link's own counter,
+    and with ``--gcs-all`` the plant's forwarded HIL stream (1, 25) comes without a gap (on
+    main 56f8888 the plant numbered its command-link packets on the same counter: `link`
+    counted them lost). ``hfv run`` prints the addresses it uses. Realtime, 40 s of wall
+    clock; with ``--gcs-all`` at a quarter of real time (~1300 packets/s would be more than
+    MAVProxy, in Python on a loaded test machine, reads: the kernel would drop them)."""
+    gcs_port = free_udp_port()
+    mavproxy = MavProxy(gcs_port, tmp_path)
+    run = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "run", "--out", str(tmp_path / "run"),
+         "--realtime", "--speed", repr(speed), "--duration", repr(40 * speed), "--gcs", f"udp:127.0.0.1:{gcs_port}",
+         *(["--gcs-all"] if everything else [])],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    try:
+        mavproxy.wait_for(r"Detected vehicle 1:1")
+        mavproxy.wait_for(r"Mode\(102\)")  # dt-mpsp
+        mark = len(mavproxy.lines)
+        mavproxy.send("status ATTITUDE")
+        attitude = _fields(mavproxy.wait_for(r"ATTITUDE \{", since=mark))
+        assert abs(attitude["pitch"]) < 0.5
+        mark = len(mavproxy.lines)
+        mavproxy.send("status")
+        types = ("NAMED_VALUE_FLOAT", "VFR_HUD", "GLOBAL_POSITION_INT", "SYS_STATUS")
+        for name in types + (("HIL_SENSOR", "ODOMETRY") if everything else ()):
+            mavproxy.wait_for(rf"\b{name}\b", since=mark)
+        mavproxy.collect(3.0)
+        packets, lost = _link_loss(mavproxy)
+        assert packets > (2000 if everything else 50) and lost == 0, mavproxy.lines[-40:]
+        if not everything:  # the 250 Hz stream stays off a GCS link unless asked for
+            assert not any(re.search(r"\bHIL_SENSOR\b", line) for line in mavproxy.lines)
+    finally:
+        mavproxy.close()
+        try:
+            output, _ = run.communicate(timeout=300)
+        except subprocess.TimeoutExpired:
+            run.terminate()
+            output, _ = run.communicate(timeout=60)
+    assert re.search(rf"GCS udp:127\.0\.0\.1:{gcs_port}", output), output
+    assert re.search(r"plant HIL udp:127\.0\.0\.1:\d+, plant command udp:127\.0\.0\.1:\d+, "
+                     r"ground telemetry udp:127\.0\.0\.1:\d+", output), output

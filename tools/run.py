@@ -38,6 +38,7 @@ from hil.link import create_key_file
 from hil.mission import Mission
 from hil.scenario import MAX_DURATION_S, ScenarioError, load_scenario
 from onboard.controllers import CONTROLLER_NAMES
+from onboard.process import gcs_address
 from tools.demo import free_udp_port
 from tools.logdata import read_run, summarise
 from tools.sim import first_damage
@@ -201,7 +202,8 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
             twin_model: str | None = None, timeout_s: float = 1800.0, *,
             realtime: bool = False, speed: float = 1.0, duration_s: float | None = None,
             processes: dict | None = None, monitor=None, poll_s: float = 0.2,
-            quiet: bool = False, ground_niceness: int | None = None) -> Path:
+            quiet: bool = False, ground_niceness: int | None = None,
+            gcs: tuple = (), gcs_all: bool = False) -> Path:
     """Fly one controller as three processes; return the tlog path.
 
     The child pids are in ``out/pids.json`` from the moment each starts (with, at the end,
@@ -215,7 +217,8 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
     ``monitor(pids)``, when given, is called every turn of the watch loop (every ``poll_s``
     s) with ``{name: pid}`` of the running children. ``ground_niceness``: how much lower the
     ground station's scheduling priority is (default :data:`REALTIME_GROUND_NICENESS` in
-    realtime, 0 in lockstep)."""
+    realtime, 0 in lockstep). ``gcs``: (host, port) of ground stations the flight computer
+    also serves (``hfv onboard --gcs``; ``gcs_all``: the 250 Hz stream too)."""
     if not (math.isfinite(speed) and speed > 0):
         raise RunError(f"--speed must be a positive number, got {speed}")
     scenario = load_scenario(scenario_ref)
@@ -260,6 +263,14 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
         onboard += ["--oracle", str(oracle)]
     if controller == "loe-ftc" and damage is not None:
         onboard += ["--loe-fault-time", str(damage[0])]
+    for host, port in gcs:
+        onboard += ["--gcs", f"udp:{host}:{port}"]
+    if gcs_all:
+        onboard += ["--gcs-all"]
+    if not quiet:
+        print(f"  addresses: plant HIL udp:127.0.0.1:{hil}, plant command udp:127.0.0.1:{cmd}, "
+              f"ground telemetry udp:127.0.0.1:{tel}, ground command udp:127.0.0.1:{gcmd}"
+              + "".join(f", GCS udp:{h}:{p}" for h, p in gcs), flush=True)
     if excitation_deg is not None:
         onboard += ["--excitation-deg", str(excitation_deg)]
     if twin_model is not None:
@@ -464,7 +475,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=finite_number("--duration", positive=True,
                                                     maximum=MAX_DURATION_S), default=None,
                    help="simulated seconds to fly (default: the scenario's; at most one day)")
+    p.add_argument("--gcs", type=gcs_address, action="append", default=[], metavar="udp:HOST:PORT",
+                   help="also send the flight computer's ground-station streams to this GCS "
+                        "(e.g. mavproxy.py --master udpin:HOST:PORT) and answer it; repeatable")
+    p.add_argument("--gcs-all", action="store_true",
+                   help="with --gcs: the 250 Hz forwarded sensor stream too")
     args = p.parse_args(argv)
+    if args.gcs_all and not args.gcs:
+        p.error("--gcs-all needs --gcs")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         p.error(f"--duration must be a positive number, got {args.duration}")
     if not (math.isfinite(args.speed) and args.speed > 0):
@@ -489,7 +507,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"hfv run: {name} on '{args.scenario}' (plant + onboard + ground on "
                   f"127.0.0.1, {mode}) ...", flush=True)
             fly_one(args.scenario, name, out, args.excitation_deg, args.twin_model,
-                    realtime=args.realtime, speed=args.speed, duration_s=args.duration)
+                    realtime=args.realtime, speed=args.speed, duration_s=args.duration,
+                    gcs=tuple(args.gcs), gcs_all=args.gcs_all)
             summaries[name] = report(args.scenario, name, out,
                                      realtime_speed=args.speed if args.realtime else None)
             if args.realtime:
