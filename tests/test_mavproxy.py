@@ -328,3 +328,50 @@ def test_mavproxy_attached_with_hfv_run_gcs_sees_the_vehicle_and_counts_no_loss(
     assert re.search(rf"GCS udp:127\.0\.0\.1:{gcs_port}", output), output
     assert re.search(r"plant HIL udp:127\.0\.0\.1:\d+, plant command udp:127\.0\.0\.1:\d+, "
                      r"ground telemetry udp:127\.0\.0\.1:\d+", output), output
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy is not installed (pip install .[test])")
+def test_the_by_hand_recipe_with_mavproxy_out_puts_the_telemetry_in_the_tlog(tmp_path):
+    """issue 13 §4: docs/protocol.md §7's by-hand recipe (ground on another telemetry port,
+    MAVProxy listening on the flight computer's and forwarding with --out to the ground, the
+    plant in realtime) gives the ground's tlog the telemetry: the flight computer's (1, 1)
+    and the plant's forwarded HIL stream (1, 25), through MAVProxy's socket. (The recipe of
+    main 56f8888 had no --out: no telemetry in the tlog.) Ports chosen by the OS."""
+    from ground.telemetry_log import iter_messages
+
+    hil, cmd, mavproxy_port, telemetry, ground_cmd = (free_udp_port() for _ in range(5))
+    key, tlog = tmp_path / "command.key", tmp_path / "flight.tlog"
+    subprocess.run([sys.executable, "-m", "ground", "keygen", str(key)], check=True,
+                   timeout=60, capture_output=True)
+    ground = subprocess.Popen(
+        [sys.executable, "-m", "ground", "listen", "--out", str(tlog), "--key-file", str(key),
+         "--telemetry-bind", f"127.0.0.1:{telemetry}", "--plant", f"127.0.0.1:{cmd}",
+         "--cmd-bind", f"127.0.0.1:{ground_cmd}", "--idle-timeout", "3", "--quiet",
+         "--summary", str(tmp_path / "ground.json")])
+    env = {**os.environ, "HOME": str(tmp_path), "MAVLINK20": "1"}
+    mavproxy = subprocess.Popen(
+        [MAVPROXY, "--master", f"udpin:127.0.0.1:{mavproxy_port}",
+         "--out", f"udp:127.0.0.1:{telemetry}", "--no-state"], stdin=subprocess.PIPE,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path, env=env)
+    plant = subprocess.Popen(
+        [sys.executable, "-m", "hil", "--key-file", str(key), "--enable-injection",
+         "--realtime", "--duration", "4", "--quiet", "--hil-bind", f"127.0.0.1:{hil}",
+         "--cmd-bind", f"127.0.0.1:{cmd}", "--connect-timeout", "120"],
+        stderr=subprocess.DEVNULL)
+    onboard = subprocess.Popen(
+        [sys.executable, "-m", "onboard", "--quiet", "--idle-timeout", "3",
+         "--plant", f"127.0.0.1:{hil}", "--ground", f"127.0.0.1:{mavproxy_port}"])
+    try:
+        for p in (plant, onboard):
+            p.wait(timeout=300)
+        ground.wait(timeout=120)
+    finally:
+        _stop(plant, onboard, ground)
+        mavproxy.kill()
+        mavproxy.wait(timeout=30)
+    sources = json.loads((tmp_path / "ground.json").read_text())["sources"]
+    assert sources["1/1"]["received"] > 100 and sources["1/25"]["received"] > 100
+    kinds = {(m.get_srcComponent(), m.get_type()) for _, m in iter_messages(tlog)}
+    assert {(1, "NAMED_VALUE_FLOAT"), (1, "HIL_ACTUATOR_CONTROLS"), (25, "HIL_SENSOR"),
+            (27, "HEARTBEAT")} <= kinds
