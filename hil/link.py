@@ -82,9 +82,9 @@ class SequenceRegistry:
     leave on, and a receiver counts loss per (system, component) source (pymavlink's
     ``mavutil`` and ``mavloss.py`` do). Every :class:`MavCodec` of a process therefore takes
     its numbers here (:data:`SEQUENCES`), one counter per (system, component): the plant's
-    frames (component 25) and its truth stream (component 26) count separately, and its HIL
-    and command endpoints share the counter of component 25 (docs/protocol.md §2,
-    "Sequence numbers"). A test gives a codec its own registry to start from 0.
+    HIL side (component 25), its truth stream (26) and its command-link side (27) count
+    separately, and the flight computer's HIL and telemetry endpoints share the counter of
+    (1, 1) (docs/protocol.md §2, "Sequence numbers"). A test gives a codec its own registry to start from 0.
     """
 
     def __init__(self) -> None:

@@ -10,7 +10,8 @@ sensor packet it received and every command it sent, so the ground log holds the
 data: one datagram per frame, after the frame's work. A frame that cannot be decoded is
 answered all the same and adds nothing to the estimate (a logged hold), never a crash. It
 never sees the plant's truth: it is given a mission (JSON, :class:`hil.mission.Mission`), not
-a scenario.
+a scenario. Each ``--gcs udp:HOST:PORT`` adds a GCS link (:class:`GcsLink`, docs/protocol.md
+§7): the ground-station streams and answers to that GCS, on that link's own counter.
 """
 
 from __future__ import annotations
