@@ -18,9 +18,9 @@ time, from the caller) and renders a compact status block or one line:
 
 Sequence numbers: every source numbers its packets on its own counter, shared by all the
 links it sends on, and packets forwarded by the flight computer keep their source's number.
-A source's packets may therefore reach the station by two paths (the plant's (1, 25): its
-command link directly, its HIL-link packets through the flight computer) and arrive out of
-order: the tracker takes a number up to :data:`REORDER_WINDOW` behind the newest as late
+Each source reaches the station by one path (the plant's HIL side (1, 25) through the flight
+computer, its command-link side (1, 27) directly), but a network may still reorder or
+duplicate packets: the tracker takes a number up to :data:`REORDER_WINDOW` behind the newest as late
 (reordered) or, if it had arrived, a duplicate. A number missing once the newest is
 ``REORDER_WINDOW`` ahead, or still missing at the end, is lost: a packet lost on the way, or
 one the sender addressed elsewhere (the plant's answers to another sender, or its stream

@@ -473,8 +473,8 @@ def test_sequence_gaps_count_lost_packets_per_source_across_the_wrap():
 
 
 def test_sequence_tracker_takes_late_packets_as_reordered_not_lost():
-    """Issue 13 §1: a source whose packets reach the ground by two paths (the plant's (1, 25)
-    directly and forwarded by the flight computer) arrives out of order: no loss."""
+    """Issue 13 §1: a source whose packets a network reordered (as the plant's (1, 25) was,
+    before it had one path only) arrives out of order: no loss."""
     tracker = SequenceTracker()
     order = [0, 1, 2, 13, 14, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 15]
     for lap in range(3):  # across the wrap
