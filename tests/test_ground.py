@@ -40,7 +40,6 @@ from ground.schedule import (
 from ground.status import SequenceTracker, StationStatus
 from ground.telemetry_link import TelemetryLink
 from ground.telemetry_log import (
-    SourceOrder,
     TelemetryLog,
     TlogError,
     encode_record,
@@ -474,8 +473,8 @@ def test_sequence_gaps_count_lost_packets_per_source_across_the_wrap():
 
 
 def test_sequence_tracker_takes_late_packets_as_reordered_not_lost():
-    """Issue 13 §1: a source whose packets reach the ground by two paths (the plant's (1, 25)
-    directly and forwarded by the flight computer) arrives out of order: no loss."""
+    """Issue 13 §1: a source whose packets a network reordered (as the plant's (1, 25) was,
+    before it had one path only) arrives out of order: no loss."""
     tracker = SequenceTracker()
     order = [0, 1, 2, 13, 14, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 15]
     for lap in range(3):  # across the wrap
@@ -1110,14 +1109,66 @@ def test_a_clean_flight_counts_no_loss_per_source(clean_flight):
     for source in ((1, 1), (1, 26), (255, 190)):
         packets, lost = _mavloss(clean_flight, source)
         assert packets > 0 and lost == 0, source
-    # The plant's (1, 25) reaches the ground by two paths, its command link and its HIL link
-    # forwarded by the flight computer (every packet of it, docs/protocol.md §5), out of
-    # order: the ground's counter takes the late ones, and its tlog holds each source in
-    # sequence order, so mavloss.py, which reads in file order, counts the same: none lost.
+    # The plant's HIL side (1, 25) reaches the ground forwarded by the flight computer (every
+    # packet of it, docs/protocol.md §5), its command-link side (1, 27) on the command link:
+    # one path each (issue 13 §1), so the tlog, written in arrival order, holds each source in
+    # sequence order and mavloss.py, which reads in file order, counts none lost.
     packets, mavloss_lost = _mavloss(clean_flight, (1, 25))
     assert packets > 1000
     assert sources["1/25"]["lost"] == mavloss_lost == 0
-    assert sources["1/25"]["duplicates"] == 0
+    assert sources["1/25"]["duplicates"] == sources["1/25"]["reordered"] == 0
+    packets, mavloss_lost = _mavloss(clean_flight, (1, 27))
+    assert packets >= 5 * 10  # 1 Hz HEARTBEAT + 9 counters, 5 s
+    assert sources["1/27"]["lost"] == mavloss_lost == 0
+    assert sources["1/27"]["duplicates"] == sources["1/27"]["reordered"] == 0
+
+
+def _documented_mavgraph_command() -> list[str]:
+    """The mavgraph.py command of docs/protocol.md §7, as argv (MPLBACKEND=Agg dropped)."""
+    import shlex
+
+    text = (Path(__file__).parent.parent / "docs" / "protocol.md").read_text()
+    lines = [line for line in text.splitlines() if "mavgraph.py --condition" in line]
+    assert len(lines) == 1, lines
+    argv = shlex.split(lines[0])
+    assert argv[0] == "MPLBACKEND=Agg" and argv[1] == "mavgraph.py"
+    return argv[1:]
+
+
+def _red_pixels(png: Path) -> int:
+    """Pixels of mavgraph's first line colour (red) in ``png``: 0 for a plot without data."""
+    import matplotlib.image
+
+    image = matplotlib.image.imread(png)
+    return int(((image[..., 0] > 0.8) & (image[..., 1] < 0.3) & (image[..., 2] < 0.3)).sum())
+
+
+@pytest.mark.loopback
+@pytest.mark.slow
+def test_the_documented_mavgraph_command_plots_a_coefficient_of_a_real_tlog(clean_flight,
+                                                                            tmp_path):
+    """issue 13 §4: docs/protocol.md §7's mavgraph example plots the twin's CL_a from a run's
+    tlog (on main 56f8888 it said ``NAMED_VALUE_FLOAT[CL_a].value``, which matches nothing in
+    a tlog: an empty plot). The line is there: red pixels, and as many as the condition
+    selects points; the same command with a name that matches nothing draws none."""
+    argv = _documented_mavgraph_command()
+    script = Path(sys.executable).parent / argv[0]
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+
+    def plot(args: list[str], out: Path) -> int:
+        args = [str(out) if a == "cl_a.png" else str(clean_flight) if a == "flight.tlog"
+                else a for a in args]
+        done = subprocess.run([sys.executable, str(script), *args], capture_output=True,
+                              text=True, timeout=300, env=env, cwd=tmp_path)
+        assert done.returncode == 0, done.stderr
+        return _red_pixels(out)
+
+    assert plot(argv[1:], tmp_path / "cl_a.png") > 1000
+    nothing = [a.replace('"CL_a"', '"no_such"') for a in argv[1:]]
+    assert plot(nothing, tmp_path / "none.png") == 0
+    points = sum(1 for _, m in iter_messages(clean_flight, {"NAMED_VALUE_FLOAT"})
+                 if m.name == "CL_a")
+    assert points > 10  # 5 Hz over the 5 s flight
 
 
 def _forger(ports: list[int], out: Path) -> None:
@@ -1257,63 +1308,6 @@ def test_datagrams_dropped_on_the_way_are_counted_lost_per_source(tmp_path):
     assert sources["1/1"]["lost"] == 2 * len(drop)
     assert _mavloss(log, (1, 25))[1] == len(drop)
     assert _mavloss(log, (1, 1))[1] == 2 * len(drop)
-
-
-class _ListLog:
-    def __init__(self):
-        self.records = []
-
-    def write(self, msg, stamp):
-        self.records.append((stamp, msg.get_seq()))
-
-
-def test_source_order_logs_each_sources_packets_in_sequence_order():
-    """The plant's command-link status (seq 13…22) reaches the ground before the frame it
-    follows (0…2) and the HIL-link status (3…12) that the flight computer forwards: logged
-    in sequence order, so a file-order reader (mavloss.py) sees no gap; each record keeps its
-    reception time."""
-    registry = SequenceRegistry()
-    codec = MavCodec(wire.PLANT, sequences=registry)
-    packets = []
-    for seq in range(24):
-        msg = wire.encode_named_int("n", seq)
-        codec.pack(msg)
-        packets.append(msg)
-    log = _ListLog()
-    order = SourceOrder(log, hold_s=0.2)
-    arrival = [*range(13, 23), 0, 1, 2, *range(3, 13), 23]  # the flight's first second
-    for k, seq in enumerate(arrival):
-        order.write(packets[seq], 1000 + k, now_s=0.001 * k)
-    assert log.records == []  # a new source: its first numbers wait for those before them
-    order.release_due(0.25)
-    assert [seq for _, seq in log.records] == list(range(24))
-    assert dict((s, t) for t, s in log.records)[13] == 1000  # its own reception stamp
-    # a gap that never fills is given up after hold_s; the rest follow in order
-    log.records.clear()
-    more = []
-    for seq in range(24, 30):
-        msg = wire.encode_named_int("n", seq)
-        codec.pack(msg)
-        more.append(msg)
-    for k, msg in enumerate(more[1:]):  # 24 never comes
-        order.write(msg, 2000 + k, now_s=1.0)
-    assert log.records == []
-    order.release_due(1.1)
-    assert log.records == []
-    order.release_due(1.25)
-    assert [seq for _, seq in log.records] == [25, 26, 27, 28, 29]
-    order.write(more[0], 3000, now_s=1.3)  # too late: logged at once
-    assert log.records[-1] == (3000, 24)
-    # nor does a gap wait beyond REORDER_HOLD_NUMBERS numbers (a fast flight)
-    log.records.clear()
-    later = []
-    for seq in range(30, 30 + 80):
-        msg = wire.encode_named_int("n", seq % 256)
-        codec.pack(msg)
-        later.append(msg)
-    for msg in later[1:]:  # 30 never comes
-        order.write(msg, 4000, now_s=2.0)
-    assert [seq for _, seq in log.records] == list(range(31, 110))
 
 
 def test_status_keeps_the_plants_forwarded_counters_out_of_the_computers_values():

@@ -260,3 +260,118 @@ def test_mavproxy_signs_with_a_passphrase_the_plant_keyed_with_it_accepts(tmp_pa
     assert summary["counters"]["commands_denied"] >= 3  # the wrong passphrase, each time
     assert summary["command_link"]["bad_signature"] >= 3
     assert {"airframe", "elevator"} <= {f["unit"] for f in summary["faults_applied"]}
+
+
+def _link_loss(mavproxy: MavProxy) -> tuple[int, int]:
+    """(packets, lost) of MAVProxy's ``link`` command: "link 1 OK (N packets, …, L lost, …)"."""
+    mark = len(mavproxy.lines)
+    mavproxy.send("link")
+    line = mavproxy.wait_for(r"link \d+ .*packets.* lost", since=mark)
+    packets, lost = re.search(r"\((\d+) packets.*?(\d+) lost", line).groups()
+    return int(packets), int(lost)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy is not installed (pip install .[test])")
+@pytest.mark.parametrize("everything, speed", [(False, 1.0), (True, 0.25)],
+                         ids=["gcs", "gcs-all"])
+def test_mavproxy_attached_with_hfv_run_gcs_sees_the_vehicle_and_counts_no_loss(
+        tmp_path, everything, speed):
+    """issue 13 §4 (and §1): ``hfv run --gcs udp:HOST:PORT`` serves a stock MAVProxy that
+    listens there: it detects the vehicle, its mode and ATTITUDE, and its ``link`` counts no
+    packet lost: the flight computer's (1, 1) numbers its packets on that link's own counter,
+    and with ``--gcs-all`` the plant's forwarded HIL stream (1, 25) comes without a gap (on
+    main 56f8888 the plant numbered its command-link packets on the same counter: `link`
+    counted them lost). ``hfv run`` prints the addresses it uses. Realtime, 40 s of wall
+    clock; with ``--gcs-all`` at a quarter of real time (~1300 packets/s would be more than
+    MAVProxy, in Python on a loaded test machine, reads: the kernel would drop them)."""
+    gcs_port = free_udp_port()
+    mavproxy = MavProxy(gcs_port, tmp_path)
+    run = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "run", "--out", str(tmp_path / "run"),
+         "--realtime", "--speed", repr(speed), "--duration", repr(40 * speed), "--gcs", f"udp:127.0.0.1:{gcs_port}",
+         *(["--gcs-all"] if everything else [])],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    try:
+        mavproxy.wait_for(r"Detected vehicle 1:1")
+        mavproxy.wait_for(r"Mode\(102\)")  # dt-mpsp
+        mark = len(mavproxy.lines)
+        mavproxy.send("status ATTITUDE")
+        attitude = _fields(mavproxy.wait_for(r"ATTITUDE \{", since=mark))
+        assert abs(attitude["pitch"]) < 0.5
+        # the vehicle is detected from its HEARTBEAT before the flight starts: ask again until
+        # the flight's streams are there (a hang guard, not a timed assert)
+        types = ("NAMED_VALUE_FLOAT", "VFR_HUD", "GLOBAL_POSITION_INT", "SYS_STATUS")
+        types += ("HIL_SENSOR", "ODOMETRY") if everything else ()
+        deadline = time.monotonic() + HANG_GUARD_S
+        while True:
+            mark = len(mavproxy.lines)
+            mavproxy.send("status")
+            mavproxy.collect(2.0)
+            missing = [name for name in types if not any(
+                re.search(rf"\b{name}\b", line) for line in mavproxy.lines[mark:])]
+            if not missing:
+                break
+            assert time.monotonic() < deadline, (missing, mavproxy.lines[-40:])
+        mavproxy.collect(3.0)
+        packets, lost = _link_loss(mavproxy)
+        assert packets > (500 if everything else 50) and lost == 0, mavproxy.lines[-40:]
+        if not everything:  # the 250 Hz stream stays off a GCS link unless asked for
+            assert not any(re.search(r"\bHIL_SENSOR\b", line) for line in mavproxy.lines)
+    finally:
+        mavproxy.close()
+        try:
+            output, _ = run.communicate(timeout=300)
+        except subprocess.TimeoutExpired:
+            run.terminate()
+            output, _ = run.communicate(timeout=60)
+    assert re.search(rf"GCS udp:127\.0\.0\.1:{gcs_port}", output), output
+    assert re.search(r"plant HIL udp:127\.0\.0\.1:\d+, plant command udp:127\.0\.0\.1:\d+, "
+                     r"ground telemetry udp:127\.0\.0\.1:\d+", output), output
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy is not installed (pip install .[test])")
+def test_the_by_hand_recipe_with_mavproxy_out_puts_the_telemetry_in_the_tlog(tmp_path):
+    """issue 13 §4: docs/protocol.md §7's by-hand recipe (ground on another telemetry port,
+    MAVProxy listening on the flight computer's and forwarding with --out to the ground, the
+    plant in realtime) gives the ground's tlog the telemetry: the flight computer's (1, 1)
+    and the plant's forwarded HIL stream (1, 25), through MAVProxy's socket. (The recipe of
+    main 56f8888 had no --out: no telemetry in the tlog.) Ports chosen by the OS."""
+    from ground.telemetry_log import iter_messages
+
+    hil, cmd, mavproxy_port, telemetry, ground_cmd = (free_udp_port() for _ in range(5))
+    key, tlog = tmp_path / "command.key", tmp_path / "flight.tlog"
+    subprocess.run([sys.executable, "-m", "ground", "keygen", str(key)], check=True,
+                   timeout=60, capture_output=True)
+    ground = subprocess.Popen(
+        [sys.executable, "-m", "ground", "listen", "--out", str(tlog), "--key-file", str(key),
+         "--telemetry-bind", f"127.0.0.1:{telemetry}", "--plant", f"127.0.0.1:{cmd}",
+         "--cmd-bind", f"127.0.0.1:{ground_cmd}", "--idle-timeout", "3", "--quiet",
+         "--summary", str(tmp_path / "ground.json")])
+    env = {**os.environ, "HOME": str(tmp_path), "MAVLINK20": "1"}
+    mavproxy = subprocess.Popen(
+        [MAVPROXY, "--master", f"udpin:127.0.0.1:{mavproxy_port}",
+         "--out", f"udp:127.0.0.1:{telemetry}", "--no-state"], stdin=subprocess.PIPE,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path, env=env)
+    plant = subprocess.Popen(
+        [sys.executable, "-m", "hil", "--key-file", str(key), "--enable-injection",
+         "--realtime", "--duration", "4", "--quiet", "--hil-bind", f"127.0.0.1:{hil}",
+         "--cmd-bind", f"127.0.0.1:{cmd}", "--connect-timeout", "120"],
+        stderr=subprocess.DEVNULL)
+    onboard = subprocess.Popen(
+        [sys.executable, "-m", "onboard", "--quiet", "--idle-timeout", "3",
+         "--plant", f"127.0.0.1:{hil}", "--ground", f"127.0.0.1:{mavproxy_port}"])
+    try:
+        for p in (plant, onboard):
+            p.wait(timeout=300)
+        ground.wait(timeout=120)
+    finally:
+        _stop(plant, onboard, ground)
+        mavproxy.kill()
+        mavproxy.wait(timeout=30)
+    sources = json.loads((tmp_path / "ground.json").read_text())["sources"]
+    assert sources["1/1"]["received"] > 100 and sources["1/25"]["received"] > 100
+    kinds = {(m.get_srcComponent(), m.get_type()) for _, m in iter_messages(tlog)}
+    assert {(1, "NAMED_VALUE_FLOAT"), (1, "HIL_ACTUATOR_CONTROLS"), (25, "HIL_SENSOR"),
+            (27, "HEARTBEAT")} <= kinds
