@@ -28,16 +28,18 @@ def fly(scenario: str, out_dir: Path, timeout_s: float = 600.0, extra_plant_args
     """Run plant + responder processes; return the plant's summary dict."""
     hil_port, cmd_port = free_udp_port(), free_udp_port()
     summary_path = out_dir / "plant_summary.json"
-    plant_cmd = [sys.executable, "-m", "hil", "--scenario", scenario,
+    from tools.run import child_command, child_environment  # here: tools.run imports us
+
+    plant_cmd = [*child_command("hil"), "--scenario", scenario,
                  "--hil-bind", f"127.0.0.1:{hil_port}", "--cmd-bind", f"127.0.0.1:{cmd_port}",
                  "--summary", str(summary_path), *extra_plant_args]
-    responder_cmd = [sys.executable, "-m", "tools.responder", "--scenario", scenario,
+    responder_cmd = [*child_command("tools.responder"), "--scenario", scenario,
                      "--plant", f"127.0.0.1:{hil_port}", "--idle-timeout", "3"]
-    plant = subprocess.Popen(plant_cmd)
+    plant = subprocess.Popen(plant_cmd, env=child_environment())
     responder = None
     try:
         time.sleep(0.3)  # let the plant bind before the responder's first heartbeat
-        responder = subprocess.Popen(responder_cmd)
+        responder = subprocess.Popen(responder_cmd, env=child_environment())
         plant.wait(timeout=timeout_s)
         responder.wait(timeout=30)
     finally:

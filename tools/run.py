@@ -97,6 +97,32 @@ def _die_with_parent(niceness: int = 0):
     return set_pdeathsig
 
 
+def child_command(module: str) -> list[str]:
+    """The command line that runs ``python -m module`` as a child of the launcher.
+
+    ``-P`` (Python 3.11) keeps the current directory (and a script's folder) off the child's
+    ``sys.path``: a user's own ``ground/`` or ``hil/`` folder where ``hfv run`` is started
+    cannot be run instead of the installed packages. ``PYTHONPATH`` is not affected by ``-P``
+    and still comes first, so a development tree given there is what the children run."""
+    return [sys.executable, "-P", "-m", module]
+
+
+def child_environment() -> dict[str, str]:
+    """The launcher's environment for its children. When the launcher itself found ``hil``
+    only through the implicit first entry of its ``sys.path`` (``python -m tools.cli`` in a
+    source tree, not installed, no ``PYTHONPATH``), that folder, which ``-P`` takes away from
+    the children, is appended to their ``PYTHONPATH``: they run the code the launcher runs."""
+    import hil
+
+    env = dict(os.environ)
+    root = Path(hil.__file__).resolve().parent.parent
+    first = Path(sys.path[0] or os.getcwd()).resolve() if sys.path else None
+    given = [Path(p).resolve() for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+    if first == root and root not in given:
+        env["PYTHONPATH"] = os.pathsep.join([*(str(p) for p in given), str(root)])
+    return env
+
+
 class Child:
     """One child process. It is reaped with ``os.wait4``, which also gives its resource usage
     (CPU user and system time of all its threads, peak RSS) at exit."""
@@ -104,7 +130,8 @@ class Child:
     def __init__(self, name: str, argv: list[str], niceness: int = 0):
         self.name, self.label = name, LABELS.get(name, name)
         self.started = time.monotonic()
-        self.proc = subprocess.Popen(argv, preexec_fn=_die_with_parent(niceness))
+        self.proc = subprocess.Popen(argv, preexec_fn=_die_with_parent(niceness),
+                                     env=child_environment())
         self.pid = self.proc.pid
         self.ended: float | None = None
         self.rusage = None
@@ -230,13 +257,12 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
     mission_file.write_text(json.dumps(Mission.of(scenario).to_dict()))
     hil, cmd, tel, gcmd = (free_udp_port() for _ in range(4))
     tlog = out / f"{controller}.tlog"
-    py = sys.executable
-    ground = [py, "-m", "ground", "listen", "--out", str(tlog), "--key-file", str(key),
+    ground = [*child_command("ground"), "listen", "--out", str(tlog), "--key-file", str(key),
               "--plant", f"127.0.0.1:{cmd}", "--cmd-bind", f"127.0.0.1:{gcmd}",
               "--telemetry-bind", f"127.0.0.1:{tel}", "--scenario", scenario_ref,
               "--idle-timeout", "3", "--summary", str(out / f"{controller}.ground.json"),
               "--quiet"]
-    plant = [py, "-m", "hil", "--scenario", scenario_ref, "--quiet",
+    plant = [*child_command("hil"), "--scenario", scenario_ref, "--quiet",
              "--hil-bind", f"127.0.0.1:{hil}", "--cmd-bind", f"127.0.0.1:{cmd}",
              "--ground", f"127.0.0.1:{gcmd}", "--enable-injection", "--key-file", str(key),
              "--no-scenario-faults", "--summary", str(out / f"{controller}.plant.json")]
@@ -244,7 +270,7 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
         plant += ["--realtime", "--speed", repr(float(speed))]
     if duration_s is not None:
         plant += ["--duration", repr(float(duration_s))]
-    onboard = [py, "-m", "onboard", "--quiet", "--plant", f"127.0.0.1:{hil}",
+    onboard = [*child_command("onboard"), "--quiet", "--plant", f"127.0.0.1:{hil}",
                "--ground", f"127.0.0.1:{tel}", "--mission", str(mission_file),
                "--controller", controller, "--idle-timeout", "2",
                "--summary", str(out / f"{controller}.onboard.json")]
