@@ -55,7 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loe-fault-time", type=finite_number("--loe-fault-time", non_negative=True),
                    default=None,
                    help="loe-ftc only: when the fault is declared, s")
-    p.add_argument("--twin-model", default=None, help="twin model structure file")
+    p.add_argument("--twin-model", default=None, metavar="FILE|NAME",
+                   help="twin model structure: a file (TOML/JSON) or a packaged model's "
+                        "name (pitch_damping, elevator_delay)")
     p.add_argument("--excitation-deg", type=finite_number("--excitation-deg", non_negative=True),
                    default=None)
     p.add_argument("--idle-timeout", type=finite_number("--idle-timeout", positive=True),

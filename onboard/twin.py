@@ -455,8 +455,11 @@ class ModelStructure:
 
     @classmethod
     def load(cls, path: str | Path) -> ModelStructure:
-        """Read a structure file (``.json`` as JSON, anything else as TOML)."""
-        path = Path(path)
+        """Read a structure file (``.json`` as JSON, anything else as TOML), or a packaged one
+        by name (``"pitch_damping"``: :data:`MODEL_DIR`). As for scenarios, a ``Path`` or a
+        string with a path separator or ending in ``.toml``/``.json`` is a file, anything else
+        a name; an unknown name raises ValueError listing the packaged ones."""
+        path = model_path(path)
         text = path.read_text()
         try:
             data = json.loads(text) if path.suffix.lower() == ".json" else tomllib.loads(text)
@@ -466,6 +469,29 @@ class ModelStructure:
             return cls.from_dict(data)
         except ValueError as exc:
             raise ValueError(f"{path}: {exc}") from exc
+
+
+#: The model structures shipped with the package (``--twin-model NAME``): the ones the README
+#: and docs/effects.md fly, written by ``hfv analyze --write-model``.
+MODEL_DIR = Path(__file__).resolve().parent / "models"
+
+
+def available_models() -> list[str]:
+    """The names of the packaged model structures (files of :data:`MODEL_DIR`)."""
+    return sorted(p.stem for p in MODEL_DIR.glob("*.toml"))
+
+
+def model_path(path_or_name: str | Path) -> Path:
+    """The file of a model structure given as a path or as a packaged model's name."""
+    text = str(path_or_name)
+    if (isinstance(path_or_name, Path) or "/" in text or "\\" in text
+            or text.lower().endswith((".toml", ".json"))):
+        return Path(path_or_name)
+    path = MODEL_DIR / f"{text}.toml"
+    if not path.is_file():
+        raise ValueError(f"twin model {text!r}: no such packaged model; available: "
+                         f"{', '.join(available_models())} (or give a file's path)")
+    return path
 
 
 def _toml_float(v: float) -> str:

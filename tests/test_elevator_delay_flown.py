@@ -1,6 +1,6 @@
 """An elevator delay found by ``hfv analyze`` flies (issue 5, closing the loop).
 
-A twin model with ``elevator_delay_s = τ`` (``docs/models/elevator_delay.toml``, τ = 0.032 s as
+A twin model with ``elevator_delay_s = τ`` (``onboard/models/elevator_delay.toml``, τ = 0.032 s as
 the analysis finds it on a flight of ``hil/scenarios/elevator_delay.toml``, whose plant has
 30 ms) makes the flight computer (a) feed the twin δe(t − τ) and (b) compute each command for
 the state predicted τ ahead through the elevator positions already on their way.

@@ -484,7 +484,7 @@ needs_numba = pytest.mark.skipif(mpsp._numba is None, reason="numba is not insta
 
 
 def _increments():
-    """No increment, the pitch damping hfv analyze finds (docs/models/pitch_damping.toml), and
+    """No increment, the pitch damping hfv analyze finds (onboard/models/pitch_damping.toml), and
     every term code the kernels know, at once."""
     from onboard.twin import ModelIncrement, Term
 

@@ -52,3 +52,84 @@ def test_hfv_run_from_a_folder_with_its_own_ground_package_still_flies(tmp_path)
     plant = json.loads((tmp_path / "flight" / "nominal-mpsp.plant.json").read_text())
     assert plant["sim_time_s"] == pytest.approx(0.5)
     assert "own" not in done.stderr
+
+
+# --------------------------------------------------------------------------- §5.2 model files
+
+def test_a_twin_model_is_given_by_name_or_by_path_and_an_unknown_name_is_refused(tmp_path):
+    from onboard.flight_computer import FlightComputerConfig, configure
+    from onboard.twin import MODEL_DIR, ModelStructure, available_models
+
+    assert available_models() == ["elevator_delay", "pitch_damping"]
+    by_name = configure(FlightComputerConfig(), twin_model="pitch_damping").structure
+    by_path = configure(FlightComputerConfig(),
+                        twin_model=str(MODEL_DIR / "pitch_damping.toml")).structure
+    assert by_name == by_path and "qhat" in [term.name for term in by_name.CM]
+    # a file of one's own, in the current folder, named without a separator
+    (tmp_path / "mine.toml").write_text((MODEL_DIR / "elevator_delay.toml").read_text())
+    cwd = os.getcwd()
+    try:
+        os.chdir(tmp_path)
+        assert ModelStructure.load("mine.toml").elevator_delay_s == pytest.approx(0.032)
+    finally:
+        os.chdir(cwd)
+    with pytest.raises(ValueError, match="no such packaged model; available: elevator_delay, "
+                                         "pitch_damping"):
+        configure(FlightComputerConfig(), twin_model="pitch_dampin")
+
+
+@pytest.mark.parametrize("command", [
+    ["sim", "--twin-model", "nosuch", "--duration", "0.1"],
+    ["run", "--twin-model", "nosuch", "--duration", "0.1"],
+    ["onboard", "--twin-model", "nosuch"],
+    ["analyze", "missing.tlog", "--model", "nosuch"],
+])
+def test_every_command_taking_a_model_refuses_an_unknown_name_listing_the_shipped_ones(
+        command, tmp_path):
+    done = _hfv(*command, cwd=tmp_path, timeout=300)
+    assert done.returncode == 2, done.stderr
+    assert "'nosuch'" in done.stderr and "elevator_delay, pitch_damping" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_hfv_sim_flies_a_packaged_twin_model_by_name(tmp_path):
+    (tmp_path / "short.toml").write_text(SHORT)
+    done = _hfv("sim", "short.toml", "--twin-model", "elevator_delay", "--json", cwd=tmp_path,
+                timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["final_state"]
+
+
+def _built_files(tmp_path: Path) -> set[str]:
+    """The files a wheel of this tree holds. With a wheel builder in the venv (``wheel`` or
+    setuptools >= 70.1), a wheel is built (``pip wheel --no-build-isolation``, no network) and
+    its file list read; else setuptools' ``build_py``, the step of ``bdist_wheel`` that
+    collects the packages and their package data from pyproject.toml, is run on a copy of the
+    tree (not to leave build files in it) and the files it collected are listed."""
+    import importlib.util
+    import shutil
+    import zipfile
+
+    import setuptools
+
+    version = tuple(int(p) for p in setuptools.__version__.split(".")[:2])
+    if importlib.util.find_spec("wheel") is not None or version >= (70, 1):
+        subprocess.run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps",
+                        "--no-build-isolation", "--no-index", "-q", "-w", str(tmp_path / "w")],
+                       capture_output=True, text=True, timeout=600, check=True, cwd=tmp_path)
+        (wheel,) = (tmp_path / "w").glob("hfv_twin-*.whl")
+        return set(zipfile.ZipFile(wheel).namelist())
+    src = tmp_path / "src"
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
+        ".git", "__pycache__", "*.egg-info", "build", "runs", ".venv", "tests", "*.tlog"))
+    subprocess.run([sys.executable, "-c", "from setuptools import setup; setup()", "-q",
+                    "build_py", "--build-lib", str(tmp_path / "lib")], cwd=src,
+                   capture_output=True, text=True, timeout=600, check=True)
+    return {p.relative_to(tmp_path / "lib").as_posix()
+            for p in (tmp_path / "lib").rglob("*") if p.is_file()}
+
+
+def test_the_wheel_ships_the_model_files_and_the_scenarios(tmp_path):
+    names = _built_files(tmp_path)
+    assert {"onboard/models/pitch_damping.toml", "onboard/models/elevator_delay.toml",
+            "hil/scenarios/paper.toml", "onboard/twin.py"} <= names

@@ -185,7 +185,7 @@ def test_an_elevator_delay_round_trips_and_is_left_out_when_zero(tmp_path):
         assert ModelStructure.load(path).elevator_delay_s == 0.032
     assert tomllib.loads((tmp_path / "model.toml").read_text())["elevator_delay_s"] == 0.032
     assert "elevator_delay_s" not in ModelStructure.published().to_dict()
-    assert ModelStructure.load(Path(__file__).parents[1] / "docs/models/elevator_delay.toml") \
+    assert ModelStructure.load(Path(__file__).parents[1] / "onboard/models/elevator_delay.toml") \
         .elevator_delay_s == 0.032
 
 

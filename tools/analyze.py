@@ -431,8 +431,9 @@ def _clean(obj):
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hfv analyze", description=__doc__.splitlines()[0])
     p.add_argument("log", help="tlog (docs/protocol.md §11) with the measured data")
-    p.add_argument("--model", default=None, help="declared model structure file (TOML/JSON; "
-                   "default: the published structure)")
+    p.add_argument("--model", default=None, metavar="FILE|NAME",
+                   help="declared model structure: a file (TOML/JSON) or a packaged model's "
+                        "name (default: the published structure)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, help="folder for figures and analysis.json")
     p.add_argument("--write-model", type=writable_file("--write-model"), default=None,

@@ -185,7 +185,7 @@ def bench_trim(repeats: int) -> dict:
     loop = mpsp.design_inner_loop(vehicle)
     reference = np.array([85_000.0, 7702.08])
     # an augmented twin model: C_M += C_M,q q̂ with the value hfv analyze found on the
-    # pitch_damping flight (docs/models/pitch_damping.toml: −957 from its analysis in session 2,
+    # pitch_damping flight (onboard/models/pitch_damping.toml: −957 from its analysis in session 2,
     # −964 ± 13 now; the benchmark keeps −957)
     damping = ModelIncrement([(2, Term("qhat"), -957.0)], vehicle)
     out = {}

@@ -21,7 +21,7 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-MODELS = ROOT / "docs" / "models"
+MODELS = ROOT / "onboard" / "models"
 
 
 def _flight(key):

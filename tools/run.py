@@ -481,7 +481,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="run folder (default: a new one under runs/)")
     p.add_argument("--excitation-deg", type=finite_number("--excitation-deg", non_negative=True),
                    default=None)
-    p.add_argument("--twin-model", default=None)
+    p.add_argument("--twin-model", default=None, metavar="FILE|NAME",
+                   help="twin model structure: a file (TOML/JSON) or a packaged model's "
+                        "name (pitch_damping, elevator_delay)")
     p.add_argument("--realtime", action="store_true",
                    help="the plant paces the flight by the wall clock (no lockstep); the worst "
                         "lag behind it and the missing answers are reported")

@@ -199,7 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
                    default=None,
                    help="elevator multisine amplitude per component, degrees (default: the "
                         "flight computer's)")
-    p.add_argument("--twin-model", default=None, help="twin model structure file (TOML/JSON)")
+    p.add_argument("--twin-model", default=None, metavar="FILE|NAME",
+                   help="twin model structure: a file (TOML/JSON) or a packaged model's "
+                        "name (pitch_damping, elevator_delay)")
     p.add_argument("--duration", type=finite_number("--duration", positive=True,
                                                     maximum=MAX_DURATION_S),
                    default=None, help="override duration, s (at most one day)")
