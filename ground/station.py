@@ -119,8 +119,8 @@ _PLANT_DEFAULT = f"{wire.DEFAULT_HOST}:{wire.COMMAND_PORT}"
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="hfv ground", description="HFV ground station: tlog, live status, signed fault "
-        "injection (docs/protocol.md)")
+        prog="hfv ground", description="The ground station: a tlog of both "
+        "links, live status and signed fault injection (docs/protocol.md).")
     sub = parser.add_subparsers(dest="action", required=True, metavar="{listen,inject,keygen}")
 
     p = sub.add_parser(
@@ -202,8 +202,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "to FILE.refused.tlog)")
     p.set_defaults(func=inject)
 
-    p = sub.add_parser("keygen", help="create a signing key file (mode 0600)")
-    p.add_argument("file", metavar="FILE")
+    p = sub.add_parser("keygen", help="create a signing key file (mode 0600)",
+                       description="Create a 32-byte signing key file for the command link "
+                       "(mode 0600): random, or the SHA-256 of a passphrase.")
+    p.add_argument("file", metavar="FILE", help="the key file to create")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     _passphrase_options(p.add_mutually_exclusive_group(),
                         "the key of a passphrase instead of a random one")

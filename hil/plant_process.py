@@ -76,7 +76,8 @@ END_NOTICE_REPEATS = 5
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hfv plant", description="HFV plant emulator over UDP")
+    p = argparse.ArgumentParser(prog="hfv plant", description="The plant emulator: the vehicle, its "
+                                "sensors and faults, flown over UDP (docs/protocol.md).")
     p.add_argument("--scenario", default="paper", help="scenario name or TOML path")
     p.add_argument("--hil-bind", type=parse_address, default=(wire.DEFAULT_HOST, wire.HIL_PORT),
                    help="HIL link: local address of the plant (port 0: let the OS choose)")
@@ -109,10 +110,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds to wait to hear the flight computer before freewheeling")
     p.add_argument("--duration", type=finite_number("--duration", positive=True,
                                                     maximum=MAX_DURATION_S),
-                   default=None, help="override scenario duration, s (at most one day)")
+                   default=None,
+                   help="simulated seconds to fly, s (default: the scenario's duration; at most one day)")
     p.add_argument("--summary", type=writable_file("--summary"), default=None,
                    help="write a JSON summary here at exit")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     return p
 
 

@@ -39,7 +39,8 @@ FRAME_TYPES = ("HIL_SENSOR", "ODOMETRY", "ACTUATOR_OUTPUT_STATUS")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hfv onboard", description="HFV flight computer over UDP")
+    p = argparse.ArgumentParser(prog="hfv onboard", description="The flight computer: estimator, "
+                                "digital twin and controller, flown over UDP (docs/protocol.md).")
     p.add_argument("--plant", type=parse_address, default=(wire.DEFAULT_HOST, wire.HIL_PORT),
                    help="the plant's HIL link")
     p.add_argument("--bind", type=parse_address, default=(wire.DEFAULT_HOST, 0),
@@ -48,7 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the ground station's telemetry port")
     p.add_argument("--mission", default=None,
                    help="mission JSON (hil.mission.Mission); default: the paper's commands")
-    p.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES)
+    p.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES,
+                   help="the flight computer's controller (default dt-mpsp)")
     p.add_argument("--oracle", default=None,
                    help="oracle-mpsp only: JSON {fault_time_s, aero: [12 coefficients]}, the "
                         "true post-fault model handed over by the evaluator")
@@ -59,7 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="twin model structure: a file (TOML/JSON) or a packaged model's "
                         "name (pitch_damping, elevator_delay)")
     p.add_argument("--excitation-deg", type=finite_number("--excitation-deg", non_negative=True),
-                   default=None)
+                   default=None,
+                   help="elevator multisine amplitude per component, degrees (default: the "
+                        "flight computer's)")
     p.add_argument("--idle-timeout", type=finite_number("--idle-timeout", positive=True),
                    default=5.0,
                    help="exit when no frame arrived for this long after the first, s")
@@ -67,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="send the onboard telemetry every N control updates")
     p.add_argument("--summary", type=writable_file("--summary"), default=None,
                    help="write the summary (counters, answer latency, frame work) here at exit")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     return p
 
 

@@ -133,3 +133,70 @@ def test_the_wheel_ships_the_model_files_and_the_scenarios(tmp_path):
     names = _built_files(tmp_path)
     assert {"onboard/models/pitch_damping.toml", "onboard/models/elevator_delay.toml",
             "hil/scenarios/paper.toml", "onboard/twin.py"} <= names
+
+
+# --------------------------------------------------------------------------- §5.3 help texts
+
+SUBCOMMANDS = [(), ("trim",), ("plant",), ("ground",), ("ground", "listen"), ("ground", "inject"),
+               ("ground", "keygen"), ("demo",), ("onboard",), ("run",), ("report",), ("sim",),
+               ("analyze",)]
+
+
+def _sections(text: str) -> tuple[str, list[list[str]]]:
+    """The description paragraph of an argparse help text, and the lines of its argument
+    sections ("positional arguments:", "options:")."""
+    paragraphs = [p for p in text.split("\n\n") if p.strip()]
+    rest = paragraphs[1:]
+    description = "" if not rest or rest[0].rstrip().endswith(("arguments:", "options:")) or \
+        rest[0].startswith(("positional arguments:", "options:")) else rest[0]
+    sections = [p.splitlines()[1:] for p in rest
+                if p.startswith(("positional arguments:", "options:"))]
+    return description, sections
+
+
+def _undocumented(lines: list[str]) -> list[str]:
+    """The arguments of an argparse section printed without a help text."""
+    missing = []
+    for i, line in enumerate(lines):
+        entry = line[2:] if line.startswith("  ") and not line.startswith("   ") else None
+        if entry is None or entry.startswith("{") or entry.startswith("-h, --help"):
+            continue
+        has_text = "  " in entry.strip()
+        continued = i + 1 < len(lines) and lines[i + 1].startswith(" " * 6)
+        if not (has_text or continued):
+            missing.append(entry.strip())
+    return missing
+
+
+@pytest.mark.parametrize("command", SUBCOMMANDS, ids=lambda c: " ".join(c) or "hfv")
+def test_every_help_text_is_plain_complete_and_documents_every_option(command):
+    done = _hfv(*command, "--help", timeout=120)
+    assert done.returncode == 0, done.stderr
+    text = done.stdout
+    assert "``" not in text and ":class:" not in text and ":func:" not in text
+    assert ":mod:" not in text and ":data:" not in text
+    assert "issue" not in text.lower()
+    description, sections = _sections(text)
+    if command != ("ground", "inject"):  # its description is a paragraph and a fault table
+        assert description, f"hfv {' '.join(command)}: no description"
+        last = description.rstrip()
+        assert last.endswith(".") and description[0].isupper(), last
+    for lines in sections:
+        assert _undocumented(lines) == [], lines
+
+
+def test_hfv_version_is_the_installed_projects():
+    from importlib import metadata
+
+    done = _hfv("--version", timeout=60)
+    assert done.returncode == 0
+    assert done.stdout.strip() == f"hfv {metadata.version('hfv-twin')}"
+
+
+def test_the_duration_option_reads_alike_in_sim_run_and_plant():
+    helps = []
+    for command in ("sim", "run", "plant"):
+        text = " ".join(_hfv(command, "--help", timeout=120).stdout.split())
+        start = text.index("--duration DURATION ") + len("--duration DURATION ")
+        helps.append(text[start:text.index(")", start) + 1])
+    assert len(set(helps)) == 1 and "at most one day" in helps[0], helps

@@ -429,7 +429,10 @@ def _clean(obj):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hfv analyze", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="hfv analyze", description="From a tlog's residuals to "
+                                "the effects the declared model lacks: each channel's model is "
+                                "fitted, candidate terms and an elevator delay are screened, "
+                                "and the augmented model is reported.")
     p.add_argument("log", help="tlog (docs/protocol.md §11) with the measured data")
     p.add_argument("--model", default=None, metavar="FILE|NAME",
                    help="declared model structure: a file (TOML/JSON) or a packaged model's "
@@ -437,6 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, help="folder for figures and analysis.json")
     p.add_argument("--write-model", type=writable_file("--write-model"), default=None,
+                   metavar="FILE",
                    help="write the augmented model structure (for --twin-model)")
     p.add_argument("--threshold", type=finite_number("--threshold", positive=True),
                    default=effects.F_THRESHOLD,

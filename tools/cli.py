@@ -33,14 +33,26 @@ def _cmd_trim(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="hfv", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = argparse.ArgumentParser(
+        prog="hfv", description="A MAVLink HIL emulator of a hypersonic vehicle flown by a "
+        "digital-twin fault-tolerant controller: one command, one subcommand per job "
+        "(hfv SUBCOMMAND --help for its options).")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}",
+                        help="print the installed version and exit")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="SUBCOMMAND",
+                                help="one of these, each with its own --help")
 
-    p = sub.add_parser("trim", help="trim the published model (internal units in, JSON out)")
-    p.add_argument("--altitude-ft", type=finite_number("altitude"), default=85_000.0)
-    p.add_argument("--speed-fps", type=finite_number("speed"), default=7702.08)
+    p = sub.add_parser("trim", help="trim the published model (internal units in, JSON out)",
+                       description="Trim the published model (Parker et al. 2007) in steady "
+                       "flight: angle of attack, fuel-air ratio Φ, elevator and thrust (and "
+                       "the flexible modes) at the given altitude and speed, in the model's "
+                       "units (ft, ft/s).")
+    p.add_argument("--altitude-ft", type=finite_number("altitude"), default=85_000.0,
+                   help="altitude, ft (default 85000, the paper's)")
+    p.add_argument("--speed-fps", type=finite_number("speed"), default=7702.08,
+                   help="airspeed, ft/s (default 7702.08, the paper's)")
     p.add_argument("--gamma-deg", type=finite_number("gamma"), default=0.0,
-                   help="flight-path angle, degrees (default level)")
+                   help="flight-path angle, degrees (default 0, level)")
     p.add_argument("--aero-scale", type=finite_number("aero-scale"), default=1.0,
                    help="multiply every aerodynamic coefficient (Table 1 fault: 0.6)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -74,6 +86,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: Subcommands that parse their own options (everything after the name is theirs).
 DELEGATED = ("plant", "onboard", "ground", "demo", "sim", "run", "report", "analyze")
+
+
+def _version() -> str:
+    """The installed distribution's version (pyproject's), or a note when not installed."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("hfv-twin")
+    except metadata.PackageNotFoundError:
+        return "(not installed: run from a source tree)"
 
 
 def _delegate(module: str, args: argparse.Namespace) -> int:

@@ -1,4 +1,4 @@
-"""``hfv demo`` (what ``make run`` runs until the end-to-end issue lands).
+"""``hfv demo``: the plant flown by a minimal LQR flight computer, two processes.
 
 Starts the plant (``python -m hil``) and the minimal flight computer
 (``python -m tools.responder``) as two operating-system processes on 127.0.0.1, lockstep
@@ -56,8 +56,10 @@ def fly(scenario: str, out_dir: Path, timeout_s: float = 600.0, extra_plant_args
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="hfv demo", description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default="paper")
+    parser = argparse.ArgumentParser(
+        prog="hfv demo", description="The plant flown by a minimal LQR flight computer (two "
+        "processes over UDP, lockstep); prints the plant's summary.")
+    parser.add_argument("--scenario", default="paper", help="scenario name or TOML path")
     args = parser.parse_args(argv)
     print(f"hfv demo: plant + minimal LQR flight computer, scenario '{args.scenario}', "
           "lockstep MAVLink 2 over 127.0.0.1 ...", flush=True)

@@ -424,13 +424,14 @@ def report(scenario_ref: str, controller: str, out: Path,
 def report_main(argv: list[str] | None = None) -> int:
     """``hfv report LOG.tlog [--scenario S] [--out DIR] [--json]``: summarise and plot a log
     written by ``hfv ground listen`` again, without rerunning the flight."""
-    p = argparse.ArgumentParser(prog="hfv report", description=report_main.__doc__.split(
-        "\n")[0].split(": ", 1)[1])
-    p.add_argument("tlog", type=Path)
+    p = argparse.ArgumentParser(prog="hfv report", description="Summarise and plot a log "
+                                "written by hfv ground listen again, without rerunning the "
+                                "flight.")
+    p.add_argument("tlog", type=Path, help="the flight's tlog")
     p.add_argument("--scenario", default="paper",
                    help="the scenario flown (for the references and the fault time)")
     p.add_argument("--out", type=Path, default=None, help="write the figures here")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)
     try:
         summary = report_log(args.tlog, args.scenario, args.out)
@@ -472,15 +473,20 @@ def _check_flight_computer_options(excitation_deg: float | None, twin_model: str
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="hfv run", description="the experiment end to end: plant, "
-                                "flight computer and ground station as three processes")
-    p.add_argument("scenario", nargs="?", default="paper")
+    p = argparse.ArgumentParser(prog="hfv run", description="The experiment end to end: plant, "
+                                "flight computer and ground station as three processes, the "
+                                "faults injected by the ground station; a summary and figures "
+                                "from its tlog.")
+    p.add_argument("scenario", nargs="?", default="paper", help="scenario name or TOML path")
     group = p.add_mutually_exclusive_group()
-    group.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES)
+    group.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES,
+                       help="the flight computer's controller (default dt-mpsp)")
     group.add_argument("--compare", action="store_true", help="fly all four controllers")
     p.add_argument("--out", default=None, help="run folder (default: a new one under runs/)")
     p.add_argument("--excitation-deg", type=finite_number("--excitation-deg", non_negative=True),
-                   default=None)
+                   default=None,
+                   help="elevator multisine amplitude per component, degrees (default: the "
+                        "flight computer's)")
     p.add_argument("--twin-model", default=None, metavar="FILE|NAME",
                    help="twin model structure: a file (TOML/JSON) or a packaged model's "
                         "name (pitch_damping, elevator_delay)")
@@ -491,7 +497,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="with --realtime: speed factor, 2 flies twice as fast as real time")
     p.add_argument("--duration", type=finite_number("--duration", positive=True,
                                                     maximum=MAX_DURATION_S), default=None,
-                   help="simulated seconds to fly (default: the scenario's; at most one day)")
+                   help="simulated seconds to fly, s (default: the scenario's duration; at most one day)")
     args = p.parse_args(argv)
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         p.error(f"--duration must be a positive number, got {args.duration}")

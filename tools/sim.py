@@ -192,9 +192,12 @@ def _rms_deg(values) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hfv sim", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="hfv sim", description="The plant and the flight "
+                                "computer in one process, without sockets, as fast as the "
+                                "machine allows: the flight of hfv run, bit for bit.")
     p.add_argument("scenario", nargs="?", default="paper", help="scenario name or TOML path")
-    p.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES)
+    p.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES,
+                   help="the flight computer's controller (default dt-mpsp)")
     p.add_argument("--excitation-deg", type=finite_number("--excitation-deg", non_negative=True),
                    default=None,
                    help="elevator multisine amplitude per component, degrees (default: the "
@@ -204,7 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "name (pitch_damping, elevator_delay)")
     p.add_argument("--duration", type=finite_number("--duration", positive=True,
                                                     maximum=MAX_DURATION_S),
-                   default=None, help="override duration, s (at most one day)")
+                   default=None,
+                   help="simulated seconds to fly, s (default: the scenario's duration; at most one day)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     return p
 
