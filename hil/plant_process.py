@@ -76,8 +76,9 @@ END_NOTICE_REPEATS = 5
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hfv plant", description="The plant emulator: the vehicle, its "
-                                "sensors and faults, flown over UDP (docs/protocol.md).")
+    p = argparse.ArgumentParser(prog="hfv plant", description="The plant emulator: the "
+                                "vehicle, its sensors and faults, flown over UDP "
+                                "(docs/protocol.md).")
     p.add_argument("--scenario", default="paper", help="scenario name or TOML path")
     p.add_argument("--hil-bind", type=parse_address, default=(wire.DEFAULT_HOST, wire.HIL_PORT),
                    help="HIL link: local address of the plant (port 0: let the OS choose)")
@@ -111,7 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=finite_number("--duration", positive=True,
                                                     maximum=MAX_DURATION_S),
                    default=None,
-                   help="simulated seconds to fly, s (default: the scenario's duration; at most one day)")
+                   help="simulated seconds to fly, s (default: the scenario's duration; at most "
+                        "one day)")
     p.add_argument("--summary", type=writable_file("--summary"), default=None,
                    help="write a JSON summary here at exit")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")

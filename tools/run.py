@@ -497,7 +497,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="with --realtime: speed factor, 2 flies twice as fast as real time")
     p.add_argument("--duration", type=finite_number("--duration", positive=True,
                                                     maximum=MAX_DURATION_S), default=None,
-                   help="simulated seconds to fly, s (default: the scenario's duration; at most one day)")
+                   help="simulated seconds to fly, s (default: the scenario's duration; at most "
+                        "one day)")
     args = p.parse_args(argv)
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         p.error(f"--duration must be a positive number, got {args.duration}")

@@ -208,7 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=finite_number("--duration", positive=True,
                                                     maximum=MAX_DURATION_S),
                    default=None,
-                   help="simulated seconds to fly, s (default: the scenario's duration; at most one day)")
+                   help="simulated seconds to fly, s (default: the scenario's duration; at most "
+                        "one day)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     return p
 
