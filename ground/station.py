@@ -335,9 +335,9 @@ def command_refusal(msg) -> str | None:
 
 def _endpoint(bind, what: str, **kwargs) -> MavEndpoint:
     try:
-        return MavEndpoint(wire.GROUND, bind=bind, **kwargs)
-    except OSError as exc:
-        raise StartError(f"cannot bind the {what} socket to {bind[0]}:{bind[1]}: {exc}") from None
+        return MavEndpoint(wire.GROUND, bind=bind, name=what, **kwargs)
+    except OSError as exc:  # hil.link.BindError: names the link and the address
+        raise StartError(str(exc)) from None
 
 
 def _is_fault_ack(msg) -> bool:
@@ -452,16 +452,14 @@ class GroundStation:
         self.command = self.telemetry = None
         try:
             # the plant's address is fixed: nobody else may redirect our commands
-            self.command = _endpoint(args.cmd_bind, "command-link", remote=args.plant, key=key,
+            self.command = _endpoint(args.cmd_bind, "command link", remote=args.plant, key=key,
                                      link_id=wire.COMMAND_LINK_ID)
             # the flight computer is learned from its HEARTBEAT; datagrams from elsewhere are
             # refused (ground/telemetry_link.py)
             try:
                 self.telemetry = TelemetryLink(args.telemetry_bind, wire.TELEMETRY_LINK_ID)
-            except OSError as exc:
-                host, port = args.telemetry_bind
-                raise StartError(f"cannot bind the telemetry socket to {host}:{port}: "
-                                 f"{exc}") from None
+            except OSError as exc:  # hil.link.BindError: names the link and the address
+                raise StartError(str(exc)) from None
         except BaseException:
             self.close()
             raise
@@ -688,7 +686,7 @@ def inject(args: argparse.Namespace) -> int:
     try:
         key = _load_key(args.key_file) or _passphrase_key(args)
         tlog = _open_tlog(args.log)
-        endpoint = _endpoint(args.bind, "command-link", remote=args.plant, key=key,
+        endpoint = _endpoint(args.bind, "command link", remote=args.plant, key=key,
                              link_id=wire.COMMAND_LINK_ID)
         exchange = CommandExchange(command, resend_s=args.resend, timeout_s=args.timeout)
         text = None

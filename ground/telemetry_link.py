@@ -29,7 +29,7 @@ from collections import Counter
 
 from ground.telemetry_log import ONBOARD_SOURCE, PLANT_HIL_TYPES, PLANT_SOURCE, source_of
 from hil import wire
-from hil.link import LinkCounters, MavCodec
+from hil.link import LinkCounters, MavCodec, bind_error
 
 #: A new address becomes the flight computer only after the current one has been silent
 #: this long (wall clock, s): a restarted flight computer is followed, a stray sender cannot
@@ -70,7 +70,10 @@ class TelemetryLink:
         self.refused_counts: Counter = Counter()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            self._sock.bind(tuple(bind))
+            try:
+                self._sock.bind(tuple(bind))
+            except OSError as exc:
+                raise bind_error("telemetry link", bind, exc) from None
             self._sock.setblocking(False)
             try:
                 self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RECEIVE_BUFFER_BYTES)

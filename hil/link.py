@@ -675,6 +675,7 @@ class MavEndpoint:
         peer_message: str | None = None,
         peer_only: bool = False,
         rejoin_after_s: float | None = None,
+        name: str = "link",
     ):
         self._codec = MavCodec(identity, key=key, link_id=link_id)
         if remote is not None and peer_only:
@@ -689,7 +690,10 @@ class MavEndpoint:
         self._peer_heard = False
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            self._sock.bind(tuple(bind))
+            try:
+                self._sock.bind(tuple(bind))
+            except OSError as exc:
+                raise bind_error(name, bind, exc) from None
             self._sock.setblocking(False)
             try:
                 self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RECEIVE_BUFFER_BYTES)
@@ -898,6 +902,23 @@ class MavEndpoint:
 
     def __exit__(self, *exc_info) -> None:
         self.close()
+
+
+class BindError(OSError):
+    """A link's socket could not be bound; its message names the link and the address
+    (``the HIL link cannot bind 127.0.0.1:14560: address already in use``)."""
+
+    def __str__(self) -> str:
+        return str(self.strerror)
+
+
+def bind_error(link: str, address: Address, exc: OSError) -> BindError:
+    """The :class:`BindError` of ``link`` (``"HIL link"``, ``"command link"``…) that failed to
+    bind ``address`` with ``exc``."""
+    reason = exc.strerror or str(exc)
+    reason = reason[:1].lower() + reason[1:]
+    host, port = tuple(address)[:2]
+    return BindError(exc.errno, f"the {link} cannot bind {host}:{port}: {reason}")
 
 
 def _numeric_address(address: Address) -> Address:

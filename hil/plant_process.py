@@ -147,9 +147,10 @@ class PlantProcess:
         self.hil = MavEndpoint(wire.PLANT, bind=args.hil_bind, remote=args.onboard,
                                learn_remote=True, follow_peer=False, peer_message="HEARTBEAT",
                                link_id=wire.HIL_LINK_ID, peer_only=True,
-                               rejoin_after_s=PEER_LOST_S)
+                               rejoin_after_s=PEER_LOST_S, name="HIL link")
         self.cmd = MavEndpoint(wire.PLANT, bind=args.cmd_bind, remote=args.ground, key=key,
-                               learn_remote=True, link_id=wire.COMMAND_LINK_ID)
+                               learn_remote=True, link_id=wire.COMMAND_LINK_ID,
+                               name="command link")
         self.counters = LoopCounters()
         self.tracking = TrackingStatistics(scenario)
         self.wall_s = 0.0

@@ -154,9 +154,9 @@ class OnboardProcess:
         # the HIL link's peer is the plant it was started with: datagrams from anywhere
         # else are counted (hil_link.foreign) and ignored
         self.hil = MavEndpoint(wire.ONBOARD, bind=args.bind, remote=args.plant,
-                               link_id=wire.HIL_LINK_ID, peer_only=True)
+                               link_id=wire.HIL_LINK_ID, peer_only=True, name="HIL link")
         self.telemetry = MavEndpoint(wire.ONBOARD, bind=(args.bind[0], 0), remote=args.ground,
-                                     link_id=wire.TELEMETRY_LINK_ID)
+                                     link_id=wire.TELEMETRY_LINK_ID, name="telemetry link")
         self.stop = False
         self.counts = {"frames": 0, "answers": 0, "bad_frames": 0, "telemetry": 0,
                        "retransmissions": 0, "bad_time": 0, "lost_frames": 0, "resyncs": 0,

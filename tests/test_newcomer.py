@@ -200,3 +200,30 @@ def test_the_duration_option_reads_alike_in_sim_run_and_plant():
         start = text.index("--duration DURATION ") + len("--duration DURATION ")
         helps.append(text[start:text.index(")", start) + 1])
     assert len(set(helps)) == 1 and "at most one day" in helps[0], helps
+
+
+# --------------------------------------------------------------------------- §5.4 busy ports
+
+@pytest.mark.loopback
+@pytest.mark.parametrize("command, option, link", [
+    (["plant"], "--hil-bind", "HIL link"),
+    (["plant", "--hil-bind", "127.0.0.1:0"], "--cmd-bind", "command link"),
+    (["onboard"], "--bind", "HIL link"),
+    (["ground", "listen", "--out", "x.tlog"], "--cmd-bind", "command link"),
+    (["ground", "listen", "--out", "x.tlog"], "--telemetry-bind", "telemetry link"),
+    (["ground", "inject", "airframe", "ok", "--plant", "127.0.0.1:9"], "--bind", "command link"),
+], ids=lambda v: v if isinstance(v, str) else None)
+def test_a_port_already_in_use_names_the_link_and_the_address(command, option, link, tmp_path):
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        port = busy.getsockname()[1]
+        done = _hfv(*command, option, f"127.0.0.1:{port}", cwd=tmp_path, timeout=120)
+    name = " ".join(["hfv", *[c for c in command[:2] if not c.startswith("-")]])
+    if command[0] != "ground":
+        name = f"hfv {command[0]}"
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip().splitlines()[-1] == (
+        f"{name}: the {link} cannot bind 127.0.0.1:{port}: address already in use")
+    assert "Traceback" not in done.stderr
