@@ -60,6 +60,45 @@ _V, _ALPHA, _THETA = int(S.V), int(S.ALPHA), int(S.THETA)  # plain ints: fast in
 _N_AUGMENTED = N_STATES + 3  # x (9), Φ, δe, north position
 
 
+#: The vehicle is lost (:func:`loss_of_vehicle`) when its state leaves this envelope; the flight
+#: ends there. The published model (Parker et al. 2007, DESIGN §2) is a cruise model: its
+#: aerodynamics and scramjet thrust are curve fits around Mach 8, 85 000 ft and α of a few
+#: degrees, and its validity range is not published. The bounds are therefore wide, where no
+#: controlled flight goes (the paper's flights stay within 0-6° of α and ±1000 ft, ±100 ft/s
+#: of the start) and the model has plainly stopped describing a vehicle:
+#: altitude below sea level (the atmosphere's and the trim envelope's floor, ft);
+LOSS_MIN_ALTITUDE_FT = 0.0
+#: speed below 1000 ft/s (Mach ≈ 1: no scramjet, no hypersonic aerodynamics; the scenario's
+#: trim envelope starts there, hil.scenario.ENVELOPE_SPEEDS_FPS), or above 20 000 ft/s (its
+#: top);
+LOSS_SPEED_RANGE_FPS = (1_000.0, 20_000.0)
+#: |α| above 30° (five times the twin's evaluation envelope, hil.evaluation.ENVELOPE_ALPHA:
+#: a departure, with the polynomial fits in α far outside their data), rad.
+LOSS_MAX_ALPHA_RAD = math.radians(30.0)
+
+
+def loss_of_vehicle(state) -> str | None:
+    """Why the vehicle with ``state`` (S order, ft, ft/s, rad) is lost, or None while it is
+    inside the envelope above. A non-finite state (the integration diverged) is lost too."""
+    values = [float(v) for v in state[:N_STATES]]
+    bad = [S(i).name for i, v in enumerate(values) if not math.isfinite(v)]
+    if bad:
+        return f"non-finite state ({', '.join(bad)})"
+    h, v, alpha = values[S.H], values[S.V], values[S.ALPHA]
+    # short reasons: with "lost at t=…s: " they fit one 50-byte STATUSTEXT
+    if h < LOSS_MIN_ALTITUDE_FT:
+        return f"altitude {h:.0f} ft < {LOSS_MIN_ALTITUDE_FT:.0f} ft"
+    low, high = LOSS_SPEED_RANGE_FPS
+    if v < low:
+        return f"speed {v:.0f} ft/s < {low:.0f} ft/s"
+    if v > high:
+        return f"speed {v:.0f} ft/s > {high:.0f} ft/s"
+    if abs(alpha) > LOSS_MAX_ALPHA_RAD:
+        limit_deg = math.degrees(LOSS_MAX_ALPHA_RAD)
+        return f"alpha {math.degrees(alpha):.1f} deg beyond {limit_deg:.0f} deg"
+    return None
+
+
 class PlantError(RuntimeError):
     """The plant cannot start (for example, the scenario's initial condition has no trim)."""
 
@@ -118,6 +157,9 @@ class Plant:
         self._pending = sorted(self._schedule(scenario), key=lambda e: e[0]) \
             if apply_scheduled_faults else []
         self.fault_log: list[tuple[int, str, str, float]] = []
+        #: Why the vehicle was lost (:func:`loss_of_vehicle`), from the frame it happened on;
+        #: None while it flies. A lost vehicle's flight is :attr:`finished`.
+        self.lost: str | None = None
         self._apply_due_faults()
 
     @property
@@ -261,6 +303,8 @@ class Plant:
         self.t_us += self.frame_period_us
         self.frame_index += 1
         self._frames += 1
+        if self.lost is None:
+            self.lost = loss_of_vehicle(self._y)
         self._apply_due_faults()
 
     def truth(self) -> TruthSample:
@@ -357,7 +401,8 @@ class Plant:
 
     @property
     def finished(self) -> bool:
-        return self.t_us >= round(self.scenario.duration_s * 1e6)
+        """The scenario's duration is flown, or the vehicle is lost (:attr:`lost`)."""
+        return self.lost is not None or self.t_us >= round(self.scenario.duration_s * 1e6)
 
 
 class _DelayLine:

@@ -21,7 +21,9 @@ locksteps. ``--realtime`` paces frames by the wall clock (× ``--speed``): each 
 for its own answer only until the next frame is due; without it (a missing answer) the plant
 flies the newest late answer received, or holds the last command. At its end the plant tells
 its peers the flight is over (HEARTBEAT with system_status MAV_STATE_POWEROFF and a
-STATUSTEXT, docs/protocol.md §6).
+STATUSTEXT, docs/protocol.md §6). A vehicle lost (its state non-finite or outside the
+envelope of :func:`hil.plant.loss_of_vehicle`) ends the flight there too, with exit code 3,
+a STATUSTEXT and the reason in the end notice and the summary (``lost``).
 """
 
 from __future__ import annotations
@@ -477,10 +479,25 @@ class PlantProcess:
                     self._watch_peer()
             plant.step(command)
         self.wall_s = time.monotonic() - wall0
+        if plant.lost is not None and self.failure is None:
+            self._declare_lost()
         if self.failure is not None:
             self._note(f"flight ended early: {self.failure}", always=True)
         self._send_end_notice()
         return 0 if self.failure is None else EXIT_FLIGHT_ABORTED
+
+    def _declare_lost(self) -> None:
+        """The vehicle left the envelope of :func:`hil.plant.loss_of_vehicle`: the flight
+        ends (exit 3). The lost state goes out on the truth stream (when it is finite, as the
+        wire requires), a STATUSTEXT says so at once, and the end notice gives the reason."""
+        plant = self.plant
+        self.failure = f"vehicle lost: {plant.lost}"
+        truth = plant.truth()
+        if all(math.isfinite(v) for v in truth.state.tolist()):
+            encoded = self._encoded(wire.encode_truth, truth)
+            if encoded is not None:
+                self.cmd.send(encoded, component_id=wire.PLANT_TRUTH.component_id)
+        self._event(f"lost at t={plant.t_us / 1e6:.3f}s: {plant.lost}")  # within 50 bytes
 
     def summary(self) -> dict:
         plant = self.plant
@@ -498,6 +515,7 @@ class PlantProcess:
             "lag_ms": percentiles_ms(self._lags_s),
             "notes": self.counters.notes,
             "failure": self.failure,  # why the plant ended the flight early; None: it did not
+            "lost": plant.lost,  # why the vehicle was lost (hil.plant.loss_of_vehicle), or None
             "hil_link": asdict(self.hil.counters),
             "command_link": asdict(self.cmd.counters),
             "faults_applied": [

@@ -227,3 +227,85 @@ def test_a_port_already_in_use_names_the_link_and_the_address(command, option, l
     assert done.stderr.strip().splitlines()[-1] == (
         f"{name}: the {link} cannot bind 127.0.0.1:{port}: address already in use")
     assert "Traceback" not in done.stderr
+
+
+# --------------------------------------------------------------------------- §5.5 a lost vehicle
+
+#: The elevator's effectiveness to nothing at 1 s: the open-loop unstable short period
+#: (DESIGN §2, poles near +1.7 rad/s) diverges, α passes 30° about a second later.
+NO_ELEVATOR = """
+name = "no_elevator"
+seed = 1
+duration_s = 10.0
+[[faults]]
+time_s = 1.0
+unit = "elevator"
+type = "loss_of_effectiveness"
+severity = 0.0
+"""
+
+
+def test_the_envelope_of_a_lost_vehicle():
+    import math
+
+    from hil.plant import loss_of_vehicle
+
+    trim = [85_000.0, 7702.08, math.radians(1.6), math.radians(1.6), 0.0, 0.0, 0.0, 0.0, 0.0]
+    assert loss_of_vehicle(trim) is None
+    for index, value, reason in [(0, -1.0, "altitude -1 ft < 0 ft"),
+                                 (1, 999.0, "speed 999 ft/s < 1000 ft/s"),
+                                 (1, -90_363.0, "speed -90363 ft/s < 1000 ft/s"),
+                                 (1, 2.1e4, "speed 21000 ft/s > 20000 ft/s"),
+                                 (2, math.radians(-31.0), "alpha -31.0 deg beyond 30 deg"),
+                                 (1, math.nan, "non-finite state (V)"),
+                                 (4, math.inf, "non-finite state (Q)")]:
+        state = list(trim)
+        state[index] = value
+        assert loss_of_vehicle(state) == reason
+
+
+def test_a_plant_driven_hard_over_declares_the_vehicle_lost_and_stops():
+    from hil.measurements import ActuatorCommand
+    from hil.plant import Plant
+    from hil.scenario import load_scenario
+
+    plant = Plant(load_scenario("paper"))
+    hard_over = ActuatorCommand(t_us=0, phi=0.27, elevator=-0.5)  # rad, beyond the ±30° limit
+    while not plant.finished:
+        plant.step(hard_over)
+    assert plant.lost is not None and plant.lost.startswith("alpha")
+    assert plant.t_us < 30_000_000  # ended at the loss, not at the scenario's end
+    lost_at = plant.t_us
+    assert plant.finished and plant.t_us == lost_at
+
+
+def test_hfv_sim_of_a_diverging_flight_ends_with_the_reason_and_exit_3(tmp_path):
+    (tmp_path / "no_elevator.toml").write_text(NO_ELEVATOR)
+    done = _hfv("sim", "no_elevator.toml", "--controller", "nominal-mpsp", "--json",
+                cwd=tmp_path, timeout=300)
+    assert done.returncode == 3, done.stderr
+    result = json.loads(done.stdout)
+    assert result["lost"].startswith("alpha") and 1.0 < result["sim_time_s"] < 10.0
+    assert "Traceback" not in done.stderr and "vehicle lost at t=" in done.stderr
+
+
+@pytest.mark.loopback
+@pytest.mark.slow
+def test_a_diverging_three_process_flight_ends_cleanly_with_the_reason(tmp_path):
+    (tmp_path / "no_elevator.toml").write_text(NO_ELEVATOR)
+    done = _hfv("run", "no_elevator.toml", "--controller", "nominal-mpsp", "--out", "flight",
+                cwd=tmp_path)
+    assert "Traceback" not in done.stderr and "NonFiniteError" not in done.stderr
+    assert done.returncode == 1 and "the plant exited with 3: vehicle lost: alpha" in done.stderr
+    flight = tmp_path / "flight"
+    plant = json.loads((flight / "nominal-mpsp.plant.json").read_text())
+    assert plant["lost"].startswith("alpha")
+    assert plant["failure"] == f"vehicle lost: {plant['lost']}"
+    in_process = json.loads(_hfv("sim", "no_elevator.toml", "--controller", "nominal-mpsp",
+                                 "--json", cwd=tmp_path, timeout=300).stdout)
+    assert plant["sim_time_s"] == in_process["sim_time_s"] and plant["lost"] == in_process["lost"]
+    # the ground station logged the plant's STATUSTEXT and its end notice, and ended cleanly
+    tlog = (flight / "nominal-mpsp.tlog").read_bytes()
+    assert b"lost at t=" in tlog
+    pids = json.loads((flight / "pids.json").read_text())
+    assert [pids["processes"][name]["exit_code"] for name in ("ground", "onboard")] == [0, 0]

@@ -123,6 +123,16 @@ def child_environment() -> dict[str, str]:
     return env
 
 
+def _plant_failure(summary_path: Path) -> str:
+    """``": REASON"`` of a plant that ended its flight early (its summary's ``failure``:
+    the watchdog, a vehicle lost), or ``""``."""
+    try:
+        failure = json.loads(summary_path.read_text()).get("failure")
+    except (OSError, ValueError, AttributeError):
+        return ""
+    return f": {failure}" if failure else ""
+
+
 class Child:
     """One child process. It is reaped with ``os.wait4``, which also gives its resource usage
     (CPU user and system time of all its threads, peak RSS) at exit."""
@@ -350,7 +360,8 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
                 time.sleep(poll_s)
             check()
             if children["plant"].returncode != 0:
-                raise RunError(f"the plant exited with {children['plant'].returncode}")
+                raise RunError(f"the plant exited with {children['plant'].returncode}"
+                               + _plant_failure(out / f"{controller}.plant.json"))
             # the flight computer and the ground station end on the plant's end notice
             for name in ("onboard", "ground"):
                 child = children.get(name)

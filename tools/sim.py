@@ -33,6 +33,9 @@ from onboard.controllers import CONTROLLER_NAMES, make_controller
 from onboard.estimator import raw_alpha
 from onboard.flight_computer import FlightComputer, FlightComputerConfig, configure
 
+#: Exit code of a flight that ended with the vehicle lost (as ``hfv plant``'s for a flight
+#: it ended early, hil.plant_process.EXIT_FLIGHT_ABORTED).
+EXIT_VEHICLE_LOST = 3
 #: The twin's coefficient error is taken this long after the fault (issue 3).
 NRMSE_DELAY_S = 1.5
 
@@ -155,6 +158,9 @@ def simulate(scenario: Scenario, controller: str = "dt-mpsp",
         "twin_changes": [{"t_detected_s": e.t_detected, "t_onset_s": e.t_onset,
                           "channel": e.channel} for e in computer.twin.changes],
         "sim_time_s": plant.t_us * 1e-6,
+        # why the vehicle was lost and the flight ended there (hil.plant.loss_of_vehicle);
+        # None: it flew the whole scenario
+        "lost": plant.lost,
         "wall_time_s": wall,
         "cpu_time_s": cpu,
         "final_state": plant.truth().state.tolist(),
@@ -194,7 +200,9 @@ def _rms_deg(values) -> float:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hfv sim", description="The plant and the flight "
                                 "computer in one process, without sockets, as fast as the "
-                                "machine allows: the flight of hfv run, bit for bit.")
+                                "machine allows: the flight of hfv run, bit for bit. Exit 0; 2 "
+                                "for bad options; 3 when the vehicle was lost (the JSON's "
+                                "lost says why).")
     p.add_argument("scenario", nargs="?", default="paper", help="scenario name or TOML path")
     p.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES,
                    help="the flight computer's controller (default dt-mpsp)")
@@ -230,6 +238,10 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result))
     else:
         print(json.dumps(result, indent=2))
+    if result["lost"] is not None:
+        print(f"hfv sim: vehicle lost at t={result['sim_time_s']:.3f}s: {result['lost']}",
+              file=sys.stderr)
+        return EXIT_VEHICLE_LOST
     return 0
 
 
