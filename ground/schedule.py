@@ -184,12 +184,39 @@ class Injection:
             "authenticated": ex.authenticated,
             "answer_wall_delay_s": (None if ex.answered_s is None or ex.first_send_s is None
                                     else ex.answered_s - ex.first_send_s),
-            "applied_after_sim_s": (None if self.truth_before_ack_us is None
-                                    else self.truth_before_ack_us / 1e6),
-            "applied_before_sim_s": (None if self.truth_after_ack_us is None
-                                     else self.truth_after_ack_us / 1e6),
+            # the plant answered during a frame in [acknowledged_at, acknowledged_before):
+            # the last truth sample before the COMMAND_ACK and the first after it
+            "acknowledged_at_sim_s": _seconds(self.truth_before_ack_us),
+            "acknowledged_before_sim_s": _seconds(self.truth_after_ack_us),
+            **self.applied(),
             "text": self.text,
         }
+
+    def applied(self) -> dict:
+        """When the fault took effect, in simulation seconds. Accepted ahead of its activation
+        time (param5): ``applied_at_sim_s`` = that time (the plant applies it at the first
+        frame at or after it, §8). Accepted with no activation time, or after it ("late" in
+        the plant's text): applied on arrival, in the frame of the answer, so only the
+        interval ``applied_after_sim_s`` … ``applied_before_sim_s`` is known. All None when
+        it was not accepted."""
+        ex = self.exchange
+        out = {"applied_at_sim_s": None, "applied_after_sim_s": None,
+               "applied_before_sim_s": None}
+        if not ex.accepted:
+            return out
+        activation_s = ex.command.activation_time_s
+        late = self.text is not None and "late" in self.text
+        if activation_s > 0 and not late and (self.truth_before_ack_us is None
+                                             or self.truth_before_ack_us < activation_s * 1e6):
+            out["applied_at_sim_s"] = activation_s
+        else:
+            out["applied_after_sim_s"] = _seconds(self.truth_before_ack_us)
+            out["applied_before_sim_s"] = _seconds(self.truth_after_ack_us)
+        return out
+
+
+def _seconds(t_us: int | None) -> float | None:
+    return None if t_us is None else t_us / 1e6
 
 
 @dataclass

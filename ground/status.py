@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ground.fault_commands import AcknowledgedFaults
+from ground.fault_commands import AcknowledgedFaults, fault_label
 from hil import wire
 from hil.measurements import TruthSample
 from hil.mission import reference_commands
@@ -177,7 +177,9 @@ class StationStatus:
         self.plant_counters: dict[str, int] = {}
         self.plant_text: str | None = None
         self.onboard = OnboardView()
-        self.faults = AcknowledgedFaults()
+        self.faults = AcknowledgedFaults()  # in force
+        #: accepted ahead of their activation time, not yet in force: (time s, command)
+        self.scheduled_faults: list[tuple[float, wire.FaultCommand]] = []
         self.notes: list[str] = []
         self._nominal_aero = nominal().aero.as_array()
 
@@ -211,6 +213,7 @@ class StationStatus:
                 self.bad_truth += 1
                 return
             self.truth_s = now_s
+            self._faults_due(self.truth.t_us / 1e6)
         elif kind == "HEARTBEAT":
             self.plant_heartbeat_s = now_s
         elif kind == "NAMED_VALUE_INT":
@@ -239,7 +242,24 @@ class StationStatus:
             view.values[name] = value
 
     def on_fault_accepted(self, command: wire.FaultCommand) -> None:
-        self.faults = self.faults.apply(command)
+        """An ACCEPTED command: in force at once, or, named with a later activation time
+        (param5), scheduled until the truth stream reaches that time."""
+        t_s = self.sim_time_s
+        if command.activation_time_s > 0 and (t_s is None or command.activation_time_s > t_s):
+            self.scheduled_faults.append((command.activation_time_s, command))
+            self.scheduled_faults.sort(key=lambda item: item[0])
+        else:
+            self.faults = self.faults.apply(command)
+
+    def _faults_due(self, t_s: float) -> None:
+        while self.scheduled_faults and self.scheduled_faults[0][0] <= t_s:
+            _, command = self.scheduled_faults.pop(0)
+            self.faults = self.faults.apply(command)
+
+    @property
+    def scheduled_labels(self) -> list[str]:
+        """The accepted faults not yet in force, as "label at T s"."""
+        return [f"{fault_label(c)} at {t:.3f} s" for t, c in self.scheduled_faults]
 
     # ------------------------------------------------------------------ derived values
     @property
@@ -313,7 +333,9 @@ class StationStatus:
             vehicle = self._vehicle_text(ob.altitude_ft, ob.speed_fps, ob.t_us / 1e6)
             lines.append(f"onboard  {vehicle}")
         faults = ", ".join(self.faults.active) or "none acknowledged"
-        line = f"faults   {faults}"
+        line = f"faults   in force: {faults}"
+        if self.scheduled_faults:
+            line += f" | scheduled: {', '.join(self.scheduled_labels)}"
         if upcoming:
             nxt = upcoming[0]
             line += f" | next: {nxt.label} at {nxt.time_us / 1e6:.3f} s"
@@ -344,6 +366,8 @@ class StationStatus:
                 parts.append(f"h={h:.1f}ft({h - commands[0]:+.1f}) "
                              f"V={v:.2f}ft/s({v - commands[1]:+.2f})")
         parts.append(f"faults=[{', '.join(self.faults.active)}]")
+        if self.scheduled_faults:
+            parts.append(f"scheduled=[{', '.join(self.scheduled_labels)}]")
         for name in LINKS:
             s, c = self.links[name], link_counters.get(name)
             rejected = 0 if c is None else c.dropped + c.signing_rejected

@@ -309,3 +309,80 @@ def test_a_diverging_three_process_flight_ends_cleanly_with_the_reason(tmp_path)
     assert b"lost at t=" in tlog
     pids = json.loads((flight / "pids.json").read_text())
     assert [pids["processes"][name]["exit_code"] for name in ("ground", "onboard")] == [0, 0]
+
+
+# --------------------------------------------------------------------------- §5.6 injection times
+
+def _truth_message(t_us: int):
+    import dataclasses
+
+    from hil import wire
+    from hil.link import MavCodec
+    from hil.plant import Plant
+    from hil.scenario import load_scenario
+
+    truth = dataclasses.replace(Plant(load_scenario("paper")).truth(), t_us=t_us)
+    datagram = MavCodec(wire.PLANT).pack(wire.encode_truth(truth))
+    return MavCodec(wire.GROUND).unpack(datagram)[0]
+
+
+def test_the_injection_record_says_when_scheduled_acknowledged_and_applied():
+    from ground.schedule import InjectionScheduler, injections_from_scenario
+    from hil import wire
+    from hil.scenario import load_scenario
+
+    scheduler = InjectionScheduler(injections_from_scenario(load_scenario("paper")))
+    scheduler.on_truth(7_980_000)
+    assert scheduler.messages_due(0.0) == []
+    scheduler.on_truth(8_000_000)  # 2 s ahead of the damage at 10 s: sent now
+    assert len(scheduler.messages_due(0.0)) == 1
+    injection = scheduler.on_ack(wire.MAV_RESULT_ACCEPTED, 0.01)
+    injection.text = "airframe damage at 10 s"
+    scheduler.on_truth(8_020_000)
+    record = injection.as_dict()
+    assert record["time_s"] == 10.0 and record["released_at_sim_s"] == 8.0
+    assert record["acknowledged_at_sim_s"] == 8.0
+    assert record["acknowledged_before_sim_s"] == 8.02
+    assert record["applied_at_sim_s"] == 10.0
+    assert record["applied_after_sim_s"] is None and record["applied_before_sim_s"] is None
+
+
+def test_an_injection_applied_on_arrival_gives_the_interval_of_its_frame():
+    import dataclasses
+
+    from ground.schedule import InjectionScheduler, injections_from_scenario
+    from hil import wire
+    from hil.scenario import load_scenario
+
+    (item,) = injections_from_scenario(load_scenario("paper"))
+    now = dataclasses.replace(item, command=dataclasses.replace(item.command,
+                                                                activation_time_s=0.0))
+    scheduler = InjectionScheduler((now,))
+    scheduler.on_truth(10_000_000)
+    scheduler.messages_due(0.0)
+    injection = scheduler.on_ack(wire.MAV_RESULT_ACCEPTED, 0.01)
+    scheduler.on_truth(10_020_000)
+    record = injection.as_dict()
+    assert record["applied_at_sim_s"] is None
+    assert (record["applied_after_sim_s"], record["applied_before_sim_s"]) == (10.0, 10.02)
+
+
+def test_the_live_status_tells_a_scheduled_fault_from_one_in_force():
+    from ground.schedule import injections_from_scenario
+    from ground.status import StationStatus
+    from hil.scenario import load_scenario
+
+    (item,) = injections_from_scenario(load_scenario("paper"))
+    status = StationStatus()
+    status.on_received("command", _truth_message(8_000_000), 1.0)
+    status.on_fault_accepted(item.command)  # accepted at 8 s for 10 s
+    assert status.faults.active == []
+    assert "scheduled=[airframe damage" in status.render_line(1.0)
+    assert "at 10.000 s" in status.render_line(1.0)
+    assert "in force: none acknowledged | scheduled: airframe damage" in "\n".join(
+        status.render_block(1.0))
+    status.on_received("command", _truth_message(9_980_000), 2.0)
+    assert status.faults.active == []
+    status.on_received("command", _truth_message(10_000_000), 3.0)
+    assert status.faults.active == [item.label] and status.scheduled_faults == []
+    assert "scheduled" not in status.render_line(3.0)
