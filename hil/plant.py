@@ -72,9 +72,13 @@ LOSS_MIN_ALTITUDE_FT = 0.0
 #: trim envelope starts there, hil.scenario.ENVELOPE_SPEEDS_FPS), or above 20 000 ft/s (its
 #: top);
 LOSS_SPEED_RANGE_FPS = (1_000.0, 20_000.0)
-#: |α| above 30° (five times the twin's evaluation envelope, hil.evaluation.ENVELOPE_ALPHA:
-#: a departure, with the polynomial fits in α far outside their data), rad.
-LOSS_MAX_ALPHA_RAD = math.radians(30.0)
+#: |α| above 90°: flying sideways or backwards, with the polynomial fits in α (made for a few
+#: degrees; the twin's evaluation envelope is 0-6°, hil.evaluation.ENVELOPE_ALPHA) long past
+#: meaning anything, rad. Not lower: the dt-mpsp flight of the elevator_delay scenario
+#: without the delay in its twin (README, "declared") departs to α = 64° at 13.5 s and
+#: recovers in this model (V down to 6606 ft/s); a tighter bound would end that flight, a
+#: decision about the model's validity the project has not taken.
+LOSS_MAX_ALPHA_RAD = math.radians(90.0)
 
 
 def loss_of_vehicle(state) -> str | None:

@@ -232,7 +232,7 @@ def test_a_port_already_in_use_names_the_link_and_the_address(command, option, l
 # --------------------------------------------------------------------------- §5.5 a lost vehicle
 
 #: The elevator's effectiveness to nothing at 1 s: the open-loop unstable short period
-#: (DESIGN §2, poles near +1.7 rad/s) diverges, α passes 30° about a second later.
+#: (DESIGN §2, poles near +1.7 rad/s) diverges, α passes 90° soon after.
 NO_ELEVATOR = """
 name = "no_elevator"
 seed = 1
@@ -256,7 +256,7 @@ def test_the_envelope_of_a_lost_vehicle():
                                  (1, 999.0, "speed 999 ft/s < 1000 ft/s"),
                                  (1, -90_363.0, "speed -90363 ft/s < 1000 ft/s"),
                                  (1, 2.1e4, "speed 21000 ft/s > 20000 ft/s"),
-                                 (2, math.radians(-31.0), "alpha -31.0 deg beyond 30 deg"),
+                                 (2, math.radians(-91.0), "alpha -91.0 deg beyond 90 deg"),
                                  (1, math.nan, "non-finite state (V)"),
                                  (4, math.inf, "non-finite state (Q)")]:
         state = list(trim)
