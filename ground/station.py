@@ -118,8 +118,8 @@ _PLANT_DEFAULT = f"{wire.DEFAULT_HOST}:{wire.COMMAND_PORT}"
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="hfv ground", description="HFV ground station: tlog, live status, signed fault "
-        "injection (docs/protocol.md)")
+        prog="hfv ground", description="The ground station: a tlog of both "
+        "links, live status and signed fault injection (docs/protocol.md).")
     sub = parser.add_subparsers(dest="action", required=True, metavar="{listen,inject,keygen}")
 
     p = sub.add_parser(
@@ -206,8 +206,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "to FILE.refused.tlog)")
     p.set_defaults(func=inject)
 
-    p = sub.add_parser("keygen", help="create a signing key file (mode 0600)")
-    p.add_argument("file", metavar="FILE")
+    p = sub.add_parser("keygen", help="create a signing key file (mode 0600)",
+                       description="Create a 32-byte signing key file for the command link "
+                       "(mode 0600): random, or the SHA-256 of a passphrase.")
+    p.add_argument("file", metavar="FILE", help="the key file to create")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     _passphrase_options(p.add_mutually_exclusive_group(),
                         "the key of a passphrase instead of a random one")
@@ -339,9 +341,9 @@ def command_refusal(msg) -> str | None:
 
 def _endpoint(bind, what: str, **kwargs) -> MavEndpoint:
     try:
-        return MavEndpoint(wire.GROUND, bind=bind, **kwargs)
-    except OSError as exc:
-        raise StartError(f"cannot bind the {what} socket to {bind[0]}:{bind[1]}: {exc}") from None
+        return MavEndpoint(wire.GROUND, bind=bind, name=what, **kwargs)
+    except OSError as exc:  # hil.link.BindError: names the link and the address
+        raise StartError(str(exc)) from None
 
 
 def _is_fault_ack(msg) -> bool:
@@ -457,16 +459,14 @@ class GroundStation:
         self.command = self.telemetry = None
         try:
             # the plant's address is fixed: nobody else may redirect our commands
-            self.command = _endpoint(args.cmd_bind, "command-link", remote=args.plant, key=key,
+            self.command = _endpoint(args.cmd_bind, "command link", remote=args.plant, key=key,
                                      link_id=wire.COMMAND_LINK_ID)
             # the flight computer is learned from its HEARTBEAT; datagrams from elsewhere are
             # refused (ground/telemetry_link.py)
             try:
                 self.telemetry = TelemetryLink(args.telemetry_bind, wire.TELEMETRY_LINK_ID)
-            except OSError as exc:
-                host, port = args.telemetry_bind
-                raise StartError(f"cannot bind the telemetry socket to {host}:{port}: "
-                                 f"{exc}") from None
+            except OSError as exc:  # hil.link.BindError: names the link and the address
+                raise StartError(str(exc)) from None
         except BaseException:
             self.close()
             raise
@@ -694,7 +694,7 @@ def inject(args: argparse.Namespace) -> int:
     try:
         key = _load_key(args.key_file) or _passphrase_key(args)
         tlog = _open_tlog(args.log)
-        endpoint = _endpoint(args.bind, "command-link", remote=args.plant, key=key,
+        endpoint = _endpoint(args.bind, "command link", remote=args.plant, key=key,
                              link_id=wire.COMMAND_LINK_ID)
         exchange = CommandExchange(command, resend_s=args.resend, timeout_s=args.timeout)
         text = None

@@ -69,7 +69,8 @@ class GcsLink:
         self.address = address
         self.everything = everything
         self.endpoint = MavEndpoint(wire.ONBOARD, bind=(bind_host, 0), remote=address,
-                                    link_id=wire.TELEMETRY_LINK_ID, sequences=SequenceRegistry())
+                                    link_id=wire.TELEMETRY_LINK_ID, sequences=SequenceRegistry(),
+                                    name=f"GCS link to {address[0]}:{address[1]}")
         self._parts: list[bytes] = []
         self.named_due = 0.0
 
@@ -96,7 +97,8 @@ class GcsLink:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hfv onboard", description="HFV flight computer over UDP")
+    p = argparse.ArgumentParser(prog="hfv onboard", description="The flight computer: estimator, "
+                                "digital twin and controller, flown over UDP (docs/protocol.md).")
     p.add_argument("--plant", type=parse_address, default=(wire.DEFAULT_HOST, wire.HIL_PORT),
                    help="the plant's HIL link")
     p.add_argument("--bind", type=parse_address, default=(wire.DEFAULT_HOST, 0),
@@ -111,16 +113,21 @@ def build_parser() -> argparse.ArgumentParser:
                         "forwarded sensor stream included")
     p.add_argument("--mission", default=None,
                    help="mission JSON (hil.mission.Mission); default: the paper's commands")
-    p.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES)
+    p.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES,
+                   help="the flight computer's controller (default dt-mpsp)")
     p.add_argument("--oracle", default=None,
                    help="oracle-mpsp only: JSON {fault_time_s, aero: [12 coefficients]}, the "
                         "true post-fault model handed over by the evaluator")
     p.add_argument("--loe-fault-time", type=finite_number("--loe-fault-time", non_negative=True),
                    default=None,
                    help="loe-ftc only: when the fault is declared, s")
-    p.add_argument("--twin-model", default=None, help="twin model structure file")
+    p.add_argument("--twin-model", default=None, metavar="FILE|NAME",
+                   help="twin model structure: a file (TOML/JSON) or a packaged model's "
+                        "name (pitch_damping, elevator_delay)")
     p.add_argument("--excitation-deg", type=finite_number("--excitation-deg", non_negative=True),
-                   default=None)
+                   default=None,
+                   help="elevator multisine amplitude per component, degrees (default: the "
+                        "flight computer's)")
     p.add_argument("--idle-timeout", type=finite_number("--idle-timeout", positive=True),
                    default=5.0,
                    help="exit when no frame arrived for this long after the first, s")
@@ -128,7 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="send the onboard telemetry every N control updates")
     p.add_argument("--summary", type=writable_file("--summary"), default=None,
                    help="write the summary (counters, answer latency, frame work) here at exit")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     return p
 
 
@@ -214,9 +221,9 @@ class OnboardProcess:
         # the HIL link's peer is the plant it was started with: datagrams from anywhere
         # else are counted (hil_link.foreign) and ignored
         self.hil = MavEndpoint(wire.ONBOARD, bind=args.bind, remote=args.plant,
-                               link_id=wire.HIL_LINK_ID, peer_only=True)
+                               link_id=wire.HIL_LINK_ID, peer_only=True, name="HIL link")
         self.telemetry = MavEndpoint(wire.ONBOARD, bind=(args.bind[0], 0), remote=args.ground,
-                                     link_id=wire.TELEMETRY_LINK_ID)
+                                     link_id=wire.TELEMETRY_LINK_ID, name="telemetry link")
         self.gcs_links = [GcsLink(a, args.bind[0], args.gcs_all) for a in args.gcs]
         self.stop = False
         self.counts = {"frames": 0, "answers": 0, "bad_frames": 0, "telemetry": 0,

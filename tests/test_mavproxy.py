@@ -289,7 +289,8 @@ def test_mavproxy_attached_with_hfv_run_gcs_sees_the_vehicle_and_counts_no_loss(
     mavproxy = MavProxy(gcs_port, tmp_path)
     run = subprocess.Popen(
         [sys.executable, "-m", "tools.cli", "run", "--out", str(tmp_path / "run"),
-         "--realtime", "--speed", repr(speed), "--duration", repr(40 * speed), "--gcs", f"udp:127.0.0.1:{gcs_port}",
+         "--realtime", "--speed", repr(speed), "--duration", repr(40 * speed),
+         "--gcs", f"udp:127.0.0.1:{gcs_port}",
          *(["--gcs-all"] if everything else [])],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
     try:

@@ -1,4 +1,4 @@
-"""``hfv demo`` (what ``make run`` runs until the end-to-end issue lands).
+"""``hfv demo``: the plant flown by a minimal LQR flight computer, two processes.
 
 Starts the plant (``python -m hil``) and the minimal flight computer
 (``python -m tools.responder``) as two operating-system processes on 127.0.0.1, lockstep
@@ -28,16 +28,18 @@ def fly(scenario: str, out_dir: Path, timeout_s: float = 600.0, extra_plant_args
     """Run plant + responder processes; return the plant's summary dict."""
     hil_port, cmd_port = free_udp_port(), free_udp_port()
     summary_path = out_dir / "plant_summary.json"
-    plant_cmd = [sys.executable, "-m", "hil", "--scenario", scenario,
+    from tools.run import child_command, child_environment  # here: tools.run imports us
+
+    plant_cmd = [*child_command("hil"), "--scenario", scenario,
                  "--hil-bind", f"127.0.0.1:{hil_port}", "--cmd-bind", f"127.0.0.1:{cmd_port}",
                  "--summary", str(summary_path), *extra_plant_args]
-    responder_cmd = [sys.executable, "-m", "tools.responder", "--scenario", scenario,
+    responder_cmd = [*child_command("tools.responder"), "--scenario", scenario,
                      "--plant", f"127.0.0.1:{hil_port}", "--idle-timeout", "3"]
-    plant = subprocess.Popen(plant_cmd)
+    plant = subprocess.Popen(plant_cmd, env=child_environment())
     responder = None
     try:
         time.sleep(0.3)  # let the plant bind before the responder's first heartbeat
-        responder = subprocess.Popen(responder_cmd)
+        responder = subprocess.Popen(responder_cmd, env=child_environment())
         plant.wait(timeout=timeout_s)
         responder.wait(timeout=30)
     finally:
@@ -54,8 +56,10 @@ def fly(scenario: str, out_dir: Path, timeout_s: float = 600.0, extra_plant_args
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="hfv demo", description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default="paper")
+    parser = argparse.ArgumentParser(
+        prog="hfv demo", description="The plant flown by a minimal LQR flight computer (two "
+        "processes over UDP, lockstep); prints the plant's summary.")
+    parser.add_argument("--scenario", default="paper", help="scenario name or TOML path")
     args = parser.parse_args(argv)
     print(f"hfv demo: plant + minimal LQR flight computer, scenario '{args.scenario}', "
           "lockstep MAVLink 2 over 127.0.0.1 ...", flush=True)

@@ -98,6 +98,42 @@ def _die_with_parent(niceness: int = 0):
     return set_pdeathsig
 
 
+def child_command(module: str) -> list[str]:
+    """The command line that runs ``python -m module`` as a child of the launcher.
+
+    ``-P`` (Python 3.11) keeps the current directory (and a script's folder) off the child's
+    ``sys.path``: a user's own ``ground/`` or ``hil/`` folder where ``hfv run`` is started
+    cannot be run instead of the installed packages. ``PYTHONPATH`` is not affected by ``-P``
+    and still comes first, so a development tree given there is what the children run."""
+    return [sys.executable, "-P", "-m", module]
+
+
+def child_environment() -> dict[str, str]:
+    """The launcher's environment for its children. When the launcher itself found ``hil``
+    only through the implicit first entry of its ``sys.path`` (``python -m tools.cli`` in a
+    source tree, not installed, no ``PYTHONPATH``), that folder, which ``-P`` takes away from
+    the children, is appended to their ``PYTHONPATH``: they run the code the launcher runs."""
+    import hil
+
+    env = dict(os.environ)
+    root = Path(hil.__file__).resolve().parent.parent
+    first = Path(sys.path[0] or os.getcwd()).resolve() if sys.path else None
+    given = [Path(p).resolve() for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+    if first == root and root not in given:
+        env["PYTHONPATH"] = os.pathsep.join([*(str(p) for p in given), str(root)])
+    return env
+
+
+def _plant_failure(summary_path: Path) -> str:
+    """``": REASON"`` of a plant that ended its flight early (its summary's ``failure``:
+    the watchdog, a vehicle lost), or ``""``."""
+    try:
+        failure = json.loads(summary_path.read_text()).get("failure")
+    except (OSError, ValueError, AttributeError):
+        return ""
+    return f": {failure}" if failure else ""
+
+
 class Child:
     """One child process. It is reaped with ``os.wait4``, which also gives its resource usage
     (CPU user and system time of all its threads, peak RSS) at exit."""
@@ -105,7 +141,8 @@ class Child:
     def __init__(self, name: str, argv: list[str], niceness: int = 0):
         self.name, self.label = name, LABELS.get(name, name)
         self.started = time.monotonic()
-        self.proc = subprocess.Popen(argv, preexec_fn=_die_with_parent(niceness))
+        self.proc = subprocess.Popen(argv, preexec_fn=_die_with_parent(niceness),
+                                     env=child_environment())
         self.pid = self.proc.pid
         self.ended: float | None = None
         self.rusage = None
@@ -233,14 +270,13 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
     mission_file.write_text(json.dumps(Mission.of(scenario).to_dict()))
     hil, cmd, tel, gcmd = (free_udp_port() for _ in range(4))
     tlog = out / f"{controller}.tlog"
-    py = sys.executable
-    ground = [py, "-m", "ground", "listen", "--out", str(tlog), "--key-file", str(key),
+    ground = [*child_command("ground"), "listen", "--out", str(tlog), "--key-file", str(key),
               "--plant", f"127.0.0.1:{cmd}", "--cmd-bind", f"127.0.0.1:{gcmd}",
               "--telemetry-bind", f"127.0.0.1:{tel}", "--scenario", scenario_ref,
               "--idle-timeout", "3", "--summary", str(out / f"{controller}.ground.json"),
               "--release-at-start",
               "--quiet"]
-    plant = [py, "-m", "hil", "--scenario", scenario_ref, "--quiet",
+    plant = [*child_command("hil"), "--scenario", scenario_ref, "--quiet",
              "--hil-bind", f"127.0.0.1:{hil}", "--cmd-bind", f"127.0.0.1:{cmd}",
              "--ground", f"127.0.0.1:{gcmd}", "--enable-injection", "--key-file", str(key),
              "--no-scenario-faults", "--summary", str(out / f"{controller}.plant.json"),
@@ -251,7 +287,7 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
         plant += ["--realtime", "--speed", repr(float(speed))]
     if duration_s is not None:
         plant += ["--duration", repr(float(duration_s))]
-    onboard = [py, "-m", "onboard", "--quiet", "--plant", f"127.0.0.1:{hil}",
+    onboard = [*child_command("onboard"), "--quiet", "--plant", f"127.0.0.1:{hil}",
                "--ground", f"127.0.0.1:{tel}", "--mission", str(mission_file),
                "--controller", controller, "--idle-timeout", "2",
                "--summary", str(out / f"{controller}.onboard.json")]
@@ -339,7 +375,8 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
                 time.sleep(poll_s)
             check()
             if children["plant"].returncode != 0:
-                raise RunError(f"the plant exited with {children['plant'].returncode}")
+                raise RunError(f"the plant exited with {children['plant'].returncode}"
+                               + _plant_failure(out / f"{controller}.plant.json"))
             # the flight computer and the ground station end on the plant's end notice
             for name in ("onboard", "ground"):
                 child = children.get(name)
@@ -413,13 +450,14 @@ def report(scenario_ref: str, controller: str, out: Path,
 def report_main(argv: list[str] | None = None) -> int:
     """``hfv report LOG.tlog [--scenario S] [--out DIR] [--json]``: summarise and plot a log
     written by ``hfv ground listen`` again, without rerunning the flight."""
-    p = argparse.ArgumentParser(prog="hfv report", description=report_main.__doc__.split(
-        "\n")[0].split(": ", 1)[1])
-    p.add_argument("tlog", type=Path)
+    p = argparse.ArgumentParser(prog="hfv report", description="Summarise and plot a log "
+                                "written by hfv ground listen again, without rerunning the "
+                                "flight.")
+    p.add_argument("tlog", type=Path, help="the flight's tlog")
     p.add_argument("--scenario", default="paper",
                    help="the scenario flown (for the references and the fault time)")
     p.add_argument("--out", type=Path, default=None, help="write the figures here")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)
     try:
         summary = report_log(args.tlog, args.scenario, args.out)
@@ -461,16 +499,23 @@ def _check_flight_computer_options(excitation_deg: float | None, twin_model: str
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="hfv run", description="the experiment end to end: plant, "
-                                "flight computer and ground station as three processes")
-    p.add_argument("scenario", nargs="?", default="paper")
+    p = argparse.ArgumentParser(prog="hfv run", description="The experiment end to end: plant, "
+                                "flight computer and ground station as three processes, the "
+                                "faults injected by the ground station; a summary and figures "
+                                "from its tlog.")
+    p.add_argument("scenario", nargs="?", default="paper", help="scenario name or TOML path")
     group = p.add_mutually_exclusive_group()
-    group.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES)
+    group.add_argument("--controller", default="dt-mpsp", choices=CONTROLLER_NAMES,
+                       help="the flight computer's controller (default dt-mpsp)")
     group.add_argument("--compare", action="store_true", help="fly all four controllers")
     p.add_argument("--out", default=None, help="run folder (default: a new one under runs/)")
     p.add_argument("--excitation-deg", type=finite_number("--excitation-deg", non_negative=True),
-                   default=None)
-    p.add_argument("--twin-model", default=None)
+                   default=None,
+                   help="elevator multisine amplitude per component, degrees (default: the "
+                        "flight computer's)")
+    p.add_argument("--twin-model", default=None, metavar="FILE|NAME",
+                   help="twin model structure: a file (TOML/JSON) or a packaged model's "
+                        "name (pitch_damping, elevator_delay)")
     p.add_argument("--realtime", action="store_true",
                    help="the plant paces the flight by the wall clock (no lockstep); the worst "
                         "lag behind it and the missing answers are reported")
@@ -478,7 +523,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="with --realtime: speed factor, 2 flies twice as fast as real time")
     p.add_argument("--duration", type=finite_number("--duration", positive=True,
                                                     maximum=MAX_DURATION_S), default=None,
-                   help="simulated seconds to fly (default: the scenario's; at most one day)")
+                   help="simulated seconds to fly, s (default: the scenario's duration; at most "
+                        "one day)")
     p.add_argument("--gcs", type=gcs_address, action="append", default=[], metavar="udp:HOST:PORT",
                    help="also send the flight computer's ground-station streams to this GCS "
                         "(e.g. mavproxy.py --master udpin:HOST:PORT) and answer it; repeatable")
