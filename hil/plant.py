@@ -22,7 +22,8 @@ Three forms of the same frame (``Plant(..., fast=..., compiled=...)``):
 * the float form (``compiled=False``): the same RK4 over a tuple of 12 Python floats with
   :func:`hil.dynamics.derivative_scalar` (the vehicle's constants and the hidden effects'
   coefficients taken once per fault change, :class:`hil.dynamics.ScalarModel`), and the
-  sensors fed floats (:meth:`hil.sensors.SensorModels.sample_values`);
+  sensors fed floats (:meth:`hil.sensors.SensorModels.sample_values`; ``hfv sim`` takes
+  them as floats, :meth:`Plant.sense_readings`, without the frame objects);
 * the compiled form (default): the float form's RK4 frame in one numba kernel
   (:func:`_frame_compiled` with :func:`hil.dynamics.derivative_compiled`, cached on disk),
   the sensors as in the float form.
@@ -47,7 +48,7 @@ from hil.integrator import rk4_step
 from hil.measurements import ActuatorCommand, ActuatorSaturation, SensorFrame, TruthSample
 from hil.parameters import VehicleParameters, nominal
 from hil.scenario import Scenario
-from hil.sensors import SensorModels, SensorTruth
+from hil.sensors import SensorModels, SensorReadings, SensorTruth
 from hil.state import N_STATES, S, U
 
 #: Lockstep frame period, µs (250 Hz: the IMU rate).
@@ -277,6 +278,18 @@ class Plant:
     # ------------------------------------------------------------------ fast form
     def _sense_fast(self) -> SensorFrame:
         """:meth:`sense` over floats (same values as the clear form)."""
+        return self.sensors.sample_values(*self._sensor_truth_values())
+
+    def sense_readings(self) -> SensorReadings:
+        """:meth:`sense` as :class:`hil.sensors.SensorReadings` (plain floats, no frame
+        objects; ``readings_frame(plant.sense_readings())`` equals ``plant.sense()``, bit for
+        bit, tests/test_plant.py): the per-frame call of the in-process flight, whose link
+        reads the floats directly. The truth of the float form, whatever ``fast``."""
+        return self.sensors.sample_readings(*self._sensor_truth_values())
+
+    def _sensor_truth_values(self) -> tuple:
+        """The arguments of :meth:`hil.sensors.SensorModels.sample_values` (the fields of a
+        :class:`hil.sensors.SensorTruth` as floats, and the sensor faults)."""
         params = self.actuator_params
         phi_c, de_c, bits = self._limited
         y = self._y.tolist()
@@ -286,8 +299,8 @@ class Plant:
             bits |= ActuatorSaturation.ELEVATOR_RATE
         self._update_in_force()
         force = dynamics.specific_force_scalar(y, phi, self._aero_elevator(de), self._model)
-        return self.sensors.sample_values(self.t_us, self.frame_index, y, force, y[_NORTH],
-                                          phi, de, phi_c, de_c, bits, self.faults.sensors)
+        return (self.t_us, self.frame_index, y, force, y[_NORTH], phi, de, phi_c, de_c, bits,
+                self.faults.sensors)
 
     def _step_fast(self) -> None:
         """Integrate one frame: :func:`hil.integrator.rk4_step` of :meth:`_rhs`, over a

@@ -57,6 +57,7 @@ from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -81,12 +82,14 @@ __all__ = [
     "SensorFault",
     "SensorFaultType",
     "SensorModels",
+    "SensorReadings",
     "SensorTruth",
     "SensorUnit",
     "decimation",
     "ideal_channels",
     "ideal_measurements",
     "is_due",
+    "readings_frame",
 ]
 
 #: Standard gravity used to express accelerometer specs in g, ft/s².
@@ -413,6 +416,56 @@ def ideal_channels(unit: SensorUnit, state, specific_force_b, north_position: fl
             0.0, state[4], 0.0]
 
 
+# --------------------------------------------------------------------------- readings
+
+
+class SensorReadings(NamedTuple):
+    """One frame's sensor outputs as plain floats: what :class:`SensorFrame` holds, without
+    its objects (the plant's per-frame form; :func:`readings_frame` gives the frame).
+
+    Each stream is None when its unit has no fresh value on this frame, else a list of floats
+    in internal units: ``gyro`` (p, q, r) rad/s and ``accel`` f_b (x, y, z) ft/s², body FRD;
+    ``air`` [static p psf, q_c psf, pressure altitude ft, T °R] (the fields of
+    :class:`~hil.measurements.AirDataSample`); ``nav`` [r_ned (3) ft, v_ned (3) ft/s, θ rad,
+    ω_b (3) rad/s]; ``actuators`` (δe rad, Φ, δe_c' rad, Φ_c', saturation bits) (the fields of
+    :class:`~hil.measurements.ActuatorSample`).
+    """
+
+    t_us: int
+    gyro: list | None
+    accel: list | None
+    air: list | None
+    nav: list | None
+    actuators: tuple | None
+
+
+def readings_frame(readings: SensorReadings) -> SensorFrame:
+    """The :class:`SensorFrame` of ``readings``: the IMU sample when the gyro or the
+    accelerometer has a value (the other a NaN vector), every other stream as it is."""
+    t, gyro, accel, a, n, p = readings
+    imu = None
+    if gyro is not None or accel is not None:
+        imu = ImuSample(t_us=t,
+                        specific_force_b=np.array(accel if accel is not None else _NAN3),
+                        rate_b=np.array(gyro if gyro is not None else _NAN3))
+    air = None
+    if a is not None:
+        air = AirDataSample(t_us=t, static_pressure=a[0], pitot_minus_static=a[1],
+                            pressure_altitude=a[2], temperature=a[3])
+    nav = None
+    if n is not None:
+        nav = NavSample(t_us=t, position_ned=np.array(n[0:3]), velocity_ned=np.array(n[3:6]),
+                        pitch=n[6], rate_b=np.array(n[7:10]))
+    act = None
+    if p is not None:
+        act = ActuatorSample(t_us=t, elevator=p[0], phi=p[1], elevator_command=p[2],
+                             phi_command=p[3], saturation=p[4])
+    return SensorFrame(t_us=t, imu=imu, air=air, nav=nav, actuators=act)
+
+
+_NAN3 = (math.nan, math.nan, math.nan)
+
+
 # --------------------------------------------------------------------------- the models
 
 
@@ -454,9 +507,9 @@ class _UnitState:
     sigma: tuple | None = None  # constant per-channel noise σ (None: depends on the reading)
     white: _Draws | None = None  # N(0, 1) per channel, from noise_rng
     uniforms: _Draws | None = None  # [drop, garbage per channel] uniforms, from fault_rng
-    last_output: np.ndarray | None = None
+    last_output: np.ndarray | list | None = None  # (a list from sample_readings)
     fault: SensorFault | None = None
-    stuck_value: np.ndarray | None = None
+    stuck_value: np.ndarray | list | None = None
     slow_count: int = 0
 
 
@@ -552,7 +605,7 @@ class SensorModels:
         if kind is SensorFaultType.OFF:
             return None
         if kind is SensorFaultType.STUCK:
-            return None if state.stuck_value is None else state.stuck_value.copy()
+            return None if state.stuck_value is None else np.array(state.stuck_value, dtype=float)
         if kind is SensorFaultType.WRONG:
             return measured + fault.severity * _BIAS_MASK[unit]
         if kind is SensorFaultType.SLOW:
@@ -573,7 +626,7 @@ class SensorModels:
             wanted = t_us - int(round(fault.severity * 1_000_000))
             for t_sample, value in reversed(state.history):
                 if t_sample <= wanted:
-                    return value.copy()
+                    return np.array(value, dtype=float)  # (a new array: history keeps its own)
             return None
         raise AssertionError(f"unhandled sensor fault type {kind}")  # pragma: no cover
 
@@ -632,6 +685,61 @@ class SensorModels:
                 unit_state.last_output = out
             outputs.append(out)
         return self._frame(t_us, phi_command, elevator_command, saturation, *outputs)
+
+    def sample_readings(self, t_us: int, frame_index: int, state, specific_force_b,
+                        north_position: float, phi: float, elevator: float,
+                        phi_command: float, elevator_command: float, saturation: int = 0,
+                        faults: Mapping[SensorUnit, SensorFault] | None = None
+                        ) -> SensorReadings:
+        """:meth:`sample_values` as :class:`SensorReadings` (plain floats, no frame objects):
+        the same draws in the same order and the same arithmetic, hence the same values
+        (``readings_frame(sample_readings(...))`` equals ``sample_values(...)``, bit for bit,
+        tests/test_sensors.py). The plant's per-frame call."""
+        if faults:
+            for unit in faults:
+                SensorUnit(unit)  # unknown key → ValueError
+        enabled = self.config.enabled
+        atm = self.atmosphere
+        outputs: list[list | None] = []
+        for unit, unit_state in self._units.items():  # in SensorUnit order
+            fault = faults.get(unit) if faults else None
+            if fault is not unit_state.fault:  # (_update_fault returns early when equal)
+                self._update_fault(unit, fault)
+            if frame_index % unit_state.decimation:
+                outputs.append(None)
+                continue
+            ideal = ideal_channels(unit, state, specific_force_b, north_position, phi, elevator,
+                                   atm)
+            # _measure: per channel (ideal + bias) + σ·w, w ~ N(0, 1) (drawn even with noise
+            # off)
+            white = unit_state.white.next()
+            if enabled:
+                sigma = unit_state.sigma
+                if sigma is None:  # air data: σ relative to the reading
+                    a = self.config.air_data
+                    sigma = (a.static_pressure_noise_rel * abs(ideal[0]),
+                             a.pitot_noise_rel * abs(ideal[1]), a.temperature_noise)
+                measured = [v + b + s * w for v, b, s, w
+                            in zip(ideal, unit_state.bias_values, sigma, white, strict=True)]
+            else:
+                measured = [float(v) for v in ideal]
+            unit_state.history.append((t_us, measured))
+            if unit_state.fault is None:
+                unit_state.uniforms.next()  # the fault stream's draws of _apply_fault
+                out = measured
+            else:
+                faulty = self._apply_fault(unit, t_us, np.array(measured), unit_state.fault,
+                                           unit_state)
+                out = None if faulty is None else faulty.tolist()
+            if out is not None:
+                unit_state.last_output = out
+            outputs.append(out)
+        gyro, accel, air, nav, act = outputs
+        if air is not None:  # + pressure altitude of the measured static pressure
+            air = [air[0], air[1], atmosphere.pressure_altitude_scalar(air[0], atm), air[2]]
+        if act is not None:  # + the applied commands and the saturation bits (exact)
+            act = (act[0], act[1], elevator_command, phi_command, saturation)
+        return SensorReadings(t_us, gyro, accel, air, nav, act)
 
     def _frame(self, t: int, phi_command: float, elevator_command: float, saturation: int,
                gyro, accel, a, n, p) -> SensorFrame:

@@ -21,7 +21,9 @@ channel's range, a non-float64 or non-(3,) vector) is not handled here: it goes 
 real codec path (:meth:`SimWire.sensor_frame_by_codec`), which then does exactly what
 ``hfv run`` does with it (its value, or its :class:`hil.wire.WireError`).
 
-``hfv sim`` uses it because the codec round trip cost about 200 µs of a 4 ms frame (pack,
+``hfv sim`` hands it the plant's floats (:meth:`SimWire.sensor_frame_of_readings` of
+:meth:`hil.plant.Plant.sense_readings`: the same direct form, without the plant building a
+frame for it to take apart). ``hfv sim`` uses it because the codec round trip cost about 200 µs of a 4 ms frame (pack,
 unpack, message objects), this about 10 µs (tools/bench_sim.py).
 """
 
@@ -42,6 +44,7 @@ from hil.measurements import (
     NavSample,
     SensorFrame,
 )
+from hil.sensors import SensorReadings, readings_frame
 from hil.units import (
     celsius_to_rankine,
     ft_to_m,
@@ -52,6 +55,8 @@ from hil.units import (
 )
 
 _NAN = math.nan
+_NAN3 = (_NAN, _NAN, _NAN)
+_NAN4 = (_NAN, _NAN, _NAN, _NAN)
 _FLOAT32_MAX = wire.FLOAT32_MAX
 _UINT64_LIMIT = 2**64
 _ELEVATOR_FULL_SCALE = wire.ELEVATOR_FULL_SCALE
@@ -132,6 +137,14 @@ class SimWire:
                                elevator=elevator * _ELEVATOR_FULL_SCALE,
                                lockstep=bool(command.lockstep))  # the LOCKSTEP flag bit
 
+    def sensor_frame_of_readings(self, readings: SensorReadings) -> SensorFrame:
+        """``sensor_frame(readings_frame(readings))`` read from the floats, without building
+        the plant's frame: the in-process flight's per-frame call
+        (:meth:`hil.plant.Plant.sense_readings`; readings as
+        :meth:`hil.sensors.SensorModels.sample_readings` makes them, floats)."""
+        result = self._direct(*readings)
+        return self.sensor_frame(readings_frame(readings)) if result is None else result
+
     def _sensor_frame(self, frame: SensorFrame) -> SensorFrame | None:
         """The direct form; None where the codec must decide."""
         t_us, imu, air, nav, act = frame.t_us, frame.imu, frame.air, frame.nav, frame.actuators
@@ -139,20 +152,48 @@ class SimWire:
                 and (act is None or act.t_us == t_us)
                 and (imu is None or imu.t_us == t_us) and (air is None or air.t_us == t_us)):
             return None
+        gyro = accel = air_values = nav_values = act_values = None
+        if imu is not None:
+            accel, gyro = _plain3(imu.specific_force_b), _plain3(imu.rate_b)
+            if accel is None or gyro is None:
+                return None
+        if nav is not None:
+            position, velocity = _plain3(nav.position_ned), _plain3(nav.velocity_ned)
+            rates = _plain3(nav.rate_b)
+            if position is None or velocity is None or rates is None:
+                return None
+        try:  # (what float() refuses, the codec refuses or converts its own way)
+            if nav is not None:
+                nav_values = position + velocity + [float(nav.pitch)] + rates
+            if air is not None:
+                air_values = [float(air.static_pressure), float(air.pitot_minus_static),
+                              float(air.pressure_altitude), float(air.temperature)]
+            if act is not None:
+                act_values = (float(act.elevator), float(act.phi), float(act.elevator_command),
+                              float(act.phi_command), act.saturation)
+        except (TypeError, ValueError):
+            return None
+        return self._direct(t_us, gyro, accel, air_values, nav_values, act_values)
+
+    @staticmethod
+    def _direct(t_us, gyro, accel, air, nav, act) -> SensorFrame | None:
+        """The direct form on the streams as floats (the fields of
+        :class:`~hil.sensors.SensorReadings`); None where the codec must decide."""
+        if not _is_time_us(t_us):
+            return None
         # --- what the encoders put in the float fields (SI), in one list:
         # HIL_SENSOR x/y/zacc, x/y/zgyro, abs/diff pressure, pressure altitude, temperature
-        values = [_NAN] * 10
-        if imu is not None:
-            force, rate = _plain3(imu.specific_force_b), _plain3(imu.rate_b)
-            if force is None or rate is None:
-                return None
-            values[0:3] = [ft_to_m(v) for v in force]
-            values[3:6] = rate
+        if gyro is not None or accel is not None:  # the IMU sample (NaN: not measured)
+            force = accel if accel is not None else _NAN3
+            values = [ft_to_m(force[0]), ft_to_m(force[1]), ft_to_m(force[2])]
+            values += gyro if gyro is not None else _NAN3
+        else:
+            values = [_NAN] * 6
         if air is not None:
-            values[6] = psf_to_hpa(float(air.static_pressure))
-            values[7] = psf_to_hpa(float(air.pitot_minus_static))
-            values[8] = ft_to_m(float(air.pressure_altitude))
-            values[9] = rankine_to_celsius(float(air.temperature))
+            values += (psf_to_hpa(air[0]), psf_to_hpa(air[1]), ft_to_m(air[2]),
+                       rankine_to_celsius(air[3]))
+        else:
+            values += _NAN4
         measured = []
         for index, value in enumerate(values):
             if value == value:  # measured: its fields_updated bit is set
@@ -165,13 +206,8 @@ class SimWire:
         n_sensor = 10
         if nav is not None:
             # ODOMETRY x, y, z m; vx, vy, vz m/s; roll/pitch/yawspeed rad/s; q (w, x, y, z)
-            position, velocity = _plain3(nav.position_ned), _plain3(nav.velocity_ned)
-            rates = _plain3(nav.rate_b)
-            if position is None or velocity is None or rates is None:
-                return None
-            nav_values = [ft_to_m(v) for v in position] + [ft_to_m(v) for v in velocity] \
-                + rates
-            pitch = float(nav.pitch)
+            nav_values = [ft_to_m(v) for v in nav[0:6]] + nav[7:10]
+            pitch = nav[6]
             for value in (*nav_values, pitch):
                 if not -_FLOAT32_MAX <= value <= _FLOAT32_MAX:
                     return None
@@ -180,11 +216,10 @@ class SimWire:
         n_nav = len(values)
         if act is not None:
             # ACTUATOR_OUTPUT_STATUS actuator[0..3] (saturation: an exact float32 integer)
-            saturation = act.saturation
+            saturation = act[4]
             if type(saturation) is not int or not 0 <= saturation < 2**24:
                 return None
-            act_values = [float(act.elevator), float(act.phi), float(act.elevator_command),
-                          float(act.phi_command)]
+            act_values = act[0:4]
             for value in act_values:
                 if not -_FLOAT32_MAX <= value <= _FLOAT32_MAX:
                     return None
@@ -202,25 +237,18 @@ class SimWire:
                 decoded.append(_NAN)
         imu_out = air_out = nav_out = act_out = None
         if any(measured[0:6]):
-            imu_out = ImuSample(t_us=t_us,
-                                specific_force_b=np.array([m_to_ft(v) for v in decoded[0:3]]),
-                                rate_b=np.array(decoded[3:6]))
+            imu_out = ImuSample(t_us, np.array([m_to_ft(decoded[0]), m_to_ft(decoded[1]),
+                                                m_to_ft(decoded[2])]),
+                                np.array(decoded[3:6]))
         if any(measured[6:10]):
-            air_out = AirDataSample(t_us=t_us, static_pressure=hpa_to_psf(decoded[6]),
-                                    pitot_minus_static=hpa_to_psf(decoded[7]),
-                                    pressure_altitude=m_to_ft(decoded[8]),
-                                    temperature=celsius_to_rankine(decoded[9]))
+            air_out = AirDataSample(t_us, hpa_to_psf(decoded[6]), hpa_to_psf(decoded[7]),
+                                    m_to_ft(decoded[8]), celsius_to_rankine(decoded[9]))
         if nav is not None:
             v = received[n_sensor:n_nav]
-            nav_out = NavSample(t_us=t_us,
-                                position_ned=np.array([m_to_ft(v[0]), m_to_ft(v[1]),
-                                                       m_to_ft(v[2])]),
-                                velocity_ned=np.array([m_to_ft(v[3]), m_to_ft(v[4]),
-                                                       m_to_ft(v[5])]),
-                                pitch=_quaternion_pitch(v[9:13]),
-                                rate_b=np.array(v[6:9]))
+            nav_out = NavSample(t_us, np.array([m_to_ft(v[0]), m_to_ft(v[1]), m_to_ft(v[2])]),
+                                np.array([m_to_ft(v[3]), m_to_ft(v[4]), m_to_ft(v[5])]),
+                                _quaternion_pitch(v[9:13]), np.array(v[6:9]))
         if act is not None:
             v = received[n_nav:]
-            act_out = ActuatorSample(t_us=t_us, elevator=v[0], phi=v[1], elevator_command=v[2],
-                                     phi_command=v[3], saturation=act.saturation)
-        return SensorFrame(t_us=t_us, imu=imu_out, air=air_out, nav=nav_out, actuators=act_out)
+            act_out = ActuatorSample(t_us, v[0], v[1], v[2], v[3], saturation)
+        return SensorFrame(t_us, imu_out, air_out, nav_out, act_out)

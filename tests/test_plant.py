@@ -13,7 +13,7 @@ from hil.measurements import ActuatorCommand, ActuatorSaturation
 from hil.parameters import nominal
 from hil.plant import Plant
 from hil.scenario import load_scenario
-from hil.sensors import SensorConfig
+from hil.sensors import SensorConfig, readings_frame
 from hil.state import S, U
 
 
@@ -164,7 +164,8 @@ def _fly_both(scenario, frames, schedule=(), seed=0):
     commands (trim plus a random walk, elevator to its rate limit now and then) and assert
     every sensor frame, every truth sample and the state are equal, bit for bit."""
     plants = [Plant(scenario, fast=False), Plant(scenario, fast=True, compiled=False),
-              Plant(scenario, fast=True)]
+              Plant(scenario, fast=True),
+              Plant(scenario, fast=True)]  # sensed by its readings (the hfv sim form)
     for plant in plants:
         for t_us, unit, type_, severity in schedule:
             plant.schedule(t_us, unit, type_, severity)
@@ -172,9 +173,10 @@ def _fly_both(scenario, frames, schedule=(), seed=0):
     phi0, de0 = plants[0].initial_trim.inputs
     phi, de = phi0, de0
     for k in range(frames):
-        sensed = [p.sense() for p in plants]
+        sensed = [p.sense() for p in plants[:3]] + [readings_frame(plants[3].sense_readings())]
         _frames_equal(sensed[0], sensed[1])
         _frames_equal(sensed[0], sensed[2])
+        _frames_equal(sensed[0], sensed[3])
         truths = [p.truth() for p in plants]
         for field in dataclasses.fields(truths[0]):
             for other in truths[1:]:
@@ -188,7 +190,9 @@ def _fly_both(scenario, frames, schedule=(), seed=0):
             p.step(command)
         np.testing.assert_array_equal(plants[0]._y, plants[1]._y)
         np.testing.assert_array_equal(plants[0]._y, plants[2]._y)
-    assert plants[0].fault_log == plants[1].fault_log == plants[2].fault_log
+        np.testing.assert_array_equal(plants[0]._y, plants[3]._y)
+    assert plants[0].fault_log == plants[1].fault_log == plants[2].fault_log \
+        == plants[3].fault_log
     return plants
 
 

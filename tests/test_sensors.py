@@ -463,3 +463,49 @@ def test_sample_values_equals_sample():
             assert (sa is None) == (sb is None)
             for field in dataclasses.fields(sa) if sa is not None else ():
                 np.testing.assert_array_equal(getattr(sa, field.name), getattr(sb, field.name))
+
+
+def _same_bits(a, b, where=""):
+    """a and b equal in type and bits (frame dataclasses, arrays, floats: NaN and −0.0)."""
+    import struct
+
+    assert type(a) is type(b), f"{where}: {type(a)} != {type(b)}"
+    if a is None:
+        return
+    if dataclasses.is_dataclass(a):
+        for field in dataclasses.fields(a):
+            _same_bits(getattr(a, field.name), getattr(b, field.name), f"{where}.{field.name}")
+    elif isinstance(a, np.ndarray):
+        assert a.dtype == b.dtype and a.shape == b.shape, where
+        assert a.tobytes() == b.tobytes(), f"{where}: {a!r} != {b!r}"
+    elif isinstance(a, float):
+        assert struct.pack("<d", a) == struct.pack("<d", b), f"{where}: {a!r} != {b!r}"
+    else:
+        assert a == b, f"{where}: {a!r} != {b!r}"
+
+
+ALL_FAULTS = [SensorFault(F.OFF), SensorFault(F.STUCK), SensorFault(F.GARBAGE, 0.3),
+              SensorFault(F.WRONG, 0.01), SensorFault(F.SLOW, 3.0),
+              SensorFault(F.DELAYED, 0.05), SensorFault(F.INTERMITTENT, 0.5),
+              SensorFault(F.OK)]
+
+
+@pytest.mark.parametrize("enabled", [True, False])
+def test_readings_give_the_frames_of_sample_values_bit_for_bit(enabled):
+    """sample_readings (floats, the plant's per-frame form) + readings_frame equals
+    sample_values (the frame form) on the same seed: every fault type on every unit in turn,
+    onset and clear, the 50 Hz streams due one frame in five."""
+    a, b = models(seed=7, enabled=enabled), models(seed=7, enabled=enabled)
+    units = list(SensorUnit)
+    for k in range(40 * len(ALL_FAULTS) * 2):
+        phase, unit = divmod(k // 40, 2)
+        fault = ALL_FAULTS[phase % len(ALL_FAULTS)] if k % 40 >= 8 else None
+        faults = {units[(k // 40) % len(units)]: fault} if fault is not None else {}
+        t = truth_at(k)
+        args = (t.t_us, t.frame_index, t.state.tolist(), t.specific_force_b.tolist(),
+                t.north_position, t.phi, t.elevator, t.phi_command, t.elevator_command,
+                k % 8)
+        frame = a.sample_values(*args, faults)
+        readings = b.sample_readings(*args, faults)
+        assert isinstance(readings, sensors_mod.SensorReadings)
+        _same_bits(sensors_mod.readings_frame(readings), frame, f"frame {k}")

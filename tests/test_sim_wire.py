@@ -24,6 +24,7 @@ from hil.measurements import (
 )
 from hil.plant import Plant
 from hil.scenario import load_scenario
+from hil.sensors import SensorReadings, readings_frame
 from hil.sim_wire import SimWire
 
 
@@ -66,6 +67,14 @@ class CheckingWire(SimWire):
         self.frames += 1
         return by_codec
 
+    def sensor_frame_of_readings(self, readings):
+        frame = readings_frame(readings)
+        by_codec = self.sensor_frame_by_codec(frame)
+        _same(super()._direct(*readings), by_codec, "frame of the readings")
+        _same(super()._sensor_frame(frame), by_codec, "frame")
+        self.frames += 1
+        return by_codec
+
     def actuator_command(self, command):
         by_codec = self.actuator_command_by_codec(command)
         before = self.codec_frames
@@ -97,16 +106,20 @@ SENSOR_FAULTS = [("off", 0.0), ("stuck", 0.0), ("garbage", 0.0), ("garbage", 0.3
                                   "actuator_position"])
 def test_every_sensor_fault_of_the_plant_gives_the_codecs_frame(unit):
     scenario = dataclasses.replace(load_scenario("paper"), faults=())
-    plant = Plant(scenario)
-    for i, (type_, severity) in enumerate(SENSOR_FAULTS):
-        plant.schedule(40_000 + 60_000 * i, unit, type_, severity)
-    plant.schedule(40_000 + 60_000 * len(SENSOR_FAULTS), unit, "ok", 0.0)
+    plant, twin = Plant(scenario), Plant(scenario)  # twin: flown by its readings
+    for p in (plant, twin):
+        for i, (type_, severity) in enumerate(SENSOR_FAULTS):
+            p.schedule(40_000 + 60_000 * i, unit, type_, severity)
+        p.schedule(40_000 + 60_000 * len(SENSOR_FAULTS), unit, "ok", 0.0)
     link = SimWire()
     rng = np.random.default_rng(2)
     phi0, de0 = plant.initial_trim.inputs
     while plant.t_us < 60_000 * (len(SENSOR_FAULTS) + 1):
         frame = plant.sense()
-        _same(link._sensor_frame(frame), link.sensor_frame_by_codec(frame), "frame")
+        by_codec = link.sensor_frame_by_codec(frame)
+        _same(link._sensor_frame(frame), by_codec, "frame")
+        # the in-process flight's form: the same plant's readings, the same frame
+        _same(link.sensor_frame_of_readings(twin.sense_readings()), by_codec, "readings")
         # elevator to its limits now and then (position saturation bits)
         de = de0 + math.radians(40.0) * math.sin(0.05 * plant.frame_index) \
             + math.radians(1.0) * rng.standard_normal()
@@ -115,6 +128,7 @@ def test_every_sensor_fault_of_the_plant_gives_the_codecs_frame(unit):
         answer = link.actuator_command(command)
         _same(answer, link.actuator_command_by_codec(command), "command")
         plant.step(answer)
+        twin.step(answer)
 
 
 def _frame(t_us=4000, imu=True, air=True, nav=True, act=True, **values):
@@ -201,4 +215,48 @@ def test_ordinary_frames_and_commands_take_the_direct_form():
     link.actuator_command(ActuatorCommand(4000, 0.6, 0.01))
     assert link.codec_frames == 0
     link.sensor_frame(_frame(act_sat=np.int64(3)))  # decided by the codec
+    assert link.codec_frames == 1
+
+
+def _readings(t_us=4000, **streams):
+    """Ordinary readings (as the plant's sample_readings makes them); ``streams`` overrides."""
+    values = dict(gyro=[0.0, 1e-3, 0.0], accel=[1.5, 0.0, -31.9],
+                  air=[47.9, 2600.0, 85_010.0, 390.0],
+                  nav=[7702.0, 0.0, -85_000.0, 7702.0, 0.0, -1.0, 0.02, 0.0, 1e-3, 0.0],
+                  actuators=(0.1, 0.2, 0.1, 0.2, 0))
+    values.update(streams)
+    return SensorReadings(t_us, **values)
+
+
+UNUSUAL_READINGS = [
+    _readings(), _readings(air=None, nav=None), _readings(gyro=None), _readings(accel=None),
+    _readings(gyro=None, accel=None, air=None, nav=None, actuators=None),
+    _readings(accel=[math.nan, 0.0, 0.0]), _readings(accel=[-0.0, 1e-45, 1e-39]),
+    _readings(air=[-5.0, 2600.0, math.nan, 390.0]), _readings(air=[47.9, math.inf, 0.0, 390.0]),
+    _readings(accel=[BIG, 0.0, 0.0]), _readings(nav=[math.nan] + [0.0] * 9),
+    _readings(nav=[0.0] * 6 + [math.pi] + [0.0] * 3), _readings(actuators=(0.1, BIG, 0, 0, 0)),
+    _readings(actuators=(0.1, 0.2, 0.1, 0.2, 2**24)),
+    _readings(actuators=(0.1, 0.2, 0.1, 0.2, np.int64(3))),
+    _readings(t_us=2**64), _readings(t_us=-4),
+]
+
+
+@pytest.mark.parametrize("index", range(len(UNUSUAL_READINGS)))
+def test_readings_get_the_codecs_frame_or_its_error(index):
+    """The in-process flight's form (the plant's floats, no plant frame) gives what the
+    codec gives for the frame of those readings, or its error."""
+    readings = UNUSUAL_READINGS[index]
+    link = SimWire()
+    direct, direct_error = _outcome(link.sensor_frame_of_readings, readings)
+    by_codec, codec_error = _outcome(link.sensor_frame_by_codec, readings_frame(readings))
+    assert direct_error == codec_error
+    _same(direct, by_codec, "frame")
+
+
+def test_ordinary_readings_take_the_direct_form():
+    link = SimWire()
+    link.sensor_frame_of_readings(_readings())
+    link.sensor_frame_of_readings(_readings(gyro=None, air=None, nav=None))
+    assert link.codec_frames == 0
+    link.sensor_frame_of_readings(_readings(actuators=(0.1, 0.2, 0.1, 0.2, np.int64(3))))
     assert link.codec_frames == 1

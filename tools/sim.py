@@ -101,7 +101,8 @@ def simulate(scenario: Scenario, controller: str = "dt-mpsp",
     comparisons = {t for t in (nrmse_time_us, before_time_us) if t is not None}
     wall0, cpu0 = time.perf_counter(), time.process_time()
     while not plant.finished:
-        frame = link.sensor_frame(plant.sense())
+        # = link.sensor_frame(plant.sense()), from the floats (no plant-side frame objects)
+        frame = link.sensor_frame_of_readings(plant.sense_readings())
         t_us = frame.t_us  # = plant.t_us
         # the flight computer process's order: the answer (the command computed from the
         # frames before this one) first, then the frame's work (docs/protocol.md §5)
