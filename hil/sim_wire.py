@@ -178,7 +178,67 @@ class SimWire:
     @staticmethod
     def _direct(t_us, gyro, accel, air, nav, act) -> SensorFrame | None:
         """The direct form on the streams as floats (the fields of
-        :class:`~hil.sensors.SensorReadings`); None where the codec must decide."""
+        :class:`~hil.sensors.SensorReadings`); None where the codec must decide.
+
+        The common frame (gyro and accelerometer both present, every value of the streams
+        present finite and within float32, the saturation a small int) by a short path:
+        the same conversions, one float32 round trip, no per-field bits (every bit of a
+        present stream is set). Anything else by :meth:`_direct_general`, the field-by-field
+        form (tests/test_sim_wire.py compares both with the codec)."""
+        if gyro is None or accel is None or not _is_time_us(t_us):
+            return SimWire._direct_general(t_us, gyro, accel, air, nav, act)
+        # the fields as the encoders fill them (SI): HIL_SENSOR x/y/zacc, x/y/zgyro[, abs/diff
+        # pressure, pressure altitude, temperature]; ODOMETRY x, y, z, vx, vy, vz,
+        # roll/pitch/yawspeed; ACTUATOR_OUTPUT_STATUS actuator[0..3]
+        values = [ft_to_m(accel[0]), ft_to_m(accel[1]), ft_to_m(accel[2]),
+                  gyro[0], gyro[1], gyro[2]]
+        if air is not None:
+            values += (psf_to_hpa(air[0]), psf_to_hpa(air[1]), ft_to_m(air[2]),
+                       rankine_to_celsius(air[3]))
+        n_sensor = len(values)
+        if nav is not None:
+            pitch = nav[6]
+            if not -_FLOAT32_MAX <= pitch <= _FLOAT32_MAX:
+                return SimWire._direct_general(t_us, gyro, accel, air, nav, act)
+            values += (ft_to_m(nav[0]), ft_to_m(nav[1]), ft_to_m(nav[2]), ft_to_m(nav[3]),
+                       ft_to_m(nav[4]), ft_to_m(nav[5]), nav[7], nav[8], nav[9])
+            values += _pitch_quaternion(pitch)  # q (w, x, y, z)
+        if act is not None:
+            saturation = act[4]
+            if type(saturation) is not int or not 0 <= saturation < 2**24:
+                return SimWire._direct_general(t_us, gyro, accel, air, nav, act)
+            values += act[0:4]
+        # every value finite and within float32: no NaN makes the sum NaN (a sum of
+        # in-range values may overflow to inf, never to NaN), and the extremes are then exact
+        total = sum(values)
+        if not (total == total and -_FLOAT32_MAX <= min(values)
+                and max(values) <= _FLOAT32_MAX):
+            return SimWire._direct_general(t_us, gyro, accel, air, nav, act)
+        # the float32 fields as received (finite: each value was within float32)
+        v = float32(values)
+        imu_out = ImuSample(t_us, np.array([m_to_ft(v[0]), m_to_ft(v[1]), m_to_ft(v[2])]),
+                            np.array(v[3:6]))
+        air_out = nav_out = act_out = None
+        if air is not None:
+            air_out = AirDataSample(t_us, hpa_to_psf(v[6]), hpa_to_psf(v[7]), m_to_ft(v[8]),
+                                    celsius_to_rankine(v[9]))
+        k = n_sensor
+        if nav is not None:
+            nav_out = NavSample(t_us, np.array([m_to_ft(v[k]), m_to_ft(v[k + 1]),
+                                                m_to_ft(v[k + 2])]),
+                                np.array([m_to_ft(v[k + 3]), m_to_ft(v[k + 4]),
+                                          m_to_ft(v[k + 5])]),
+                                _quaternion_pitch(v[k + 9:k + 13]), np.array(v[k + 6:k + 9]))
+            k += 13
+        if act is not None:
+            act_out = ActuatorSample(t_us, v[k], v[k + 1], v[k + 2], v[k + 3], saturation)
+        return SensorFrame(t_us, imu_out, air_out, nav_out, act_out)
+
+    @staticmethod
+    def _direct_general(t_us, gyro, accel, air, nav, act) -> SensorFrame | None:
+        """:meth:`_direct` field by field, for every frame (streams missing, NaN values
+        announced as not measured, values beyond float32); None where the codec must
+        decide."""
         if not _is_time_us(t_us):
             return None
         # --- what the encoders put in the float fields (SI), in one list:

@@ -260,3 +260,35 @@ def test_ordinary_readings_take_the_direct_form():
     assert link.codec_frames == 0
     link.sensor_frame_of_readings(_readings(actuators=(0.1, 0.2, 0.1, 0.2, np.int64(3))))
     assert link.codec_frames == 1
+
+
+def test_the_short_path_gives_the_field_by_field_form():
+    """SimWire._direct (short path for the common frame) equals _direct_general on random
+    readings: streams present or not, NaN, inf, −0.0 and beyond-float32 values here and
+    there, odd saturation values (each is either the same frame or None for both)."""
+    rng = np.random.default_rng(11)
+    specials = [math.nan, math.inf, -math.inf, -0.0, BIG, -BIG, 1e-45]
+    base = _readings()
+    short = 0
+    for _ in range(3000):
+        streams = {}
+        for name in ("gyro", "accel", "air", "nav", "actuators"):
+            value = list(getattr(base, name))
+            if rng.random() < 0.2:
+                streams[name] = None
+                continue
+            count = 5 if name == "actuators" else len(value)
+            for i in range(4 if name == "actuators" else count):
+                value[i] = float(value[i] * (1.0 + 0.1 * rng.standard_normal()))
+                if rng.random() < 0.02:
+                    value[i] = specials[rng.integers(len(specials))]
+            if name == "actuators":
+                value[4] = [0, 7, 2**24, -1, np.int64(1)][rng.integers(5)] \
+                    if rng.random() < 0.1 else 3
+                value = tuple(value)
+            streams[name] = value
+        readings = _readings(**streams)
+        fast, general = SimWire._direct(*readings), SimWire._direct_general(*readings)
+        _same(fast, general, "frame")
+        short += readings.gyro is not None and readings.accel is not None and fast is not None
+    assert short > 1000  # many frames with a full IMU went direct (most by the short path)
