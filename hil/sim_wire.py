@@ -23,8 +23,9 @@ real codec path (:meth:`SimWire.sensor_frame_by_codec`), which then does exactly
 
 ``hfv sim`` hands it the plant's floats (:meth:`SimWire.sensor_frame_of_readings` of
 :meth:`hil.plant.Plant.sense_readings`: the same direct form, without the plant building a
-frame for it to take apart). ``hfv sim`` uses it because the codec round trip cost about 200 µs of a 4 ms frame (pack,
-unpack, message objects), this about 10 µs (tools/bench_sim.py).
+frame for it to take apart). ``hfv sim`` uses it because the codec round trip cost about
+200 µs of a 4 ms frame (pack, unpack, message objects), this about 10 µs
+(tools/bench_sim.py).
 """
 
 from __future__ import annotations

@@ -110,3 +110,36 @@ def test_hidden_effects_scenario_is_flown_not_lost():
     assert summary["after_fault"]["altitude_error_rms_m"] < 2.0
     assert len(summary["twin_changes"]) >= 1
 
+
+
+def test_the_loop_runs_with_the_setup_objects_frozen_and_unfreezes_after():
+    """The cyclic collector skips the set-up's objects during the loop (tools.sim
+    setup_objects_frozen: a full collection over them cost 60-150 ms a flight) and every
+    object is back in its reach after the flight; a caller's own freeze is left alone."""
+    import dataclasses
+    import gc
+
+    from hil.sim_wire import SimWire
+
+    class Recording(SimWire):
+        def __init__(self):
+            super().__init__()
+            self.freeze_counts = set()
+
+        def sensor_frame_of_readings(self, readings):
+            self.freeze_counts.add(gc.get_freeze_count())
+            return super().sensor_frame_of_readings(readings)
+
+    scenario = dataclasses.replace(load_scenario("paper"), duration_s=0.1, faults=())
+    assert gc.get_freeze_count() == 0
+    link = Recording()
+    simulate(scenario, "nominal-mpsp", link=link)
+    assert min(link.freeze_counts) > 10_000  # the set-up (modules, plant, computer) frozen
+    assert gc.get_freeze_count() == 0
+    gc.freeze()  # someone else's freeze: not undone by the flight
+    try:
+        frozen = gc.get_freeze_count()
+        simulate(scenario, "nominal-mpsp", link=Recording())
+        assert gc.get_freeze_count() > frozen // 2  # (not unfrozen; a few freed)
+    finally:
+        gc.unfreeze()

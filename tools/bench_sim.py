@@ -47,6 +47,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PARTS = (
     ("hil.plant", "Plant", "step", "plant step"),
     ("hil.plant", "Plant", "sense", "plant sense"),
+    ("hil.plant", "Plant", "sense_readings", "plant sense"),  # (hfv sim's form, later trees)
     ("hil.plant", "Plant", "truth", "plant truth"),
     ("onboard.estimator", "Estimator", "update", "estimator"),
     ("onboard.flight_computer", "FlightComputer", "_feed_twin", "twin feed"),
@@ -55,6 +56,7 @@ PARTS = (
     ("hil.link", "MavCodec", "pack", "MAVLink pack"),
     ("hil.link", "MavCodec", "unpack", "MAVLink unpack"),
     ("hil.sim_wire", "SimWire", "sensor_frame", "sim wire: sensor frame"),
+    ("hil.sim_wire", "SimWire", "sensor_frame_of_readings", "sim wire: sensor frame"),
     ("hil.sim_wire", "SimWire", "actuator_command", "sim wire: command"),
 )
 

@@ -12,7 +12,9 @@ truth happens here, outside the flight computer.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import gc
 import json
 import math
 import sys
@@ -35,6 +37,29 @@ from onboard.flight_computer import FlightComputer, FlightComputerConfig, config
 
 #: The twin's coefficient error is taken this long after the fault (issue 3).
 NRMSE_DELAY_S = 1.5
+
+
+#: Freeze the set-up's objects for the loop (:func:`setup_objects_frozen`).
+FREEZE_SETUP = True
+
+
+@contextlib.contextmanager
+def setup_objects_frozen():
+    """The objects alive now (the plant, the flight computer, the compiled kernels, the
+    modules: ~150 000) moved out of the cyclic collector's reach for the ``with`` body
+    (``gc.freeze``), and back at its end (``gc.unfreeze``). The loop allocates all the time,
+    so the collector runs; a full collection over the set-up's objects took 60–150 ms of a
+    2.4–2.6 s flight (measured with ``gc.callbacks``), which it no longer traverses. Nothing
+    is collected differently: an object of the set-up that became garbage in the loop is
+    collected after it. Does nothing when something else has already frozen objects."""
+    if not FREEZE_SETUP or gc.get_freeze_count():
+        yield
+        return
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 def first_damage(scenario: Scenario):
@@ -99,44 +124,45 @@ def simulate(scenario: Scenario, controller: str = "dt-mpsp",
     history: dict[str, list] = {k: [] for k in ("t", "truth", "command", "twin", "aero")}
     alpha_index = int(S.ALPHA)
     comparisons = {t for t in (nrmse_time_us, before_time_us) if t is not None}
-    wall0, cpu0 = time.perf_counter(), time.process_time()
-    while not plant.finished:
-        # = link.sensor_frame(plant.sense()), from the floats (no plant-side frame objects)
-        frame = link.sensor_frame_of_readings(plant.sense_readings())
-        t_us = frame.t_us  # = plant.t_us
-        # the flight computer process's order: the answer (the command computed from the
-        # frames before this one) first, then the frame's work (docs/protocol.md §5)
-        command = computer.answer(t_us)
-        answer = link.actuator_command(command)  # as the plant decodes it
-        computer.update(frame)
-        est = computer.estimate
-        if est is not None and t_us >= 1_000_000:  # after the filter's start-up
-            alpha = plant.true_value(alpha_index)  # truth: α, rad
-            alpha_err.append(est.alpha - alpha)
-            if frame.nav is not None:
-                raw_alpha_err.append(raw_alpha(frame) - alpha)
-        if plant.frame_index % 5 == 0:
-            if record:
-                truth = plant.truth()
-                tracking.add_state(t_us, truth.state)
-                history["t"].append(t_us * 1e-6)
-                history["truth"].append(truth.state.tolist())
-                history["command"].append([command.phi, command.elevator])
-                tw = computer.telemetry
-                history["twin"].append(tw.twin.tolist() if tw is not None else None)
-                history["aero"].append(truth.aero.tolist())
-            else:
-                tracking.add_state(t_us, plant.state)
-        if t_us in comparisons and computer.twin.estimate is not None:
-            nrmse = coefficient_nrmse(computer.twin.estimate, plant.vehicle.aero,
-                                      envelope_signals(computer))
-            if t_us == nrmse_time_us:
-                nrmse_after = nrmse
-            else:
-                nrmse_before = nrmse
-        plant.step(answer)
-    wall = time.perf_counter() - wall0
-    cpu = time.process_time() - cpu0  # this process's CPU in the loop (less load-dependent)
+    with setup_objects_frozen():  # the collector skips the set-up's objects (module doc)
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        while not plant.finished:
+            # = link.sensor_frame(plant.sense()), from the floats (no plant-side frame objects)
+            frame = link.sensor_frame_of_readings(plant.sense_readings())
+            t_us = frame.t_us  # = plant.t_us
+            # the flight computer process's order: the answer (the command computed from the
+            # frames before this one) first, then the frame's work (docs/protocol.md §5)
+            command = computer.answer(t_us)
+            answer = link.actuator_command(command)  # as the plant decodes it
+            computer.update(frame)
+            est = computer.estimate
+            if est is not None and t_us >= 1_000_000:  # after the filter's start-up
+                alpha = plant.true_value(alpha_index)  # truth: α, rad
+                alpha_err.append(est.alpha - alpha)
+                if frame.nav is not None:
+                    raw_alpha_err.append(raw_alpha(frame) - alpha)
+            if plant.frame_index % 5 == 0:
+                if record:
+                    truth = plant.truth()
+                    tracking.add_state(t_us, truth.state)
+                    history["t"].append(t_us * 1e-6)
+                    history["truth"].append(truth.state.tolist())
+                    history["command"].append([command.phi, command.elevator])
+                    tw = computer.telemetry
+                    history["twin"].append(tw.twin.tolist() if tw is not None else None)
+                    history["aero"].append(truth.aero.tolist())
+                else:
+                    tracking.add_state(t_us, plant.state)
+            if t_us in comparisons and computer.twin.estimate is not None:
+                nrmse = coefficient_nrmse(computer.twin.estimate, plant.vehicle.aero,
+                                          envelope_signals(computer))
+                if t_us == nrmse_time_us:
+                    nrmse_after = nrmse
+                else:
+                    nrmse_before = nrmse
+            plant.step(answer)
+        wall = time.perf_counter() - wall0
+        cpu = time.process_time() - cpu0  # this process's CPU in the loop (less load-dependent)
     summary = tracking.summary()
     c = computer.counters
     out = {
