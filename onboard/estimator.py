@@ -1649,6 +1649,614 @@ _ACCEL_BIAS_BIT = int(EstimateFlag.ACCEL_BIAS)
 _INITIALISING_BIT = int(EstimateFlag.INITIALISING)
 
 
+# --------------------------------------------------------------------------- compiled frame
+#
+# The per-frame path of :class:`Estimator`: :func:`step`'s logic for one frame in two compiled
+# kernels on a mutable, array-backed state, with filterpy's ``predict`` of the flight-path
+# filter called between them (issue 11: the time update stays filterpy's). The kernels do
+# the same operations in the same order as :func:`step` (the same update kernels; the
+# trigonometry from the same libm; ``math.hypot`` as CPython 3.11 computes it,
+# :func:`_py_hypot`; x**2 of data through libm's ``pow`` as CPython does), so the estimates
+# are bit for bit those of :func:`step` (tests/test_estimator.py compares them on the paper
+# flight and on faulted and holed flights). The kernels handle the common frame; a frame that
+# meets one of the rare branches (the first frame, out of order or repeated time, a
+# non-finite channel, the accelerometer's re-acquisition test (its candidates complete), a
+# pitch re-acquisition, a stale accelerometer, an airspeed first fix or a subsonic Mach
+# inverse) makes the kernel return -1 before anything is committed (it writes into the
+# second buffer only), and :func:`step` itself runs that frame on the frozen state.
+# One frame then costs two kernel calls, filterpy's predict and the Estimate: ~4 kernel
+# calls, ~8 boxed arrays and ~40 Python-level lines fewer than :func:`step`.
+
+# float state layout (X): filter states and covariances (row-major), NED acceleration
+# input, actuator positions, per-stream last values (10 channels max), rate residuals
+_PX, _PP, _FX, _FP, _ACC, _ELEV, _PHI, _LV, _RES = 0, 4, 20, 26, 62, 64, 65, 66, 116
+# int state layout (I): times (with has-flags for None), streaks, per-stream status,
+# counters and booleans; _NAVREJ carries the nav rejection from kernel A to kernel B
+(_T, _HAS_T, _FIRST, _HAS_FIRST, _AUSED, _HAS_AUSED, _ACT_T, _HAS_ACT_T) = range(8)
+_STREAK, _SLAST, _SHAS, _SREP, _SREJ, _SSTUCK, _SNVAL = 8, 16, 21, 26, 31, 36, 41
+(_GINC, _INIT, _REACQ, _GREF, _PLOST, _PREACQ, _NRES, _NCAND, _NAVREJ) = range(46, 55)
+_NI = 55
+# frame input layout (inp): gyro, accel, nav (position, velocity, pitch, rate), air
+# (static, pitot − static, temperature, pressure altitude), actuators (δe, Φ)
+_IN_GYRO, _IN_ACCEL, _IN_NAV, _IN_AIR, _IN_ACT, _N_IN = 0, 3, 6, 16, 20, 22
+_STREAM_SLICES = ((_IN_GYRO, 3), (_IN_ACCEL, 3), (_IN_NAV, 10), (_IN_AIR, 3), (_IN_ACT, 2))
+# constants layout (C), filled by _fast_constants
+(_C_PROBATION, _C_STUCK, _C_AGREE, _C_RLIMIT, _C_RCS, _C_GN2, _C_KCONS, _C_PREACQ,
+ _C_NAV_STALE, _C_IMU_STALE, _C_G, _C_SOUND, _C_TEMP, _C_AIR_REL, _C_TWO, _C_ELEV_RATE,
+ _C_PHI_RATE, _C_NOISE_DE, _C_NOISE_PHI) = range(19)
+_C_INIT_SIG, _C_STALE, _C_GBIAS, _C_ABIAS, _C_GAMMA, _C_GAS, _C_THR = 19, 23, 28, 29, 30, 31, 32
+(_C_GYRO_R, _C_NPITCH_R, _C_NRATE_R, _C_NPOS_R, _C_PALT_R, _C_ACCEL_R, _C_VEL_R,
+ _C_NREACQ) = range(39, 47)
+_N_C = 47
+
+
+def _fast_constants(c: EstimatorConfig, k: _Constants) -> np.ndarray:
+    """The configuration numbers the kernels use, computed in Python as :func:`step` does."""
+    C = np.zeros(_N_C)
+    C[_C_PROBATION], C[_C_STUCK] = c.probation_samples, c.stuck_repeats
+    C[_C_AGREE], C[_C_RLIMIT] = k.agree_limit, c.rate_consistency_limit
+    C[_C_RCS] = c.rate_consistency_samples
+    C[_C_GN2] = c.gyro_noise**2 + c.nav_rate_noise**2
+    C[_C_KCONS] = math.sqrt(_chi2_threshold(c.rate_consistency_probability, 1))
+    C[_C_PREACQ] = c.pitch_reacquire_nav_samples
+    C[_C_NAV_STALE], C[_C_IMU_STALE] = c.nav_stale_s * 1e6, c.imu_stale_s * 1e6
+    C[_C_G] = c.gravity
+    C[_C_SOUND] = math.sqrt(GAMMA_AIR * GAS_CONSTANT_AIR * c.atmosphere.temperature)
+    C[_C_TEMP], C[_C_AIR_REL], C[_C_TWO] = c.atmosphere.temperature, c.airspeed_noise_rel, 2.0
+    C[_C_ELEV_RATE], C[_C_PHI_RATE] = c.elevator_rate_limit, c.phi_rate_limit
+    C[_C_NOISE_DE], C[_C_NOISE_PHI] = k.actuator_noise_gates
+    s_theta, s_h, s_v, s_f = c.initialised_sigma
+    C[_C_INIT_SIG:_C_INIT_SIG + 4] = (s_theta**2, s_h**2, s_v**2, s_f**2)
+    C[_C_STALE:_C_STALE + 5] = k.stale_us
+    C[_C_GBIAS], C[_C_ABIAS] = c.gyro_bias_limit, c.accel_bias_limit
+    C[_C_GAMMA], C[_C_GAS] = GAMMA_AIR, GAS_CONSTANT_AIR
+    C[_C_THR:_C_THR + 7] = k.thresholds
+    C[_C_GYRO_R], C[_C_NPITCH_R], C[_C_NRATE_R] = (k.gyro_R[0, 0], k.nav_pitch_R[0, 0],
+                                                   k.nav_rate_R[0, 0])
+    C[_C_NPOS_R], C[_C_PALT_R] = k.nav_position_R[0, 0], k.pressure_altitude_R[0, 0]
+    C[_C_ACCEL_R], C[_C_VEL_R] = k.accel_R[0, 0], k.velocity_R[0, 0]
+    C[_C_NREACQ] = c.accel_reacquire_samples
+    C.setflags(write=False)
+    return C
+
+
+@njit(cache=True)
+def _dl_mul(x, y):  # pragma: no cover (compiled)
+    """x·y as hi + lo (Dekker's product with Veltkamp's split), as CPython 3.11's dl_mul."""
+    t = x * 134217729.0
+    xh = t - (t - x)
+    xl = x - xh
+    t = y * 134217729.0
+    yh = t - (t - y)
+    yl = y - yh
+    p = xh * yh
+    q = xh * yl + xl * yh
+    z = p + q
+    return z, p - z + q + xl * yl
+
+
+@njit(cache=True)
+def _py_hypot(a, b):  # pragma: no cover (compiled)
+    """``math.hypot(a, b)`` for finite a, b, bit for bit: CPython 3.11's vector_norm (libm's
+    hypot, which numba calls, differs from it in the last bit on ~0.5 % of inputs)."""
+    a = abs(a)
+    b = abs(b)
+    mx = a if a >= b else b
+    if mx == 0.0:
+        return mx
+    _, e = math.frexp(mx)
+    scale = math.ldexp(1.0, -e)
+    csum, frac1, frac2 = 1.0, 0.0, 0.0
+    for x in (a, b):
+        x *= scale
+        hi, lo = _dl_mul(x, x)
+        s = csum + hi
+        frac2 += (csum - s) + hi
+        csum = s
+        frac1 += lo
+    h = math.sqrt(csum - 1.0 + (frac1 + frac2))
+    hi, lo = _dl_mul(-h, h)
+    s = csum + hi
+    frac2 += (csum - s) + hi
+    csum = s
+    frac1 += lo
+    h += (csum - 1.0 + (frac1 + frac2)) / (2.0 * h)
+    return h / scale
+
+
+@njit(cache=True)
+def _observe_k(I, X, s, t, inp, start, n, stuck_repeats):  # pragma: no cover (compiled)
+    """:func:`_observe` of stream s (channels finite: checked by the caller)."""
+    equal = I[_SNVAL + s] == n
+    if equal:
+        for i in range(n):
+            if inp[start + i] != X[_LV + 10 * s + i]:
+                equal = False
+                break
+    repeats = I[_SREP + s] + 1 if equal else 0
+    stuck = stuck_repeats > 0 and repeats >= stuck_repeats
+    I[_SLAST + s], I[_SHAS + s], I[_SNVAL + s], I[_SREP + s] = t, 1, n, repeats
+    I[_SREJ + s] = I[_SSTUCK + s] = 1 if stuck else 0
+    for i in range(n):
+        X[_LV + 10 * s + i] = inp[start + i]
+
+
+@njit(cache=True)
+def _finite(inp, start, n):  # pragma: no cover (compiled)
+    for i in range(n):
+        if not np.isfinite(inp[start + i]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _streak(I, group, code, passes, probation):  # pragma: no cover (compiled)
+    if code == 2:
+        I[_STREAK + group] = 0
+    elif code != 0:
+        I[_STREAK + group] = min(passes + 1, probation)
+
+
+@njit(cache=True)
+def _r1(v):  # pragma: no cover (compiled)
+    R = np.empty((1, 1))
+    R[0, 0] = v
+    return R
+
+
+@njit(cache=True)
+def _z1(v):  # pragma: no cover (compiled)
+    z = np.empty(1)
+    z[0] = v
+    return z
+
+
+@njit(cache=True)
+def _frame_a(X0, I0, X, I, inp, has, M, C, F, u):  # pragma: no cover (compiled)
+    """The pitch and specific-force parts of :func:`step` for one frame (state X0, I0 copied
+    into X, I and updated there), and the flight-path model's F and u for filterpy's
+    predict. Returns 0 (predict with acceleration_psd), 1 (with the coasting PSD) or -1
+    (a rare branch: the caller runs :func:`step`)."""
+    X[:] = X0
+    I[:] = I0
+    t = has[0]
+    probation = int(C[_C_PROBATION])
+    stuck_repeats = int(C[_C_STUCK])
+    thr = C[_C_THR:_C_THR + 7]
+    first = I[_FIRST] if I[_HAS_FIRST] else t
+    Fp, Qp = M[0:16].reshape((4, 4)), M[16:32].reshape((4, 4))
+    Ff, Qf = M[32:68].reshape((6, 6)), M[68:104].reshape((6, 6))
+    # ---------------------------------------------------------------- pitch filter
+    px, pP = X0[_PX:_PX + 4].copy(), X0[_PP:_PP + 16].copy().reshape((4, 4))
+    theta_before = px[0]
+    ginc = I0[_GINC] != 0
+    gyro_usable = False
+    if has[1]:
+        if not _finite(inp, _IN_GYRO, 3):
+            return -1
+        _observe_k(I, X, 0, t, inp, _IN_GYRO, 3, stuck_repeats)
+        gyro_usable = I[_SSTUCK + 0] == 0
+    gyro_gated = gyro_usable and not ginc
+    if not gyro_gated:
+        px, pP = _compiled_predict(px, pP, Fp, Qp)
+    g1 = inp[_IN_GYRO + 1]
+    if gyro_usable and ginc:
+        I[_STREAK + 0] = 0
+        I[_SREJ + 0] = 1
+    elif gyro_usable:
+        passes = I[_STREAK + 0]
+        code, _, px, pP = _predict_gated_update_kernel(
+            px, pP, Fp, Qp, _z1(g1), _H_GYRO, _r1(C[_C_GYRO_R]), thr, passes + 1 < probation)
+        _streak(I, 0, code, passes, probation)
+        I[_SREJ + 0] = 1 if (code == 2 or code == 3) else 0
+    gyro_refused = I0[_GREF]
+    if gyro_usable:
+        gyro_refused = gyro_refused + 1 if (I[_SREJ + 0] != 0 and not ginc) else 0
+    pitch_lost = I0[_PLOST]
+    nres = I0[_NRES]
+    gyro_inconsistent = ginc
+    nav_usable = False
+    nav_rejected = False
+    if has[2]:
+        if not _finite(inp, _IN_NAV, 10):
+            return -1
+        _observe_k(I, X, 2, t, inp, _IN_NAV, 10, stuck_repeats)
+        nav_usable = I[_SSTUCK + 2] == 0
+    if nav_usable:
+        n_pitch, n_rate = inp[_IN_NAV + 6], inp[_IN_NAV + 8]
+        passes1, passes2 = I[_STREAK + 1], I[_STREAK + 2]
+        code1, code2, px, pP = _two_gated_updates_kernel(
+            px, pP, _z1(n_pitch), _H_NAV_PITCH, _r1(C[_C_NPITCH_R]), passes1 + 1 < probation,
+            _z1(n_rate), _H_NAV_RATE, _r1(C[_C_NRATE_R]), passes2 + 1 < probation, thr)
+        _streak(I, 1, code1, passes1, probation)
+        _streak(I, 2, code2, passes2, probation)
+        rate_refused = code2 == 2 or code2 == 3
+        nav_rejected = code1 == 2 or code1 == 3 or rate_refused
+        agree = gyro_usable and abs(g1 - px[3] - n_rate) <= C[_C_AGREE]
+        pitch_lost = pitch_lost + 1 if (rate_refused and gyro_refused > 0 and agree) else 0
+        if C[_C_PREACQ] != 0.0 and pitch_lost >= C[_C_PREACQ]:
+            return -1
+        residual = g1 - px[3] - n_rate if gyro_usable else np.nan
+        if abs(residual) <= C[_C_RLIMIT]:
+            rcs = int(C[_C_RCS])
+            if nres < rcs:
+                X[_RES + nres] = residual
+                nres += 1
+            else:
+                for i in range(rcs - 1):
+                    X[_RES + i] = X[_RES + i + 1]
+                X[_RES + rcs - 1] = residual
+            gyro_inconsistent = False
+            if nres >= 3:
+                total = 0.0
+                for i in range(nres):
+                    total += X[_RES + i]
+                sigma = math.sqrt(C[_C_GN2] / nres + pP[3, 3])
+                gyro_inconsistent = abs(total / nres) > C[_C_KCONS] * sigma
+    else:
+        last = I[_SLAST + 2] if I[_SHAS + 2] else first
+        if t - last > C[_C_NAV_STALE]:
+            nres, gyro_inconsistent = 0, False
+    # ---------------------------------------------------------------- specific force
+    fx, fP = X0[_FX:_FX + 6].copy(), X0[_FP:_FP + 36].copy().reshape((6, 6))
+    accel_gated = False
+    if has[1]:
+        if not _finite(inp, _IN_ACCEL, 3):
+            return -1
+        _observe_k(I, X, 1, t, inp, _IN_ACCEL, 3, stuck_repeats)
+        accel_gated = I[_SSTUCK + 1] == 0
+    if not accel_gated:
+        fx, fP = _compiled_predict(fx, fP, Ff, Qf)
+    if accel_gated:
+        passes = I[_STREAK + 7]
+        Ra = np.zeros((3, 3))
+        for i in range(3):
+            Ra[i, i] = C[_C_ACCEL_R]
+        code, _, fx, fP = _predict_gated_update_kernel(
+            fx, fP, Ff, Qf, inp[_IN_ACCEL:_IN_ACCEL + 3].copy(), _H_ACCEL, Ra, thr,
+            passes + 1 < probation)
+        _streak(I, 7, code, passes, probation)
+        if code == 2:  # rejected: a re-acquisition candidate
+            n_cand, n_max = I[_NCAND], int(C[_C_NREACQ])
+            cand = X[_RES + int(C[_C_RCS]):]
+            if n_cand + 1 >= n_max:
+                return -1  # the candidates' consistency test and re-acquisition: step's
+            for i in range(3):
+                cand[3 * n_cand + i] = inp[_IN_ACCEL + i]
+            I[_NCAND] = n_cand + 1
+        else:
+            I[_NCAND] = 0
+        if code == 1:
+            I[_AUSED], I[_HAS_AUSED] = t, 1
+        I[_SREJ + 1] = 1 if (code != 1 and code != 0) else 0
+    elif has[1] and I[_SSTUCK + 1] != 0:
+        I[_NCAND] = 0
+    accel_age = t - (I[_AUSED] if I[_HAS_AUSED] else first)
+    if accel_age > C[_C_IMU_STALE]:
+        return -1
+    # ---------------------------------------------------------------- flight-path model
+    theta = px[0]
+    s, c = math.sin(theta), math.cos(theta)
+    a_h = fx[0] * s - fx[2] * c - C[_C_G]
+    a_n = fx[0] * c + fx[2] * s
+    u[0] = 0.5 * (X0[_ACC] + a_h)
+    u[1] = 0.5 * (X0[_ACC + 1] + a_n)
+    X[_ACC], X[_ACC + 1] = a_h, a_n
+    dt, half = M[129], M[130]
+    F[:, :] = M[104:129].reshape((5, 5))
+    mid = 0.5 * (theta_before + theta)
+    s, c = math.sin(mid), math.cos(mid)
+    F[0, 3], F[0, 4] = -half * s, half * c
+    F[1, 3], F[1, 4] = -dt * s, dt * c
+    F[2, 3], F[2, 4] = -dt * c, -dt * s
+    # commit the pitch and force filters into X, I
+    X[_PX:_PX + 4] = px
+    X[_PP:_PP + 16] = pP.ravel()
+    X[_FX:_FX + 6] = fx
+    X[_FP:_FP + 36] = fP.ravel()
+    I[_GREF], I[_PLOST], I[_PREACQ], I[_REACQ] = gyro_refused, pitch_lost, 0, 0
+    I[_NRES], I[_GINC] = nres, 1 if gyro_inconsistent else 0
+    I[_NAVREJ] = 1 if nav_rejected else 0
+    I[_T], I[_HAS_T] = t, 1
+    return 0 if accel_age == 0 else 1
+
+
+@njit(cache=True)
+def _frame_b(X, I, inp, has, C, hxp, hPp, hx_out, hP_out, sc, buf):  # pragma: no cover
+    """The flight-path updates, the actuators and :func:`_estimate` of one frame, after
+    filterpy's predict (hxp, hPp); writes the path state into hx_out, hP_out, the estimate's
+    scalars into sc and its covariance, specific force and bias into buf. Returns 0, or -1
+    for a rare branch (nothing of X, I is then used)."""
+    t = has[0]
+    probation = int(C[_C_PROBATION])
+    stuck_repeats = int(C[_C_STUCK])
+    thr = C[_C_THR:_C_THR + 7]
+    hx = hxp.copy()
+    hP = _symmetrised(hPp)
+    nav_rejected = I[_NAVREJ] != 0
+    if has[2] and I[_SSTUCK + 2] == 0:
+        passes1, passes2 = I[_STREAK + 3], I[_STREAK + 4]
+        zv = np.empty(2)
+        zv[0], zv[1] = -inp[_IN_NAV + 5], inp[_IN_NAV + 3]
+        Rv = np.zeros((2, 2))
+        Rv[0, 0] = Rv[1, 1] = C[_C_VEL_R]
+        code1, code2, hx, hP = _two_gated_updates_kernel(
+            hx, hP, _z1(-inp[_IN_NAV + 2]), _H_ALTITUDE, _r1(C[_C_NPOS_R]),
+            passes1 + 1 < probation, zv, _H_VELOCITY, Rv, passes2 + 1 < probation, thr)
+        _streak(I, 3, code1, passes1, probation)
+        _streak(I, 4, code2, passes2, probation)
+        nav_rejected = nav_rejected or code1 == 2 or code1 == 3 or code2 == 2 or code2 == 3
+    if has[2]:
+        I[_SREJ + 2] = 1 if (nav_rejected or I[_SSTUCK + 2] != 0) else 0
+    # ---------------------------------------------------------------- air data
+    if has[3]:
+        if not _finite(inp, _IN_AIR, 4):
+            return -1
+        _observe_k(I, X, 3, t, inp, _IN_AIR, 3, stuck_repeats)
+        if I[_SSTUCK + 3] == 0:
+            passes = I[_STREAK + 5]
+            code, _, hx, hP = _gated_update_kernel(
+                hx, hP, _z1(inp[_IN_AIR + 3]), _H_ALTITUDE, _r1(C[_C_PALT_R]), thr,
+                passes + 1 < probation)
+            _streak(I, 5, code, passes, probation)
+            air_rejected = code == 2 or code == 3
+            # _airspeed_measurement and airspeed_from_air_data
+            speed = _py_hypot(hx[1], hx[2])
+            p, qc, temperature = inp[_IN_AIR], inp[_IN_AIR + 1], inp[_IN_AIR + 2]
+            if not (p > 0.0 and qc > 0.0):
+                return -1
+            if not temperature > 0.0:
+                temperature = C[_C_TEMP]
+            ratio = (p + qc) / p
+            guess = speed / C[_C_SOUND] if speed > 0.0 else np.nan
+            if not (np.isfinite(guess) and guess > 1.0):
+                guess = max(math.sqrt(ratio / 1.839), 1.0)
+            m, mcode = _mach_newton(ratio, guess, 6)
+            if mcode != 0:
+                return -1
+            v_air = m * math.sqrt(C[_C_GAMMA] * C[_C_GAS] * temperature)
+            if not np.isfinite(v_air):
+                return -1
+            R = (C[_C_AIR_REL] * v_air) ** C[_C_TWO]  # libm pow, as Python's x**2
+            if not (speed > 0.0 and math.sqrt(hP[1, 1] + hP[2, 2]) < 0.1 * speed):
+                return -1  # first fix: step's path
+            H = np.zeros((1, 5))
+            H[0, 1], H[0, 2] = hx[1] / speed, hx[2] / speed
+            passes = I[_STREAK + 6]
+            code, _, hx, hP = _gated_update_kernel(hx, hP, _z1(v_air), H, _r1(R), thr,
+                                                   passes + 1 < probation)
+            _streak(I, 6, code, passes, probation)
+            air_rejected = air_rejected or code == 2 or code == 3
+            I[_SREJ + 3] = 1 if air_rejected else 0
+    # ---------------------------------------------------------------- actuators
+    if has[4]:
+        if not _finite(inp, _IN_ACT, 2):
+            return -1
+        _observe_k(I, X, 4, t, inp, _IN_ACT, 2, stuck_repeats)
+        if I[_SSTUCK + 4] == 0:
+            de, ph = inp[_IN_ACT], inp[_IN_ACT + 1]
+            if I[_HAS_ACT_T] == 0:
+                X[_ELEV], X[_PHI], I[_ACT_T], I[_HAS_ACT_T] = de, ph, t, 1
+                I[_SREJ + 4] = 0
+            else:
+                elapsed = (t - I[_ACT_T]) * 1e-6
+                ok_de = abs(de - X[_ELEV]) <= C[_C_ELEV_RATE] * elapsed + C[_C_NOISE_DE]
+                ok_phi = abs(ph - X[_PHI]) <= C[_C_PHI_RATE] * elapsed + C[_C_NOISE_PHI]
+                if ok_de and ok_phi:
+                    X[_ELEV], X[_PHI], I[_ACT_T] = de, ph, t
+                    I[_SREJ + 4] = 0
+                else:
+                    I[_SREJ + 4] = 1
+    hx_out[:] = hx
+    hP_out[:, :] = hP
+    # ---------------------------------------------------------------- convergence, estimate
+    pP = X[_PP:_PP + 16].reshape((4, 4))
+    fP = X[_FP:_FP + 36].reshape((6, 6))
+    if I[_INIT] == 0:
+        if (pP[0, 0] <= C[_C_INIT_SIG] and hP[0, 0] <= C[_C_INIT_SIG + 1]
+                and max(hP[1, 1], hP[2, 2]) <= C[_C_INIT_SIG + 2]
+                and max(fP[0, 0], fP[2, 2]) <= C[_C_INIT_SIG + 3]):
+            I[_INIT] = 1
+    theta, q, qdot, bq = X[_PX], X[_PX + 1], X[_PX + 2], X[_PX + 3]
+    h, hdot, vn, bx, bz = hx[0], hx[1], hx[2], hx[3], hx[4]
+    speed = _py_hypot(hdot, vn)
+    gamma = math.atan2(hdot, vn) if speed > 0.0 else 0.0
+    v2 = max(speed * speed, 1e-12)
+    dg_hdot, dg_vn = vn / v2, -hdot / v2
+    ds = max(speed, 1e-6)
+    cov = _output_covariance(_J_CONSTANT, pP, hP, hdot / ds, vn / ds, dg_hdot, dg_vn)
+    buf[:49] = cov.ravel()
+    first = I[_FIRST] if I[_HAS_FIRST] else t
+    flags = 0
+    for i in range(5):
+        last = I[_SLAST + i] if I[_SHAS + i] else first
+        if t - last > C[_C_STALE + i]:
+            flags |= 1 << (10 + i)
+            continue
+        if I[_SREJ + i]:
+            flags |= 1 << i
+        if I[_SSTUCK + i]:
+            flags |= 1 << (5 + i)
+    if abs(bq) > C[_C_GBIAS]:
+        flags |= 1 << 16
+    if _py_hypot(bx, bz) > C[_C_ABIAS]:
+        flags |= 1 << 17
+    if I[_INIT] == 0:
+        flags |= 1 << 18
+    buf[49], buf[50], buf[51] = X[_FX] - bx, X[_FX + 1] - 0.0, X[_FX + 2] - bz
+    buf[52], buf[53], buf[54] = bx, 0.0, bz
+    sc[0], sc[1], sc[2], sc[3], sc[4], sc[5] = h, speed, theta - gamma, theta, q, qdot
+    sc[6], sc[7], sc[8], sc[9], sc[10], sc[11] = gamma, hdot, X[_ELEV], X[_PHI], bq, flags
+    return 0
+
+
+class _FastPath:
+    """The array-backed state of :class:`Estimator` and the calls of one frame (see above)."""
+
+    def __init__(self, config: EstimatorConfig):
+        self.config = config
+        self.k = _constants(config)
+        self.C = _fast_constants(config, self.k)
+        # ... the rate residuals, then the accelerometer re-acquisition candidates
+        self.n_res, self.n_cand = config.rate_consistency_samples, config.accel_reacquire_samples
+        n_x = _RES + self.n_res + 3 * self.n_cand
+        self.X = [np.zeros(n_x), np.zeros(n_x)]  # current and next (swapped per frame)
+        self.I = [np.zeros(_NI, np.int64), np.zeros(_NI, np.int64)]
+        self.hx = [np.zeros(5), np.zeros(5)]
+        self.hP = [np.zeros((5, 5)), np.zeros((5, 5))]
+        self.cur = 0
+        self.t_us: int | None = None
+        self.inp = np.zeros(_N_IN)
+        self.has = np.zeros(5, np.int64)
+        self.F = np.zeros((5, 5))
+        self.u = np.zeros(2)
+        self.sc = np.zeros(12)
+        self._models: dict[float, tuple] = {}
+
+    def model(self, dt: float):
+        """(M, {0: (Q, B), 1: (Q, B)}) for ``dt``: the pitch and force models of
+        :meth:`_Constants.models`, the θ-free flight-path F and its B, Q per PSD."""
+        m = self._models.get(dt)
+        if m is None:
+            if len(self._models) >= 16:
+                self._models.clear()
+            c = self.config
+            Fp, Qp, Ff, Qf = self.k.models(dt)
+            paths = {}
+            for code, psd in ((0, c.acceleration_psd), (1, c.acceleration_psd_coasting)):
+                F0, B, Q = self.k.flight_path_model(dt, 0.0, psd)
+                paths[code] = (Q, B)
+            F0, _, _ = flight_path_model(dt, 0.0, c, c.acceleration_psd)
+            M = np.concatenate([Fp.ravel(), Qp.ravel(), Ff.ravel(), Qf.ravel(), F0.ravel(),
+                                [dt, 0.5 * dt * dt]])
+            m = self._models[dt] = (M, paths)
+        return m
+
+    # -- conversions (the frozen EstimatorState of step and back)
+    def thaw(self, s: EstimatorState) -> None:
+        X, I = self.X[self.cur], self.I[self.cur]
+        X[:] = 0.0
+        I[:] = 0
+        X[_PX:_PX + 4], X[_PP:_PP + 16] = s.pitch_x, s.pitch_P.ravel()
+        X[_FX:_FX + 6], X[_FP:_FP + 36] = s.force_x, s.force_P.ravel()
+        self.hx[self.cur][:], self.hP[self.cur][:, :] = s.path_x, s.path_P
+        X[_ACC:_ACC + 2] = s.acceleration
+        X[_ELEV], X[_PHI] = s.elevator, s.phi
+        X[_RES:_RES + len(s.rate_residuals)] = s.rate_residuals
+        for slot, has, value in ((_T, _HAS_T, s.t_us), (_FIRST, _HAS_FIRST, s.first_t_us),
+                                 (_AUSED, _HAS_AUSED, s.accel_used_t_us),
+                                 (_ACT_T, _HAS_ACT_T, s.actuator_t_us)):
+            I[slot], I[has] = (0, 0) if value is None else (value, 1)
+        I[_STREAK:_STREAK + 8] = s.streaks
+        for i, st in enumerate(s.streams):
+            I[_SLAST + i], I[_SHAS + i] = (0, 0) if st.last_t_us is None else (st.last_t_us, 1)
+            I[_SREP + i], I[_SREJ + i], I[_SSTUCK + i] = st.repeats, st.rejected, st.stuck
+            if st.last_value is None:
+                I[_SNVAL + i] = -1
+            else:
+                I[_SNVAL + i] = len(st.last_value)
+                X[_LV + 10 * i:_LV + 10 * i + len(st.last_value)] = st.last_value
+        I[_GINC], I[_INIT], I[_REACQ] = s.gyro_inconsistent, s.initialised, s.reacquired
+        I[_GREF], I[_PLOST], I[_PREACQ] = s.gyro_refused, s.pitch_lost, s.pitch_reacquired
+        I[_NRES], I[_NCAND] = len(s.rate_residuals), len(s.accel_candidates)
+        start = _RES + self.n_res
+        for i, candidate in enumerate(s.accel_candidates):
+            X[start + 3 * i:start + 3 * i + 3] = candidate
+        self.t_us = s.t_us
+
+    def freeze(self) -> EstimatorState:
+        X, I = self.X[self.cur], self.I[self.cur].tolist()
+
+        start = _RES + self.n_res
+
+        def opt(slot, has):
+            return I[slot] if I[has] else None
+
+        streams = []
+        for i in range(5):
+            n = I[_SNVAL + i]
+            streams.append(StreamStatus(
+                last_t_us=opt(_SLAST + i, _SHAS + i),
+                last_value=None if n < 0 else tuple(X[_LV + 10 * i:_LV + 10 * i + n].tolist()),
+                repeats=I[_SREP + i], rejected=bool(I[_SREJ + i]), stuck=bool(I[_SSTUCK + i])))
+        return EstimatorState(
+            t_us=opt(_T, _HAS_T), first_t_us=opt(_FIRST, _HAS_FIRST),
+            pitch_x=X[_PX:_PX + 4].copy(), pitch_P=X[_PP:_PP + 16].reshape(4, 4).copy(),
+            path_x=self.hx[self.cur].copy(), path_P=self.hP[self.cur].copy(),
+            force_x=X[_FX:_FX + 6].copy(), force_P=X[_FP:_FP + 36].reshape(6, 6).copy(),
+            acceleration=X[_ACC:_ACC + 2].copy(), streams=tuple(streams),
+            streaks=tuple(I[_STREAK:_STREAK + 8]),
+            accel_candidates=tuple(X[start + 3 * i:start + 3 * i + 3].copy()
+                                   for i in range(I[_NCAND])),
+            accel_used_t_us=opt(_AUSED, _HAS_AUSED),
+            rate_residuals=tuple(X[_RES:_RES + I[_NRES]].tolist()),
+            gyro_inconsistent=bool(I[_GINC]), initialised=bool(I[_INIT]),
+            elevator=float(X[_ELEV]), phi=float(X[_PHI]), actuator_t_us=opt(_ACT_T, _HAS_ACT_T),
+            reacquired=bool(I[_REACQ]), gyro_refused=I[_GREF], pitch_lost=I[_PLOST],
+            pitch_reacquired=bool(I[_PREACQ]))
+
+    def update(self, frame: SensorFrame) -> Estimate | None:
+        """The estimate of ``frame`` by the kernels, or None when :func:`step` must run it
+        (the state is then unchanged)."""
+        t = int(frame.t_us)
+        if self.t_us is None or t <= self.t_us:
+            return None
+        inp, has = self.inp, self.has
+        has[0] = t
+        imu, nav, air, act = frame.imu, frame.nav, frame.air, frame.actuators
+        if imu is None:
+            has[1] = 0
+        else:
+            has[1] = 1
+            inp[0:3] = imu.rate_b
+            inp[3:6] = imu.specific_force_b
+        if nav is None:
+            has[2] = 0
+        else:
+            has[2] = 1
+            inp[6:9] = nav.position_ned
+            inp[9:12] = nav.velocity_ned
+            inp[12] = nav.pitch
+            inp[13:16] = nav.rate_b
+        if air is None:
+            has[3] = 0
+        else:
+            p, qc, temp = air.static_pressure, air.pitot_minus_static, air.temperature
+            if not (isinstance(p, float) and isinstance(qc, float) and isinstance(temp, float)):
+                return None  # (airspeed_from_air_data computes in the values' own type)
+            has[3] = 1
+            inp[16], inp[17], inp[18], inp[19] = p, qc, temp, air.pressure_altitude
+        if act is None:
+            has[4] = 0
+        else:
+            has[4] = 1
+            inp[20], inp[21] = act.elevator, act.phi
+        M, paths = self.model((t - self.t_us) * 1e-6)
+        cur, nxt = self.cur, 1 - self.cur
+        X, I = self.X[nxt], self.I[nxt]
+        code = _frame_a(self.X[cur], self.I[cur], X, I, inp, has, M, self.C, self.F, self.u)
+        if code < 0:
+            return None
+        Q, B = paths[code]
+        hx, hP = kf_predict(self.hx[cur], self.hP[cur], self.F, Q, u=self.u, B=B)
+        buf = np.empty(55)
+        sc = self.sc
+        if _frame_b(X, I, inp, has, self.C, hx, hP, self.hx[nxt], self.hP[nxt], sc, buf):
+            return None
+        self.cur = nxt
+        self.t_us = t
+        h, V, alpha, theta, q, qdot, gamma, hdot, elevator, phi, bq, bits = sc.tolist()
+        bits = int(bits)
+        flag = _FLAGS.get(bits)
+        if flag is None:
+            flag = _FLAGS[bits] = EstimateFlag(bits)
+        return _frozen(
+            Estimate, t_us=t, h=h, V=V, alpha=alpha, theta=theta, q=q, qdot=qdot, gamma=gamma,
+            hdot=hdot, specific_force_b=buf[49:52], elevator=elevator, phi=phi,
+            covariance=buf[:49].reshape(7, 7), flags=flag, gyro_bias=bq,
+            accel_bias_b=buf[52:55])
+
+
 # --------------------------------------------------------------------------- class wrapper
 
 
@@ -1684,6 +2292,14 @@ def _load_kernels() -> None:
     _symmetrised(np.eye(2))
     _mach_newton(20.0, 5.0, 2)
     _output_covariance(_J_CONSTANT, np.eye(4), np.eye(5), 0.0, 0.0, 0.0, 0.0)
+    # the frame kernels, with the argument kinds of _FastPath.update (an empty frame)
+    fast = _FastPath(_default_config())
+    M, paths = fast.model(0.004)
+    fast.has[0] = 4000
+    _frame_a(fast.X[0], fast.I[0], fast.X[1], fast.I[1], fast.inp, fast.has, M, fast.C,
+             fast.F, fast.u)
+    _frame_b(fast.X[1], fast.I[1], fast.inp, fast.has, fast.C, np.zeros(5), np.eye(5),
+             fast.hx[1], fast.hP[1], fast.sc, np.empty(55))
 
 
 class Estimator:
@@ -1692,13 +2308,28 @@ class Estimator:
     def __init__(self, config: EstimatorConfig | None = None):
         _load_kernels()
         self.config = config if config is not None else EstimatorConfig()
+        self._fast = _FastPath(self.config)
         self.state = initial_state(self.config)
         self.estimate: Estimate | None = None
 
+    @property
+    def state(self) -> EstimatorState:
+        """The :class:`EstimatorState` after the last frame (built from the compiled path's
+        arrays on each access: a snapshot, not a live view)."""
+        return self._fast.freeze()
+
+    @state.setter
+    def state(self, state: EstimatorState) -> None:
+        self._fast.thaw(state)
+
     def update(self, frame: SensorFrame) -> Estimate:
-        """Fuse one frame and return the estimate at its time."""
-        self.state, self.estimate = step(self.state, frame, self.config)
-        return self.estimate
+        """Fuse one frame and return the estimate at its time: :func:`step`'s numbers, by
+        the compiled frame path, or by :func:`step` itself for the rare branches."""
+        estimate = self._fast.update(frame)
+        if estimate is None:
+            self.state, estimate = step(self.state, frame, self.config)
+        self.estimate = estimate
+        return estimate
 
     def reset(self) -> None:
         """Back to the prior."""
