@@ -1737,14 +1737,23 @@ def _dl_mul(x, y):  # pragma: no cover (compiled)
 
 @njit(cache=True)
 def _py_hypot(a, b):  # pragma: no cover (compiled)
-    """``math.hypot(a, b)`` for finite a, b, bit for bit: CPython 3.11's vector_norm (libm's
-    hypot, which numba calls, differs from it in the last bit on ~0.5 % of inputs)."""
+    """``math.hypot(a, b)`` bit for bit: CPython 3.11's vector_norm (libm's hypot, which
+    numba calls, differs from it in the last bit on ~0.5 % of inputs; tested)."""
     a = abs(a)
     b = abs(b)
+    if math.isinf(a) or math.isinf(b):
+        return math.inf
+    if math.isnan(a) or math.isnan(b):
+        return math.nan
     mx = a if a >= b else b
     if mx == 0.0:
         return mx
     _, e = math.frexp(mx)
+    unit = 1.0
+    if e < -1023:  # subnormal: scaled to normals first, as CPython does
+        unit = 2.2250738585072014e-308  # DBL_MIN
+        a, b, mx = a / unit, b / unit, mx / unit
+        _, e = math.frexp(mx)
     scale = math.ldexp(1.0, -e)
     csum, frac1, frac2 = 1.0, 0.0, 0.0
     for x in (a, b):
@@ -1761,7 +1770,7 @@ def _py_hypot(a, b):  # pragma: no cover (compiled)
     csum = s
     frac1 += lo
     h += (csum - 1.0 + (frac1 + frac2)) / (2.0 * h)
-    return h / scale
+    return unit * (h / scale)
 
 
 @njit(cache=True)

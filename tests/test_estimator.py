@@ -831,6 +831,119 @@ def test_covariance_symmetric_psd_and_estimates_finite_on_random_sequences(frame
             assert np.linalg.eigvalsh(P).min() >= -1e-9 * scale
 
 
+# --------------------------------------------------------------------------- compiled frame path
+
+
+def _assert_same_estimate(a, b):
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            assert x.shape == y.shape and np.array_equal(x, y, equal_nan=True), f.name
+        else:
+            assert x == y or (x != x and y != y), (f.name, x, y)
+            assert type(x) is type(y), f.name
+
+
+def _assert_same_state(a, b):
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if f.name == "accel_candidates":
+            assert len(x) == len(y) and all(np.array_equal(u, v) for u, v in zip(x, y)), f.name
+        elif isinstance(x, np.ndarray):
+            assert x.shape == y.shape and np.array_equal(x, y), f.name
+        else:  # (repr: exact floats, NaN equal to NaN in the streams' last values)
+            assert repr(x) == repr(y), (f.name, x, y)
+
+
+def _class_against_step(frames, config=None, check_state_every=1):
+    """Estimator.update (the compiled frame path) against the pure step() on ``frames``:
+    every estimate bit for bit, the state snapshot field by field. Returns how many frames
+    the class handed to step() (its rare branches)."""
+    handed = []
+    original = estimator.step
+
+    def counting(state, frame, c=None):
+        handed.append(frame.t_us)
+        return original(state, frame, c)
+
+    est = Estimator(config)
+    state = initial_state(config)
+    estimator.step = counting
+    try:
+        for i, frame in enumerate(frames):
+            wrapped = est.update(frame)
+            state, pure = original(state, frame, config)
+            _assert_same_estimate(wrapped, pure)
+            if i % check_state_every == 0:
+                _assert_same_state(est.state, state)
+    finally:
+        estimator.step = original
+    return len(handed)
+
+
+def test_compiled_frame_path_equals_step_bit_for_bit_on_the_paper_flight(paper_flight):
+    """Issue 11: Estimator.update runs step()'s logic in two compiled kernels (filterpy's
+    predict between them); its estimates and state are step()'s, bit for bit, over the
+    paper flight (Table 1 damage, accelerometer re-acquisition), and the kernels take all
+    but the rare frames (on the old code every frame went through step())."""
+    handed = _class_against_step(paper_flight.frames, check_state_every=7)
+    assert handed <= 0.02 * len(paper_flight.frames)
+
+
+def test_compiled_frame_path_equals_step_on_holed_and_faulted_frames(paper_flight,
+                                                                     no_fault_scenario):
+    """NaN channels, missing streams, stuck, garbage and stale sensors, actuator jumps, time
+    gaps and an out-of-order frame: the compiled path or its hand-over to step() give
+    step()'s estimates and state bit for bit."""
+    rng = np.random.default_rng(11)
+    frames = []
+    for k, frame in enumerate(paper_flight.frames[:900]):
+        imu, nav, air, act = frame.imu, frame.nav, frame.air, frame.actuators
+        if k % 97 == 5:
+            imu = ImuSample(imu.t_us, np.where(rng.random(3) < 0.5, np.nan,
+                                               imu.specific_force_b), imu.rate_b)
+        if k % 61 == 7 and nav is not None:
+            nav = dataclasses.replace(nav, pitch=math.nan)
+        if 300 <= k < 340:
+            act = None  # stale actuators
+        if k % 89 == 3 and act is not None:
+            act = dataclasses.replace(act, elevator=act.elevator + 0.3)  # faster than a servo
+        if 500 <= k < 560:
+            imu = None  # stale IMU: the specific force coasts
+        frames.append(SensorFrame(frame.t_us + (40_000 if k >= 700 else 0), imu=imu,
+                                  nav=nav, air=air, actuators=act))
+    frames.insert(650, frames[600])  # out of order
+    frames.insert(651, frames[651])  # the same time again
+    _class_against_step(frames)
+    for unit, kind, severity in (("gyro", "wrong", 2e-3), ("air_data", "garbage", 0.0),
+                                 ("navigation", "stuck", 0.0), ("accel", "garbage", 0.0)):
+        flight = _fault_flight(no_fault_scenario, unit, kind, severity)
+        _class_against_step(flight.frames, check_state_every=3)
+    _class_against_step(paper_flight.frames[:600],
+                        dataclasses.replace(EstimatorConfig(), stuck_repeats=0,
+                                            accel_reacquire_samples=1, probation_samples=1))
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_frames())
+def test_compiled_frame_path_equals_step_on_random_sequences(frames):
+    _class_against_step(frames)
+
+
+def test_compiled_hypot_equals_math_hypot_bit_for_bit():
+    """The kernels' hypot is CPython's (libm's hypot differs in the last bit on ~0.5 % of
+    these inputs)."""
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=20_000) * 10.0 ** rng.integers(-6, 6, 20_000)
+    b = rng.normal(size=20_000) * 10.0 ** rng.integers(-6, 6, 20_000)
+    special = [0.0, -0.0, 5e-324, 1e-310, 2.2250738585072014e-308, 1e308, 1.7e308,
+               math.inf, -math.inf, math.nan, 3.0, -4.0, 7702.5]
+    pairs = [*zip(a.tolist(), b.tolist()), *((x, y) for x in special for y in special)]
+    for x, y in pairs:
+        expected, got = math.hypot(x, y), estimator._py_hypot(x, y)
+        assert got == expected or (math.isnan(got) and math.isnan(expected)), (x, y)
+
+
 #: The first 3 s of the small-step analysis flight, seed 39 (``tools.simlog.analysis_flight_toml``,
 #: nominal-mpsp, 0.2° multisine, healthy sensors), as flown at e856f27, before the one-frame
 #: command latency of issue 11: per frame, the plant's datagram (the bytes the flight computer
