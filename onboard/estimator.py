@@ -36,12 +36,15 @@ be wrong after the fault and would feed the twin its own prior. The kinematic fi
 only the accelerometer, which measures the true forces whatever the fault. A UKF would cost
 about ten times as much per frame for no measurable gain on these (almost) linear models.
 
-Decoupling (three small filters instead of one 15-state filter) keeps the cost small: about
-80 µs median, 95–105 µs mean per 4 ms frame on the loaded 2-core machine
-(``python tools/bench_estimator.py``; 180/235 µs with numpy's products, whose per-call
-overhead on these 4–6 element arrays dominated: ~70 calls a frame). What remains is Python:
-filterpy's predict (~15 µs), the kernel calls (~3 µs each), the bookkeeping and the
-frozen state and estimate objects. The one coupling neglected in the
+Decoupling (three small filters instead of one 15-state filter) keeps the cost small. The
+class :class:`Estimator` runs :func:`step`'s logic for one frame in two compiled kernels on
+an array-backed state (see "compiled frame" below; bit for bit :func:`step`'s numbers, the
+rare branches handed to :func:`step` itself): about 31 µs median, 37 µs mean per 4 ms frame
+on the loaded 2-core machine, against 73/88 µs for :func:`step` in the same run
+(``python tools/bench_estimator.py --reference``; 180/235 µs earlier with numpy's products,
+whose per-call overhead on these 4–6 element arrays dominated: ~70 calls a frame). What
+remains is filterpy's predict (~8 µs), two kernel calls and the :class:`Estimate`. The one
+coupling neglected in the
 covariances is the θ error inside the flight-path input (g·σ_θ ≈ 6e-4 ft/s², 0.2 % of the
 accelerometer noise); the output covariance treats the pitch and flight-path filters as
 independent.
@@ -96,8 +99,9 @@ Fault handling (the plant's :class:`hil.sensors.SensorFault` types, seen from th
 
 The estimator takes no command: it uses the measured actuator positions instead, which is
 what the aerodynamics actually sees. It is a pure function :func:`step` of
-(:class:`EstimatorState`, frame, :class:`EstimatorConfig`) with a small class wrapper
-:class:`Estimator`, after filterpy's habit; :func:`raw_alpha` and friends give what the raw
+(:class:`EstimatorState`, frame, :class:`EstimatorConfig`) with a class wrapper
+:class:`Estimator`, after filterpy's habit (the wrapper computes the same numbers in the
+compiled frame path; its ``state`` is a snapshot of its arrays); :func:`raw_alpha` and friends give what the raw
 sensors say without filtering, for comparison.
 """
 
@@ -2312,7 +2316,8 @@ def _load_kernels() -> None:
 
 
 class Estimator:
-    """Stateful wrapper of :func:`step`: ``estimate = estimator.update(frame)``."""
+    """Stateful wrapper of :func:`step`: ``estimate = estimator.update(frame)``, computed by
+    the compiled frame path (:class:`_FastPath`; :func:`step` for its rare branches)."""
 
     def __init__(self, config: EstimatorConfig | None = None):
         _load_kernels()
