@@ -1825,7 +1825,7 @@ def _z1(v):  # pragma: no cover (compiled)
 
 
 @njit(cache=True)
-def _frame_a(X0, I0, X, I, inp, has, M, C, F, u):  # pragma: no cover (compiled)
+def _frame_a_body(X0, I0, X, I, inp, has, M, C, F, u):  # pragma: no cover (compiled)
     """The pitch and specific-force parts of :func:`step` for one frame (state X0, I0 copied
     into X, I and updated there), and the flight-path model's F and u for filterpy's
     predict. Returns 0 (predict with acceleration_psd), 1 (with the coasting PSD) or -1
@@ -1975,7 +1975,8 @@ def _frame_a(X0, I0, X, I, inp, has, M, C, F, u):  # pragma: no cover (compiled)
 
 
 @njit(cache=True)
-def _frame_b(X, I, inp, has, C, hxp, hPp, hx_out, hP_out, sc, buf):  # pragma: no cover
+def _frame_b_body(X, I, inp, has, C, hxp, hPp, hx_out, hP_out, sc,
+                  buf):  # pragma: no cover (compiled)
     """The flight-path updates, the actuators and :func:`_estimate` of one frame, after
     filterpy's predict (hxp, hPp); writes the path state into hx_out, hP_out, the estimate's
     scalars into sc and its covariance, specific force and bias into buf. Returns 0, or -1
@@ -2103,28 +2104,84 @@ def _frame_b(X, I, inp, has, C, hxp, hPp, hx_out, hP_out, sc, buf):  # pragma: n
     return 0
 
 
+# The kernels' arguments, packed: a numba call costs ~0.4 µs per array argument (typing and
+# unboxing; 21 arrays a frame otherwise), so every persistent array is a view of one float
+# workspace W or one int workspace J, whose header gives the offsets (J[0]: the current
+# state buffer, 0 or 1).
+(_J_CUR, _J_NX, _J_INP, _J_C, _J_M, _J_F, _J_U, _J_HX, _J_HP, _J_SC) = range(10)
+_J_I, _N_M = 16, 131  # J: the two int state buffers from _J_I, then the has-flags
+
+
+@njit(cache=True)
+def _frame_a(W, J):  # pragma: no cover (compiled)
+    """:func:`_frame_a_body` on the views of the workspaces."""
+    cur, nx = J[_J_CUR], J[_J_NX]
+    nxt = 1 - cur
+    return _frame_a_body(
+        W[cur * nx:cur * nx + nx], J[_J_I + cur * _NI:_J_I + cur * _NI + _NI],
+        W[nxt * nx:nxt * nx + nx], J[_J_I + nxt * _NI:_J_I + nxt * _NI + _NI],
+        W[J[_J_INP]:J[_J_INP] + _N_IN], J[_J_I + 2 * _NI:_J_I + 2 * _NI + 5],
+        W[J[_J_M]:J[_J_M] + _N_M], W[J[_J_C]:J[_J_C] + _N_C],
+        W[J[_J_F]:J[_J_F] + 25].reshape((5, 5)), W[J[_J_U]:J[_J_U] + 2])
+
+
+@njit(cache=True)
+def _frame_b(W, J, hxp, hPp, buf):  # pragma: no cover (compiled)
+    """:func:`_frame_b_body` on the views of the workspaces (the next buffers)."""
+    nx = J[_J_NX]
+    nxt = 1 - J[_J_CUR]
+    hx = J[_J_HX] + 5 * nxt
+    hP = J[_J_HP] + 25 * nxt
+    return _frame_b_body(
+        W[nxt * nx:nxt * nx + nx], J[_J_I + nxt * _NI:_J_I + nxt * _NI + _NI],
+        W[J[_J_INP]:J[_J_INP] + _N_IN], J[_J_I + 2 * _NI:_J_I + 2 * _NI + 5],
+        W[J[_J_C]:J[_J_C] + _N_C], hxp, hPp, W[hx:hx + 5], W[hP:hP + 25].reshape((5, 5)),
+        W[J[_J_SC]:J[_J_SC] + 12], buf)
+
+
 class _FastPath:
     """The array-backed state of :class:`Estimator` and the calls of one frame (see above)."""
 
     def __init__(self, config: EstimatorConfig):
         self.config = config
         self.k = _constants(config)
-        self.C = _fast_constants(config, self.k)
         # ... the rate residuals, then the accelerometer re-acquisition candidates
         self.n_res, self.n_cand = config.rate_consistency_samples, config.accel_reacquire_samples
         n_x = _RES + self.n_res + 3 * self.n_cand
-        self.X = [np.zeros(n_x), np.zeros(n_x)]  # current and next (swapped per frame)
-        self.I = [np.zeros(_NI, np.int64), np.zeros(_NI, np.int64)]
-        self.hx = [np.zeros(5), np.zeros(5)]
-        self.hP = [np.zeros((5, 5)), np.zeros((5, 5))]
+        n_x += n_x % 2  # (every view 16-byte aligned, as a fresh array)
+        offsets = {}
+        size = 2 * n_x
+        for name, n in (("inp", _N_IN), ("C", _N_C), ("M", _N_M), ("F", 25), ("u", 2),
+                        ("hx", 10), ("hP", 50), ("sc", 12)):
+            offsets[name] = size
+            size += n + n % 2
+        self.W = W = np.zeros(size)
+        self.J = J = np.zeros(_J_I + 2 * _NI + 5, np.int64)
+        J[_J_NX] = n_x
+        for slot, name in ((_J_INP, "inp"), (_J_C, "C"), (_J_M, "M"), (_J_F, "F"),
+                           (_J_U, "u"), (_J_HX, "hx"), (_J_HP, "hP"), (_J_SC, "sc")):
+            J[slot] = offsets[name]
+
+        def view(name, n):
+            return W[offsets[name]:offsets[name] + n]
+
+        self.X = [W[:n_x], W[n_x:2 * n_x]]  # current and next (swapped per frame)
+        self.I = [J[_J_I:_J_I + _NI], J[_J_I + _NI:_J_I + 2 * _NI]]
+        self.hx = [view("hx", 10)[:5], view("hx", 10)[5:]]
+        self.hP = [view("hP", 50)[:25].reshape(5, 5), view("hP", 50)[25:].reshape(5, 5)]
         self.cur = 0
         self.t_us: int | None = None
-        self.inp = np.zeros(_N_IN)
-        self.has = np.zeros(5, np.int64)
-        self.F = np.zeros((5, 5))
-        self.u = np.zeros(2)
-        self.sc = np.zeros(12)
+        self.inp = view("inp", _N_IN)
+        self.has = J[_J_I + 2 * _NI:]
+        self.C = view("C", _N_C)
+        self.C[:] = _fast_constants(config, self.k)
+        self.M = view("M", _N_M)
+        self.F = view("F", 25).reshape(5, 5)
+        self.u = view("u", 2)
+        self.sc = view("sc", 12)
         self._models: dict[float, tuple] = {}
+        self._dt: float | None = None  # the dt whose model is in M
+        self._paths: dict = {}
 
     def model(self, dt: float):
         """(M, {0: (Q, B), 1: (Q, B)}) for ``dt``: the pitch and force models of
@@ -2244,19 +2301,22 @@ class _FastPath:
         else:
             has[4] = 1
             inp[20], inp[21] = act.elevator, act.phi
-        M, paths = self.model((t - self.t_us) * 1e-6)
-        cur, nxt = self.cur, 1 - self.cur
-        X, I = self.X[nxt], self.I[nxt]
-        code = _frame_a(self.X[cur], self.I[cur], X, I, inp, has, M, self.C, self.F, self.u)
+        dt = (t - self.t_us) * 1e-6
+        if dt != self._dt:
+            M, self._paths = self.model(dt)
+            self.M[:] = M
+            self._dt = dt
+        cur = self.cur
+        code = _frame_a(self.W, self.J)
         if code < 0:
             return None
-        Q, B = paths[code]
+        Q, B = self._paths[code]
         hx, hP = kf_predict(self.hx[cur], self.hP[cur], self.F, Q, u=self.u, B=B)
         buf = np.empty(55)
-        sc = self.sc
-        if _frame_b(X, I, inp, has, self.C, hx, hP, self.hx[nxt], self.hP[nxt], sc, buf):
+        if _frame_b(self.W, self.J, hx, hP, buf):
             return None
-        self.cur = nxt
+        self.cur = self.J[_J_CUR] = 1 - cur
+        sc = self.sc
         self.t_us = t
         h, V, alpha, theta, q, qdot, gamma, hdot, elevator, phi, bq, bits = sc.tolist()
         bits = int(bits)
@@ -2307,12 +2367,10 @@ def _load_kernels() -> None:
     _output_covariance(_J_CONSTANT, np.eye(4), np.eye(5), 0.0, 0.0, 0.0, 0.0)
     # the frame kernels, with the argument kinds of _FastPath.update (an empty frame)
     fast = _FastPath(_default_config())
-    M, paths = fast.model(0.004)
+    fast.M[:] = fast.model(0.004)[0]
     fast.has[0] = 4000
-    _frame_a(fast.X[0], fast.I[0], fast.X[1], fast.I[1], fast.inp, fast.has, M, fast.C,
-             fast.F, fast.u)
-    _frame_b(fast.X[1], fast.I[1], fast.inp, fast.has, fast.C, np.zeros(5), np.eye(5),
-             fast.hx[1], fast.hP[1], fast.sc, np.empty(55))
+    _frame_a(fast.W, fast.J)
+    _frame_b(fast.W, fast.J, np.zeros(5), np.eye(5), np.empty(55))
 
 
 class Estimator:

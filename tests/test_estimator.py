@@ -922,6 +922,15 @@ def test_compiled_frame_path_equals_step_on_holed_and_faulted_frames(paper_fligh
     _class_against_step(paper_flight.frames[:600],
                         dataclasses.replace(EstimatorConfig(), stuck_repeats=0,
                                             accel_reacquire_samples=1, probation_samples=1))
+    # the frames as the flight computer gets them, through the MAVLink codec (float32)
+    from hil import wire
+
+    mav = wire.new_mavlink(wire.ONBOARD)
+    decoded = []
+    for frame in paper_flight.frames[:400]:
+        messages = [mav.parse_char(m.pack(mav)) for m in wire.encode_sensor_frame(frame)]
+        decoded.append(wire.decode_sensor_frame([m for m in messages if m is not None]))
+    assert _class_against_step(decoded) <= 8
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])

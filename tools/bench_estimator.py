@@ -4,6 +4,7 @@ estimator of this checkout and, if given, a reference version of ``onboard/estim
 
     python tools/bench_estimator.py                       # record (or reuse) frames, time
     python tools/bench_estimator.py --reference /tmp/ref-est/onboard/estimator.py
+    python tools/bench_estimator.py --sim --reference /tmp/ref-est/onboard/estimator.py
 
 The frames are the :class:`hil.measurements.SensorFrame` objects that the flight computer of
 a ``tools.sim.simulate`` flight (paper scenario, dt-mpsp) received, after the MAVLink codec;
@@ -15,6 +16,13 @@ frames (imports, caches and the compiled kernels loaded or compiled); the figure
 99th percentile over all frames of all repetitions, with the load average beside them. With a
 reference, the estimates of both are compared field by field (bit-for-bit, and if they
 differ, the largest relative difference).
+
+With ``--sim`` the estimator is timed where it runs: whole ``tools.sim.simulate`` flights
+(paper, dt-mpsp), each version's :class:`Estimator` in turn put into the flight computer,
+alternately, every ``update`` call timed in CPU time as above; the flights' summaries
+(final state, tracking, twin) are compared between the versions. Between the other work
+of a frame the estimator runs with colder caches than in the replay loop, so these figures
+are higher.
 """
 
 from __future__ import annotations
@@ -76,6 +84,56 @@ def replay(module, frames) -> tuple[np.ndarray, list]:
     return times, out
 
 
+def fly(module) -> tuple[np.ndarray, dict]:
+    """(per-frame ns of ``update``, summary) of one ``hfv sim`` flight with ``module``'s
+    Estimator in the flight computer."""
+    from hil.scenario import load_scenario
+    from onboard import flight_computer
+    from tools import sim
+
+    clock = time.thread_time_ns
+    times = []
+
+    class Timed(module.Estimator):
+        def update(self, frame):
+            t0 = clock()
+            e = module.Estimator.update(self, frame)
+            times.append(clock() - t0)
+            return e
+
+    original = flight_computer.Estimator
+    flight_computer.Estimator = Timed
+    try:
+        summary = sim.simulate(load_scenario("paper"), "dt-mpsp")
+    finally:
+        flight_computer.Estimator = original
+    return np.array(times, dtype=float), summary
+
+
+def main_sim(versions: dict, repeats: int) -> None:
+    print(f"hfv sim paper dt-mpsp, {repeats} flights per version; load average before "
+          f"{os.getloadavg()}")
+    times = {name: [] for name in versions}
+    summaries = {}
+    for _ in range(repeats):
+        for name, module in versions.items():
+            t, summary = fly(module)
+            times[name].append(t)
+            summaries[name] = summary
+            print(f"  {name:>9}: loop {summary['wall_time_s']:.2f} s, estimator "
+                  f"{t.mean() * 1e-3:.1f} us mean per frame; load {os.getloadavg()[0]:.2f}")
+    for name, t in times.items():
+        t = np.concatenate(t) * 1e-3
+        print(f"{name:>9}: {np.median(t):7.1f} µs median, {np.percentile(t, 99):7.1f} µs p99, "
+              f"{t.mean():7.1f} µs mean per frame (CPU time, in the flight)")
+    if len(summaries) == 2:
+        a, b = summaries.values()
+        keys = [k for k in a if k not in ("wall_time_s", "cpu_time_s", "mpsp_solve_ms")]
+        differing = [k for k in keys if a[k] != b.get(k)]
+        print(f"flight summaries differing between the versions: {differing or 'none'}")
+    print(f"load average after {os.getloadavg()}")
+
+
 def same(a, b) -> bool:
     for f in dataclasses.fields(a):
         x, y = getattr(a, f.name), getattr(b, f.name)
@@ -106,7 +164,18 @@ def main() -> None:
     parser.add_argument("--frames", default="/tmp/hfv_estimator_frames.pkl")
     parser.add_argument("--reference", help="path of a reference onboard/estimator.py")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--sim", action="store_true",
+                        help="time the estimator inside hfv sim flights instead")
     args = parser.parse_args()
+    if args.sim:
+        from onboard import estimator as current
+
+        versions = {"current": current}
+        if args.reference:
+            versions = {"reference": load_module(args.reference, "estimator_reference"),
+                        **versions}
+        main_sim(versions, args.repeats)
+        return
 
     if os.path.exists(args.frames):
         with open(args.frames, "rb") as f:
