@@ -848,9 +848,10 @@ def _assert_same_state(a, b):
     for f in dataclasses.fields(a):
         x, y = getattr(a, f.name), getattr(b, f.name)
         if f.name == "accel_candidates":
-            assert len(x) == len(y) and all(np.array_equal(u, v) for u, v in zip(x, y)), f.name
+            assert len(x) == len(y) and all(np.array_equal(u, v, equal_nan=True)
+                                            for u, v in zip(x, y, strict=True)), f.name
         elif isinstance(x, np.ndarray):
-            assert x.shape == y.shape and np.array_equal(x, y), f.name
+            assert x.shape == y.shape and np.array_equal(x, y, equal_nan=True), f.name
         else:  # (repr: exact floats, NaN equal to NaN in the streams' last values)
             assert repr(x) == repr(y), (f.name, x, y)
 
