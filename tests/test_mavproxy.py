@@ -102,8 +102,11 @@ class MavProxy:
 
 def _flight(tmp_path: Path, gcs_port: int):
     """A lockstep plant (the flight of ``hfv sim``, whatever the machine's load; long enough
-    to outlast the test, which stops it) and the flight computer, its telemetry link pointed
-    at MAVProxy's port."""
+    to outlast the test, which stops it) and the flight computer, with a GCS link to
+    MAVProxy's port (``--gcs``: the ground-station streams at their rates). Not its telemetry
+    link: that carries the forwarded 250 Hz sensor stream, many times faster than real time in
+    lockstep, and a MAVProxy slowed by a loaded machine then loses datagrams in its socket
+    buffer, a PARAM_VALUE among them (seen: the test failed 2 runs in 3 under load)."""
     hil_port, cmd_port = free_udp_port(), free_udp_port()
     plant = subprocess.Popen(
         [sys.executable, "-m", "hil", "--quiet", "--no-scenario-faults", "--duration", "600",
@@ -113,7 +116,8 @@ def _flight(tmp_path: Path, gcs_port: int):
     onboard = subprocess.Popen(
         [sys.executable, "-m", "onboard", "--quiet", "--idle-timeout", "3",
          "--controller", "nominal-mpsp", "--plant", f"127.0.0.1:{hil_port}",
-         "--ground", f"127.0.0.1:{gcs_port}", "--summary", str(summary)])
+         "--ground", f"127.0.0.1:{free_udp_port()}", "--gcs", f"udp:127.0.0.1:{gcs_port}",
+         "--summary", str(summary)])
     return plant, onboard, summary
 
 
