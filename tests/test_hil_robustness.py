@@ -392,7 +392,9 @@ def test_a_killed_flight_computer_is_reported_and_a_restarted_one_rejoins(tmp_pa
 
 def test_a_killed_plant_makes_the_flight_computer_and_the_ground_exit_non_zero(tmp_path):
     ground_cmd, telemetry = free_udp_port(), free_udp_port()
-    proc, hil_port, cmd_port, _ = _plant(tmp_path, 60.0, "--ground", f"127.0.0.1:{ground_cmd}")
+    # a flight far longer than the test (killed once the log has grown): a 60 s lockstep flight
+    # could end before a ground station slow to start under load had logged anything
+    proc, hil_port, cmd_port, _ = _plant(tmp_path, 3600.0, "--ground", f"127.0.0.1:{ground_cmd}")
     tlog = tmp_path / "flight.tlog"
     ground = subprocess.Popen(
         [sys.executable, "-m", "ground", "listen", "--out", str(tlog), "--quiet",
