@@ -75,6 +75,8 @@ PEER_LOST_S = 1.0
 EXIT_FLIGHT_ABORTED = 3
 #: How many times the end-of-flight notice is sent (a lossy link may drop one).
 END_NOTICE_REPEATS = 5
+#: Before frame 0, the plant's HEARTBEAT on the command link every this many s (wall clock).
+WAIT_HEARTBEAT_S = 0.25
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -380,8 +382,10 @@ class PlantProcess:
         heartbeat_due = 0.0
         while (not heard or not self._commands_in()) and not self.stop \
                 and time.monotonic() < deadline:
-            if time.monotonic() >= heartbeat_due:  # the ground station learns we are up
-                heartbeat_due = time.monotonic() + 1.0
+            if time.monotonic() >= heartbeat_due:
+                # the ground station learns we are up (it releases its fault schedule then);
+                # every 0.25 s, well inside a ground station's --idle-timeout (1 s in tests)
+                heartbeat_due = time.monotonic() + WAIT_HEARTBEAT_S
                 self.cmd.send(wire.encode_heartbeat(wire.PLANT))
             for msg in self.hil.poll(0.05):
                 heard = heard or msg.get_type() == "HEARTBEAT"
