@@ -23,20 +23,17 @@ counted by the codec (:class:`hil.link.LinkCounters`) as on every endpoint.
 
 from __future__ import annotations
 
-import selectors
-import socket
 from collections import Counter
 
 from ground.telemetry_log import ONBOARD_SOURCE, PLANT_HIL_TYPES, PLANT_SOURCE, source_of
 from hil import wire
-from hil.link import LinkCounters, MavCodec, bind_error
+from hil.link import LinkCounters, MavCodec, open_udp_socket
 
 #: A new address becomes the flight computer only after the current one has been silent
 #: this long (wall clock, s): a restarted flight computer is followed, a stray sender cannot
 #: take the link from a flight computer that is running.
 PEER_SILENCE_S = 2.0
 _MAX_DATAGRAM = 65_535
-_RECEIVE_BUFFER_BYTES = 1 << 20
 
 Address = tuple[str, int]
 
@@ -68,22 +65,7 @@ class TelemetryLink:
         self._peer_heard_s: float | None = None
         #: packets refused by this link's rule, by reason (damaged ones: :attr:`counters`)
         self.refused_counts: Counter = Counter()
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            try:
-                self._sock.bind(tuple(bind))
-            except OSError as exc:
-                raise bind_error("telemetry link", bind, exc) from None
-            self._sock.setblocking(False)
-            try:
-                self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RECEIVE_BUFFER_BYTES)
-            except OSError:
-                pass  # a smaller buffer still works
-            self._selector = selectors.DefaultSelector()
-            self._selector.register(self._sock, selectors.EVENT_READ)
-        except BaseException:
-            self._sock.close()
-            raise
+        self._sock, self._selector = open_udp_socket("telemetry link", bind)
         self._closed = False
 
     @property

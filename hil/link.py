@@ -692,22 +692,7 @@ class MavEndpoint:
         self._follow_peer = follow_peer
         self._peer_message = peer_message
         self._peer_heard = False
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            try:
-                self._sock.bind(tuple(bind))
-            except OSError as exc:
-                raise bind_error(name, bind, exc) from None
-            self._sock.setblocking(False)
-            try:
-                self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RECEIVE_BUFFER_BYTES)
-            except OSError:
-                pass  # a smaller buffer still works
-            self._selector = selectors.DefaultSelector()
-            self._selector.register(self._sock, selectors.EVENT_READ)
-        except BaseException:
-            self._sock.close()
-            raise
+        self._sock, self._selector = open_udp_socket(name, bind)
         self._closed = False
         self._refused: list[tuple[str, mavlink.MAVLink_message, Address]] = []
         #: The bytes of the last datagram :meth:`send_many` packed (the plant retransmits a
@@ -914,6 +899,29 @@ class BindError(OSError):
 
     def __str__(self) -> str:
         return str(self.strerror)
+
+
+def open_udp_socket(link: str, bind: Address) -> tuple[socket.socket, selectors.BaseSelector]:
+    """A non-blocking UDP socket bound to ``bind`` (a 1 MiB receive buffer where the OS
+    allows it) and a selector reading it; :class:`BindError` naming ``link`` if it cannot
+    bind. Every endpoint of this project opens its socket here."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        try:
+            sock.bind(tuple(bind))
+        except OSError as exc:
+            raise bind_error(link, bind, exc) from None
+        sock.setblocking(False)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RECEIVE_BUFFER_BYTES)
+        except OSError:
+            pass  # a smaller buffer still works
+        selector = selectors.DefaultSelector()
+        selector.register(sock, selectors.EVENT_READ)
+    except BaseException:
+        sock.close()
+        raise
+    return sock, selector
 
 
 def bind_error(link: str, address: Address, exc: OSError) -> BindError:

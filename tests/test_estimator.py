@@ -948,7 +948,7 @@ def test_compiled_hypot_equals_math_hypot_bit_for_bit():
     b = rng.normal(size=20_000) * 10.0 ** rng.integers(-6, 6, 20_000)
     special = [0.0, -0.0, 5e-324, 1e-310, 2.2250738585072014e-308, 1e308, 1.7e308,
                math.inf, -math.inf, math.nan, 3.0, -4.0, 7702.5]
-    pairs = [*zip(a.tolist(), b.tolist()), *((x, y) for x in special for y in special)]
+    pairs = [*zip(a.tolist(), b.tolist(), strict=True), *((x, y) for x in special for y in special)]
     for x, y in pairs:
         expected, got = math.hypot(x, y), estimator._py_hypot(x, y)
         assert got == expected or (math.isnan(got) and math.isnan(expected)), (x, y)

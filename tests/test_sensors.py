@@ -26,6 +26,7 @@ from hil.sensors import (
     is_due,
 )
 from hil.state import S
+from tests.test_sim_wire import _same as _same_bits
 
 ATM = AtmosphereParameters()
 FRAME_US = 4000
@@ -463,25 +464,6 @@ def test_sample_values_equals_sample():
             assert (sa is None) == (sb is None)
             for field in dataclasses.fields(sa) if sa is not None else ():
                 np.testing.assert_array_equal(getattr(sa, field.name), getattr(sb, field.name))
-
-
-def _same_bits(a, b, where=""):
-    """a and b equal in type and bits (frame dataclasses, arrays, floats: NaN and −0.0)."""
-    import struct
-
-    assert type(a) is type(b), f"{where}: {type(a)} != {type(b)}"
-    if a is None:
-        return
-    if dataclasses.is_dataclass(a):
-        for field in dataclasses.fields(a):
-            _same_bits(getattr(a, field.name), getattr(b, field.name), f"{where}.{field.name}")
-    elif isinstance(a, np.ndarray):
-        assert a.dtype == b.dtype and a.shape == b.shape, where
-        assert a.tobytes() == b.tobytes(), f"{where}: {a!r} != {b!r}"
-    elif isinstance(a, float):
-        assert struct.pack("<d", a) == struct.pack("<d", b), f"{where}: {a!r} != {b!r}"
-    else:
-        assert a == b, f"{where}: {a!r} != {b!r}"
 
 
 ALL_FAULTS = [SensorFault(F.OFF), SensorFault(F.STUCK), SensorFault(F.GARBAGE, 0.3),
