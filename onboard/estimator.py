@@ -101,8 +101,8 @@ The estimator takes no command: it uses the measured actuator positions instead,
 what the aerodynamics actually sees. It is a pure function :func:`step` of
 (:class:`EstimatorState`, frame, :class:`EstimatorConfig`) with a class wrapper
 :class:`Estimator`, after filterpy's habit (the wrapper computes the same numbers in the
-compiled frame path; its ``state`` is a snapshot of its arrays); :func:`raw_alpha` and friends give what the raw
-sensors say without filtering, for comparison.
+compiled frame path; its ``state`` is a snapshot of its arrays); :func:`raw_alpha` and
+friends give what the raw sensors say without filtering, for comparison.
 """
 
 from __future__ import annotations
