@@ -659,3 +659,9 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
     return parse_scenario(data, source=path.name, name=path.stem)
 
 
+def first_damage(scenario: Scenario):
+    """(time s, factor) of the scenario's first airframe damage, or None."""
+    for f in scenario.faults:
+        if f.unit == "airframe" and f.type == "damage":
+            return f.time_s, f.severity
+    return None

@@ -264,7 +264,7 @@ class EstimatorConfig:
     Measurement noise: the sensor data-sheet figures the flight computer is configured with
     (they match the plant's ASSUMED sensor suite; :mod:`hil.sensors` is plant truth and is
     not imported). Process noise: chosen on the paper scenario (+1000 ft, +100 ft/s, Table 1
-    damage at 10 s, flown by ``tools.responder``) so that the estimates follow the manoeuvre
+    damage at 10 s, flown by ``hfv.responder``) so that the estimates follow the manoeuvre
     and the fault step without visible lag; tests/test_estimator.py measures the result.
     """
 

@@ -80,7 +80,7 @@ UNTRUSTED = (EstimateFlag.INITIALISING | EstimateFlag.STREAM_STALE_GYRO
              | EstimateFlag.STREAM_STALE_NAV)
 _UNTRUSTED_BITS = int(UNTRUSTED)  # (an IntFlag & costs ~1 µs: the per-frame test on ints)
 
-#: Frames by which tools/analyze.py delays α, δe, C_L, C_D to line up with the Kalman
+#: Frames by which ground/analysis/analyze.py delays α, δe, C_L, C_D to line up with the Kalman
 #: filter's Q̇ (until it moves to the centred Q̇ the flight computer now uses).
 TWIN_ALIGN_FRAMES = 3
 #: Frames averaged into one twin sample (250 Hz → 50 Hz).

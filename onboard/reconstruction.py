@@ -26,7 +26,7 @@ and the pitch equation Iyy Q̇ = z_T T + M_aero + ψ1 η̈1 + ψ2 η̈2 of eq. (
 
 The flexible term ψ1η̈1 + ψ2η̈2 is unknown to the flight computer (the modal states are not
 measured and the modal data are not public) and is dropped. It is small: on the paper scenario
-flown by ``tools.responder`` its share of Q̇ is 2.1e-4 rad/s² RMS (5.7e-4 at most), 0.3 % of the
+flown by ``hfv.responder`` its share of Q̇ is 2.1e-4 rad/s² RMS (5.7e-4 at most), 0.3 % of the
 RMS aerodynamic moment, below the Q̇ estimation error (6.5e-3 rad/s² RMS). Then, with
 q̄ = ½ ρ(h) V²,
 

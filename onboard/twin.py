@@ -1365,7 +1365,7 @@ class TwinEstimate:
 FLYABLE_SIGNALS = ("qhat", "mach", "qbar")
 
 #: The unit of the ``qbar`` term's signal: q̄ / QBAR_UNIT_PSF (so its coefficient is per 1000
-#: psf, as in tools/effects.py).
+#: psf, as in ground/analysis/effects.py).
 QBAR_UNIT_PSF = 1000.0
 
 

@@ -1,6 +1,6 @@
 """hfv analyze (issue 5): from the residual to the missing effect, on in-process flights.
 
-Flights are made by :func:`tools.simlog.fly_to_tlog` (Plant + FlightComputer in one process,
+Flights are made by :func:`hfv.simlog.fly_to_tlog` (Plant + FlightComputer in one process,
 the measured packets written as the ground station logs them; see its docstring), 15 s of the
 paper's start with a small climb (+200 ft, +20 ft/s: the +1000 ft step sends the elevator to
 its limit and, with a 30 ms delay or C_L^α³ = 400, makes nominal-mpsp depart) and a 0.2° per
@@ -15,10 +15,10 @@ import json
 
 import pytest
 
+from ground.analysis import analyze
 from ground.telemetry_log import TelemetryLog, read_tlog
+from hfv.simlog import fly_to_tlog
 from onboard.twin import ModelStructure
-from tools import analyze
-from tools.simlog import fly_to_tlog
 
 BASE = """name = "analyze_test"
 seed = {seed}
@@ -163,7 +163,7 @@ def test_no_hidden_effect_nothing_added(tmp_path_factory, seed):
 def test_elastic_moment_found_as_modal_coordinate(tmp_path_factory):
     """C_M += C_M,η1·η1 with C_M,η1 = 0.5 (ten times hidden_effects.toml's 0.05, sized to be
     identifiable like C_M,q = −1000): η̂1 rebuilt through the published mode from α and Q̇
-    (tools.effects.modal_coordinate) enters C_M alone. Measured (seeds 1–4): 0.65 ± 0.07,
+    (ground.analysis.effects.modal_coordinate) enters C_M alone. Measured (seeds 1–4): 0.65 ± 0.07,
     0.66 ± 0.13, 0.52 ± 0.07, 0.54 ± 0.11 (F 28, 40, 32, 37 against the threshold
     of 25: the weakest effect in these tests)."""
     report, *_ = analyze.analyze(_flight(tmp_path_factory, "eta", CM_eta1=0.5))
@@ -286,7 +286,7 @@ def test_colored_residual_variance_survives_a_nearly_collinear_design():
     (the lag-0 sandwich equals it up to sampling error)."""
     import numpy as np
 
-    from tools.effects import hac_covariance
+    from ground.analysis.effects import hac_covariance
 
     rng = np.random.default_rng(5)
     n = 4000
@@ -305,8 +305,8 @@ def test_modal_coordinate_matches_the_mode_in_closed_form():
     mode: η1 ≈ −ψ1 Q̇/ω1² (gain error (ω/ω1)² ≈ 0.2 % at 1 rad/s)."""
     import numpy as np
 
+    from ground.analysis.effects import modal_coordinate
     from hil.parameters import nominal
-    from tools.effects import modal_coordinate
 
     v = nominal()
     fl = v.flex

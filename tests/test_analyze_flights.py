@@ -1,9 +1,9 @@
 """hfv analyze (issue 5) on identification-manoeuvre flights, sensor biases, and the
 false-positive rate over further seeds.
 
-Flights: :func:`tools.simlog.analysis_flight_toml` flown by :func:`tools.simlog.fly_to_tlog`
+Flights: :func:`hfv.simlog.analysis_flight_toml` flown by :func:`hfv.simlog.fly_to_tlog`
 (15 s, nominal-mpsp, 0.2° elevator multisine), either the small step of tests/test_analyze.py
-(+200 ft, +20 ft/s) or the identification manoeuvre (:data:`tools.simlog.IDENTIFICATION_
+(+200 ft, +20 ft/s) or the identification manoeuvre (:data:`hfv.simlog.IDENTIFICATION_
 MANOEUVRE`: ±200 ft altitude doublets every 1.5 s through an ω = 0.5 rad/s reference model;
 measured α −1.2° … 3.5°, against 1.54° … 1.67° on the small step). Every number below was
 measured on these flights (docs/effects.md, "Measured").
@@ -18,11 +18,11 @@ import tomllib
 import numpy as np
 import pytest
 
+from ground.analysis import analyze
+from hfv.simlog import analysis_flight_toml, fly_to_tlog
 from hil.mission import Commands, Mission, ReferenceModel, reference_commands, step_response
 from hil.scenario import ScenarioError, load_scenario, parse_scenario
-from tools import analyze
 from tools.false_positives import parse_seeds, summarise, upper_bound
-from tools.simlog import analysis_flight_toml, fly_to_tlog
 
 #: Cubic lift of the manoeuvre flights, 1/rad³: the value of hil/scenarios/hidden_effects.toml
 #: (physically plausible: ΔC_L = 40·α³ is 0.3 % of C_L at the 1.64° trim and 3.2 % of the

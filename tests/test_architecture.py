@@ -4,9 +4,15 @@
   out: they import no pymavlink, socket or time.
 * The flight computer (``onboard``) never imports the plant's truth: faults, hidden effects,
   sensors, actuators, the plant or its process.
+* Layers: ``hil`` and ``onboard`` import neither the ground station nor the ``hfv`` command;
+  ``ground`` (its post-flight analysis included) does not import ``hfv``; nothing installed
+  imports the workshop ``tools/`` (benchmarks, calibration), which is not installed.
+* The post-flight analysis (``ground.analysis``) reads logs: it opens no socket and runs no
+  process.
 """
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -53,6 +59,47 @@ def test_onboard_never_imports_plant_truth():
         if bad:
             offenders[str(path.relative_to(ROOT))] = bad
     assert not offenders
+
+
+#: For each installed package, the top-level packages it must not import.
+LAYERS = {"hil": {"onboard", "ground", "hfv", "tools"},
+          "onboard": {"ground", "hfv", "tools"},
+          "ground": {"hfv", "tools"},
+          "hfv": {"tools"}}
+
+
+@pytest.mark.parametrize("package", sorted(LAYERS))
+def test_each_package_imports_only_the_layers_below_it(package):
+    offenders = {}
+    for path in (ROOT / package).rglob("*.py"):
+        bad = {n for n in _imports(path) if n.split(".")[0] in LAYERS[package]}
+        if bad:
+            offenders[str(path.relative_to(ROOT))] = bad
+    assert not offenders
+
+
+def test_the_analysis_opens_no_link():
+    for path in (ROOT / "ground" / "analysis").rglob("*.py"):
+        imported = {name.split(".")[0] for name in _imports(path)}
+        assert not imported & {"socket", "selectors", "subprocess"}, path
+
+
+def test_what_hfv_runs_is_installed_and_the_workshop_is_not():
+    """Every package directory with code is installed (pyproject's packages), ``tools`` is
+    not, and the ``hfv`` script and every child ``hfv run`` starts are installed modules."""
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    packages = set(project["tool"]["setuptools"]["packages"])
+    found = {str(p.parent.relative_to(ROOT)).replace("/", ".")
+             for p in ROOT.glob("*/**/__init__.py")
+             if p.parts[len(ROOT.parts)] in LAYERS}
+    assert found <= packages and "tools" not in packages
+    script = project["project"]["scripts"]["hfv"]
+    assert script.split(".")[0] in packages
+    launched = re.findall(r'child_command\("([\w.]+)"\)', "".join(
+        p.read_text() for pkg in LAYERS for p in (ROOT / pkg).rglob("*.py")))
+    assert launched and all(m.rsplit(".", 1)[0] in packages for m in launched), launched
 
 
 def test_the_rule_itself_catches_an_offender(tmp_path):

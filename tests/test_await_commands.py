@@ -49,7 +49,7 @@ def test_without_the_awaited_commands_the_plant_flies_nothing_and_says_why(tmp_p
     import subprocess
     import sys
 
-    from tools.demo import free_udp_port
+    from hfv.demo import free_udp_port
 
     summary = tmp_path / "plant.json"
     out = subprocess.run(

@@ -6,7 +6,7 @@ import tomllib
 
 import pytest
 
-import tools.run as run
+import hfv.run as run
 from hil.scenario import load_scenario
 from tools.bench_loss import compare_to_clean, damage_scenario, fly, table
 

@@ -12,12 +12,12 @@ import argparse
 
 import pytest
 
+import ground.analysis.analyze
 import ground.station
+import hfv.run
+import hfv.sim
 import hil.plant_process
 import onboard.process
-import tools.analyze
-import tools.run
-import tools.sim
 from hil.arguments import (
     ArgumentError,
     check_new_folder,
@@ -37,12 +37,12 @@ def _must_not_fly(*_args, **_kwargs):
 @pytest.fixture
 def no_flight(monkeypatch):
     """Whatever would fly or analyse fails the test instead."""
-    monkeypatch.setattr(tools.sim, "simulate", _must_not_fly)
-    monkeypatch.setattr(tools.run, "fly_one", _must_not_fly)
+    monkeypatch.setattr(hfv.sim, "simulate", _must_not_fly)
+    monkeypatch.setattr(hfv.run, "fly_one", _must_not_fly)
     monkeypatch.setattr(hil.plant_process.PlantProcess, "run", _must_not_fly)
     monkeypatch.setattr(onboard.process.OnboardProcess, "run", _must_not_fly)
     monkeypatch.setattr(ground.station.GroundStation, "run", _must_not_fly)
-    monkeypatch.setattr(tools.analyze, "analyze", _must_not_fly)
+    monkeypatch.setattr(ground.analysis.analyze, "analyze", _must_not_fly)
 
 
 def _exit_code(main, argv) -> int:
@@ -134,12 +134,12 @@ ANALYZE = {
     "write model in a missing folder": (["{tmp}/file", "--write-model", "{tmp}/no/m.toml"],
                                         ["--write-model", "does not exist"]),
 }
-CASES = ([("sim", tools.sim.main, [], k, *v) for k, v in SIM.items()]
-         + [("run", tools.run.main, [], k, *v) for k, v in RUN.items()]
+CASES = ([("sim", hfv.sim.main, [], k, *v) for k, v in SIM.items()]
+         + [("run", hfv.run.main, [], k, *v) for k, v in RUN.items()]
          + [("plant", hil.plant_process.main, _PLANT_BIND, k, *v) for k, v in PLANT.items()]
          + [("onboard", onboard.process.main, [], k, *v) for k, v in ONBOARD.items()]
          + [("ground", ground.station.main, [], k, *v) for k, v in GROUND.items()]
-         + [("analyze", tools.analyze.main, [], k, *v) for k, v in ANALYZE.items()])
+         + [("analyze", ground.analysis.analyze.main, [], k, *v) for k, v in ANALYZE.items()])
 
 
 @pytest.fixture

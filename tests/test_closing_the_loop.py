@@ -21,9 +21,9 @@ from pathlib import Path
 
 import pytest
 
+from hfv.sim import simulate
 from hil.scenario import load_scenario
 from onboard.flight_computer import FlightComputerConfig, configure
-from tools.sim import simulate
 
 pytestmark = pytest.mark.slow
 

@@ -16,6 +16,7 @@ from filterpy.kalman import update as filterpy_update
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from hfv.responder import TrimHoldController
 from hil import atmosphere, dynamics
 from hil.measurements import (
     ActuatorSample,
@@ -47,7 +48,6 @@ from onboard.estimator import (
     raw_speed,
     step,
 )
-from tools.responder import TrimHoldController
 
 DT_US = 4000
 ANY_STREAM_PROBLEM = (EstimateFlag.GYRO_REJECTED | EstimateFlag.ACCEL_REJECTED
@@ -92,7 +92,7 @@ def _truth_frame(plant):
 
 
 def _fly(scenario, seconds, events=(), controller_on_truth=False, config=None):
-    """Fly ``scenario`` with tools.responder's LQR; ``events`` = (t_s, unit, type, severity)
+    """Fly ``scenario`` with hfv.responder's LQR; ``events`` = (t_s, unit, type, severity)
     injected into the plant. The estimator sees every sensor frame."""
     plant = Plant(scenario)
     controller = TrimHoldController(scenario)
@@ -954,7 +954,7 @@ def test_compiled_hypot_equals_math_hypot_bit_for_bit():
         assert got == expected or (math.isnan(got) and math.isnan(expected)), (x, y)
 
 
-#: The first 3 s of the small-step analysis flight, seed 39 (``tools.simlog.analysis_flight_toml``,
+#: The first 3 s of the small-step analysis flight, seed 39 (``hfv.simlog.analysis_flight_toml``,
 #: nominal-mpsp, 0.2° multisine, healthy sensors), as flown at e856f27, before the one-frame
 #: command latency of issue 11: per frame, the plant's datagram (the bytes the flight computer
 #: receives) and the true α. Recorded because that flight locks the pitch filter out; with the

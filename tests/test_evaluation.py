@@ -252,10 +252,10 @@ def _container_sizes(root, name: str = "", depth: int = 4, seen=None) -> dict[st
 def _plant_flight(duration_s: float) -> dict[str, int]:
     """A lockstep PlantProcess (in this process, loopback UDP) flown by the test responder;
     the sizes of its containers after the flight."""
+    from hfv.responder import TrimHoldController, serve
     from hil import wire
     from hil.link import MavEndpoint
     from hil.plant_process import PlantProcess, build_parser
-    from tools.responder import TrimHoldController, serve
 
     args = build_parser().parse_args(
         ["--hil-bind", "127.0.0.1:0", "--cmd-bind", "127.0.0.1:0", "--quiet",
@@ -299,10 +299,10 @@ def _flight_computer_flight(duration_s: float) -> dict[str, int]:
     import dataclasses
     import time
 
+    from hfv.sim import build_controller
     from hil.mission import Mission
     from hil.plant import Plant
     from onboard.flight_computer import FlightComputer, FlightComputerConfig
-    from tools.sim import build_controller
 
     scenario = dataclasses.replace(load_scenario("paper"), duration_s=duration_s)
     plant = Plant(scenario)

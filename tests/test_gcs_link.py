@@ -6,8 +6,8 @@ import argparse
 
 import pytest
 
+from hfv.run import main as run_main
 from onboard.process import build_parser, gcs_address
-from tools.run import main as run_main
 
 
 @pytest.mark.parametrize("text, address", [

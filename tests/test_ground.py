@@ -47,13 +47,13 @@ from ground.telemetry_log import (
     read_tlog,
     scan_tlog,
 )
+from hfv.demo import free_udp_port
 from hil import wire
 from hil.link import MavCodec, MavEndpoint, SequenceRegistry, create_key_file, load_key
 from hil.measurements import TruthSample
 from hil.parameters import nominal
 from hil.scenario import load_scenario, parse_scenario
 from hil.units import hpa_to_psf
-from tools.demo import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]
 KEY = bytes(range(32))
@@ -88,7 +88,7 @@ def _mavlogdump() -> Path:
 
 def _hfv() -> list[str]:
     script = Path(sys.executable).parent / "hfv"
-    return [str(script)] if script.is_file() else [sys.executable, "-m", "tools.cli"]
+    return [str(script)] if script.is_file() else [sys.executable, "-m", "hfv.cli"]
 
 
 def _ground(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
@@ -644,7 +644,7 @@ class Plant:
         return f"127.0.0.1:{self.cmd_port}"
 
     def start_flight_computer(self, delay_s: float = 0.001) -> None:
-        from tools.responder import TrimHoldController, serve
+        from hfv.responder import TrimHoldController, serve
 
         controller = TrimHoldController(load_scenario(self.scenario))
         inner = controller.command
@@ -1046,10 +1046,10 @@ OTHER_KEY = bytes(range(100, 132))
 
 
 def _fly(tmp_path: Path, name: str, during=None) -> Path:
-    """One `hfv run` flight of SHORT_FLIGHT (tools.run.fly_one) in ``tmp_path/name``;
+    """One `hfv run` flight of SHORT_FLIGHT (hfv.run.fly_one) in ``tmp_path/name``;
     ``during(ports, out)`` runs in a thread while it flies, with the ports fly_one chose
     (hil, plant command, ground telemetry, ground command)."""
-    from tools import run as run_module
+    from hfv import run as run_module
 
     out = tmp_path / name
     out.mkdir()
@@ -1223,7 +1223,7 @@ def test_forging_both_ways_leaves_the_summary_unchanged(clean_flight, tmp_path):
     """On main (3234389): 50 wrong-key truth packets, refused and counted, still went into
     the tlog and moved the reported after-fault altitude RMS from 0.63 m to 189 m (this
     test's forgeries, run against main's code: 1.76 m → 79 670 m)."""
-    from tools.run import report_log
+    from ground.analysis.report import report_log
 
     forged_tlog = _fly(tmp_path, "forged", during=_forger)
     scenario = str(tmp_path / "short.toml")

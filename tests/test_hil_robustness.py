@@ -26,13 +26,13 @@ from pathlib import Path
 
 import pytest
 
+from hfv.demo import free_udp_port
+from hfv.sim import simulate
 from hil import wire
 from hil.link import MavEndpoint
 from hil.mission import Mission
 from hil.plant import Plant
 from hil.scenario import load_scenario
-from tools.demo import free_udp_port
-from tools.sim import simulate
 
 pytestmark = pytest.mark.loopback
 

@@ -1,10 +1,10 @@
 """The log readers take only accepted records from their expected sources (issue 12 §2).
 
-A flight's log is written in process (``tools.simlog``: the plant's and the flight
+A flight's log is written in process (``hfv.simlog``: the plant's and the flight
 computer's packets as the ground logs them, truth included), then forged records are
 appended: from the wrong source, with values out of range, with a time a uint64 allows and
-no flight reaches. The readers (``tools.logdata`` for the summary, report and plots;
-``tools.analyze`` for ``hfv analyze``) must give the same figures as on the clean log and
+no flight reaches. The readers (``ground.analysis.logdata`` for the summary, report and plots;
+``ground.analysis.analyze`` for ``hfv analyze``) must give the same figures as on the clean log and
 count each forged record by reason, never raise.
 """
 
@@ -18,15 +18,15 @@ from pathlib import Path
 
 import pytest
 
+from ground.analysis import analyze
+from ground.analysis.logdata import read_run, summarise
 from ground.telemetry_log import MAX_SIM_TIME_US, TelemetryLog
+from hfv.simlog import EPOCH_US, fly_to_tlog
 from hil import wire
 from hil.link import MavCodec, SequenceRegistry
 from hil.measurements import ActuatorCommand
 from hil.mission import Mission
 from hil.scenario import load_scenario
-from tools import analyze
-from tools.logdata import read_run, summarise
-from tools.simlog import EPOCH_US, fly_to_tlog
 
 ROOT = Path(__file__).resolve().parents[1]
 KEY = bytes(range(32))
@@ -125,7 +125,7 @@ def test_forged_and_absurd_records_are_counted_and_change_nothing(clean_log, tmp
     assert _summary(forged) == _summary(clean_log)
     assert read_run(clean_log).refused == {}
     # hfv report gives the same summary, with the count, and exits 0
-    report = subprocess.run([sys.executable, "-m", "tools.cli", "report", str(forged),
+    report = subprocess.run([sys.executable, "-m", "hfv.cli", "report", str(forged),
                              "--scenario", "paper", "--json"], capture_output=True, text=True,
                             timeout=300, cwd=ROOT)
     assert report.returncode == 0, report.stderr

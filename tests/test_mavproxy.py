@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.demo import free_udp_port
+from hfv.demo import free_udp_port
 
 pytestmark = pytest.mark.loopback
 
@@ -292,7 +292,7 @@ def test_mavproxy_attached_with_hfv_run_gcs_sees_the_vehicle_and_counts_no_loss(
     gcs_port = free_udp_port()
     mavproxy = MavProxy(gcs_port, tmp_path)
     run = subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", "run", "--out", str(tmp_path / "run"),
+        [sys.executable, "-m", "hfv.cli", "run", "--out", str(tmp_path / "run"),
          "--realtime", "--speed", repr(speed), "--duration", repr(40 * speed),
          "--gcs", f"udp:127.0.0.1:{gcs_port}",
          *(["--gcs-all"] if everything else [])],

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hfv.responder import TrimHoldController
 from hil import dynamics, trim
 from hil.measurements import ActuatorCommand
 from hil.mission import Mission
@@ -25,7 +26,6 @@ from hil.sensors import SensorConfig
 from hil.state import S
 from onboard import controllers, mpsp
 from onboard.controllers import CONTROLLER_NAMES, make_controller
-from tools.responder import TrimHoldController
 
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = nominal()

@@ -17,7 +17,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 #: ``hfv`` as a user runs it: ``-P`` keeps the test's own folder off the launcher's path, as
 #: the console script's does (its first entry is the venv's bin folder, not the cwd).
-HFV = [sys.executable, "-P", "-m", "tools.cli"]
+HFV = [sys.executable, "-P", "-m", "hfv.cli"]
 
 SHORT = """
 name = "short"
@@ -133,6 +133,16 @@ def test_the_wheel_ships_the_model_files_and_the_scenarios(tmp_path):
     names = _built_files(tmp_path)
     assert {"onboard/models/pitch_damping.toml", "onboard/models/elevator_delay.toml",
             "hil/scenarios/paper.toml", "onboard/twin.py"} <= names
+
+
+def test_the_wheel_ships_what_hfv_runs_and_not_the_workshop(tmp_path):
+    """What the ``hfv`` command runs is in the packages (hfv, ground.analysis); the workshop
+    (tools/: benchmarks, calibration) is not installed, so no top-level ``tools`` package."""
+    names = _built_files(tmp_path)
+    assert {"hfv/cli.py", "hfv/run.py", "hfv/sim.py", "hfv/demo.py", "hfv/responder.py",
+            "ground/analysis/analyze.py", "ground/analysis/report.py",
+            "ground/analysis/effects.py"} <= names
+    assert not {n for n in names if n.startswith("tools/")}
 
 
 # --------------------------------------------------------------------------- §5.3 help texts

@@ -11,14 +11,14 @@ import time
 import numpy as np
 import pytest
 
+from hfv.demo import free_udp_port
+from hfv.sim import simulate
 from hil import wire
 from hil.link import MavEndpoint
 from hil.measurements import ImuSample, SensorFrame
 from hil.mission import Mission
 from hil.scenario import load_scenario
 from onboard.flight_computer import STATUS_HOLD, FlightComputer
-from tools.demo import free_udp_port
-from tools.sim import simulate
 
 pytestmark = pytest.mark.loopback
 

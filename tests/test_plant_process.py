@@ -17,12 +17,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hfv.demo import free_udp_port
+from hfv.responder import TrimHoldController, serve
 from hil import wire
 from hil.link import MavCodec, MavEndpoint, create_key_file
 from hil.plant import Plant
 from hil.scenario import load_scenario
-from tools.demo import free_udp_port
-from tools.responder import TrimHoldController, serve
 
 pytestmark = pytest.mark.loopback
 

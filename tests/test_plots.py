@@ -7,11 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
+from ground.analysis.logdata import RunData
+from ground.analysis.plots import plot_compare, plot_run, twin_and_truth_coefficients
 from hil.mission import Mission, reference_commands
 from hil.parameters import nominal
 from hil.state import S
-from tools.logdata import RunData
-from tools.plots import plot_compare, plot_run, twin_and_truth_coefficients
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 FAULT_S = 1.0

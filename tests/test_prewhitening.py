@@ -1,5 +1,5 @@
 """The statistic with which ``hfv analyze`` adds an effect: the F after prewhitening with an
-autoregressive noise model (tools.effects.prewhitened_f), against closed-form references.
+autoregressive noise model (ground.analysis.effects.prewhitened_f), against closed-form references.
 
 No flights: synthetic series whose truth is known. The training samples of an analysis come
 in runs of 2 s (every third 1 s block is held out), so the series here come in runs too.
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from tools.effects import (
+from ground.analysis.effects import (
     ar_noise_model,
     prewhiten,
     prewhitened_f,

@@ -13,12 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ground.analysis.logdata import read_run
+from hfv.run import fly_one, report
+from hfv.sim import simulate
 from hil import wire
 from hil.parameters import nominal
 from hil.scenario import load_scenario
-from tools.logdata import read_run
-from tools.run import fly_one, report
-from tools.sim import simulate
 
 pytestmark = [pytest.mark.loopback, pytest.mark.slow]
 
@@ -62,7 +62,7 @@ def test_three_processes_fly_the_sim_trajectory_and_log_the_injected_fault(tmp_p
     for name in ("tracking.png", "twin_coefficients.png", "inputs.png", "states.png"):
         assert (tmp_path / "dt-mpsp" / name).stat().st_size > 10_000
     # the log is summarised and plotted again later, without rerunning
-    again = subprocess.run([sys.executable, "-m", "tools.cli", "report", str(tlog), "--scenario",
+    again = subprocess.run([sys.executable, "-m", "hfv.cli", "report", str(tlog), "--scenario",
                             str(path), "--json", "--out", str(tmp_path / "again")],
                            capture_output=True, text=True, timeout=300, check=True)
     assert json.loads(again.stdout)["after_fault"] == summary["after_fault"]
@@ -99,7 +99,7 @@ def _start_run(tmp_path: Path, text: str, *extra: str,
     path = tmp_path / "scenario.toml"
     path.write_text(text)
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "run", str(path), "--out",
+    proc = subprocess.Popen([sys.executable, "-m", "hfv.cli", "run", str(path), "--out",
                              str(out), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=new_session)
     return proc, out

@@ -1,10 +1,10 @@
-"""``hfv run``'s children: the scheduling priority they are launched with (tools/run.py)."""
+"""``hfv run``'s children: the scheduling priority they are launched with (hfv/run.py)."""
 
 import os
 import subprocess
 import sys
 
-from tools.run import REALTIME_GROUND_NICENESS, _die_with_parent
+from hfv.run import REALTIME_GROUND_NICENESS, _die_with_parent
 
 
 def _child_niceness(niceness: int) -> int:

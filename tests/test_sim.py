@@ -14,9 +14,9 @@ import sys
 
 import pytest
 
+from hfv.sim import simulate
 from hil.scenario import load_scenario
 from onboard.controllers import CONTROLLER_NAMES
-from tools.sim import simulate
 
 pytestmark = pytest.mark.slow
 
@@ -66,7 +66,7 @@ def test_every_controller_flies_without_holds_or_failures(flights):
 
 
 def test_hfv_sim_cli_prints_the_summary_keys():
-    out = subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--duration", "0.5",
+    out = subprocess.run([sys.executable, "-m", "hfv.cli", "sim", "--duration", "0.5",
                           "--json"], capture_output=True, text=True, timeout=300, check=True)
     summary = json.loads(out.stdout)
     for key in ("before_fault", "after_fault", "twin_nrmse_after_fault", "mpsp_solve_ms",
@@ -74,7 +74,7 @@ def test_hfv_sim_cli_prints_the_summary_keys():
                 "cpu_time_s"):
         assert key in summary
     assert summary["cpu_time_s"] >= 0.0  # the loop's CPU time (tools/bench_sim.py)
-    bad = subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--controller", "pid"],
+    bad = subprocess.run([sys.executable, "-m", "hfv.cli", "sim", "--controller", "pid"],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "dt-mpsp" in bad.stderr
 
@@ -113,7 +113,7 @@ def test_hidden_effects_scenario_is_flown_not_lost():
 
 
 def test_the_loop_runs_with_the_setup_objects_frozen_and_unfreezes_after():
-    """The cyclic collector skips the set-up's objects during the loop (tools.sim
+    """The cyclic collector skips the set-up's objects during the loop (hfv.sim
     setup_objects_frozen: a full collection over them cost 60-150 ms a flight) and every
     object is back in its reach after the flight; a caller's own freeze is left alone."""
     import dataclasses

@@ -87,7 +87,7 @@ class CheckingWire(SimWire):
 
 @pytest.mark.slow
 def test_a_flight_with_sensor_faults_gets_the_codecs_frames_and_commands():
-    from tools.sim import simulate
+    from hfv.sim import simulate
 
     link = CheckingWire()
     scenario = dataclasses.replace(load_scenario("sensor_faults"), duration_s=27.0)

@@ -64,7 +64,7 @@ def test_trim_in_si_units_balances_forces():
 
 
 def test_hfv_trim_command_prints_json():
-    out = subprocess.run([sys.executable, "-m", "tools.cli", "trim", "--altitude-ft", "85000",
+    out = subprocess.run([sys.executable, "-m", "hfv.cli", "trim", "--altitude-ft", "85000",
                           "--speed-fps", "7702.08", "--json"], capture_output=True, text=True,
                          check=True)
     result = json.loads(out.stdout)
@@ -72,13 +72,13 @@ def test_hfv_trim_command_prints_json():
     assert result["phi"] == pytest.approx(0.268, abs=0.0005)
     assert result["elevator_deg"] == pytest.approx(12.54, abs=0.005)
     assert result["thrust_lbf_per_ft"] == pytest.approx(1801, abs=1)
-    faulted = subprocess.run([sys.executable, "-m", "tools.cli", "trim", "--aero-scale", "0.6",
+    faulted = subprocess.run([sys.executable, "-m", "hfv.cli", "trim", "--aero-scale", "0.6",
                               "--json"], capture_output=True, text=True, check=True)
     assert json.loads(faulted.stdout)["alpha_deg"] == pytest.approx(3.23, abs=0.005)
 
 
 def test_hfv_trim_rejects_bad_arguments():
-    out = subprocess.run([sys.executable, "-m", "tools.cli", "trim", "--speed-fps", "nan"],
+    out = subprocess.run([sys.executable, "-m", "hfv.cli", "trim", "--speed-fps", "nan"],
                          capture_output=True, text=True)
     assert out.returncode == 2
     assert "speed" in out.stderr

@@ -842,9 +842,9 @@ def test_fast_forms_agree_on_recorded_flight_frames():
     """Frames of a real flight (the plant, trim-hold control) through both forms."""
     import dataclasses as dc
 
+    from hfv.responder import TrimHoldController
     from hil.plant import Plant
     from hil.scenario import load_scenario
-    from tools.responder import TrimHoldController
 
     scenario = dc.replace(load_scenario("paper"), duration_s=0.4)
     plant = Plant(scenario)

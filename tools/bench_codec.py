@@ -42,11 +42,11 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
+from hfv.responder import TrimHoldController  # noqa: E402
 from hil import wire  # noqa: E402
 from hil.link import MavCodec, SequenceRegistry  # noqa: E402
 from hil.plant import Plant  # noqa: E402
 from hil.scenario import ScenarioError, load_scenario  # noqa: E402
-from tools.responder import TrimHoldController  # noqa: E402
 
 STEPS = ("sensor encode+pack", "sensor unpack+decode", "answer encode+pack",
          "answer unpack+decode")

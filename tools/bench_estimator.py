@@ -7,7 +7,7 @@ estimator of this checkout and, if given, a reference version of ``onboard/estim
     python tools/bench_estimator.py --sim --reference /tmp/ref-est/onboard/estimator.py
 
 The frames are the :class:`hil.measurements.SensorFrame` objects that the flight computer of
-a ``tools.sim.simulate`` flight (paper scenario, dt-mpsp) received, after the MAVLink codec;
+a ``hfv.sim.simulate`` flight (paper scenario, dt-mpsp) received, after the MAVLink codec;
 they are pickled to ``--frames`` (default /tmp/hfv_estimator_frames.pkl) on the first run.
 Each repetition replays the whole flight through a fresh :class:`onboard.estimator.Estimator`
 and times every ``update`` call (CPU time, ``time.thread_time_ns``, so that other processes
@@ -17,7 +17,7 @@ frames (imports, caches and the compiled kernels loaded or compiled); the figure
 reference, the estimates of both are compared field by field (bit-for-bit, and if they
 differ, the largest relative difference).
 
-With ``--sim`` the estimator is timed where it runs: whole ``tools.sim.simulate`` flights
+With ``--sim`` the estimator is timed where it runs: whole ``hfv.sim.simulate`` flights
 (paper, dt-mpsp), each version's :class:`Estimator` in turn put into the flight computer,
 alternately, every ``update`` call timed in CPU time as above; the flights' summaries
 (final state, tracking, twin) are compared between the versions. Between the other work
@@ -40,9 +40,9 @@ import numpy as np
 
 def record_frames(path: str) -> list:
     """Fly the paper scenario (dt-mpsp) and keep every frame the estimator receives."""
+    from hfv import sim
     from hil.scenario import load_scenario
     from onboard import estimator
-    from tools import sim
 
     frames = []
     original = estimator.Estimator.update
@@ -87,9 +87,9 @@ def replay(module, frames) -> tuple[np.ndarray, list]:
 def fly(module) -> tuple[np.ndarray, dict]:
     """(per-frame ns of ``update``, summary) of one ``hfv sim`` flight with ``module``'s
     Estimator in the flight computer."""
+    from hfv import sim
     from hil.scenario import load_scenario
     from onboard import flight_computer
-    from tools import sim
 
     clock = time.thread_time_ns
     times = []

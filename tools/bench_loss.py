@@ -5,7 +5,7 @@ A benchmark, not a test: it measures and prints figures, it asserts nothing. For
 setting (loss, duplication, reordering probability, per datagram and per direction) and each
 mode (lockstep, realtime x1) it flies one 12 s flight of the paper's scenario with the Table 1
 airframe damage moved to t = 6 s (``--duration``, ``--fault-time``), exactly as ``hfv run``
-flies it (``tools.run.fly_one``: plant, flight computer and ground station as three processes,
+flies it (``hfv.run.fly_one``: plant, flight computer and ground station as three processes,
 the damage injected by the ground station over the signed command link), except that the
 flight computer is given the proxy's address as its plant::
 
@@ -17,8 +17,8 @@ own seeded generator (``--seed``); the command link (ground <-> plant) and the t
 of its direction for at most ``--max-hold-ms`` (20 ms): in lockstep the next datagram usually
 waits for this one's answer, so there a reordering is a 20 ms delay.
 
-How the proxy is inserted without touching ``tools/run.py``: while a flight is flown,
-``tools.run.Child`` (the class ``fly_one`` starts each child with) is replaced by a subclass
+How the proxy is inserted without touching ``hfv/run.py``: while a flight is flown,
+``hfv.run.Child`` (the class ``fly_one`` starts each child with) is replaced by a subclass
 that starts a :class:`LossyProxy` towards the plant's ``--hil-bind`` port when the plant is
 started, and rewrites the flight computer's ``--plant`` to the proxy's address. Everything else
 (arguments, the order and the supervision of the processes, timeouts, cleanup) is ``hfv
@@ -72,7 +72,7 @@ if str(ROOT) not in sys.path:
     os.environ["PYTHONPATH"] = os.pathsep.join(
         p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
 
-import tools.run as run  # noqa: E402
+import hfv.run as run  # noqa: E402
 from hil.scenario import ScenarioError, available_scenarios, load_scenario  # noqa: E402
 from onboard.controllers import CONTROLLER_NAMES  # noqa: E402
 from tools.bench_run import _toml, load_average  # noqa: E402
@@ -125,12 +125,12 @@ def _option(argv: list[str], name: str) -> int:
         return argv.index(name) + 1
     except ValueError:
         raise run.RunError(f"bench_loss: hfv run's {name} option not found in {argv}; "
-                           "tools/run.py changed, update tools/bench_loss.py") from None
+                           "hfv/run.py changed, update tools/bench_loss.py") from None
 
 
 @contextlib.contextmanager
 def proxied_hil_link(make_proxy):
-    """While in the block, ``tools.run.fly_one`` starts a proxy (``make_proxy(upstream)``)
+    """While in the block, ``hfv.run.fly_one`` starts a proxy (``make_proxy(upstream)``)
     towards the plant's HIL port and points the flight computer at it. Yields a dict that
     holds ``proxy`` once started and ``counters`` (its final counters) after the block."""
     original = run.Child
@@ -296,7 +296,7 @@ def warm_up(controller: str) -> None:
     compiled into their on-disk cache before the first flight (in a fresh checkout the
     flight computer would otherwise spend ~50 s of CPU compiling, and the plant, not hearing
     it within its 60 s connect timeout, would freewheel: a start-up artefact, not the link's)."""
-    subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--controller", controller,
+    subprocess.run([sys.executable, "-m", "hfv.cli", "sim", "--controller", controller,
                     "--duration", "0.2", "--json"], check=True, stdout=subprocess.DEVNULL,
                    cwd=ROOT)
 

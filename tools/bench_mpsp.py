@@ -275,11 +275,11 @@ class Instance(NamedTuple):
 
 
 def record_instances(controller: str = "dt-mpsp", scenario_name: str = "paper") -> tuple:
-    """Fly ``scenario_name`` with ``tools.sim.simulate`` (sensors, estimator, twin, MAVLink
+    """Fly ``scenario_name`` with ``hfv.sim.simulate`` (sensors, estimator, twin, MAVLink
     codec: the flight ``hfv sim`` flies) and record the arguments of every ``Mpsp.solve``.
     Recording wraps the method for the duration of the flight only. Returns (instances,
     flight summary)."""
-    from tools.sim import simulate
+    from hfv.sim import simulate
 
     recorded: list[Instance] = []
     original = mpsp.Mpsp.solve

@@ -19,8 +19,8 @@ median and the 90th/99th percentiles (and the mean where a throughput follows fr
    (``wire.encode_sensor_frame`` + ``MavCodec(wire.PLANT).pack``). Real-time factor =
    frame period / cost.
 4. loopback, lockstep: the plant (``python -m hil``) and the minimal responder
-   (``python -m tools.responder``) as two processes over 127.0.0.1 at the default rates,
-   launched by ``tools.demo.fly``; the real-time factor and counters of the plant's summary.
+   (``python -m hfv.responder``) as two processes over 127.0.0.1 at the default rates,
+   launched by ``hfv.demo.fly``; the real-time factor and counters of the plant's summary.
 5. loopback, realtime: the same with ``--realtime --speed 1``; worst lag behind the wall
    clock and missing answers.
 
@@ -55,13 +55,13 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
+from hfv.demo import fly  # noqa: E402
+from hfv.responder import TrimHoldController  # noqa: E402
 from hil import dynamics, trim, wire  # noqa: E402
 from hil.link import MavCodec  # noqa: E402
 from hil.parameters import nominal  # noqa: E402
 from hil.plant import Plant  # noqa: E402
 from hil.scenario import ScenarioError, load_scenario  # noqa: E402
-from tools.demo import fly  # noqa: E402
-from tools.responder import TrimHoldController  # noqa: E402
 
 HORIZON = 30  # MPSP horizon of the batched model evaluations
 SAMPLE_TARGET_S = 0.005  # each micro-benchmark sample runs the call for about this long

@@ -4,7 +4,7 @@ A benchmark, not a test: it measures and prints figures, it asserts nothing abou
 It flies one controller (default ``dt-mpsp``) on a scenario (default ``paper``) cut to
 ``--duration`` seconds of simulation (faults scheduled at or after the end are dropped), as
 ``hfv run`` does it: three processes, lockstep MAVLink 2 over 127.0.0.1 at the default
-rates (plant frames at 250 Hz, ``tools.run.fly_one``). It reports
+rates (plant frames at 250 Hz, ``hfv.run.fly_one``). It reports
 
 1. the lockstep real-time factor: simulated time / wall time of the plant's loop, from
    frame 0 to the end (the plant's ``--summary``), and its answer counters;
@@ -59,10 +59,10 @@ if str(ROOT) not in sys.path:
     os.environ["PYTHONPATH"] = os.pathsep.join(
         p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
 
+from hfv.run import RunError, fly_one, realtime_report  # noqa: E402
 from hil.scenario import ScenarioError, available_scenarios, load_scenario  # noqa: E402
 from onboard.controllers import CONTROLLER_NAMES  # noqa: E402
 from tools.bench_plant import machine  # noqa: E402
-from tools.run import RunError, fly_one, realtime_report  # noqa: E402
 
 NAMES = ("plant", "onboard", "ground")
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
@@ -362,7 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated seconds of the realtime x1 flight (default 60; 0: skip)")
     p.add_argument("--ground-niceness", type=int, default=None,
                    help="how much nicer the ground station runs (default: hfv run's, "
-                        "tools.run.REALTIME_GROUND_NICENESS in realtime, 0 in lockstep)")
+                        "hfv.run.REALTIME_GROUND_NICENESS in realtime, 0 in lockstep)")
     p.add_argument("--poll", type=float, default=0.05,
                    help="seconds between /proc samples of the children (default 0.05)")
     return p

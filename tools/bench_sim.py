@@ -2,7 +2,7 @@
 
 A benchmark, not a test: it measures and prints figures, it asserts nothing about speed.
 It flies a scenario (default ``paper``, 30 s) with one controller (default ``dt-mpsp``) by
-:func:`tools.sim.simulate`, exactly as ``hfv sim`` does, ``--repeats`` times, and reports
+:func:`hfv.sim.simulate`, exactly as ``hfv sim`` does, ``--repeats`` times, and reports
 
 1. the loop's wall time (``wall_time_s`` of the summary: from the first frame to the last,
    start-up excluded) and the real-time factor = simulated time / loop time, median over the
@@ -66,8 +66,8 @@ def _worker(root: str, scenario_name: str, controller: str, profile: bool) -> di
     sys.path.insert(0, root)
     import importlib
 
+    from hfv.sim import simulate
     from hil.scenario import load_scenario
-    from tools.sim import simulate
 
     totals: dict[str, float] = {}
     calls: dict[str, int] = {}
@@ -103,7 +103,7 @@ def _worker(root: str, scenario_name: str, controller: str, profile: bool) -> di
            "mpsp_solve_ms": result["mpsp_solve_ms"], "load": os.getloadavg()[0]}
     if profile:
         out["parts_us_per_frame"] = {n: totals[n] / frames * 1e6 for n in totals}
-        # what the loop spends outside the timed parts (tools/sim.py itself, the flight
+        # what the loop spends outside the timed parts (hfv/sim.py itself, the flight
         # computer's own code, the timers' ~0.3 µs a call): the instrumented loop time less
         # the parts
         out["parts_us_per_frame"]["rest of the loop"] = (

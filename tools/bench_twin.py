@@ -2,7 +2,7 @@
 
 It measures and prints; it asserts nothing. Times are per call (median, p90, p99, mean).
 
-1. record: the paper's scenario flown in-process with dt-mpsp (``tools.sim.simulate``, as
+1. record: the paper's scenario flown in-process with dt-mpsp (``hfv.sim.simulate``, as
    ``hfv sim``), keeping what the flight computer hands its twin: the estimate and sensor frame
    of every trusted frame (the feed), the resets of untrusted frames, and the time of every
    50 Hz solve. Written to a pickle (``--record FILE`` to keep it, ``--replay FILE`` to reuse).
@@ -49,9 +49,9 @@ def _use_root(root: Path) -> None:
 def record(path: Path) -> None:
     """Fly the paper scenario (dt-mpsp) and pickle what the twin was handed."""
     _use_root(ROOT)
+    from hfv.sim import simulate
     from hil.scenario import load_scenario
     from onboard import flight_computer as fcm
-    from tools.sim import simulate
 
     events: list = []
     feed, control = fcm.FlightComputer._feed_twin, fcm.FlightComputer._control

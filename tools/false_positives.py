@@ -2,12 +2,13 @@
 
     python tools/false_positives.py --seeds 1-20 [--manoeuvre] [--jobs 2] [--json] [--logs DIR]
 
-Flies every seed with :func:`tools.simlog.fly_to_tlog` (Plant + FlightComputer in one process,
+Flies every seed with :func:`hfv.simlog.fly_to_tlog` (Plant + FlightComputer in one process,
 nominal-mpsp, 0.2° elevator multisine; the scenario of
-:func:`tools.simlog.analysis_flight_toml`: 15 s, +200 ft/+20 ft/s, or with ``--manoeuvre``
+:func:`hfv.simlog.analysis_flight_toml`: 15 s, +200 ft/+20 ft/s, or with ``--manoeuvre``
 the identification doublets), with **no** hidden effect and no sensor bias beyond the drawn
-turn-on biases, analyses each log with :func:`tools.analyze.analyze` (default threshold), and
-counts additions. Anything added is a false positive. A flight whose analysed α leaves
+turn-on biases, analyses each log with :func:`ground.analysis.analyze.analyze` (default
+threshold), and counts additions. Anything added is a false positive. A flight whose analysed
+α leaves
 :data:`VALID_ALPHA_DEG` has departed (a controller failure, not a test of the analysis): it is
 listed, and left out of the rates.
 
@@ -22,7 +23,7 @@ u = Beta⁻¹(0.95; k + 1, n − k) (for k = 0: 1 − 0.05^(1/n), ≈ 3/n):
 Also, per flight, the largest F of any candidate at the first screening (every channel, the
 joint delay, the oscillator's frequency search: the family-wise statistic), and over the
 flights its median, 90/95/99th percentiles, maximum and how many flights exceed F 20, 25, 30:
-the distribution on which ``tools.effects.F_THRESHOLD`` is calibrated.
+the distribution on which ``ground.analysis.effects.F_THRESHOLD`` is calibrated.
 
 Prints a table (one row per seed: what was added, F of the best refused candidate) and the
 rates; ``--json`` prints one object instead. Exit 0 (the rate is a measurement, not a test).
@@ -102,8 +103,8 @@ def fly_and_analyze(seed: int, manoeuvre: bool = False, logs: str | None = None)
 
     ``logs``: a directory where the flight's tlog is kept (``fp{seed}.tlog``, or
     ``fp{seed}_manoeuvre.tlog``) and, if it is already there, read instead of flying again."""
-    from tools import analyze
-    from tools.simlog import analysis_flight_toml, fly_to_tlog
+    from ground.analysis import analyze
+    from hfv.simlog import analysis_flight_toml, fly_to_tlog
 
     stem = f"fp{seed}_manoeuvre" if manoeuvre else f"fp{seed}"
     with tempfile.TemporaryDirectory() as tmp:
@@ -139,7 +140,7 @@ def fly_and_analyze(seed: int, manoeuvre: bool = False, logs: str | None = None)
 def largest_first_screening(report: dict) -> dict:
     """The family-wise null statistic of one flight: the largest F of any candidate against
     the declared model (every channel, the joint delay, the oscillator's frequency search),
-    from the report's first screening (``screening``, tools.effects.first_screening). The
+    from the report's first screening (``screening``, ground.analysis.effects.first_screening). The
     threshold is calibrated on its distribution over flights without an effect."""
     channel, best = max(((c, row) for c in CHANNELS for row in report["channels"][c]["screening"]),
                         key=lambda cr: cr[1]["statistic"])
@@ -217,7 +218,7 @@ def print_table(rows: list[dict], summary: dict, manoeuvre: bool, out=sys.stdout
       f"95 % upper bound {s['upper95']:.4f}")
     s = summary.get("largest_first_screening_F")
     if s:
-        from tools import effects
+        from ground.analysis import effects
 
         above = ", ".join(f"{k}: {v}" for k, v in s["above"].items())
         p(f"largest first-screening F per flight (the threshold's calibration; threshold "

@@ -1,7 +1,7 @@
 """Re-measure the README's closed-loop figures in one go (workshop: prints, asserts nothing).
 
-Every figure comes from the same calls a user makes: ``tools.sim.simulate`` (``hfv sim``) for
-the flights, ``tools.simlog.fly_to_tlog`` + ``tools.analyze.analyze`` (``hfv analyze``) for
+Every figure comes from the same calls a user makes: ``hfv.sim.simulate`` (``hfv sim``) for
+the flights, ``hfv.simlog.fly_to_tlog`` + ``ground.analysis.analyze.analyze`` (``hfv analyze``) for
 the analyses. The flights are independent, so they run on a process pool (``--jobs``). The
 three-process table of ``make run`` is not flown here: ``hfv sim`` and ``hfv run`` fly the
 same trajectory (tests/test_run.py), only the MPSP solve times differ; run ``hfv run
@@ -26,9 +26,9 @@ MODELS = ROOT / "onboard" / "models"
 
 def _flight(key):
     """One ``hfv sim`` flight: key = (scenario, controller, seed or None, model file or None)."""
+    from hfv.sim import simulate
     from hil.scenario import load_scenario
     from onboard.flight_computer import FlightComputerConfig, configure
-    from tools.sim import simulate
 
     scenario_name, controller, seed, model = key
     scenario = load_scenario(scenario_name)
@@ -40,8 +40,8 @@ def _flight(key):
 
 def _analysis(scenario_name):
     """``hfv analyze`` of a dt-mpsp flight of ``scenario_name`` (0.2° multisine)."""
-    from tools import analyze
-    from tools.simlog import fly_to_tlog
+    from ground.analysis import analyze
+    from hfv.simlog import fly_to_tlog
 
     with tempfile.TemporaryDirectory() as d:
         log = fly_to_tlog(scenario_name, Path(d) / "flight.tlog", controller="dt-mpsp")

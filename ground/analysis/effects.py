@@ -153,7 +153,7 @@ CANDIDATES: tuple[Candidate, ...] = (
     # its mean; a 1 ft/s² z bias left in C_L scored F 5.2, 6.3 without it) and numerically
     # ill-posed next to `qbar` (1/q̄ ≈ linear in q̄: F 4.3e5 on a cubic-lift flight, refused
     # only by the PSE). Constant sensor biases are tested on the estimator's bias states
-    # instead (tools/sensor_bias.py, docs/effects.md "Sensor biases").
+    # instead (ground/analysis/sensor_bias.py, docs/effects.md "Sensor biases").
     Candidate("accel_bias_z", "bias", "accelerometer z bias: −m cos α/(q̄S) in C_L", "m/s²",
               channels=(), column=_bias_column, sensor="accelerometer", scale=FT_TO_M),
     Candidate("accel_bias_x", "bias", "accelerometer x bias: −m cos α/(q̄S) in C_D", "m/s²",

@@ -33,16 +33,16 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from ground.analysis.logdata import read_run
+from ground.analysis.report import report_log
 from ground.schedule import injections_from_scenario
+from hfv.demo import free_udp_port
 from hil.arguments import ArgumentError, check_new_folder, finite_number
 from hil.link import create_key_file
 from hil.mission import Mission
-from hil.scenario import MAX_DURATION_S, ScenarioError, load_scenario
+from hil.scenario import MAX_DURATION_S, ScenarioError, first_damage, load_scenario
 from onboard.controllers import CONTROLLER_NAMES
 from onboard.process import gcs_address
-from tools.demo import free_udp_port
-from tools.logdata import read_run, summarise
-from tools.sim import first_damage
 
 
 class RunError(RuntimeError):
@@ -110,7 +110,7 @@ def child_command(module: str) -> list[str]:
 
 def child_environment() -> dict[str, str]:
     """The launcher's environment for its children. When the launcher itself found ``hil``
-    only through the implicit first entry of its ``sys.path`` (``python -m tools.cli`` in a
+    only through the implicit first entry of its ``sys.path`` (``python -m hfv.cli`` in a
     source tree, not installed, no ``PYTHONPATH``), that folder, which ``-P`` takes away from
     the children, is appended to their ``PYTHONPATH``: they run the code the launcher runs."""
     import hil
@@ -418,21 +418,6 @@ def realtime_report(out: Path, controller: str, speed: float) -> dict:
     return report
 
 
-def report_log(tlog: Path, scenario_ref: str, figures: Path | None, title: str = "") -> dict:
-    """Summary (the keys of ``hfv sim``) and, if ``figures``, the figures of one logged flight,
-    computed from the tlog alone plus the scenario's mission (references, fault time)."""
-    from tools.plots import plot_run
-
-    scenario = load_scenario(scenario_ref)
-    damage = first_damage(scenario)
-    run = read_run(tlog)
-    summary = summarise(run, Mission.of(scenario), damage[0] if damage else None)
-    if figures is not None:
-        plot_run(run, Mission.of(scenario), figures, title=title or scenario.name,
-                 fault_time_s=damage[0] if damage else None)
-    return {"scenario": scenario.name, **summary}
-
-
 def report(scenario_ref: str, controller: str, out: Path,
            realtime_speed: float | None = None) -> dict:
     """Summary and figures from the tlog; with ``realtime_speed``, the summary also has
@@ -445,27 +430,6 @@ def report(scenario_ref: str, controller: str, out: Path,
         summary["realtime"] = realtime_report(out, controller, realtime_speed)
     (out / f"{controller}.summary.json").write_text(json.dumps(summary, indent=2))
     return summary
-
-
-def report_main(argv: list[str] | None = None) -> int:
-    """``hfv report LOG.tlog [--scenario S] [--out DIR] [--json]``: summarise and plot a log
-    written by ``hfv ground listen`` again, without rerunning the flight."""
-    p = argparse.ArgumentParser(prog="hfv report", description="Summarise and plot a log "
-                                "written by hfv ground listen again, without rerunning the "
-                                "flight.")
-    p.add_argument("tlog", type=Path, help="the flight's tlog")
-    p.add_argument("--scenario", default="paper",
-                   help="the scenario flown (for the references and the fault time)")
-    p.add_argument("--out", type=Path, default=None, help="write the figures here")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    args = p.parse_args(argv)
-    try:
-        summary = report_log(args.tlog, args.scenario, args.out)
-    except (ScenarioError, ValueError, OSError) as exc:
-        print(f"hfv report: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps(summary) if args.json else json.dumps(summary, indent=2))
-    return 0
 
 
 def comparison_table(summaries: dict[str, dict]) -> str:
@@ -592,7 +556,7 @@ def main(argv: list[str] | None = None) -> int:
     (out / "summary.json").write_text(json.dumps(
         summaries if args.compare else summaries[controllers[0]], indent=2))
     if args.compare:
-        from tools.plots import plot_compare
+        from ground.analysis.plots import plot_compare
 
         scenario = load_scenario(args.scenario)
         damage = first_damage(scenario)

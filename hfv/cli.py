@@ -65,22 +65,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=lambda a: _delegate("ground.station", a))
 
     p = sub.add_parser("demo", help="fly the paper's scenario in the plant alone and summarise")
-    p.set_defaults(func=lambda a: _delegate("tools.demo", a))
+    p.set_defaults(func=lambda a: _delegate("hfv.demo", a))
 
     p = sub.add_parser("onboard", help="the flight computer over UDP (see docs/protocol.md)")
     p.set_defaults(func=lambda a: _delegate("onboard.process", a))
 
     p = sub.add_parser("run", help="the experiment: plant, onboard and ground as processes")
-    p.set_defaults(func=lambda a: _delegate("tools.run", a))
+    p.set_defaults(func=lambda a: _delegate("hfv.run", a))
 
     p = sub.add_parser("report", help="summarise and plot a logged flight again, from its tlog")
-    p.set_defaults(func=lambda a: _delegate_to("tools.run", "report_main", a))
+    p.set_defaults(func=lambda a: _delegate_to("ground.analysis.report", "report_main", a))
 
     p = sub.add_parser("sim", help="plant + flight computer in one process, JSON summary")
-    p.set_defaults(func=lambda a: _delegate("tools.sim", a))
+    p.set_defaults(func=lambda a: _delegate("hfv.sim", a))
 
     p = sub.add_parser("analyze", help="from a tlog's residuals to the effects the model lacks")
-    p.set_defaults(func=lambda a: _delegate("tools.analyze", a))
+    p.set_defaults(func=lambda a: _delegate("ground.analysis.analyze", a))
     return parser
 
 

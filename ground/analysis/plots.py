@@ -1,4 +1,5 @@
-"""Figures of a run, drawn from the log (:class:`tools.logdata.RunData`), like paper Figs 4-10.
+"""Figures of a run, drawn from the log (:class:`ground.analysis.logdata.RunData`), like
+paper Figs 4-10.
 
 * :func:`plot_run` writes ``twin_coefficients.png`` (Figs 4-6: twin C_L, C_D, C_M against
   truth), ``tracking.png`` (Figs 7-8: altitude and speed against their references, with the
@@ -22,16 +23,17 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ground.analysis.logdata import RunData  # noqa: E402
 from hil.aerodynamics import coefficients  # noqa: E402
 from hil.mission import reference_commands  # noqa: E402
 from hil.parameters import AeroCoefficients  # noqa: E402
 from hil.state import S, U  # noqa: E402
-from tools.logdata import RunData  # noqa: E402
 
 log = logging.getLogger(__name__)
 
 #: An onboard sample is compared with the truth sample nearest in time only if it is at most
-#: this far away (s); otherwise the point is left out (NaN), as in :func:`tools.logdata.summarise`.
+#: this far away (s); otherwise the point is left out (NaN), as in
+#: :func:`ground.analysis.logdata.summarise`.
 MATCH_TOLERANCE_S = 0.05
 
 DPI = 120

@@ -1,10 +1,10 @@
 """Constant sensor biases that ``hfv analyze`` reports under ``sensors`` (issue 5).
 
-Why not from the aerodynamic residual: a constant accelerometer bias b_z shifts the rebuilt
-C_L by −m·cos α·b_z/(q̄S) (``tools.effects._bias_column``), which on these flights varies by
-about 0.1 % of its mean (α within a few degrees, q̄ within 0.1 %): it is the intercept C_L^0
-to 1e-3. Measured (docs/effects.md): with the estimator's bias correction switched off, a
-1 ft/s² z bias moved C_L^0 by −0.0089 (predicted −0.0088) and the ``accel_bias_z`` candidate
+Why not from the aerodynamic residual: a constant accelerometer bias b_z shifts the rebuilt C_L
+by −m·cos α·b_z/(q̄S) (``ground.analysis.effects._bias_column``), which on these flights varies
+by about 0.1 % of its mean (α within a few degrees, q̄ within 0.1 %): it is the intercept C_L^0
+to 1e-3. Measured (docs/effects.md): with the estimator's bias correction switched off, a 1
+ft/s² z bias moved C_L^0 by −0.0089 (predicted −0.0088) and the ``accel_bias_z`` candidate
 scored F = 5.2 (6.3 on the same flight without bias): not separable, absorbed by C_L^0.
 
 What does separate a constant bias from the aerodynamics is kinematic redundancy: the onboard

@@ -1,7 +1,7 @@
 """``hfv demo``: the plant flown by a minimal LQR flight computer, two processes.
 
 Starts the plant (``python -m hil``) and the minimal flight computer
-(``python -m tools.responder``) as two operating-system processes on 127.0.0.1, lockstep
+(``python -m hfv.responder``) as two operating-system processes on 127.0.0.1, lockstep
 MAVLink 2 over UDP, flies the scenario to its end, and prints the plant's summary.
 """
 
@@ -28,12 +28,12 @@ def fly(scenario: str, out_dir: Path, timeout_s: float = 600.0, extra_plant_args
     """Run plant + responder processes; return the plant's summary dict."""
     hil_port, cmd_port = free_udp_port(), free_udp_port()
     summary_path = out_dir / "plant_summary.json"
-    from tools.run import child_command, child_environment  # here: tools.run imports us
+    from hfv.run import child_command, child_environment  # here: hfv.run imports us
 
     plant_cmd = [*child_command("hil"), "--scenario", scenario,
                  "--hil-bind", f"127.0.0.1:{hil_port}", "--cmd-bind", f"127.0.0.1:{cmd_port}",
                  "--summary", str(summary_path), *extra_plant_args]
-    responder_cmd = [*child_command("tools.responder"), "--scenario", scenario,
+    responder_cmd = [*child_command("hfv.responder"), "--scenario", scenario,
                      "--plant", f"127.0.0.1:{hil_port}", "--idle-timeout", "3"]
     plant = subprocess.Popen(plant_cmd, env=child_environment())
     responder = None

@@ -135,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     from hil.link import MavEndpoint
     from hil.scenario import ScenarioError, load_scenario
 
-    parser = argparse.ArgumentParser(prog="python -m tools.responder",
+    parser = argparse.ArgumentParser(prog="python -m hfv.responder",
                                      description="minimal lockstep flight computer (LQR)")
     parser.add_argument("--scenario", default="paper")
     parser.add_argument("--plant", default=f"{wire.DEFAULT_HOST}:{wire.HIL_PORT}",

@@ -14,8 +14,8 @@ are never read. Then, as the flight computer did it before its twin moved to a c
   frames are averaged (250 Hz → 50 Hz), each block placed so that the navigation update is
   its frame ``NAV_POSITION`` (measured, see there);
 * the declared model (published structure, or ``--model``) is fitted per channel, and the
-  residual diagnosed and explained by :mod:`tools.effects` (the candidate library; names in
-  docs/effects.md), all channels together (the elevator delay is shared by them).
+  residual diagnosed and explained by :mod:`ground.analysis.effects` (the candidate library;
+  names in docs/effects.md), all channels together (the elevator delay is shared by them).
 
 Held-out data: every third 1 s block (33 %) is kept out of the fit and of the selection;
 ``heldout_rms_*`` is the error of the fitted models on it.
@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ground.analysis import effects, sensor_bias
 from ground.telemetry_log import (
     ONBOARD_SOURCE,
     PLANT_SOURCE,
@@ -54,7 +55,6 @@ from onboard.flight_computer import (
 )
 from onboard.reconstruction import reconstruct_estimate
 from onboard.twin import CHANNELS, ModelStructure
-from tools import effects, sensor_bias
 
 MEASURED_TYPES = ("HIL_SENSOR", "ODOMETRY", "ACTUATOR_OUTPUT_STATUS", "HIL_ACTUATOR_CONTROLS")
 #: HIL_SENSOR fields the analysis needs (bits of fields_updated, docs/protocol.md §4).
@@ -163,8 +163,8 @@ def prepare(frames, vehicle=None, skip_s: float = SKIP_S, biases=None,
             elevator_delay_frames: int = 0, end_s: float = math.inf) -> dict:
     """Per-sample arrays (50 Hz, aligned and averaged as the flight computer does).
 
-    ``biases``: a :class:`tools.sensor_bias.BiasTracker` fed the estimator's bias states of
-    every trusted frame (or None). ``elevator_delay_frames``: a declared model's elevator
+    ``biases``: a :class:`ground.analysis.sensor_bias.BiasTracker` fed the estimator's bias
+    states of every trusted frame (or None). ``elevator_delay_frames``: a declared model's elevator
     delay, in 4 ms frames: δe is taken that many frames late throughout (the delay candidate
     then tests a delay on top of it). Samples with ``skip_s`` ≤ t ≤ ``end_s`` are kept."""
     vehicle = vehicle if vehicle is not None else nominal()
@@ -322,7 +322,7 @@ def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_T
             s = report["sensors"].setdefault(name, {"added": []})
             s["added"].append({**a.as_dict(), "channel": c,
                                "unit": effects.BY_NAME[a.effect].unit})
-    # constant sensor biases: from the estimator's bias states (tools/sensor_bias.py)
+    # constant sensor biases: from the estimator's bias states (ground/analysis/sensor_bias.py)
     found, tested = biases.effects(start_s, threshold, end_s)
     for name, s in found.items():
         report["sensors"].setdefault(name, {"added": []})["added"].extend(s["added"])

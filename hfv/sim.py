@@ -28,7 +28,13 @@ from hil.evaluation import TrackingStatistics, coefficient_nrmse, percentiles_ms
 from hil.link import MavCodec
 from hil.mission import Mission
 from hil.plant import Plant
-from hil.scenario import MAX_DURATION_S, Scenario, ScenarioError, load_scenario
+from hil.scenario import (  # noqa: F401  first_damage: hfv.sim's name, kept
+    MAX_DURATION_S,
+    Scenario,
+    ScenarioError,
+    first_damage,
+    load_scenario,
+)
 from hil.sim_wire import SimWire
 from hil.state import S
 from onboard.controllers import CONTROLLER_NAMES, make_controller
@@ -63,14 +69,6 @@ def setup_objects_frozen():
         yield
     finally:
         gc.unfreeze()
-
-
-def first_damage(scenario: Scenario):
-    """(time s, factor) of the scenario's first airframe damage, or None."""
-    for f in scenario.faults:
-        if f.unit == "airframe" and f.type == "damage":
-            return f.time_s, f.severity
-    return None
 
 
 def build_controller(name: str, scenario: Scenario, vehicle):
