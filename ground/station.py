@@ -94,6 +94,8 @@ POLL_S = 0.005
 #: ``write`` per record cost a syscall per packet. A station killed by SIGKILL loses at most
 #: this much of its log, which still reads to its last record (ground/telemetry_log.py).
 TLOG_FLUSH_S = 0.2
+#: ``--progress``: the progress file is rewritten this often (wall clock, s).
+PROGRESS_PERIOD_S = 0.5
 
 
 class StartError(Exception):
@@ -153,6 +155,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default=None, metavar="NAME_OR_PATH",
                    help="inject this scenario's faults at their simulation times (run the "
                    "plant with --no-scenario-faults) and show its commands")
+    p.add_argument("--units", choices=("si", "ft"), default="si",
+                   help="units of the live status: si (m, m/s: the wire's, default) or ft "
+                   "(ft, ft/s: the model's and the scenarios')")
     p.add_argument("--reference", default=None, metavar="NAME_OR_PATH",
                    help="scenario whose altitude and speed commands the status compares "
                    "with (default: --scenario)")
@@ -167,6 +172,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "when a command arrives)")
     p.add_argument("--summary", type=writable_file("--summary"), default=None, metavar="PATH",
                    help="write a JSON summary here at exit")
+    p.add_argument("--progress", type=writable_file("--progress"), default=None, metavar="PATH",
+                   help="keep the flight's progress in this JSON file (simulation time heard "
+                   "from the plant, faults in force; rewritten every 0.5 s; hfv run draws its "
+                   "progress bar from it)")
     p.add_argument("--quiet", action="store_true", help="no log lines on stderr")
     p.set_defaults(func=listen)
 
@@ -452,7 +461,7 @@ class GroundStation:
         # --release-at-start: the whole schedule once the plant is first heard (before frame
         # 0: the plant sends HEARTBEAT on the command link while it waits, protocol §6)
         self._release_at_start = bool(args.release_at_start)
-        self.status = StationStatus(mission)
+        self.status = StationStatus(mission, units=args.units)
         self.stop = False
         self.tlog = _open_tlog(args.out, flush_interval_s=TLOG_FLUSH_S, replace=args.force)
         self.forensic = ForensicLog(args.out)
@@ -475,6 +484,7 @@ class GroundStation:
         self.plant_ended_s: float | None = None  # when the plant's end notice came
         self.plant_lost = False  # the plant fell silent without it
         self.started_s = time.monotonic()
+        self._progress_due_s = self.started_s
         if schedule and not self.command.signed:
             display.log("[ground] warning: --scenario without --key-file: the plant denies "
                         "unsigned fault commands")
@@ -599,11 +609,28 @@ class GroundStation:
             self._read("telemetry", 0.0)
             self.tlog.flush_if_due()
             self.forensic.flush_if_due()
+            if args.progress is not None and now_s >= self._progress_due_s:
+                self._progress_due_s = now_s + PROGRESS_PERIOD_S
+                self.write_progress()
             if self.display.due(now_s):
                 counters = self.link_counters()
                 self.display.show(now_s, self.status.render_block(
                     now_s, counters, self.scheduler.upcoming), self.status.render_line(
                     now_s, counters))
+
+    def write_progress(self) -> None:
+        """The progress file (``--progress``): written whole to a temporary file and renamed,
+        so a reader never sees half of it."""
+        path = Path(self.args.progress)
+        tmp = path.with_name(path.name + ".tmp")
+        try:
+            tmp.write_text(json.dumps({"sim_time_s": self.status.sim_time_s,
+                                       "wall_time_s": time.monotonic() - self.started_s,
+                                       "faults_in_force": self.status.faults.active}))
+            tmp.replace(path)
+        except OSError as exc:  # the log matters more: say so once, go on without it
+            self.display.log(f"[ground] --progress {path}: {exc}; no more progress written")
+            self.args.progress = None
 
     def summary(self) -> dict:
         status, scheduler = self.status, self.scheduler
@@ -666,6 +693,8 @@ def listen(args: argparse.Namespace) -> int:
         station.close()
         display.finish()
     summary = station.summary()
+    if args.progress is not None:
+        station.write_progress()  # the last sim time heard
     if args.summary:
         Path(args.summary).write_text(json.dumps(summary, indent=2))
     display.log("[ground] " + station.status.render_line(time.monotonic(),

@@ -159,6 +159,15 @@ class OnboardView:
     values: dict[str, float] = field(default_factory=dict)  # NAMED_VALUE_FLOAT / _INT
 
 
+#: The unit systems of the live status: (name shown, altitude unit, speed unit, factor from
+#: the model's ft and ft/s). SI is the wire's (docs/protocol.md §2); ft is the model's
+#: (Parker et al. 2007) and the scenarios'.
+UNIT_SYSTEMS = {
+    "si": ("SI", "m", "m/s", 0.3048),  # exact: 1 ft = 0.3048 m by definition
+    "ft": ("ft", "ft", "ft/s", 1.0),
+}
+
+
 class StationStatus:
     """The ground station's picture of the flight, updated message by message.
 
@@ -166,8 +175,11 @@ class StationStatus:
     and speed at each simulation time; None when unknown.
     """
 
-    def __init__(self, mission=None):
+    def __init__(self, mission=None, units: str = "si"):
+        if units not in UNIT_SYSTEMS:
+            raise ValueError(f"units must be one of {', '.join(UNIT_SYSTEMS)}, got {units!r}")
         self.mission = mission
+        self.units = units
         self.links = {name: LinkStatistics() for name in LINKS}
         self.sequences = SequenceTracker()
         self.truth: TruthSample | None = None
@@ -286,12 +298,21 @@ class StationStatus:
 
     # ------------------------------------------------------------------ text
     def _vehicle_text(self, altitude_ft, speed_fps, t_s) -> str:
+        _, h_unit, v_unit, k = UNIT_SYSTEMS[self.units]
+        h, v = altitude_ft * k, speed_fps * k
         commands = self.commands_at(t_s)
         if commands is None:
-            return f"h {altitude_ft:10.1f} ft  V {speed_fps:8.2f} ft/s"
-        h_cmd, v_cmd = commands
-        return (f"h {altitude_ft:10.1f} ft (cmd {h_cmd:.1f}, err {altitude_ft - h_cmd:+.1f})  "
-                f"V {speed_fps:8.2f} ft/s (cmd {v_cmd:.2f}, err {speed_fps - v_cmd:+.2f})")
+            return f"h {h:10.1f} {h_unit}  V {v:8.2f} {v_unit}"
+        h_cmd, v_cmd = commands[0] * k, commands[1] * k
+        return (f"h {h:10.1f} {h_unit} (cmd {h_cmd:.1f}, err {h - h_cmd:+.1f})  "
+                f"V {v:8.2f} {v_unit} (cmd {v_cmd:.2f}, err {v - v_cmd:+.2f})")
+
+    @property
+    def units_text(self) -> str:
+        """Which unit system the status uses, e.g. "units SI (m, m/s; the wire's)"."""
+        name, h_unit, v_unit, _ = UNIT_SYSTEMS[self.units]
+        whose = "the wire's" if self.units == "si" else "the model's; the wire is SI"
+        return f"units {name} ({h_unit}, {v_unit}; {whose})"
 
     def _link_text(self, name: str, counters) -> str:
         s = self.links[name]
@@ -319,7 +340,8 @@ class StationStatus:
         sim = "sim t     -    " if t_s is None else f"sim t {t_s:9.3f} s"
         plant = self._age(now_s, self.links["command"].last_received_s)
         onboard = self._age(now_s, self.links["telemetry"].last_received_s)
-        lines.append(f"{sim} | plant heard {plant} | onboard heard {onboard}")
+        lines.append(f"{sim} | plant heard {plant} | onboard heard {onboard} | "
+                     f"{self.units_text}")
         if self.truth is not None:
             factor = self.aero_factor
             aero = ("aero ≠ published" if factor is not None and math.isnan(factor)
@@ -358,13 +380,14 @@ class StationStatus:
         t_s = self.sim_time_s
         parts.append("t=-" if t_s is None else f"t={t_s:.3f}s")
         if self.truth is not None:
-            h, v = float(self.truth.state[0]), float(self.truth.state[1])
+            _, h_unit, v_unit, k = UNIT_SYSTEMS[self.units]
+            h, v = float(self.truth.state[0]) * k, float(self.truth.state[1]) * k
             commands = self.commands_at(t_s)
             if commands is None:
-                parts.append(f"h={h:.1f}ft V={v:.2f}ft/s")
+                parts.append(f"h={h:.1f}{h_unit} V={v:.2f}{v_unit}")
             else:
-                parts.append(f"h={h:.1f}ft({h - commands[0]:+.1f}) "
-                             f"V={v:.2f}ft/s({v - commands[1]:+.2f})")
+                parts.append(f"h={h:.1f}{h_unit}({h - commands[0] * k:+.1f}) "
+                             f"V={v:.2f}{v_unit}({v - commands[1] * k:+.2f})")
         parts.append(f"faults=[{', '.join(self.faults.active)}]")
         if self.scheduled_faults:
             parts.append(f"scheduled=[{', '.join(self.scheduled_labels)}]")
@@ -373,6 +396,7 @@ class StationStatus:
             rejected = 0 if c is None else c.dropped + c.signing_rejected
             parts.append(f"{name[:3]} rx={s.received} rej={rejected} ref={s.refused}")
         parts.append(f"lost={self.sequences.lost_total}")
+        parts.append(f"units={UNIT_SYSTEMS[self.units][0]}")
         if self.plant_counters:
             keys = ("cmd_ok", "cmd_deny", "sig_rej", "ls_miss")
             parts.append(" ".join(f"{k}={self.plant_counters[k]}" for k in keys

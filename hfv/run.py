@@ -40,6 +40,7 @@ from hfv.demo import free_udp_port
 from hil.arguments import ArgumentError, check_new_folder, finite_number
 from hil.link import create_key_file
 from hil.mission import Mission
+from hil.progress import SimTimeBar
 from hil.scenario import MAX_DURATION_S, ScenarioError, first_damage, load_scenario
 from onboard.controllers import CONTROLLER_NAMES
 from onboard.process import gcs_address
@@ -235,6 +236,14 @@ def _write_json(path: Path, data) -> None:
     os.replace(tmp, path)  # readers never see half a file
 
 
+def _sim_time(progress: Path) -> float:
+    """The simulation time in the ground station's progress file (0 until it has one)."""
+    try:
+        return float(json.loads(progress.read_text()).get("sim_time_s") or 0.0)
+    except (OSError, ValueError, TypeError):
+        return 0.0
+
+
 def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float | None = None,
             twin_model: str | None = None, timeout_s: float = 1800.0, *,
             realtime: bool = False, speed: float = 1.0, duration_s: float | None = None,
@@ -274,7 +283,7 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
               "--plant", f"127.0.0.1:{cmd}", "--cmd-bind", f"127.0.0.1:{gcmd}",
               "--telemetry-bind", f"127.0.0.1:{tel}", "--scenario", scenario_ref,
               "--idle-timeout", "3", "--summary", str(out / f"{controller}.ground.json"),
-              "--release-at-start",
+              "--release-at-start", "--progress", str(out / f"{controller}.progress.json"),
               "--quiet"]
     plant = [*child_command("hil"), "--scenario", scenario_ref, "--quiet",
              "--hil-bind", f"127.0.0.1:{hil}", "--cmd-bind", f"127.0.0.1:{cmd}",
@@ -364,15 +373,24 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
                 children["onboard"] = Child("onboard", onboard)
                 record()
             last_note = 0.0
-            while plant_running():
-                check()
-                elapsed = time.monotonic() - launched
-                if elapsed > timeout_s:
-                    raise RunError(f"{controller}: no end after {timeout_s:g} s")
-                if not quiet and elapsed - last_note >= 5.0:
-                    last_note = elapsed
-                    print(f"  {controller}: flying ({elapsed:.0f} s of wall time)", flush=True)
-                time.sleep(poll_s)
+            # a progress bar on a terminal (sim time from the ground's progress file), else a
+            # note every 5 s for logs
+            bar = SimTimeBar(scenario.duration_s, f"  {controller}", quiet=quiet)
+            with bar:
+                while plant_running():
+                    check()
+                    elapsed = time.monotonic() - launched
+                    if elapsed > timeout_s:
+                        raise RunError(f"{controller}: no end after {timeout_s:g} s")
+                    if bar.shown:
+                        bar.at(_sim_time(out / f"{controller}.progress.json"))
+                    elif not quiet and elapsed - last_note >= 5.0:
+                        last_note = elapsed
+                        print(f"  {controller}: flying ({elapsed:.0f} s of wall time)",
+                              flush=True)
+                    time.sleep(poll_s)
+                if children["plant"].returncode == 0:
+                    bar.at(scenario.duration_s)  # the truth stream ends up to 20 ms short
             check()
             if children["plant"].returncode != 0:
                 raise RunError(f"the plant exited with {children['plant'].returncode}"
@@ -494,6 +512,9 @@ def main(argv: list[str] | None = None) -> int:
                         "(e.g. mavproxy.py --master udpin:HOST:PORT) and answer it; repeatable")
     p.add_argument("--gcs-all", action="store_true",
                    help="with --gcs: the 250 Hz forwarded sensor stream too")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar and no progress notes (a bar is drawn only on a "
+                        "terminal; elsewhere a note every 5 s)")
     args = p.parse_args(argv)
     if args.gcs_all and not args.gcs:
         p.error("--gcs-all needs --gcs")
@@ -522,7 +543,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"127.0.0.1, {mode}) ...", flush=True)
             fly_one(args.scenario, name, out, args.excitation_deg, args.twin_model,
                     realtime=args.realtime, speed=args.speed, duration_s=args.duration,
-                    gcs=tuple(args.gcs), gcs_all=args.gcs_all)
+                    gcs=tuple(args.gcs), gcs_all=args.gcs_all, quiet=args.quiet)
             summaries[name] = report(args.scenario, name, out,
                                      realtime_speed=args.speed if args.realtime else None)
             if args.realtime:

@@ -518,12 +518,22 @@ def test_status_shows_truth_against_the_commands_and_the_links():
     assert 85_000 < h_cmd < 86_000 and 7702.08 < v_cmd < 7802.08
     block = "\n".join(status.render_block(51.0))
     assert "sim t    12.000 s" in block and "plant heard 1.0 s ago" in block
-    assert f"cmd {h_cmd:.1f}" in block and "aero ×0.600" in block
+    assert f"cmd {h_cmd * 0.3048:.1f}" in block and "aero ×0.600" in block
     assert "airframe damage 0.6" in block and "cmd_ok 1" in block
     assert "SYSTEM_SERVO/WRONG#0 0.6" in block
+    assert "units SI (m, m/s; the wire's)" in block  # SI by default, as on the wire
+    assert f"h    26029.9 m (cmd {h_cmd * 0.3048:.1f}, err {(85_400.0 - h_cmd) * 0.3048:+.1f})" \
+        in block
     line = status.render_line(51.0)
-    assert line.startswith("t=12.000s h=85400.0ft(") and "com rx=4 " in line
-    assert "lost=0" in line
+    assert line.startswith("t=12.000s h=26029.9m(") and "com rx=4 " in line
+    assert "lost=0 units=SI" in line
+    status.units = "ft"
+    assert status.render_line(51.0).startswith(f"t=12.000s h=85400.0ft({85_400.0 - h_cmd:+.1f})")
+    assert "units ft (ft, ft/s; the model's; the wire is SI)" in "\n".join(
+        status.render_block(51.0))
+    assert f"h    85400.0 ft (cmd {h_cmd:.1f}" in "\n".join(status.render_block(51.0))
+    with pytest.raises(ValueError, match="units must be one of si, ft"):
+        StationStatus(units="furlong")
     codec.pack(wire.encode_heartbeat(wire.PLANT))  # one packet the station never saw
     late = wire.encode_heartbeat(wire.PLANT)
     codec.pack(late)

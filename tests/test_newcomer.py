@@ -6,6 +6,7 @@ A ``hfv run`` started in a folder of one's own, the model files of the README fr
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import subprocess
@@ -52,6 +53,38 @@ def test_hfv_run_from_a_folder_with_its_own_ground_package_still_flies(tmp_path)
     plant = json.loads((tmp_path / "flight" / "nominal-mpsp.plant.json").read_text())
     assert plant["sim_time_s"] == pytest.approx(0.5)
     assert "own" not in done.stderr
+    # §5 progress: the ground station's progress file, from which hfv run draws its bar,
+    # ends at the truth stream's last sample (50 Hz: within 20 ms of the end); no bar (no
+    # carriage return) when not on a terminal
+    progress = json.loads((tmp_path / "flight" / "nominal-mpsp.progress.json").read_text())
+    assert 0.5 - 0.021 <= progress["sim_time_s"] <= 0.5
+    assert progress["faults_in_force"] == []
+    assert "\r" not in done.stdout + done.stderr
+
+
+# --------------------------------------------------------------------------- §5 progress
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_a_progress_bar_shows_sim_time_percentage_and_time_left_on_a_terminal_only():
+    from hil.progress import SimTimeBar
+
+    screen = _Terminal()
+    with SimTimeBar(6.0, "dt-mpsp", stream=screen, mininterval_s=0.0) as bar:
+        assert bar.shown
+        for frame in range(1501):  # a 6 s flight, frame by frame
+            bar.at(frame * 0.004)
+    text = screen.getvalue()
+    assert "dt-mpsp: sim 0.0 of 6.0 s   0%" in text and "left" in text
+    assert "sim 6.0 of 6.0 s 100%" in text
+    assert text.count("\r") < 40  # updated every 0.25 s of sim time, not on every frame
+    for quiet, stream in ((True, _Terminal()), (False, io.StringIO())):  # --quiet; a pipe
+        with SimTimeBar(6.0, "x", quiet=quiet, stream=stream) as bar:
+            bar.at(3.0)
+        assert not bar.shown and stream.getvalue() == ""
 
 
 # --------------------------------------------------------------------------- §5.2 model files
