@@ -8,7 +8,8 @@ time, so the log holds each command and its COMMAND_ACK and the flight does not 
 datagram timing), flies the scenario to its end and stops all three (also on Ctrl-C or when
 one dies; the children's pids are in ``pids.json`` of the run folder, and on Linux a child
 also gets SIGTERM if ``hfv run`` itself is killed). Exit 0; 1 when a process failed; 2 for a
-bad scenario; 128 + N on signal N (130 on Ctrl-C). In lockstep (the default) the flight is
+bad scenario; 3 when the plant declared the vehicle lost (the flight is still reported, with
+``lost`` saying why, as ``hfv sim``'s); 128 + N on signal N (130 on Ctrl-C). In lockstep (the default) the flight is
 the same as ``hfv sim``'s; ``--realtime --speed X`` has the plant pace it by the wall clock,
 and the worst lag behind it and the missing answers are printed and put in ``summary.json``
 (``realtime``). Everything it reports is computed from the ground station's tlog afterwards:
@@ -40,6 +41,7 @@ from hfv.demo import free_udp_port
 from hil.arguments import ArgumentError, check_new_folder, finite_number
 from hil.link import create_key_file
 from hil.mission import Mission
+from hil.plant_process import EXIT_FLIGHT_ABORTED as EXIT_VEHICLE_LOST
 from hil.progress import SimTimeBar
 from hil.scenario import MAX_DURATION_S, ScenarioError, first_damage, load_scenario
 from onboard.controllers import CONTROLLER_NAMES
@@ -48,6 +50,17 @@ from onboard.process import gcs_address
 
 class RunError(RuntimeError):
     pass
+
+
+class VehicleLost(RunError):
+    """The plant declared the vehicle lost and ended the flight (exit 3, docs/protocol.md
+    §6); the three processes stopped cleanly and the tlog holds the flight to that point."""
+
+    def __init__(self, controller: str, reason: str, sim_time_s: float | None):
+        super().__init__(f"{controller}: vehicle lost at t={sim_time_s:.3f}s: {reason}"
+                         if sim_time_s is not None else f"{controller}: vehicle lost: {reason}")
+        self.reason = reason
+        self.sim_time_s = sim_time_s
 
 
 class Interrupted(Exception):
@@ -236,6 +249,18 @@ def _write_json(path: Path, data) -> None:
     os.replace(tmp, path)  # readers never see half a file
 
 
+def _plant_lost(summary_path: Path) -> tuple[str, float | None] | None:
+    """(reason, sim time s) of a vehicle the plant declared lost (its summary's ``lost``), or
+    None (another failure, or no summary)."""
+    try:
+        plant = json.loads(summary_path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(plant, dict) or not plant.get("lost"):
+        return None
+    return str(plant["lost"]), plant.get("sim_time_s")
+
+
 def _sim_time(progress: Path) -> float:
     """The simulation time in the ground station's progress file (0 until it has one)."""
     try:
@@ -392,7 +417,10 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
                 if children["plant"].returncode == 0:
                     bar.at(scenario.duration_s)  # the truth stream ends up to 20 ms short
             check()
-            if children["plant"].returncode != 0:
+            lost = None
+            if children["plant"].returncode == EXIT_VEHICLE_LOST:
+                lost = _plant_lost(out / f"{controller}.plant.json")
+            if children["plant"].returncode != 0 and lost is None:
                 raise RunError(f"the plant exited with {children['plant'].returncode}"
                                + _plant_failure(out / f"{controller}.plant.json"))
             # the flight computer and the ground station end on the plant's end notice
@@ -416,6 +444,8 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
                 processes.update({name: c.stats(0.0) for name, c in children.items()})
         if caught:  # a signal during the cleanup itself
             raise Interrupted(caught[0])
+    if lost is not None:  # the flight is over and logged: hfv run reports it, then exits 3
+        raise VehicleLost(controller, *lost)
     return tlog
 
 
@@ -444,6 +474,9 @@ def report(scenario_ref: str, controller: str, out: Path,
     summary = report_log(out / f"{controller}.tlog", scenario_ref, out / controller,
                          title=f"{scenario.name}: {controller}")
     summary = {"scenario": summary.pop("scenario"), "controller": controller, **summary}
+    lost = _plant_lost(out / f"{controller}.plant.json")  # as hfv sim's "lost": why, or None
+    summary["lost"] = None if lost is None else lost[0]
+    summary["sim_time_s"] = None if lost is None else lost[1]
     if realtime_speed is not None:
         summary["realtime"] = realtime_report(out, controller, realtime_speed)
     (out / f"{controller}.summary.json").write_text(json.dumps(summary, indent=2))
@@ -536,14 +569,19 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     controllers = CONTROLLER_NAMES if args.compare else (args.controller,)
     summaries = {}
+    lost = []
     try:
         for name in controllers:
             mode = f"realtime x{args.speed:g}" if args.realtime else "lockstep"
             print(f"hfv run: {name} on '{args.scenario}' (plant + onboard + ground on "
                   f"127.0.0.1, {mode}) ...", flush=True)
-            fly_one(args.scenario, name, out, args.excitation_deg, args.twin_model,
-                    realtime=args.realtime, speed=args.speed, duration_s=args.duration,
-                    gcs=tuple(args.gcs), gcs_all=args.gcs_all, quiet=args.quiet)
+            try:
+                fly_one(args.scenario, name, out, args.excitation_deg, args.twin_model,
+                        realtime=args.realtime, speed=args.speed, duration_s=args.duration,
+                        gcs=tuple(args.gcs), gcs_all=args.gcs_all, quiet=args.quiet)
+            except VehicleLost as exc:  # a flight to report like any other, then exit 3
+                print(f"hfv run: {exc}", file=sys.stderr, flush=True)
+                lost.append(name)
             summaries[name] = report(args.scenario, name, out,
                                      realtime_speed=args.speed if args.realtime else None)
             if args.realtime:
@@ -586,6 +624,10 @@ def main(argv: list[str] | None = None) -> int:
         (out / "compare.md").write_text(table + "\n")
     print("\n" + table)
     print(f"\nrun folder: {out}")
+    if lost:
+        print(f"hfv run: vehicle lost with {', '.join(lost)} (summary.json: lost)",
+              file=sys.stderr)
+        return EXIT_VEHICLE_LOST
     return 0
 
 

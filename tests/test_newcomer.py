@@ -339,11 +339,18 @@ def test_a_diverging_three_process_flight_ends_cleanly_with_the_reason(tmp_path)
     done = _hfv("run", "no_elevator.toml", "--controller", "nominal-mpsp", "--out", "flight",
                 cwd=tmp_path)
     assert "Traceback" not in done.stderr and "NonFiniteError" not in done.stderr
-    assert done.returncode == 1 and "the plant exited with 3: vehicle lost: alpha" in done.stderr
+    assert done.returncode == 3 and "nominal-mpsp: vehicle lost at t=" in done.stderr
     flight = tmp_path / "flight"
     plant = json.loads((flight / "nominal-mpsp.plant.json").read_text())
     assert plant["lost"].startswith("alpha")
     assert plant["failure"] == f"vehicle lost: {plant['lost']}"
+    assert f"vehicle lost at t={plant['sim_time_s']:.3f}s: {plant['lost']}" in done.stderr
+    # a lost flight is reported like any other: its summary (with why) and its figures
+    summary = json.loads((flight / "summary.json").read_text())
+    assert summary["lost"] == plant["lost"] and summary["sim_time_s"] == plant["sim_time_s"]
+    assert summary["before_fault"]["altitude_error_rms_m"] > 0
+    assert list((flight / "nominal-mpsp").glob("*.png"))
+    assert "| nominal-mpsp |" in done.stdout
     in_process = json.loads(_hfv("sim", "no_elevator.toml", "--controller", "nominal-mpsp",
                                  "--json", cwd=tmp_path, timeout=300).stdout)
     assert plant["sim_time_s"] == in_process["sim_time_s"] and plant["lost"] == in_process["lost"]
