@@ -54,7 +54,7 @@ from pathlib import Path
 
 from ground.fault_commands import FaultArgumentError, fault_command, fault_label, fault_table_text
 from ground.schedule import CommandExchange, InjectionScheduler, injections_from_scenario
-from ground.status import StationStatus
+from ground.status import StationStatus, StatusTextAssembler
 from ground.telemetry_link import TelemetryLink
 from ground.telemetry_log import (
     COMMAND_SOURCE,
@@ -481,6 +481,7 @@ class GroundStation:
             raise
         self._last_heartbeat_s = -math.inf
         self._last_answered = None  # the injection whose STATUSTEXT is still to come
+        self._answer_texts = StatusTextAssembler()
         self.plant_ended_s: float | None = None  # when the plant's end notice came
         self.plant_lost = False  # the plant fell silent without it
         self.started_s = time.monotonic()
@@ -559,8 +560,10 @@ class GroundStation:
         elif kind == "HEARTBEAT" and msg.system_status == wire.mavlink.MAV_STATE_POWEROFF:
             self.plant_ended_s = self.plant_ended_s or now_s  # the flight is over
         elif kind == "STATUSTEXT" and self._last_answered is not None:
-            self._last_answered.text = msg.text
-            self._last_answered = None
+            text = self._answer_texts.add(msg)  # a long text comes in chunks (protocol §8)
+            if text is not None:
+                self._last_answered.text = text
+                self._last_answered = None
 
     def _on_ack(self, msg, now_s: float, authenticated: bool, reason: str | None) -> None:
         injection = self.scheduler.on_ack(int(msg.result), now_s, authenticated, reason)
@@ -727,6 +730,7 @@ def inject(args: argparse.Namespace) -> int:
                              link_id=wire.COMMAND_LINK_ID)
         exchange = CommandExchange(command, resend_s=args.resend, timeout_s=args.timeout)
         text = None
+        texts = StatusTextAssembler()  # a long answer text comes in chunks (protocol §8)
         linger_until = None  # after the answer, wait briefly for the plant's STATUSTEXT
         while not stop.requested:
             now_s = time.monotonic()
@@ -750,7 +754,9 @@ def inject(args: argparse.Namespace) -> int:
                     exchange.answer(int(m.result), time.monotonic(), accepted, reason)
                     linger_until = time.monotonic() + 0.3
                 elif m.get_type() == "STATUSTEXT" and exchange.done and text is None:
-                    text = m.text if accepted else f"unauthenticated: {m.text}"
+                    whole = texts.add(m)
+                    if whole is not None:
+                        text = whole if accepted else f"unauthenticated: {whole}"
     except StartError as exc:
         print(f"hfv ground inject: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -159,6 +159,39 @@ class OnboardView:
     values: dict[str, float] = field(default_factory=dict)  # NAMED_VALUE_FLOAT / _INT
 
 
+class StatusTextAssembler:
+    """Long STATUSTEXTs put back together from their chunks (MAVLink 2 ``id``/``chunk_seq``).
+
+    ``id`` 0 is a whole text. Other ids collect chunks per (sender, id) until one holding a
+    null character (shorter than 50 bytes) ends the text; a chunk that never came is shown as
+    "…". At most :attr:`PENDING` unfinished texts are kept: the oldest is then given out as
+    it is, so a lost last chunk cannot hold text (or memory) back for ever."""
+
+    PENDING = 8
+
+    def __init__(self) -> None:
+        self._parts: dict[tuple, dict[int, str]] = {}
+
+    @staticmethod
+    def _joined(parts: dict[int, str]) -> str:
+        return "".join(parts.get(i, "…") for i in range(max(parts) + 1))
+
+    def add(self, msg) -> str | None:
+        """The whole text this chunk completes, or None while chunks are missing."""
+        text = str(msg.text)
+        text_id = int(getattr(msg, "id", 0) or 0)
+        if text_id == 0:
+            return text
+        key = (msg.get_srcSystem(), msg.get_srcComponent(), text_id)
+        parts = self._parts.setdefault(key, {})
+        parts[int(getattr(msg, "chunk_seq", 0) or 0)] = text
+        if len(text.encode("ascii", errors="replace")) < wire.STATUSTEXT_LEN:
+            return self._joined(self._parts.pop(key))
+        if len(self._parts) > self.PENDING:
+            return self._joined(self._parts.pop(next(iter(self._parts))))
+        return None
+
+
 #: The unit systems of the live status: (name shown, altitude unit, speed unit, factor from
 #: the model's ft and ft/s). SI is the wire's (docs/protocol.md §2); ft is the model's
 #: (Parker et al. 2007) and the scenarios'.
@@ -188,6 +221,7 @@ class StationStatus:
         self.plant_heartbeat_s: float | None = None
         self.plant_counters: dict[str, int] = {}
         self.plant_text: str | None = None
+        self._texts = StatusTextAssembler()
         self.onboard = OnboardView()
         self.faults = AcknowledgedFaults()  # in force
         #: accepted ahead of their activation time, not yet in force: (time s, command)
@@ -232,7 +266,9 @@ class StationStatus:
             name, value = wire.decode_named_value(msg)
             self.plant_counters[name] = value
         elif kind == "STATUSTEXT":
-            self.plant_text = msg.text
+            text = self._texts.add(msg)
+            if text is not None:
+                self.plant_text = text
 
     def _on_onboard(self, msg, kind: str, now_s: float) -> None:
         view = self.onboard

@@ -5,16 +5,16 @@ For each controller it starts the plant, the flight computer and the ground stat
 operating-system processes on 127.0.0.1 (lockstep MAVLink 2 over UDP), lets the ground station
 inject the scenario's faults over the signed command link (each sent ahead with its activation
 time, so the log holds each command and its COMMAND_ACK and the flight does not depend on
-datagram timing), flies the scenario to its end and stops all three (also on Ctrl-C or when
-one dies; the children's pids are in ``pids.json`` of the run folder, and on Linux a child
-also gets SIGTERM if ``hfv run`` itself is killed). Exit 0; 1 when a process failed; 2 for a
-bad scenario; 3 when the plant declared the vehicle lost (the flight is still reported, with
-``lost`` saying why, as ``hfv sim``'s); 128 + N on signal N (130 on Ctrl-C). In lockstep (the default) the flight is
-the same as ``hfv sim``'s; ``--realtime --speed X`` has the plant pace it by the wall clock,
-and the worst lag behind it and the missing answers are printed and put in ``summary.json``
-(``realtime``). Everything it reports is computed from the ground station's tlog afterwards:
-``summary.json`` (the keys of ``hfv sim``) and figures like the paper's Figs 4–10;
-``--compare`` adds a table and one overlay figure.
+datagram timing), flies the scenario to its end and stops all three (also on Ctrl-C or when one
+dies; the children's pids are in ``pids.json`` of the run folder, and on Linux a child also
+gets SIGTERM if ``hfv run`` itself is killed). Exit 0; 1 when a process failed; 2 for a bad
+scenario; 3 when the plant declared the vehicle lost (the flight is still reported, with
+``lost`` saying why, as ``hfv sim``'s); 128 + N on signal N (130 on Ctrl-C). In lockstep (the
+default) the flight is the same as ``hfv sim``'s; ``--realtime --speed X`` has the plant pace
+it by the wall clock, and the worst lag behind it and the missing answers are printed and put
+in ``summary.json`` (``realtime``). Everything it reports is computed from the ground station's
+tlog afterwards: ``summary.json`` (the keys of ``hfv sim``) and figures like the paper's Figs
+4–10; ``--compare`` adds a table and one overlay figure.
 """
 
 from __future__ import annotations

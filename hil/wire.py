@@ -1402,6 +1402,9 @@ def encode_statustext(
 
     Text of up to 50 bytes is one message with ``id`` 0. Longer text is split into 50-byte
     chunks (``chunk_seq`` 0, 1, ...) sharing ``id = text_id``, which must then be 1..65535.
+    A receiver takes a chunk holding a null character for the last one (MAVLink common.xml,
+    STATUSTEXT.chunk_seq), so a text whose length is a multiple of 50 gets one more, empty,
+    chunk to end it.
     """
     raw = text.encode("ascii", errors="replace")
     if len(raw) <= STATUSTEXT_LEN:
@@ -1409,6 +1412,8 @@ def encode_statustext(
     if not 1 <= text_id <= 0xFFFF:
         raise WireError("a STATUSTEXT longer than 50 bytes needs text_id in 1..65535")
     chunks = [raw[i : i + STATUSTEXT_LEN] for i in range(0, len(raw), STATUSTEXT_LEN)]
+    if len(raw) % STATUSTEXT_LEN == 0:
+        chunks.append(b"")  # all nulls: the end
     if len(chunks) > 256:
         raise OutOfRangeError("STATUSTEXT longer than 256 chunks")
     return [

@@ -665,6 +665,35 @@ def test_statustext_single_and_chunked():
     chunks = wire.encode_statustext(long_text, mavlink.MAV_SEVERITY_WARNING, text_id=7)
     assert [c.chunk_seq for c in chunks] == [0, 1, 2] and {c.id for c in chunks} == {7}
     assert "".join(through_bytes(c).text for c in chunks) == long_text
+    # a multiple of 50 bytes: an empty chunk ends it (a chunk with a null is the last one)
+    chunks = wire.encode_statustext("y" * 100, text_id=8)
+    assert [c.chunk_seq for c in chunks] == [0, 1, 2] and through_bytes(chunks[2]).text == ""
+
+
+def test_the_ground_puts_a_chunked_statustext_back_together():
+    from ground.status import StationStatus, StatusTextAssembler
+
+    text = ("invalid parameters: MAV_CMD_INJECT_FAILURE unit (param1) 99 is not one of "
+            "the failure units the plant knows")
+    def received(messages):
+        return [through_bytes(m, sender=wire.PLANT_COMMAND) for m in messages]
+
+    chunks = received(wire.encode_statustext(text, text_id=3))
+    assert len(chunks) == 3
+    status = StationStatus()
+    for chunk in chunks:
+        status.on_received("command", chunk, now_s=1.0)
+    assert status.plant_text == text  # before: only the last chunk, "the plant knows"
+    assembler = StatusTextAssembler()  # a chunk lost: the gap is shown, the rest kept
+    assert assembler.add(chunks[0]) is None
+    assert assembler.add(chunks[2]) == text[:50] + "…" + text[100:]
+    for n in (50, 100):  # exactly 50 × k bytes: the empty last chunk ends it
+        whole = "z" * n
+        parts = received(wire.encode_statustext(whole, text_id=4))
+        assert [assembler.add(p) for p in parts][-1] == whole
+    for text_id in range(1, 20):  # never finished: the oldest is given out, memory bounded
+        assembler.add(received(wire.encode_statustext("w" * 60, text_id=text_id)[:1])[0])
+    assert len(assembler._parts) <= StatusTextAssembler.PENDING
 
 
 def test_onboard_telemetry_round_trip_through_bytes():
