@@ -168,6 +168,60 @@ def test_the_wheel_ships_the_model_files_and_the_scenarios(tmp_path):
             "hil/scenarios/paper.toml", "onboard/twin.py"} <= names
 
 
+@pytest.mark.loopback
+@pytest.mark.slow
+def test_a_wheel_installed_in_a_fresh_venv_flies_reports_and_analyses(tmp_path):
+    """§5 "done when": the wheel of this tree, installed (no source tree on the path) into a
+    new venv, runs hfv sim with a packaged model by name, hfv run as three processes, hfv
+    report and hfv analyze, started from an empty folder. The dependencies come from this
+    venv through a path file; numba's JIT is off so that the new venv does not
+    compile the kernels again (their plain-Python forms are what numba compiles)."""
+    import venv
+
+    wheels = tmp_path / "w"
+    # built as pip builds it for a user (in build isolation, with pyproject's setuptools)
+    subprocess.run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "-q", "-w",
+                    str(wheels)], check=True, capture_output=True, timeout=600)
+    (wheel,) = wheels.glob("hfv_twin-*.whl")
+    env_dir = tmp_path / "venv"
+    venv.EnvBuilder(with_pip=False).create(env_dir)
+    (site,) = (env_dir / "lib").glob("python3.*/site-packages")
+    import numpy
+
+    (site / "deps.pth").write_text(str(Path(numpy.__file__).parents[1]) + "\n")
+    python = env_dir / "bin" / "python"
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env["NUMBA_DISABLE_JIT"] = "1"
+    subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install",
+                    "--no-deps", "-q", str(wheel)], check=True, capture_output=True, env=env,
+                   timeout=600)
+    user = tmp_path / "user"
+    user.mkdir()
+
+    def hfv(*args):
+        return subprocess.run([str(env_dir / "bin" / "hfv"), *args], cwd=user, env=env,
+                              capture_output=True, text=True, timeout=900)
+
+    where = subprocess.run([str(python), "-c", "import hil, hfv, ground.analysis; "
+                            "print(hil.__file__, hfv.__file__)"], cwd=user, env=env,
+                           capture_output=True, text=True, check=True).stdout
+    assert str(ROOT) not in where and str(site) in where
+    assert hfv("--version").stdout.strip() == "hfv 0.1.0"
+    flown = hfv("sim", "--duration", "0.4", "--twin-model", "pitch_damping", "--json")
+    assert flown.returncode == 0, flown.stderr
+    result = json.loads(flown.stdout)
+    assert result["lost"] is None and result["sim_time_s"] == pytest.approx(0.4)
+    run = hfv("run", "--duration", "0.4", "--controller", "nominal-mpsp", "--out", "flight",
+              "--quiet")
+    assert run.returncode == 0, run.stderr
+    tlog = user / "flight" / "nominal-mpsp.tlog"
+    report = hfv("report", str(tlog), "--json")
+    assert report.returncode == 0 and json.loads(report.stdout)["before_fault"]["samples"] > 0
+    analysed = hfv("analyze", str(tlog))  # refused (too short), with a message, not a crash
+    assert analysed.returncode == 2 and "trusted frames" in analysed.stderr
+    assert "Traceback" not in run.stderr + report.stderr + analysed.stderr
+
+
 def test_the_wheel_ships_what_hfv_runs_and_not_the_workshop(tmp_path):
     """What the ``hfv`` command runs is in the packages (hfv, ground.analysis); the workshop
     (tools/: benchmarks, calibration) is not installed, so no top-level ``tools`` package."""
