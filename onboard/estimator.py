@@ -925,6 +925,13 @@ def _symmetrised(P):  # pragma: no cover (compiled)
 # --------------------------------------------------------------------------- air data
 
 
+#: p_t/p ÷ M² of the Rayleigh pitot formula as M → ∞ (γ = 1.4):
+#: ((γ+1)²/(4γ))^(γ/(γ−1))·2γ/(γ+1) = 1.2875, the seed M = √(p_t/p ÷ this) of the Newton
+#: iteration when no prediction is at hand (1.839 before issue 14.7: the limit of p_t/q̄).
+PITOT_RATIO_PER_MACH2 = (((GAMMA_AIR + 1.0) ** 2 / (4.0 * GAMMA_AIR)) ** (
+    GAMMA_AIR / (GAMMA_AIR - 1.0)) * 2.0 * GAMMA_AIR / (GAMMA_AIR + 1.0))
+
+
 def airspeed_from_air_data(air: AirDataSample, atm: AtmosphereParameters,
                            mach_guess: float | None = None, iterations: int = 6) -> float:
     """True airspeed V = M·a(T), ft/s, from static p, pitot − static q_c and temperature T.
@@ -942,8 +949,8 @@ def airspeed_from_air_data(air: AirDataSample, atm: AtmosphereParameters,
         temperature = atm.temperature
     ratio = (p + qc) / p
     if mach_guess is None or not (math.isfinite(mach_guess) and mach_guess > 1.0):
-        # hypersonic limit of the Rayleigh formula: p_t/p ≈ 1.839·M² (γ = 1.4)
-        mach_guess = max(math.sqrt(ratio / 1.839), 1.0)
+        # hypersonic limit of the Rayleigh formula: p_t/p ≈ 1.2875·M² (γ = 1.4)
+        mach_guess = max(math.sqrt(ratio / PITOT_RATIO_PER_MACH2), 1.0)
     m, code = _mach_newton(ratio, float(mach_guess), iterations)
     if code == 1:
         return math.nan
@@ -2024,7 +2031,7 @@ def _frame_b_body(X, I, inp, has, C, hxp, hPp, hx_out, hP_out, sc,
             ratio = (p + qc) / p
             guess = speed / C[_C_SOUND] if speed > 0.0 else np.nan
             if not (np.isfinite(guess) and guess > 1.0):
-                guess = max(math.sqrt(ratio / 1.839), 1.0)
+                guess = max(math.sqrt(ratio / PITOT_RATIO_PER_MACH2), 1.0)
             m, mcode = _mach_newton(ratio, guess, 6)
             if mcode != 0:
                 return -1

@@ -3,16 +3,17 @@ residual of the declared model to the effect it lacks (DESIGN §5, issue 5).
 
 Reads only the measured data of the log (docs/protocol.md §4, §5, §7): HIL_SENSOR, ODOMETRY,
 ACTUATOR_OUTPUT_STATUS and HIL_ACTUATOR_CONTROLS. The truth stream and the onboard telemetry
-are never read. Then, as the flight computer did it before its twin moved to a centred Q̇
-(docs/effects.md says why the analysis keeps the filter's Q̇ for now):
+are never read. Then:
 
 * every frame goes through :class:`onboard.estimator.Estimator` (the onboard's own filter);
   frames whose estimate is not trusted are skipped;
-* C_L, C_D from the raw accelerometer less the estimated bias, C_M from the estimated Q̇
-  (:func:`onboard.reconstruction.reconstruct_estimate`); α, δe, C_L, C_D are delayed by
-  ``TWIN_ALIGN_FRAMES`` frames to line up with Q̇, and blocks of ``TWIN_AVERAGE_FRAMES``
-  frames are averaged (250 Hz → 50 Hz), each block placed so that the navigation update is
-  its frame ``NAV_POSITION`` (measured, see there);
+* C_L, C_D from the raw accelerometer less the estimated bias, C_M from Q̇ = the centred
+  difference of the estimated pitch rate (zero phase: the analysis is offline;
+  :func:`prepare` says why not the Kalman filter's own, lagging Q̇), through
+  :func:`onboard.reconstruction.reconstruct`; every signal is taken at its own frame (no
+  alignment shift), and blocks of ``TWIN_AVERAGE_FRAMES`` frames are averaged (250 Hz →
+  50 Hz), each block placed so that the navigation update is its frame ``NAV_POSITION``;
+  δe delayed by any τ between frames (:class:`DelayedElevator`) for the delay candidate;
 * the declared model (published structure, or ``--model``) is fitted per channel, and the
   residual diagnosed and explained by :mod:`ground.analysis.effects` (the candidate library;
   names in docs/effects.md), all channels together (the elevator delay is shared by them).
@@ -31,6 +32,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
+from scipy import signal
 
 from ground.analysis import effects, sensor_bias
 from ground.telemetry_log import (
@@ -49,11 +51,10 @@ from onboard.estimator import Estimator
 # the flight computer's alignment, averaging, trust test and the signals it can feed the twin
 from onboard.flight_computer import (
     SUPPLIED_SIGNALS,
-    TWIN_ALIGN_FRAMES,
     TWIN_AVERAGE_FRAMES,
     UNTRUSTED,
 )
-from onboard.reconstruction import reconstruct_estimate
+from onboard.reconstruction import reconstruct
 from onboard.twin import CHANNELS, ModelStructure
 
 MEASURED_TYPES = ("HIL_SENSOR", "ODOMETRY", "ACTUATOR_OUTPUT_STATUS", "HIL_ACTUATOR_CONTROLS")
@@ -68,13 +69,26 @@ HELDOUT_BLOCK_S = 1.0
 HELDOUT_EVERY = 3
 MIN_SAMPLES = 100
 #: Position (0…4) of the navigation update (50 Hz) inside each 5-frame averaging block. The
-#: estimated Q̇ carries an error synchronous with the navigation updates, so the block phase
-#: matters: measured on a flight with no hidden effect (seed 1) against the truth stream, the
-#: block average of Q̇ lagged by 3 frames (TWIN_ALIGN_FRAMES) matches the true Q̇ to 5.1e-4
-#: rad/s² RMS (0.1–4 Hz) with the update at position 3, 0.7e-3…1.5e-3 at the other
-#: positions (1.5e-3 at position 1, the phase used before); the declared C_M fit's RSS
-#: drops from 4.55e-3 to 3.88e-3.
-NAV_POSITION = 3
+#: estimated pitch rate steps at each navigation update (its pitch-rate correction), and a
+#: block's Q̇ is the secant of that rate over the block (:func:`prepare`), so the block phase
+#: matters. Measured on two clean 40 s flights with a 5° multisine (seeds 1, 2): the
+#: declared C_M fit's training RSS is 3.53e-2 / 3.70e-2 with the update at position 0
+#: (the block's secant then starts and ends half-way across an update: the same step at both
+#: ends), 3.97e-2 / 3.96e-2 at 4, 4.63e-2 / 4.45e-2 at 3 (the position kept for the Kalman
+#: filter's Q̇ before issue 14.1), 4.70e-2 / 4.88e-2 at 1; C_M,q forced into the fit is 0
+#: within 1σ (±2) at every position.
+NAV_POSITION = 0
+#: Cut-off (Hz) of the zero-phase low-pass (4th-order Butterworth, forward and back) that
+#: every per-frame signal goes through before the blocks (:func:`prepare`): Q̂ before its
+#: difference, α, δe, V, h, Φ and the specific force. The same filter on both sides of the
+#: model, so it moves no timing and no coefficient; it removes the noise of the
+#: differentiated Q̂ above the dynamics (short period ≈ 1 Hz, multisine ≤ 1.15 Hz, bending
+#: modes 3.3 and 8.6 Hz) and below the 25 Hz Nyquist of the 50 Hz blocks, whose 5-frame
+#: average alone passes 65 % at 25 Hz. Measured (40 s, 5° multisine, seed 1): C_M residual
+#: RMS 6.2e-3 unfiltered (5.8e-3 of it in 10–25 Hz), 2.1e-3 at 10 Hz (3.7e-3 with the
+#: Kalman filter's Q̇ before); C_M,η1 = 0.5 on the 15 s flights of tests/test_analyze.py,
+#: seeds 1–4: found on 1 of 4 unfiltered, on 4 of 4 at 10 Hz (F 47–131).
+LOWPASS_HZ = 10.0
 
 
 class AnalysisInputError(ValueError):
@@ -160,13 +174,26 @@ def read_frames(path):
 
 
 def prepare(frames, vehicle=None, skip_s: float = SKIP_S, biases=None,
-            elevator_delay_frames: int = 0, end_s: float = math.inf) -> dict:
-    """Per-sample arrays (50 Hz, aligned and averaged as the flight computer does).
+            elevator_delay_s: float = 0.0, end_s: float = math.inf) -> dict:
+    """Per-sample arrays: 50 Hz blocks of the trusted frames, every signal of the same instant.
 
     ``biases``: a :class:`ground.analysis.sensor_bias.BiasTracker` fed the estimator's bias
-    states of every trusted frame (or None). ``elevator_delay_frames``: a declared model's elevator
-    delay, in 4 ms frames: δe is taken that many frames late throughout (the delay candidate
-    then tests a delay on top of it). Samples with ``skip_s`` ≤ t ≤ ``end_s`` are kept."""
+    states of every trusted frame (or None). ``elevator_delay_s``: a declared model's elevator
+    delay, s: δe is taken that late throughout, between frames by the spline of
+    :class:`DelayedElevator` (the delay candidate then tests a delay on top of it). Samples
+    with ``skip_s`` ≤ t ≤ ``end_s`` are kept.
+
+    Timing (issue 14.1): C_M needs Q̇. The Kalman filter's Q̇ is causal and lags the truth
+    (13.3 ms on a 40 s, 5° multisine flight, measured against the truth stream), while its
+    pitch rate Q̂ does not (0.04 ms; α̂ 0.13 ms ahead, the servo positions and the
+    accelerometer are samples of the instant). The analysis is offline, so Q̇ is taken from
+    Q̂ by the centred difference (zero phase) and nothing is shifted:
+    every per-frame signal is used at its own frame. The block average then gives, by
+    construction, the mean over the block's 5 frame intervals of every signal, and for Q̇
+    the secant (Q̂(t_b+T) − Q̂(t_b))/T, T = 5 frames, of the same interval (the centred
+    differences telescope): the measured C_M and its regressors are averages over one and
+    the same interval, whatever the excitation spectrum. (The flight computer's twin, which
+    runs online, lines its samples up by ``TWIN_ALIGN_FRAMES`` instead.)"""
     vehicle = vehicle if vehicle is not None else nominal()
     est = Estimator()
     chord = vehicle.geometry.mean_chord
@@ -183,62 +210,62 @@ def prepare(frames, vehicle=None, skip_s: float = SKIP_S, biases=None,
         force = e.specific_force_b
         if frame.imu is not None and np.all(np.isfinite(frame.imu.specific_force_b)):
             force = np.asarray(frame.imu.specific_force_b, float) - e.accel_bias_b
-        loads = reconstruct_estimate(e, vehicle, specific_force_b=force)
-        cl, cd, cm = float(loads.cl), float(loads.cd), float(loads.cm)
-        if not all(math.isfinite(v) for v in (cl, cd, cm)):
-            continue
-        rows.append((e.t_us * 1e-6, e.alpha, e.elevator, e.q, e.V, e.h, float(loads.qbar),
-                     cl, cd, cm, saturated == frame.t_us, frame.nav is not None, e.qdot))
+        rows.append((e.t_us * 1e-6, e.alpha, e.elevator, e.q, e.V, e.h, e.phi,
+                     float(force[0]), float(force[1]), float(force[2]),
+                     saturated == frame.t_us, frame.nav is not None))
     if len(rows) < TWIN_AVERAGE_FRAMES * MIN_SAMPLES:
         raise AnalysisInputError(f"only {len(rows)} trusted frames in the log: at least "
                                  f"{TWIN_AVERAGE_FRAMES * MIN_SAMPLES} are needed")
     a = np.array(rows)
-    t, alpha, de, q, v, h, qbar, cl, cd, cm, sat, nav, qdot = a.T
-    base = int(elevator_delay_frames)
-    if base:  # the declared delay: δe(t − τ0), the first τ0 padded (and left out below)
-        de = np.concatenate([np.full(base, de[0]), de[:-base]])
-    k = TWIN_ALIGN_FRAMES
-    max_delay = max(effects.DELAY_FRAMES)
-    start = k + max_delay + base + 1  # so that every delayed δe exists
+    t, alpha, de, q, v, h, phi, fx, fy, fz, sat, nav = a.T
+    # one zero-phase low-pass for every signal, measured coefficient and regressor alike
+    # (LOWPASS_HZ), so that the model's linear relation holds between the filtered signals
+    b, a_ = signal.butter(4, LOWPASS_HZ, fs=1.0 / float(np.median(np.diff(t))))
+    alpha, de, q, v, h, phi, fx, fz = (signal.filtfilt(b, a_, x)
+                                       for x in (alpha, de, q, v, h, phi, fx, fz))
+    # Q̇, rad/s²: the centred difference of the (filtered) estimated pitch rate, zero phase
+    # (one-sided at the two ends, which lie before the first block)
+    qdot = np.gradient(q, t)
+    loads = reconstruct(alpha, h, v, qdot, np.column_stack([fx, fy, fz]), phi, vehicle)
+    cl, cd, cm, qbar = (np.asarray(x, float) for x in (loads.cl, loads.cd, loads.cm, loads.qbar))
+    finite = np.isfinite(cl) & np.isfinite(cd) & np.isfinite(cm)
+    if not finite.all():
+        t, alpha, de, q, v, h, qbar, cl, cd, cm, sat, nav, qdot = (
+            x[finite] for x in (t, alpha, de, q, v, h, qbar, cl, cd, cm, sat, nav, qdot))
+    # every delayed δe must exist: the declared delay plus the largest searched, in frames
+    frame_s = float(np.median(np.diff(t)))
+    start = int(math.ceil((elevator_delay_s + effects.MAX_DELAY_S) / frame_s)) + 2
     # blocks placed on the navigation updates: the update is frame NAV_POSITION of a block
     navs = np.flatnonzero(nav[start + NAV_POSITION:] > 0)
     if len(navs):
         start += int(navs[0])
 
-    def aligned(x, lag=0):
-        return x[start - k - lag: len(x) - k - lag]
-
-    de_rate = np.gradient(de, t)
-    # modal coordinate η1 through the published mode, driven as C_M is: α lined up with Q̇
-    eta1 = effects.modal_coordinate(t[k:], alpha[:len(alpha) - k], qdot[k:], vehicle)
-    eta1 = np.concatenate([np.full(k, eta1[0]), eta1])
+    # modal coordinate η1 through the published mode, driven by the α and Q̇ of each frame
+    eta1 = effects.modal_coordinate(t, alpha, qdot, vehicle)
     n_frames = len(t) - start
     nb = n_frames // TWIN_AVERAGE_FRAMES
     n_use = nb * TWIN_AVERAGE_FRAMES
 
-    def avg(x):
-        return x[:n_use].reshape(nb, TWIN_AVERAGE_FRAMES).mean(axis=1)
+    def avg(x):  # the blocks' means, x per trusted frame
+        return x[start:start + n_use].reshape(nb, TWIN_AVERAGE_FRAMES).mean(axis=1)
 
     data = {
-        "t": avg(t[start:]),
-        "alpha": avg(aligned(alpha)),
-        "CL": avg(aligned(cl)), "CD": avg(aligned(cd)), "CM": avg(cm[start:]),
-        "qhat": avg(aligned(q * chord / (2 * v))),
-        "mach": avg(aligned(v / atmosphere.speed_of_sound(h, vehicle.atmosphere))),
-        "qbar": avg(aligned(qbar)),
-        "eta1_hat": avg(eta1[start:]),
-        "elevator_delayed": {m: avg(aligned(de, m)) for m in (0, *effects.DELAY_FRAMES)},
-        "elevator_rate_delayed": {m: avg(aligned(de_rate, m))
-                                  for m in (0, *effects.DELAY_FRAMES)},
+        "t": avg(t),
+        "alpha": avg(alpha),
+        "CL": avg(cl), "CD": avg(cd), "CM": avg(cm),
+        "qhat": avg(q * chord / (2 * v)),
+        "mach": avg(v / atmosphere.speed_of_sound(h, vehicle.atmosphere)),
+        "qbar": avg(qbar),
+        "eta1_hat": avg(eta1),
         "mass": vehicle.mass.mass, "area": vehicle.geometry.reference_area,
     }
     dt = np.diff(data["t"])
     data["fs"] = 1.0 / float(np.median(dt))
-    v_avg = avg(aligned(v))
+    v_avg = avg(v)
     data["alphadot_hat"] = np.gradient(data["alpha"], data["t"]) * chord / (2 * v_avg)
     # keep: after the start-up, and blocks in which no actuator limit was hit
     inside = (data["t"] >= skip_s) & (data["t"] <= end_s)
-    keep = inside & (avg(aligned(sat)) == 0)
+    keep = inside & (avg(sat) == 0)
     if keep.sum() < MIN_SAMPLES:
         span = f"after {skip_s:g} s" if math.isinf(end_s) else f"in {skip_s:g}…{end_s:g} s"
         raise AnalysisInputError(f"only {int(keep.sum())} usable samples {span} "
@@ -247,9 +274,55 @@ def prepare(frames, vehicle=None, skip_s: float = SKIP_S, biases=None,
     for key, value in list(data.items()):
         if isinstance(value, np.ndarray) and value.shape == keep.shape:
             data[key] = value[keep]
-        elif isinstance(value, dict):
-            data[key] = {m: x[keep] for m, x in value.items()}
+    # δe(t − τ0 − τ) for any τ, block averaged over the kept blocks (the delay candidate)
+    delayed = DelayedElevator(t, de, t[start:start + n_use], keep, elevator_delay_s)
+    data["elevator_delayed"] = delayed
+    data["elevator_rate_delayed"] = delayed.rates
     return data
+
+
+class DelayedElevator:
+    """δe(t − τ0 − m·FRAME_S) block-averaged over the kept blocks, for any real m ≥ 0
+    (``delayed[m]``; ``delayed.rates[m]``: δė there, rad/s): the measured servo positions
+    of every frame interpolated by a cubic spline (C², so the residual is a smooth function
+    of the delay and its curvature gives σ, issue 14.2; the servo is a first-order lag, its
+    position smooth on the 4 ms frames). ``t_frames``, ``de_frames``: s, rad of every
+    trusted frame; ``t_used``: the frames of the blocks, in order; ``keep``: the blocks
+    kept; ``base_s``: a declared delay τ0."""
+
+    def __init__(self, t_frames, de_frames, t_used, keep, base_s: float = 0.0):
+        from scipy.interpolate import CubicSpline
+
+        self._spline = CubicSpline(np.asarray(t_frames, float), np.asarray(de_frames, float))
+        self._rate = self._spline.derivative()
+        self._t = np.asarray(t_used, float)
+        self._keep = np.asarray(keep, bool)
+        self._base = float(base_s)
+        self._cache: dict[tuple[str, float], np.ndarray] = {}
+        self.rates = _Rates(self)
+
+    def _blocks(self, which: str, m: float) -> np.ndarray:
+        key = (which, float(m))
+        out = self._cache.get(key)
+        if out is None:
+            f = self._spline if which == "de" else self._rate
+            x = f(self._t - self._base - float(m) * effects.FRAME_S)
+            out = x.reshape(-1, TWIN_AVERAGE_FRAMES).mean(axis=1)[self._keep]
+            if len(self._cache) > 256:
+                self._cache.clear()
+            self._cache[key] = out
+        return out
+
+    def __getitem__(self, m: float) -> np.ndarray:
+        return self._blocks("de", m)
+
+
+class _Rates:
+    def __init__(self, owner: DelayedElevator):
+        self._owner = owner
+
+    def __getitem__(self, m: float) -> np.ndarray:
+        return self._owner._blocks("rate", m)
 
 
 def heldout_mask(t: np.ndarray) -> np.ndarray:
@@ -292,7 +365,7 @@ def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_T
     refused = counts.pop("refused")
     biases = sensor_bias.BiasTracker()
     data = prepare(frames, biases=biases, skip_s=start_s, end_s=end_s,
-                   elevator_delay_frames=round(structure.elevator_delay_s / effects.FRAME_S))
+                   elevator_delay_s=structure.elevator_delay_s)
     train = heldout_mask(data["t"])
     declared = {c: tuple(t.name for t in structure.terms(c)) for c in CHANNELS}
     results = effects.select_channels(declared, data, train, threshold)

@@ -66,9 +66,19 @@ from onboard.twin import MAX_ELEVATOR_DELAY_S, ModelStructure, Samples, Term
 F_THRESHOLD = 25.0
 #: Lags of the Newey–West colored-residual covariance (samples at 50 Hz: 1 s).
 HAC_LAGS = 50
-#: Elevator delays tried, in frames of 4 ms (0…100 ms).
-DELAY_FRAMES = tuple(range(1, 26))
+#: The unit of ``ChannelModel.delay_frames``, s (the plant's 4 ms frame). The delay is a
+#: continuous parameter (issue 14.2): its start is the best of the whole frames
+#: :data:`DELAY_FRAMES`, refined between frames by a bounded 1-D minimisation
+#: (:func:`_minimise_delay`), δe taken between frames by a spline (analyze.DelayedElevator).
 FRAME_S = 0.004
+#: Whole-frame starts of the delay search, frames of ``FRAME_S`` (4 … 100 ms).
+DELAY_FRAMES = tuple(range(1, 26))
+#: The largest delay searched, s.
+MAX_DELAY_S = max(DELAY_FRAMES) * FRAME_S
+#: The shortest delay fitted, frames (1 ms; 0 means no delay).
+MIN_DELAY_FRAMES = 0.25
+#: Tolerance of the delay's minimisation, frames (0.4 µs, far below any σ measured).
+DELAY_XTOL_FRAMES = 1e-4
 #: Band searched for a structural-mode peak in the residual spectrum, Hz (above the
 #: short-period and excitation band, below the 50 Hz Nyquist's 25 Hz).
 OSCILLATOR_BAND_HZ = (1.5, 20.0)
@@ -352,7 +362,7 @@ class ChannelModel:
 
     channel: str
     declared: tuple[str, ...]
-    delay_frames: int = 0
+    delay_frames: float = 0.0  # the elevator delay, in (fractional) frames of FRAME_S; 0: none
     columns: list[str] = field(default_factory=list)  # added linear/bias candidates
     oscillators: list[float] = field(default_factory=list)  # frequencies, Hz
 
@@ -417,26 +427,67 @@ def _screen_delay(models: dict, data, train, sigma2_max: dict) -> dict | None:
     chans = [c for c, mod in models.items() if _has_de(mod)]
     if not chans or any(models[c].delay_frames for c in chans):
         return None
-    weights, rss0 = {}, {}
+    weights = {}
     for c in chans:
         mod = models[c]
         x0 = mod.matrix(data)[train]
-        _, _, rss0[c] = _lstsq(x0, data[c][train])
-        weights[c] = max(len(x0) - x0.shape[1], 1) / rss0[c]
-    best = None
-    for m in DELAY_FRAMES:
-        total = 0.0
-        for c in chans:
-            _, _, rss = _lstsq(models[c].matrix(data, delay_frames=m)[train], data[c][train])
-            total += (rss0[c] - rss) * weights[c]
-        if best is None or total > best[1]:
-            best = (m, total)
-    m = best[0]
+        _, _, rss0 = _lstsq(x0, data[c][train])
+        weights[c] = max(len(x0) - x0.shape[1], 1) / rss0
+
+    def cost(m):
+        return sum(_lstsq(models[c].matrix(data, delay_frames=m)[train], data[c][train])[2]
+                   * weights[c] for c in chans)
+
+    m = _minimise_delay(cost)
     per = {c: _delay_evidence(models[c], data, train, m) for c in chans}
     n = int(train.sum())
     drop = sum((e["rss0"] - e["rss"]) / (n * sigma2_max[c]) for c, e in per.items()) - 1.0 / n
     return {"name": "elevator_delay", "F": float(sum(e["F"] for e in per.values())),
             "m": m, "tau": m * FRAME_S, "channels": per, "drop": float(drop)}
+
+
+def _minimise_delay(cost: Callable[[float], float]) -> float:
+    """The delay (frames of ``FRAME_S``, real) minimising ``cost``: the best whole frame of
+    :data:`DELAY_FRAMES` (a coarse search: the residual is not convex over 0…100 ms), then
+    a bounded minimisation (Brent) within one frame either side of it, never below
+    ``MIN_DELAY_FRAMES`` (0 is "no delay") nor above the last frame."""
+    from scipy.optimize import minimize_scalar
+
+    best = min(DELAY_FRAMES, key=cost)
+    lo = max(best - 1.0, MIN_DELAY_FRAMES)
+    hi = min(best + 1.0, float(max(DELAY_FRAMES)))
+    r = minimize_scalar(cost, bounds=(lo, hi), method="bounded",
+                        options={"xatol": DELAY_XTOL_FRAMES})
+    # on the µs grid (far below any σ measured), so that the τ reported, the τ an augmented
+    # model declares (rounded to the µs) and the τ fitted are the same number
+    m = round(float(r.x) * FRAME_S, 6) / FRAME_S
+    return m if cost(m) <= cost(best) else float(best)
+
+
+def joint_delay_sigma(models: dict, data, train, weights: dict) -> float:
+    """1σ (s) of the one delay shared by ``models`` (channel → :class:`ChannelModel` with
+    its ``delay_frames`` set), fitted by minimising Σ_c w_c RSS_c(τ) (``weights`` w_c):
+    the sandwich of the profile likelihood. Per channel, g̃_c is the delay's sensitivity
+    ∂ŷ_c/∂τ made orthogonal to the channel's other columns, e_c its residual; the
+    curvature is H = Σ_c w_c g̃_c'g̃_c (Gauss–Newton) and the score Σ_t u_t,
+    u_t = Σ_c w_c g̃_c,t e_c,t, whose variance is taken colored (Newey–West over
+    ``HAC_LAGS``, the channels' cross-correlation included): Var τ̂ = Var(Σ u)/H². With
+    white, independent channels and w_c = 1/σ²_c this is 1/Σ_c (g̃_c'g̃_c/σ²_c)."""
+    u = 0.0
+    h = 0.0
+    for c, mod in models.items():
+        x = mod.matrix(data)[train]
+        y = data[c][train]
+        theta, e, _ = _lstsq(x, y)
+        g = _delay_sensitivity(mod, data, theta, mod.delay_frames)[train]
+        g = g - x @ _lstsq(x, g)[0]
+        u = u + weights[c] * g * e
+        h += weights[c] * float(g @ g)
+    if not h > 0.0:
+        return math.nan
+    u = np.asarray(u, float)[:, None]
+    var = hac_covariance(np.ones_like(u), u[:, 0])[0, 0] * len(u) ** 2
+    return float(math.sqrt(max(var, 0.0)) / h)
 
 
 def _screen(model: ChannelModel, data, train, sigma2_max, exclude=()) -> list[dict]:
@@ -590,7 +641,7 @@ def select_channels(declared: dict[str, tuple[str, ...]], data: dict, train: np.
             def cost(m):
                 return sum(_lstsq(models[c].matrix(data, delay_frames=m)[train],
                                   data[c][train])[2] / sigma2_max[c] for c in chans)
-            m = min(DELAY_FRAMES, key=cost)
+            m = _minimise_delay(cost)
             for c in chans:
                 models[c].delay_frames = m
                 set_pse(c)
@@ -704,12 +755,16 @@ def select_channels(declared: dict[str, tuple[str, ...]], data: dict, train: np.
                           "reason": ("F below threshold" if r["F"] <= threshold
                                      else "PSE does not drop")}
         results[c] = _result(mod, data, train, test, start[c], added[c], refused[c])
-    # the joint τ: its σ combines the channels' (σ⁻² = Σ_c σ_c⁻²), reported in each
+    # the joint τ: its σ from the curvature of the joint criterion it minimises (the
+    # sandwich of joint_delay_sigma, the channels' colored and cross-correlated residuals
+    # included), reported in each channel; channel_sigma: the channel's own
     delays = [a for c in results for a in results[c].added if a.effect == "elevator_delay"]
-    inv = sum(1.0 / a.sigma**2 for a in delays if a.sigma > 0)
+    joint = {c: mod for c, mod in models.items() if mod.delay_frames}
+    sigma = joint_delay_sigma(joint, data, train,
+                              {c: 1.0 / sigma2_max[c] for c in joint}) if joint else math.nan
     for a in delays:
         a.extra["channel_sigma"] = a.sigma
-        a.sigma = float(1.0 / math.sqrt(inv)) if inv > 0 else math.nan
+        a.sigma = sigma
     return results
 
 
@@ -798,12 +853,11 @@ def _fill_coefficients(model: ChannelModel, data, train, theta, added: list[Adde
             a.coefficient = float(theta[j]) * cand.scale
             a.sigma = float(math.sqrt(max(cov[j, j], 0.0))) * cand.scale
         elif cand.kind == "delay":
-            a.coefficient = model.delay_frames * FRAME_S
+            a.coefficient = round(model.delay_frames * FRAME_S, 6)  # s, on the µs grid
             g = _delay_sensitivity(model, data, theta, model.delay_frames)[train]
             xa = np.column_stack([x, g])
             _, ra, _ = _lstsq(xa, y)
             a.sigma = float(math.sqrt(max(hac_covariance(xa, ra)[-1, -1], 0.0)))
-            a.extra["grid_step_s"] = FRAME_S
         elif cand.kind == "oscillator":
             fr = a.extra["frequency_hz"]
             i, j = osc[fr]
