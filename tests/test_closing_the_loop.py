@@ -3,15 +3,18 @@
 README's three closing-the-loop tables (dt-mpsp, seed 1), one flight per row. Measured with
 the one-frame command latency of issue 11 (``python tools/readme_figures.py``):
 
-* ``pitch_damping`` (C_M,q = −1000), ``onboard/models/pitch_damping.toml`` (+ q̂ in C_M). Measured:
+* ``pitch_damping`` (C_M,q = −1000), ``onboard/models/pitch_damping.toml`` (+ q̂ in C_M; the
+  analysis finds −996.5 ± 6.9, F 44 923, since issue 14; −979 ± 11 before). Measured:
   altitude RMS after the fault 2.35 m → 0.82 m; twin C_M error before the fault 10.5 % →
   0.69 %, 1.5 s after it 82.1 % → 11.3 %; false change alarms 2 (3.16 s, 13.28 s) → 0.
 * ``hidden_effects`` (the shipped scenario: C_M,q = −20, C_L^α³ = 40, C_M,η1 = 0.05 and a
-  30 ms delay, 30 s): ``hfv analyze`` finds only the delay (τ = 0.032 s, F 4948), so its
-  model is ``onboard/models/elevator_delay.toml``. Measured: altitude RMS before the fault
+  30 ms delay, 30 s): ``hfv analyze`` finds only the delay (τ = 0.03029 ± 0.00019 s, F 4052,
+  between frames since issue 14; 0.032 s, F 4948 on the 4 ms grid before), so its model is
+  ``onboard/models/elevator_delay.toml`` (which still declares the grid's 0.032 s). Measured: altitude RMS before the fault
   9.39 m → 1.32 m, after it 0.72 m → 0.54 m; twin C_D error before the fault 41.3 % → 0.5 %;
   the false alarm at 5.48 s gone.
-* ``elevator_delay`` (30 ms), ``onboard/models/elevator_delay.toml`` (τ = 0.032 s). Measured:
+* ``elevator_delay`` (30 ms), ``onboard/models/elevator_delay.toml`` (τ = 0.032 s; the
+  analysis now finds 0.030365 ± 0.00035 s, F 2862, and nothing else). Measured:
   altitude RMS before the fault 6.34 m → 1.40 m, after it 18.0 m → 0.95 m (the declared
   model nearly loses the vehicle after the fault: speed RMS 124 m/s, one MPSP failure); the
   twin's envelope error before the fault, worst channel, 3.4 % → 0.50 %.
