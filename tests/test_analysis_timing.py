@@ -138,8 +138,8 @@ def test_a_10_ms_delay_adds_nothing_else(tmp_path_factory):
 
 def test_the_joint_delay_sigma_is_the_fisher_information_on_white_independent_channels():
     """With white residuals and w_c = 1/σ²_c the sandwich is 1/Σ_c g̃_c'g̃_c/σ²_c; on a
-    synthetic δe and two channels with a 21.3 ms delay (between frames), the minimisation finds τ within
-    3σ of it (the profile likelihood's curvature)."""
+    synthetic δe and two channels with a 21.3 ms delay (between frames), the minimisation
+    finds τ within 3σ of it (the profile likelihood's curvature)."""
     from ground.analysis.analyze import DelayedElevator
 
     rng = np.random.default_rng(3)

@@ -10,9 +10,9 @@ the one-frame command latency of issue 11 (``python tools/readme_figures.py``):
 * ``hidden_effects`` (the shipped scenario: C_M,q = −20, C_L^α³ = 40, C_M,η1 = 0.05 and a
   30 ms delay, 30 s): ``hfv analyze`` finds only the delay (τ = 0.03029 ± 0.00019 s, F 4052,
   between frames since issue 14; 0.032 s, F 4948 on the 4 ms grid before), so its model is
-  ``onboard/models/elevator_delay.toml`` (which still declares the grid's 0.032 s). Measured: altitude RMS before the fault
-  9.39 m → 1.32 m, after it 0.72 m → 0.54 m; twin C_D error before the fault 41.3 % → 0.5 %;
-  the false alarm at 5.48 s gone.
+  ``onboard/models/elevator_delay.toml`` (which still declares the grid's 0.032 s).
+  Measured: altitude RMS before the fault 9.39 m → 1.32 m, after it 0.72 m → 0.54 m; twin
+  C_D error before the fault 41.3 % → 0.5 %; the false alarm at 5.48 s gone.
 * ``elevator_delay`` (30 ms), ``onboard/models/elevator_delay.toml`` (τ = 0.032 s; the
   analysis now finds 0.030365 ± 0.00035 s, F 2862, and nothing else). Measured:
   altitude RMS before the fault 6.34 m → 1.40 m, after it 18.0 m → 0.95 m (the declared
