@@ -12,7 +12,8 @@ none of which the analysis reads: the sequence numbers (the in-process plant sen
 HEARTBEAT/counters datagrams, so its counter advances differently), the record timestamps
 (simulation time + a fixed epoch instead of the wall clock), and the absence of the onboard
 telemetry and of the truth stream (a measured-data-only log; ``with_truth=True`` adds the
-truth stream, which the analysis must ignore). Faults of the scenario are not applied.
+truth stream, which the analysis must ignore). Faults of the scenario are applied only
+with ``faults=True``.
 """
 
 from __future__ import annotations
@@ -34,15 +35,21 @@ EPOCH_US = 1_704_067_200_000_000
 
 def fly_to_tlog(scenario_ref, out: str | Path, controller: str = "nominal-mpsp",
                 excitation_deg: float = 0.2, with_truth: bool = False,
-                skip_types: tuple[str, ...] = ()) -> Path:
+                skip_types: tuple[str, ...] = (), faults: bool = False) -> Path:
     """Fly ``scenario_ref`` (name or TOML path) and write ``out`` (a tlog); return its path.
 
     ``skip_types``: message types left out of the log (to make deficient logs for tests).
+    ``faults``: apply the scenario's ``[[faults]]``, scheduled over the wire as ``hfv sim``
+    does (:func:`hfv.sim.schedule_faults_over_the_wire`); off by default (test flights).
     """
     scenario = load_scenario(scenario_ref)
     config = dataclasses.replace(FlightComputerConfig(), controller=controller,
                                  excitation=Excitation(excitation_deg))
     plant = Plant(scenario, apply_scheduled_faults=False)
+    if faults:
+        from hfv.sim import schedule_faults_over_the_wire
+
+        schedule_faults_over_the_wire(plant, scenario)
     computer = FlightComputer(Mission.of(scenario), config, vehicle=plant.published)
     plant_codec, fc_codec = MavCodec(wire.PLANT), MavCodec(wire.ONBOARD)
     truth_codec = MavCodec(wire.PLANT_TRUTH) if with_truth else None

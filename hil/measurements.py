@@ -53,7 +53,7 @@ class ActuatorSample:
     phi: float  # engine Φ measured, dimensionless
     elevator_command: float  # δe command after the plant's position limits, rad
     phi_command: float  # Φ command after the plant's limits
-    saturation: int = 0  # bit mask of ActuatorSaturation
+    saturation: int | None = 0  # bit mask of ActuatorSaturation; None: not reported
 
 
 class ActuatorSaturation:

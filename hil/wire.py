@@ -922,10 +922,108 @@ def encode_sensor_frame(frame: SensorFrame) -> list[mavlink.MAVLink_message]:
     return messages
 
 
-def decode_sensor_frame(messages: Iterable) -> SensorFrame:
+def decode_sensor_frame(messages: Iterable, measurements_only: bool = False) -> SensorFrame:
     """The messages of one frame (any order) → SensorFrame: fast form of
-    :func:`decode_sensor_frame_reference` (the contract)."""
+    :func:`decode_sensor_frame_reference` (the contract).
+
+    ``measurements_only`` (log readers, docs/protocol.md §11 "Readers"; the flight computer
+    keeps the default): also accept what a source that sends only measurements sends, see
+    :func:`decode_odometry_measured` and :func:`decode_actuator_positions`. A frame this
+    project's plant sends decodes to the same SensorFrame either way."""
+    if measurements_only:
+        return _decode_frame(messages, decode_hil_sensor, decode_odometry_measured,
+                             decode_actuator_positions)
     return _decode_frame(messages, decode_hil_sensor, decode_odometry, decode_actuator_status)
+
+
+# ---------------------------------------------------------------------------------------------
+# Readers of other sources' logs: measurements only (decode_sensor_frame(measurements_only=True))
+# ---------------------------------------------------------------------------------------------
+
+#: ODOMETRY ``child_frame_id`` values that put the velocity (twist) in the body frame FRD
+#: (MAVLink common.xml, MAV_FRAME: BODY_FRD 12; BODY_OFFSET_NED 9 "the same as BODY_FRD";
+#: BODY_NED 8 "same as BODY_FRD when used with velocity"). ROS REP 147 and PX4's
+#: vehicle_odometry send the twist so.
+BODY_VELOCITY_FRAMES = {
+    mavlink.MAV_FRAME_BODY_FRD: "BODY_FRD",
+    mavlink.MAV_FRAME_BODY_OFFSET_NED: "BODY_OFFSET_NED",
+    mavlink.MAV_FRAME_BODY_NED: "BODY_NED",
+}
+#: ``active`` bits of the measured positions alone (δe, Φ: channels 0, 1).
+ACTUATOR_POSITIONS_ACTIVE = (1 << ACTUATOR_ELEVATOR) | (1 << ACTUATOR_PHI)
+
+
+def _frame_name(frame_id: int) -> str:
+    entry = mavlink.enums["MAV_FRAME"].get(int(frame_id))
+    return entry.name.removeprefix("MAV_FRAME_") if entry is not None else "unknown"
+
+
+def body_to_ned(q: Sequence[float], v_b: Sequence[float]) -> np.ndarray:
+    """v_ned = R(q)·v_b, R the rotation of the unit quaternion q = [w, x, y, z] (body FRD
+    relative to NED, ODOMETRY.q; normalised here). For q = :func:`pitch_quaternion` (θ):
+    v_N = cos θ·u + sin θ·w, v_E = v, v_D = −sin θ·u + cos θ·w."""
+    w, x, y, z = (float(c) for c in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not n > 0.0:
+        raise OutOfRangeError("ODOMETRY.q is not a rotation (norm 0)")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    rotation = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+    return rotation @ np.asarray(v_b, float)
+
+
+def decode_odometry_measured(msg) -> NavSample:
+    """ODOMETRY → NavSample, the velocity in LOCAL_NED (then exactly :func:`decode_odometry`)
+    or in a body frame (``child_frame_id`` in :data:`BODY_VELOCITY_FRAMES`: rotated to NED by
+    ``q``, :func:`body_to_ned`). The pose must be LOCAL_NED. Anything else raises
+    :class:`WrongMessageError` naming the field, its value and what is accepted."""
+    _expect(msg, "ODOMETRY")
+    if msg.frame_id != NAV_FRAME:
+        raise WrongMessageError(
+            f"ODOMETRY.frame_id = {msg.frame_id} ({_frame_name(msg.frame_id)}): the position "
+            f"must be in LOCAL_NED ({NAV_FRAME})")
+    if msg.child_frame_id == NAV_VELOCITY_FRAME:
+        return decode_odometry(msg)
+    if msg.child_frame_id not in BODY_VELOCITY_FRAMES:
+        accepted = ", ".join(f"{n} {k}" for k, n in BODY_VELOCITY_FRAMES.items())
+        raise WrongMessageError(
+            f"ODOMETRY.child_frame_id = {msg.child_frame_id} "
+            f"({_frame_name(msg.child_frame_id)}): the velocity must be in LOCAL_NED "
+            f"({NAV_VELOCITY_FRAME}) or a body frame ({accepted})")
+    finite = {n: _finite_received(getattr(msg, n), f"ODOMETRY.{n}")
+              for n in ("x", "y", "z", "vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed")}
+    q = [_finite_received(v, f"ODOMETRY.q[{i}]") for i, v in enumerate(msg.q)]
+    v_ned_m = body_to_ned(q, [finite["vx"], finite["vy"], finite["vz"]])
+    return NavSample(
+        t_us=int(msg.time_usec),
+        position_ned=np.array([m_to_ft(finite[n]) for n in ("x", "y", "z")]),
+        velocity_ned=np.array([m_to_ft(float(v)) for v in v_ned_m]),
+        pitch=quaternion_pitch(q),
+        rate_b=np.array([finite[n] for n in ("rollspeed", "pitchspeed", "yawspeed")]),
+    )
+
+
+def decode_actuator_positions(msg) -> ActuatorSample:
+    """ACTUATOR_OUTPUT_STATUS → ActuatorSample. With the five channels active, exactly
+    :func:`decode_actuator_status`. With only the measured positions (``active`` has
+    channels 0 and 1, :data:`ACTUATOR_POSITIONS_ACTIVE`), the commands are NaN and the
+    saturation mask None (not reported: a reader infers it from the positions). Raises
+    :class:`WrongMessageError` naming the field when a position channel is missing."""
+    _expect(msg, "ACTUATOR_OUTPUT_STATUS")
+    if msg.active & ACTUATOR_ACTIVE == ACTUATOR_ACTIVE:
+        return decode_actuator_status(msg)
+    if msg.active & ACTUATOR_POSITIONS_ACTIVE != ACTUATOR_POSITIONS_ACTIVE:
+        raise WrongMessageError(
+            f"ACTUATOR_OUTPUT_STATUS.active = {msg.active:#x}: the measured positions "
+            f"(channel {ACTUATOR_ELEVATOR} δe, channel {ACTUATOR_PHI} Φ, "
+            f"{ACTUATOR_POSITIONS_ACTIVE:#x}) are needed")
+    values = [_finite_received(msg.actuator[i], f"ACTUATOR_OUTPUT_STATUS.actuator[{i}]")
+              for i in (ACTUATOR_ELEVATOR, ACTUATOR_PHI)]
+    return ActuatorSample(t_us=int(msg.time_usec), elevator=values[0], phi=values[1],
+                          elevator_command=_NAN, phi_command=_NAN, saturation=None)
 
 
 #: The frame codec in its clear form, as ``tools/bench_codec.py`` times it against the fast one.

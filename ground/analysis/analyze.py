@@ -24,6 +24,7 @@ Held-out data: every third 1 s block (33 %) is kept out of the fit and of the se
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -32,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ground.analysis import effects, sensor_bias
+from ground.analysis import effects, segments, sensor_bias
 from ground.telemetry_log import (
     ONBOARD_SOURCE,
     PLANT_SOURCE,
@@ -42,7 +43,9 @@ from ground.telemetry_log import (
     source_of,
 )
 from hil import atmosphere, wire
+from hil.actuators import ActuatorParameters
 from hil.arguments import check_new_folder, finite_number, writable_file
+from hil.measurements import ActuatorSaturation
 from hil.parameters import nominal
 from onboard.estimator import Estimator
 
@@ -67,6 +70,8 @@ SKIP_S = 3.0
 HELDOUT_BLOCK_S = 1.0
 HELDOUT_EVERY = 3
 MIN_SAMPLES = 100
+#: Fewest decoded frames worth estimating from (the 50 Hz samples need 5 frames each).
+MIN_FRAMES = TWIN_AVERAGE_FRAMES * MIN_SAMPLES
 #: Position (0…4) of the navigation update (50 Hz) inside each 5-frame averaging block. The
 #: estimated Q̇ carries an error synchronous with the navigation updates, so the block phase
 #: matters: measured on a flight with no hidden effect (seed 1) against the truth stream, the
@@ -106,13 +111,21 @@ def measured_sources(messages) -> tuple[tuple[int, int], tuple[int, int]]:
 
 def read_frames(path):
     """The measured sensor frames of a tlog, in time order (duplicates, e.g. a packet logged
-    in both directions, are kept once), and the number of frames that failed to decode.
+    in both directions, are kept once), the number of frames that failed to decode, and the
+    message counts.
 
     Each kind is read from one source only (:func:`measured_sources`): in a log of this
     project (docs/protocol.md §11, "Readers") the measured data from the plant (1, 25) and the
     commands from the flight computer (1, 1). Records from any other source, and records
     stamped beyond ``MAX_SIM_TIME_US``, are counted in ``counts["refused"]`` by reason,
-    never used. Raises :class:`AnalysisInputError` naming the missing messages or fields.
+    never used. Frames are decoded as a reader of measurements
+    (``wire.decode_sensor_frame(measurements_only=True)``: body-frame ODOMETRY velocity,
+    ACTUATOR_OUTPUT_STATUS with the positions only); where the saturation mask is missing it
+    is inferred from the positions (:func:`infer_saturation`; ``counts["saturation_inferred"]``
+    frames). Frames that fail are counted by reason in ``counts["decode_failures"]``
+    (the decoder's message, which names the message and the field). Raises
+    :class:`AnalysisInputError` naming the missing messages or fields, or when fewer than
+    :data:`MIN_FRAMES` frames decode (with the failures by reason).
     """
     by_time: dict[int, dict[str, object]] = defaultdict(dict)
     counts = dict.fromkeys(MEASURED_TYPES, 0)
@@ -147,16 +160,74 @@ def read_frames(path):
             f"{path}: the log lacks measured data the analysis needs: {', '.join(missing)} "
             f"(docs/protocol.md §4; found {', '.join(f'{k} ×{v}' for k, v in counts.items())})")
     counts["refused"] = refused
-    frames, bad = [], 0
+    frames, failures = [], Counter()
     for t in sorted(by_time):
         group = by_time[t]
         if "HIL_SENSOR" not in group:
             continue
         try:
-            frames.append(wire.decode_sensor_frame(group.values()))
-        except (wire.WireError, ValueError, OverflowError):  # counted, never raised
-            bad += 1
+            frames.append(wire.decode_sensor_frame(group.values(), measurements_only=True))
+        except (wire.WireError, ValueError, OverflowError) as exc:  # counted, never raised
+            failures[f"{type(exc).__name__}: {exc}"] += 1
+    bad = sum(failures.values())
+    counts["decode_failures"] = dict(failures.most_common())
+    if len(frames) < MIN_FRAMES:
+        raise AnalysisInputError(
+            f"{path}: {len(frames)} frames decoded: at least {MIN_FRAMES} are needed; "
+            + decode_failure_text(counts["decode_failures"], len(frames)))
+    frames, counts["saturation_inferred"] = infer_saturation(frames)
     return frames, bad, counts
+
+
+def decode_failure_text(failures: dict[str, int], decoded: int) -> str:
+    """'N of M frames failed to decode: n × reason; …' (the reasons name the message and
+    the field, :func:`read_frames`)."""
+    bad = sum(failures.values())
+    return (f"{bad} of {bad + decoded} frames failed to decode: "
+            + "; ".join(f"{n} × {why}" for why, n in failures.items())
+            + ' (docs/protocol.md §11, "Readers")')
+
+
+#: Margins of :func:`infer_saturation`: a position within this of its limit is at the limit
+#: (5× the servo position noise of hil/sensors.py, 0.02° and 1e-3); a servo rate above
+#: this fraction of the rate limit is at the rate limit (the frame-to-frame rate's noise
+#: is √2·0.02°/4 ms = 7 °/s, 0.07 of the 100 °/s limit).
+ELEVATOR_LIMIT_MARGIN = math.radians(0.1)
+PHI_LIMIT_MARGIN = 5e-3
+RATE_LIMIT_FRACTION = 0.8
+
+
+def infer_saturation(frames, limits: ActuatorParameters | None = None):
+    """(frames, how many had their mask inferred): for frames whose ACTUATOR_OUTPUT_STATUS
+    carried no saturation mask (``saturation`` None, a measurements-only log), the
+    :class:`hil.measurements.ActuatorSaturation` bits inferred from the measured positions
+    against ``limits`` (default: the published servo, :class:`hil.actuators.
+    ActuatorParameters`): ELEVATOR_POSITION when |δe| ≥ limit − :data:`ELEVATOR_LIMIT_MARGIN`,
+    ELEVATOR_RATE when |Δδe/Δt| from the previous position ≥ :data:`RATE_LIMIT_FRACTION` ×
+    the rate limit, PHI_POSITION when Φ is within :data:`PHI_LIMIT_MARGIN` of Φ_min or Φ_max.
+    The plant's own mask flags a clipped *command*, which the position reaches a servo lag
+    (20 ms) later: the inferred mask flags the same blocks a little late."""
+    limits = limits if limits is not None else ActuatorParameters()
+    out, inferred, previous = [], 0, None
+    for frame in frames:
+        act = frame.actuators
+        if act is not None and act.saturation is None:
+            bits = 0
+            if abs(act.elevator) >= limits.elevator_limit - ELEVATOR_LIMIT_MARGIN:
+                bits |= ActuatorSaturation.ELEVATOR_POSITION
+            if previous is not None and act.t_us > previous.t_us:
+                rate = abs(act.elevator - previous.elevator) / ((act.t_us - previous.t_us) * 1e-6)
+                if rate >= RATE_LIMIT_FRACTION * limits.elevator_rate_limit:
+                    bits |= ActuatorSaturation.ELEVATOR_RATE
+            if (act.phi <= limits.phi_min + PHI_LIMIT_MARGIN
+                    or act.phi >= limits.phi_max - PHI_LIMIT_MARGIN):
+                bits |= ActuatorSaturation.PHI_POSITION
+            frame = dataclasses.replace(frame, actuators=dataclasses.replace(act, saturation=bits))
+            inferred += 1
+        if frame.actuators is not None:
+            previous = frame.actuators
+        out.append(frame)
+    return out, inferred
 
 
 def prepare(frames, vehicle=None, skip_s: float = SKIP_S, biases=None,
@@ -189,9 +260,11 @@ def prepare(frames, vehicle=None, skip_s: float = SKIP_S, biases=None,
             continue
         rows.append((e.t_us * 1e-6, e.alpha, e.elevator, e.q, e.V, e.h, float(loads.qbar),
                      cl, cd, cm, saturated == frame.t_us, frame.nav is not None, e.qdot))
-    if len(rows) < TWIN_AVERAGE_FRAMES * MIN_SAMPLES:
+    if len(rows) < MIN_FRAMES:
         raise AnalysisInputError(f"only {len(rows)} trusted frames in the log: at least "
-                                 f"{TWIN_AVERAGE_FRAMES * MIN_SAMPLES} are needed")
+                                 f"{MIN_FRAMES} are needed ({len(frames) - len(rows)} of the "
+                                 f"{len(frames)} decoded frames not trusted by the estimator "
+                                 f"or not rebuilt)")
     a = np.array(rows)
     t, alpha, de, q, v, h, qbar, cl, cd, cm, sat, nav, qdot = a.T
     base = int(elevator_delay_frames)
@@ -278,10 +351,18 @@ def parse_window(text: str) -> tuple[float, float]:
 
 
 def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_THRESHOLD,
-            window: tuple[float, float] | None = None):
-    """Everything ``hfv analyze`` reports: (report dict, per-channel results, data).
+            window: tuple[float, float] | None = None, segment: bool = True):
+    """Everything ``hfv analyze`` reports: (report dict, per-channel results, data,
+    augmented structure) of the whole window.
     ``window`` (start, end) in s of log time restricts the analysed samples (default: from
-    :data:`SKIP_S` to the end), e.g. to one side of a fault."""
+    :data:`SKIP_S` to the end), e.g. to one side of a fault.
+
+    The window is searched for changes of the declared model's coefficients
+    (:mod:`ground.analysis.segments`; ``change_points``, and ``largest_change`` the best
+    break whether reported or not). With a change and ``segment``, each segment between the
+    changes is analysed on its own as well (``segments``: its window, fit and report, the
+    same keys as the whole log's), and a note says that the whole-log fit mixes two sets of
+    coefficients."""
     structure = structure if structure is not None else ModelStructure.published()
     start_s, end_s = window if window is not None else (SKIP_S, math.inf)
     unsupported = set(structure.signals()) - {"qhat", "mach", "qbar"}
@@ -290,17 +371,74 @@ def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_T
                                  "that the analysis cannot rebuild from measured data")
     frames, bad, counts = read_frames(path)
     refused = counts.pop("refused")
+    failures = counts.pop("decode_failures")
+    inferred = counts.pop("saturation_inferred")
     biases = sensor_bias.BiasTracker()
-    data = prepare(frames, biases=biases, skip_s=start_s, end_s=end_s,
-                   elevator_delay_frames=round(structure.elevator_delay_s / effects.FRAME_S))
+    try:
+        data = prepare(frames, biases=biases, skip_s=start_s, end_s=end_s,
+                       elevator_delay_frames=round(structure.elevator_delay_s / effects.FRAME_S))
+    except AnalysisInputError as exc:
+        if not failures:
+            raise
+        raise AnalysisInputError(f"{path}: {exc}; {decode_failure_text(failures, len(frames))}"
+                                 ) from exc
+    report = {"log": str(path), "samples": int(len(data["t"])), "frames": len(frames),
+              "window_s": [start_s, end_s if math.isfinite(end_s) else None],
+              "bad_frames": bad, "decode_failures": failures,
+              "saturation_inferred_frames": inferred,
+              "messages": counts, "log_records_refused": refused,
+              "declared_model": structure.to_dict()}
+    fit, results, augmented = analyze_samples(data, structure, threshold, biases,
+                                              (start_s, end_s))
+    report.update(fit)
+    declared = {c: tuple(t.name for t in structure.terms(c)) for c in CHANNELS}
+    changes, largest = segments.detect_changes(declared, data)
+    report["change_points"] = [c.as_dict() for c in changes]
+    report["largest_change"] = largest
+    if changes and segment:
+        report["segments"] = []
+        for a, b in segments.segments(changes, start_s, end_s):
+            part = {"window_s": [a, b if math.isfinite(b) else None]}
+            inside = (data["t"] >= a) & (data["t"] <= b)
+            if inside.sum() < MIN_SAMPLES:
+                part["skipped"] = (f"{int(inside.sum())} samples: at least {MIN_SAMPLES} "
+                                   "are needed")
+            else:
+                sub = subset(data, inside)
+                part["samples"] = int(len(sub["t"]))
+                part.update(analyze_samples(sub, structure, threshold, biases, (a, b))[0])
+            report["segments"].append(part)
+        when = ", ".join(f"{c.t_s:.2f} s (F {c.statistic:.0f})" for c in changes)
+        report["model_notes"] = [
+            f"the coefficients change at {when}: the whole-log fit mixes the coefficients "
+            f"of {len(changes) + 1} segments and its added terms may stand for the change; "
+            "each segment is analysed on its own (segments)", *report["model_notes"]]
+    return report, results, data, augmented
+
+
+def subset(data: dict, keep: np.ndarray) -> dict:
+    """The samples ``keep`` (boolean, over the samples) of a :func:`prepare` result."""
+    out = {}
+    for key, value in data.items():
+        if isinstance(value, np.ndarray) and value.shape == keep.shape:
+            out[key] = value[keep]
+        elif isinstance(value, dict):
+            out[key] = {m: x[keep] for m, x in value.items()}
+        else:
+            out[key] = value
+    return out
+
+
+def analyze_samples(data: dict, structure: ModelStructure, threshold: float,
+                    biases: sensor_bias.BiasTracker, window: tuple[float, float]):
+    """(report entries ``samples``… ``model_notes``, per-channel results, augmented structure)
+    of the prepared samples ``data`` (the whole window or one segment of it); ``window`` (s)
+    selects the bias states tested."""
     train = heldout_mask(data["t"])
     declared = {c: tuple(t.name for t in structure.terms(c)) for c in CHANNELS}
     results = effects.select_channels(declared, data, train, threshold)
     screening = effects.first_screening(declared, data, train)
-    report = {"log": str(path), "samples": int(len(data["t"])), "frames": len(frames),
-              "window_s": [start_s, end_s if math.isfinite(end_s) else None],
-              "bad_frames": bad, "messages": counts, "log_records_refused": refused,
-              "declared_model": structure.to_dict(), "channels": {}, "sensors": {}}
+    report = {"channels": {}, "sensors": {}}
     for c, res in results.items():
         aero = [a for a in res.added if effects.BY_NAME[a.effect].kind != "bias"]
         sensor = [a for a in res.added if effects.BY_NAME[a.effect].kind == "bias"]
@@ -323,14 +461,14 @@ def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_T
             s["added"].append({**a.as_dict(), "channel": c,
                                "unit": effects.BY_NAME[a.effect].unit})
     # constant sensor biases: from the estimator's bias states (ground/analysis/sensor_bias.py)
-    found, tested = biases.effects(start_s, threshold, end_s)
+    found, tested = biases.effects(window[0], threshold, window[1])
     for name, s in found.items():
         report["sensors"].setdefault(name, {"added": []})["added"].extend(s["added"])
     report["sensor_bias_tests"] = tested
     augmented, notes = effects.augmented_structure(structure, results, tuple(SUPPLIED_SIGNALS))
     report["augmented_model"] = augmented.to_dict()
     report["model_notes"] = notes
-    return report, results, data, augmented
+    return report, results, augmented
 
 
 def print_report(report: dict, out=sys.stdout) -> None:
@@ -338,8 +476,39 @@ def print_report(report: dict, out=sys.stdout) -> None:
     p(f"hfv analyze: {report['log']}")
     p(f"  {report['frames']} frames, {report['samples']} samples at 50 Hz "
       f"({report['bad_frames']} frames failed to decode)")
+    for why, n in report.get("decode_failures", {}).items():
+        p(f"    {n} × {why}")
+    if report.get("saturation_inferred_frames"):
+        p(f"  saturation mask absent: inferred from the positions on "
+          f"{report['saturation_inferred_frames']} frames")
     start, end = report["window_s"]
     p(f"  analysed: {start:g} s to {'the end' if end is None else f'{end:g} s'} of log time")
+    _print_fit(report, p)
+    for note in report["model_notes"]:
+        p(f"note: {note}")
+    largest = report.get("largest_change")
+    if largest is not None:
+        found = report.get("change_points") or []
+        what = ("; ".join(f"{c['t_s']:.2f} s (F {c['statistic']:.0f}: " + ", ".join(
+            f"{k} {v:.0f}" for k, v in c["channel_statistic"].items()) + ")" for c in found)
+            if found else f"none (largest F {largest['statistic']:.1f} at "
+                          f"{largest['t_s']:.2f} s)")
+        p(f"\nchanges of the coefficients (Σ_c F of a step in every declared coefficient, "
+          f"threshold {segments.CHANGE_THRESHOLD:g}): {what}")
+    for k, part in enumerate(report.get("segments", [])):
+        a, b = part["window_s"]
+        span = f"{a:g} s to {'the end' if b is None else f'{b:g} s'}"
+        if "skipped" in part:
+            p(f"\n=== segment {k + 1}: {span}: not analysed ({part['skipped']})")
+            continue
+        p(f"\n=== segment {k + 1}: {span}, {part['samples']} samples")
+        _print_fit(part, p)
+        for note in part["model_notes"]:
+            p(f"note: {note}")
+
+
+def _print_fit(report: dict, p) -> None:
+    """The channels and sensors of one fit (the whole log's or a segment's)."""
     for c, e in report["channels"].items():
         p(f"\n{c}: residual RMS {e['residual_rms_before']:.3e} -> {e['residual_rms_after']:.3e}"
           f", held out {e['heldout_rms_before']:.3e} -> {e['heldout_rms_after']:.3e}")
@@ -366,8 +535,6 @@ def print_report(report: dict, out=sys.stdout) -> None:
         for a in s["added"]:
             p(f"\nsensor {name}: {a['effect']} = {a['coefficient']:.4g} ± {a['sigma']:.2g} "
               f"{a['unit']} (in {a['channel']}, F {a['statistic']:.1f})")
-    for note in report["model_notes"]:
-        p(f"note: {note}")
 
 
 def plot(results, data, out: Path) -> list[Path]:
@@ -449,6 +616,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"analyse only this part of the log, s of log time (default "
                         f"{SKIP_S:g}: to the end; e.g. 3:9.9 for the part before a fault at "
                         f"10 s)")
+    p.add_argument("--no-segments", action="store_true",
+                   help="do not analyse the segments between changes of the coefficients "
+                        "(the changes are still searched and reported)")
     return p
 
 
@@ -459,7 +629,8 @@ def main(argv: list[str] | None = None) -> int:
             check_new_folder("--out", args.out)
         structure = ModelStructure.load(args.model) if args.model else None
         window = parse_window(args.window) if args.window is not None else None
-        report, results, data, augmented = analyze(args.log, structure, args.threshold, window)
+        report, results, data, augmented = analyze(args.log, structure, args.threshold, window,
+                                                     segment=not args.no_segments)
     except (AnalysisInputError, ValueError, OSError) as exc:
         print(f"hfv analyze: {exc}", file=sys.stderr)
         return 2

@@ -1,0 +1,306 @@
+"""What ``hfv analyze`` decides and reports (issue 14 points 3–6): logs that hold only
+measurements (and the refusal of those it cannot read), faulted flights (change detection
+and segments), the accelerometer-bias test's σ, and near-collinear candidates.
+
+Flights: :func:`hfv.simlog.analysis_flight_toml` flown by :func:`hfv.simlog.fly_to_tlog`
+(15 s, nominal-mpsp, 0.2° elevator multisine). A measurements-only log is made from one by
+rewriting its records with pymavlink as another source would send them: ODOMETRY velocity in
+the body frame FRD (``child_frame_id`` BODY_FRD), ACTUATOR_OUTPUT_STATUS with the measured
+positions only (``active`` = channels 0, 1; no command, no saturation mask).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ground.analysis import analyze, segments
+from ground.telemetry_log import TelemetryLog, read_tlog
+from hfv.simlog import analysis_flight_toml, fly_to_tlog
+from hil import wire
+from hil.link import MavCodec, SequenceRegistry
+
+mavlink = wire.mavlink
+
+
+def _fly(folder: Path, name: str, seed: int = 1, extra: str = "", faults: bool = False,
+         **kwargs) -> Path:
+    scenario = folder / f"{name}.toml"
+    scenario.write_text(analysis_flight_toml(seed, name=name, **kwargs) + extra)
+    return fly_to_tlog(scenario, folder / f"{name}.tlog", faults=faults)
+
+
+@pytest.fixture(scope="module")
+def clean_log(tmp_path_factory) -> Path:
+    return _fly(tmp_path_factory.mktemp("decisions"), "clean", seed=1)
+
+
+# ------------------------------------------------------------ measurements-only logs (5)
+
+
+def _ned_to_body(q, v_ned):
+    """v_b = Rᵀ(q)·v_ned (the inverse of wire.body_to_ned)."""
+    basis = np.array([wire.body_to_ned(q, e) for e in np.eye(3)]).T  # columns R·e_i = R
+    return basis.T @ np.asarray(v_ned, float)
+
+
+def rewrite(log: Path, out: Path, odometry_frame: int | None = mavlink.MAV_FRAME_BODY_FRD,
+            positions_only: bool = True, active: int | None = None) -> Path:
+    """``log`` as a source that sends only measurements would write it: ODOMETRY velocity in
+    ``odometry_frame`` (rotated from NED into the body frame when it is a body frame; None:
+    unchanged), ACTUATOR_OUTPUT_STATUS with only δe and Φ (commands and mask zeroed, ``active``
+    = 0b11, or ``active`` if given). Re-packed from the same source (the plant's identity)."""
+    codec = MavCodec(wire.PLANT, sequences=SequenceRegistry())
+    with TelemetryLog(out) as new:
+        for stamp, msg in read_tlog(log):
+            kind = msg.get_type()
+            if kind == "ODOMETRY" and odometry_frame is not None:
+                v = [msg.vx, msg.vy, msg.vz]
+                if odometry_frame in wire.BODY_VELOCITY_FRAMES:
+                    v = _ned_to_body(msg.q, v).tolist()
+                msg = mavlink.MAVLink_odometry_message(
+                    msg.time_usec, msg.frame_id, odometry_frame, msg.x, msg.y, msg.z, msg.q,
+                    *v, msg.rollspeed, msg.pitchspeed, msg.yawspeed, msg.pose_covariance,
+                    msg.velocity_covariance, msg.reset_counter, msg.estimator_type,
+                    msg.quality)
+            elif kind == "ACTUATOR_OUTPUT_STATUS" and positions_only:
+                values = [0.0] * 32
+                values[:2] = msg.actuator[:2]
+                msg = mavlink.MAVLink_actuator_output_status_message(
+                    msg.time_usec, 0b11 if active is None else active, values)
+            elif kind in ("HIL_SENSOR", "HIL_ACTUATOR_CONTROLS", "ODOMETRY",
+                          "ACTUATOR_OUTPUT_STATUS"):
+                new.write(msg.get_msgbuf(), stamp)  # untouched: the original bytes
+                continue
+            else:
+                continue
+            new.write(codec.pack(msg), stamp)
+    return out
+
+
+def test_body_to_ned_of_a_pitch_quaternion():
+    theta = math.radians(5.0)
+    v = wire.body_to_ned(wire.pitch_quaternion(theta), [100.0, 0.0, 2.0])
+    assert v == pytest.approx([100 * math.cos(theta) + 2 * math.sin(theta), 0.0,
+                               -100 * math.sin(theta) + 2 * math.cos(theta)], rel=1e-12)
+
+
+def test_measurement_only_decoding_equals_the_default_on_this_projects_frames(clean_log):
+    """A frame of this project's plant decodes to the same SensorFrame either way (the
+    flight computer keeps the default decoder)."""
+    records = [m for _, m in read_tlog(clean_log)][:400]
+    frames = {}
+    for m in records:
+        if m.get_type() in ("HIL_SENSOR", "ODOMETRY", "ACTUATOR_OUTPUT_STATUS"):
+            frames.setdefault(int(m.time_usec), []).append(m)
+    assert len(frames) > 50
+    for group in frames.values():
+        a = wire.decode_sensor_frame(group)
+        b = wire.decode_sensor_frame(group, measurements_only=True)
+        assert repr(a) == repr(b)
+
+
+def test_the_default_decoder_still_refuses_body_velocity_and_positions_only(clean_log):
+    msg = next(m for _, m in read_tlog(clean_log) if m.get_type() == "ACTUATOR_OUTPUT_STATUS")
+    positions = mavlink.MAVLink_actuator_output_status_message(msg.time_usec, 0b11,
+                                                               list(msg.actuator))
+    with pytest.raises(wire.WrongMessageError):
+        wire.decode_actuator_status(positions)
+    sample = wire.decode_actuator_positions(positions)
+    assert sample.saturation is None and math.isnan(sample.elevator_command)
+    assert sample.elevator == msg.actuator[0]
+
+
+@pytest.fixture(scope="module")
+def measured_only_log(clean_log, tmp_path_factory) -> Path:
+    return rewrite(clean_log, tmp_path_factory.mktemp("measured") / "measured.tlog")
+
+
+def test_a_log_of_measurements_only_is_analysed_like_the_full_log(clean_log, measured_only_log):
+    full, *_ = analyze.analyze(clean_log)
+    measured, _, data, _ = analyze.analyze(measured_only_log)
+    assert measured["bad_frames"] == 0 and measured["decode_failures"] == {}
+    assert measured["frames"] == full["frames"]
+    assert measured["saturation_inferred_frames"] == measured["frames"]
+    assert full["saturation_inferred_frames"] == 0
+    # the same samples (no limit hit on this flight, by the mask or by the positions)
+    assert measured["samples"] == full["samples"]
+    for c in ("CL", "CD", "CM"):
+        a, b = full["channels"][c], measured["channels"][c]
+        assert b["added"] == a["added"] == []
+        # the body velocity rotated back differs from the NED one by float32 rounding: the
+        # same fit (measured: residual RMS equal to 1e-5; C_D's α², α, nearly collinear
+        # over the 0.1° α range, move by 0.5 %, every other coefficient by < 1e-4)
+        assert b["residual_rms_before"] == pytest.approx(a["residual_rms_before"], rel=1e-4)
+        for name, value in a["declared_coefficients"].items():
+            assert b["declared_coefficients"][name] == pytest.approx(value, rel=1e-2)
+
+
+def test_saturation_is_inferred_from_the_positions_at_the_limits():
+    from hil.measurements import ActuatorSample, ActuatorSaturation, SensorFrame
+
+    limit = math.radians(30.0)
+    positions = [(0.0, 0.5), (limit - math.radians(0.05), 0.5), (0.1, 0.5),
+                 (0.1 + math.radians(0.4), 0.5), (0.1 + math.radians(0.4), 1.2),
+                 (0.1 + math.radians(0.4), 0.5)]
+    frames = [SensorFrame(t_us=4000 * k, actuators=ActuatorSample(
+        4000 * k, de, phi, math.nan, math.nan, saturation=None))
+        for k, (de, phi) in enumerate(positions)]
+    out, inferred = analyze.infer_saturation(frames)
+    assert inferred == len(frames)
+    bits = [f.actuators.saturation for f in out]
+    s = ActuatorSaturation
+    assert bits[0] == 0
+    assert bits[1] & s.ELEVATOR_POSITION
+    assert bits[2] & s.ELEVATOR_RATE  # 30° in 4 ms
+    assert bits[3] == s.ELEVATOR_RATE  # 0.4° in 4 ms = 100 °/s
+    assert bits[4] == s.PHI_POSITION
+    assert bits[5] == 0
+    # a mask that is there is kept
+    kept, n = analyze.infer_saturation([SensorFrame(t_us=0, actuators=ActuatorSample(
+        0, limit, 0.5, limit, 0.5, saturation=0))])
+    assert n == 0 and kept[0].actuators.saturation == 0
+
+
+def test_refusal_says_how_many_frames_failed_on_which_field_and_why(clean_log, tmp_path):
+    bad = rewrite(clean_log, tmp_path / "local_frd.tlog",
+                  odometry_frame=mavlink.MAV_FRAME_LOCAL_FRD, positions_only=False)
+    n_frames = sum(1 for _, m in read_tlog(clean_log) if m.get_type() == "HIL_SENSOR")
+    n_odometry = sum(1 for _, m in read_tlog(clean_log) if m.get_type() == "ODOMETRY")
+    with pytest.raises(analyze.AnalysisInputError) as info:
+        analyze.analyze(bad)
+    text = str(info.value)
+    # the frames with an ODOMETRY fail; those without one decode but are never trusted
+    assert "only 0 trusted frames in the log" in text
+    assert f"{n_odometry} of {n_frames} frames failed to decode" in text
+    assert f"{n_odometry} × WrongMessageError: ODOMETRY.child_frame_id = 20 (LOCAL_FRD)" in text
+    assert "the velocity must be in LOCAL_NED (1) or a body frame" in text
+    bad = rewrite(clean_log, tmp_path / "no_phi.tlog", odometry_frame=None, active=0b1)
+    with pytest.raises(analyze.AnalysisInputError) as info:
+        analyze.analyze(bad)
+    text = str(info.value)
+    assert "ACTUATOR_OUTPUT_STATUS.active = 0x1: the measured positions" in text
+    assert "frames failed to decode" in text
+
+
+def test_refusal_from_the_command_line_exit_2(clean_log, tmp_path, capsys):
+    bad = rewrite(clean_log, tmp_path / "local_frd.tlog",
+                  odometry_frame=mavlink.MAV_FRAME_LOCAL_FRD, positions_only=False)
+    assert analyze.main([str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "frames failed to decode" in err and "ODOMETRY.child_frame_id" in err
+
+
+# ------------------------------------------------------------------ faulted flights (6)
+
+#: The Table 1 damage (hil/scenarios/paper.toml) in the middle of a 15 s analysis flight.
+FAULT_S = 7.5
+FAULT = f"""
+[[faults]]
+time_s = {FAULT_S}
+unit = "airframe"
+type = "damage"
+severity = 0.6
+"""
+
+
+@pytest.fixture(scope="module")
+def faulted(tmp_path_factory):
+    log = _fly(tmp_path_factory.mktemp("faulted"), "faulted", seed=1, extra=FAULT, faults=True)
+    return analyze.analyze(log)[0]
+
+
+def test_a_change_of_the_coefficients_is_found_at_the_fault(faulted):
+    """Measured (seed 1): one change at 7.516 s, Σ_c F 5.9e4 (C_L 5.6e4, C_D 1.3e3, C_M
+    2.3e3) against the threshold 60; the same flight without the fault: largest 10.6."""
+    changes = faulted["change_points"]
+    assert len(changes) == 1
+    assert changes[0]["t_s"] == pytest.approx(FAULT_S, abs=0.1)
+    assert changes[0]["statistic"] > 10 * segments.CHANGE_THRESHOLD
+    assert all(v > segments.CHANGE_THRESHOLD for v in changes[0]["channel_statistic"].values())
+    assert faulted["model_notes"][0].startswith("the coefficients change at 7.52 s")
+
+
+def test_a_faulted_log_is_analysed_in_its_segments(faulted):
+    """The whole-log fit adds spurious terms (measured, seed 1: C_D `qhat`, C_M `eta1`,
+    `mach`, `de2`); each side of the fault alone adds nothing."""
+    assert sum(len(e["added"]) for e in faulted["channels"].values()) > 0  # the whole log
+    before, after = faulted["segments"]
+    assert before["window_s"][0] == analyze.SKIP_S
+    assert before["window_s"][1] == pytest.approx(faulted["change_points"][0]["t_s"], abs=1e-3)
+    assert after["window_s"][0] == pytest.approx(
+        faulted["change_points"][0]["t_s"] + segments.SETTLE_S)
+    assert after["window_s"][1] is None
+    for part in (before, after):
+        assert part["samples"] >= analyze.MIN_SAMPLES
+        for c in ("CL", "CD", "CM"):
+            assert part["channels"][c]["added"] == [], (part["window_s"], c)
+        assert part["sensors"] == {}
+    # the damage: every coefficient × 0.6 (measured: C_L_alpha after/before 0.621)
+    ratio = (after["channels"]["CL"]["declared_coefficients"]["CL_alpha"]
+             / before["channels"]["CL"]["declared_coefficients"]["CL_alpha"])
+    assert ratio == pytest.approx(0.6, rel=0.05)
+
+
+def test_no_change_and_no_segments_on_a_clean_flight(clean_log):
+    report, *_ = analyze.analyze(clean_log)
+    assert report["change_points"] == [] and "segments" not in report
+    assert report["largest_change"]["statistic"] < segments.CHANGE_THRESHOLD
+
+
+def test_segments_are_printed_and_can_be_switched_off(faulted, tmp_path, capsys):
+    import io
+
+    out = io.StringIO()
+    analyze.print_report(faulted, out)
+    text = out.getvalue()
+    assert "changes of the coefficients" in text and "7.52 s (F " in text
+    assert "=== segment 1: 3 s to 7.516 s" in text and "=== segment 2: 8.016 s to the end" in text
+    report = analyze._clean(faulted)
+    assert report["segments"][1]["window_s"][1] is None
+
+
+def test_segment_windows():
+    change = segments.Change(7.5, 100.0, 60.0, {})
+    assert segments.segments([change], 3.0, math.inf) == [(3.0, 7.5 - 1e-6),
+                                                          (7.5 + segments.SETTLE_S, math.inf)]
+    assert segments.segments([], 3.0, 9.0) == [(3.0, 9.0)]
+
+
+def test_false_positives_summarises_faulted_flights():
+    from tools.false_positives import summarise_faulted
+
+    def fit(added=()):
+        return {"channels": {c: {"added": [{"effect": a, "statistic": 30.0} for a in added
+                                           if c == "CD"], "sensor_effects": []}
+                             for c in ("CL", "CD", "CM")},
+                "sensors": {}, "largest_first_screening": {"statistic": 30.0}}
+
+    rows = [{"seed": 1, **fit(["mach"]), "fault_s": 7.5, "change_points": [7.52],
+             "segments": [fit(), fit(["mach"])], "after_fault": fit(["mach"])},
+            {"seed": 2, **fit(), "fault_s": 7.5, "change_points": [7.5, 12.0],
+             "segments": [fit(), fit(), fit()], "after_fault": fit()},
+            {"seed": 3, **fit(), "fault_s": 7.5, "change_points": [], "after_fault": None}]
+    s = summarise_faulted(rows)
+    assert s["fault_found"]["flights"] == 2 and s["fault_missed_seeds"] == [3]
+    assert s["extra_change_points"] == 1
+    assert s["after_fault"]["overall_per_flight"]["false_positives"] == 1
+    assert s["after_fault"]["flights"] == 2
+    assert s["before_fault"]["overall_per_flight"]["false_positives"] == 0
+    assert s["whole_log"]["flights"] == 3
+
+
+@pytest.mark.slow
+def test_the_paper_flight_change_found_and_segments_clean(tmp_path):
+    """The `paper` scenario (30 s, +1000 ft climb, Table 1 damage at 10 s): the whole log
+    gets spurious terms (measured: 7, `mach` in all three channels, α³ in C_D and C_M,
+    η̂1 and δe² in C_M), the change is found at 10.02 s (F 1.6e5) and each segment alone
+    adds nothing."""
+    report, *_ = analyze.analyze(fly_to_tlog("paper", tmp_path / "paper.tlog", faults=True))
+    assert sum(len(e["added"]) for e in report["channels"].values()) >= 3
+    assert [round(c["t_s"], 1) for c in report["change_points"]] == [10.0]
+    for part in report["segments"]:
+        assert all(part["channels"][c]["added"] == [] for c in ("CL", "CD", "CM"))
