@@ -304,3 +304,60 @@ def test_the_paper_flight_change_found_and_segments_clean(tmp_path):
     assert [round(c["t_s"], 1) for c in report["change_points"]] == [10.0]
     for part in report["segments"]:
         assert all(part["channels"][c]["added"] == [] for c in ("CL", "CD", "CM"))
+
+
+# ------------------------------------------------------- the accelerometer-bias test (4)
+
+
+def test_batch_means_sigma_is_the_scatter_of_the_mean_of_an_autocorrelated_series():
+    """AR(1) series, φ = 0.99 (a correlation time of 100 samples, as the bias state's 0.4 s
+    in 4 ms frames), n = 3000: the batch-means σ against the spread of the means over 400
+    series, and the naive σ/√n, 7× too small."""
+    from ground.analysis.sensor_bias import batch_means_sigma
+
+    rng = np.random.default_rng(7)
+    phi, n = 0.99, 3000
+    means, sigmas = [], []
+    for _ in range(400):
+        w = rng.standard_normal(n + 500)
+        x = np.empty_like(w)
+        x[0] = w[0]
+        for k in range(1, len(w)):
+            x[k] = phi * x[k - 1] + w[k]
+        x = x[500:]
+        means.append(x.mean())
+        sigmas.append(batch_means_sigma(x))
+    spread = float(np.std(means))
+    assert float(np.median(sigmas)) == pytest.approx(spread, rel=0.3)
+    assert float(np.std(x) / math.sqrt(n)) < spread / 4
+    assert math.isnan(batch_means_sigma(np.ones(5)))
+
+
+@pytest.fixture(scope="module")
+def small_bias(tmp_path_factory):
+    """A z accelerometer bias of 0.05 m/s² (5 mg; file units ft/s²) on the seed-1 flight."""
+    log = _fly(tmp_path_factory.mktemp("small_bias"), "small_bias", seed=1,
+               imu={"accel_bias": [0.0, 0.0, 0.05 / 0.3048]})
+    return analyze.analyze(log)[0]
+
+
+def test_a_small_accelerometer_bias_is_found(small_bias):
+    """Measured: b̂ 0.0505 ± 0.0033 m/s² (batch means), statistic 240; truth 0.0495 (0.05 +
+    the seed's turn-on draw −0.0005); with the filter's σ (0.029) it was statistic 3."""
+    [acc] = small_bias["sensors"]["accelerometer"]["added"]
+    assert acc["effect"] == "accel_bias_z" and acc["unit"] == "m/s²"
+    assert acc["coefficient"] == pytest.approx(0.0495, abs=0.005)
+    assert acc["sigma"] < 0.01 < acc["filter_sigma"]
+    assert acc["statistic"] > 4 * acc["threshold"]
+    assert "gyro" not in small_bias["sensors"]
+    for c in ("CL", "CD", "CM"):
+        assert small_bias["channels"][c]["added"] == []
+
+
+def test_no_bias_reported_on_the_clean_flight(clean_log):
+    """Measured (seed 1): statistics x 1.0, z 0.0, q 1.7; 16 clean flights: at most 7.5."""
+    report, *_ = analyze.analyze(clean_log)
+    assert report["sensors"] == {}
+    for e in report["sensor_bias_tests"]:
+        assert e["statistic"] < 5.0, e
+        assert e["sigma"] < e["filter_sigma"] / 3

@@ -192,7 +192,8 @@ def test_accelerometer_and_gyro_bias_reported_under_sensors(biased_report):
     assert sorted(s) == ["accelerometer", "gyro"]
     [acc] = s["accelerometer"]["added"]
     assert acc["effect"] == "accel_bias_z" and acc["unit"] == "m/s²"
-    # truth 0.3048 m/s² (+ a turn-on draw of σ 1e-3 m/s²); measured 0.3066 ± 0.0293, F 109
+    # truth 0.3048 m/s² (+ a turn-on draw of σ 1e-3 m/s²); measured 0.3066 (± 0.0293, F 109
+    # with the filter σ used before issue 14 §4; batch means give a σ about 10× smaller)
     assert acc["coefficient"] == pytest.approx(0.3048, abs=0.015)
     assert acc["statistic"] > acc["threshold"] == 25.0
     [gyro] = s["gyro"]["added"]
@@ -200,9 +201,10 @@ def test_accelerometer_and_gyro_bias_reported_under_sensors(biased_report):
     # truth 0.02 °/s = 3.491e-4 rad/s; measured 3.431e-4 ± 0.279e-4, F 151
     assert gyro["coefficient"] == pytest.approx(math.radians(0.02), abs=3e-5)
     assert gyro["statistic"] > 25.0
-    # the x accelerometer has no configured bias: measured −0.0039 m/s², F 0.02
+    # the x accelerometer has no configured bias: measured −0.0039 ± 0.0039 m/s² (batch
+    # means, issue 14 §4; F 0.02 with the filter's σ of then)
     x = next(e for e in biased_report["sensor_bias_tests"] if e["effect"] == "accel_bias_x")
-    assert abs(x["coefficient"]) < 0.01 and x["statistic"] < 1.0
+    assert abs(x["coefficient"]) < 0.01 and x["statistic"] < 5.0
 
 
 def test_bias_is_removed_before_the_aerodynamics_and_adds_nothing_there(biased_report):

@@ -15,14 +15,28 @@ navigation pitch rate). The analysis already runs that estimator; here its bias 
 tested:
 
     b̂ = mean of the estimate over the analysed samples (t ≥ ``skip_s``, trusted frames),
-    σ = mean of the filter's own 1σ of that state over the same samples,
+    σ = the standard error of that mean by batch means: the samples cut into
+        :data:`BATCHES` consecutive batches of equal length (1.2 s on a 15 s flight),
+        σ = sd(batch means)/√BATCHES (sd with BATCHES − 1 degrees of freedom),
     statistic = (b̂/σ)², reported when above the threshold (the analysis' F threshold, 25).
 
-σ is the random-walk-inflated filter σ (0.096 ft/s² for the accelerometer, 2.8e-5 rad/s for
-the gyro, measured), larger than the scatter of b̂, so the test is conservative: an
-accelerometer bias is reported from 5σ = 0.48 ft/s² (0.15 m/s², 15 mg), a pitch-gyro bias
-from 1.4e-4 rad/s (0.008 °/s). On flights without a configured bias the statistic was at
-most 0.02 (accelerometer) and 0.05 (gyro). Units reported: m/s² and rad/s (SI, as the wire).
+Why batch means: the bias state's trajectory is strongly autocorrelated (a Kalman estimate
+of a random walk: within a clean 12 s window it wanders by 0.016 m/s² RMS about its mean,
+slowly), so the plain standard error of its mean (n = 3000 frames) would be far too small,
+while the filter's own 1σ (``filter_sigma``: 0.029 m/s² for the accelerometer, 2.8e-5
+rad/s for the gyro; the σ of this test until issue 14) is the random-walk-inflated
+uncertainty of the *current* state, 10–100× the scatter of the mean. Batches of 1.2 s are
+longer than the wander's correlation (its autocorrelation, seed 1: 0.58 at 0.25 s, 0.26
+at 0.5 s, 0.04 at 1 s) and leave 9 degrees of freedom (P(|t₉| > 5) = 7e-4).
+Measured on 16 clean small-step flights (seeds 1–16, truth from the plant's drawn turn-on
+biases): σ_z 0.0017–0.0050 m/s² (the error b̂ − truth, 0.0013 m/s² RMS, is within 2σ on
+every flight: the test stays conservative, about 2×), σ_x 0.0015–0.0046 m/s², σ_q
+3.2e-6–6.0e-6 rad/s; the largest statistic 7.5 (z, seed 14). A 0.05 m/s² z bias (seed 1)
+is found: b̂ 0.0505 ± 0.0033 m/s² (truth 0.0495 with the turn-on draw), statistic 240 (it
+was 0.050 ± 0.029, statistic 3, never reported). The detection limit is 5σ ≈ 0.015 m/s²
+(1.5 mg) for the accelerometer and ≈ 2.5e-5 rad/s (5 °/h) for the gyro. Units reported:
+m/s² and rad/s (SI, as the wire). False-alarm rates on clean flights:
+tools/false_positives.py ("sensors"), docs/effects.md.
 
 Not covered: an air-data bias (the scenario has no air-data bias setting, and the in-process
 test flights do not apply sensor faults): V and h come mostly from the navigation solution.
@@ -42,6 +56,22 @@ BIAS_STATES = (
     ("accelerometer", "accel_bias_z", "m/s²", M_PER_FT),
     ("gyro", "gyro_bias_y", "rad/s", 1.0),
 )
+
+
+#: Batches of :func:`batch_means_sigma`.
+BATCHES = 10
+
+
+def batch_means_sigma(x: np.ndarray, batches: int = BATCHES) -> float:
+    """Standard error of mean(x) for an autocorrelated series by batch means: x cut into
+    ``batches`` consecutive batches of equal length (the last few samples dropped),
+    sd(batch means, ddof 1)/√batches. NaN for fewer than 2 samples per batch."""
+    x = np.asarray(x, float)
+    size = len(x) // batches
+    if batches < 2 or size < 2:
+        return math.nan
+    means = x[: size * batches].reshape(batches, size).mean(axis=1)
+    return float(np.std(means, ddof=1) / math.sqrt(batches))
 
 
 class BiasTracker:
@@ -72,11 +102,12 @@ class BiasTracker:
         if not len(a):
             return found, tested
         for j, (sensor, name, unit, si) in enumerate(BIAS_STATES):
-            b, sigma = float(a[:, 1 + j].mean()), float(a[:, 4 + j].mean())
-            stat = (b / sigma) ** 2 if sigma > 0 else 0.0
+            b, sigma = float(a[:, 1 + j].mean()), batch_means_sigma(a[:, 1 + j])
+            stat = (b / sigma) ** 2 if sigma > 0 else 0.0  # NaN σ (too short): 0
             entry = {"effect": name, "coefficient": b * si, "sigma": sigma * si,
                      "statistic": stat, "threshold": threshold, "channel": "estimator",
-                     "unit": unit}
+                     "unit": unit, "filter_sigma": float(a[:, 4 + j].mean()) * si,
+                     "sigma_method": f"batch means ({BATCHES} batches)"}
             tested.append(entry)
             if stat > threshold:
                 found.setdefault(sensor, {"added": []})["added"].append(entry)
