@@ -361,3 +361,48 @@ def test_no_bias_reported_on_the_clean_flight(clean_log):
     for e in report["sensor_bias_tests"]:
         assert e["statistic"] < 5.0, e
         assert e["sigma"] < e["filter_sigma"] / 3
+
+
+# ------------------------------------------------------------ near-collinear candidates (3)
+
+
+def _cubic_lift(tmp_path_factory, seed):
+    """The identification manoeuvre with C_L α³ = 40 (tests/test_analyze_flights.py)."""
+    log = _fly(tmp_path_factory.mktemp(f"cubic{seed}"), f"cubic{seed}", seed=seed,
+               manoeuvre=True, effects={"CL_alpha3": 40.0})
+    return analyze.analyze(log)[0]
+
+
+@pytest.mark.slow
+def test_a_near_collinear_runner_up_is_reported_with_both_fits(tmp_path_factory, capsys):
+    """Seed 2 adds α² (F 111.9, 2.54 ± 0.27 in the model it entered) where the truth is α³;
+    α³ in its place scores 92.2 (82 %), 38.8 ± 4.2 (truth 40), the columns' correlation
+    given the declared model 0.88. The q̄ added next (F 26.3) has `mach` at 23.7 (90 %)."""
+    from ground.analysis.effects import NEAR_F_RATIO
+
+    report = _cubic_lift(tmp_path_factory, 2)
+    cl = report["channels"]["CL"]
+    near = {n["effect"]: n for n in cl["near_alternatives"]}
+    assert "alpha2" in [a["effect"] for a in cl["added"]]
+    n = near["alpha2"]
+    assert n["runner_up"]["effect"] == "alpha3"
+    assert n["runner_up"]["statistic"] >= NEAR_F_RATIO * n["statistic"]
+    assert n["runner_up"]["coefficient"] == pytest.approx(40.0, rel=0.2)
+    assert n["runner_up"]["sigma"] > 0 and n["sigma"] > 0
+    assert n["runner_up"]["unit"] == "1/rad³" and n["unit"] == "1/rad²"
+    assert 0.8 < abs(n["correlation"]) < 1.0
+    for c in ("CD", "CM"):
+        assert report["channels"][c]["near_alternatives"] == []
+    out = __import__("io").StringIO()
+    analyze.print_report(analyze._clean(report), out)
+    assert "~ alpha2 or alpha3: nearly interchangeable here" in out.getvalue()
+    assert "alpha3 38.8" in out.getvalue()
+
+
+@pytest.mark.slow
+def test_a_clear_winner_gets_no_runner_up(tmp_path_factory):
+    """Seed 1 adds α³ (F 263.7, right); the best alternative, α·δe, scores 132.3 (50 %)."""
+    report = _cubic_lift(tmp_path_factory, 1)
+    cl = report["channels"]["CL"]
+    assert [a["effect"] for a in cl["added"]] == ["alpha3"]
+    assert cl["near_alternatives"] == []

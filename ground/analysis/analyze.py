@@ -439,6 +439,7 @@ def analyze_samples(data: dict, structure: ModelStructure, threshold: float,
     results = effects.select_channels(declared, data, train, threshold)
     screening = effects.first_screening(declared, data, train)
     report = {"channels": {}, "sensors": {}}
+    near = effects.near_alternatives(results, data, train)
     for c, res in results.items():
         aero = [a for a in res.added if effects.BY_NAME[a.effect].kind != "bias"]
         sensor = [a for a in res.added if effects.BY_NAME[a.effect].kind == "bias"]
@@ -454,6 +455,7 @@ def analyze_samples(data: dict, structure: ModelStructure, threshold: float,
                      res.theta_before.tolist(), strict=False))}
         if sensor:
             entry["sensor_effects"] = [a.effect for a in sensor]
+        entry["near_alternatives"] = near.get(c, [])
         report["channels"][c] = entry
         for a in sensor:
             name = effects.BY_NAME[a.effect].sensor
@@ -525,6 +527,13 @@ def _print_fit(report: dict, p) -> None:
               f"(partial F {a['statistic']:.1f} > {a['threshold']:g})")
         for s in e.get("sensor_effects", []):
             p(f"  + sensor effect {s} (see sensors)")
+        for n in e.get("near_alternatives", []):
+            r = n["runner_up"]
+            p(f"  ~ {n['effect']} or {r['effect']}: nearly interchangeable here (correlation "
+              f"{n['correlation']:.3f} given the rest of the model; the runner-up has "
+              f"{n['f_ratio']:.0%} of its F): {n['effect']} {n['coefficient']:.4g} ± "
+              f"{n['sigma']:.2g} (F {n['statistic']:.1f}) vs {r['effect']} "
+              f"{r['coefficient']:.4g} ± {r['sigma']:.2g} (F {r['statistic']:.1f})")
         r = e.get("refused")
         if r:
             p(f"  stop: best remaining {r['effect']} F = {r['statistic']:.1f} "

@@ -863,3 +863,90 @@ def augmented_structure(declared: ModelStructure, results: dict[str, ChannelResu
                      f"twin model may declare; left out")
         delay = declared.elevator_delay_s
     return dataclasses.replace(declared, **changes, elevator_delay_s=round(delay, 6)), notes
+
+
+# ------------------------------------------------------------------ near-collinear terms
+
+#: A runner-up r is reported next to an added term w when, put in w's place, it reaches
+#: this fraction of w's F: it explains the residual almost as well. Measured on the cubic-
+#: lift manoeuvre flights (C_L α³ = 40, seeds 1, 2, 15): seed 2 added α² (F 111.9) with α³
+#: at 92.2 (0.82), seed 15 α·δe (304.6) with α³ at 266.5 (0.87): both wrong picks, both
+#: flagged; seed 1 α³ (263.7, right) with α·δe at 132.3 (0.50): not flagged. The F margin
+#: F_w − F_r (the likelihood-ratio evidence for w over r, the two models having the same
+#: number of parameters) is reported too: 19.7 and 38 on the wrong picks, 131 on seed 1.
+NEAR_F_RATIO = 0.8
+
+
+def near_alternatives(results: dict[str, ChannelResult], data: dict, train: np.ndarray,
+                      ratio: float = NEAR_F_RATIO,
+                      exclude: tuple[str, ...] = DEFAULT_EXCLUDED) -> dict[str, list[dict]]:
+    """Per channel, the added linear terms that a near-collinear runner-up could replace
+    (issue 14 §3: over a narrow α range α², α³ and α·δe are nearly interchangeable).
+
+    For each added term w (kind 'term'), in the model it entered, B = the declared terms,
+    the terms added before it and the final delay and oscillators, every other linear
+    candidate r offered in that channel and not in the final model is put in w's place and
+    scored as w is: F_w = the prewhitened F of B + w against B, F_r that of B + r against
+    B (:func:`prewhitened_f`, on the training samples). The best r is reported when
+    F_r ≥ ``ratio`` · F_w (:data:`NEAR_F_RATIO`), with both fits (coefficient,
+    colored-residual σ and F of w in B + w and of r in B + r, in the coefficient units of
+    each), the ratio and the margin F_w − F_r, and ρ, the correlation of the two columns
+    after projecting out B (|ρ| near 1: collinear given the rest)."""
+    out: dict[str, list[dict]] = {}
+    y_all = {c: data[c] for c in results}
+    segs = training_segments(data["t"][train])
+    for c, res in results.items():
+        model = res.model
+        entries = []
+        for a in res.added:
+            cand = BY_NAME[a.effect]
+            if cand.kind != "term" or a.effect not in model.columns:
+                continue
+            before = [b.effect for b in res.added[:res.added.index(a)]]
+            rest = ChannelModel(c, model.declared, model.delay_frames,
+                                [n for n in model.columns if n in before],
+                                list(model.oscillators))
+            x_rest = rest.matrix(data)[train]
+            y = y_all[c][train]
+            x_full = rest.matrix(data, extra_columns=(a.effect,))[train]
+            f_w = prewhitened_f(x_rest, x_full, y, segs, 1)
+            used = set(model.declared) | set(model.columns)
+            best = None
+            for other in CANDIDATES:
+                if (other.kind != "term" or c not in other.channels or other.name in used
+                        or other.name in exclude):
+                    continue
+                x_alt = rest.matrix(data, extra_columns=(other.name,))[train]
+                if np.linalg.matrix_rank(x_alt) <= x_rest.shape[1]:
+                    continue
+                f_r = prewhitened_f(x_rest, x_alt, y, segs, 1)
+                if best is None or f_r > best[1]:
+                    best = (other, f_r, x_alt)
+            if best is None:
+                continue
+            other, f_r, x_alt = best
+            if not f_r >= ratio * f_w:
+                continue
+            theta, r, _ = _lstsq(x_alt, y)
+            sigma = math.sqrt(max(hac_covariance(x_alt, r)[-1, -1], 0.0))
+            theta_w, r_w, _ = _lstsq(x_full, y)
+            sigma_w = math.sqrt(max(hac_covariance(x_full, r_w)[-1, -1], 0.0))
+            q, _ = np.linalg.qr(x_rest)
+            u = x_full[:, -1] - q @ (q.T @ x_full[:, -1])
+            v = x_alt[:, -1] - q @ (q.T @ x_alt[:, -1])
+            denom = float(np.linalg.norm(u) * np.linalg.norm(v))
+            entries.append({
+                "effect": a.effect, "coefficient": float(theta_w[-1]) * cand.scale,
+                "sigma": float(sigma_w) * cand.scale, "statistic": float(f_w),
+                "unit": cand.unit,
+                "runner_up": {"effect": other.name,
+                              "coefficient": float(theta[-1]) * other.scale,
+                              "sigma": float(sigma) * other.scale, "statistic": float(f_r),
+                              "unit": other.unit},
+                "f_ratio": float(f_r / f_w) if f_w > 0 else math.inf,
+                "f_margin": float(f_w - f_r),
+                "correlation": float(u @ v / denom) if denom > 0 else math.nan,
+                "criterion": f"runner-up F >= {ratio:g} x F"})
+        if entries:
+            out[c] = entries
+    return out
