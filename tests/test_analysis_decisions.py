@@ -258,7 +258,7 @@ def test_segments_are_printed_and_can_be_switched_off(faulted, tmp_path, capsys)
     analyze.print_report(faulted, out)
     text = out.getvalue()
     assert "changes of the coefficients" in text and "7.52 s (F " in text
-    assert "=== segment 1: 3 s to 7.516 s" in text and "=== segment 2: 8.016 s to the end" in text
+    assert "=== segment 1: 3 s to 7.516 s" in text and "=== segment 2: 8.516 s to the end" in text
     report = analyze._clean(faulted)
     assert report["segments"][1]["window_s"][1] is None
 

@@ -46,8 +46,11 @@ MIN_SEGMENT_S = 2.0
 SEARCH_STEP_S = 0.2
 #: Σ_c F_c(b) above which a change is reported (calibrated, docs/effects.md).
 CHANGE_THRESHOLD = 60.0
-#: Time left out after a change before the next segment's analysis starts, s.
-SETTLE_S = 0.5
+#: Time left out after a change before the next segment's analysis starts, s. Measured on
+#: 60 small-step flights with the Table 1 damage at 7.5 s (tools/false_positives.py
+#: --fault 7.5): with 0.5 s the segment after the fault got a term on 5 flights (C_L q̄,
+#: `mach`; C_D α·δe, q̄; F 25–30); with 1.0 s none of those 5 (docs/effects.md).
+SETTLE_S = 1.0
 #: Most changes reported in one log.
 MAX_CHANGES = 3
 
