@@ -406,3 +406,23 @@ def test_a_clear_winner_gets_no_runner_up(tmp_path_factory):
     cl = report["channels"]["CL"]
     assert [a["effect"] for a in cl["added"]] == ["alpha3"]
     assert cl["near_alternatives"] == []
+
+
+def test_bias_test_is_not_made_on_a_short_window():
+    """A window shorter than MIN_WINDOW_S is listed untested (statistic 0, σ NaN), even with
+    a large bias: its batch means have too few degrees of freedom."""
+    from ground.analysis.sensor_bias import MIN_WINDOW_S, BiasTracker
+
+    tracker = BiasTracker()
+    t = np.arange(0.0, MIN_WINDOW_S - 1.0, 0.004)
+    rng = np.random.default_rng(3)
+    tracker.rows = [(tk, 0.0, 1.0 + 0.01 * rng.standard_normal(), 0.0, 0.1, 0.1, 1e-5)
+                    for tk in t]
+    found, tested = tracker.effects(0.0, 25.0)
+    assert found == {}
+    assert all("untested" in e and e["statistic"] == 0.0 for e in tested)
+    t = np.arange(0.0, MIN_WINDOW_S + 1.0, 0.004)
+    tracker.rows = [(tk, 0.0, 1.0 + 0.01 * rng.standard_normal(), 0.0, 0.1, 0.1, 1e-5)
+                    for tk in t]
+    found, tested = tracker.effects(0.0, 25.0)
+    assert "accelerometer" in found and "untested" not in tested[1]

@@ -60,6 +60,13 @@ BIAS_STATES = (
 
 #: Batches of :func:`batch_means_sigma`.
 BATCHES = 10
+#: Shortest window tested, s (5 batches of the 1.2 s of a 15 s flight). Measured on the
+#: 4.5 s segments before a fault at 7.5 s (60 flights, tools/false_positives.py --fault):
+#: batches of 0.45 s, shorter than the state's correlation, gave a z statistic of 48.5
+#: (seed 41) and 11–18 on 7 more flights; 4 batches of 1.1 s instead gave 30, 51 (gyro),
+#: 28: too few degrees of freedom. On the 6.5 s segments after the fault the largest was
+#: 14.9, on the 12 s clean windows 7.5. Shorter windows are listed untested.
+MIN_WINDOW_S = 6.0
 
 
 def batch_means_sigma(x: np.ndarray, batches: int = BATCHES) -> float:
@@ -101,13 +108,19 @@ class BiasTracker:
         tested = []
         if not len(a):
             return found, tested
+        window = float(a[-1, 0] - a[0, 0])
         for j, (sensor, name, unit, si) in enumerate(BIAS_STATES):
             b, sigma = float(a[:, 1 + j].mean()), batch_means_sigma(a[:, 1 + j])
+            if window < MIN_WINDOW_S:
+                sigma = math.nan
             stat = (b / sigma) ** 2 if sigma > 0 else 0.0  # NaN σ (too short): 0
             entry = {"effect": name, "coefficient": b * si, "sigma": sigma * si,
                      "statistic": stat, "threshold": threshold, "channel": "estimator",
                      "unit": unit, "filter_sigma": float(a[:, 4 + j].mean()) * si,
                      "sigma_method": f"batch means ({BATCHES} batches)"}
+            if window < MIN_WINDOW_S:
+                entry["untested"] = (f"window {window:.1f} s shorter than {MIN_WINDOW_S:g} s: "
+                                     "too few batches for a σ")
             tested.append(entry)
             if stat > threshold:
                 found.setdefault(sensor, {"added": []})["added"].append(entry)
