@@ -44,7 +44,10 @@ from ground.analysis.effects import ChannelModel, prewhitened_f, training_segmen
 MIN_SEGMENT_S = 2.0
 #: Grid of the first search for the break, s; refined to one sample around the best.
 SEARCH_STEP_S = 0.2
-#: Σ_c F_c(b) above which a change is reported (calibrated, docs/effects.md).
+#: Σ_c F_c(b) above which a change is reported. Measured (tools/false_positives.py, seeds
+#: 1–60): the largest break statistic per clean flight, median 9.5 / max 21.4 (small step),
+#: 24.9 / 39.8 (identification manoeuvre), 0 of 120 above 60; with the Table 1 damage at
+#: 7.5 s, at least 36 517 (60 of 60 found at 7.516 s, no other change).
 CHANGE_THRESHOLD = 60.0
 #: Time left out after a change before the next segment's analysis starts, s. Measured on
 #: 60 small-step flights with the Table 1 damage at 7.5 s (tools/false_positives.py
