@@ -212,6 +212,8 @@ class FlightComputer:
         self._telemetry: OnboardTelemetry | None = None
         #: (twin estimate, its model): :meth:`twin_model` of the last twin estimate
         self._twin_model: tuple | None = None
+        #: the twin structure last found to have no increment (:meth:`twin_model`)
+        self._no_increment: ModelStructure | None = None
 
     # ------------------------------------------------------------------ elevator delay
     def _delayed_elevator(self, t_us: int) -> float | None:
@@ -347,8 +349,14 @@ class FlightComputer:
         last = self._twin_model
         if last is not None and last[0] is estimate:  # (an estimate is frozen)
             return last[1]
-        model = (self.published.with_aero(estimate.base_aero),
-                 ModelIncrement.of(estimate, self.published))
+        # (the increment plan of a structure is fixed: the flight's structure, once found to
+        # have no terms beyond the published ones, is not asked again)
+        structure = estimate.structure
+        increment = None if structure is self._no_increment else ModelIncrement.of(
+            estimate, self.published)
+        if increment is None:
+            self._no_increment = structure
+        model = (self.published.with_aero(estimate.base_aero), increment)
         self._twin_model = (estimate, model)
         return model
 

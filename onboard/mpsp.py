@@ -134,6 +134,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -142,7 +143,7 @@ import numpy as np
 from scipy import linalg
 
 from hil import dynamics, mission, trim
-from hil.parameters import VehicleParameters, nominal
+from hil.parameters import AeroCoefficients, VehicleParameters, nominal
 from hil.state import N_STATES, S, U
 
 #: Rigid states predicted by MPSP, in this order: h, V, α, θ, Q (a prefix of hil.state.S).
@@ -395,18 +396,25 @@ class StabilisedModel:
 
     def __init__(self, vehicle: VehicleParameters, inner_loop: InnerLoop,
                  step_s: float = DEFAULT_STEP_S, elevator_effectiveness: float = 1.0,
-                 increment=None):
+                 increment=None, *, kernel: tuple[np.ndarray, np.ndarray] | None = None):
         """``increment``: coefficient increments of an augmented twin model (an
         :class:`onboard.twin.ModelIncrement`: callable ``(x, u) -> (ΔC_L, ΔC_D, ΔC_M)`` with a
-        ``jacobian(x, u)`` and a ``scalar()`` method), or None."""
+        ``jacobian(x, u)`` and a ``scalar()`` method), or None. ``kernel``: the
+        :func:`kernel_parameters` of these, when the caller has them already (:class:`Mpsp`,
+        from the last model's by :func:`kernel_with_aero`); computed here otherwise."""
         self.vehicle = vehicle
         self.inner_loop = inner_loop
         self.step_s = float(step_s)
         self.elevator_effectiveness = float(elevator_effectiveness)
         self.increment = increment
         # the compiled fast form (:meth:`horizon`); None: the numpy and float forms
-        self._kernel = kernel_parameters(vehicle, inner_loop, self.elevator_effectiveness,
-                                         increment) if _numba is not None else None
+        if _numba is None:
+            self._kernel = None
+        elif kernel is not None:
+            self._kernel = kernel
+        else:
+            self._kernel = kernel_parameters(vehicle, inner_loop, self.elevator_effectiveness,
+                                             increment)
 
     @functools.cached_property
     def _rhs(self) -> Callable[..., tuple]:
@@ -1348,6 +1356,25 @@ _TERM_CODES = {"one": 0, "alpha": 1, "alpha2": 2, "alpha3": 3, "de": 4, "de2": 5
 _N_PAR = 51
 
 
+#: The slots of the 12 aerodynamic coefficients in :func:`kernel_parameters`' par, and the
+#: coefficients of an AeroCoefficients in declaration order (its ``as_array`` without the
+#: field introspection)
+_PAR_AERO = slice(7, 19)
+_AERO_VALUES = operator.attrgetter(*AeroCoefficients.names())
+
+
+def kernel_with_aero(kernel: tuple[np.ndarray, np.ndarray], aero: AeroCoefficients
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """``kernel`` (a :func:`kernel_parameters` result) with the coefficients ``aero`` in
+    place of its own: :func:`kernel_parameters` of the same vehicle with ``aero``, bit for bit
+    (tested), when only the coefficients changed (the twin's estimate at every control
+    update: a new coefficient set, the same mass, geometry, atmosphere and thrust)."""
+    par, terms = kernel
+    par = par.copy()
+    par[_PAR_AERO] = _AERO_VALUES(aero)
+    return par, terms
+
+
 def kernel_parameters(vehicle: VehicleParameters, loop: InnerLoop, effectiveness: float,
                       increment=None) -> tuple[np.ndarray, np.ndarray] | None:
     """The numbers of the prediction model as the kernels read them: (par (51,), terms (T, 3)
@@ -2073,14 +2100,95 @@ _interp_columns = (_numba.njit(cache=True)(_interp_columns_loops) if _numba is n
 Reference = Callable[[np.ndarray], Any] | Any
 
 
+class _StackedReference(NamedTuple):
+    """The reference models of a mission's commands whose step responses are all
+    under-damped (ζ < 1, not within 1e-6 of 1), one row per response: the altitude step, each
+    extra altitude step, the speed step. What :func:`_mission_reference` evaluates in one
+    pass."""
+
+    offsets: np.ndarray  # (R, 1) the step times, s
+    decay: np.ndarray  # (R, 1) −ζω, 1/s
+    damped: np.ndarray  # (R, 1) ω_d = ω√(1−ζ²), rad/s
+    ratio: np.ndarray  # (R, 1) ζ/√(1−ζ²)
+    altitude_steps: tuple[float, ...]  # Δh of the altitude rows (the first R − 1), ft
+    altitude_ft: float  # h0
+    speed_fps: float  # V0
+    speed_step_fps: float  # ΔV
+
+
+def _stacked_reference(scenario) -> _StackedReference | None:
+    """The rows of :class:`_StackedReference` for ``scenario`` (a Mission or Scenario), None
+    when a reference model is not under-damped or not valid (:func:`hil.mission.step_value`
+    then decides, and raises for an invalid one)."""
+    c = scenario.commands
+    altitude, speed = c.altitude_reference, c.speed_reference
+    rows = [(c.step_time_s, altitude)] + [(t_i, altitude) for t_i, _ in c.altitude_steps]
+    rows.append((c.step_time_s, speed))
+    for _, model in rows:
+        omega, zeta = model.omega_rad_s, model.zeta
+        if not (omega > 0.0 and zeta > 0.0 and zeta < 1.0 and not abs(zeta - 1.0) < 1e-6):
+            return None
+
+    def column(values):
+        return np.array(values, dtype=float).reshape(-1, 1)
+
+    # the constants of step_value's ζ < 1 branch, computed as it computes them
+    roots = [math.sqrt(1.0 - m.zeta * m.zeta) for _, m in rows]
+    return _StackedReference(
+        offsets=column([t for t, _ in rows]),
+        decay=column([-m.zeta * m.omega_rad_s for _, m in rows]),
+        damped=column([m.omega_rad_s * r for (_, m), r in zip(rows, roots, strict=True)]),
+        ratio=column([m.zeta / r for (_, m), r in zip(rows, roots, strict=True)]),
+        altitude_steps=(c.altitude_step_ft, *(dh for _, dh in c.altitude_steps)),
+        altitude_ft=scenario.initial.altitude_ft, speed_fps=scenario.initial.speed_fps,
+        speed_step_fps=c.speed_step_fps)
+
+
+#: (commands, initial, their _StackedReference or None) of the last mission seen
+_STACKED_KEPT: list = [None, None, None]
+
+
+def _mission_reference(scenario, times: np.ndarray) -> np.ndarray:
+    """(h_ref, V_ref) of :func:`hil.mission.reference_altitude_speed` at ``times`` (1-D), as
+    an (n, 2) array: the same operations on the same numbers, hence the same bits (tested),
+    with every step response of the ζ < 1 kind evaluated in one pass over an (R, n) array
+    (the MPSP's targets at every solve: ~40 small numpy calls become ~12). Other kinds of
+    reference model, and other shapes of ``times``, by hil.mission itself."""
+    c, initial = scenario.commands, scenario.initial
+    kept = _STACKED_KEPT
+    if kept[0] is not c or kept[1] is not initial:
+        kept[:] = c, initial, _stacked_reference(scenario)
+    k = kept[2]
+    out = np.empty(times.shape + (2,))
+    if k is None or times.ndim != 1:
+        out[..., 0], out[..., 1] = mission.reference_altitude_speed(scenario, times)
+        return out
+    # step_value per row: τ = t − t_step; s = 1 − e^(−ζωτ)(cos ω_dτ + ζ/√(1−ζ²) sin ω_dτ),
+    # 0 before the step (hil.mission.step_response)
+    tau = times - k.offsets
+    before = float(tau.min()) < 0.0  # (else max(τ, 0) is τ and no s is replaced by 0)
+    t = np.maximum(tau, 0.0) if before else tau
+    e = np.exp(k.decay * t)
+    wt = k.damped * t
+    s = 1.0 - e * (np.cos(wt) + k.ratio * np.sin(wt))
+    if before:
+        s = np.where(tau < 0.0, 0.0, s)
+    # h = Δh·s_h + Σ Δh_i·s_i (in that order), V = ΔV·s_V
+    steps = k.altitude_steps
+    h = steps[0] * s[0]
+    for i in range(1, len(steps)):
+        h = h + steps[i] * s[i]
+    out[:, 0] = k.altitude_ft + h
+    out[:, 1] = k.speed_fps + k.speed_step_fps * s[-1]
+    return out
+
+
 def reference_outputs(reference: Reference, times) -> np.ndarray:
     """The reference [h_ref (ft), V_ref (ft/s)] at ``times`` (s), shape (len(times), 2)."""
     times = np.asarray(times, dtype=float)
     if hasattr(reference, "commands") and hasattr(reference, "initial"):
         # (h_ref, V_ref) of mission.reference_commands, without the rates (the same bits)
-        out = np.empty(times.shape + (2,))
-        out[..., 0], out[..., 1] = mission.reference_altitude_speed(reference, times)
-        return out
+        return _mission_reference(reference, times)
     value = reference(times) if callable(reference) else reference
     if hasattr(value, "altitude_ft") and hasattr(value, "speed_fps"):
         out = np.empty(times.shape + (2,))
@@ -2231,7 +2339,15 @@ class Mpsp:
         if last is not None and last[0] is vehicle and last[1] is loop \
                 and last[2] == effectiveness and last[3] is increment:
             return last[4]
-        model = StabilisedModel(vehicle, loop, self.config.step_s, effectiveness, increment)
+        kernel = None
+        if last is not None and last[1] is loop and last[2] == effectiveness \
+                and last[3] is None and increment is None and last[4]._kernel is not None:
+            old = last[0]  # (with_aero keeps the other parameter objects)
+            if old.mass is vehicle.mass and old.geometry is vehicle.geometry \
+                    and old.atmosphere is vehicle.atmosphere and old.thrust is vehicle.thrust:
+                kernel = kernel_with_aero(last[4]._kernel, vehicle.aero)
+        model = StabilisedModel(vehicle, loop, self.config.step_s, effectiveness, increment,
+                                kernel=kernel)
         self._model = (vehicle, loop, effectiveness, increment, model)
         return model
 

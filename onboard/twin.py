@@ -1338,8 +1338,8 @@ class TwinEstimate:
     def base_aero(self) -> AeroCoefficients:
         """The published coefficients of the estimate; a published term the structure lacks
         is 0. With :class:`ModelIncrement` (the other terms) it is the whole model."""
-        return AeroCoefficients(**{n: self.values.get(n, 0.0)
-                                   for n in AeroCoefficients.names()})
+        values = self.values
+        return AeroCoefficients(*[values.get(n, 0.0) for n in _AERO_NAMES])
 
     def channel_values(self, channel: str) -> np.ndarray:
         """Coefficients of one channel in structure order, shape (p,)."""
@@ -1367,6 +1367,10 @@ FLYABLE_SIGNALS = ("qhat", "mach", "qbar")
 #: The unit of the ``qbar`` term's signal: q̄ / QBAR_UNIT_PSF (so its coefficient is per 1000
 #: psf, as in tools/effects.py).
 QBAR_UNIT_PSF = 1000.0
+
+
+#: AeroCoefficients' field names, in declaration order (its positional arguments)
+_AERO_NAMES = AeroCoefficients.names()
 
 
 @functools.lru_cache(maxsize=32)

@@ -200,6 +200,29 @@ def test_kept_model_and_posed_problem_give_the_plans_of_a_fresh_solve():
     assert not bad.success and "non-finite" in bad.message
 
 
+def test_a_new_coefficient_set_reuses_the_last_models_kernel_numbers_bit_for_bit():
+    """When only the coefficients change (the twin's estimate, a new AeroCoefficients in the
+    same vehicle), Mpsp builds the kernel's numbers from the last model's
+    (mpsp.kernel_with_aero): the same as kernel_parameters of the new vehicle, bit for bit."""
+    base = mpsp.kernel_parameters(VEHICLE, LOOP, 1.0)
+    for aero in (DAMAGED.aero, VEHICLE.aero.scaled(1.1)):
+        vehicle = VEHICLE.with_aero(aero)
+        par, terms = mpsp.kernel_with_aero(base, aero)
+        fresh_par, fresh_terms = mpsp.kernel_parameters(vehicle, LOOP, 1.0)
+        assert par.tobytes() == fresh_par.tobytes() and np.array_equal(terms, fresh_terms)
+    assert base[0].tobytes() == mpsp.kernel_parameters(VEHICLE, LOOP, 1.0)[0].tobytes()
+    solver = _solver()
+    solver._prediction_model(VEHICLE, LOOP, 1.0, None)
+    twin_vehicle = VEHICLE.with_aero(VEHICLE.aero.scaled(0.9))
+    kept = solver._prediction_model(twin_vehicle, LOOP, 1.0, None)
+    fresh = mpsp.StabilisedModel(twin_vehicle, LOOP, solver.config.step_s)
+    assert kept._kernel[0].tobytes() == fresh._kernel[0].tobytes()
+    # another vehicle (not the same mass object): computed afresh
+    other = dataclasses.replace(twin_vehicle, mass=dataclasses.replace(VEHICLE.mass))
+    assert solver._prediction_model(other, LOOP, 1.0, None)._kernel[0].tobytes() == \
+        mpsp.kernel_parameters(other, LOOP, 1.0)[0].tobytes()
+
+
 def test_rigid_model_is_the_flexible_one_without_coupling():
     """With ψ1 = ψ2 = 0 the rigid rows of hil.dynamics do not depend on the bending states."""
     x = TRIM.state.copy()
@@ -776,11 +799,15 @@ def test_a_command_with_committed_inputs_is_the_command_for_the_predicted_state(
         controllers.Committed(step_s=0.0, elevators=(), phis=())
 
 
-@pytest.mark.parametrize("zeta", [0.9, 1.0, 1.4])
-def test_reference_outputs_of_a_mission_are_its_reference_commands_bit_for_bit(zeta):
+@pytest.mark.parametrize("zeta,speed_zeta", [(0.9, 0.9), (1.0, 1.0), (1.4, 1.4), (0.9, 0.6),
+                                             (0.9, 1.4), (1.0 - 1e-7, 0.9)])
+def test_reference_outputs_of_a_mission_are_its_reference_commands_bit_for_bit(zeta,
+                                                                              speed_zeta):
     """The MPSP's targets of a mission (h_ref, V_ref by hil.mission.reference_altitude_speed,
     without the rates) are reference_commands' altitude and speed, bit for bit, for each kind
-    of reference model, with extra altitude steps, before and after the step."""
+    of reference model, with extra altitude steps, before and after the step: the one-pass
+    form of the under-damped models (mpsp._mission_reference) and hil.mission's for the
+    others."""
     from hil.mission import (
         Commands,
         ReferenceModel,
@@ -790,7 +817,7 @@ def test_reference_outputs_of_a_mission_are_its_reference_commands_bit_for_bit(z
     )
 
     commands = Commands(step_time_s=1.0, altitude_reference=ReferenceModel(0.2, zeta),
-                        speed_reference=ReferenceModel(0.3, zeta),
+                        speed_reference=ReferenceModel(0.3, speed_zeta),
                         altitude_steps=((3.0, 150.0), (5.0, -300.0)))
     mission = Mission("m", 30.0, commands=commands)
     times = np.linspace(-0.5, 29.0, 397)
@@ -799,6 +826,12 @@ def test_reference_outputs_of_a_mission_are_its_reference_commands_bit_for_bit(z
     assert out.shape == (397, 2)
     assert np.array_equal(out[:, 0], full.altitude_ft)
     assert np.array_equal(out[:, 1], full.speed_fps)
+    stacked = mpsp._stacked_reference(mission)
+    assert (stacked is not None) == (zeta < 1.0 - 1e-6 and speed_zeta < 1.0 - 1e-6)
+    for t in (0.5, 1.02, 4.0, 17.3):  # as the MPSP asks: the control points' times
+        at = t + 0.1 * np.array([5, 10, 20, 30])
+        h, v = reference_altitude_speed(mission, at)
+        assert np.array_equal(mpsp.reference_outputs(mission, at), np.stack([h, v], axis=1))
     h, v = reference_altitude_speed(mission, 7.3)
     assert (h, v) == (reference_commands(mission, 7.3).altitude_ft,
                       reference_commands(mission, 7.3).speed_fps)

@@ -172,16 +172,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--controller", default="dt-mpsp")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--ref", default=None, help="also measure this git revision, alternating")
+    p.add_argument("--ref-tree", default=None, metavar="PATH",
+                   help="also measure this existing checkout (e.g. a git worktree whose numba "
+                        "cache is already compiled, so the run pays no compile), alternating")
     p.add_argument("--no-parts", action="store_true", help="skip the instrumented flight")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     if args.repeats < 1:
         p.error("--repeats must be >= 1")
+    if args.ref and args.ref_tree:
+        p.error("--ref and --ref-tree: one of them")
 
     trees = {"this tree": ROOT}
     with contextlib.ExitStack() as stack:
         if args.ref:
             trees[f"ref {args.ref}"] = stack.enter_context(_revision(args.ref))
+        elif args.ref_tree:
+            trees[f"ref {Path(args.ref_tree).name}"] = Path(args.ref_tree).resolve()
         runs: dict[str, list[dict]] = {k: [] for k in trees}
         parts: dict[str, dict] = {}
         load_start = os.getloadavg()
@@ -197,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
               "load_average_start": load_start, "load_average_end": load_end,
               "trees": {k: _summary(v) for k, v in runs.items()},
               "parts_us_per_frame": {k: v["parts_us_per_frame"] for k, v in parts.items()}}
-    if args.ref:
+    if args.ref or args.ref_tree:
         a, b = (result["trees"][k]["wall_time_s_median"] for k in trees)
         result["speedup_vs_ref"] = b / a
     if args.json:
@@ -215,8 +222,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<22} {s['wall_time_s_median']:>14.2f} {s['real_time_factor']:>16.1f}x"
               f" {cpu_text} {s['call_cpu_time_s_median']:>13.2f} {m['p50']:>9.3f}/{m['p99']:<9.3f}"
               f" {s['altitude_rms_after_m']:>16.4f}")
-    if args.ref:
-        print(f"speed-up against {args.ref}: {result['speedup_vs_ref']:.1f}x")
+    if args.ref or args.ref_tree:
+        print(f"speed-up against {args.ref or args.ref_tree}: {result['speedup_vs_ref']:.1f}x")
     if parts:
         names = list(dict.fromkeys(n for v in result["parts_us_per_frame"].values() for n in v))
         print("\nµs per 4 ms frame (one instrumented flight per tree)")
