@@ -85,6 +85,14 @@ LOSS_MAX_ALPHA_RAD = math.radians(90.0)
 def loss_of_vehicle(state) -> str | None:
     """Why the vehicle with ``state`` (S order, ft, ft/s, rad) is lost, or None while it is
     inside the envelope above. A non-finite state (the integration diverged) is lost too."""
+    if type(state) is np.ndarray and state.dtype == np.float64 and state.ndim == 1:
+        values = state[:N_STATES].tolist()  # (= float() of each: the plant's per-frame call)
+        h, v, alpha = values[S.H], values[S.V], values[S.ALPHA]
+        total = sum(values)  # finite iff every value is (or an overflow: then the long way)
+        if (total - total == 0.0 and h >= LOSS_MIN_ALTITUDE_FT
+                and LOSS_SPEED_RANGE_FPS[0] <= v <= LOSS_SPEED_RANGE_FPS[1]
+                and abs(alpha) <= LOSS_MAX_ALPHA_RAD):
+            return None
     values = [float(v) for v in state[:N_STATES]]
     bad = [S(i).name for i, v in enumerate(values) if not math.isfinite(v)]
     if bad:

@@ -68,6 +68,7 @@ _quaternion_pitch = wire.quaternion_pitch
 
 #: float32 round trips of n values, as ``struct`` packs a MAVLink ``float`` field ("<f").
 _F32 = {n: struct.Struct(f"<{n}f") for n in range(1, 32)}
+_F32_2 = _F32[2]
 
 
 def float32(values: list[float]) -> tuple[float, ...]:
@@ -76,6 +77,17 @@ def float32(values: list[float]) -> tuple[float, ...]:
     float32 range, where the codec raises its WireError)."""
     s = _F32[len(values)]
     return s.unpack(s.pack(*values))
+
+
+def _built(cls, values: dict):
+    """``cls(**values)`` for a frozen dataclass of :mod:`hil.measurements` given every field
+    in order: the same object, its ``__dict__`` filled at once (the generated ``__init__``
+    sets each field through ``object.__setattr__``, ~0.3 µs a field; a frame is ~25 fields).
+    tests/test_sim_wire.py checks the objects equal the constructors' and hold their fields
+    exactly."""
+    obj = object.__new__(cls)
+    object.__setattr__(obj, "__dict__", values)
+    return obj
 
 
 def _plain3(values) -> list[float] | None:
@@ -131,12 +143,13 @@ class SimWire:
                 and -1.0 - _SLACK <= elevator_norm <= 1.0 + _SLACK
                 and -_SLACK <= phi_norm <= 1.0 + _SLACK):
             return self.actuator_command_by_codec(command)
-        elevator, phi = float32([min(max(elevator_norm, -1.0), 1.0),
-                                 min(max(phi_norm, 0.0), 1.0)])
+        elevator, phi = _F32_2.unpack(_F32_2.pack(min(max(elevator_norm, -1.0), 1.0),
+                                                  min(max(phi_norm, 0.0), 1.0)))  # float32
         # wire.decode_actuator_command (channels 2..15 are 0: its checks pass)
-        return ActuatorCommand(t_us=t_us, phi=phi * _PHI_FULL_SCALE,
-                               elevator=elevator * _ELEVATOR_FULL_SCALE,
-                               lockstep=bool(command.lockstep))  # the LOCKSTEP flag bit
+        return _built(ActuatorCommand, {"t_us": t_us, "phi": phi * _PHI_FULL_SCALE,
+                                        "elevator": elevator * _ELEVATOR_FULL_SCALE,
+                                        # the LOCKSTEP flag bit
+                                        "lockstep": bool(command.lockstep)})
 
     def sensor_frame_of_readings(self, readings: SensorReadings) -> SensorFrame:
         """``sensor_frame(readings_frame(readings))`` read from the floats, without building
@@ -217,23 +230,32 @@ class SimWire:
             return SimWire._direct_general(t_us, gyro, accel, air, nav, act)
         # the float32 fields as received (finite: each value was within float32)
         v = float32(values)
-        imu_out = ImuSample(t_us, np.array([m_to_ft(v[0]), m_to_ft(v[1]), m_to_ft(v[2])]),
-                            np.array(v[3:6]))
+        # (the samples and the frame as their constructors build them, _built)
+        imu_out = _built(ImuSample, {
+            "t_us": t_us,
+            "specific_force_b": np.array([m_to_ft(v[0]), m_to_ft(v[1]), m_to_ft(v[2])]),
+            "rate_b": np.array(v[3:6])})
         air_out = nav_out = act_out = None
         if air is not None:
-            air_out = AirDataSample(t_us, hpa_to_psf(v[6]), hpa_to_psf(v[7]), m_to_ft(v[8]),
-                                    celsius_to_rankine(v[9]))
+            air_out = _built(AirDataSample, {
+                "t_us": t_us, "static_pressure": hpa_to_psf(v[6]),
+                "pitot_minus_static": hpa_to_psf(v[7]), "pressure_altitude": m_to_ft(v[8]),
+                "temperature": celsius_to_rankine(v[9])})
         k = n_sensor
         if nav is not None:
-            nav_out = NavSample(t_us, np.array([m_to_ft(v[k]), m_to_ft(v[k + 1]),
-                                                m_to_ft(v[k + 2])]),
-                                np.array([m_to_ft(v[k + 3]), m_to_ft(v[k + 4]),
+            nav_out = _built(NavSample, {
+                "t_us": t_us,
+                "position_ned": np.array([m_to_ft(v[k]), m_to_ft(v[k + 1]), m_to_ft(v[k + 2])]),
+                "velocity_ned": np.array([m_to_ft(v[k + 3]), m_to_ft(v[k + 4]),
                                           m_to_ft(v[k + 5])]),
-                                _quaternion_pitch(v[k + 9:k + 13]), np.array(v[k + 6:k + 9]))
+                "pitch": _quaternion_pitch(v[k + 9:k + 13]), "rate_b": np.array(v[k + 6:k + 9])})
             k += 13
         if act is not None:
-            act_out = ActuatorSample(t_us, v[k], v[k + 1], v[k + 2], v[k + 3], saturation)
-        return SensorFrame(t_us, imu_out, air_out, nav_out, act_out)
+            act_out = _built(ActuatorSample, {
+                "t_us": t_us, "elevator": v[k], "phi": v[k + 1], "elevator_command": v[k + 2],
+                "phi_command": v[k + 3], "saturation": saturation})
+        return _built(SensorFrame, {"t_us": t_us, "imu": imu_out, "air": air_out,
+                                    "nav": nav_out, "actuators": act_out})
 
     @staticmethod
     def _direct_general(t_us, gyro, accel, air, nav, act) -> SensorFrame | None:

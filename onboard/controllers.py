@@ -136,7 +136,7 @@ class Controller:
         if finite and math.isfinite(phi_plan) and math.isfinite(w):
             lo, hi = self.mpsp.config.phi_bounds
             phi = min(max(phi_plan, lo), hi)
-            elevator = float(loop.elevator(x, w))
+            elevator = loop.elevator_of_state(x, w)  # (= float(loop.elevator(x, w)))
             if not result.success:
                 fallback = "previous plan (MPSP failed)"
         else:

@@ -201,6 +201,21 @@ class InnerLoop:
         de = np.clip(self.unsaturated(x, w), -self.elevator_limit, self.elevator_limit)
         return float(de) if np.ndim(de) == 0 else de
 
+    @functools.cached_property
+    def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x_K, K) as float arrays, built once (the fields are frozen)."""
+        return np.asarray(self.reference, dtype=float), self.gain_vector
+
+    def elevator_of_state(self, x: np.ndarray, w: float) -> float:
+        """:meth:`elevator` of one state (a float64 array of 5 or more values) and a float w,
+        as a float: the same dot product and subtraction, the clip by ``min``/``max`` (equal
+        to ``np.clip`` on one value, NaN included; tested), without the broadcasting
+        wrappers (the controller's command at every update)."""
+        reference, gain = self._arrays
+        de = w - (x[:N_RIGID] - reference) @ gain
+        limit = self.elevator_limit
+        return float(min(max(de, -limit), limit))
+
     def feedforward(self, x, elevator):
         """The w that gives ``elevator`` at state ``x`` (inverse of the unsaturated law)."""
         x = np.asarray(x, dtype=float)[..., :N_RIGID]
@@ -1253,6 +1268,11 @@ def _compiled_update(posed: _Posed, phi, gamma, states, controls, error, pref):
     return solution, lin
 
 
+#: ndarray.sum / .all / .min without their Python wrappers (numpy/_core/_methods.py): the
+#: same reductions, ~1 µs less a call on the arrays of a solve
+_sum, _all, _min = np.add.reduce, np.logical_and.reduce, np.minimum.reduce
+
+
 def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
              targets: np.ndarray, pref: np.ndarray, max_iterations: int,
              verify: bool) -> MpspResult:
@@ -1293,7 +1313,7 @@ def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
             return failure(why, guess, iterations)
         states = pred[0]
         error = targets - states[points] @ c.T
-        if (iterations and (np.abs(error) <= tol).all()) or iterations >= max_iterations:
+        if (iterations and _all(np.abs(error) <= tol, None)) or iterations >= max_iterations:
             break
         if fast:  # the kernel checked the Jacobians (NaN if not finite)
             if math.isnan(pred[1][0, 0, 0]):
@@ -1316,7 +1336,7 @@ def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
             linearised = True
             break
         controls = new_controls
-    converged = bool((np.abs(error) <= tol).all())
+    converged = bool(_all(np.abs(error) <= tol, None))
     message = "converged" if converged else f"{iterations} iteration(s), not converged"
     if linearised:
         message += " (linearised prediction)"
@@ -2166,7 +2186,8 @@ def _mission_reference(scenario, times: np.ndarray) -> np.ndarray:
     # step_value per row: τ = t − t_step; s = 1 − e^(−ζωτ)(cos ω_dτ + ζ/√(1−ζ²) sin ω_dτ),
     # 0 before the step (hil.mission.step_response)
     tau = times - k.offsets
-    before = float(tau.min()) < 0.0  # (else max(τ, 0) is τ and no s is replaced by 0)
+    # (else max(τ, 0) is τ and no s is replaced by 0; a NaN τ stays NaN either way)
+    before = float(_min(tau, None)) < 0.0
     t = np.maximum(tau, 0.0) if before else tau
     e = np.exp(k.decay * t)
     wt = k.damped * t
@@ -2258,6 +2279,7 @@ class MpspConfig:
     @property
     def horizon_s(self) -> float:
         return self.step_s * self.steps
+
 
 
 #: whether :meth:`Mpsp.prepare` has loaded the kernels in this process
@@ -2426,8 +2448,9 @@ class Mpsp:
                 cfg.tolerance, softness, cfg.relaxation, cfg.max_bound_passes,
                 cfg.condition_limit) if len(weights) == N_OUTER and min(weights) > 0.0 else None
         self._loop_kept = (loop, paths, posed)
-        if posed is not None and math.isfinite(float(x0.sum() + targets.sum()
-                                                     + guess.sum())):
+        # (np.add.reduce: the sums of ndarray.sum without its Python wrapper)
+        if posed is not None and math.isfinite(float(_sum(x0, None) + _sum(targets, None)
+                                                     + _sum(guess, None))):
             # the checks of solve_mpsp hold (a NaN or inf anywhere makes the sum non-finite)
             result = _iterate(model, posed, x0, guess, targets,
                               self._preferred(preferred), iterations,

@@ -223,6 +223,24 @@ def test_a_new_coefficient_set_reuses_the_last_models_kernel_numbers_bit_for_bit
         mpsp.kernel_parameters(other, LOOP, 1.0)[0].tobytes()
 
 
+def test_inner_loop_elevator_of_one_state_is_the_broadcasting_forms_bit_for_bit():
+    """InnerLoop.elevator_of_state (the controller's per-command form) equals
+    float(InnerLoop.elevator(x, w)): inside the limits, clipped at each limit, 9-state x,
+    NaN."""
+    rng = np.random.default_rng(3)
+    x_k = np.asarray(LOOP.reference)
+    for i in range(300):
+        x = x_k + rng.normal(0.0, [50.0, 5.0, 0.02, 0.02, 0.05]) * (1 + 20 * (i % 3 == 0))
+        w = float(rng.normal(0.0, 0.3))
+        ours, theirs = LOOP.elevator_of_state(x, w), float(LOOP.elevator(x, w))
+        assert type(ours) is float and ours.hex() == theirs.hex()
+        x9 = np.concatenate([x, rng.normal(size=4)])
+        assert LOOP.elevator_of_state(x9, w) == float(LOOP.elevator(x9, w))
+    assert math.isnan(LOOP.elevator_of_state(x_k, math.nan))
+    assert math.isnan(float(LOOP.elevator(x_k, math.nan)))
+    assert abs(LOOP.elevator_of_state(x_k, 5.0)) == LOOP.elevator_limit
+
+
 def test_rigid_model_is_the_flexible_one_without_coupling():
     """With ψ1 = ψ2 = 0 the rigid rows of hil.dynamics do not depend on the bending states."""
     x = TRIM.state.copy()

@@ -239,3 +239,33 @@ def test_actuator_clip_is_min_max():
         expected, got = min(max(v, -1.0), 1.0), clip(v, -1.0, 1.0)
         assert got == expected or (math.isnan(got) and math.isnan(expected))
         assert math.copysign(1.0, got) == math.copysign(1.0, expected)
+
+
+def test_loss_of_vehicle_of_the_plants_array_is_that_of_its_values():
+    """loss_of_vehicle on the plant's float64 array (its per-frame call, a short path for a
+    state inside the envelope) gives the reason of the same values as a list, at and across
+    every limit, non-finite and overflowing values included."""
+    from hil.plant import LOSS_MAX_ALPHA_RAD, LOSS_MIN_ALTITUDE_FT, LOSS_SPEED_RANGE_FPS
+    from hil.plant import loss_of_vehicle
+
+    trim = [85_000.0, 7702.08, math.radians(1.6), math.radians(1.6), 0.0, 0.0, 0.0, 0.0, 0.0,
+            0.5, 0.01, 1.0e5]  # (the plant's 12: the 9 states, Φ, δe, downrange)
+    low, high = LOSS_SPEED_RANGE_FPS
+    cases = [(None, None)] + [(i, v) for i, values in (
+        (0, (LOSS_MIN_ALTITUDE_FT, np.nextafter(LOSS_MIN_ALTITUDE_FT, -1.0), -5.0)),
+        (1, (low, np.nextafter(low, 0.0), high, np.nextafter(high, 1e9), 0.0)),
+        (2, (LOSS_MAX_ALPHA_RAD, -LOSS_MAX_ALPHA_RAD, np.nextafter(LOSS_MAX_ALPHA_RAD, 9.0))),
+        (4, (math.nan, math.inf, -math.inf, 1.7e308)),
+        (5, (1.7e308,)), (8, (math.nan,)), (10, (math.nan,)))
+        for v in values]
+    lost = 0
+    for index, value in cases:
+        state = list(trim)
+        if index is not None:
+            state[index] = float(value)
+        if index == 5:
+            state[6] = 1.7e308  # a finite state whose sum overflows
+        reason = loss_of_vehicle(np.array(state))
+        assert reason == loss_of_vehicle(state[:9])
+        lost += reason is not None
+    assert lost == 10

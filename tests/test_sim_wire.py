@@ -292,3 +292,32 @@ def test_the_short_path_gives_the_field_by_field_form():
         _same(fast, general, "frame")
         short += readings.gyro is not None and readings.accel is not None and fast is not None
     assert short > 1000  # many frames with a full IMU went direct (most by the short path)
+
+
+def _fields_exactly(obj, where="") -> None:
+    """``obj``'s __dict__ holds exactly its dataclass fields, in order, recursively, and a
+    copy through its constructor equals it."""
+    if obj is None or not dataclasses.is_dataclass(obj):
+        return
+    names = [f.name for f in dataclasses.fields(obj)]
+    assert list(vars(obj)) == names, where
+    rebuilt = type(obj)(**{n: getattr(obj, n) for n in names})
+    _same(rebuilt, obj, where)
+    assert repr(rebuilt) == repr(obj)
+    for n in names:
+        _fields_exactly(getattr(obj, n), f"{where}.{n}")
+
+
+def test_the_direct_forms_objects_are_their_constructors():
+    """The frames and commands of the direct form (built by filling their __dict__,
+    hil.sim_wire._built) are the objects their constructors build: the same fields, in
+    order, nothing else, equal and with the same repr."""
+    link = SimWire()
+    for readings in (_readings(), _readings(air=None, nav=None, actuators=None)):
+        frame = link.sensor_frame_of_readings(readings)
+        _fields_exactly(frame, "frame")
+        assert frame.imu is not None
+    command = link.actuator_command(ActuatorCommand(4000, 0.6, 0.01, lockstep=False))
+    _fields_exactly(command, "command")
+    assert command.lockstep is False and command.t_us == 4000
+    assert link.codec_frames == 0
