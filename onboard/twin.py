@@ -1609,9 +1609,15 @@ class _Buffer:
         self.start, self.end = 0, n
 
     def drop_until(self, t: float) -> None:
-        """Forget every row with time ≤ t."""
-        times = self.t[self.start:self.end]
-        self.start += int(np.searchsorted(times, t, side="right"))
+        """Forget every row with time ≤ t (the times are non-decreasing: the first rows;
+        = ``np.searchsorted(times, t, side="right")`` rows, stepped over one by one: a
+        sample drops one row or none, where the search cost more than the loop)."""
+        times, start, end = self.t, self.start, self.end
+        if t != t:  # NaN sorts last: the search drops every row
+            start = end
+        while start < end and times[start] <= t:
+            start += 1
+        self.start = start
 
     def get(self, channel: str, kind: str) -> np.ndarray:
         block = self.blocks[(channel, kind)][self.start:self.end]
@@ -1727,6 +1733,10 @@ class DigitalTwin:
         self._term_names = {c: tuple(t.name for t in self.structure.terms(c)) for c in CHANNELS}
         self._has_rows = all(t.spec.row is not None for c in CHANNELS
                              for t in self.structure.terms(c))
+        #: per channel, the float forms of its terms' regressor rows (TermSpec.row), in
+        #: structure order: :meth:`add_sample`'s rows (= ModelStructure.regressor_row)
+        self._row_forms = tuple((c, tuple(t.spec.row for t in self.structure.terms(c)))
+                                for c in CHANNELS) if self._has_rows else ()
 
     # --- data in -----------------------------------------------------------------------------
 
@@ -1805,9 +1815,10 @@ class DigitalTwin:
                                f"lack (they have {sorted(extra) or 'none'})")
         alpha, elevator = float(alpha), float(elevator)
         rows = {}
-        for c, v in zip(CHANNELS, (cl, cd, cm), strict=True):
-            rows[(c, "x")], rows[(c, "ja")], rows[(c, "je")] = self.structure.regressor_row(
-                c, alpha, elevator, extra)
+        for (c, forms), v in zip(self._row_forms, (cl, cd, cm), strict=True):
+            # = self.structure.regressor_row(c, alpha, elevator, extra), as tuples
+            x, ja, je = zip(*[row(alpha, elevator, extra) for row in forms], strict=True)
+            rows[(c, "x")], rows[(c, "ja")], rows[(c, "je")] = x, ja, je
             rows[(c, "y")] = (float(v),)
         if self._armed_at is None:
             self._armed_at = t + self.config.holdoff_s
@@ -1891,8 +1902,9 @@ class DigitalTwin:
             theta, cov, noise_var, ls_sd, condition, info, sd = fit(c, n)
             ok = n > 0 and info.variance_ratio <= cfg.informative_ratio
             self._noise_var[c], self._theta[c], self._cov[c] = noise_var, theta, cov
-            self._theta_f[c], self._cov_f[c] = theta.tolist(), cov.tolist()
-            values.update(zip(names, theta.tolist(), strict=True))
+            self._theta_f[c] = theta_f = theta.tolist()
+            self._cov_f[c] = cov.tolist()
+            values.update(zip(names, theta_f, strict=True))
             sigmas.update(zip(names, sd, strict=True))
             ls_parts.append((names, *ls_sd))
             covs[c] = cov

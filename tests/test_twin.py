@@ -709,3 +709,23 @@ def test_deferred_fields_read_like_dicts():
     assert dict(est.reasons) == {c: est.reasons[c] for c in CHANNELS}
     assert set(est.ls_sigmas) == set(est.values)
     assert repr(est.reasons).startswith("{")
+
+
+def test_the_windows_drop_is_the_sorted_search():
+    """_Buffer.drop_until (stepping over the first rows) forgets what
+    ``np.searchsorted(times, t, side="right")`` says: repeated times, cuts before, between,
+    on and after the rows, ±inf and NaN."""
+    from onboard.twin import _Buffer
+
+    rng = np.random.default_rng(8)
+    for _ in range(200):
+        times = np.sort(rng.choice(np.arange(0.0, 3.0, 0.25), size=rng.integers(0, 12)))
+        for cut in (-1.0, *times.tolist(), 0.3, 1.1, 5.0, math.inf, -math.inf, math.nan):
+            buffer = _Buffer({"CL": 2}, capacity=16)
+            buffer.append(times, {(c, k): np.zeros((times.size, 2 if k != "y" else 1))
+                                  for c in ("CL",) for k in ("x", "ja", "je", "y")})
+            buffer.drop_until(0.1)  # (a window that does not start at row 0)
+            start = buffer.start
+            buffer.drop_until(cut)
+            kept = times[start:]
+            assert buffer.start - start == int(np.searchsorted(kept, cut, side="right"))
