@@ -1312,7 +1312,7 @@ def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
         if pred is None:
             return failure(why, guess, iterations)
         states = pred[0]
-        error = targets - states[points] @ c.T
+        error = targets - states.take(points, 0) @ c.T  # (take: states[points], a row copy)
         if (iterations and _all(np.abs(error) <= tol, None)) or iterations >= max_iterations:
             break
         if fast:  # the kernel checked the Jacobians (NaN if not finite)
@@ -1332,7 +1332,7 @@ def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
         if iterations >= max_iterations and not verify:
             states = lin_states
             controls = new_controls
-            error = targets - states[points] @ c.T
+            error = targets - states.take(points, 0) @ c.T
             linearised = True
             break
         controls = new_controls
@@ -2123,13 +2123,10 @@ Reference = Callable[[np.ndarray], Any] | Any
 class _StackedReference(NamedTuple):
     """The reference models of a mission's commands whose step responses are all
     under-damped (ζ < 1, not within 1e-6 of 1), one row per response: the altitude step, each
-    extra altitude step, the speed step. What :func:`_mission_reference` evaluates in one
-    pass."""
+    extra altitude step, the speed step. What :func:`_mission_reference` evaluates."""
 
-    offsets: np.ndarray  # (R, 1) the step times, s
-    decay: np.ndarray  # (R, 1) −ζω, 1/s
-    damped: np.ndarray  # (R, 1) ω_d = ω√(1−ζ²), rad/s
-    ratio: np.ndarray  # (R, 1) ζ/√(1−ζ²)
+    #: (t_step s, −ζω 1/s, ω_d = ω√(1−ζ²) rad/s, ζ/√(1−ζ²)) per row
+    rows: tuple[tuple[float, float, float, float], ...]
     altitude_steps: tuple[float, ...]  # Δh of the altitude rows (the first R − 1), ft
     altitude_ft: float  # h0
     speed_fps: float  # V0
@@ -2142,26 +2139,21 @@ def _stacked_reference(scenario) -> _StackedReference | None:
     then decides, and raises for an invalid one)."""
     c = scenario.commands
     altitude, speed = c.altitude_reference, c.speed_reference
-    rows = [(c.step_time_s, altitude)] + [(t_i, altitude) for t_i, _ in c.altitude_steps]
-    rows.append((c.step_time_s, speed))
-    for _, model in rows:
-        omega, zeta = model.omega_rad_s, model.zeta
+    models = [(c.step_time_s, altitude)] + [(t_i, altitude) for t_i, _ in c.altitude_steps]
+    models.append((c.step_time_s, speed))
+    rows = []
+    for t_step, model in models:
+        omega, zeta = float(model.omega_rad_s), float(model.zeta)
         if not (omega > 0.0 and zeta > 0.0 and zeta < 1.0 and not abs(zeta - 1.0) < 1e-6):
             return None
-
-    def column(values):
-        return np.array(values, dtype=float).reshape(-1, 1)
-
-    # the constants of step_value's ζ < 1 branch, computed as it computes them
-    roots = [math.sqrt(1.0 - m.zeta * m.zeta) for _, m in rows]
+        # the constants of step_value's ζ < 1 branch, computed as it computes them
+        root = math.sqrt(1.0 - zeta * zeta)
+        rows.append((float(t_step), -zeta * omega, omega * root, zeta / root))
     return _StackedReference(
-        offsets=column([t for t, _ in rows]),
-        decay=column([-m.zeta * m.omega_rad_s for _, m in rows]),
-        damped=column([m.omega_rad_s * r for (_, m), r in zip(rows, roots, strict=True)]),
-        ratio=column([m.zeta / r for (_, m), r in zip(rows, roots, strict=True)]),
-        altitude_steps=(c.altitude_step_ft, *(dh for _, dh in c.altitude_steps)),
-        altitude_ft=scenario.initial.altitude_ft, speed_fps=scenario.initial.speed_fps,
-        speed_step_fps=c.speed_step_fps)
+        rows=tuple(rows),
+        altitude_steps=(float(c.altitude_step_ft), *(float(dh) for _, dh in c.altitude_steps)),
+        altitude_ft=float(scenario.initial.altitude_ft),
+        speed_fps=float(scenario.initial.speed_fps), speed_step_fps=float(c.speed_step_fps))
 
 
 #: (commands, initial, their _StackedReference or None) of the last mission seen
@@ -2170,38 +2162,42 @@ _STACKED_KEPT: list = [None, None, None]
 
 def _mission_reference(scenario, times: np.ndarray) -> np.ndarray:
     """(h_ref, V_ref) of :func:`hil.mission.reference_altitude_speed` at ``times`` (1-D), as
-    an (n, 2) array: the same operations on the same numbers, hence the same bits (tested),
-    with every step response of the ζ < 1 kind evaluated in one pass over an (R, n) array
-    (the MPSP's targets at every solve: ~40 small numpy calls become ~12). Other kinds of
-    reference model, and other shapes of ``times``, by hil.mission itself."""
+    an (n, 2) array, in Python floats: the same IEEE operations on the same numbers, in the
+    same order, hence the same bits (tested; ``math.exp``/``cos``/``sin`` agree with numpy's
+    on this platform, as :func:`onboard.reconstruction.reconstruct_scalar` relies on). The
+    MPSP's targets at every solve (a few times, ~40 small numpy calls on broadcast arrays,
+    where a few dozen float operations do). Other kinds of reference model, other shapes of
+    ``times`` and non-finite times by hil.mission itself."""
     c, initial = scenario.commands, scenario.initial
     kept = _STACKED_KEPT
     if kept[0] is not c or kept[1] is not initial:
         kept[:] = c, initial, _stacked_reference(scenario)
     k = kept[2]
-    out = np.empty(times.shape + (2,))
-    if k is None or times.ndim != 1:
+    values = times.tolist() if k is not None and times.ndim == 1 else None
+    if values is None or not math.isfinite(sum(values)):
+        out = np.empty(times.shape + (2,))
         out[..., 0], out[..., 1] = mission.reference_altitude_speed(scenario, times)
         return out
-    # step_value per row: τ = t − t_step; s = 1 − e^(−ζωτ)(cos ω_dτ + ζ/√(1−ζ²) sin ω_dτ),
-    # 0 before the step (hil.mission.step_response)
-    tau = times - k.offsets
-    # (else max(τ, 0) is τ and no s is replaced by 0; a NaN τ stays NaN either way)
-    before = float(_min(tau, None)) < 0.0
-    t = np.maximum(tau, 0.0) if before else tau
-    e = np.exp(k.decay * t)
-    wt = k.damped * t
-    s = 1.0 - e * (np.cos(wt) + k.ratio * np.sin(wt))
-    if before:
-        s = np.where(tau < 0.0, 0.0, s)
-    # h = Δh·s_h + Σ Δh_i·s_i (in that order), V = ΔV·s_V
-    steps = k.altitude_steps
-    h = steps[0] * s[0]
-    for i in range(1, len(steps)):
-        h = h + steps[i] * s[i]
-    out[:, 0] = k.altitude_ft + h
-    out[:, 1] = k.speed_fps + k.speed_step_fps * s[-1]
-    return out
+    exp, cos, sin = math.exp, math.cos, math.sin
+    steps, rows = k.altitude_steps, k.rows
+    out = []
+    for time in values:
+        s = []
+        for t_step, decay, damped, ratio in rows:
+            # step_value: τ = t − t_step; 0 before the step (np.where); max(τ, 0) = τ after
+            # it; s = 1 − e^(−ζωτ)(cos ω_dτ + ζ/√(1−ζ²) sin ω_dτ)
+            tau = time - t_step
+            if tau < 0.0:
+                s.append(0.0)
+                continue
+            wt = damped * tau
+            s.append(1.0 - exp(decay * tau) * (cos(wt) + ratio * sin(wt)))
+        # h = Δh·s_h + Σ Δh_i·s_i (in that order), V = ΔV·s_V
+        h = steps[0] * s[0]
+        for i in range(1, len(steps)):
+            h = h + steps[i] * s[i]
+        out.append((k.altitude_ft + h, k.speed_fps + k.speed_step_fps * s[-1]))
+    return np.array(out, dtype=float).reshape(len(values), 2)
 
 
 def reference_outputs(reference: Reference, times) -> np.ndarray:

@@ -850,6 +850,20 @@ def test_reference_outputs_of_a_mission_are_its_reference_commands_bit_for_bit(z
         at = t + 0.1 * np.array([5, 10, 20, 30])
         h, v = reference_altitude_speed(mission, at)
         assert np.array_equal(mpsp.reference_outputs(mission, at), np.stack([h, v], axis=1))
+    # the float form, bit for bit, on many times (on and around the steps, -0.0), and
+    # hil.mission's for non-finite times
+    rng = np.random.default_rng(4)
+    at = np.concatenate([rng.uniform(-1.0, 40.0, 3000), [1.0, 3.0, 5.0, -0.0, 0.0],
+                         np.nextafter([1.0, 3.0, 5.0], 0.0)])
+    ours = mpsp.reference_outputs(mission, at)
+    h, v = reference_altitude_speed(mission, at)
+    assert ours.tobytes() == np.stack([h, v], axis=1).tobytes()
+    for bad in ([math.nan, 2.0], [math.inf, 2.0], [-math.inf, 2.0]):
+        with np.errstate(invalid="ignore"):
+            h, v = reference_altitude_speed(mission, np.array(bad))
+            ours = mpsp.reference_outputs(mission, np.array(bad))
+        np.testing.assert_array_equal(ours, np.stack([h, v], axis=1))
+    assert mpsp.reference_outputs(mission, np.zeros(0)).shape == (0, 2)
     h, v = reference_altitude_speed(mission, 7.3)
     assert (h, v) == (reference_commands(mission, 7.3).altitude_ft,
                       reference_commands(mission, 7.3).speed_fps)

@@ -245,8 +245,12 @@ def test_loss_of_vehicle_of_the_plants_array_is_that_of_its_values():
     """loss_of_vehicle on the plant's float64 array (its per-frame call, a short path for a
     state inside the envelope) gives the reason of the same values as a list, at and across
     every limit, non-finite and overflowing values included."""
-    from hil.plant import LOSS_MAX_ALPHA_RAD, LOSS_MIN_ALTITUDE_FT, LOSS_SPEED_RANGE_FPS
-    from hil.plant import loss_of_vehicle
+    from hil.plant import (
+        LOSS_MAX_ALPHA_RAD,
+        LOSS_MIN_ALTITUDE_FT,
+        LOSS_SPEED_RANGE_FPS,
+        loss_of_vehicle,
+    )
 
     trim = [85_000.0, 7702.08, math.radians(1.6), math.radians(1.6), 0.0, 0.0, 0.0, 0.0, 0.0,
             0.5, 0.01, 1.0e5]  # (the plant's 12: the 9 states, Φ, δe, downrange)
