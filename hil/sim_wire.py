@@ -47,6 +47,7 @@ from hil.measurements import (
 )
 from hil.sensors import SensorReadings, readings_frame
 from hil.units import (
+    M_PER_FT,
     celsius_to_rankine,
     ft_to_m,
     hpa_to_psf,
@@ -56,6 +57,7 @@ from hil.units import (
 )
 
 _NAN = math.nan
+_M_PER_FT = M_PER_FT
 _NAN3 = (_NAN, _NAN, _NAN)
 _NAN4 = (_NAN, _NAN, _NAN, _NAN)
 _FLOAT32_MAX = wire.FLOAT32_MAX
@@ -204,8 +206,10 @@ class SimWire:
         # the fields as the encoders fill them (SI): HIL_SENSOR x/y/zacc, x/y/zgyro[, abs/diff
         # pressure, pressure altitude, temperature]; ODOMETRY x, y, z, vx, vy, vz,
         # roll/pitch/yawspeed; ACTUATOR_OUTPUT_STATUS actuator[0..3]
-        values = [ft_to_m(accel[0]), ft_to_m(accel[1]), ft_to_m(accel[2]),
-                  gyro[0], gyro[1], gyro[2]]
+        # (hil.units.ft_to_m, m_to_ft written out on this path: x * M_PER_FT, x / M_PER_FT,
+        # the same operations; about 20 calls a frame)
+        ft = _M_PER_FT
+        values = [accel[0] * ft, accel[1] * ft, accel[2] * ft, gyro[0], gyro[1], gyro[2]]
         if air is not None:
             values += (psf_to_hpa(air[0]), psf_to_hpa(air[1]), ft_to_m(air[2]),
                        rankine_to_celsius(air[3]))
@@ -214,8 +218,8 @@ class SimWire:
             pitch = nav[6]
             if not -_FLOAT32_MAX <= pitch <= _FLOAT32_MAX:
                 return SimWire._direct_general(t_us, gyro, accel, air, nav, act)
-            values += (ft_to_m(nav[0]), ft_to_m(nav[1]), ft_to_m(nav[2]), ft_to_m(nav[3]),
-                       ft_to_m(nav[4]), ft_to_m(nav[5]), nav[7], nav[8], nav[9])
+            values += (nav[0] * ft, nav[1] * ft, nav[2] * ft, nav[3] * ft, nav[4] * ft,
+                       nav[5] * ft, nav[7], nav[8], nav[9])
             values += _pitch_quaternion(pitch)  # q (w, x, y, z)
         if act is not None:
             saturation = act[4]
@@ -233,7 +237,7 @@ class SimWire:
         # (the samples and the frame as their constructors build them, _built)
         imu_out = _built(ImuSample, {
             "t_us": t_us,
-            "specific_force_b": np.array([m_to_ft(v[0]), m_to_ft(v[1]), m_to_ft(v[2])]),
+            "specific_force_b": np.array([v[0] / ft, v[1] / ft, v[2] / ft]),
             "rate_b": np.array(v[3:6])})
         air_out = nav_out = act_out = None
         if air is not None:
@@ -245,9 +249,8 @@ class SimWire:
         if nav is not None:
             nav_out = _built(NavSample, {
                 "t_us": t_us,
-                "position_ned": np.array([m_to_ft(v[k]), m_to_ft(v[k + 1]), m_to_ft(v[k + 2])]),
-                "velocity_ned": np.array([m_to_ft(v[k + 3]), m_to_ft(v[k + 4]),
-                                          m_to_ft(v[k + 5])]),
+                "position_ned": np.array([v[k] / ft, v[k + 1] / ft, v[k + 2] / ft]),
+                "velocity_ned": np.array([v[k + 3] / ft, v[k + 4] / ft, v[k + 5] / ft]),
                 "pitch": _quaternion_pitch(v[k + 9:k + 13]), "rate_b": np.array(v[k + 6:k + 9])})
             k += 13
         if act is not None:

@@ -1623,6 +1623,12 @@ class _Buffer:
         block = self.blocks[(channel, kind)][self.start:self.end]
         return block[:, 0] if kind == "y" else block
 
+    def channel(self, channel: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(X, y, ∂X/∂α, ∂X/∂δe) of one channel: ``get`` of each, in one call."""
+        blocks, window = self.blocks, slice(self.start, self.end)
+        return (blocks[(channel, "x")][window], blocks[(channel, "y")][window, 0],
+                blocks[(channel, "ja")][window], blocks[(channel, "je")][window])
+
 
 class _Deferred(Mapping):
     """A read-only mapping computed when first read, as ``make(*args)`` (a dict): what a
@@ -1919,13 +1925,15 @@ class DigitalTwin:
             self._candidates.append((self._t_last, {c: Prior(self._theta[c], self._cov[c])
                                                     for c in CHANNELS}))
         last = self._changes[-1] if self._changes else None
-        self._estimate = TwinEstimate(
-            t=t, structure=self.structure, values=values, sigmas=sigmas,
-            ls_sigmas=_Deferred(_ls_sigma_values, ls_parts),
-            covariances=covs, informative=informative, reasons=_Deferred(_reason_texts, reasons),
-            variance_ratio=ratios, min_information=infos, condition=conds, noise_sigma=noise,
-            prior_relaxed={c: self._relaxed for c in CHANNELS}, samples_used=n,
-            change_detected=self._unreported, last_change=last)
+        # TwinEstimate(t=t, ...), its __dict__ filled at once (_estimate_of: the same object)
+        self._estimate = _estimate_of({
+            "t": t, "structure": self.structure, "values": values, "sigmas": sigmas,
+            "ls_sigmas": _Deferred(_ls_sigma_values, ls_parts),
+            "covariances": covs, "informative": informative,
+            "reasons": _Deferred(_reason_texts, reasons),
+            "variance_ratio": ratios, "min_information": infos, "condition": conds,
+            "noise_sigma": noise, "prior_relaxed": {c: self._relaxed for c in CHANNELS},
+            "samples_used": n, "change_detected": self._unreported, "last_change": last})
         self._unreported = False
         return self._estimate
 
@@ -1955,12 +1963,11 @@ class DigitalTwin:
         tested against the clear path to rtol 1e-9 with the same decisions); the clear path
         when LAPACK fails in it."""
         k = self._constants[c]
-        buf = self._buffer
         prior = self._prior[c]
         try:
             theta, cov, vt, sv, scale, weakest, out = _fit_kernel(
-                buf.get(c, "x"), buf.get(c, "y"), buf.get(c, "ja"), buf.get(c, "je"),
-                prior.mean, prior.covariance, k.ref_chol, k.wd, k.consts)
+                *self._buffer.channel(c), prior.mean, prior.covariance, k.ref_chol, k.wd,
+                k.consts)
         except np.linalg.LinAlgError:
             return self._fit_clear(c, n)
         noise_var, rss, rank, dof, condition, ratio, min_info, directions, *sd = out.tolist()
@@ -2010,6 +2017,16 @@ class DigitalTwin:
         except np.linalg.LinAlgError:
             return chained_prior(previous, anchor, memory)
         return Prior(mean, covariance)
+
+
+def _estimate_of(fields: dict) -> TwinEstimate:
+    """``TwinEstimate(**fields)`` given every field in order: the same object, built by
+    filling its ``__dict__`` at once (the frozen dataclass's ``__init__`` sets its 17 fields
+    one by one through ``object.__setattr__``; a solve at 50 Hz). Tested against the
+    constructor (tests/test_twin.py)."""
+    estimate = object.__new__(TwinEstimate)
+    object.__setattr__(estimate, "__dict__", fields)
+    return estimate
 
 
 def _reason_text(names: Sequence[str], rho_max: float, n: int, p: int, info: Information,

@@ -37,6 +37,7 @@ from onboard.twin import (
     Samples,
     Term,
     TwinConfig,
+    TwinEstimate,
     bayesian_least_squares,
     chained_prior,
     information,
@@ -729,3 +730,16 @@ def test_the_windows_drop_is_the_sorted_search():
             buffer.drop_until(cut)
             kept = times[start:]
             assert buffer.start - start == int(np.searchsorted(kept, cut, side="right"))
+
+
+def test_a_solves_estimate_is_the_constructors():
+    """DigitalTwin.solve builds its TwinEstimate by filling __dict__ (twin._estimate_of):
+    exactly the dataclass's fields, in order, and the constructor's object from them."""
+    import dataclasses
+
+    _, est, _ = one_window(NOMINAL)
+    names = [f.name for f in dataclasses.fields(TwinEstimate)]
+    assert list(vars(est)) == names
+    rebuilt = TwinEstimate(**{n: getattr(est, n) for n in names})
+    assert vars(rebuilt) == vars(est)
+    assert est.base_aero == rebuilt.base_aero and est.all_informative == rebuilt.all_informative
