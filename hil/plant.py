@@ -367,9 +367,10 @@ class Plant:
         if self.compiled:
             if self._frame_constants_key is not self.faults:
                 self._frame_constants = self._constants_of_the_frame()
-            self._y, history.head = _frame_compiled(
+            # (in place: every reader of _y copies it or reads it at once)
+            history.head = _frame_compiled(
                 self._y, self._model_array, self._frame_constants, phi_c, de_c,
-                self.substeps, history.values, history.head)
+                self.substeps, history.values, history.head, self._y)
             return
         params = self.actuator_params
         effectiveness = self.faults.elevator_effectiveness
@@ -519,11 +520,12 @@ def _augmented_rate(y, de_line, delayed, k, phi_c, de_c, effectiveness, stuck, t
 
 
 @njit(cache=True)
-def _frame_compiled(y, k, constants, phi_c, de_c, substeps, delay, head):
-    """``substeps`` classical RK4 steps from ``y`` (not modified); returns (the new
-    augmented state, the delay line's new head). ``delay`` is advanced in place; ``k`` is the
-    model array (:func:`hil.dynamics.scalar_model_array`), ``constants`` those of
-    :meth:`Plant._constants_of_the_frame`."""
+def _frame_compiled(y, k, constants, phi_c, de_c, substeps, delay, head, out):
+    """``substeps`` classical RK4 steps from ``y``, the new augmented state written to
+    ``out`` (which may be ``y`` itself: the plant's frame, in place, so that no array is
+    boxed for Python at each frame); returns the delay line's new head. ``delay`` is advanced
+    in place; ``k`` is the model array (:func:`hil.dynamics.scalar_model_array`),
+    ``constants`` those of :meth:`Plant._constants_of_the_frame`."""
     effectiveness, stuck, tau_phi, tau_e = constants[0], constants[1] != 0.0, constants[2], \
         constants[3]
     rate_max, dt = constants[4], constants[5]
@@ -532,7 +534,9 @@ def _frame_compiled(y, k, constants, phi_c, de_c, substeps, delay, head):
     delayed = delay.shape[0] > 1
     k1, k2, k3, k4 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     stage = np.empty(n)
-    y = y.copy()
+    for i in range(n):  # (a no-op when out is y)
+        out[i] = y[i]
+    y = out
     for _ in range(substeps):
         de_line = delay[head]
         _augmented_rate(y, de_line, delayed, k, phi_c, de_c, effectiveness, stuck, tau_phi,
@@ -553,7 +557,7 @@ def _frame_compiled(y, k, constants, phi_c, de_c, substeps, delay, head):
             y[i] = y[i] + sixth * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         delay[head] = y[_DE]  # the deque's append: the oldest value drops out
         head = (head + 1) % delay.shape[0]
-    return y, head
+    return head
 
 
 _kernels_loaded = False
@@ -572,4 +576,4 @@ def _load_kernels() -> None:
     y[_V] = 1.0
     constants = np.array([1.0, 0.0, 1.0, 1.0, 1.0, 1e-3])
     constants.flags.writeable = False
-    _frame_compiled(y, k, constants, 0.0, 0.0, 1, np.zeros(1), 0)
+    _frame_compiled(y, k, constants, 0.0, 0.0, 1, np.zeros(1), 0, y)
