@@ -777,6 +777,16 @@ class StaticSolution:
     relaxed: bool = False  # the output constraints had to be softened
 
 
+def _filled(cls, fields: dict):
+    """``cls(**fields)`` for a frozen dataclass given every field in order: the same object,
+    its ``__dict__`` filled at once (the generated ``__init__`` sets each field through
+    ``object.__setattr__``, ~0.3 µs a field; a solve builds a StaticSolution and an
+    MpspResult). tests/test_mpsp.py checks the objects are the constructors'."""
+    obj = object.__new__(cls)
+    object.__setattr__(obj, "__dict__", fields)
+    return obj
+
+
 def _scaled_condition(a: np.ndarray) -> float:
     """Condition number of D⁻¹ A D⁻¹ with D = sqrt(diag A) (inf if A is not positive)."""
     diag = np.sqrt(np.abs(np.diagonal(a)))
@@ -822,8 +832,12 @@ def _static_solution(status, z, lam, fixed, n_path, condition, cond, notes,
         messages.append("regularised λ")
     if notes & 2:
         messages.append(f"bounds still violated after {max_bound_passes} re-solves; clipped")
-    return StaticSolution(True, z, lam, fixed, n_path, condition,
-                          "; ".join(messages) if messages else "ok", feasible=not messages)
+    # StaticSolution(True, z, lam, fixed, n_path, condition, message, feasible=...), _filled
+    return _filled(StaticSolution, {
+        "success": True, "controls": z, "multipliers": lam, "fixed": fixed,
+        "path_active": n_path, "condition": condition,
+        "message": "; ".join(messages) if messages else "ok", "feasible": not messages,
+        "relaxed": False})
 
 
 _EMPTY = np.zeros(0)
@@ -1342,15 +1356,17 @@ def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
         message += " (linearised prediction)"
     if solution is not None and solution.message != "ok":
         message += f"; {solution.message}"
-    return MpspResult(
-        success=True, controls=controls, predicted_states=states, iterations=iterations,
-        output_error=error, message=message, converged=converged,
-        multipliers=solution.multipliers if solution is not None else np.zeros(0),
-        fixed_at_bounds=solution.fixed if solution is not None else 0,
-        path_active=solution.path_active if solution is not None else 0,
-        relaxed=solution.relaxed if solution is not None else False,
-        condition=solution.condition if solution is not None else math.nan,
-        linearised=linearised)
+    # MpspResult(success=True, ...), every field given in order (_filled)
+    return _filled(MpspResult, {
+        "success": True, "controls": controls, "predicted_states": states,
+        "iterations": iterations, "output_error": error, "message": message,
+        "converged": converged,
+        "multipliers": solution.multipliers if solution is not None else np.zeros(0),
+        "fixed_at_bounds": solution.fixed if solution is not None else 0,
+        "path_active": solution.path_active if solution is not None else 0,
+        "relaxed": solution.relaxed if solution is not None else False,
+        "condition": solution.condition if solution is not None else math.nan,
+        "linearised": linearised})
 
 
 # --------------------------------------------------------------------------- compiled fast form

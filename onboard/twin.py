@@ -1922,8 +1922,10 @@ class DigitalTwin:
             noise[c] = math.sqrt(noise_var)
         fresh = not self._candidates or self._candidates[-1][0] < self._t_last
         if cfg.memory > 0.0 and n > 0 and fresh:
-            self._candidates.append((self._t_last, {c: Prior(self._theta[c], self._cov[c])
-                                                    for c in CHANNELS}))
+            # {c: Prior(θ_c, P_c)}, _filled
+            self._candidates.append((self._t_last, {
+                c: _filled(Prior, {"mean": self._theta[c], "covariance": self._cov[c]})
+                for c in CHANNELS}))
         last = self._changes[-1] if self._changes else None
         # TwinEstimate(t=t, ...), its __dict__ filled at once (_estimate_of: the same object)
         self._estimate = _estimate_of({
@@ -1976,7 +1978,9 @@ class DigitalTwin:
             ls_sd = (vt, sv, scale, rss / dof)
         else:
             ls_sd = (k.inf_sigmas,)
-        info = Information(ratio, min_info, weakest, int(directions))
+        # Information(ratio, min_info, weakest, int(directions)), _filled
+        info = _filled(Information, {"variance_ratio": ratio, "min_information": min_info,
+                                     "weakest": weakest, "directions": int(directions)})
         return theta, cov, noise_var, ls_sd, condition, info, sd
 
     def step(self, t, samples: Samples, cl, cd, cm) -> TwinEstimate:
@@ -2016,17 +2020,23 @@ class DigitalTwin:
                                              anchor.covariance, memory)
         except np.linalg.LinAlgError:
             return chained_prior(previous, anchor, memory)
-        return Prior(mean, covariance)
+        return _filled(Prior, {"mean": mean, "covariance": covariance})  # Prior(mean, cov)
+
+
+def _filled(cls, fields: dict):
+    """``cls(**fields)`` for a frozen dataclass (no ``__post_init__``) given every field in
+    order: the same object, built by filling its ``__dict__`` at once (the generated
+    ``__init__`` sets each field through ``object.__setattr__``; a 50 Hz solve builds a
+    TwinEstimate of 17 fields, an Information per channel, a Prior per channel and
+    candidate). Tested against the constructors (tests/test_twin.py)."""
+    obj = object.__new__(cls)
+    object.__setattr__(obj, "__dict__", fields)
+    return obj
 
 
 def _estimate_of(fields: dict) -> TwinEstimate:
-    """``TwinEstimate(**fields)`` given every field in order: the same object, built by
-    filling its ``__dict__`` at once (the frozen dataclass's ``__init__`` sets its 17 fields
-    one by one through ``object.__setattr__``; a solve at 50 Hz). Tested against the
-    constructor (tests/test_twin.py)."""
-    estimate = object.__new__(TwinEstimate)
-    object.__setattr__(estimate, "__dict__", fields)
-    return estimate
+    """``TwinEstimate(**fields)`` (:func:`_filled`)."""
+    return _filled(TwinEstimate, fields)
 
 
 def _reason_text(names: Sequence[str], rho_max: float, n: int, p: int, info: Information,

@@ -241,6 +241,29 @@ def test_inner_loop_elevator_of_one_state_is_the_broadcasting_forms_bit_for_bit(
     assert abs(LOOP.elevator_of_state(x_k, 5.0)) == LOOP.elevator_limit
 
 
+def test_a_solves_result_objects_are_their_constructors():
+    """Mpsp.solve's MpspResult and StaticSolution, built by filling __dict__
+    (mpsp._filled), hold exactly their dataclass fields in order and equal the
+    constructors' objects of the same values."""
+    mission = Mission.of(load_scenario("paper"))
+    solver = _solver()
+    x = TRIM.state[:5].copy()
+    for i in range(3):
+        result = solver.solve(x, 0.02 * i, mission, VEHICLE)
+        assert result.success
+        names = [f.name for f in dataclasses.fields(mpsp.MpspResult)]
+        assert list(vars(result)) == names
+        rebuilt = mpsp.MpspResult(**{n: getattr(result, n) for n in names})
+        assert repr(rebuilt) == repr(result)
+    solution = mpsp._static_solution(0, np.zeros(4), np.zeros(2), 1, 0, 2.0, 3.0, 0, 4)
+    names = [f.name for f in dataclasses.fields(mpsp.StaticSolution)]
+    assert list(vars(solution)) == names
+    assert solution == mpsp.StaticSolution(True, solution.controls, solution.multipliers, 1, 0,
+                                           2.0, "ok", feasible=True, relaxed=False)
+    clipped = mpsp._static_solution(0, np.zeros(4), np.zeros(2), 1, 0, 2.0, 3.0, 3, 4)
+    assert not clipped.feasible and clipped.message.startswith("regularised λ; bounds")
+
+
 def test_rigid_model_is_the_flexible_one_without_coupling():
     """With ψ1 = ψ2 = 0 the rigid rows of hil.dynamics do not depend on the bending states."""
     x = TRIM.state.copy()

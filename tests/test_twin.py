@@ -32,6 +32,7 @@ from onboard.twin import (
     CHANNELS,
     VOCABULARY,
     DigitalTwin,
+    Information,
     ModelStructure,
     Prior,
     Samples,
@@ -743,3 +744,18 @@ def test_a_solves_estimate_is_the_constructors():
     rebuilt = TwinEstimate(**{n: getattr(est, n) for n in names})
     assert vars(rebuilt) == vars(est)
     assert est.base_aero == rebuilt.base_aero and est.all_informative == rebuilt.all_informative
+    # the Information of each channel, the chained priors and the candidates (twin._filled)
+    twin, _, _ = one_window(NOMINAL)
+    for _ in range(3):
+        twin._t_last += twin.config.window_s  # the candidates leave the window: chained
+        twin.solve()
+    infos = [part for entry in twin.estimate.reasons._args[0].values() for part in entry
+             if isinstance(part, Information)]
+    assert len(infos) == 3
+    objects = [twin._prior[c] for c in CHANNELS] + infos
+    objects += [prior for _, priors in twin._candidates for prior in priors.values()]
+    for obj in objects:
+        names = [f.name for f in dataclasses.fields(obj)]
+        assert list(vars(obj)) == names, type(obj)
+        rebuilt = type(obj)(**{n: getattr(obj, n) for n in names})
+        assert repr(rebuilt) == repr(obj)
