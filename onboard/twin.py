@@ -1279,8 +1279,20 @@ def _unpacked(packed: np.ndarray, p: int) -> tuple[np.ndarray, ...]:
     return theta, cov, vt, sv, packed[i:i + p], packed[i + p:i + 2 * p], packed[i + 2 * p:]
 
 
+def _chain_packed(prev_mean, prev_cov, anchor_mean, anchor_cov, memory):  # pragma: no cover
+    """:func:`_chain_kernel`'s (mean, covariance) in one array [mean (p), covariance (p×p)]
+    (one array boxed for Python instead of two, as :func:`_fit_packed`)."""
+    mean, covariance = _chain_kernel(prev_mean, prev_cov, anchor_mean, anchor_cov, memory)
+    p = mean.shape[0]
+    packed = np.empty(p + p * p)
+    packed[:p] = mean
+    packed[p:] = covariance.ravel()
+    return packed
+
+
 if njit is not None:
     _fit_packed = njit(cache=True)(_fit_packed)
+    _chain_packed = njit(cache=True)(_chain_packed)
 
 
 _warm = False
@@ -1307,7 +1319,7 @@ def _warm_up_kernels() -> None:
                                    ("CL", "y"): x[:, :1]})
     theta, cov, *_ = _unpacked(_fit_packed(*buffer.channel("CL"), np.zeros(3), eye, eye, eye,
                                            np.array([1e-8, 1e-8, 10.0, 1e-6, 10.0, 3.0])), 3)
-    _chain_kernel(theta, cov, np.zeros(3), eye, 0.5)
+    _chain_packed(theta, cov, np.zeros(3), eye, 0.5)
     _chain_kernel(np.zeros(3), eye, np.zeros(3), eye, 0.5)
 
 
@@ -2060,8 +2072,10 @@ class DigitalTwin:
         if memory <= 0.0:
             return anchor
         try:
-            mean, covariance = _chain_kernel(previous.mean, previous.covariance, anchor.mean,
-                                             anchor.covariance, memory)
+            packed = _chain_packed(previous.mean, previous.covariance, anchor.mean,
+                                   anchor.covariance, memory)
+            p = anchor.mean.shape[0]
+            mean, covariance = packed[:p], packed[p:].reshape(p, p)
         except np.linalg.LinAlgError:
             return chained_prior(previous, anchor, memory)
         return _filled(Prior, {"mean": mean, "covariance": covariance})  # Prior(mean, cov)

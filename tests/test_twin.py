@@ -780,3 +780,14 @@ def test_the_packed_fit_is_the_kernels_results_bit_for_bit():
             assert len(ours) == len(theirs) == 7
             for a, b in zip(ours, theirs, strict=True):
                 assert a.shape == b.shape and a.tobytes() == b.tobytes()
+        # and the chained prior of that posterior (twin._chain_packed, as _chained_prior_fast)
+        from onboard.twin import Prior, _chain_kernel
+
+        theta, cov = ours[0], ours[1]
+        anchor = twin._anchor[c]
+        mean, covariance = _chain_kernel(theta, cov, anchor.mean, anchor.covariance, 0.7)
+        twin.config = dataclasses.replace(twin.config, memory=0.7)
+        chained = twin._chained_prior_fast(c, Prior(theta, cov))
+        assert chained.mean.tobytes() == mean.tobytes()
+        assert chained.covariance.tobytes() == covariance.tobytes()
+        assert chained.covariance.shape == covariance.shape
