@@ -143,3 +143,16 @@ def test_the_loop_runs_with_the_setup_objects_frozen_and_unfreezes_after():
         assert gc.get_freeze_count() > frozen // 2  # (not unfrozen; a few freed)
     finally:
         gc.unfreeze()
+
+
+def test_bench_sim_takes_one_reference_either_a_revision_or_a_checkout(capsys):
+    """tools/bench_sim.py --ref-tree PATH (an existing checkout, its numba cache compiled
+    once) or --ref REV (a temporary worktree), not both: refused before any flight."""
+    import pytest
+
+    from tools import bench_sim
+
+    with pytest.raises(SystemExit) as exit_info:
+        bench_sim.main(["--ref", "HEAD", "--ref-tree", "/nonexistent"])
+    assert exit_info.value.code == 2
+    assert "--ref and --ref-tree: one of them" in capsys.readouterr().err

@@ -19,11 +19,14 @@ It flies a scenario (default ``paper``, 30 s) with one controller (default ``dt-
 
 ``--ref REV`` measures the same thing on another revision in the same run (a temporary
 ``git worktree`` of REV, imported in a child process), alternating the two flight by flight
-so both see the same machine load, and prints the ratio. The load average is printed beside
-every figure: this machine is shared, so compare figures of one run.
+so both see the same machine load, and prints the ratio; ``--ref-tree PATH`` does the same
+with an existing checkout (whose numba cache is compiled once, not in every run). The load
+average is printed beside every figure: this machine is shared, so compare figures of one
+run.
 
     python tools/bench_sim.py                       # this tree
     python tools/bench_sim.py --ref e856f27         # this tree against an older revision
+    python tools/bench_sim.py --ref-tree /tmp/ref   # against a checkout already compiled
     python tools/bench_sim.py --json --repeats 5
 """
 
