@@ -1246,55 +1246,6 @@ if njit is not None:
     _chain_kernel = njit(cache=True)(_chain_kernel)
 
 
-def _fit_packed(x, y, ja, je, mean, prior_cov, ref_chol, wd, consts):  # pragma: no cover
-    """:func:`_fit_kernel`'s seven results in one array: [k, r, θ (p), P (p×p), Vᵀ (r×p),
-    S (k), scale (p), weakest (p), out (8 + p)] (k, r the lengths of S and of Vᵀ's rows).
-    Numba hands each returned array back to Python by boxing it (an allocation and a call
-    back into Python for its type, about a µs each): one array a channel instead of seven,
-    21 a solve. :meth:`DigitalTwin._fit_fast` takes the views back (:func:`_unpacked`)."""
-    theta, cov, vt, sv, scale, weakest, out = _fit_kernel(x, y, ja, je, mean, prior_cov,
-                                                          ref_chol, wd, consts)
-    p, k, r = theta.shape[0], sv.shape[0], vt.shape[0]
-    packed = np.empty(2 + p + p * p + r * p + k + 2 * p + out.shape[0])
-    packed[0], packed[1] = k, r
-    i = 2
-    for part in (theta, cov.ravel(), vt.ravel(), sv, scale, weakest, out):
-        for j in range(part.shape[0]):
-            packed[i + j] = part[j]
-        i += part.shape[0]
-    return packed
-
-
-def _unpacked(packed: np.ndarray, p: int) -> tuple[np.ndarray, ...]:
-    """(θ, P, Vᵀ, S, scale, weakest, out) of :func:`_fit_packed`, as views of ``packed``:
-    the numbers :func:`_fit_kernel` returns, bit for bit (tested)."""
-    k, r = int(packed[0]), int(packed[1])
-    i = 2 + p
-    theta, cov = packed[2:i], packed[i:i + p * p].reshape(p, p)
-    i += p * p
-    vt = packed[i:i + r * p].reshape(r, p)
-    i += r * p
-    sv = packed[i:i + k]
-    i += k
-    return theta, cov, vt, sv, packed[i:i + p], packed[i + p:i + 2 * p], packed[i + 2 * p:]
-
-
-def _chain_packed(prev_mean, prev_cov, anchor_mean, anchor_cov, memory):  # pragma: no cover
-    """:func:`_chain_kernel`'s (mean, covariance) in one array [mean (p), covariance (p×p)]
-    (one array boxed for Python instead of two, as :func:`_fit_packed`)."""
-    mean, covariance = _chain_kernel(prev_mean, prev_cov, anchor_mean, anchor_cov, memory)
-    p = mean.shape[0]
-    packed = np.empty(p + p * p)
-    packed[:p] = mean
-    packed[p:] = covariance.ravel()
-    return packed
-
-
-if njit is not None:
-    _fit_packed = njit(cache=True)(_fit_packed)
-    _chain_packed = njit(cache=True)(_chain_packed)
-
-
 _warm = False
 
 
@@ -1313,13 +1264,6 @@ def _warm_up_kernels() -> None:
                 np.array([1e-8, 1e-8, 10.0, 1e-6, 10.0, 3.0]))
     _fit_kernel(x[:2].copy(), x[:2, 0].copy(), x[:2].copy(), x[:2].copy(), np.zeros(3), eye,
                 eye, eye, np.array([1e-8, 1e-8, 10.0, 1e-6, 10.0, 3.0]))
-    # the flight's call: the window's views (non-contiguous y), the prior's arrays
-    buffer = _Buffer({"CL": 3}, capacity=8)
-    buffer.append(np.arange(4.0), {("CL", "x"): x, ("CL", "ja"): x, ("CL", "je"): x,
-                                   ("CL", "y"): x[:, :1]})
-    theta, cov, *_ = _unpacked(_fit_packed(*buffer.channel("CL"), np.zeros(3), eye, eye, eye,
-                                           np.array([1e-8, 1e-8, 10.0, 1e-6, 10.0, 3.0])), 3)
-    _chain_packed(theta, cov, np.zeros(3), eye, 0.5)
     _chain_kernel(np.zeros(3), eye, np.zeros(3), eye, 0.5)
 
 
@@ -2023,9 +1967,9 @@ class DigitalTwin:
         k = self._constants[c]
         prior = self._prior[c]
         try:
-            theta, cov, vt, sv, scale, weakest, out = _unpacked(_fit_packed(
+            theta, cov, vt, sv, scale, weakest, out = _fit_kernel(
                 *self._buffer.channel(c), prior.mean, prior.covariance, k.ref_chol, k.wd,
-                k.consts), k.p)
+                k.consts)
         except np.linalg.LinAlgError:
             return self._fit_clear(c, n)
         noise_var, rss, rank, dof, condition, ratio, min_info, directions, *sd = out.tolist()
@@ -2072,10 +2016,8 @@ class DigitalTwin:
         if memory <= 0.0:
             return anchor
         try:
-            packed = _chain_packed(previous.mean, previous.covariance, anchor.mean,
-                                   anchor.covariance, memory)
-            p = anchor.mean.shape[0]
-            mean, covariance = packed[:p], packed[p:].reshape(p, p)
+            mean, covariance = _chain_kernel(previous.mean, previous.covariance, anchor.mean,
+                                             anchor.covariance, memory)
         except np.linalg.LinAlgError:
             return chained_prior(previous, anchor, memory)
         return _filled(Prior, {"mean": mean, "covariance": covariance})  # Prior(mean, cov)

@@ -759,35 +759,3 @@ def test_a_solves_estimate_is_the_constructors():
         assert list(vars(obj)) == names, type(obj)
         rebuilt = type(obj)(**{n: getattr(obj, n) for n in names})
         assert repr(rebuilt) == repr(obj)
-
-
-def test_the_packed_fit_is_the_kernels_results_bit_for_bit():
-    """twin._fit_packed + _unpacked (one array handed back a channel) give _fit_kernel's
-    seven results, bit for bit: full windows, fewer samples than terms, on the window's
-    views as the flight passes them."""
-    from onboard.twin import _fit_kernel, _fit_packed, _unpacked
-
-    twin, _, _ = one_window(NOMINAL)
-    for c in CHANNELS:
-        k, prior = twin._constants[c], twin._prior[c]
-        for rows in (None, 2, 1):
-            views = twin._buffer.channel(c)
-            if rows is not None:
-                views = tuple(v[:rows] for v in views)
-            args = (*views, prior.mean, prior.covariance, k.ref_chol, k.wd, k.consts)
-            ours = _unpacked(_fit_packed(*args), k.p)
-            theirs = _fit_kernel(*args)
-            assert len(ours) == len(theirs) == 7
-            for a, b in zip(ours, theirs, strict=True):
-                assert a.shape == b.shape and a.tobytes() == b.tobytes()
-        # and the chained prior of that posterior (twin._chain_packed, as _chained_prior_fast)
-        from onboard.twin import Prior, _chain_kernel
-
-        theta, cov = ours[0], ours[1]
-        anchor = twin._anchor[c]
-        mean, covariance = _chain_kernel(theta, cov, anchor.mean, anchor.covariance, 0.7)
-        twin.config = dataclasses.replace(twin.config, memory=0.7)
-        chained = twin._chained_prior_fast(c, Prior(theta, cov))
-        assert chained.mean.tobytes() == mean.tobytes()
-        assert chained.covariance.tobytes() == covariance.tobytes()
-        assert chained.covariance.shape == covariance.shape
