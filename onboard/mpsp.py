@@ -134,6 +134,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -142,7 +143,7 @@ import numpy as np
 from scipy import linalg
 
 from hil import dynamics, mission, trim
-from hil.parameters import VehicleParameters, nominal
+from hil.parameters import AeroCoefficients, VehicleParameters, nominal
 from hil.state import N_STATES, S, U
 
 #: Rigid states predicted by MPSP, in this order: h, V, α, θ, Q (a prefix of hil.state.S).
@@ -199,6 +200,21 @@ class InnerLoop:
         """Commanded elevator (rad), clipped to ±``elevator_limit``. Broadcasts."""
         de = np.clip(self.unsaturated(x, w), -self.elevator_limit, self.elevator_limit)
         return float(de) if np.ndim(de) == 0 else de
+
+    @functools.cached_property
+    def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x_K, K) as float arrays, built once (the fields are frozen)."""
+        return np.asarray(self.reference, dtype=float), self.gain_vector
+
+    def elevator_of_state(self, x: np.ndarray, w: float) -> float:
+        """:meth:`elevator` of one state (a float64 array of 5 or more values) and a float w,
+        as a float: the same dot product and subtraction, the clip by ``min``/``max`` (equal
+        to ``np.clip`` on one value, NaN included; tested), without the broadcasting
+        wrappers (the controller's command at every update)."""
+        reference, gain = self._arrays
+        de = w - (x[:N_RIGID] - reference) @ gain
+        limit = self.elevator_limit
+        return float(min(max(de, -limit), limit))
 
     def feedforward(self, x, elevator):
         """The w that gives ``elevator`` at state ``x`` (inverse of the unsaturated law)."""
@@ -395,18 +411,25 @@ class StabilisedModel:
 
     def __init__(self, vehicle: VehicleParameters, inner_loop: InnerLoop,
                  step_s: float = DEFAULT_STEP_S, elevator_effectiveness: float = 1.0,
-                 increment=None):
+                 increment=None, *, kernel: tuple[np.ndarray, np.ndarray] | None = None):
         """``increment``: coefficient increments of an augmented twin model (an
         :class:`onboard.twin.ModelIncrement`: callable ``(x, u) -> (ΔC_L, ΔC_D, ΔC_M)`` with a
-        ``jacobian(x, u)`` and a ``scalar()`` method), or None."""
+        ``jacobian(x, u)`` and a ``scalar()`` method), or None. ``kernel``: the
+        :func:`kernel_parameters` of these, when the caller has them already (:class:`Mpsp`,
+        from the last model's by :func:`kernel_with_aero`); computed here otherwise."""
         self.vehicle = vehicle
         self.inner_loop = inner_loop
         self.step_s = float(step_s)
         self.elevator_effectiveness = float(elevator_effectiveness)
         self.increment = increment
         # the compiled fast form (:meth:`horizon`); None: the numpy and float forms
-        self._kernel = kernel_parameters(vehicle, inner_loop, self.elevator_effectiveness,
-                                         increment) if _numba is not None else None
+        if _numba is None:
+            self._kernel = None
+        elif kernel is not None:
+            self._kernel = kernel
+        else:
+            self._kernel = kernel_parameters(vehicle, inner_loop, self.elevator_effectiveness,
+                                             increment)
 
     @functools.cached_property
     def _rhs(self) -> Callable[..., tuple]:
@@ -754,6 +777,16 @@ class StaticSolution:
     relaxed: bool = False  # the output constraints had to be softened
 
 
+def _filled(cls, fields: dict):
+    """``cls(**fields)`` for a frozen dataclass given every field in order: the same object,
+    its ``__dict__`` filled at once (the generated ``__init__`` sets each field through
+    ``object.__setattr__``, ~0.3 µs a field; a solve builds a StaticSolution and an
+    MpspResult). tests/test_mpsp.py checks the objects are the constructors'."""
+    obj = object.__new__(cls)
+    object.__setattr__(obj, "__dict__", fields)
+    return obj
+
+
 def _scaled_condition(a: np.ndarray) -> float:
     """Condition number of D⁻¹ A D⁻¹ with D = sqrt(diag A) (inf if A is not positive)."""
     diag = np.sqrt(np.abs(np.diagonal(a)))
@@ -799,8 +832,12 @@ def _static_solution(status, z, lam, fixed, n_path, condition, cond, notes,
         messages.append("regularised λ")
     if notes & 2:
         messages.append(f"bounds still violated after {max_bound_passes} re-solves; clipped")
-    return StaticSolution(True, z, lam, fixed, n_path, condition,
-                          "; ".join(messages) if messages else "ok", feasible=not messages)
+    # StaticSolution(True, z, lam, fixed, n_path, condition, message, feasible=...), _filled
+    return _filled(StaticSolution, {
+        "success": True, "controls": z, "multipliers": lam, "fixed": fixed,
+        "path_active": n_path, "condition": condition,
+        "message": "; ".join(messages) if messages else "ok", "feasible": not messages,
+        "relaxed": False})
 
 
 _EMPTY = np.zeros(0)
@@ -1245,6 +1282,11 @@ def _compiled_update(posed: _Posed, phi, gamma, states, controls, error, pref):
     return solution, lin
 
 
+#: ndarray.sum / .all / .min without their Python wrappers (numpy/_core/_methods.py): the
+#: same reductions, ~1 µs less a call on the arrays of a solve
+_sum, _all, _min = np.add.reduce, np.logical_and.reduce, np.minimum.reduce
+
+
 def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
              targets: np.ndarray, pref: np.ndarray, max_iterations: int,
              verify: bool) -> MpspResult:
@@ -1284,8 +1326,8 @@ def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
         if pred is None:
             return failure(why, guess, iterations)
         states = pred[0]
-        error = targets - states[points] @ c.T
-        if (iterations and (np.abs(error) <= tol).all()) or iterations >= max_iterations:
+        error = targets - states.take(points, 0) @ c.T  # (take: states[points], a row copy)
+        if (iterations and _all(np.abs(error) <= tol, None)) or iterations >= max_iterations:
             break
         if fast:  # the kernel checked the Jacobians (NaN if not finite)
             if math.isnan(pred[1][0, 0, 0]):
@@ -1304,25 +1346,27 @@ def _iterate(model: Any, posed: _Posed, x0: np.ndarray, guess: np.ndarray,
         if iterations >= max_iterations and not verify:
             states = lin_states
             controls = new_controls
-            error = targets - states[points] @ c.T
+            error = targets - states.take(points, 0) @ c.T
             linearised = True
             break
         controls = new_controls
-    converged = bool((np.abs(error) <= tol).all())
+    converged = bool(_all(np.abs(error) <= tol, None))
     message = "converged" if converged else f"{iterations} iteration(s), not converged"
     if linearised:
         message += " (linearised prediction)"
     if solution is not None and solution.message != "ok":
         message += f"; {solution.message}"
-    return MpspResult(
-        success=True, controls=controls, predicted_states=states, iterations=iterations,
-        output_error=error, message=message, converged=converged,
-        multipliers=solution.multipliers if solution is not None else np.zeros(0),
-        fixed_at_bounds=solution.fixed if solution is not None else 0,
-        path_active=solution.path_active if solution is not None else 0,
-        relaxed=solution.relaxed if solution is not None else False,
-        condition=solution.condition if solution is not None else math.nan,
-        linearised=linearised)
+    # MpspResult(success=True, ...), every field given in order (_filled)
+    return _filled(MpspResult, {
+        "success": True, "controls": controls, "predicted_states": states,
+        "iterations": iterations, "output_error": error, "message": message,
+        "converged": converged,
+        "multipliers": solution.multipliers if solution is not None else np.zeros(0),
+        "fixed_at_bounds": solution.fixed if solution is not None else 0,
+        "path_active": solution.path_active if solution is not None else 0,
+        "relaxed": solution.relaxed if solution is not None else False,
+        "condition": solution.condition if solution is not None else math.nan,
+        "linearised": linearised})
 
 
 # --------------------------------------------------------------------------- compiled fast form
@@ -1346,6 +1390,25 @@ except ImportError:  # pragma: no cover
 _TERM_CODES = {"one": 0, "alpha": 1, "alpha2": 2, "alpha3": 3, "de": 4, "de2": 5, "de3": 6,
                "alpha_de": 7, "qhat": 8, "mach": 9, "qbar": 10}
 _N_PAR = 51
+
+
+#: The slots of the 12 aerodynamic coefficients in :func:`kernel_parameters`' par, and the
+#: coefficients of an AeroCoefficients in declaration order (its ``as_array`` without the
+#: field introspection)
+_PAR_AERO = slice(7, 19)
+_AERO_VALUES = operator.attrgetter(*AeroCoefficients.names())
+
+
+def kernel_with_aero(kernel: tuple[np.ndarray, np.ndarray], aero: AeroCoefficients
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """``kernel`` (a :func:`kernel_parameters` result) with the coefficients ``aero`` in
+    place of its own: :func:`kernel_parameters` of the same vehicle with ``aero``, bit for bit
+    (tested), when only the coefficients changed (the twin's estimate at every control
+    update: a new coefficient set, the same mass, geometry, atmosphere and thrust)."""
+    par, terms = kernel
+    par = par.copy()
+    par[_PAR_AERO] = _AERO_VALUES(aero)
+    return par, terms
 
 
 def kernel_parameters(vehicle: VehicleParameters, loop: InnerLoop, effectiveness: float,
@@ -2073,14 +2136,92 @@ _interp_columns = (_numba.njit(cache=True)(_interp_columns_loops) if _numba is n
 Reference = Callable[[np.ndarray], Any] | Any
 
 
+class _StackedReference(NamedTuple):
+    """The reference models of a mission's commands whose step responses are all
+    under-damped (ζ < 1, not within 1e-6 of 1), one row per response: the altitude step, each
+    extra altitude step, the speed step. What :func:`_mission_reference` evaluates."""
+
+    #: (t_step s, −ζω 1/s, ω_d = ω√(1−ζ²) rad/s, ζ/√(1−ζ²)) per row
+    rows: tuple[tuple[float, float, float, float], ...]
+    altitude_steps: tuple[float, ...]  # Δh of the altitude rows (the first R − 1), ft
+    altitude_ft: float  # h0
+    speed_fps: float  # V0
+    speed_step_fps: float  # ΔV
+
+
+def _stacked_reference(scenario) -> _StackedReference | None:
+    """The rows of :class:`_StackedReference` for ``scenario`` (a Mission or Scenario), None
+    when a reference model is not under-damped or not valid (:func:`hil.mission.step_value`
+    then decides, and raises for an invalid one)."""
+    c = scenario.commands
+    altitude, speed = c.altitude_reference, c.speed_reference
+    models = [(c.step_time_s, altitude)] + [(t_i, altitude) for t_i, _ in c.altitude_steps]
+    models.append((c.step_time_s, speed))
+    rows = []
+    for t_step, model in models:
+        omega, zeta = float(model.omega_rad_s), float(model.zeta)
+        if not (omega > 0.0 and zeta > 0.0 and zeta < 1.0 and not abs(zeta - 1.0) < 1e-6):
+            return None
+        # the constants of step_value's ζ < 1 branch, computed as it computes them
+        root = math.sqrt(1.0 - zeta * zeta)
+        rows.append((float(t_step), -zeta * omega, omega * root, zeta / root))
+    return _StackedReference(
+        rows=tuple(rows),
+        altitude_steps=(float(c.altitude_step_ft), *(float(dh) for _, dh in c.altitude_steps)),
+        altitude_ft=float(scenario.initial.altitude_ft),
+        speed_fps=float(scenario.initial.speed_fps), speed_step_fps=float(c.speed_step_fps))
+
+
+#: (commands, initial, their _StackedReference or None) of the last mission seen
+_STACKED_KEPT: list = [None, None, None]
+
+
+def _mission_reference(scenario, times: np.ndarray) -> np.ndarray:
+    """(h_ref, V_ref) of :func:`hil.mission.reference_altitude_speed` at ``times`` (1-D), as
+    an (n, 2) array, in Python floats: the same IEEE operations on the same numbers, in the
+    same order, hence the same bits (tested; ``math.exp``/``cos``/``sin`` agree with numpy's
+    on this platform, as :func:`onboard.reconstruction.reconstruct_scalar` relies on). The
+    MPSP's targets at every solve (a few times, ~40 small numpy calls on broadcast arrays,
+    where a few dozen float operations do). Other kinds of reference model, other shapes of
+    ``times`` and non-finite times by hil.mission itself."""
+    c, initial = scenario.commands, scenario.initial
+    kept = _STACKED_KEPT
+    if kept[0] is not c or kept[1] is not initial:
+        kept[:] = c, initial, _stacked_reference(scenario)
+    k = kept[2]
+    values = times.tolist() if k is not None and times.ndim == 1 else None
+    if values is None or not math.isfinite(sum(values)):
+        out = np.empty(times.shape + (2,))
+        out[..., 0], out[..., 1] = mission.reference_altitude_speed(scenario, times)
+        return out
+    exp, cos, sin = math.exp, math.cos, math.sin
+    steps, rows = k.altitude_steps, k.rows
+    out = []
+    for time in values:
+        s = []
+        for t_step, decay, damped, ratio in rows:
+            # step_value: τ = t − t_step; 0 before the step (np.where); max(τ, 0) = τ after
+            # it; s = 1 − e^(−ζωτ)(cos ω_dτ + ζ/√(1−ζ²) sin ω_dτ)
+            tau = time - t_step
+            if tau < 0.0:
+                s.append(0.0)
+                continue
+            wt = damped * tau
+            s.append(1.0 - exp(decay * tau) * (cos(wt) + ratio * sin(wt)))
+        # h = Δh·s_h + Σ Δh_i·s_i (in that order), V = ΔV·s_V
+        h = steps[0] * s[0]
+        for i in range(1, len(steps)):
+            h = h + steps[i] * s[i]
+        out.append((k.altitude_ft + h, k.speed_fps + k.speed_step_fps * s[-1]))
+    return np.array(out, dtype=float).reshape(len(values), 2)
+
+
 def reference_outputs(reference: Reference, times) -> np.ndarray:
     """The reference [h_ref (ft), V_ref (ft/s)] at ``times`` (s), shape (len(times), 2)."""
     times = np.asarray(times, dtype=float)
     if hasattr(reference, "commands") and hasattr(reference, "initial"):
         # (h_ref, V_ref) of mission.reference_commands, without the rates (the same bits)
-        out = np.empty(times.shape + (2,))
-        out[..., 0], out[..., 1] = mission.reference_altitude_speed(reference, times)
-        return out
+        return _mission_reference(reference, times)
     value = reference(times) if callable(reference) else reference
     if hasattr(value, "altitude_ft") and hasattr(value, "speed_fps"):
         out = np.empty(times.shape + (2,))
@@ -2150,6 +2291,7 @@ class MpspConfig:
     @property
     def horizon_s(self) -> float:
         return self.step_s * self.steps
+
 
 
 #: whether :meth:`Mpsp.prepare` has loaded the kernels in this process
@@ -2231,7 +2373,15 @@ class Mpsp:
         if last is not None and last[0] is vehicle and last[1] is loop \
                 and last[2] == effectiveness and last[3] is increment:
             return last[4]
-        model = StabilisedModel(vehicle, loop, self.config.step_s, effectiveness, increment)
+        kernel = None
+        if last is not None and last[1] is loop and last[2] == effectiveness \
+                and last[3] is None and increment is None and last[4]._kernel is not None:
+            old = last[0]  # (with_aero keeps the other parameter objects)
+            if old.mass is vehicle.mass and old.geometry is vehicle.geometry \
+                    and old.atmosphere is vehicle.atmosphere and old.thrust is vehicle.thrust:
+                kernel = kernel_with_aero(last[4]._kernel, vehicle.aero)
+        model = StabilisedModel(vehicle, loop, self.config.step_s, effectiveness, increment,
+                                kernel=kernel)
         self._model = (vehicle, loop, effectiveness, increment, model)
         return model
 
@@ -2310,8 +2460,9 @@ class Mpsp:
                 cfg.tolerance, softness, cfg.relaxation, cfg.max_bound_passes,
                 cfg.condition_limit) if len(weights) == N_OUTER and min(weights) > 0.0 else None
         self._loop_kept = (loop, paths, posed)
-        if posed is not None and math.isfinite(float(x0.sum() + targets.sum()
-                                                     + guess.sum())):
+        # (np.add.reduce: the sums of ndarray.sum without its Python wrapper)
+        if posed is not None and math.isfinite(float(_sum(x0, None) + _sum(targets, None)
+                                                     + _sum(guess, None))):
             # the checks of solve_mpsp hold (a NaN or inf anywhere makes the sum non-finite)
             result = _iterate(model, posed, x0, guess, targets,
                               self._preferred(preferred), iterations,

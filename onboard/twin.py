@@ -1338,8 +1338,8 @@ class TwinEstimate:
     def base_aero(self) -> AeroCoefficients:
         """The published coefficients of the estimate; a published term the structure lacks
         is 0. With :class:`ModelIncrement` (the other terms) it is the whole model."""
-        return AeroCoefficients(**{n: self.values.get(n, 0.0)
-                                   for n in AeroCoefficients.names()})
+        values = self.values
+        return AeroCoefficients(*[values.get(n, 0.0) for n in _AERO_NAMES])
 
     def channel_values(self, channel: str) -> np.ndarray:
         """Coefficients of one channel in structure order, shape (p,)."""
@@ -1367,6 +1367,10 @@ FLYABLE_SIGNALS = ("qhat", "mach", "qbar")
 #: The unit of the ``qbar`` term's signal: q̄ / QBAR_UNIT_PSF (so its coefficient is per 1000
 #: psf, as in ground/analysis/effects.py).
 QBAR_UNIT_PSF = 1000.0
+
+
+#: AeroCoefficients' field names, in declaration order (its positional arguments)
+_AERO_NAMES = AeroCoefficients.names()
 
 
 @functools.lru_cache(maxsize=32)
@@ -1605,13 +1609,25 @@ class _Buffer:
         self.start, self.end = 0, n
 
     def drop_until(self, t: float) -> None:
-        """Forget every row with time ≤ t."""
-        times = self.t[self.start:self.end]
-        self.start += int(np.searchsorted(times, t, side="right"))
+        """Forget every row with time ≤ t (the times are non-decreasing: the first rows;
+        = ``np.searchsorted(times, t, side="right")`` rows, stepped over one by one: a
+        sample drops one row or none, where the search cost more than the loop)."""
+        times, start, end = self.t, self.start, self.end
+        if t != t:  # NaN sorts last: the search drops every row
+            start = end
+        while start < end and times[start] <= t:
+            start += 1
+        self.start = start
 
     def get(self, channel: str, kind: str) -> np.ndarray:
         block = self.blocks[(channel, kind)][self.start:self.end]
         return block[:, 0] if kind == "y" else block
+
+    def channel(self, channel: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(X, y, ∂X/∂α, ∂X/∂δe) of one channel: ``get`` of each, in one call."""
+        blocks, window = self.blocks, slice(self.start, self.end)
+        return (blocks[(channel, "x")][window], blocks[(channel, "y")][window, 0],
+                blocks[(channel, "ja")][window], blocks[(channel, "je")][window])
 
 
 class _Deferred(Mapping):
@@ -1723,6 +1739,10 @@ class DigitalTwin:
         self._term_names = {c: tuple(t.name for t in self.structure.terms(c)) for c in CHANNELS}
         self._has_rows = all(t.spec.row is not None for c in CHANNELS
                              for t in self.structure.terms(c))
+        #: per channel, the float forms of its terms' regressor rows (TermSpec.row), in
+        #: structure order: :meth:`add_sample`'s rows (= ModelStructure.regressor_row)
+        self._row_forms = tuple((c, tuple(t.spec.row for t in self.structure.terms(c)))
+                                for c in CHANNELS) if self._has_rows else ()
 
     # --- data in -----------------------------------------------------------------------------
 
@@ -1801,9 +1821,10 @@ class DigitalTwin:
                                f"lack (they have {sorted(extra) or 'none'})")
         alpha, elevator = float(alpha), float(elevator)
         rows = {}
-        for c, v in zip(CHANNELS, (cl, cd, cm), strict=True):
-            rows[(c, "x")], rows[(c, "ja")], rows[(c, "je")] = self.structure.regressor_row(
-                c, alpha, elevator, extra)
+        for (c, forms), v in zip(self._row_forms, (cl, cd, cm), strict=True):
+            # = self.structure.regressor_row(c, alpha, elevator, extra), as tuples
+            x, ja, je = zip(*[row(alpha, elevator, extra) for row in forms], strict=True)
+            rows[(c, "x")], rows[(c, "ja")], rows[(c, "je")] = x, ja, je
             rows[(c, "y")] = (float(v),)
         if self._armed_at is None:
             self._armed_at = t + self.config.holdoff_s
@@ -1887,8 +1908,9 @@ class DigitalTwin:
             theta, cov, noise_var, ls_sd, condition, info, sd = fit(c, n)
             ok = n > 0 and info.variance_ratio <= cfg.informative_ratio
             self._noise_var[c], self._theta[c], self._cov[c] = noise_var, theta, cov
-            self._theta_f[c], self._cov_f[c] = theta.tolist(), cov.tolist()
-            values.update(zip(names, theta.tolist(), strict=True))
+            self._theta_f[c] = theta_f = theta.tolist()
+            self._cov_f[c] = cov.tolist()
+            values.update(zip(names, theta_f, strict=True))
             sigmas.update(zip(names, sd, strict=True))
             ls_parts.append((names, *ls_sd))
             covs[c] = cov
@@ -1900,16 +1922,20 @@ class DigitalTwin:
             noise[c] = math.sqrt(noise_var)
         fresh = not self._candidates or self._candidates[-1][0] < self._t_last
         if cfg.memory > 0.0 and n > 0 and fresh:
-            self._candidates.append((self._t_last, {c: Prior(self._theta[c], self._cov[c])
-                                                    for c in CHANNELS}))
+            # {c: Prior(θ_c, P_c)}, _filled
+            self._candidates.append((self._t_last, {
+                c: _filled(Prior, {"mean": self._theta[c], "covariance": self._cov[c]})
+                for c in CHANNELS}))
         last = self._changes[-1] if self._changes else None
-        self._estimate = TwinEstimate(
-            t=t, structure=self.structure, values=values, sigmas=sigmas,
-            ls_sigmas=_Deferred(_ls_sigma_values, ls_parts),
-            covariances=covs, informative=informative, reasons=_Deferred(_reason_texts, reasons),
-            variance_ratio=ratios, min_information=infos, condition=conds, noise_sigma=noise,
-            prior_relaxed={c: self._relaxed for c in CHANNELS}, samples_used=n,
-            change_detected=self._unreported, last_change=last)
+        # TwinEstimate(t=t, ...), its __dict__ filled at once (_estimate_of: the same object)
+        self._estimate = _estimate_of({
+            "t": t, "structure": self.structure, "values": values, "sigmas": sigmas,
+            "ls_sigmas": _Deferred(_ls_sigma_values, ls_parts),
+            "covariances": covs, "informative": informative,
+            "reasons": _Deferred(_reason_texts, reasons),
+            "variance_ratio": ratios, "min_information": infos, "condition": conds,
+            "noise_sigma": noise, "prior_relaxed": {c: self._relaxed for c in CHANNELS},
+            "samples_used": n, "change_detected": self._unreported, "last_change": last})
         self._unreported = False
         return self._estimate
 
@@ -1939,12 +1965,11 @@ class DigitalTwin:
         tested against the clear path to rtol 1e-9 with the same decisions); the clear path
         when LAPACK fails in it."""
         k = self._constants[c]
-        buf = self._buffer
         prior = self._prior[c]
         try:
             theta, cov, vt, sv, scale, weakest, out = _fit_kernel(
-                buf.get(c, "x"), buf.get(c, "y"), buf.get(c, "ja"), buf.get(c, "je"),
-                prior.mean, prior.covariance, k.ref_chol, k.wd, k.consts)
+                *self._buffer.channel(c), prior.mean, prior.covariance, k.ref_chol, k.wd,
+                k.consts)
         except np.linalg.LinAlgError:
             return self._fit_clear(c, n)
         noise_var, rss, rank, dof, condition, ratio, min_info, directions, *sd = out.tolist()
@@ -1953,7 +1978,9 @@ class DigitalTwin:
             ls_sd = (vt, sv, scale, rss / dof)
         else:
             ls_sd = (k.inf_sigmas,)
-        info = Information(ratio, min_info, weakest, int(directions))
+        # Information(ratio, min_info, weakest, int(directions)), _filled
+        info = _filled(Information, {"variance_ratio": ratio, "min_information": min_info,
+                                     "weakest": weakest, "directions": int(directions)})
         return theta, cov, noise_var, ls_sd, condition, info, sd
 
     def step(self, t, samples: Samples, cl, cd, cm) -> TwinEstimate:
@@ -1993,7 +2020,23 @@ class DigitalTwin:
                                              anchor.covariance, memory)
         except np.linalg.LinAlgError:
             return chained_prior(previous, anchor, memory)
-        return Prior(mean, covariance)
+        return _filled(Prior, {"mean": mean, "covariance": covariance})  # Prior(mean, cov)
+
+
+def _filled(cls, fields: dict):
+    """``cls(**fields)`` for a frozen dataclass (no ``__post_init__``) given every field in
+    order: the same object, built by filling its ``__dict__`` at once (the generated
+    ``__init__`` sets each field through ``object.__setattr__``; a 50 Hz solve builds a
+    TwinEstimate of 17 fields, an Information per channel, a Prior per channel and
+    candidate). Tested against the constructors (tests/test_twin.py)."""
+    obj = object.__new__(cls)
+    object.__setattr__(obj, "__dict__", fields)
+    return obj
+
+
+def _estimate_of(fields: dict) -> TwinEstimate:
+    """``TwinEstimate(**fields)`` (:func:`_filled`)."""
+    return _filled(TwinEstimate, fields)
 
 
 def _reason_text(names: Sequence[str], rho_max: float, n: int, p: int, info: Information,

@@ -200,6 +200,70 @@ def test_kept_model_and_posed_problem_give_the_plans_of_a_fresh_solve():
     assert not bad.success and "non-finite" in bad.message
 
 
+def test_a_new_coefficient_set_reuses_the_last_models_kernel_numbers_bit_for_bit():
+    """When only the coefficients change (the twin's estimate, a new AeroCoefficients in the
+    same vehicle), Mpsp builds the kernel's numbers from the last model's
+    (mpsp.kernel_with_aero): the same as kernel_parameters of the new vehicle, bit for bit."""
+    base = mpsp.kernel_parameters(VEHICLE, LOOP, 1.0)
+    for aero in (DAMAGED.aero, VEHICLE.aero.scaled(1.1)):
+        vehicle = VEHICLE.with_aero(aero)
+        par, terms = mpsp.kernel_with_aero(base, aero)
+        fresh_par, fresh_terms = mpsp.kernel_parameters(vehicle, LOOP, 1.0)
+        assert par.tobytes() == fresh_par.tobytes() and np.array_equal(terms, fresh_terms)
+    assert base[0].tobytes() == mpsp.kernel_parameters(VEHICLE, LOOP, 1.0)[0].tobytes()
+    solver = _solver()
+    solver._prediction_model(VEHICLE, LOOP, 1.0, None)
+    twin_vehicle = VEHICLE.with_aero(VEHICLE.aero.scaled(0.9))
+    kept = solver._prediction_model(twin_vehicle, LOOP, 1.0, None)
+    fresh = mpsp.StabilisedModel(twin_vehicle, LOOP, solver.config.step_s)
+    assert kept._kernel[0].tobytes() == fresh._kernel[0].tobytes()
+    # another vehicle (not the same mass object): computed afresh
+    other = dataclasses.replace(twin_vehicle, mass=dataclasses.replace(VEHICLE.mass))
+    assert solver._prediction_model(other, LOOP, 1.0, None)._kernel[0].tobytes() == \
+        mpsp.kernel_parameters(other, LOOP, 1.0)[0].tobytes()
+
+
+def test_inner_loop_elevator_of_one_state_is_the_broadcasting_forms_bit_for_bit():
+    """InnerLoop.elevator_of_state (the controller's per-command form) equals
+    float(InnerLoop.elevator(x, w)): inside the limits, clipped at each limit, 9-state x,
+    NaN."""
+    rng = np.random.default_rng(3)
+    x_k = np.asarray(LOOP.reference)
+    for i in range(300):
+        x = x_k + rng.normal(0.0, [50.0, 5.0, 0.02, 0.02, 0.05]) * (1 + 20 * (i % 3 == 0))
+        w = float(rng.normal(0.0, 0.3))
+        ours, theirs = LOOP.elevator_of_state(x, w), float(LOOP.elevator(x, w))
+        assert type(ours) is float and ours.hex() == theirs.hex()
+        x9 = np.concatenate([x, rng.normal(size=4)])
+        assert LOOP.elevator_of_state(x9, w) == float(LOOP.elevator(x9, w))
+    assert math.isnan(LOOP.elevator_of_state(x_k, math.nan))
+    assert math.isnan(float(LOOP.elevator(x_k, math.nan)))
+    assert abs(LOOP.elevator_of_state(x_k, 5.0)) == LOOP.elevator_limit
+
+
+def test_a_solves_result_objects_are_their_constructors():
+    """Mpsp.solve's MpspResult and StaticSolution, built by filling __dict__
+    (mpsp._filled), hold exactly their dataclass fields in order and equal the
+    constructors' objects of the same values."""
+    mission = Mission.of(load_scenario("paper"))
+    solver = _solver()
+    x = TRIM.state[:5].copy()
+    for i in range(3):
+        result = solver.solve(x, 0.02 * i, mission, VEHICLE)
+        assert result.success
+        names = [f.name for f in dataclasses.fields(mpsp.MpspResult)]
+        assert list(vars(result)) == names
+        rebuilt = mpsp.MpspResult(**{n: getattr(result, n) for n in names})
+        assert repr(rebuilt) == repr(result)
+    solution = mpsp._static_solution(0, np.zeros(4), np.zeros(2), 1, 0, 2.0, 3.0, 0, 4)
+    names = [f.name for f in dataclasses.fields(mpsp.StaticSolution)]
+    assert list(vars(solution)) == names
+    assert solution == mpsp.StaticSolution(True, solution.controls, solution.multipliers, 1, 0,
+                                           2.0, "ok", feasible=True, relaxed=False)
+    clipped = mpsp._static_solution(0, np.zeros(4), np.zeros(2), 1, 0, 2.0, 3.0, 3, 4)
+    assert not clipped.feasible and clipped.message.startswith("regularised λ; bounds")
+
+
 def test_rigid_model_is_the_flexible_one_without_coupling():
     """With ψ1 = ψ2 = 0 the rigid rows of hil.dynamics do not depend on the bending states."""
     x = TRIM.state.copy()
@@ -776,11 +840,15 @@ def test_a_command_with_committed_inputs_is_the_command_for_the_predicted_state(
         controllers.Committed(step_s=0.0, elevators=(), phis=())
 
 
-@pytest.mark.parametrize("zeta", [0.9, 1.0, 1.4])
-def test_reference_outputs_of_a_mission_are_its_reference_commands_bit_for_bit(zeta):
+@pytest.mark.parametrize("zeta,speed_zeta", [(0.9, 0.9), (1.0, 1.0), (1.4, 1.4), (0.9, 0.6),
+                                             (0.9, 1.4), (1.0 - 1e-7, 0.9)])
+def test_reference_outputs_of_a_mission_are_its_reference_commands_bit_for_bit(zeta,
+                                                                              speed_zeta):
     """The MPSP's targets of a mission (h_ref, V_ref by hil.mission.reference_altitude_speed,
     without the rates) are reference_commands' altitude and speed, bit for bit, for each kind
-    of reference model, with extra altitude steps, before and after the step."""
+    of reference model, with extra altitude steps, before and after the step: the one-pass
+    form of the under-damped models (mpsp._mission_reference) and hil.mission's for the
+    others."""
     from hil.mission import (
         Commands,
         ReferenceModel,
@@ -790,7 +858,7 @@ def test_reference_outputs_of_a_mission_are_its_reference_commands_bit_for_bit(z
     )
 
     commands = Commands(step_time_s=1.0, altitude_reference=ReferenceModel(0.2, zeta),
-                        speed_reference=ReferenceModel(0.3, zeta),
+                        speed_reference=ReferenceModel(0.3, speed_zeta),
                         altitude_steps=((3.0, 150.0), (5.0, -300.0)))
     mission = Mission("m", 30.0, commands=commands)
     times = np.linspace(-0.5, 29.0, 397)
@@ -799,6 +867,26 @@ def test_reference_outputs_of_a_mission_are_its_reference_commands_bit_for_bit(z
     assert out.shape == (397, 2)
     assert np.array_equal(out[:, 0], full.altitude_ft)
     assert np.array_equal(out[:, 1], full.speed_fps)
+    stacked = mpsp._stacked_reference(mission)
+    assert (stacked is not None) == (zeta < 1.0 - 1e-6 and speed_zeta < 1.0 - 1e-6)
+    for t in (0.5, 1.02, 4.0, 17.3):  # as the MPSP asks: the control points' times
+        at = t + 0.1 * np.array([5, 10, 20, 30])
+        h, v = reference_altitude_speed(mission, at)
+        assert np.array_equal(mpsp.reference_outputs(mission, at), np.stack([h, v], axis=1))
+    # the float form, bit for bit, on many times (on and around the steps, -0.0), and
+    # hil.mission's for non-finite times
+    rng = np.random.default_rng(4)
+    at = np.concatenate([rng.uniform(-1.0, 40.0, 3000), [1.0, 3.0, 5.0, -0.0, 0.0],
+                         np.nextafter([1.0, 3.0, 5.0], 0.0)])
+    ours = mpsp.reference_outputs(mission, at)
+    h, v = reference_altitude_speed(mission, at)
+    assert ours.tobytes() == np.stack([h, v], axis=1).tobytes()
+    for bad in ([math.nan, 2.0], [math.inf, 2.0], [-math.inf, 2.0]):
+        with np.errstate(invalid="ignore"):
+            h, v = reference_altitude_speed(mission, np.array(bad))
+            ours = mpsp.reference_outputs(mission, np.array(bad))
+        np.testing.assert_array_equal(ours, np.stack([h, v], axis=1))
+    assert mpsp.reference_outputs(mission, np.zeros(0)).shape == (0, 2)
     h, v = reference_altitude_speed(mission, 7.3)
     assert (h, v) == (reference_commands(mission, 7.3).altitude_ft,
                       reference_commands(mission, 7.3).speed_fps)

@@ -32,11 +32,13 @@ from onboard.twin import (
     CHANNELS,
     VOCABULARY,
     DigitalTwin,
+    Information,
     ModelStructure,
     Prior,
     Samples,
     Term,
     TwinConfig,
+    TwinEstimate,
     bayesian_least_squares,
     chained_prior,
     information,
@@ -709,3 +711,51 @@ def test_deferred_fields_read_like_dicts():
     assert dict(est.reasons) == {c: est.reasons[c] for c in CHANNELS}
     assert set(est.ls_sigmas) == set(est.values)
     assert repr(est.reasons).startswith("{")
+
+
+def test_the_windows_drop_is_the_sorted_search():
+    """_Buffer.drop_until (stepping over the first rows) forgets what
+    ``np.searchsorted(times, t, side="right")`` says: repeated times, cuts before, between,
+    on and after the rows, ±inf and NaN."""
+    from onboard.twin import _Buffer
+
+    rng = np.random.default_rng(8)
+    for _ in range(200):
+        times = np.sort(rng.choice(np.arange(0.0, 3.0, 0.25), size=rng.integers(0, 12)))
+        for cut in (-1.0, *times.tolist(), 0.3, 1.1, 5.0, math.inf, -math.inf, math.nan):
+            buffer = _Buffer({"CL": 2}, capacity=16)
+            buffer.append(times, {(c, k): np.zeros((times.size, 2 if k != "y" else 1))
+                                  for c in ("CL",) for k in ("x", "ja", "je", "y")})
+            buffer.drop_until(0.1)  # (a window that does not start at row 0)
+            start = buffer.start
+            buffer.drop_until(cut)
+            kept = times[start:]
+            assert buffer.start - start == int(np.searchsorted(kept, cut, side="right"))
+
+
+def test_a_solves_estimate_is_the_constructors():
+    """DigitalTwin.solve builds its TwinEstimate by filling __dict__ (twin._estimate_of):
+    exactly the dataclass's fields, in order, and the constructor's object from them."""
+    import dataclasses
+
+    _, est, _ = one_window(NOMINAL)
+    names = [f.name for f in dataclasses.fields(TwinEstimate)]
+    assert list(vars(est)) == names
+    rebuilt = TwinEstimate(**{n: getattr(est, n) for n in names})
+    assert vars(rebuilt) == vars(est)
+    assert est.base_aero == rebuilt.base_aero and est.all_informative == rebuilt.all_informative
+    # the Information of each channel, the chained priors and the candidates (twin._filled)
+    twin, _, _ = one_window(NOMINAL)
+    for _ in range(3):
+        twin._t_last += twin.config.window_s  # the candidates leave the window: chained
+        twin.solve()
+    infos = [part for entry in twin.estimate.reasons._args[0].values() for part in entry
+             if isinstance(part, Information)]
+    assert len(infos) == 3
+    objects = [twin._prior[c] for c in CHANNELS] + infos
+    objects += [prior for _, priors in twin._candidates for prior in priors.values()]
+    for obj in objects:
+        names = [f.name for f in dataclasses.fields(obj)]
+        assert list(vars(obj)) == names, type(obj)
+        rebuilt = type(obj)(**{n: getattr(obj, n) for n in names})
+        assert repr(rebuilt) == repr(obj)
