@@ -79,13 +79,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="plant + flight computer in one process, JSON summary")
     p.set_defaults(func=lambda a: _delegate("hfv.sim", a))
 
+    p = sub.add_parser("campaign", help="fly a fault campaign (faults x seeds x controllers): "
+                       "table, summary, report")
+    p.set_defaults(func=lambda a: _delegate("hfv.campaign", a))
+
     p = sub.add_parser("analyze", help="from a tlog's residuals to the effects the model lacks")
     p.set_defaults(func=lambda a: _delegate("ground.analysis.analyze", a))
     return parser
 
 
 #: Subcommands that parse their own options (everything after the name is theirs).
-DELEGATED = ("plant", "onboard", "ground", "demo", "sim", "run", "report", "analyze")
+DELEGATED = ("plant", "onboard", "ground", "demo", "sim", "run", "report", "analyze",
+             "campaign")
 
 
 def _version() -> str:
