@@ -231,6 +231,21 @@ def test_the_pool_and_a_dask_local_cluster_give_the_same_table(pool_run, tmp_pat
     assert (out / "flights.csv").read_text().count("\n") == 5  # header + 4 rows
 
 
+@pytest.mark.loopback
+def test_an_existing_dask_cluster_by_its_address_gives_the_same_table(pool_run, tmp_path):
+    from dask.distributed import LocalCluster
+
+    spec, _, pool_rows = pool_run
+    out = tmp_path / "tcp"
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://")
+        assert hc.main([str(spec), "--out", str(out), "--scheduler",
+                        cluster.scheduler_address, "--quiet"]) == hc.EXIT_OK
+    assert _deterministic(read_table(out / "flights.parquet")) == _deterministic(pool_rows)
+    assert json.loads((out / "campaign.json").read_text())["scheduler"].startswith("tcp://")
+
+
 def test_the_outputs_are_written(pool_run):
     _, out, rows = pool_run
     assert [r["flight"] for r in rows] == [0, 1, 2, 3]
@@ -280,21 +295,37 @@ def test_a_stopped_campaign_goes_on_where_it_was(tmp_path, monkeypatch):
     assert (run["cached"], run["flown"], run["complete"]) == (1, 1, True)
 
 
-def test_a_failing_flight_is_a_row_with_its_error_and_the_others_fly(tmp_path):
+def test_a_failing_flight_and_a_lost_vehicle_are_rows_and_the_others_fly(tmp_path):
     c = load_campaign(_spec(tmp_path, SHORT.replace("{SEEDS}", "[1]").replace(
         "2.0", "1.0").replace('"fault.time_s" = 1.0', '"fault.time_s" = 0.5')))
     good = c.flights[0]
     broken = dict(good.scenario)
     del broken["seed"]  # past the campaign's checks: fly() must turn it into a row
     bad = dataclasses.replace(good, index=1, scenario=broken, key="bad")
-    rows = sorted(hc.run_flights([good, bad], None, 2), key=lambda r: r["flight"])
-    assert [r["status"] for r in rows] == ["ok", "error"]
+    # the elevator loses all effectiveness: nominal-mpsp loses the vehicle (test_newcomer)
+    lost = load_campaign(_spec(tmp_path, """
+[campaign]
+base = "paper"
+controller = "nominal-mpsp"
+[set]
+duration_s = 10.0
+fault = { unit = "elevator", type = "loss_of_effectiveness", severity = 0.0, time_s = 1.0 }
+""", "lost.toml")).flights[0]
+    lost = dataclasses.replace(lost, index=2)
+    rows = sorted(hc.run_flights([good, bad, lost], None, 2), key=lambda r: r["flight"])
+    assert [r["status"] for r in rows] == ["ok", "error", "lost"]
     assert "missing required key seed" in rows[1]["error"]
     assert math.isnan(rows[1]["after_fault_altitude_error_rms_m"])
+    assert rows[2]["lost"].startswith("alpha") and 1.0 < rows[2]["sim_time_s"] < 10.0
+    assert rows[2]["fault_type"] == "loss_of_effectiveness" and rows[2]["error"] is None
     from hfv.campaign_report import write_table
 
     write_table(rows, tmp_path)  # a table with an error row is a table
-    assert [r["status"] for r in read_table(tmp_path / "flights.parquet")] == ["ok", "error"]
+    assert [r["status"] for r in read_table(tmp_path / "flights.parquet")] == [
+        "ok", "error", "lost"]
+    summary = summarise(rows, ("controller", "seed"))
+    assert summary["controllers"]["nominal-mpsp"]["fraction_lost"] == 1.0
+    assert summary["controllers"]["dt-mpsp"]["errors"] == 1
 
 
 def test_the_estimate_says_how_many_and_how_long_and_caches_the_timed_flight(tmp_path,
