@@ -69,6 +69,7 @@ time, flights per second, load average).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import dataclasses
 import hashlib
@@ -728,7 +729,23 @@ def _pool_pass(flights: list[Flight], workers: int) -> Iterator[tuple[Flight, di
                     running[pool.submit(fly, flight)] = flight
                 if not running:
                     break
-                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                try:
+                    done, _ = wait(running, return_when=FIRST_COMPLETED)
+                except KeyboardInterrupt:
+                    # Ctrl-C: nothing new starts; the flights in the air land and are kept
+                    # (a second Ctrl-C stops at once)
+                    queue.clear()
+                    print("hfv campaign: stopping: the flights in progress finish first "
+                          "(Ctrl-C again to stop at once)", file=sys.stderr)
+                    try:
+                        done, _ = wait(running)
+                    except KeyboardInterrupt:
+                        pool.shutdown(wait=False, cancel_futures=True)
+                        raise
+                    for future in done:
+                        with contextlib.suppress(BrokenProcessPool):
+                            yield running[future], future.result()
+                    raise
                 for future in done:
                     flight = running.pop(future)
                     try:

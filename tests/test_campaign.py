@@ -276,23 +276,32 @@ def test_more_seeds_fly_only_the_new_flights(pool_run, tmp_path):
                 "flight": r["flight"]})
 
 
-def test_a_stopped_campaign_goes_on_where_it_was(tmp_path, monkeypatch):
-    spec = _spec(tmp_path, SHORT.replace("{SEEDS}", "[1]").replace("2.0", "1.0").replace(
-        '"fault.time_s" = 1.0', '"fault.time_s" = 0.5'))
+@pytest.mark.loopback
+def test_ctrl_c_keeps_the_flights_done_and_in_progress_and_a_rerun_goes_on(tmp_path):
+    import os
+    import signal
+    import time
+
+    spec = _spec(tmp_path, SHORT.replace("{SEEDS}", "[1, 2, 3]").replace(
+        "2.0", "1.0").replace('"fault.time_s" = 1.0', '"fault.time_s" = 0.5'))
     out = tmp_path / "out"
-
-    def one_then_ctrl_c(todo, scheduler, workers):
-        yield hc.fly(todo[0])
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(hc, "run_flights", one_then_ctrl_c)
-    assert hc.main([str(spec), "--out", str(out), "--quiet"]) == hc.EXIT_INTERRUPTED
-    assert len(list((out / "flights").glob("*.json"))) == 1
-    assert not json.loads((out / "campaign.json").read_text())["complete"]
-    monkeypatch.undo()
-    assert hc.main([str(spec), "--out", str(out), "--workers", "1", "--quiet"]) == hc.EXIT_OK
+    child = subprocess.Popen([sys.executable, "-m", "hfv", "campaign", str(spec), "--out",
+                              str(out), "--workers", "2", "--quiet"], start_new_session=True,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300  # a hang guard only
+    while not list((out / "flights").glob("*.json")) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    os.killpg(child.pid, signal.SIGINT)  # Ctrl-C at a terminal: the whole process group
+    _, err = child.communicate(timeout=300)
+    assert child.returncode == hc.EXIT_INTERRUPTED, err
+    assert "the same command goes on" in err and "Traceback" not in err
+    cached = len(list((out / "flights").glob("*.json")))
+    assert 1 <= cached <= 6
     run = json.loads((out / "campaign.json").read_text())
-    assert (run["cached"], run["flown"], run["complete"]) == (1, 1, True)
+    assert run["interrupted"] and run["flown"] == cached  # what landed is kept
+    assert hc.main([str(spec), "--out", str(out), "--workers", "2", "--quiet"]) == hc.EXIT_OK
+    run = json.loads((out / "campaign.json").read_text())
+    assert (run["cached"], run["flown"], run["complete"]) == (cached, 6 - cached, True)
 
 
 def test_a_failing_flight_and_a_lost_vehicle_are_rows_and_the_others_fly(tmp_path):
