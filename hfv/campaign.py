@@ -864,6 +864,7 @@ def main(argv: list[str] | None = None) -> int:
     started, load0 = time.perf_counter(), os.getloadavg()
     interrupted = False
     flown = 0
+    loads: list[float] = []  # the 1-minute load average as each flight lands
     try:
         for row in _with_progress(run_flights(todo, args.scheduler, workers), len(todo),
                                   quiet):
@@ -872,6 +873,7 @@ def main(argv: list[str] | None = None) -> int:
                 cache.put(campaign.flights[row["flight"]], row)
             rows[row["flight"]] = row
             flown += 1
+            loads.append(os.getloadavg()[0])
     except KeyboardInterrupt:
         interrupted = True
     wall = time.perf_counter() - started
@@ -884,6 +886,7 @@ def main(argv: list[str] | None = None) -> int:
            "flights_per_s": flown / wall if wall > 0 and flown else None,
            "scheduler": args.scheduler or "pool", "workers": workers,
            "loadavg_start": load0, "loadavg_end": os.getloadavg(),
+           "loadavg_1min_mean": sum(loads) / len(loads) if loads else None,
            "cpu_count": os.cpu_count(), "interrupted": interrupted,
            "complete": len(table) == len(campaign.flights)}
     summary_text = write_outputs(out, campaign, table, run)

@@ -197,7 +197,8 @@ def read_table(path: Path) -> list[dict]:
 
 def write_figures(rows: list[dict], summary: dict, folder: Path) -> list[str]:
     """The after-fault altitude error against severity and onset (median, 5–95 % band, one
-    line per controller), and the fraction lost against severity; the files written."""
+    line per controller), the detection delay against severity, the paired differences with
+    their intervals, and the fraction lost against severity; the files written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -235,6 +236,45 @@ def write_figures(rows: list[dict], summary: dict, folder: Path) -> list[str]:
     fig, ax = plt.subplots(figsize=(7, 3.6))
     drawn = False
     for controller, figures in summary["controllers"].items():
+        points = [p for p in figures["by_severity"] if p["detection_delay_s"]["n"]]
+        if points:
+            x = [p["value"] for p in points]
+            ax.plot(x, [p["detection_delay_s"]["median"] for p in points], "o-",
+                    label=controller)
+            ax.fill_between(x, [p["detection_delay_s"]["p5"] for p in points],
+                            [p["detection_delay_s"]["p95"] for p in points], alpha=0.2)
+            drawn = True
+    if drawn:
+        ax.set_xlabel("fault severity")
+        ax.set_ylabel("twin detection delay, s")
+        ax.set_title("median and 5–95 % band (faults detected, flights not lost)")
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(folder / "detection_delay_vs_severity.png", dpi=110)
+        written.append("detection_delay_vs_severity.png")
+    plt.close(fig)
+    paired = {c: d for c, d in summary["paired_differences"].items() if d["n"]}
+    if paired:
+        fig, ax = plt.subplots(figsize=(7, 3.2))
+        names = list(paired)
+        means = [paired[c]["mean"] for c in names]
+        low = [paired[c]["mean"] - paired[c]["low"] for c in names]
+        high = [paired[c]["high"] - paired[c]["mean"] for c in names]
+        ax.errorbar(means, range(len(names)), xerr=[low, high], fmt="o", capsize=4)
+        ax.axvline(0.0, color="k", lw=0.8)
+        ax.set_yticks(range(len(names)), names)
+        ax.set_xlabel(f"after-fault altitude RMS, other − {summary['baseline']}, m")
+        ax.set_title(f"paired differences: mean and {100 * summary['confidence']:.0f} % "
+                     "t interval")
+        ax.grid(True, axis="x", alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(folder / "paired_differences.png", dpi=110)
+        written.append("paired_differences.png")
+        plt.close(fig)
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    drawn = False
+    for controller, figures in summary["controllers"].items():
         points = figures["by_severity"]
         if points:
             ax.plot([p["value"] for p in points], [100 * p["fraction_lost"] for p in points],
@@ -268,11 +308,13 @@ def _band_text(b: dict, unit: str = "") -> str:
 def summary_text(summary: dict, run: dict) -> str:
     """The terminal summary: one line per controller and the paired differences."""
     rate = f" ({run['flights_per_s']:.2f} flights/s)" if run["flights_per_s"] else ""
+    mean_load = (f" (mean {run['loadavg_1min_mean']:.1f})"
+                 if run.get("loadavg_1min_mean") is not None else "")
     lines = [f"campaign {run['campaign']}: {summary['flights']} flights"
              f"{'' if run['complete'] else ' (incomplete: the rest is not flown yet)'}; "
              f"{run['flown']} flown in {run['wall_time_s']:.1f} s{rate}"
              f", {run['cached']} from the cache; load average {run['loadavg_start'][0]:.1f} → "
-             f"{run['loadavg_end'][0]:.1f} on {run['cpu_count']} cores",
+             f"{run['loadavg_end'][0]:.1f}{mean_load} on {run['cpu_count']} cores",
              f"{'controller':<14}{'flights':>8}{'lost':>7}{'errors':>7}  "
              f"after-fault altitude RMS m: median [5 %, 95 %]   detection delay s"]
     for c, f in summary["controllers"].items():
@@ -291,6 +333,8 @@ def summary_text(summary: dict, run: dict) -> str:
 
 def report_markdown(campaign, summary: dict, run: dict, figures: list[str]) -> str:
     """``report.md``: what flew, where, how fast, and the figures."""
+    mean_load = (f", mean {run['loadavg_1min_mean']:.2f} while flying"
+                 if run.get("loadavg_1min_mean") is not None else "")
     out = [f"# Campaign {campaign.name}", ""]
     if campaign.description:
         out += [campaign.description, ""]
@@ -298,7 +342,8 @@ def report_markdown(campaign, summary: dict, run: dict, figures: list[str]) -> s
             f"{summary['flights']} flights ({run['flown']} flown in this run in "
             f"{run['wall_time_s']:.1f} s on {run['scheduler']} with {run['workers']} workers, "
             f"{run['cached']} from the cache; load average {run['loadavg_start'][0]:.2f} at "
-            f"the start, {run['loadavg_end'][0]:.2f} at the end, {run['cpu_count']} cores).",
+            f"the start, {run['loadavg_end'][0]:.2f} at the end"
+            f"{mean_load}, {run['cpu_count']} cores).",
             "", "Each flight is `hfv sim` of its scenario (the in-process flight, the numbers "
             "of `hfv run`). The error statistics are over the flights that flew the whole "
             "scenario; lost flights are counted apart. Airframe-damage severity is the factor "

@@ -167,6 +167,7 @@ def test_the_shipped_campaign_is_table_1_severities_onsets_seeds_and_controllers
     assert sorted({a["seed"] for a in axes}) == list(range(1, 11))
     assert len({a["fault.time_s"] for a in axes}) >= 3
     assert len(c.flights) == 7 * 3 * 10 * 4
+    assert c.axis_names[0] == "seed"  # seed by seed: a stopped run holds whole seeds
     assert all(f.scenario["faults"][0]["unit"] == "airframe" for f in c.flights)
 
 
