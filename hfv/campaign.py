@@ -772,8 +772,12 @@ def _run_dask(flights: list[Flight], scheduler: str, workers: int) -> Iterator[d
 
     cluster = None
     if scheduler == "local":
+        import logging
+
+        # one thread per worker: a flight is Python bound (the GIL); closing the workers of a
+        # loaded machine can take longer than the nanny's patience, which is no news
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+                               dashboard_address=None, silence_logs=logging.ERROR)
         client = Client(cluster)
     else:
         client = Client(scheduler, timeout=30)
