@@ -656,14 +656,21 @@ class Cache:
         except (OSError, ValueError):
             return None
         # the row's position and axes are the campaign's, not the flight's
-        return _head(flight) | result
+        row = _head(flight) | result
+        return row if ROW_COLUMNS <= set(row) else None  # an entry of other code: fly again
 
     def put(self, flight: Flight, row: dict) -> None:
-        head = _head(flight)
-        result = {k: v for k, v in row.items() if k not in head}
+        # the flight's columns, not the campaign's (its row number, its axes' names): the
+        # same flight in another campaign, with other axes, is the same entry
+        result = {k: v for k, v in row.items() if k in ROW_COLUMNS and k != "flight"}
         tmp = self.path(flight.key).with_suffix(".tmp")
         tmp.write_text(json.dumps(result))
         os.replace(tmp, self.path(flight.key))
+
+
+#: The columns of every row whatever the campaign's axes (its axes' columns come first).
+ROW_COLUMNS = frozenset(row_of(Flight(index=0, axes=(), scenario={}, source="", controller="",
+                                      twin_model=None, excitation_deg=None), None))
 
 
 def _head(flight: Flight) -> dict:

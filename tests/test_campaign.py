@@ -394,6 +394,30 @@ def test_the_summary_bands_and_lost_fractions_per_controller_and_severity():
     assert low["after_fault_altitude_error_rms_m"]["median"] == pytest.approx(4.5)
 
 
+def test_a_cached_flight_is_found_by_a_campaign_with_other_axes(tmp_path):
+    with_axes = load_campaign(_spec(tmp_path, SHORT.replace("{SEEDS}", "[1]"), "a.toml"))
+    without = load_campaign(_spec(tmp_path, """
+[campaign]
+base = "paper"
+controller = "loe-ftc"
+[set]
+duration_s = 2.0
+"fault.time_s" = 1.0
+seed = 1
+[axes]
+"fault.severity" = [0.6]
+""", "b.toml"))
+    flown, other = with_axes.flights[1], without.flights[0]
+    assert flown.controller == other.controller == "loe-ftc" and flown.key == other.key
+    fake = hc.row_of(flown, {"lost": None, "sim_time_s": 2.0})
+    cache = hc.Cache(tmp_path / "out")
+    cache.put(flown, fake)
+    row = cache.get(other)
+    assert row["controller"] == "loe-ftc" and row["seed"] == 1 and row["fault.severity"] == 0.6
+    assert "flight" in row and set(row) == hc.ROW_COLUMNS | {"fault.severity"}
+    assert row["sim_time_s"] == 2.0
+
+
 def test_the_cache_key_follows_what_decides_the_flight(tmp_path):
     c = load_campaign(_spec(tmp_path, SHORT.replace("{SEEDS}", "[1, 1]")))
     assert c.flights[0].key == c.flights[1].key  # the same flight twice: one entry
