@@ -338,6 +338,27 @@ fault = { unit = "elevator", type = "loss_of_effectiveness", severity = 0.0, tim
     assert summary["controllers"]["dt-mpsp"]["errors"] == 1
 
 
+class _KillsItsWorker:
+    """Unpickled in a worker, it ends that process at once (as a crash or the OOM killer)."""
+
+    def __reduce__(self):
+        import os
+
+        return (os._exit, (9,))
+
+
+def test_a_flight_that_kills_its_worker_is_an_error_row_and_the_others_fly(tmp_path):
+    c = load_campaign(_spec(tmp_path, SHORT.replace("{SEEDS}", "[1, 2]").replace(
+        "2.0", "1.0").replace('"fault.time_s" = 1.0', '"fault.time_s" = 0.5')))
+    good = list(c.flights[:3])
+    killer = dataclasses.replace(good[0], index=3, key="killer",
+                                 scenario=dict(good[0].scenario, seed=_KillsItsWorker()))
+    rows = sorted(hc.run_flights([*good, killer], None, 2), key=lambda r: r["flight"])
+    assert [r["status"] for r in rows] == ["ok", "ok", "ok", "error"]
+    assert rows[3]["error"].startswith("worker lost") and rows[3]["_retry"]  # not cached
+    assert not any("_retry" in r for r in rows[:3])
+
+
 def test_the_estimate_says_how_many_and_how_long_and_caches_the_timed_flight(tmp_path,
                                                                              capsys):
     spec = _spec(tmp_path, SHORT.replace("{SEEDS}", "[1]").replace("2.0", "1.0").replace(
