@@ -28,6 +28,7 @@ from hil.evaluation import TrackingStatistics, coefficient_nrmse, percentiles_ms
 from hil.link import MavCodec
 from hil.mission import Mission
 from hil.plant import Plant
+from hil.progress import SimTimeBar
 from hil.scenario import (  # noqa: F401  first_damage: hfv.sim's name, kept
     MAX_DURATION_S,
     Scenario,
@@ -103,10 +104,12 @@ def schedule_faults_over_the_wire(plant: Plant, scenario: Scenario) -> None:
 
 def simulate(scenario: Scenario, controller: str = "dt-mpsp",
              config: FlightComputerConfig | None = None, record: bool = False,
-             link: SimWire | None = None) -> dict:
+             link: SimWire | None = None, progress=None) -> dict:
     """Fly ``scenario``; return the summary dict (and the time histories if ``record``).
 
-    ``link`` carries the frames and the answers (default: a new :class:`SimWire`)."""
+    ``link`` carries the frames and the answers (default: a new :class:`SimWire`);
+    ``progress``, if given, is called with the sim time (s) every 250 frames (1 s) and at the
+    end (a :meth:`hil.progress.SimTimeBar.at`)."""
     config = config if config is not None else FlightComputerConfig()
     config = dataclasses.replace(config, controller=controller)
     plant = Plant(scenario, apply_scheduled_faults=False)
@@ -143,6 +146,8 @@ def simulate(scenario: Scenario, controller: str = "dt-mpsp",
                 if frame.nav is not None:
                     raw_alpha_err.append(raw_alpha(frame) - alpha)
             if plant.frame_index % 5 == 0:
+                if progress is not None and plant.frame_index % 250 == 0:
+                    progress(t_us * 1e-6)
                 if record:
                     truth = plant.truth()
                     tracking.add_state(t_us, truth.state)
@@ -164,6 +169,8 @@ def simulate(scenario: Scenario, controller: str = "dt-mpsp",
             plant.step(answer)
         wall = time.perf_counter() - wall0
         cpu = time.process_time() - cpu0  # this process's CPU in the loop (less load-dependent)
+    if progress is not None:
+        progress(plant.t_us * 1e-6)
     summary = tracking.summary()
     c = computer.counters
     out = {
@@ -244,6 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated seconds to fly, s (default: the scenario's duration; at most "
                         "one day)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar (one is drawn on stderr only on a terminal)")
     return p
 
 
@@ -258,7 +267,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, ValueError, OSError) as exc:
         print(f"hfv sim: {exc}", file=sys.stderr)
         return 2
-    result = simulate(scenario, args.controller, config)
+    with SimTimeBar(scenario.duration_s, "hfv sim", quiet=args.quiet) as bar:
+        result = simulate(scenario, args.controller, config,
+                          progress=bar.at if bar.shown else None)
     if args.json:
         print(json.dumps(result))
     else:

@@ -63,3 +63,43 @@ class SimTimeBar:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class StepsBar:
+    """A bar over ``total`` steps of work (fits, flights); :meth:`advance` counts one done,
+    :meth:`grow` adds steps found on the way (segments of a log). Drawn as :class:`SimTimeBar`
+    is: on a terminal only, never with ``quiet``."""
+
+    def __init__(self, total: int, desc: str, unit: str, quiet: bool = False, stream=None,
+                 mininterval_s: float = 0.1):
+        self._bar = None
+        if wanted(quiet, stream):
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=total, desc=desc, unit=unit, bar_format=STEPS_FORMAT,
+                             file=sys.stderr if stream is None else stream,
+                             mininterval=mininterval_s)
+
+    @property
+    def shown(self) -> bool:
+        return self._bar is not None
+
+    def advance(self, n: int = 1) -> None:
+        if self._bar is not None:
+            self._bar.update(n)
+
+    def grow(self, n: int) -> None:
+        if self._bar is not None and n:
+            self._bar.total += n
+            self._bar.refresh()
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+    def __enter__(self) -> StepsBar:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

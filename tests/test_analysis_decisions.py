@@ -12,6 +12,7 @@ positions only (``active`` = channels 0, 1; no command, no saturation mask).
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -432,3 +433,23 @@ def test_bias_test_is_not_made_on_a_short_window():
                     for tk in t]
     found, tested = tracker.effects(0.0, 25.0)
     assert "accelerometer" in found and "untested" not in tested[1]
+
+
+# ------------------------------------------------------------ progress (issue 13 §5)
+
+def test_hfv_analyze_shows_its_progress_on_a_terminal_only(clean_log, monkeypatch):
+    import io
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    screen = Terminal()
+    monkeypatch.setattr(sys, "stderr", screen)
+    analyze.analyze(clean_log, quiet=False)
+    text = screen.getvalue()
+    assert "hfv analyze: estimating: sim 0.0 of 15.0 s   0%" in text
+    assert "hfv analyze: fitting: 2 of 2 fits 100%" in text and "left" in text
+    screen.truncate(0)
+    analyze.analyze(clean_log)  # a library call: quiet unless asked
+    assert screen.getvalue() == ""

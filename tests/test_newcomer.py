@@ -69,6 +69,19 @@ class _Terminal(io.StringIO):
         return True
 
 
+def test_hfv_sim_reports_its_progress_every_second_and_flies_the_same(tmp_path):
+    import dataclasses
+
+    from hfv.sim import simulate
+    from hil.scenario import load_scenario
+
+    scenario = dataclasses.replace(load_scenario("paper"), duration_s=2.5)
+    seen: list[float] = []
+    flown = simulate(scenario, "nominal-mpsp", progress=seen.append)
+    assert seen == pytest.approx([0.0, 1.0, 2.0, 2.5])
+    assert simulate(scenario, "nominal-mpsp")["final_state"] == flown["final_state"]
+
+
 def test_a_progress_bar_shows_sim_time_percentage_and_time_left_on_a_terminal_only():
     from hil.progress import SimTimeBar
 
@@ -236,7 +249,7 @@ def test_the_wheel_ships_what_hfv_runs_and_not_the_workshop(tmp_path):
 
 SUBCOMMANDS = [(), ("trim",), ("plant",), ("ground",), ("ground", "listen"), ("ground", "inject"),
                ("ground", "keygen"), ("demo",), ("onboard",), ("run",), ("report",), ("sim",),
-               ("analyze",)]
+               ("analyze",), ("campaign",)]
 
 
 def _sections(text: str) -> tuple[str, list[list[str]]]:

@@ -50,6 +50,7 @@ from hil.actuators import ActuatorParameters
 from hil.arguments import check_new_folder, finite_number, writable_file
 from hil.measurements import ActuatorSaturation
 from hil.parameters import nominal
+from hil.progress import SimTimeBar, StepsBar
 from onboard.estimator import Estimator
 
 # the flight computer's alignment, averaging, trust test and the signals it can feed the twin
@@ -246,7 +247,7 @@ def infer_saturation(frames, limits: ActuatorParameters | None = None):
 
 
 def prepare(frames, vehicle=None, skip_s: float = SKIP_S, biases=None,
-            elevator_delay_s: float = 0.0, end_s: float = math.inf) -> dict:
+            elevator_delay_s: float = 0.0, end_s: float = math.inf, progress=None) -> dict:
     """Per-sample arrays: 50 Hz blocks of the trusted frames, every signal of the same instant.
 
     ``biases``: a :class:`ground.analysis.sensor_bias.BiasTracker` fed the estimator's bias
@@ -271,7 +272,9 @@ def prepare(frames, vehicle=None, skip_s: float = SKIP_S, biases=None,
     chord = vehicle.geometry.mean_chord
     rows = []  # per trusted frame
     saturated = 0
-    for frame in frames:
+    for i, frame in enumerate(frames):
+        if progress is not None and i % 250 == 0:  # (hil.progress.SimTimeBar.at: log time)
+            progress(frame.t_us * 1e-6)
         e = est.update(frame)
         if e.flags & UNTRUSTED:
             continue
@@ -436,7 +439,8 @@ def parse_window(text: str) -> tuple[float, float]:
 
 
 def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_THRESHOLD,
-            window: tuple[float, float] | None = None, segment: bool = True):
+            window: tuple[float, float] | None = None, segment: bool = True,
+            quiet: bool = True):
     """Everything ``hfv analyze`` reports: (report dict, per-channel results, data,
     augmented structure) of the whole window.
     ``window`` (start, end) in s of log time restricts the analysed samples (default: from
@@ -447,7 +451,8 @@ def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_T
     break whether reported or not). With a change and ``segment``, each segment between the
     changes is analysed on its own as well (``segments``: its window, fit and report, the
     same keys as the whole log's), and a note says that the whole-log fit mixes two sets of
-    coefficients."""
+    coefficients. Not ``quiet`` (``hfv analyze``), progress bars on a terminal: the log time
+    estimated, then the fits done."""
     structure = structure if structure is not None else ModelStructure.published()
     start_s, end_s = window if window is not None else (SKIP_S, math.inf)
     unsupported = set(structure.signals()) - {"qhat", "mach", "qbar"}
@@ -459,9 +464,13 @@ def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_T
     failures = counts.pop("decode_failures")
     inferred = counts.pop("saturation_inferred")
     biases = sensor_bias.BiasTracker()
+    log_s = frames[-1].t_us * 1e-6 if frames else 0.0
     try:
-        data = prepare(frames, biases=biases, skip_s=start_s, end_s=end_s,
-                       elevator_delay_s=structure.elevator_delay_s)
+        with SimTimeBar(log_s, "hfv analyze: estimating", quiet=quiet) as bar:
+            data = prepare(frames, biases=biases, skip_s=start_s, end_s=end_s,
+                           elevator_delay_s=structure.elevator_delay_s,
+                           progress=bar.at if bar.shown else None)
+            bar.at(log_s)
     except AnalysisInputError as exc:
         if not failures:
             raise
@@ -473,16 +482,21 @@ def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_T
               "saturation_inferred_frames": inferred,
               "messages": counts, "log_records_refused": refused,
               "declared_model": structure.to_dict()}
+    fits = StepsBar(2, "hfv analyze: fitting", "fits", quiet=quiet)
     fit, results, augmented = analyze_samples(data, structure, threshold, biases,
                                               (start_s, end_s))
+    fits.advance()
     report.update(fit)
     declared = {c: tuple(t.name for t in structure.terms(c)) for c in CHANNELS}
     changes, largest = segments.detect_changes(declared, data)
+    fits.advance()  # the change search
     report["change_points"] = [c.as_dict() for c in changes]
     report["largest_change"] = largest
     if changes and segment:
         report["segments"] = []
-        for a, b in segments.segments(changes, start_s, end_s):
+        parts = segments.segments(changes, start_s, end_s)
+        fits.grow(len(parts))
+        for a, b in parts:
             part = {"window_s": [a, b if math.isfinite(b) else None]}
             inside = (data["t"] >= a) & (data["t"] <= b)
             if inside.sum() < MIN_SAMPLES:
@@ -493,11 +507,13 @@ def analyze(path, structure: ModelStructure | None = None, threshold=effects.F_T
                 part["samples"] = int(len(sub["t"]))
                 part.update(analyze_samples(sub, structure, threshold, biases, (a, b))[0])
             report["segments"].append(part)
+            fits.advance()
         when = ", ".join(f"{c.t_s:.2f} s (F {c.statistic:.0f})" for c in changes)
         report["model_notes"] = [
             f"the coefficients change at {when}: the whole-log fit mixes the coefficients "
             f"of {len(changes) + 1} segments and its added terms may stand for the change; "
             "each segment is analysed on its own (segments)", *report["model_notes"]]
+    fits.close()
     return report, results, data, augmented
 
 
@@ -714,6 +730,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"analyse only this part of the log, s of log time (default "
                         f"{SKIP_S:g}: to the end; e.g. 3:9.9 for the part before a fault at "
                         f"10 s)")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bars (they are drawn on stderr only on a terminal)")
     p.add_argument("--no-segments", action="store_true",
                    help="do not analyse the segments between changes of the coefficients "
                         "(the changes are still searched and reported)")
@@ -728,7 +746,8 @@ def main(argv: list[str] | None = None) -> int:
         structure = ModelStructure.load(args.model) if args.model else None
         window = parse_window(args.window) if args.window is not None else None
         report, results, data, augmented = analyze(args.log, structure, args.threshold, window,
-                                                     segment=not args.no_segments)
+                                                     segment=not args.no_segments,
+                                                     quiet=args.quiet)
     except (AnalysisInputError, ValueError, OSError) as exc:
         print(f"hfv analyze: {exc}", file=sys.stderr)
         return 2
