@@ -838,6 +838,23 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def missing_extras(scheduler: str | None) -> list[str]:
+    """The packages of the ``campaign`` extra this campaign needs and cannot import: pyarrow
+    for the table always, dask.distributed with a ``--scheduler``."""
+    import importlib.util
+
+    needed = ["pyarrow"] + (["dask.distributed"] if scheduler is not None else [])
+    missing = []
+    for name in needed:
+        try:
+            found = importlib.util.find_spec(name) is not None
+        except ModuleNotFoundError:  # a parent package (dask) missing
+            found = False
+        if not found:
+            missing.append(name)
+    return missing
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.workers is not None and args.workers < 1:
@@ -847,6 +864,11 @@ def main(argv: list[str] | None = None) -> int:
                                            or "://" in args.scheduler):
         print(f"hfv campaign: --scheduler must be 'local' or an address like "
               f"tcp://HOST:8786, got {args.scheduler!r}", file=sys.stderr)
+        return EXIT_BAD_SPEC
+    missing = missing_extras(args.scheduler)
+    if missing:  # said before anything flies, not after the last flight
+        print(f"hfv campaign: needs {', '.join(missing)}, not installed: pip install "
+              "'hfv-twin[campaign]'", file=sys.stderr)
         return EXIT_BAD_SPEC
     try:
         campaign = load_campaign(args.spec)

@@ -451,3 +451,23 @@ def test_the_cache_key_follows_what_decides_the_flight(tmp_path):
     assert Path(hc.ROOT / "hfv" / "sim.py").is_file()
     assert parse_campaign({"campaign": {"base": "paper"}}).flights[0].key == hc.flight_key(
         parse_campaign({"campaign": {"base": "paper"}}).flights[0], digest)
+
+
+def test_a_missing_extra_is_said_before_anything_flies(monkeypatch, capsys, tmp_path):
+    import importlib.util
+
+    from hfv import campaign
+
+    real = importlib.util.find_spec
+
+    def without(name, *a, **k):
+        if name.startswith(("pyarrow", "dask")):
+            return None
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(importlib.util, "find_spec", without)
+    assert campaign.missing_extras(None) == ["pyarrow"]
+    assert campaign.missing_extras("local") == ["pyarrow", "dask.distributed"]
+    assert campaign.main(["severity", "--out", str(tmp_path / "c")]) == 2
+    assert "pip install 'hfv-twin[campaign]'" in capsys.readouterr().err
+    assert not (tmp_path / "c").exists()
