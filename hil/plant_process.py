@@ -42,6 +42,7 @@ from hil.arguments import finite_number, positive_integer, writable_file
 from hil.evaluation import DurationStatistics, TrackingStatistics, percentiles_ms
 from hil.faults import UnsupportedFault
 from hil.link import MavEndpoint, load_key, parse_address
+from hil.pacing import IdleCollector, LagHistogram
 from hil.plant import Plant, PlantError
 from hil.scenario import MAX_DURATION_S, ScenarioError, load_scenario
 
@@ -170,6 +171,9 @@ class PlantProcess:
         # fixed memory (running statistics, not per-frame lists: issue 12 §5)
         self._lags_s = DurationStatistics()  # paced frames: how late each went out, s
         self._waits_s = DurationStatistics()  # answered frames: frame sent → answer taken, s
+        self._lag_histogram = LagHistogram()  # paced frames: how many went out how late
+        # the cyclic garbage collector runs where the loop waits anyway (hil/pacing.py)
+        self.collector = IdleCollector()
         self.stop = False
         self.failure: str | None = None  # why the plant ended the flight early
         self._trusted_commands = 0
@@ -447,12 +451,26 @@ class PlantProcess:
             return None
 
     def run(self) -> int:
-        args, plant = self.args, self.plant
         self._wait_for_flight_computer()
         if self.failure is not None:  # --await-commands not met: no frame flown
             self._note(f"flight not started: {self.failure}", always=True)
             self._send_end_notice()
             return EXIT_FLIGHT_ABORTED
+        self.collector.start()
+        try:
+            self._fly()
+        finally:
+            self.collector.stop()
+        if self.plant.lost is not None and self.failure is None:
+            self._declare_lost()
+        if self.failure is not None:
+            self._note(f"flight ended early: {self.failure}", always=True)
+        self._send_end_notice()
+        return 0 if self.failure is None else EXIT_FLIGHT_ABORTED
+
+    def _fly(self) -> None:
+        """The frames, from frame 0 to the end of the flight (or its early end)."""
+        args, plant = self.args, self.plant
         self._peer_changes_seen = self.hil.counters.peer_changes
         wall0 = time.monotonic()
         sim0_us = plant.t_us
@@ -467,11 +485,13 @@ class PlantProcess:
                 # frame went out
                 speed = args.speed if args.realtime else 1.0
                 sent_due = wall0 + (frame.t_us - sim0_us) * 1e-6 / speed
+                self.collector.collect_if_due()  # in the time left before the frame is due
                 remaining = sent_due - time.monotonic()
                 if remaining > 0.0:
                     time.sleep(remaining)
                 lag = time.monotonic() - sent_due
                 self._lags_s.add(lag)
+                self._lag_histogram.add(lag)
                 self.counters.worst_lag_s = max(self.counters.worst_lag_s, lag)
             messages = self._encoded(wire.encode_sensor_frame, frame)
             if messages is None:
@@ -507,6 +527,8 @@ class PlantProcess:
                     self.counters.freewheel_frames += 1
                 self._watch_peer()
             else:
+                # while the flight computer answers: the time to collect garbage
+                self.collector.collect_if_due()
                 command = self._lockstep_answer(frame.t_us, datagram, sent)
                 if command is None:
                     break  # the watchdog, or a signal: the frame is not stepped
@@ -516,12 +538,6 @@ class PlantProcess:
                     self._watch_peer()
             plant.step(command)
         self.wall_s = time.monotonic() - wall0
-        if plant.lost is not None and self.failure is None:
-            self._declare_lost()
-        if self.failure is not None:
-            self._note(f"flight ended early: {self.failure}", always=True)
-        self._send_end_notice()
-        return 0 if self.failure is None else EXIT_FLIGHT_ABORTED
 
     def _declare_lost(self) -> None:
         """The vehicle left the envelope of :func:`hil.plant.loss_of_vehicle`: the flight
@@ -550,6 +566,8 @@ class PlantProcess:
             # each paced frame went out (realtime and freewheel), ms
             "answer_wait_ms": percentiles_ms(self._waits_s),
             "lag_ms": percentiles_ms(self._lags_s),
+            "lag_histogram": self._lag_histogram.as_dict(),
+            "gc": self.collector.summary(),
             "notes": self.counters.notes,
             "failure": self.failure,  # why the plant ended the flight early; None: it did not
             "lost": plant.lost,  # why the vehicle was lost (hil.plant.loss_of_vehicle), or None

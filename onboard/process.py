@@ -29,6 +29,7 @@ from hil import wire
 from hil.arguments import finite_number, positive_integer, writable_file
 from hil.link import MavEndpoint, SequenceRegistry, parse_address
 from hil.mission import Mission
+from hil.pacing import IdleCollector
 from hil.parameters import AeroCoefficients, nominal
 from onboard.controllers import CONTROLLER_NAMES, make_controller
 from onboard.flight_computer import FlightComputer, FlightComputerConfig, configure
@@ -230,6 +231,8 @@ class OnboardProcess:
                        "retransmissions": 0, "bad_time": 0, "lost_frames": 0, "resyncs": 0,
                        "stray": 0, "telemetry_dropped": 0}
         self.timing = FrameTiming()
+        # the cyclic garbage collector runs after a frame's work, not in it (hil/pacing.py)
+        self.collector = IdleCollector()
         self._updates_sent = 0
         self.gcs = GcsService(self.computer, args)  # the vehicle a GCS talks to (onboard/gcs.py)
         self._last_t_us: int | None = None  # the last frame processed
@@ -397,6 +400,13 @@ class OnboardProcess:
     def run(self) -> int:
         """The loop, until the plant's end notice (0), SIGINT/SIGTERM (0), or no frame for
         ``--idle-timeout`` after the first (the plant lost: :data:`EXIT_PLANT_LOST`)."""
+        self.collector.start()
+        try:
+            return self._loop()
+        finally:
+            self.collector.stop()
+
+    def _loop(self) -> int:
         pending: list = []
         last_frame = None
         heartbeat_due = 0.0
@@ -449,6 +459,9 @@ class OnboardProcess:
             for msg in self.telemetry.poll(0.0):
                 self.telemetry.send_many(self.gcs.handle(msg))
             self._serve_gcs_links(now)
+            # the frames of this poll are answered and their work done: the next frame is
+            # about a frame period away, the time to collect garbage (hil/pacing.py)
+            self.collector.collect_if_due()
         if self.plant_ended is not None:
             self._forward_end_notices()
         return 0
@@ -501,7 +514,8 @@ class OnboardProcess:
 
         return {**self.counts, "control_updates": c.control_updates, "holds": c.holds,
                 "mpsp_failures": c.mpsp_failures, "mpsp_solve_ms": percentiles_ms(c.solve_times_s),
-                **self.timing.summary(), "plant_ended": self.plant_ended,
+                **self.timing.summary(), "gc": self.collector.summary(),
+                "plant_ended": self.plant_ended,
                 "exit_reason": self.exit_reason,
                 "hil_link": dataclasses.asdict(self.hil.counters),
                 "gcs": dataclasses.asdict(self.gcs.counters)}

@@ -159,6 +159,10 @@ def test_the_onboard_summary_reports_answer_latency_and_frame_work(tmp_path):
         assert set(written[key]) == {"p50", "p99", "max"}
         assert 0.0 <= written[key]["p50"] <= written[key]["max"]
     assert written["queued_frames"] >= 0
+    # the cyclic garbage collector ran only after a frame's work (hil.pacing)
+    assert written["gc"]["other_collections"] == [0, 0, 0]
+    assert written["gc"]["frozen_objects"] > 0
+    assert len(written["gc"]["idle_collections"]) == 3
     assert set(summary["answer_wait_ms"]) == {"p50", "p99", "max"}
 
 

@@ -285,6 +285,11 @@ def test_realtime_mode_paces_by_the_wall_clock(tmp_path):
     # every paced frame's lag is reported, the worst being worst_lag_s
     assert summary["lag_ms"]["max"] == pytest.approx(summary["counters"]["worst_lag_s"] * 1e3)
     assert 0.0 <= summary["lag_ms"]["p50"] <= summary["lag_ms"]["max"]
+    # ... and counted by how late it went out (hil.pacing.LagHistogram)
+    assert sum(summary["lag_histogram"].values()) == 250
+    # the cyclic garbage collector ran only in the loop's idle time (hil.pacing)
+    assert summary["gc"]["other_collections"] == [0, 0, 0]
+    assert summary["gc"]["frozen_objects"] > 0
     if summary["counters"]["answers"]:
         assert set(summary["answer_wait_ms"]) == {"p50", "p99", "max"}
     # the tracking error is sampled at the truth stream's 50 Hz, as hfv sim samples it
