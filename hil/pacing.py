@@ -1,5 +1,6 @@
-"""The processes' loops kept on time: garbage collection in the loop's idle time, and a
-count of how late each paced frame went out (docs/protocol.md §5, "Pauses").
+"""The processes' loops kept on time: garbage collection in the loop's idle time, a count
+of how late each paced frame went out, and opt-in real-time scheduling (docs/protocol.md
+§5, "Pauses" and "Real-time scheduling").
 
 Python's cyclic garbage collector runs when the count of container allocations crosses a
 threshold, wherever the loop is: measured in ``hfv run --realtime`` (``gc.callbacks``), a
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 import gc
 import math
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -146,3 +148,33 @@ class LagHistogram:
     def as_dict(self) -> dict[str, int]:
         names = [f"<{e:g}" for e in LAG_EDGES_MS] + [f">={LAG_EDGES_MS[-1]:g}"]
         return dict(zip(names, self.counts, strict=True))
+
+
+#: ``--rt-priority``'s range: the SCHED_FIFO priorities of Linux (0: off).
+RT_PRIORITY_MAX = 99
+
+
+def use_realtime_scheduling(priority: int) -> tuple[bool, str]:
+    """Run the calling process under SCHED_FIFO at ``priority`` (1–99; 0: leave it as it
+    is), so that a process of ordinary priority cannot delay it: it runs as soon as its
+    datagram or its timer is there, and only waits for other real-time processes (and for
+    the kernel's real-time throttling: 5 % of each second is kept for ordinary processes,
+    ``/proc/sys/kernel/sched_rt_runtime_us``). ``SCHED_RESET_ON_FORK``: a child started
+    from it runs at ordinary priority. Needs CAP_SYS_NICE or an rtprio limit (``ulimit
+    -r``, ``/etc/security/limits.conf``): without them, or off Linux, nothing changes and
+    the message says why. Returns (applied, what was done, for a stderr line and the
+    summary)."""
+    if priority <= 0:
+        return False, "normal (SCHED_OTHER)"
+    setter = getattr(os, "sched_setscheduler", None)
+    if setter is None or not hasattr(os, "SCHED_FIFO"):
+        return False, f"normal: SCHED_FIFO {priority} is not available on this system"
+    try:
+        setter(0, os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0),
+               os.sched_param(priority))
+    except PermissionError:
+        return False, (f"normal: SCHED_FIFO {priority} not permitted (needs CAP_SYS_NICE or "
+                       "an rtprio limit: ulimit -r)")
+    except OSError as exc:
+        return False, f"normal: SCHED_FIFO {priority} refused: {exc}"
+    return True, f"SCHED_FIFO {priority}"

@@ -42,7 +42,7 @@ from hil.arguments import finite_number, positive_integer, writable_file
 from hil.evaluation import DurationStatistics, TrackingStatistics, percentiles_ms
 from hil.faults import UnsupportedFault
 from hil.link import MavEndpoint, load_key, parse_address
-from hil.pacing import IdleCollector, LagHistogram
+from hil.pacing import RT_PRIORITY_MAX, IdleCollector, LagHistogram, use_realtime_scheduling
 from hil.plant import Plant, PlantError
 from hil.scenario import MAX_DURATION_S, ScenarioError, load_scenario
 
@@ -102,6 +102,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", action="store_true", help="pace by the wall clock")
     p.add_argument("--speed", type=finite_number("--speed", positive=True), default=1.0,
                    help="realtime speed factor")
+    p.add_argument("--rt-priority", type=positive_integer("--rt-priority", minimum=0,
+                                                          maximum=RT_PRIORITY_MAX),
+                   default=0, metavar="N",
+                   help="run under real-time scheduling, SCHED_FIFO priority N (1-99; 0, the "
+                        "default: off); needs CAP_SYS_NICE or an rtprio limit (ulimit -r), "
+                        "else the plant says so and runs at normal priority")
     p.add_argument("--retransmit-after", type=finite_number("--retransmit-after", positive=True),
                    default=0.025,
                    help="lockstep: send the frame again after this many seconds without its "
@@ -174,6 +180,7 @@ class PlantProcess:
         self._lag_histogram = LagHistogram()  # paced frames: how many went out how late
         # the cyclic garbage collector runs where the loop waits anyway (hil/pacing.py)
         self.collector = IdleCollector()
+        self.scheduling = "normal (SCHED_OTHER)"  # --rt-priority: what was obtained
         self.stop = False
         self.failure: str | None = None  # why the plant ended the flight early
         self._trusted_commands = 0
@@ -568,6 +575,7 @@ class PlantProcess:
             "lag_ms": percentiles_ms(self._lags_s),
             "lag_histogram": self._lag_histogram.as_dict(),
             "gc": self.collector.summary(),
+            "scheduling": self.scheduling,
             "notes": self.counters.notes,
             "failure": self.failure,  # why the plant ended the flight early; None: it did not
             "lost": plant.lost,  # why the vehicle was lost (hil.plant.loss_of_vehicle), or None
@@ -608,6 +616,9 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
+    applied, process.scheduling = use_realtime_scheduling(args.rt_priority)
+    if args.rt_priority and (not applied or not args.quiet):
+        print(f"[plant] --rt-priority {args.rt_priority}: {process.scheduling}", file=sys.stderr)
     try:
         if not args.quiet:
             print(f"[plant] HIL link on {args.hil_bind[0]}:{process.hil.port}, command link on "

@@ -29,7 +29,7 @@ from hil import wire
 from hil.arguments import finite_number, positive_integer, writable_file
 from hil.link import MavEndpoint, SequenceRegistry, parse_address
 from hil.mission import Mission
-from hil.pacing import IdleCollector
+from hil.pacing import RT_PRIORITY_MAX, IdleCollector, use_realtime_scheduling
 from hil.parameters import AeroCoefficients, nominal
 from onboard.controllers import CONTROLLER_NAMES, make_controller
 from onboard.flight_computer import FlightComputer, FlightComputerConfig, configure
@@ -134,6 +134,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="exit when no frame arrived for this long after the first, s")
     p.add_argument("--telemetry-every", type=positive_integer("--telemetry-every"), default=1,
                    help="send the onboard telemetry every N control updates")
+    p.add_argument("--rt-priority", type=positive_integer("--rt-priority", minimum=0,
+                                                          maximum=RT_PRIORITY_MAX),
+                   default=0, metavar="N",
+                   help="run under real-time scheduling, SCHED_FIFO priority N (1-99; 0, the "
+                        "default: off); needs CAP_SYS_NICE or an rtprio limit (ulimit -r), "
+                        "else it says so and runs at normal priority")
     p.add_argument("--summary", type=writable_file("--summary"), default=None,
                    help="write the summary (counters, answer latency, frame work) here at exit")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -233,6 +239,7 @@ class OnboardProcess:
         self.timing = FrameTiming()
         # the cyclic garbage collector runs after a frame's work, not in it (hil/pacing.py)
         self.collector = IdleCollector()
+        self.scheduling = "normal (SCHED_OTHER)"  # --rt-priority: what was obtained
         self._updates_sent = 0
         self.gcs = GcsService(self.computer, args)  # the vehicle a GCS talks to (onboard/gcs.py)
         self._last_t_us: int | None = None  # the last frame processed
@@ -515,6 +522,7 @@ class OnboardProcess:
         return {**self.counts, "control_updates": c.control_updates, "holds": c.holds,
                 "mpsp_failures": c.mpsp_failures, "mpsp_solve_ms": percentiles_ms(c.solve_times_s),
                 **self.timing.summary(), "gc": self.collector.summary(),
+                "scheduling": self.scheduling,
                 "plant_ended": self.plant_ended,
                 "exit_reason": self.exit_reason,
                 "hil_link": dataclasses.asdict(self.hil.counters),
@@ -549,6 +557,10 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
+    applied, process.scheduling = use_realtime_scheduling(args.rt_priority)
+    if args.rt_priority and (not applied or not args.quiet):
+        print(f"[onboard] --rt-priority {args.rt_priority}: {process.scheduling}",
+              file=sys.stderr, flush=True)
     try:
         code = process.run()
     finally:

@@ -163,6 +163,7 @@ def test_the_onboard_summary_reports_answer_latency_and_frame_work(tmp_path):
     assert written["gc"]["other_collections"] == [0, 0, 0]
     assert written["gc"]["frozen_objects"] > 0
     assert len(written["gc"]["idle_collections"]) == 3
+    assert written["scheduling"] == "normal (SCHED_OTHER)"  # --rt-priority: off by default
     assert set(summary["answer_wait_ms"]) == {"p50", "p99", "max"}
 
 
@@ -189,3 +190,9 @@ def test_telemetry_describes_the_last_control_update_when_read_later():
     assert telemetry.t_us == control_estimate.t_us != computer.estimate.t_us
     assert telemetry.estimate[0] == control_estimate.h
     assert telemetry.status == computer._status
+
+
+def test_onboard_refuses_a_bad_rt_priority():
+    out = subprocess.run([sys.executable, "-m", "onboard", "--rt-priority", "-1"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "--rt-priority" in out.stderr

@@ -1,14 +1,16 @@
-"""hil/pacing.py: garbage collection in the loop's idle time, and the lag histogram."""
+"""hil/pacing.py: garbage collection in the loop's idle time, the lag histogram, and the
+opt-in real-time scheduling (its fallback tested with a stand-in ``os.sched_setscheduler``)."""
 
 from __future__ import annotations
 
 import gc
 import math
+import os
 import weakref
 
 import pytest
 
-from hil.pacing import LAG_EDGES_MS, IdleCollector, LagHistogram
+from hil.pacing import LAG_EDGES_MS, IdleCollector, LagHistogram, use_realtime_scheduling
 
 
 class _Node:
@@ -110,3 +112,37 @@ def test_lag_histogram_bins():
     assert counts["<4"] == 1 and counts["<6"] == 1 and counts["<10"] == 1
     assert counts[">=10"] == 3  # 10 ms, 1 s and nan
     assert sum(counts.values()) == 10
+
+
+def test_realtime_scheduling_off_by_default_changes_nothing(monkeypatch):
+    calls = []
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *a: calls.append(a), raising=False)
+    assert use_realtime_scheduling(0) == (False, "normal (SCHED_OTHER)")
+    assert calls == []
+
+
+def test_realtime_scheduling_asks_for_fifo_reset_on_fork(monkeypatch):
+    calls = []
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *a: calls.append(a), raising=False)
+    monkeypatch.setattr(os, "SCHED_FIFO", 1, raising=False)
+    monkeypatch.setattr(os, "SCHED_RESET_ON_FORK", 0x40000000, raising=False)
+    assert use_realtime_scheduling(10) == (True, "SCHED_FIFO 10")
+    (pid, policy, param), = calls
+    assert pid == 0 and policy == 1 | 0x40000000 and param.sched_priority == 10
+
+
+def test_realtime_scheduling_not_permitted_falls_back_with_a_message(monkeypatch):
+    def refuse(*_):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse, raising=False)
+    monkeypatch.setattr(os, "SCHED_FIFO", 1, raising=False)
+    applied, text = use_realtime_scheduling(10)
+    assert not applied and text.startswith("normal: SCHED_FIFO 10 not permitted")
+    assert "ulimit -r" in text
+
+
+def test_realtime_scheduling_unavailable_falls_back_with_a_message(monkeypatch):
+    monkeypatch.delattr(os, "sched_setscheduler", raising=False)
+    applied, text = use_realtime_scheduling(5)
+    assert not applied and "not available" in text

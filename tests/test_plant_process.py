@@ -352,3 +352,26 @@ def test_unhandled_commands_are_acked_each_time_explained_once_and_long_text_is_
     assert [m.chunk_seq for m in chunks] == list(range(len(chunks)))
     whole = "".join(m.text for m in chunks)
     assert whole.startswith("invalid parameters:") and len(whole) > 50
+
+
+def test_rt_priority_runs_under_sched_fifo_or_says_why_not(tmp_path):
+    """--rt-priority N: SCHED_FIFO N when permitted; otherwise the plant says so (stderr,
+    even with --quiet, and the summary's ``scheduling``) and flies at normal priority."""
+    run = PlantRun(tmp_path, "--duration", "0.2", "--rt-priority", "1")
+    _, err = run.proc.communicate(timeout=120)
+    run._stop.set()
+    run.thread.join(timeout=10)
+    run.endpoint.close()
+    assert run.proc.returncode == 0, err
+    summary = json.loads(run.summary_path.read_text())
+    assert summary["frames"] == 50
+    assert summary["scheduling"] == "SCHED_FIFO 1" or (
+        summary["scheduling"].startswith("normal:") and "--rt-priority 1: normal:" in err)
+
+
+def test_default_scheduling_is_normal_and_a_bad_rt_priority_is_refused(tmp_path):
+    summary = PlantRun(tmp_path, "--duration", "0.1").finish()
+    assert summary["scheduling"] == "normal (SCHED_OTHER)"
+    out = subprocess.run([sys.executable, "-m", "hil", "--rt-priority", "100"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "--rt-priority" in out.stderr

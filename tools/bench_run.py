@@ -28,7 +28,12 @@ rates (plant frames at 250 Hz, ``tools.run.fly_one``). It reports
    clock and the lag's p50/p99, the plant's wait from a frame sent to its answer taken, and
    the flight computer's side: its answer latency (poll return → answer sent) and its work
    per frame (estimator, twin, the 50 Hz twin solve and MPSP, all done after the answer),
-   plus the frames that queued behind the previous frame's work.
+   plus the frames that queued behind the previous frame's work; the paced frames counted
+   by lag (ms bins), the garbage collections of the plant and the flight computer (all in
+   their idle time: ``hil/pacing.py``) and their scheduling. ``--realtime-repeat N`` flies
+   it N times (a missed frame is rare: one flight says little), each with its load
+   average; ``--rt-priority N`` flies it with the plant and the flight computer under
+   SCHED_FIFO priority N (``hfv run --rt-priority``; needs CAP_SYS_NICE or ``ulimit -r``).
 
 The load average (``os.getloadavg()``) is printed before each part and at the end.
 
@@ -36,6 +41,8 @@ The load average (``os.getloadavg()``) is printed before each part and at the en
     python tools/bench_run.py --json           # one JSON object on stdout
     python tools/bench_run.py --duration 30 --controller nominal-mpsp
     python tools/bench_run.py --realtime-duration 0   # lockstep only
+    python tools/bench_run.py --duration 30 --realtime-repeat 3
+    python tools/bench_run.py --duration 30 --realtime-repeat 3 --rt-priority 10
 """
 
 from __future__ import annotations
@@ -190,7 +197,8 @@ def load_average() -> list[float] | None:
 
 
 def bench(scenario: str, controller: str, duration_s: float, poll_s: float,
-          realtime: bool = False, ground_niceness: int | None = None) -> dict:
+          realtime: bool = False, ground_niceness: int | None = None,
+          rt_priority: int = 0) -> dict:
     load_before = load_average()
     with tempfile.TemporaryDirectory(prefix="bench_run_") as tmp:
         folder = Path(tmp)
@@ -201,9 +209,12 @@ def bench(scenario: str, controller: str, duration_s: float, poll_s: float,
         offset = time.time() - time.monotonic()
         fly_one(str(path), controller, folder, processes=processes, monitor=sampler,
                 poll_s=poll_s, quiet=True, timeout_s=120.0 + 50.0 * duration_s,
-                realtime=realtime, speed=1.0, ground_niceness=ground_niceness)
+                realtime=realtime, speed=1.0, ground_niceness=ground_niceness,
+                rt_priority=rt_priority)
         summary_file = folder / f"{controller}.plant.json"
         plant = json.loads(summary_file.read_text())
+        onboard_file = folder / f"{controller}.onboard.json"
+        onboard = json.loads(onboard_file.read_text()) if onboard_file.exists() else {}
         written = summary_file.stat().st_mtime_ns * 1e-9 - offset
         paced = realtime_report(folder, controller, 1.0)
     flight_wall = plant["wall_time_s"]
@@ -250,6 +261,11 @@ def bench(scenario: str, controller: str, duration_s: float, poll_s: float,
         "onboard_answer_latency_ms": paced.get("answer_latency_ms"),
         "onboard_frame_work_ms": paced.get("frame_work_ms"),
         "onboard_queued_frames": paced.get("queued_frames"),
+        # how many paced frames went out how late (ms bins), the garbage collections of the
+        # plant and the flight computer (hil/pacing.py) and their scheduling (--rt-priority)
+        "lag_histogram": plant.get("lag_histogram"),
+        "gc": {"plant": plant.get("gc"), "onboard": onboard.get("gc")},
+        "scheduling": {"plant": plant.get("scheduling"), "onboard": onboard.get("scheduling")},
         "sim_time_s": plant["sim_time_s"],
         "wall_time_s": flight_wall,
         "real_time_factor": plant["real_time_factor"],
@@ -341,10 +357,28 @@ def print_realtime(b: dict) -> None:
           f"{rt['frames']}, late answers {rt['late_answers']}")
     print(f"  worst lag of a frame behind the wall clock {rt['worst_lag_s'] * 1e3:.3f} ms; "
           f"lag {_ms(rt.get('lag_ms'))}")
+    if b.get("lag_histogram"):
+        print("  frames by lag, ms: " + ", ".join(f"{k} {v}"
+                                                   for k, v in b["lag_histogram"].items()))
     _print_latencies(b)
+    for name in ("plant", "onboard"):
+        g = (b.get("gc") or {}).get(name)
+        if g:
+            print(f"  {name}: scheduling {b['scheduling'][name]}; garbage collections in idle "
+                  f"time by generation {g['idle_collections']}, the longest "
+                  f"{g['longest_collection_ms']:.2f} ms, elsewhere {g['other_collections']}")
     print("  CPU during the flight: " + ", ".join(
         f"{name} {p['flight_share_of_wall']:.0%} ({p['flight_cpu_s_per_frame_us']:.0f} µs/frame)"
         for name, p in b["processes"].items()))
+
+
+def _run_line(b: dict) -> dict:
+    """One realtime flight in a line: missed frames, worst lag, load averages."""
+    rt = b["realtime"]
+    return {"missed": rt["missing_answers"], "frames": rt["frames"],
+            "worst_lag_ms": rt["worst_lag_s"] * 1e3, "scheduling": b.get("scheduling"),
+            "load_average_before": b["load_average_before"],
+            "load_average_after": b["load_average_after"]}
 
 
 # --------------------------------------------------------------------------- main
@@ -360,6 +394,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated seconds of the flight (default 10)")
     p.add_argument("--realtime-duration", type=float, default=60.0,
                    help="simulated seconds of the realtime x1 flight (default 60; 0: skip)")
+    p.add_argument("--realtime-repeat", type=int, default=1, metavar="N",
+                   help="fly the realtime x1 flight N times (default 1)")
+    p.add_argument("--rt-priority", type=int, choices=range(100), default=0, metavar="N",
+                   help="realtime flight: plant and flight computer under SCHED_FIFO "
+                        "priority N (1-99; default 0: off)")
     p.add_argument("--ground-niceness", type=int, default=None,
                    help="how much nicer the ground station runs (default: hfv run's, "
                         "tools.run.REALTIME_GROUND_NICENESS in realtime, 0 in lockstep)")
@@ -381,28 +420,43 @@ def main(argv: list[str] | None = None) -> int:
               " as three processes ...", file=sys.stderr, flush=True)
     if not (math.isfinite(args.realtime_duration) and args.realtime_duration >= 0):
         raise SystemExit("bench_run: --realtime-duration must be >= 0")
+    if args.realtime_repeat < 1:
+        raise SystemExit("bench_run: --realtime-repeat must be >= 1")
     try:
         loop = bench(args.scenario, args.controller, args.duration, args.poll)
         realtime = None
-        if args.realtime_duration > 0:
+        repeats = []
+        for i in range(args.realtime_repeat if args.realtime_duration > 0 else 0):
             if not args.json:
                 print(f"[bench] flying {args.realtime_duration:g} s of '{args.scenario}' with "
-                      f"{args.controller}, realtime x1 ...", file=sys.stderr, flush=True)
-            realtime = bench(args.scenario, args.controller, args.realtime_duration, args.poll,
-                             realtime=True, ground_niceness=args.ground_niceness)
+                      f"{args.controller}, realtime x1 ({i + 1} of {args.realtime_repeat}) ...",
+                      file=sys.stderr, flush=True)
+            repeats.append(bench(args.scenario, args.controller, args.realtime_duration,
+                                 args.poll, realtime=True, ground_niceness=args.ground_niceness,
+                                 rt_priority=args.rt_priority))
+        realtime = repeats[0] if repeats else None
     except (ScenarioError, RunError, OSError) as exc:
         raise SystemExit(f"bench_run: {exc}") from None
     report = {"machine": machine(),
               "settings": {"scenario": args.scenario, "controller": args.controller,
                            "duration_s": args.duration, "poll_s": args.poll,
-                           "realtime_duration_s": args.realtime_duration},
-              "loop": loop, "realtime": realtime, "load_average_end": load_average()}
+                           "realtime_duration_s": args.realtime_duration,
+                           "realtime_repeat": args.realtime_repeat,
+                           "rt_priority": args.rt_priority},
+              "loop": loop, "realtime": realtime, "realtime_runs": [_run_line(r) for r in repeats],
+              "load_average_end": load_average()}
     if args.json:
         print(json.dumps(report, indent=2))
     else:
         print_report(report)
-        if realtime is not None:
-            print_realtime(realtime)
+        for r in repeats:
+            print_realtime(r)
+        if len(repeats) > 1:
+            print(f"\nrealtime x1, {len(repeats)} flights:")
+            for line in report["realtime_runs"]:
+                print(f"  missed {line['missed']} of {line['frames']}, worst lag "
+                      f"{line['worst_lag_ms']:.2f} ms; load average before "
+                      f"{line['load_average_before']}, after {line['load_average_after']}")
         print(f"\nload average at the end {report['load_average_end']}")
     return 0
 

@@ -240,7 +240,7 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
             realtime: bool = False, speed: float = 1.0, duration_s: float | None = None,
             processes: dict | None = None, monitor=None, poll_s: float = 0.2,
             quiet: bool = False, ground_niceness: int | None = None,
-            gcs: tuple = (), gcs_all: bool = False) -> Path:
+            gcs: tuple = (), gcs_all: bool = False, rt_priority: int = 0) -> Path:
     """Fly one controller as three processes; return the tlog path.
 
     The child pids are in ``out/pids.json`` from the moment each starts (with, at the end,
@@ -255,7 +255,8 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
     s) with ``{name: pid}`` of the running children. ``ground_niceness``: how much lower the
     ground station's scheduling priority is (default :data:`REALTIME_GROUND_NICENESS` in
     realtime, 0 in lockstep). ``gcs``: (host, port) of ground stations the flight computer
-    also serves (``hfv onboard --gcs``; ``gcs_all``: the 250 Hz stream too)."""
+    also serves (``hfv onboard --gcs``; ``gcs_all``: the 250 Hz stream too). ``rt_priority``:
+    the plant and the flight computer under SCHED_FIFO at that priority (``--rt-priority``)."""
     if not (math.isfinite(speed) and speed > 0):
         raise RunError(f"--speed must be a positive number, got {speed}")
     scenario = load_scenario(scenario_ref)
@@ -307,6 +308,9 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
         onboard += ["--gcs", f"udp:{host}:{port}"]
     if gcs_all:
         onboard += ["--gcs-all"]
+    if rt_priority:
+        plant += ["--rt-priority", str(rt_priority)]
+        onboard += ["--rt-priority", str(rt_priority)]
     if not quiet:
         print(f"  addresses: plant HIL udp:127.0.0.1:{hil}, plant command udp:127.0.0.1:{cmd}, "
               f"ground telemetry udp:127.0.0.1:{tel}, ground command udp:127.0.0.1:{gcmd}"
@@ -530,6 +534,8 @@ def main(argv: list[str] | None = None) -> int:
                         "(e.g. mavproxy.py --master udpin:HOST:PORT) and answer it; repeatable")
     p.add_argument("--gcs-all", action="store_true",
                    help="with --gcs: the 250 Hz forwarded sensor stream too")
+    p.add_argument("--rt-priority", type=int, choices=range(100), default=0, metavar="N",
+                   help="plant and flight computer under SCHED_FIFO priority N (1-99; 0: off)")
     args = p.parse_args(argv)
     if args.gcs_all and not args.gcs:
         p.error("--gcs-all needs --gcs")
@@ -558,7 +564,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"127.0.0.1, {mode}) ...", flush=True)
             fly_one(args.scenario, name, out, args.excitation_deg, args.twin_model,
                     realtime=args.realtime, speed=args.speed, duration_s=args.duration,
-                    gcs=tuple(args.gcs), gcs_all=args.gcs_all)
+                    gcs=tuple(args.gcs), gcs_all=args.gcs_all, rt_priority=args.rt_priority)
             summaries[name] = report(args.scenario, name, out,
                                      realtime_speed=args.speed if args.realtime else None)
             if args.realtime:
