@@ -146,3 +146,14 @@ def test_realtime_scheduling_unavailable_falls_back_with_a_message(monkeypatch):
     monkeypatch.delattr(os, "sched_setscheduler", raising=False)
     applied, text = use_realtime_scheduling(5)
     assert not applied and "not available" in text
+
+
+def test_hfv_run_refuses_rt_priority_without_realtime(capsys):
+    """In lockstep the plant and the flight computer run flat out: under SCHED_FIFO they
+    would leave the ground station only what they do not use (docs/protocol.md §5)."""
+    from tools.run import main
+
+    with pytest.raises(SystemExit) as stopped:
+        main(["paper", "--rt-priority", "5"])
+    assert stopped.value.code == 2
+    assert "--rt-priority needs --realtime" in capsys.readouterr().err

@@ -545,6 +545,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--speed must be a positive number, got {args.speed}")
     if args.speed != 1.0 and not args.realtime:
         p.error("--speed needs --realtime (lockstep runs as fast as it can)")
+    if args.rt_priority and not args.realtime:
+        p.error("--rt-priority needs --realtime (lockstep has no deadline to keep)")
     out = Path(args.out) if args.out else Path("runs") / datetime.now().strftime(
         "%Y%m%d-%H%M%S")
     try:  # everything checked before the run folder exists or a child starts
