@@ -274,7 +274,7 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
             realtime: bool = False, speed: float = 1.0, duration_s: float | None = None,
             processes: dict | None = None, monitor=None, poll_s: float = 0.2,
             quiet: bool = False, ground_niceness: int | None = None,
-            gcs: tuple = (), gcs_all: bool = False) -> Path:
+            gcs: tuple = (), gcs_all: bool = False, rt_priority: int = 0) -> Path:
     """Fly one controller as three processes; return the tlog path.
 
     The child pids are in ``out/pids.json`` from the moment each starts (with, at the end,
@@ -289,7 +289,8 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
     s) with ``{name: pid}`` of the running children. ``ground_niceness``: how much lower the
     ground station's scheduling priority is (default :data:`REALTIME_GROUND_NICENESS` in
     realtime, 0 in lockstep). ``gcs``: (host, port) of ground stations the flight computer
-    also serves (``hfv onboard --gcs``; ``gcs_all``: the 250 Hz stream too)."""
+    also serves (``hfv onboard --gcs``; ``gcs_all``: the 250 Hz stream too). ``rt_priority``:
+    the plant and the flight computer under SCHED_FIFO at that priority (``--rt-priority``)."""
     if not (math.isfinite(speed) and speed > 0):
         raise RunError(f"--speed must be a positive number, got {speed}")
     scenario = load_scenario(scenario_ref)
@@ -341,6 +342,9 @@ def fly_one(scenario_ref: str, controller: str, out: Path, excitation_deg: float
         onboard += ["--gcs", f"udp:{host}:{port}"]
     if gcs_all:
         onboard += ["--gcs-all"]
+    if rt_priority:
+        plant += ["--rt-priority", str(rt_priority)]
+        onboard += ["--rt-priority", str(rt_priority)]
     if not quiet:
         print(f"  addresses: plant HIL udp:127.0.0.1:{hil}, plant command udp:127.0.0.1:{cmd}, "
               f"ground telemetry udp:127.0.0.1:{tel}, ground command udp:127.0.0.1:{gcmd}"
@@ -548,6 +552,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true",
                    help="no progress bar and no progress notes (a bar is drawn only on a "
                         "terminal; elsewhere a note every 5 s)")
+    p.add_argument("--rt-priority", type=int, choices=range(100), default=0, metavar="N",
+                   help="plant and flight computer under SCHED_FIFO priority N (1-99; 0: off)")
     args = p.parse_args(argv)
     if args.gcs_all and not args.gcs:
         p.error("--gcs-all needs --gcs")
@@ -557,6 +563,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--speed must be a positive number, got {args.speed}")
     if args.speed != 1.0 and not args.realtime:
         p.error("--speed needs --realtime (lockstep runs as fast as it can)")
+    if args.rt_priority and not args.realtime:
+        p.error("--rt-priority needs --realtime (lockstep has no deadline to keep)")
     out = Path(args.out) if args.out else Path("runs") / datetime.now().strftime(
         "%Y%m%d-%H%M%S")
     try:  # everything checked before the run folder exists or a child starts
@@ -578,7 +586,8 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 fly_one(args.scenario, name, out, args.excitation_deg, args.twin_model,
                         realtime=args.realtime, speed=args.speed, duration_s=args.duration,
-                        gcs=tuple(args.gcs), gcs_all=args.gcs_all, quiet=args.quiet)
+                        gcs=tuple(args.gcs), gcs_all=args.gcs_all, quiet=args.quiet,
+                        rt_priority=args.rt_priority)
             except VehicleLost as exc:  # a flight to report like any other, then exit 3
                 print(f"hfv run: {exc}", file=sys.stderr, flush=True)
                 lost.append(name)

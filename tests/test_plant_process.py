@@ -285,6 +285,11 @@ def test_realtime_mode_paces_by_the_wall_clock(tmp_path):
     # every paced frame's lag is reported, the worst being worst_lag_s
     assert summary["lag_ms"]["max"] == pytest.approx(summary["counters"]["worst_lag_s"] * 1e3)
     assert 0.0 <= summary["lag_ms"]["p50"] <= summary["lag_ms"]["max"]
+    # ... and counted by how late it went out (hil.pacing.LagHistogram)
+    assert sum(summary["lag_histogram"].values()) == 250
+    # the cyclic garbage collector ran only in the loop's idle time (hil.pacing)
+    assert summary["gc"]["other_collections"] == [0, 0, 0]
+    assert summary["gc"]["frozen_objects"] > 0
     if summary["counters"]["answers"]:
         assert set(summary["answer_wait_ms"]) == {"p50", "p99", "max"}
     # the tracking error is sampled at the truth stream's 50 Hz, as hfv sim samples it
@@ -347,3 +352,26 @@ def test_unhandled_commands_are_acked_each_time_explained_once_and_long_text_is_
     assert [m.chunk_seq for m in chunks] == list(range(len(chunks)))
     whole = "".join(m.text for m in chunks)
     assert whole.startswith("invalid parameters:") and len(whole) > 50
+
+
+def test_rt_priority_runs_under_sched_fifo_or_says_why_not(tmp_path):
+    """--rt-priority N: SCHED_FIFO N when permitted; otherwise the plant says so (stderr,
+    even with --quiet, and the summary's ``scheduling``) and flies at normal priority."""
+    run = PlantRun(tmp_path, "--duration", "0.2", "--rt-priority", "1")
+    _, err = run.proc.communicate(timeout=120)
+    run._stop.set()
+    run.thread.join(timeout=10)
+    run.endpoint.close()
+    assert run.proc.returncode == 0, err
+    summary = json.loads(run.summary_path.read_text())
+    assert summary["frames"] == 50
+    assert summary["scheduling"] == "SCHED_FIFO 1" or (
+        summary["scheduling"].startswith("normal:") and "--rt-priority 1: normal:" in err)
+
+
+def test_default_scheduling_is_normal_and_a_bad_rt_priority_is_refused(tmp_path):
+    summary = PlantRun(tmp_path, "--duration", "0.1").finish()
+    assert summary["scheduling"] == "normal (SCHED_OTHER)"
+    out = subprocess.run([sys.executable, "-m", "hil", "--rt-priority", "100"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "--rt-priority" in out.stderr
