@@ -231,7 +231,8 @@ def test_a_wheel_installed_in_a_fresh_venv_flies_reports_and_analyses(tmp_path):
     report = hfv("report", str(tlog), "--json")
     assert report.returncode == 0 and json.loads(report.stdout)["before_fault"]["samples"] > 0
     analysed = hfv("analyze", str(tlog))  # refused (too short), with a message, not a crash
-    assert analysed.returncode == 2 and "trusted frames" in analysed.stderr
+    assert analysed.returncode == 2 and "100 frames decoded: at least 500 are needed (the log " \
+        "is 100 frames long: none failed to decode)" in analysed.stderr
     assert "Traceback" not in run.stderr + report.stderr + analysed.stderr
 
 

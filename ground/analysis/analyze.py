@@ -188,9 +188,10 @@ def read_frames(path):
     bad = sum(failures.values())
     counts["decode_failures"] = dict(failures.most_common())
     if len(frames) < MIN_FRAMES:
+        why = (f"; {decode_failure_text(counts['decode_failures'], len(frames))}" if bad
+               else f" (the log is {len(frames)} frames long: none failed to decode)")
         raise AnalysisInputError(
-            f"{path}: {len(frames)} frames decoded: at least {MIN_FRAMES} are needed; "
-            + decode_failure_text(counts["decode_failures"], len(frames)))
+            f"{path}: {len(frames)} frames decoded: at least {MIN_FRAMES} are needed{why}")
     frames, counts["saturation_inferred"] = infer_saturation(frames)
     return frames, bad, counts
 
