@@ -69,7 +69,10 @@ def _worker(root: str, scenario_name: str, controller: str, profile: bool) -> di
     sys.path.insert(0, root)
     import importlib
 
-    from hfv.sim import simulate
+    # the in-process flight is hfv/sim.py since the CLI left tools/ (issue 13), tools/sim.py
+    # in older trees: the reference's own, never this tree's
+    module = "hfv.sim" if os.path.exists(os.path.join(root, "hfv", "sim.py")) else "tools.sim"
+    simulate = importlib.import_module(module).simulate
     from hil.scenario import load_scenario
 
     totals: dict[str, float] = {}
