@@ -283,7 +283,9 @@ def test_ctrl_c_keeps_the_flights_done_and_in_progress_and_a_rerun_goes_on(tmp_p
     import signal
     import time
 
-    spec = _spec(tmp_path, SHORT.replace("{SEEDS}", "[1, 2, 3]").replace(
+    # 20 flights: enough left to fly when the first lands that the Ctrl-C cannot come after
+    # the last (with 6, a loaded machine once let the campaign end first: exit 0)
+    spec = _spec(tmp_path, SHORT.replace("{SEEDS}", str(list(range(1, 11)))).replace(
         "2.0", "1.0").replace('"fault.time_s" = 1.0', '"fault.time_s" = 0.5'))
     out = tmp_path / "out"
     child = subprocess.Popen([sys.executable, "-m", "hfv", "campaign", str(spec), "--out",
@@ -297,12 +299,12 @@ def test_ctrl_c_keeps_the_flights_done_and_in_progress_and_a_rerun_goes_on(tmp_p
     assert child.returncode == hc.EXIT_INTERRUPTED, err
     assert "the same command goes on" in err and "Traceback" not in err
     cached = len(list((out / "flights").glob("*.json")))
-    assert 1 <= cached <= 6
+    assert 1 <= cached < 20
     run = json.loads((out / "campaign.json").read_text())
     assert run["interrupted"] and run["flown"] == cached  # what landed is kept
     assert hc.main([str(spec), "--out", str(out), "--workers", "2", "--quiet"]) == hc.EXIT_OK
     run = json.loads((out / "campaign.json").read_text())
-    assert (run["cached"], run["flown"], run["complete"]) == (cached, 6 - cached, True)
+    assert (run["cached"], run["flown"], run["complete"]) == (cached, 20 - cached, True)
 
 
 def test_a_failing_flight_and_a_lost_vehicle_are_rows_and_the_others_fly(tmp_path):
