@@ -288,9 +288,12 @@ def test_ctrl_c_keeps_the_flights_done_and_in_progress_and_a_rerun_goes_on(tmp_p
     spec = _spec(tmp_path, SHORT.replace("{SEEDS}", str(list(range(1, 11)))).replace(
         "2.0", "1.0").replace('"fault.time_s" = 1.0', '"fault.time_s" = 0.5'))
     out = tmp_path / "out"
+    # as from a terminal: SIGINT at its default (a pytest-xdist worker ignores it, and a child
+    # started with SIGINT ignored keeps ignoring it: Python then installs no Ctrl-C handler)
     child = subprocess.Popen([sys.executable, "-m", "hfv", "campaign", str(spec), "--out",
                               str(out), "--workers", "2", "--quiet"], start_new_session=True,
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 300  # a hang guard only
     while not list((out / "flights").glob("*.json")) and time.monotonic() < deadline:
         time.sleep(0.1)
