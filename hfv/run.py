@@ -38,9 +38,10 @@ from ground.analysis.logdata import read_run
 from ground.analysis.report import report_log
 from ground.schedule import injections_from_scenario
 from hfv.demo import free_udp_port
-from hil.arguments import ArgumentError, check_new_folder, finite_number
+from hil.arguments import ArgumentError, check_new_folder, finite_number, positive_integer
 from hil.link import create_key_file
 from hil.mission import Mission
+from hil.pacing import RT_PRIORITY_MAX
 from hil.plant_process import EXIT_FLIGHT_ABORTED as EXIT_VEHICLE_LOST
 from hil.progress import SimTimeBar
 from hil.scenario import MAX_DURATION_S, ScenarioError, first_damage, load_scenario
@@ -552,7 +553,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true",
                    help="no progress bar and no progress notes (a bar is drawn only on a "
                         "terminal; elsewhere a note every 5 s)")
-    p.add_argument("--rt-priority", type=int, choices=range(100), default=0, metavar="N",
+    p.add_argument("--rt-priority", type=positive_integer("--rt-priority", minimum=0,
+                                                          maximum=RT_PRIORITY_MAX),
+                   default=0, metavar="N",
                    help="plant and flight computer under SCHED_FIFO priority N (1-99; 0: off)")
     args = p.parse_args(argv)
     if args.gcs_all and not args.gcs:

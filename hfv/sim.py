@@ -29,13 +29,7 @@ from hil.link import MavCodec
 from hil.mission import Mission
 from hil.plant import Plant
 from hil.progress import SimTimeBar
-from hil.scenario import (  # noqa: F401  first_damage: hfv.sim's name, kept
-    MAX_DURATION_S,
-    Scenario,
-    ScenarioError,
-    first_damage,
-    load_scenario,
-)
+from hil.scenario import MAX_DURATION_S, Scenario, ScenarioError, first_damage, load_scenario
 from hil.sim_wire import SimWire
 from hil.state import S
 from onboard.controllers import CONTROLLER_NAMES, make_controller

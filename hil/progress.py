@@ -23,7 +23,36 @@ def wanted(quiet: bool, stream=None) -> bool:
     return not quiet and bool(getattr(stream, "isatty", lambda: False)())
 
 
-class SimTimeBar:
+class _Bar:
+    """What the bars share: a tqdm bar on a terminal, or nothing at all."""
+
+    _bar = None
+
+    @staticmethod
+    def _tqdm(quiet: bool, stream, **options):
+        if not wanted(quiet, stream):
+            return None
+        from tqdm import tqdm
+
+        return tqdm(file=sys.stderr if stream is None else stream, **options)
+
+    @property
+    def shown(self) -> bool:
+        return self._bar is not None
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class SimTimeBar(_Bar):
     """A bar over ``total_s`` of simulation time; :meth:`at` moves it to a sim time (s).
 
     Cheap to call on every frame: the bar is updated only when the time has moved by
@@ -35,17 +64,8 @@ class SimTimeBar:
         self.total_s = float(total_s)
         self.step_s = step_s
         self._next_s = 0.0
-        self._bar = None
-        if wanted(quiet, stream):
-            from tqdm import tqdm
-
-            self._bar = tqdm(total=self.total_s, desc=desc, bar_format=SIM_TIME_FORMAT,
-                             file=sys.stderr if stream is None else stream,
-                             mininterval=mininterval_s)
-
-    @property
-    def shown(self) -> bool:
-        return self._bar is not None
+        self._bar = self._tqdm(quiet, stream, total=self.total_s, desc=desc,
+                               bar_format=SIM_TIME_FORMAT, mininterval=mininterval_s)
 
     def at(self, t_s: float) -> None:
         if self._bar is None or (t_s < self._next_s and t_s < self.total_s):
@@ -53,36 +73,16 @@ class SimTimeBar:
         self._next_s = t_s + self.step_s
         self._bar.update(min(t_s, self.total_s) - self._bar.n)
 
-    def close(self) -> None:
-        if self._bar is not None:
-            self._bar.close()
-            self._bar = None
 
-    def __enter__(self) -> SimTimeBar:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-class StepsBar:
+class StepsBar(_Bar):
     """A bar over ``total`` steps of work (fits, flights); :meth:`advance` counts one done,
     :meth:`grow` adds steps found on the way (segments of a log). Drawn as :class:`SimTimeBar`
     is: on a terminal only, never with ``quiet``."""
 
     def __init__(self, total: int, desc: str, unit: str, quiet: bool = False, stream=None,
                  mininterval_s: float = 0.1):
-        self._bar = None
-        if wanted(quiet, stream):
-            from tqdm import tqdm
-
-            self._bar = tqdm(total=total, desc=desc, unit=unit, bar_format=STEPS_FORMAT,
-                             file=sys.stderr if stream is None else stream,
-                             mininterval=mininterval_s)
-
-    @property
-    def shown(self) -> bool:
-        return self._bar is not None
+        self._bar = self._tqdm(quiet, stream, total=total, desc=desc, unit=unit,
+                               bar_format=STEPS_FORMAT, mininterval=mininterval_s)
 
     def advance(self, n: int = 1) -> None:
         if self._bar is not None:
@@ -92,14 +92,3 @@ class StepsBar:
         if self._bar is not None and n:
             self._bar.total += n
             self._bar.refresh()
-
-    def close(self) -> None:
-        if self._bar is not None:
-            self._bar.close()
-            self._bar = None
-
-    def __enter__(self) -> StepsBar:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
